@@ -1,0 +1,1 @@
+"""promplan.clients: the Python client, batch runner and the ``promplan`` command line."""

@@ -1,0 +1,1 @@
+"""promplan.geometry: robot models, kinematics, CLIK, scenes, collision, MuJoCo validation."""

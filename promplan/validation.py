@@ -1,0 +1,171 @@
+"""Boundary validation: turn user input into checked numpy arrays, once.
+
+Every public entry point validates its arguments with these helpers, so that a bad
+input raises :class:`~promplan.errors.InvalidInputError` naming the argument, the
+expected shape or range, and what came. Internal code then trusts its arrays.
+
+Shapes are given as tuples whose entries are ints (fixed size), ``None`` (any size) or
+strings (a named size that must agree across calls sharing a ``sizes`` dict).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from promplan.errors import InvalidInputError
+
+__all__ = [
+    "FloatArray",
+    "as_array",
+    "check_choice",
+    "check_int",
+    "check_range",
+    "describe",
+    "freeze",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+ShapeSpec = Sequence[int | str | None]
+
+
+def describe(value: Any) -> str:
+    """Short description of a value for error messages (shape and dtype for arrays)."""
+    if isinstance(value, np.ndarray):
+        return f"array of shape {value.shape} and dtype {value.dtype}"
+    if isinstance(value, (list, tuple)):
+        try:
+            arr = np.asarray(value, dtype=float)
+            return f"{type(value).__name__} of shape {arr.shape}"
+        except (ValueError, TypeError):
+            return f"{type(value).__name__} of length {len(value)}"
+    text = repr(value)
+    return text if len(text) < 80 else text[:77] + "..."
+
+
+def _shape_text(shape: ShapeSpec) -> str:
+    parts = ["*" if s is None else str(s) for s in shape]
+    return "(" + ", ".join(parts) + ("," if len(parts) == 1 else "") + ")"
+
+
+def as_array(
+    name: str,
+    value: Any,
+    shape: ShapeSpec | None = None,
+    *,
+    sizes: dict[str, int] | None = None,
+    finite: bool = True,
+    dtype: type = np.float64,
+    copy: bool = False,
+) -> FloatArray:
+    """Validate ``value`` and return it as a float64 array.
+
+    Parameters
+    ----------
+    name : str
+        Argument name used in the error message.
+    value : array_like
+        The input.
+    shape : sequence of int | str | None, optional
+        Expected shape. ``None`` entries accept any size; string entries are named
+        sizes checked against (and recorded into) ``sizes``.
+    sizes : dict, optional
+        Named sizes shared between several arguments of one call.
+    finite : bool
+        Reject NaN and inf.
+    dtype : type
+        Target dtype (float64 by default).
+    copy : bool
+        Always return a fresh array.
+
+    Raises
+    ------
+    InvalidInputError
+        If the value is not numeric, has the wrong shape, or holds NaN/inf.
+    """
+    try:
+        arr = np.array(value, dtype=dtype, copy=True) if copy else np.asarray(value, dtype=dtype)
+    except (ValueError, TypeError) as exc:
+        raise InvalidInputError(
+            name, f"a numeric array{'' if shape is None else ' of shape ' + _shape_text(shape)}",
+            describe(value),
+        ) from exc
+    if shape is not None:
+        expected = _shape_text(shape)
+        if arr.ndim != len(shape):
+            raise InvalidInputError(name, f"shape {expected}", f"shape {arr.shape}")
+        for axis, (want, have) in enumerate(zip(shape, arr.shape, strict=True)):
+            if want is None:
+                continue
+            if isinstance(want, str):
+                if sizes is None:
+                    continue
+                if want in sizes and sizes[want] != have:
+                    raise InvalidInputError(
+                        name,
+                        f"shape {expected} with {want}={sizes[want]} (axis {axis})",
+                        f"shape {arr.shape}",
+                    )
+                sizes.setdefault(want, have)
+            elif want != have:
+                raise InvalidInputError(name, f"shape {expected}", f"shape {arr.shape}")
+    if finite and np.issubdtype(arr.dtype, np.floating) and not np.all(np.isfinite(arr)):
+        n_bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
+        raise InvalidInputError(name, "finite values", f"{n_bad} NaN or inf entries")
+    return arr
+
+
+def check_range(
+    name: str,
+    value: Any,
+    low: float | None = None,
+    high: float | None = None,
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> float:
+    """Validate a finite scalar in ``[low, high]`` (ends open on request) and return it."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(name, "a real number", describe(value)) from exc
+    lo_b = "(" if low_open else "["
+    hi_b = ")" if high_open else "]"
+    interval = f"{lo_b}{'-inf' if low is None else low}, {'inf' if high is None else high}{hi_b}"
+    ok = np.isfinite(x)
+    if ok and low is not None:
+        ok = x > low if low_open else x >= low
+    if ok and high is not None:
+        ok = x < high if high_open else x <= high
+    if not ok:
+        raise InvalidInputError(name, f"a finite number in {interval}", repr(value))
+    return x
+
+
+def check_int(name: str, value: Any, low: int | None = None, high: int | None = None) -> int:
+    """Validate an integer in ``[low, high]`` and return it."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise InvalidInputError(name, "an integer", describe(value))
+    v = int(value)
+    if (low is not None and v < low) or (high is not None and v > high):
+        lo = "-inf" if low is None else str(low)
+        hi = "inf" if high is None else str(high)
+        raise InvalidInputError(name, f"an integer in [{lo}, {hi}]", repr(value))
+    return v
+
+
+def check_choice(name: str, value: Any, choices: Sequence[str]) -> str:
+    """Validate that ``value`` is one of ``choices``; the message lists the valid ones."""
+    if value not in choices:
+        raise InvalidInputError(name, "one of " + ", ".join(repr(c) for c in choices), repr(value))
+    return str(value)
+
+
+def freeze(*arrays: npt.NDArray[Any]) -> None:
+    """Make arrays read-only (results and shared model arrays are immutable)."""
+    for a in arrays:
+        a.setflags(write=False)

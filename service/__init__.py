@@ -1,0 +1,1 @@
+"""promplan.service: the Zenoh-exposed planning service."""

@@ -1,0 +1,84 @@
+"""Gaussian conditioning on linear observations (math.md, "Conditioning").
+
+Given a prior ``x ~ N(mu, Sigma)`` and observations ``y* = H x + e``, ``e ~ N(0, Sigma*)``:
+
+    S = H Sigma H^T + Sigma*,  K = Sigma H^T S^{-1},
+    mu' = mu + K (y* - H mu),  Sigma' = Sigma - K H Sigma.
+
+``S`` is factored by Cholesky (never inverted). With zero observation noise and a
+prior whose ``H Sigma H^T`` is singular (rank-deficient prior: fewer demonstrations
+than weights, or conflicting observations), the least jitter that makes ``S`` PD is
+added, and the posterior residual ``y* - H mu'`` is returned so that a miss is
+reported, never silent. ProMPs, reduced ProMPs (on the latent v) and contextual
+ProMPs all condition through :func:`condition_gaussian`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from promplan.solvers.linalg import cholesky, symmetrize
+from promplan.validation import FloatArray
+
+__all__ = ["GaussianPosterior", "condition_gaussian"]
+
+
+class GaussianPosterior(NamedTuple):
+    """Result of :func:`condition_gaussian`.
+
+    Attributes
+    ----------
+    mean : (n,) array
+        Posterior mean mu'.
+    cov : (n, n) array
+        Posterior covariance Sigma' (symmetrised).
+    residual : (m,) array
+        ``y* - H mu'`` per observation row (0 up to round-off for exact conditioning
+        on a prior that can explain the observations).
+    jitter : float
+        Jitter added to S to factor it (0.0 when S was positive definite).
+    """
+
+    mean: FloatArray
+    cov: FloatArray
+    residual: FloatArray
+    jitter: float
+
+
+def condition_gaussian(
+    mean: FloatArray,
+    cov: FloatArray,
+    H: FloatArray,
+    y: FloatArray,
+    noise_cov: FloatArray,
+) -> GaussianPosterior:
+    """Condition ``N(mean, cov)`` on ``y = H x + e``, ``e ~ N(0, noise_cov)``.
+
+    Parameters
+    ----------
+    mean : (n,) array
+    cov : (n, n) array, symmetric PSD
+    H : (m, n) array
+    y : (m,) array
+    noise_cov : (m, m) array, symmetric PSD (zeros for exact conditioning)
+
+    Returns
+    -------
+    GaussianPosterior
+        Arrays are new (the inputs are not modified).
+
+    Notes
+    -----
+    Inputs are trusted (validated by the caller at the public boundary). Cost
+    O(n^2 m + m^3).
+    """
+    sh = cov @ H.T  # (n, m) = Sigma H^T
+    s = H @ sh + noise_cov
+    chol = cholesky(s, max_tries=12)
+    innovation = y - H @ mean
+    # K = Sigma H^T S^-1  ->  K^T = S^-1 H Sigma
+    kt = chol.solve(sh.T)  # (m, n)
+    new_mean = mean + kt.T @ innovation
+    new_cov = symmetrize(cov - sh @ kt)
+    residual = y - H @ new_mean
+    return GaussianPosterior(new_mean, new_cov, residual, chol.jitter)

@@ -1,0 +1,34 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from promplan import InvalidInputError
+from promplan.validation import as_array, check_choice, check_int, check_range
+
+
+def test_as_array_shapes_and_named_sizes() -> None:
+    sizes: dict[str, int] = {}
+    a = as_array("Y", np.zeros((5, 3)), ("n", "d"), sizes=sizes)
+    assert a.shape == (5, 3) and sizes == {"n": 5, "d": 3}
+    with pytest.raises(InvalidInputError, match=r"invalid b: expected shape \(n, d\)"):
+        as_array("b", np.zeros((5, 4)), ("n", "d"), sizes=sizes)
+    with pytest.raises(InvalidInputError, match="shape"):
+        as_array("c", np.zeros(3), (None, 3))
+
+
+def test_as_array_rejects_nan_and_text() -> None:
+    with pytest.raises(InvalidInputError, match="NaN"):
+        as_array("x", [1.0, float("nan")])
+    with pytest.raises(InvalidInputError, match="numeric"):
+        as_array("x", ["a", "b"])
+
+
+def test_scalar_checks() -> None:
+    assert check_range("alpha", 0.5, 0, 1, low_open=True, high_open=True) == 0.5
+    with pytest.raises(InvalidInputError, match=r"alpha.*\(0, 1\)"):
+        check_range("alpha", 1.0, 0, 1, low_open=True, high_open=True)
+    with pytest.raises(InvalidInputError):
+        check_int("n", 2.5)
+    with pytest.raises(InvalidInputError, match="'a', 'b'"):
+        check_choice("mode", "c", ["a", "b"])
