@@ -28,7 +28,7 @@ __all__ = [
     "freeze",
 ]
 
-FloatArray = npt.NDArray[np.float64]
+FloatArray = npt.NDArray[np.floating[Any]]
 
 ShapeSpec = Sequence[int | str | None]
 
@@ -88,7 +88,9 @@ def as_array(
         If the value is not numeric, has the wrong shape, or holds NaN/inf.
     """
     try:
-        arr = np.array(value, dtype=dtype, copy=True) if copy else np.asarray(value, dtype=dtype)
+        arr: FloatArray = (
+            np.array(value, dtype=dtype, copy=True) if copy else np.asarray(value, dtype=dtype)
+        )
     except (ValueError, TypeError) as exc:
         raise InvalidInputError(
             name, f"a numeric array{'' if shape is None else ' of shape ' + _shape_text(shape)}",

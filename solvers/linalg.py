@@ -35,11 +35,11 @@ class Cholesky(NamedTuple):
 
     def solve(self, b: FloatArray) -> FloatArray:
         """Solve ``(A + jitter I) x = b`` for x (b: (n,) or (n, k))."""
-        return sla.cho_solve((self.L, True), b, check_finite=False)  # type: ignore[no-any-return]
+        return sla.cho_solve((self.L, True), b, check_finite=False)
 
     def solve_lower(self, b: FloatArray) -> FloatArray:
         """Solve ``L x = b`` (whitening)."""
-        return sla.solve_triangular(  # type: ignore[no-any-return]
+        return sla.solve_triangular(
             self.L, b, lower=True, check_finite=False
         )
 
