@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import os
 import subprocess
 import sys
 
@@ -24,7 +25,8 @@ def test_no_bare_top_level_modules_installed(bare: str) -> None:
     # Run in a fresh interpreter from a neutral directory: the installed distribution
     # must not put a bare `service` (etc.) on sys.path.
     code = f"import importlib.util, sys; sys.exit(importlib.util.find_spec({bare!r}) is not None)"
-    result = subprocess.run([sys.executable, "-c", code], cwd="/", check=False)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    result = subprocess.run([sys.executable, "-c", code], cwd="/", env=env, check=False)
     assert result.returncode == 0, f"a bare top-level module {bare!r} is importable"
 
 
