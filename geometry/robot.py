@@ -1,0 +1,432 @@
+"""Robot models: a Pinocchio kinematic/dynamic model, its capsule collision model and limits.
+
+:class:`Robot` bundles what every geometry module needs: the ``pinocchio.Model`` (joints,
+inertials, frames), the ``pinocchio.GeometryModel`` of the collision geometry (one object
+per link, no collision pairs added), the joint limits (position, velocity, torque), the
+end-effector frame and the geometry pairs that must never be checked (adjacent links).
+
+:func:`load_robot` loads a shipped model (:func:`available_robots`); :func:`load_robot_from_file`
+loads a user's MJCF or URDF file. An MJCF file is compiled by MuJoCo too (the one source
+for the MuJoCo validation), which gives the limits Pinocchio's reader drops: velocity
+limits from ``<custom><numeric name="velocity_limit/<joint>" data="..."/>`` and torque
+limits from the ``ctrlrange`` (times ``gear``) of the actuators driving each joint, or from
+the joint's ``actuatorfrcrange``. Missing limits are ``inf``.
+
+Pinocchio's MJCF reader has gotchas (architecture.md) which are turned into a
+:class:`~promplan.errors.ModelError` naming the unsupported element: several top-level
+bodies, ``<frame>``, ``<replicate>``, ``<include>``, a non-unit joint axis or
+``axisangle`` axis, free and ball joints (and any joint that is not a 1-DoF hinge/slide).
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+
+from promplan.errors import InvalidInputError, ModelError
+from promplan.geometry.models import available_robots, model_path
+from promplan.validation import FloatArray, as_array, check_choice, check_int, freeze
+
+__all__ = [
+    "Robot",
+    "available_robots",
+    "load_robot",
+    "load_robot_from_file",
+]
+
+_UNIT_TOL = 1e-9
+_VELOCITY_PREFIX = "velocity_limit/"
+
+
+@dataclass(frozen=True, eq=False)
+class Robot:
+    """A fixed-base robot with 1-DoF joints (nq = nv = ``n_dofs``).
+
+    Attributes
+    ----------
+    name : str
+        Model name (``"arm7"``, ``"bimanual14"`` or the file's model name).
+    model : pinocchio.Model
+        Kinematics and dynamics; its ``lowerPositionLimit`` / ``upperPositionLimit`` /
+        ``velocityLimit`` / ``effortLimit`` are set to the arrays below.
+    collision_model : pinocchio.GeometryModel
+        Collision geometry (capsules for the shipped models), one object per link, named
+        after the link; no collision pairs are added (the collision module adds them).
+    mjcf_path : Path | None
+        The MJCF source (also loadable by MuJoCo), None for a URDF robot.
+    n_dofs : int
+        Number of joints n.
+    joint_names : tuple of str
+        Joint names in configuration order.
+    q_min, q_max : (n,) [rad or m]
+        Position limits (``-inf`` / ``inf`` for an unlimited joint).
+    v_max : (n,) [rad/s or m/s]
+        Velocity limits (``inf`` when the file gives none).
+    tau_max : (n,) [N m or N]
+        Torque (force) limits (``inf`` when the file gives none).
+    end_effector : str
+        Default end-effector frame name.
+    adjacent_pairs : tuple of (str, str)
+        Collision geometry name pairs to exclude: geometries on the same joint, or on a
+        joint and its parent joint (parent-child links; all links welded to the world,
+        the ``base_links``, are one rigid group adjacent to the first moving links).
+    base_links : tuple of str
+        Collision geometry names fixed to the world (never move).
+    end_effectors : tuple of str
+        All end-effector frames (``("left_ee", "right_ee")`` for the bimanual model).
+    source_path : Path | None
+        The file the robot was loaded from (MJCF or URDF).
+    """
+
+    name: str
+    model: Any
+    collision_model: Any
+    mjcf_path: Path | None
+    n_dofs: int
+    joint_names: tuple[str, ...]
+    q_min: FloatArray
+    q_max: FloatArray
+    v_max: FloatArray
+    tau_max: FloatArray
+    end_effector: str
+    adjacent_pairs: tuple[tuple[str, str], ...]
+    base_links: tuple[str, ...]
+    end_effectors: tuple[str, ...] = ()
+    source_path: Path | None = None
+
+    def new_data(self) -> tuple[Any, Any]:
+        """Fresh ``(pinocchio.Data, pinocchio.GeometryData)`` work buffers for this robot."""
+        return pin.Data(self.model), pin.GeometryData(self.collision_model)
+
+    @property
+    def q_mid(self) -> FloatArray:
+        """(n,) mid-range configuration (0 for an unlimited joint)."""
+        lo = np.where(np.isfinite(self.q_min), self.q_min, -np.pi)
+        hi = np.where(np.isfinite(self.q_max), self.q_max, np.pi)
+        mid: FloatArray = 0.5 * (lo + hi)
+        return mid
+
+    @property
+    def frame_names(self) -> tuple[str, ...]:
+        """Names of all Pinocchio frames (bodies, joints, sites), in model order."""
+        return tuple(f.name for f in self.model.frames)
+
+    @property
+    def link_names(self) -> tuple[str, ...]:
+        """Names of the collision geometry objects (one per link)."""
+        return tuple(g.name for g in self.collision_model.geometryObjects)
+
+    def frame_id(self, frame: str) -> int:
+        """Index of frame ``frame`` in ``model.frames``.
+
+        Raises
+        ------
+        InvalidInputError
+            If no frame has that name; the message lists the valid names.
+        """
+        if not isinstance(frame, str) or not self.model.existFrame(frame):
+            raise InvalidInputError(
+                "frame", "one of " + ", ".join(repr(n) for n in self.frame_names), repr(frame)
+            )
+        return int(self.model.getFrameId(frame))
+
+    def check_configurations(self, Q: Any, name: str = "Q") -> FloatArray:
+        """Validate a joint trajectory: finite, shape ``(N, n_dofs)``; returns it as float64."""
+        return as_array(name, Q, (None, self.n_dofs))
+
+    def random_configurations(self, n: int, rng: np.random.Generator) -> FloatArray:
+        """(n, n_dofs) configurations uniform within the limits ([-pi, pi] if unlimited)."""
+        n = check_int("n", n, low=0)
+        lo = np.where(np.isfinite(self.q_min), self.q_min, -np.pi)
+        hi = np.where(np.isfinite(self.q_max), self.q_max, np.pi)
+        out: FloatArray = rng.uniform(lo, hi, size=(n, self.n_dofs))
+        return out
+
+    def mujoco_model(self) -> Any:
+        """A ``mujoco.MjModel`` compiled from :attr:`mjcf_path` (same joint order).
+
+        Raises
+        ------
+        ModelError
+            If the robot has no MJCF source (loaded from URDF).
+        """
+        if self.mjcf_path is None:
+            raise ModelError(f"robot {self.name!r} has no MJCF source (loaded from URDF)")
+        return mujoco.MjModel.from_xml_path(str(self.mjcf_path))
+
+
+def load_robot(name: str) -> Robot:
+    """Load a shipped robot model by name (one of :func:`available_robots`).
+
+    Examples
+    --------
+    >>> robot = load_robot("arm7")
+    >>> robot.n_dofs, robot.end_effector
+    (7, 'ee')
+    """
+    check_choice("name", name, available_robots())
+    return load_robot_from_file(model_path(name), name=name)
+
+
+def load_robot_from_file(
+    path: str | Path,
+    *,
+    name: str | None = None,
+    end_effector: str | None = None,
+    package_dirs: tuple[str, ...] = (),
+) -> Robot:
+    """Load a fixed-base robot from an MJCF (``.xml``) or URDF (``.urdf``) file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The model file; the format is chosen from the root element (``<mujoco>`` or
+        ``<robot>``).
+    name : str, optional
+        Robot name (default: the file's model name).
+    end_effector : str, optional
+        Default end-effector frame. Default: the sites whose name ends in ``ee`` (MJCF),
+        else the last frame of the model.
+    package_dirs : tuple of str
+        Where URDF ``package://`` mesh paths are resolved.
+
+    Raises
+    ------
+    ModelError
+        The file is missing, malformed, or uses an unsupported feature (named).
+    InvalidInputError
+        ``end_effector`` is not a frame of the model (valid names listed).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"robot model file {str(path)!r} does not exist")
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise ModelError(f"{path.name}: not well-formed XML ({exc})") from exc
+    if root.tag == "mujoco":
+        return _load_mjcf(path, root, name, end_effector)
+    if root.tag == "robot":
+        return _load_urdf(path, root, name, end_effector, package_dirs)
+    raise ModelError(
+        f"{path.name}: unknown robot format with root element <{root.tag}>; "
+        "expected <mujoco> (MJCF) or <robot> (URDF)"
+    )
+
+
+# --- MJCF ----------------------------------------------------------------------------
+
+def _check_unit(path: Path, what: str, text: str | None, n: int = 3) -> None:
+    if text is None:
+        return
+    try:
+        values = [float(v) for v in text.split()]
+    except ValueError as exc:
+        raise ModelError(f"{path.name}: {what} {text!r} is not numeric") from exc
+    norm = math.sqrt(sum(v * v for v in values[:n]))
+    if len(values) < n or abs(norm - 1.0) > _UNIT_TOL:
+        raise ModelError(
+            f"{path.name}: {what} {text!r} is not a unit vector (norm {norm:.6g}); "
+            "Pinocchio's MJCF reader needs unit axes: normalise it"
+        )
+
+
+def check_mjcf(path: Path, root: ET.Element) -> None:
+    """Raise ModelError for the MJCF features Pinocchio's reader gets wrong or rejects."""
+    for tag in ("frame", "replicate", "include", "freejoint", "composite", "flexcomp",
+                "attach"):
+        found = root.find(f".//{tag}")
+        if found is not None:
+            raise ModelError(
+                f"{path.name}: <{tag}> is not supported (Pinocchio's MJCF reader); "
+                "flatten the model into nested <body> elements"
+            )
+    worldbody = root.find("worldbody")
+    bodies = [] if worldbody is None else worldbody.findall("body")
+    if len(bodies) != 1:
+        names = [b.get("name", "<unnamed>") for b in bodies]
+        raise ModelError(
+            f"{path.name}: expected exactly one top-level <body> under <worldbody>, found "
+            f"{len(bodies)} {names}; Pinocchio reads only the first: put the robot under "
+            "one root body"
+        )
+    for joint in root.iter("joint"):
+        label = f"joint {joint.get('name', '<unnamed>')!r}"
+        kind = joint.get("type", "hinge")
+        if kind not in ("hinge", "slide"):
+            raise ModelError(
+                f"{path.name}: {label} has type {kind!r}; only fixed-base robots with "
+                "'hinge' or 'slide' joints are supported (no free or ball joints)"
+            )
+        _check_unit(path, f"{label} axis", joint.get("axis"))
+    for element in root.iter():
+        if "axisangle" in element.attrib:
+            label = f"<{element.tag} name={element.get('name', '<unnamed>')!r}> axisangle"
+            _check_unit(path, label, element.get("axisangle"))
+
+
+def _mujoco_limits(mj: Any, joint_names: tuple[str, ...], path: Path) -> tuple[
+        FloatArray, FloatArray, FloatArray, FloatArray]:
+    """(q_min, q_max, v_max, tau_max) from a compiled MuJoCo model, in Pinocchio order."""
+    n = len(joint_names)
+    if mj.njnt != n:
+        raise ModelError(f"{path.name}: MuJoCo has {mj.njnt} joints, Pinocchio {n}")
+    q_min = np.full(n, -np.inf)
+    q_max = np.full(n, np.inf)
+    v_max = np.full(n, np.inf)
+    tau_max = np.full(n, np.inf)
+    for j in range(n):
+        mj_name = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_JOINT, j)
+        if mj_name and mj_name != joint_names[j]:
+            raise ModelError(
+                f"{path.name}: joint order differs between MuJoCo ({mj_name!r}) and "
+                f"Pinocchio ({joint_names[j]!r}) at index {j}"
+            )
+        if mj.jnt_limited[j]:
+            q_min[j], q_max[j] = mj.jnt_range[j]
+        if mj.jnt_actfrclimited[j]:
+            tau_max[j] = float(np.max(np.abs(mj.jnt_actfrcrange[j])))
+    for a in range(mj.nu):
+        joint, _ = mj.actuator_trnid[a]
+        if mj.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT or not mj.actuator_ctrllimited[a]:
+            continue
+        torque = float(np.max(np.abs(mj.actuator_ctrlrange[a])) * abs(mj.actuator_gear[a, 0]))
+        tau_max[joint] = torque if np.isinf(tau_max[joint]) else min(tau_max[joint], torque)
+    index = {name: j for j, name in enumerate(joint_names)}
+    for k in range(mj.nnumeric):
+        key = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_NUMERIC, k) or ""
+        if not key.startswith(_VELOCITY_PREFIX):
+            continue
+        joint_name = key[len(_VELOCITY_PREFIX):]
+        if joint_name not in index:
+            raise ModelError(
+                f"{path.name}: <numeric name={key!r}> names no joint; joints: "
+                + ", ".join(joint_names)
+            )
+        value = float(mj.numeric_data[mj.numeric_adr[k]])
+        if not value > 0:
+            raise ModelError(f"{path.name}: <numeric name={key!r}> must be > 0, got {value}")
+        v_max[index[joint_name]] = value
+    return q_min, q_max, v_max, tau_max
+
+
+def _load_mjcf(path: Path, root: ET.Element, name: str | None,
+               end_effector: str | None) -> Robot:
+    check_mjcf(path, root)
+    try:
+        mj = mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as exc:
+        raise ModelError(f"{path.name}: MuJoCo cannot compile the model: {exc}") from exc
+    try:
+        model = pin.buildModelFromMJCF(str(path))
+        geom = pin.buildGeomFromMJCF(model, str(path), pin.GeometryType.COLLISION)
+    except (RuntimeError, ValueError) as exc:
+        raise ModelError(f"{path.name}: Pinocchio cannot read the model: {exc}") from exc
+    _check_joints(model, path)
+    joint_names = tuple(model.names[1:])
+    limits = _mujoco_limits(mj, joint_names, path)
+    sites = tuple(
+        f.name for f in model.frames
+        if f.type == pin.FrameType.OP_FRAME and f.name.endswith("ee")
+    )
+    return _make_robot(name or root.get("model") or path.stem, model, geom, path, path,
+                       limits, end_effector, sites)
+
+
+# --- URDF ----------------------------------------------------------------------------
+
+def _load_urdf(path: Path, root: ET.Element, name: str | None, end_effector: str | None,
+               package_dirs: tuple[str, ...]) -> Robot:
+    for joint in root.iter("joint"):
+        kind = joint.get("type", "")
+        if kind not in ("revolute", "prismatic", "fixed"):
+            raise ModelError(
+                f"{path.name}: joint {joint.get('name', '<unnamed>')!r} has type {kind!r}; "
+                "only 'revolute', 'prismatic' and 'fixed' joints are supported "
+                "(no continuous, floating or planar joints)"
+            )
+    try:
+        model = pin.buildModelFromUrdf(str(path))
+        geom = pin.buildGeomFromUrdf(model, str(path), pin.GeometryType.COLLISION,
+                                     package_dirs=list(package_dirs))
+    except (RuntimeError, ValueError) as exc:
+        raise ModelError(f"{path.name}: Pinocchio cannot read the model: {exc}") from exc
+    _check_joints(model, path)
+    limits = (
+        np.array(model.lowerPositionLimit, dtype=float),
+        np.array(model.upperPositionLimit, dtype=float),
+        np.where(model.velocityLimit > 0, model.velocityLimit, np.inf),
+        np.where(model.effortLimit > 0, model.effortLimit, np.inf),
+    )
+    return _make_robot(name or root.get("name") or path.stem, model, geom, None, path,
+                       limits, end_effector, ())
+
+
+# --- common --------------------------------------------------------------------------
+
+def _check_joints(model: Any, path: Path) -> None:
+    if model.njoints < 2:
+        raise ModelError(f"{path.name}: the model has no joints")
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        if joint.nq != 1 or joint.nv != 1:
+            raise ModelError(
+                f"{path.name}: joint {model.names[j]!r} ({joint.shortname()}) has nq="
+                f"{joint.nq}, nv={joint.nv}; only 1-DoF revolute/prismatic joints are supported"
+            )
+
+
+def compute_adjacent_pairs(model: Any, geom: Any) -> tuple[tuple[str, str], ...]:
+    """Geometry name pairs on the same joint or on a joint and its parent joint."""
+    objects = geom.geometryObjects
+    pairs = []
+    for a in range(len(objects)):
+        ja = objects[a].parentJoint
+        for b in range(a + 1, len(objects)):
+            jb = objects[b].parentJoint
+            if ja == jb or model.parents[ja] == jb or model.parents[jb] == ja:
+                pairs.append((objects[a].name, objects[b].name))
+    return tuple(pairs)
+
+
+def _make_robot(name: str, model: Any, geom: Any, mjcf: Path | None, source: Path,
+                limits: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+                end_effector: str | None, end_effectors: tuple[str, ...]) -> Robot:
+    q_min, q_max, v_max, tau_max = (np.array(x, dtype=float) for x in limits)
+    model.lowerPositionLimit = q_min
+    model.upperPositionLimit = q_max
+    model.velocityLimit = v_max
+    model.effortLimit = tau_max
+    freeze(q_min, q_max, v_max, tau_max)
+    frames = tuple(f.name for f in model.frames)
+    if end_effector is None:
+        end_effector = end_effectors[0] if end_effectors else frames[-1]
+    elif end_effector not in frames:
+        raise InvalidInputError(
+            "end_effector", "one of " + ", ".join(repr(f) for f in frames), repr(end_effector)
+        )
+    base = tuple(g.name for g in geom.geometryObjects if g.parentJoint == 0)
+    return Robot(
+        name=name,
+        model=model,
+        collision_model=geom,
+        mjcf_path=mjcf,
+        n_dofs=int(model.nv),
+        joint_names=tuple(model.names[1:]),
+        q_min=q_min,
+        q_max=q_max,
+        v_max=v_max,
+        tau_max=tau_max,
+        end_effector=end_effector,
+        adjacent_pairs=compute_adjacent_pairs(model, geom),
+        base_links=base,
+        end_effectors=end_effectors or (end_effector,),
+        source_path=source,
+    )
