@@ -1,0 +1,392 @@
+"""Fitting ProMPs from demonstrations: per-demo ridge + weighted ML, and EM.
+
+Both fits work on per-demonstration sufficient statistics (math.md, "ProMP" and the
+E/M-steps with Omega = I): for demo j on its phase grid with basis matrix
+``G_j (n_j, N_f)`` and positions ``Y_j (n_j, d)``,
+
+    G_j^T G_j (N_f, N_f),  G_j^T Y_j (N_f, d),  Y_j^T Y_j (d, d),  n_j.
+
+Because ``Phi_t = I_d kron g_t``, every trajectory-sized product reduces to these:
+``Psi_j^T R^-1 Psi_j = Sigma_y^-1 kron G_j^T G_j`` and
+``Psi_j^T R^-1 Y^j = vec(Sigma_y^-1 Y_j^T G_j)`` (DoF-major). So an EM iteration
+costs O(groups (d N_f)^3 + N (d N_f)^2), independent of the number of steps N_t.
+Demos sharing one phase grid share G_j and thus one posterior covariance.
+
+Weighted ML (ridge): ``w_j = (G_j^T G_j + lambda I)^-1 G_j^T Y_j`` per DoF,
+``mu = sum d_j w_j / D``, ``Sigma = sum d_j (w_j - mu)(w_j - mu)^T / D``; Sigma_y is
+the weighted residual covariance.
+
+EM (estimating Sigma_y): information-form E-step
+``Sigma_post = (Sigma^-1 + Sigma_y^-1 kron G^T G)^-1``,
+``mu_j = Sigma_post (Sigma^-1 mu + vec(Sigma_y^-1 Y_j^T G_j))``; weighted M-step
+``mu = sum d_j mu_j / D``, ``Sigma = sum d_j [Sigma_post + (mu_j - mu)(mu_j - mu)^T] / D``,
+``Sigma_y = sum_j d_j sum_t [r r^T + Phi_t^T Sigma_post Phi_t] / sum_j d_j n_j``
+(A.11 with unequal lengths). The objective, logged every iteration, is the weighted
+marginal log-likelihood ``L = sum_j d_j log N(Y^j | Psi mu, Psi Sigma Psi^T + R)``
+by Woodbury and the determinant lemma; it never decreases.
+
+Regularisation floor (documented, applied once at the end of every fit): the
+returned weight covariance has its eigenvalues lifted to
+``max(cov_floor * trace(Sigma) / (d N_f), cov_floor_abs)``, so a rank-deficient
+prior (fewer demos than weights) stays positive definite and exact conditioning
+can hit any value; ``noise_cov`` is lifted to ``max(1e-9 trace / d, noise_floor)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+import scipy.linalg as sla
+
+from promplan.errors import InvalidInputError
+from promplan.solvers.basis import GaussianBasis
+from promplan.solvers.linalg import cholesky, floor_covariance, symmetrize
+from promplan.solvers.promp.model import ProMP
+from promplan.validation import FloatArray, as_array, check_choice, check_int, check_range
+
+__all__ = ["DemoStatistics", "FitResult", "demo_statistics", "fit_promp", "log_likelihood"]
+
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+class FitResult(NamedTuple):
+    """Result of :func:`fit_promp`.
+
+    Attributes
+    ----------
+    promp : ProMP
+        The fitted full-weight ProMP.
+    demo_weights : (N, d N_f) array
+        Per-demo weight estimates (ridge: w_j; EM: posterior means mu_j).
+    log_likelihood : tuple of float
+        EM: the objective L before each update and after the last one (nats);
+        ridge: L of the returned model (one entry).
+    n_iter : int
+        EM iterations run (0 for ridge).
+    converged : bool
+        Whether EM met its tolerance (True for ridge).
+    """
+
+    promp: ProMP
+    demo_weights: FloatArray
+    log_likelihood: tuple[float, ...]
+    n_iter: int
+    converged: bool
+
+
+class DemoStatistics(NamedTuple):
+    """Sufficient statistics of demonstrations grouped by phase grid.
+
+    Attributes
+    ----------
+    gtg : tuple of (N_f, N_f) arrays
+        ``G^T G`` per group.
+    members : tuple of (N_g,) int arrays
+        Demo indices of each group.
+    gty : (N, N_f, d) array
+        ``G_j^T Y_j``.
+    yty : (N, d, d) array
+        ``Y_j^T Y_j``.
+    n_steps : (N,) array
+        n_j.
+    weights : (N,) array
+        d_j (non-negative, positive sum).
+    """
+
+    gtg: tuple[FloatArray, ...]
+    members: tuple[Any, ...]
+    gty: FloatArray
+    yty: FloatArray
+    n_steps: FloatArray
+    weights: FloatArray
+
+
+def _validate_demos(demos: Any, phases: Any) -> tuple[list[FloatArray], list[FloatArray]]:
+    if isinstance(demos, np.ndarray) and demos.ndim == 3:
+        demos = list(demos)
+    if isinstance(demos, (str, bytes)) or not isinstance(demos, (Sequence, np.ndarray)):
+        raise InvalidInputError("demos", "a sequence of (n_j, d) arrays", type(demos).__name__)
+    if len(demos) == 0:
+        raise InvalidInputError("demos", "at least one demonstration", "zero demonstrations")
+    sizes: dict[str, int] = {}
+    ys = [as_array(f"demos[{j}]", y, (None, "d"), sizes=sizes) for j, y in enumerate(demos)]
+    if sizes["d"] < 1:
+        raise InvalidInputError("demos[0]", "shape (n_j, d) with d >= 1", f"shape {ys[0].shape}")
+    xs: list[FloatArray]
+    if phases is None:
+        for j, y in enumerate(ys):
+            if y.shape[0] < 2:
+                raise InvalidInputError(f"demos[{j}]", "at least 2 steps", f"shape {y.shape}")
+        xs = [np.linspace(0.0, 1.0, y.shape[0]) for y in ys]
+    else:
+        if len(phases) != len(ys):
+            raise InvalidInputError("phases", f"{len(ys)} phase arrays (one per demo)",
+                                    f"{len(phases)}")
+        xs = []
+        for j, (x, y) in enumerate(zip(phases, ys, strict=True)):
+            xj = as_array(f"phases[{j}]", x, (y.shape[0],))
+            if xj.size and (xj.min() < 0.0 or xj.max() > 1.0):
+                raise InvalidInputError(f"phases[{j}]", "values in [0, 1]",
+                                        f"range [{xj.min():.6g}, {xj.max():.6g}]")
+            if y.shape[0] < 1:
+                raise InvalidInputError(f"demos[{j}]", "at least 1 step", f"shape {y.shape}")
+            xs.append(xj)
+    return ys, xs
+
+
+def _validate_weights(weights: Any, n: int) -> FloatArray:
+    if weights is None:
+        return np.ones(n)
+    dj = as_array("weights", weights, (n,))
+    if dj.min() < 0.0 or dj.sum() <= 0.0:
+        raise InvalidInputError("weights", f"{n} non-negative values with a positive sum",
+                                f"min {dj.min():.3g}, sum {dj.sum():.3g}")
+    return dj
+
+
+def demo_statistics(
+    demos: Sequence[Any] | FloatArray,
+    basis: GaussianBasis,
+    phases: Sequence[Any] | None = None,
+    weights: Any = None,
+) -> DemoStatistics:
+    """Validate demonstrations and reduce them to sufficient statistics.
+
+    Parameters
+    ----------
+    demos : sequence of (n_j, d) arrays, or a (N, n, d) array
+        Positions [DoF units]; demo j lies on ``phases[j]`` or ``linspace(0, 1, n_j)``.
+    basis : GaussianBasis
+    phases : sequence of (n_j,) arrays in [0, 1], optional
+    weights : (N,) array_like, optional
+        d_j >= 0 with a positive sum (default all 1).
+    """
+    ys, xs = _validate_demos(demos, phases)
+    dj = _validate_weights(weights, len(ys))
+    groups: dict[bytes, list[int]] = {}
+    for j, x in enumerate(xs):
+        groups.setdefault(x.tobytes(), []).append(j)
+    n, d, nf = len(ys), ys[0].shape[1], basis.n_basis
+    gty = np.empty((n, nf, d))
+    yty = np.empty((n, d, d))
+    gtgs, members = [], []
+    for idx in groups.values():
+        g = basis(xs[idx[0]], check=False)
+        stack = np.stack([ys[j] for j in idx])  # (N_g, n, d)
+        gty[idx] = np.matmul(g.T, stack)
+        yty[idx] = np.matmul(stack.transpose(0, 2, 1), stack)
+        gtgs.append(g.T @ g)
+        members.append(np.asarray(idx))
+    steps = np.array([y.shape[0] for y in ys], dtype=float)
+    return DemoStatistics(tuple(gtgs), tuple(members), gty, yty, steps, dj)
+
+
+def _residual_scatter(st: DemoStatistics, idx: Any, gtg: FloatArray,
+                      wmat: FloatArray) -> FloatArray:
+    """``sum_t (y_t - W g_t)(y_t - W g_t)^T`` per demo, shape (N_g, d, d); W (N_g, d, N_f)."""
+    cross = np.matmul(wmat, st.gty[idx])  # W G^T Y  (N_g, d, d)
+    return st.yty[idx] - cross - cross.transpose(0, 2, 1) + wmat @ gtg @ wmat.transpose(0, 2, 1)
+
+
+def _weighted_moments(w: FloatArray, dj: FloatArray) -> tuple[FloatArray, FloatArray]:
+    total = dj.sum()
+    mu = dj @ w / total
+    c = w - mu
+    return mu, symmetrize((c * dj[:, None]).T @ c / total)
+
+
+def log_likelihood(st: DemoStatistics, mean: FloatArray, cov: FloatArray,
+                   noise_cov: FloatArray) -> float:
+    """Weighted marginal log-likelihood L of demos under a full ProMP [nats].
+
+    ``L = sum_j d_j log N(Y^j | Psi_j mu, Psi_j Sigma Psi_j^T + I kron Sigma_y)``
+    computed by Woodbury and the matrix determinant lemma from sufficient statistics.
+    """
+    return _e_step(st, mean, cov, noise_cov)[2]
+
+
+def _e_step(st: DemoStatistics, mean: FloatArray, cov: FloatArray, noise_cov: FloatArray,
+            ) -> tuple[FloatArray, list[FloatArray], float]:
+    """Posterior means (N, M), posterior covariances per group, and L (current params)."""
+    d = noise_cov.shape[0]
+    nf = st.gty.shape[1]
+    cs = cholesky(cov, max_tries=14)
+    cy = cholesky(noise_cov, max_tries=14)
+    sy_inv = cy.solve(np.eye(d))
+    cov_inv = cs.solve(np.eye(cov.shape[0]))
+    prior_info = cov_inv @ mean
+    m0 = mean.reshape(d, nf)
+    means = np.empty((st.gty.shape[0], d * nf))
+    posts: list[FloatArray] = []
+    total = 0.0
+    for gtg, idx in zip(st.gtg, st.members, strict=True):
+        p = cov_inv + np.kron(sy_inv, gtg)
+        cp = cholesky(p, max_tries=14)
+        # Psi^T R^-1 Y^j, DoF-major: (Sigma_y^-1 Y^T G) flattened (N_g, d N_f)
+        info = np.matmul(sy_inv, st.gty[idx].transpose(0, 2, 1)).reshape(len(idx), -1)
+        means[idx] = cp.solve((info + prior_info).T).T
+        posts.append(symmetrize(cp.solve(np.eye(p.shape[0]))))
+        # log-likelihood of the current parameters
+        rr = _residual_scatter(st, idx, gtg, np.broadcast_to(m0, (len(idx), d, nf)))
+        q1 = np.einsum("ab,jba->j", sy_inv, rr)
+        b = info - (sy_inv @ m0 @ gtg).reshape(-1)
+        q2 = np.einsum("ja,aj->j", b, cp.solve(b.T))
+        nj = st.n_steps[idx]
+        logdet = nj * cy.logdet() + cs.logdet() + cp.logdet()
+        lj = -0.5 * (nj * d * _LOG_2PI + logdet + q1 - q2)
+        total += float(st.weights[idx] @ lj)
+    return means, posts, total
+
+
+def _floor_noise(noise: FloatArray, noise_floor: float) -> FloatArray:
+    return floor_covariance(noise, 1e-9, absolute=noise_floor)
+
+
+def _fit_ridge(st: DemoStatistics, ridge: float, noise_floor: float,
+               ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    n, nf, d = st.gty.shape
+    w = np.empty((n, d * nf))
+    scatter = np.zeros((d, d))
+    for gtg, idx in zip(st.gtg, st.members, strict=True):
+        a = gtg + ridge * np.eye(nf)
+        f = sla.cho_factor(a, lower=True, check_finite=False)
+        sol = sla.cho_solve(f, st.gty[idx].transpose(1, 0, 2).reshape(nf, -1),
+                            check_finite=False)  # (N_f, N_g d)
+        wmat = sol.reshape(nf, len(idx), d).transpose(1, 2, 0)  # (N_g, d, N_f)
+        w[idx] = wmat.reshape(len(idx), -1)
+        rr = _residual_scatter(st, idx, gtg, wmat)
+        scatter += np.einsum("j,jab->ab", st.weights[idx], rr)
+    mu, cov = _weighted_moments(w, st.weights)
+    noise = _floor_noise(scatter / float(st.weights @ st.n_steps), noise_floor)
+    return w, mu, cov, noise
+
+
+def fit_promp(
+    demos: Sequence[Any] | FloatArray,
+    n_basis: int = 20,
+    *,
+    method: str = "ridge",
+    weights: Any = None,
+    phases: Sequence[Any] | None = None,
+    basis: GaussianBasis | None = None,
+    duration: float = 1.0,
+    ridge: float = 1e-8,
+    cov_floor: float = 1e-6,
+    cov_floor_abs: float = 1e-10,
+    noise_floor: float = 1e-10,
+    max_iter: int = 100,
+    tol: float = 1e-7,
+) -> FitResult:
+    """Fit a full-weight ProMP to demonstrations.
+
+    Parameters
+    ----------
+    demos : sequence of (n_j, d) arrays or a (N, n, d) array
+        Demonstrated positions [DoF units], possibly of different lengths.
+    n_basis : int
+        N_f basis functions per DoF (ignored when ``basis`` is given).
+    method : {"ridge", "em"}
+        Per-demo ridge + weighted ML, or EM that also estimates Sigma_y (started
+        from the ridge fit).
+    weights : (N,) array_like, optional
+        Per-demo weights d_j >= 0 (policy search passes them); default 1.
+    phases : sequence of (n_j,) arrays, optional
+        Phase of every sample in [0, 1]; default ``linspace(0, 1, n_j)``.
+    basis : GaussianBasis, optional
+        Basis to use (default ``GaussianBasis(n_basis)``).
+    duration : float
+        Duration T [s] stored in the ProMP (for velocities).
+    ridge : float
+        lambda of the per-demo ridge regression (>= 0).
+    cov_floor, cov_floor_abs : float
+        Relative / absolute eigenvalue floor of the returned weight covariance
+        (module docstring).
+    noise_floor : float
+        Absolute eigenvalue floor of Sigma_y [DoF units^2].
+    max_iter : int
+        EM iteration limit.
+    tol : float
+        EM stops when L improves by less than ``tol * |L|``.
+
+    Returns
+    -------
+    FitResult
+
+    Raises
+    ------
+    InvalidInputError
+        Zero demos, wrong shapes, NaN/inf, mismatched DoF counts, negative weights
+        or regularisers, phases outside [0, 1], an unknown method.
+    """
+    method = check_choice("method", method, ("ridge", "em"))
+    if basis is None:
+        basis = GaussianBasis(check_int("n_basis", n_basis, low=1))
+    elif not isinstance(basis, GaussianBasis):
+        raise InvalidInputError("basis", "a GaussianBasis", type(basis).__name__)
+    ridge = check_range("ridge", ridge, low=0.0)
+    cov_floor = check_range("cov_floor", cov_floor, low=0.0)
+    cov_floor_abs = check_range("cov_floor_abs", cov_floor_abs, low=0.0)
+    noise_floor = check_range("noise_floor", noise_floor, low=0.0, low_open=True)
+    max_iter = check_int("max_iter", max_iter, low=1)
+    tol = check_range("tol", tol, low=0.0)
+    duration = check_range("duration", duration, low=0.0, low_open=True)
+    st = demo_statistics(demos, basis, phases, weights)
+    d = st.gty.shape[2]
+    nw = d * basis.n_basis
+
+    def floor(c: FloatArray) -> FloatArray:
+        return floor_covariance(c, cov_floor, absolute=max(cov_floor_abs, 1e-300))
+
+    w, mu, cov, noise = _fit_ridge(st, ridge, noise_floor)
+    if method == "ridge":
+        cov = floor(cov)
+        promp = ProMP._trusted(basis, d, mu, cov, freeze_copy(noise), None, None, duration)
+        return FitResult(promp, w, (log_likelihood(st, mu, cov, noise),), 0, True)
+
+    cov = floor(cov)
+    history: list[float] = []
+    converged = False
+    dsum = float(st.weights.sum())
+    n_iter = 0
+    for n_iter in range(1, max_iter + 1):
+        means, posts, ll = _e_step(st, mu, cov, noise)
+        history.append(ll)
+        w = means
+        if len(history) > 1 and history[-1] - history[-2] < tol * abs(history[-2]):
+            converged = True
+            n_iter -= 1
+            break
+        mu_new, spread = _weighted_moments(means, st.weights)
+        cov_new = spread.copy()
+        scatter = np.zeros((d, d))
+        for gtg, idx, post in zip(st.gtg, st.members, posts, strict=True):
+            dg = float(st.weights[idx].sum())
+            cov_new += post * (dg / dsum)
+            wmat = means[idx].reshape(len(idx), d, -1)
+            rr = _residual_scatter(st, idx, gtg, wmat)
+            spread_t = np.einsum("ifkg,fg->ik", post.reshape(d, -1, d, gtg.shape[0]), gtg)
+            scatter += np.einsum("j,jab->ab", st.weights[idx], rr)
+            scatter += spread_t * dg
+        mu = mu_new
+        cov = symmetrize(cov_new)
+        try:
+            np.linalg.cholesky(cov)
+        except np.linalg.LinAlgError:
+            cov = floor(cov)
+        noise = _floor_noise(scatter / float(st.weights @ st.n_steps), noise_floor)
+    else:
+        history.append(log_likelihood(st, mu, cov, noise))
+    cov = floor(cov)
+    if nw != cov.shape[0]:  # pragma: no cover - internal invariant
+        raise AssertionError("weight dimension mismatch")
+    promp = ProMP._trusted(basis, d, mu, cov, freeze_copy(noise), None, None, duration)
+    return FitResult(promp, w, tuple(history), n_iter, converged)
+
+
+def freeze_copy(a: FloatArray) -> FloatArray:
+    """A read-only copy of ``a``."""
+    out = np.array(a, dtype=float)
+    out.setflags(write=False)
+    return out
