@@ -1,0 +1,37 @@
+"""Null-space secondary tasks for CLIK: joint-limit avoidance and a preferred posture.
+
+Each task returns the joint motion ``dq_0 (n,)`` [rad per iteration] that the solver
+projects into the null space of the main task, ``dq = J^# (alpha e) + (I - J^+ J) dq_0``
+(math.md, "Closed-loop inverse kinematics").
+
+- ``"joint_limits"``: ``dq_0 = -k_0 (q - q_mid) / (q_range / 2)``, the negative gradient
+  (scaled) of ``H(q) = sum_i ((q_i - q_mid,i) / (q_range,i / 2))^2 / 2``, which is 1/2 at a
+  limit and 0 mid-range; joints without finite limits are left alone.
+- ``"posture"``: ``dq_0 = -k_0 (q - q_rest)``.
+- ``"none"``: no secondary task.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from promplan.validation import FloatArray
+
+__all__ = ["SECONDARY_TASKS", "compute_secondary_motion"]
+
+SECONDARY_TASKS = ("joint_limits", "posture", "none")
+
+
+def compute_secondary_motion(kind: str, q: FloatArray, gain: float, q_min: FloatArray,
+                             q_max: FloatArray, q_rest: FloatArray) -> FloatArray:
+    """Secondary joint motion ``dq_0 (n,)`` for task ``kind`` at ``q (n,)`` (see module doc)."""
+    if kind == "none" or gain == 0.0:
+        return np.zeros_like(q)
+    if kind == "posture":
+        out: FloatArray = -gain * (q - q_rest)
+        return out
+    finite = np.isfinite(q_min) & np.isfinite(q_max)
+    half = np.where(finite, 0.5 * (q_max - q_min), 1.0)
+    mid = np.where(finite, 0.5 * (q_max + q_min), q)
+    out = np.where(finite, -gain * (q - mid) / half, 0.0)
+    return out

@@ -1,0 +1,302 @@
+"""Closed-loop inverse kinematics for redundant robots (math.md, "Closed-loop inverse kinematics").
+
+One iteration (discrete CLIK, unit time step) is
+
+    dq = J^# (alpha e) + (I - J^+ J) dq_0,        q <- clip(q + dq, q_min, q_max)
+
+with ``e = [p_d - p(q); w log(R_d R(q)^T)]`` (the orientation rows only with an orientation
+target; ``w`` [m/rad] weights them), ``J`` the frame Jacobian in world-aligned axes (rows
+matching ``e``), ``J^#`` the pseudoinverse chosen by ``options.method`` ("pinv", "dls",
+"filtered": :mod:`promplan.geometry.clik.pseudoinverse`) and ``dq_0`` a secondary task
+(:mod:`promplan.geometry.clik.secondary`) projected exactly into the null space.
+
+Joint limits are respected by construction (limit-aware clamping): when ``q + dq`` would
+cross a limit, that joint is clamped to the limit, its motion is removed from the task
+(``e <- alpha e - J_c dq_c``) and the step is recomputed with the remaining joints, up to n
+times. Steps are scaled to ``||dq||_inf <= max_step``. The secondary motion fades
+proportionally to the task error below ``secondary_fade`` so it cannot create an error
+floor (second-order leakage), keeping the final Newton-like convergence.
+
+A stall (the error did not shrink by ``stall_ratio`` over ``stall_window`` iterations, or
+the iteration budget of an attempt ran out) triggers a restart from a random configuration
+within the limits, drawn from a generator seeded by ``options.seed`` (deterministic).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from promplan.errors import InvalidInputError
+from promplan.geometry.clik.pseudoinverse import METHODS, pseudoinverse_from_svd
+from promplan.geometry.clik.results import IKResult
+from promplan.geometry.clik.secondary import SECONDARY_TASKS, compute_secondary_motion
+from promplan.geometry.robot import Robot
+from promplan.validation import FloatArray, as_array, check_choice, check_int, check_range
+
+__all__ = ["CLIKOptions", "CLIKSolver", "solve_clik"]
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+@dataclass(frozen=True)
+class CLIKOptions:
+    """Settings of the CLIK solver (validated on construction).
+
+    Attributes
+    ----------
+    method : {"pinv", "dls", "filtered"}
+        Pseudoinverse (default: the singular-value filter).
+    gain : float in (0, 1]
+        alpha, the fraction of the error corrected per iteration.
+    damping : float > 0
+        lambda of damped least squares [m/rad].
+    sigma0, nu : float
+        Singular-value filter parameters (sigma_hat(0) = sigma0).
+    position_tolerance : float > 0 [m]
+    orientation_tolerance : float > 0 [rad]
+    orientation_weight : float > 0 [m/rad]
+        Weight ``w`` of the orientation error rows.
+    max_iterations : int >= 1
+        Iterations per attempt (the start and each restart).
+    max_step : float > 0 [rad]
+        Largest joint motion per iteration (infinity norm).
+    secondary : {"joint_limits", "posture", "none"}
+        Null-space task.
+    secondary_gain : float >= 0
+        k_0 of the null-space task [rad per iteration at a limit / per rad of posture error].
+    secondary_fade : float > 0 [m]
+        Below this task error the null-space motion scales with the error.
+    q_rest : tuple of float, optional
+        Posture of the ``"posture"`` task (default: mid-range).
+    restarts : int >= 0
+        Random restarts after a stall.
+    stall_window : int >= 1
+    stall_ratio : float in (0, 1)
+        A stall: the error is above ``stall_ratio`` times its value ``stall_window``
+        iterations before.
+    seed : int
+        Seed of the restart generator.
+    """
+
+    method: str = "filtered"
+    gain: float = 1.0
+    damping: float = 0.01
+    sigma0: float = 0.005
+    nu: float = 10.0
+    position_tolerance: float = 1e-6
+    orientation_tolerance: float = 1e-6
+    orientation_weight: float = 0.5
+    max_iterations: int = 60
+    max_step: float = 0.5
+    secondary: str = "joint_limits"
+    secondary_gain: float = 0.05
+    secondary_fade: float = 1e-3
+    q_rest: tuple[float, ...] | None = None
+    restarts: int = 10
+    stall_window: int = 8
+    stall_ratio: float = 0.5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_choice("options.method", self.method, METHODS)
+        check_choice("options.secondary", self.secondary, SECONDARY_TASKS)
+        check_range("options.gain", self.gain, 0.0, 1.0, low_open=True)
+        for field in ("damping", "sigma0", "position_tolerance", "orientation_tolerance",
+                      "orientation_weight", "max_step", "secondary_fade"):
+            check_range(f"options.{field}", getattr(self, field), 0.0, low_open=True)
+        check_range("options.nu", self.nu, -2.0 * np.sqrt(2.0), low_open=True)
+        check_range("options.secondary_gain", self.secondary_gain, 0.0)
+        check_range("options.stall_ratio", self.stall_ratio, 0.0, 1.0, low_open=True,
+                    high_open=True)
+        check_int("options.max_iterations", self.max_iterations, low=1)
+        check_int("options.restarts", self.restarts, low=0)
+        check_int("options.stall_window", self.stall_window, low=1)
+        check_int("options.seed", self.seed, low=0)
+
+
+def check_rotation(name: str, value: Any) -> FloatArray:
+    """Validate a rotation matrix ``(3, 3)`` (orthonormal to 1e-6, determinant +1)."""
+    R = as_array(name, value, (3, 3))
+    if np.max(np.abs(R.T @ R - np.eye(3))) > 1e-6 or np.linalg.det(R) <= 0.0:
+        raise InvalidInputError(name, "a rotation matrix (orthonormal, det +1)",
+                                f"R^T R - I up to {np.max(np.abs(R.T @ R - np.eye(3))):.3g}, "
+                                f"det {np.linalg.det(R):.3g}")
+    return R
+
+
+class CLIKSolver:
+    """A reusable CLIK solver for one robot, frame and options (owns its work buffers).
+
+    Parameters
+    ----------
+    robot : Robot
+    frame : str, optional
+        Task frame (default ``robot.end_effector``).
+    options : CLIKOptions, optional
+    """
+
+    def __init__(self, robot: Robot, frame: str | None = None,
+                 options: CLIKOptions | None = None) -> None:
+        self.robot = robot
+        self.options = options or CLIKOptions()
+        self.frame = robot.end_effector if frame is None else frame
+        self.frame_id = robot.frame_id(self.frame)
+        self.data = robot.model.createData()
+        self.rng = np.random.default_rng(self.options.seed)
+        if self.options.q_rest is None:
+            self.q_rest = robot.q_mid
+        else:
+            self.q_rest = as_array("options.q_rest", self.options.q_rest, (robot.n_dofs,))
+
+    def start_configuration(self, q0: Any) -> FloatArray:
+        """Validated start ``(n,)`` (default mid-range)."""
+        if q0 is None:
+            return self.robot.q_mid.copy()
+        return as_array("q0", q0, (self.robot.n_dofs,), copy=True)
+
+    def solve(self, position: Any, orientation: Any = None, q0: Any = None) -> IKResult:
+        """Solve for one target (validated); see :func:`solve_clik`."""
+        p = as_array("position", position, (3,))
+        R = None if orientation is None else check_rotation("orientation", orientation)
+        q = self.start_configuration(q0)
+        return self.solve_unchecked(p, R, q, self.robot.q_min, self.robot.q_max)
+
+    # -- the iteration (inputs trusted) -------------------------------------------------
+
+    def _error(self, q: FloatArray, p: FloatArray, R: FloatArray | None) -> tuple[
+            FloatArray, FloatArray, float, float]:
+        """(e, J, position error, orientation error) at ``q``."""
+        opt = self.options
+        J6 = pin.computeFrameJacobian(self.robot.model, self.data, q, self.frame_id, _LWA)
+        pose = self.data.oMf[self.frame_id]
+        ep = p - pose.translation
+        err_p = float(np.sqrt(ep @ ep))
+        if R is None:
+            return ep, J6[:3], err_p, 0.0
+        eo = pin.log3(R @ pose.rotation.T)
+        err_o = float(np.sqrt(eo @ eo))
+        w = opt.orientation_weight
+        return np.concatenate((ep, w * eo)), np.vstack((J6[:3], w * J6[3:])), err_p, err_o
+
+    def _step(self, q: FloatArray, e: FloatArray, J: FloatArray, err: float,
+              lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, float]:
+        """Limit-aware step ``dq`` and the inverse's condition number (module docstring)."""
+        opt = self.options
+        n = q.size
+        dq0 = compute_secondary_motion(opt.secondary, q, opt.secondary_gain, lo, hi, self.q_rest)
+        if err < opt.secondary_fade:
+            dq0 *= err / opt.secondary_fade
+        task = opt.gain * e
+        free = np.ones(n, dtype=bool)
+        dq = np.zeros(n)
+        condition = float("nan")
+        for _ in range(n):
+            Jf = J[:, free]
+            u, sigma, vt = np.linalg.svd(Jf, full_matrices=True)
+            inv = pseudoinverse_from_svd(u, sigma, vt, opt.method, opt.damping, opt.sigma0,
+                                         opt.nu)
+            if condition != condition:  # first pass: the full task Jacobian
+                condition = inv.condition
+            residual = task - J[:, ~free] @ dq[~free]
+            dq[free] = inv.matrix @ residual + inv.null_projector @ dq0[free]
+            biggest = float(np.max(np.abs(dq)))
+            if biggest > opt.max_step:
+                dq *= opt.max_step / biggest
+            new = q + dq
+            over = free & ((new > hi) | (new < lo))
+            if not over.any():
+                break
+            dq[over] = np.clip(new[over], lo[over], hi[over]) - q[over]
+            free &= ~over
+            if not free.any():
+                break
+        return np.clip(q + dq, lo, hi) - q, condition
+
+    def solve_unchecked(self, p: FloatArray, R: FloatArray | None, q: FloatArray,
+                        lo: FloatArray, hi: FloatArray) -> IKResult:
+        """CLIK from ``q`` within the box ``[lo, hi]`` (inputs already validated)."""
+        opt = self.options
+        q = np.clip(q, lo, hi)
+        w = opt.orientation_weight
+        best: tuple[float, FloatArray, float, float, FloatArray] | None = None
+        iterations = 0
+        inverse_condition = 0.0
+        low = np.where(np.isfinite(lo), lo, -np.pi)
+        high = np.where(np.isfinite(hi), hi, np.pi)
+        for attempt in range(opt.restarts + 1):
+            if attempt > 0:
+                q = self.rng.uniform(low, high)
+            history: list[float] = []
+            for _ in range(opt.max_iterations + 1):
+                e, J, err_p, err_o = self._error(q, p, R)
+                err = float(np.hypot(err_p, w * err_o))
+                if best is None or err < best[0]:
+                    best = (err, q.copy(), err_p, err_o, J)
+                if err_p <= opt.position_tolerance and err_o <= opt.orientation_tolerance:
+                    return self._result(q, True, err_p, err_o, iterations, attempt, J,
+                                        inverse_condition)
+                history.append(err)
+                if (len(history) > opt.stall_window
+                        and err > opt.stall_ratio * history[-1 - opt.stall_window]):
+                    break
+                if len(history) > opt.max_iterations:
+                    break
+                dq, condition = self._step(q, e, J, err, lo, hi)
+                inverse_condition = max(inverse_condition, condition)
+                q = q + dq
+                iterations += 1
+        assert best is not None
+        _, q_best, err_p, err_o, J = best
+        return self._result(q_best, False, err_p, err_o, iterations, opt.restarts, J,
+                            inverse_condition)
+
+    @staticmethod
+    def _result(q: FloatArray, success: bool, err_p: float, err_o: float, iterations: int,
+                restarts: int, J: FloatArray, inverse_condition: float) -> IKResult:
+        sigma = np.linalg.svd(J, compute_uv=False)
+        condition = float(sigma[0] / sigma[-1]) if sigma[-1] > 0 else float("inf")
+        q = q.copy()
+        q.setflags(write=False)
+        return IKResult(q, success, err_p, err_o, iterations, restarts, condition,
+                        inverse_condition)
+
+
+def solve_clik(
+    robot: Robot,
+    position: Any,
+    orientation: Any = None,
+    *,
+    q0: Any = None,
+    frame: str | None = None,
+    options: CLIKOptions | None = None,
+) -> IKResult:
+    """Joint configuration placing ``frame`` at a target, by closed-loop inverse kinematics.
+
+    Parameters
+    ----------
+    robot : Robot
+    position : (3,) [m]
+        Target position of the frame origin in the world.
+    orientation : (3, 3), optional
+        Target rotation matrix of the frame (world); position only when None.
+    q0 : (n,) [rad], optional
+        Start configuration (default ``robot.q_mid``).
+    frame : str, optional
+        Task frame (default ``robot.end_effector``).
+    options : CLIKOptions, optional
+
+    Returns
+    -------
+    IKResult
+        The best configuration found; ``success`` tells whether it meets the tolerances.
+
+    Raises
+    ------
+    InvalidInputError
+        Bad shapes, NaN, a non-rotation orientation, an unknown frame (valid names listed).
+    """
+    return CLIKSolver(robot, frame, options).solve(position, orientation, q0)
