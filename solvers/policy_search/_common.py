@@ -1,0 +1,89 @@
+"""Shared pieces of the re-weighting duals: input checks, stabilised sums, sample KL.
+
+Every dual of this package works on *advantages* ``A_i`` shifted so that the largest
+is 0 and divided by a positive scale (returns standardised), so that
+``exp(A_i / eta)`` never overflows (the log-sum-exp trick of math.md, "Policy search by
+re-weighting"). Samples may carry importance weights ``W_i >= 0``; the base
+distribution of the sample KL is then ``q_i = W_i / sum W`` instead of ``1 / N``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from promplan.errors import InvalidInputError
+from promplan.validation import FloatArray, as_array, check_range
+
+__all__ = [
+    "check_epsilon",
+    "check_log_base",
+    "check_returns",
+    "effective_sample_size",
+    "return_scale",
+    "sample_kl",
+    "softmax_from_log",
+]
+
+
+def check_returns(name: str, returns: Any, n: int | None = None) -> FloatArray:
+    """Validate returns ``(N,)``: finite (NaN returns are an error, not a silent drop)."""
+    arr = as_array(name, returns, (n,) if n is not None else (None,), copy=True)
+    if arr.shape[0] < 1:
+        raise InvalidInputError(name, "at least one rollout", "an empty array")
+    return arr
+
+
+def check_epsilon(name: str, value: Any) -> float:
+    """Validate a KL bound: a finite number > 0 [nats]."""
+    return check_range(name, value, 0.0, None, low_open=True)
+
+
+def check_log_base(importance_weights: Any, n: int) -> FloatArray:
+    """Log of the normalised base distribution ``q_i = W_i / sum W`` ``(N,)``.
+
+    ``None`` gives the uniform ``log(1/N)``. Zero importance weights give ``-inf``
+    (the sample is ignored); at least one weight must be positive.
+    """
+    if importance_weights is None:
+        return np.full(n, -np.log(n))
+    w = as_array("importance_weights", importance_weights, (n,))
+    if np.any(w < 0) or not np.any(w > 0):
+        raise InvalidInputError(
+            "importance_weights", "non-negative weights, at least one positive",
+            f"min {w.min():.3g}, max {w.max():.3g}",
+        )
+    with np.errstate(divide="ignore"):
+        return np.log(w / w.sum())
+
+
+def return_scale(returns: FloatArray, log_base: FloatArray) -> float:
+    """Scale used to standardise returns: their spread over the samples in use (> 0).
+
+    The weights are invariant to it (eta scales with it); it only conditions the
+    solver. 0.0 when every used return is equal.
+    """
+    used = returns[np.isfinite(log_base)]
+    spread = float(np.max(used) - np.min(used))
+    if spread <= 0.0:
+        return 0.0
+    std = float(np.std(used))
+    return std if std > 1e-12 * spread else spread
+
+
+def softmax_from_log(logits: FloatArray) -> FloatArray:
+    """Normalised ``exp(logits)`` ``(N,)``, max-shifted; ``-inf`` logits give 0."""
+    z = np.exp(logits - np.max(logits))
+    return z / z.sum()
+
+
+def sample_kl(p: FloatArray, log_base: FloatArray) -> float:
+    """Sample KL ``sum_i p_i log(p_i / q_i)`` [nats] of weights ``p`` to the base ``q``."""
+    mask = p > 0
+    return float(np.sum(p[mask] * (np.log(p[mask]) - log_base[mask])))
+
+
+def effective_sample_size(p: FloatArray) -> float:
+    """Kish's effective sample size ``1 / sum p_i^2`` of normalised weights."""
+    return float(1.0 / np.sum(p * p))

@@ -1,0 +1,315 @@
+"""Contextual REPS: the convex dual in (eta, theta) over context features, and weights.
+
+math.md, "Policy search by re-weighting": with context features ``phi(s_i) (k,)``,
+
+    g(eta, theta) = eta epsilon + theta^T phi_bar
+                    + eta log sum_i q_i exp((R_i - theta^T phi_i) / eta),
+
+``phi_bar = sum_i q_i phi_i`` (the empirical feature mean), weights
+``p_i ~ q_i exp((R_i - theta^T phi_i) / eta)``. Derivatives (derived here; math.md lists
+only the eta part, written with A_i = R_i - R_max, which is the episodic special case):
+
+    dg/deta   = epsilon - KL(p || q)
+    dg/dtheta = phi_bar - sum_i p_i phi_i
+    Hessian   = Cov_p([u_i, phi_i]) / eta,   u_i = (R_i - theta^T phi_i) / eta,
+
+so at the solution the weighted feature mean matches the empirical one and the sample KL
+equals epsilon. The solver centres the features (which removes the ``theta^T phi_bar``
+term and makes a constant feature drop out), whitens them by an SVD (collinear features
+are dropped, theta is returned as the minimum-norm solution), standardises the returns
+and runs Newton's method with Armijo backtracking on the convex dual in
+``(eta, theta)``, keeping eta > 0.
+
+Degenerate input: NaN returns/contexts and epsilon <= 0 raise
+:class:`~promplan.errors.InvalidInputError`; one rollout or equal returns give uniform
+weights (status ``"single_rollout"`` / ``"returns_equal"``); if eta would have to go to
+0 (epsilon larger than the sample can realise) the iteration stops at the greedy limit
+with status ``"greedy"`` and the realised KL (< epsilon).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from promplan.errors import ConvergenceError, InvalidInputError
+from promplan.solvers.policy_search._common import (
+    check_epsilon,
+    check_log_base,
+    check_returns,
+    effective_sample_size,
+    return_scale,
+    sample_kl,
+    softmax_from_log,
+)
+from promplan.validation import FloatArray, as_array, check_choice, freeze
+
+__all__ = [
+    "ContextualRepsResult",
+    "contextual_reps_dual",
+    "linear_features",
+    "quadratic_features",
+    "solve_contextual_reps",
+]
+
+Features = str | Callable[[FloatArray], Any]
+FEATURES = ("linear", "quadratic")
+
+
+class ContextualRepsResult(NamedTuple):
+    """Solution of the contextual REPS dual.
+
+    Attributes
+    ----------
+    eta : float
+        Temperature [units of return].
+    theta : (k,) array
+        Value-function weights on the features [return per feature unit]
+        (minimum-norm; its component on a constant feature is arbitrary, set to 0).
+    weights : (N,) array
+        Normalised weights p_i.
+    features : (N, k) array
+        The features phi(s_i) used.
+    sample_kl : float
+        ``KL(p || q)`` [nats].
+    feature_mean : (k,) array
+        Empirical mean ``phi_bar``.
+    weighted_feature_mean : (k,) array
+        ``sum_i p_i phi_i`` (equals ``feature_mean`` at the solution).
+    dual_value : float
+    gradient_norm : float
+        Max-norm of the gradient of the standardised dual at the solution.
+    iterations : int
+    status : str
+        ``"optimal"``, ``"greedy"``, ``"returns_equal"`` or ``"single_rollout"``.
+    solver : str
+    effective_sample_size : float
+    """
+
+    eta: float
+    theta: FloatArray
+    weights: FloatArray
+    features: FloatArray
+    sample_kl: float
+    feature_mean: FloatArray
+    weighted_feature_mean: FloatArray
+    dual_value: float
+    gradient_norm: float
+    iterations: int
+    status: str
+    solver: str
+    effective_sample_size: float
+
+
+def linear_features(contexts: Any) -> FloatArray:
+    """``[1, s]`` features ``(N, 1 + n_s)`` of contexts ``(N, n_s)``."""
+    s = as_array("contexts", contexts, (None, None))
+    return np.hstack([np.ones((s.shape[0], 1)), s])
+
+
+def quadratic_features(contexts: Any) -> FloatArray:
+    """``[1, s, s_a s_b (a <= b)]`` features ``(N, 1 + n_s + n_s (n_s + 1) / 2)``."""
+    s = as_array("contexts", contexts, (None, None))
+    iu = np.triu_indices(s.shape[1])
+    quad = (s[:, :, None] * s[:, None, :])[:, iu[0], iu[1]]
+    return np.hstack([np.ones((s.shape[0], 1)), s, quad])
+
+
+def _features(contexts: Any, features: Features, n: int) -> FloatArray:
+    if callable(features):
+        s = as_array("contexts", contexts, (n, None))
+        phi = as_array("features(contexts)", features(s), (n, None))
+    else:
+        kind = check_choice("features", features, FEATURES + ("precomputed",))
+        if kind == "precomputed":
+            phi = as_array("contexts", contexts, (n, None))
+        else:
+            phi = (linear_features if kind == "linear" else quadratic_features)(
+                as_array("contexts", contexts, (n, None)))
+    return phi
+
+
+def _whiten(phi: FloatArray, log_base: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Centred, q-orthonormal features Z (N, k') and the map ``theta = T theta_z``."""
+    q = np.exp(log_base)
+    phi_bar = q @ phi
+    c = phi - phi_bar
+    _, sv, vt = np.linalg.svd(c * np.sqrt(q)[:, None], full_matrices=False)
+    keep = sv > 1e-10 * max(float(sv[0]) if sv.size else 0.0, 1e-300)
+    t = vt[keep].T / sv[keep]
+    return c @ t, t, phi_bar
+
+
+def _terms(x: float, th: FloatArray, r: FloatArray, z: FloatArray, lb: FloatArray,
+           eps: float) -> tuple[float, FloatArray, FloatArray, FloatArray]:
+    """Standardised dual value, gradient, Hessian and weights at (x, theta_z)."""
+    adv = r - z @ th
+    u = adv / x
+    logits = lb + u
+    m = float(np.max(logits))
+    e = np.exp(logits - m)
+    s0 = float(e.sum())
+    p = e / s0
+    log_z = m + float(np.log(s0))
+    feats = np.hstack([u[:, None], z])
+    mean = p @ feats
+    cen = feats - mean
+    hess = (cen * p[:, None]).T @ cen / x
+    grad = np.concatenate([[eps + log_z - mean[0]], -mean[1:]])
+    return x * eps + x * log_z, grad, hess, p
+
+
+def _newton(r: FloatArray, z: FloatArray, lb: FloatArray, eps: float, tol: float,
+            max_iter: int) -> tuple[float, FloatArray, int, bool]:
+    x = 1.0 / np.sqrt(2.0 * eps)
+    th = np.zeros(z.shape[1])
+    g, grad, hess, _ = _terms(x, th, r, z, lb, eps)
+    for it in range(1, max_iter + 1):
+        if np.max(np.abs(grad)) <= tol:
+            return x, th, it, False
+        k = hess.shape[0]
+        try:
+            step = -np.linalg.solve(hess + 1e-14 * np.eye(k), grad)
+        except np.linalg.LinAlgError:
+            step = -grad
+        if grad @ step >= 0:          # not a descent direction (numerically singular)
+            step = -grad
+        t = 1.0
+        if x + step[0] <= 0:
+            t = 0.9 * x / -step[0]
+        while True:
+            x_new, th_new = x + t * step[0], th + t * step[1:]
+            g_new, grad_new, hess_new, _ = _terms(x_new, th_new, r, z, lb, eps)
+            if g_new <= g + 1e-4 * t * (grad @ step) or t < 1e-12:
+                break
+            t *= 0.5
+        x, th, g, grad, hess = x_new, th_new, g_new, grad_new, hess_new
+        if x < 1e-9:
+            return x, th, it, True
+    raise ConvergenceError(f"contextual REPS dual: gradient {np.max(np.abs(grad)):.3g} > "
+                           f"{tol:g} after {max_iter} iterations", max_iter,
+                           float(np.max(np.abs(grad))))
+
+
+def contextual_reps_dual(
+    eta: float, theta: Any, returns: Any, features: Any, epsilon: float,
+    importance_weights: Any = None,
+) -> tuple[float, FloatArray, FloatArray]:
+    """Contextual REPS dual, gradient ``(1 + k,)`` and Hessian ``(1 + k, 1 + k)``.
+
+    In the original (unstandardised) variables ``(eta, theta)`` with precomputed
+    features ``(N, k)``; see the module docstring for the formulas.
+    """
+    r = check_returns("returns", returns)
+    n = r.shape[0]
+    phi = as_array("features", features, (n, None))
+    th = as_array("theta", theta, (phi.shape[1],))
+    eps = check_epsilon("epsilon", epsilon)
+    lb = check_log_base(importance_weights, n)
+    used = np.isfinite(lb)
+    phi_bar = np.exp(lb[used]) @ phi[used]
+    adv = r[used] - phi[used] @ th
+    u = adv / eta
+    logits = lb[used] + u
+    m = float(np.max(logits))
+    e = np.exp(logits - m)
+    p = e / e.sum()
+    log_z = m + float(np.log(e.sum()))
+    feats = np.hstack([u[:, None], phi[used]])
+    mean = p @ feats
+    cen = feats - mean
+    grad = np.concatenate([[eps + log_z - mean[0]], phi_bar - mean[1:]])
+    return (float(eta * eps + th @ phi_bar + eta * log_z), grad,
+            (cen * p[:, None]).T @ cen / eta)
+
+
+def solve_contextual_reps(
+    returns: Any,
+    contexts: Any,
+    epsilon: float,
+    *,
+    features: Features = "linear",
+    importance_weights: Any = None,
+    solver: str = "numeric",
+    tol: float = 1e-9,
+    max_iter: int = 100,
+) -> ContextualRepsResult:
+    """Solve the contextual REPS dual and return the weights.
+
+    Parameters
+    ----------
+    returns : (N,) array
+        Returns R_i.
+    contexts : (N, n_s) array
+        Contexts s_i (or the features themselves with ``features="precomputed"``).
+    epsilon : float
+        KL bound > 0 [nats].
+    features : {"linear", "quadratic", "precomputed"} or callable
+        Feature map; a callable maps contexts ``(N, n_s)`` to ``(N, k)``.
+    importance_weights : (N,) array, optional
+        Importance weights of reused rollouts.
+    solver : {"numeric", "casadi"}
+        Damped Newton (default, faster) or IPOPT.
+    tol : float
+        Tolerance on the max-norm of the standardised gradient.
+    max_iter : int
+
+    Returns
+    -------
+    ContextualRepsResult
+    """
+    r = check_returns("returns", returns)
+    n = r.shape[0]
+    phi = _features(contexts, features, n)
+    eps = check_epsilon("epsilon", epsilon)
+    solver = check_choice("solver", solver, ("numeric", "casadi"))
+    lb = check_log_base(importance_weights, n)
+    used = np.isfinite(lb)
+    scale = return_scale(r, lb)
+    phi_bar = np.exp(lb[used]) @ phi[used]
+    k = phi.shape[1]
+    if int(used.sum()) == 1 or scale == 0.0:
+        p = softmax_from_log(lb)
+        status = "single_rollout" if int(used.sum()) == 1 else "returns_equal"
+        return _result(np.inf, np.zeros(k), p, phi, lb, eps, float(np.max(r[used])), 0.0,
+                       0, status, solver, phi_bar)
+    r_std = (r[used] - np.max(r[used])) / scale
+    z, tmap, _ = _whiten(phi[used], lb[used])
+    if solver == "casadi":
+        from promplan.solvers.policy_search.casadi_duals import casadi_contextual_dual
+
+        x, th_z, its = casadi_contextual_dual(r_std, z, lb[used], eps,
+                                              1.0 / np.sqrt(2.0 * eps), np.zeros(z.shape[1]))
+        greedy = x < 1e-7
+    else:
+        x, th_z, its, greedy = _newton(r_std, z, lb[used], eps, tol, max_iter)
+    g_std, grad, _, p_used = _terms(x, th_z, r_std, z, lb[used], eps)
+    p = np.zeros(n)
+    p[used] = p_used
+    theta = (tmap @ th_z) * scale
+    eta = x * scale
+    adv = r[used] - phi[used] @ theta
+    logits = lb[used] + adv / eta
+    mx = float(np.max(logits))
+    g = eta * eps + float(theta @ phi_bar) + eta * (mx + float(np.log(np.sum(np.exp(logits -
+                                                                                   mx)))))
+    return _result(eta, theta, p, phi, lb, eps, g, float(np.max(np.abs(grad))), its,
+                   "greedy" if greedy else "optimal", solver, phi_bar)
+
+
+def _result(eta: float, theta: FloatArray, p: FloatArray, phi: FloatArray, lb: FloatArray,
+            eps: float, g: float, gnorm: float, its: int, status: str, solver: str,
+            phi_bar: FloatArray) -> ContextualRepsResult:
+    if p.shape[0] != phi.shape[0]:
+        raise InvalidInputError("features", f"{p.shape[0]} rows", f"{phi.shape[0]}")
+    wmean = p @ phi
+    phi = np.array(phi)
+    freeze(theta, p, phi, phi_bar, wmean)
+    return ContextualRepsResult(
+        eta=float(eta), theta=theta, weights=p, features=phi, sample_kl=sample_kl(p, lb),
+        feature_mean=phi_bar, weighted_feature_mean=wmean, dual_value=float(g),
+        gradient_norm=gnorm, iterations=its, status=status, solver=solver,
+        effective_sample_size=effective_sample_size(p),
+    )

@@ -1,0 +1,260 @@
+"""Episodic REPS: the dual in eta, solved robustly, and its weights.
+
+math.md, "Policy search by re-weighting": maximise ``E_pi[R]`` subject to
+``KL(pi || q) <= epsilon`` over the rollouts. The dual, convex in ``eta > 0``, is
+
+    g(eta) = eta epsilon + R_max + eta log sum_i q_i exp((R_i - R_max) / eta)
+
+(``q_i = 1/N``, or normalised importance weights ``W_i / sum W`` for reused rollouts),
+with weights ``p_i = q_i exp((R_i - R_max)/eta) / sum_k q_k exp(...)``. Its derivatives
+(checked here, math.md's are right) are
+
+    g'(eta)  = epsilon + log sum q w - sum p A / eta  = epsilon - KL(p || q)
+    g''(eta) = Var_p(A) / eta^3,      A_i = R_i - R_max, w_i = exp(A_i / eta),
+
+so the stationary point is exactly where the realised sample KL equals epsilon. Since
+g' is monotone, the solver finds its root by Newton steps in ``s = log eta``
+(``dg'/ds = Var_p(A / eta)``) safeguarded by a bracket that every iterate shrinks
+(bisection in s when Newton leaves it). Returns are standardised first, so the
+iteration is scale free.
+
+Degenerate input (documented safe results, never silent NaN):
+- one rollout or all (used) returns equal: uniform weights over the used samples,
+  ``eta = inf``, sample KL 0, status ``"single_rollout"`` / ``"returns_equal"``;
+- ``epsilon >= -log q(argmax R)`` (the bound cannot be reached: even the greedy
+  weights are within it): ``eta = 0``, weights uniform over the best rollouts,
+  sample KL ``-log q(argmax)`` < epsilon, status ``"greedy"``;
+- NaN/inf returns, epsilon <= 0: :class:`~promplan.errors.InvalidInputError`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from promplan.errors import ConvergenceError
+from promplan.solvers.policy_search._common import (
+    check_epsilon,
+    check_log_base,
+    check_returns,
+    effective_sample_size,
+    return_scale,
+    sample_kl,
+    softmax_from_log,
+)
+from promplan.validation import FloatArray, check_choice, freeze
+
+__all__ = ["RepsResult", "reps_dual", "reps_weights", "solve_reps"]
+
+SOLVERS = ("numeric", "casadi")
+
+
+class RepsResult(NamedTuple):
+    """Solution of the episodic REPS dual.
+
+    Attributes
+    ----------
+    eta : float
+        Temperature [units of return]; ``inf`` for flat returns, ``0`` when greedy.
+    weights : (N,) array
+        Normalised weights ``p_i`` (sum 1), read-only.
+    sample_kl : float
+        Realised ``KL(p || q)`` [nats] (= epsilon at an interior solution).
+    dual_value : float
+        ``g(eta)`` [units of return].
+    gradient : float
+        ``g'(eta) = epsilon - sample_kl`` at the solution.
+    iterations : int
+        Newton/bisection iterations (0 for the closed-form cases).
+    status : str
+        ``"optimal"``, ``"greedy"``, ``"returns_equal"`` or ``"single_rollout"``.
+    solver : str
+        ``"numeric"`` or ``"casadi"``.
+    effective_sample_size : float
+        ``1 / sum p_i^2``.
+    """
+
+    eta: float
+    weights: FloatArray
+    sample_kl: float
+    dual_value: float
+    gradient: float
+    iterations: int
+    status: str
+    solver: str
+    effective_sample_size: float
+
+
+def _dual_terms(
+    x: float, a: FloatArray, log_base: FloatArray
+) -> tuple[float, FloatArray, float, float]:
+    """At standardised temperature x: (log sum q exp(a/x), p, E_p[a/x], Var_p[a/x])."""
+    u = a / x
+    logits = log_base + u
+    m = float(np.max(logits))
+    e = np.exp(logits - m)
+    s0 = float(e.sum())
+    p = e / s0
+    mean_u = float(p @ u)
+    du = u - mean_u
+    return m + float(np.log(s0)), p, mean_u, float(p @ (du * du))
+
+
+def reps_dual(
+    eta: float, returns: Any, epsilon: float, importance_weights: Any = None
+) -> tuple[float, float, float]:
+    """The episodic REPS dual and its derivatives at ``eta``.
+
+    Parameters
+    ----------
+    eta : float
+        Temperature > 0 [units of return].
+    returns : (N,) array
+        Returns R_i (higher is better).
+    epsilon : float
+        KL bound > 0 [nats].
+    importance_weights : (N,) array, optional
+        W_i >= 0 of reused rollouts (math.md: multiply w_i by W_i, N = sum W).
+
+    Returns
+    -------
+    (g, g', g'') : floats
+        ``g(eta)``, ``dg/deta`` and ``d2g/deta2`` (see the module docstring).
+    """
+    r = check_returns("returns", returns)
+    eps = check_epsilon("epsilon", epsilon)
+    lb = check_log_base(importance_weights, r.shape[0])
+    r_max = float(np.max(r[np.isfinite(lb)]))
+    a = r - r_max
+    log_z, p, mean_u, var_u = _dual_terms(float(eta), a, lb)
+    g = eta * eps + r_max + eta * log_z
+    return float(g), eps + log_z - mean_u, var_u / eta
+
+
+def _solve_standardised(
+    a: FloatArray, log_base: FloatArray, eps: float, tol: float, max_iter: int
+) -> tuple[float, int]:
+    """Root of ``eps - KL(p(x) || q)`` in x > 0 by safeguarded Newton in log x."""
+    s = -0.5 * np.log(2.0 * eps)
+    lo, hi = -np.inf, np.inf
+    for it in range(1, max_iter + 1):
+        x = float(np.exp(s))
+        log_z, _, mean_u, var_u = _dual_terms(x, a, log_base)
+        f = eps + log_z - mean_u
+        if abs(f) <= tol:
+            return x, it
+        if f > 0:
+            hi = s
+        else:
+            lo = s
+        s_new = s - f / var_u if var_u > 1e-300 else np.nan
+        if not (lo < s_new < hi):
+            if np.isfinite(lo) and np.isfinite(hi):
+                s_new = 0.5 * (lo + hi)
+            else:
+                s_new = s - 2.0 if f > 0 else s + 2.0
+        if np.isfinite(lo) and np.isfinite(hi) and hi - lo < 1e-15:
+            return float(np.exp(0.5 * (lo + hi))), it
+        s = s_new
+    raise ConvergenceError(
+        f"REPS dual: |g'| > {tol:g} after {max_iter} iterations", max_iter, abs(f)
+    )
+
+
+def solve_reps(
+    returns: Any,
+    epsilon: float,
+    *,
+    importance_weights: Any = None,
+    solver: str = "numeric",
+    tol: float = 1e-10,
+    max_iter: int = 200,
+) -> RepsResult:
+    """Solve the episodic REPS dual and return the weights.
+
+    Parameters
+    ----------
+    returns : (N,) array
+        Returns R_i (higher is better), finite.
+    epsilon : float
+        KL bound > 0 [nats].
+    importance_weights : (N,) array, optional
+        Importance weights W_i >= 0 of the rollouts (reuse; see
+        :mod:`promplan.solvers.policy_search.importance`); uniform when omitted.
+    solver : {"numeric", "casadi"}
+        ``"numeric"`` (default; safeguarded Newton, the faster one, agreeing with
+        IPOPT to 1e-6, see docs/policy_search.md) or ``"casadi"`` (IPOPT).
+    tol : float
+        Tolerance on ``|g'(eta)| = |epsilon - KL|`` [nats].
+    max_iter : int
+        Iteration cap.
+
+    Returns
+    -------
+    RepsResult
+        See :class:`RepsResult`; degenerate cases are described in the module docstring.
+    """
+    r = check_returns("returns", returns)
+    eps = check_epsilon("epsilon", epsilon)
+    solver = check_choice("solver", solver, SOLVERS)
+    lb = check_log_base(importance_weights, r.shape[0])
+    used = np.isfinite(lb)
+    scale = return_scale(r, lb)
+    if int(used.sum()) == 1 or scale == 0.0:
+        status = "single_rollout" if int(used.sum()) == 1 else "returns_equal"
+        p = softmax_from_log(lb)
+        return _result(np.inf, p, eps, lb, float(np.max(r[used])), 0, status, solver)
+    r_max = float(np.max(r[used]))
+    a = (r - r_max) / scale
+    a[~used] = 0.0
+    best = used & (a == 0.0)
+    log_q_best = float(np.log(np.sum(np.exp(lb[best]))))
+    if eps + log_q_best >= 0.0:
+        p = np.where(best, np.exp(lb - log_q_best), 0.0)
+        return _result(0.0, p, eps, lb, r_max, 0, "greedy", solver)
+    if solver == "casadi":
+        from promplan.solvers.policy_search.casadi_duals import casadi_reps_eta
+
+        x, its = casadi_reps_eta(a, lb, eps)
+    else:
+        x, its = _solve_standardised(a, lb, eps, tol, max_iter)
+    _, p, _, _ = _dual_terms(x, a, lb)
+    p = np.where(used, p, 0.0)
+    return _result(x * scale, p, eps, lb, r_max, its, "optimal", solver, r)
+
+
+def _result(
+    eta: float,
+    p: FloatArray,
+    eps: float,
+    lb: FloatArray,
+    r_max: float,
+    its: int,
+    status: str,
+    solver: str,
+    returns: FloatArray | None = None,
+) -> RepsResult:
+    kl = sample_kl(p, lb)
+    if returns is not None and 0.0 < eta < np.inf:
+        a = returns - r_max
+        used = np.isfinite(lb)
+        logits = lb[used] + a[used] / eta
+        m = float(np.max(logits))
+        g = eta * eps + r_max + eta * (m + float(np.log(np.sum(np.exp(logits - m)))))
+    else:
+        g = r_max  # the primal optimum E_p[R] of the closed-form cases
+    p = np.asarray(p, dtype=float)
+    freeze(p)
+    return RepsResult(
+        eta=float(eta), weights=p, sample_kl=kl, dual_value=float(g),
+        gradient=float(eps - kl), iterations=its, status=status, solver=solver,
+        effective_sample_size=effective_sample_size(p),
+    )
+
+
+def reps_weights(returns: Any, eta: float, importance_weights: Any = None) -> FloatArray:
+    """Weights ``p_i`` ``(N,)`` of the REPS dual at a given ``eta > 0`` (sum 1)."""
+    r = check_returns("returns", returns)
+    lb = check_log_base(importance_weights, r.shape[0])
+    return softmax_from_log(lb + (r - np.max(r)) / float(eta))

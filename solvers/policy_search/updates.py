@@ -1,0 +1,402 @@
+"""Updates of a Gaussian search distribution from re-weighted rollouts.
+
+math.md, "Policy search by re-weighting":
+
+- :func:`weighted_ml_update`: ``mu = sum d_i theta_i / sum d``,
+  ``Sigma = sum d_i (theta_i - mu)(theta_i - mu)^T / Z`` with the unbiased normaliser
+  ``Z = ((sum d)^2 - sum d^2) / sum d``, floored to stay positive definite;
+- :func:`kl_bounded_update`: the weighted-ML step pulled back towards the old
+  distribution until the *Gaussian* KL equals epsilon (see its docstring for the
+  closed-form family and which KL is held);
+- :func:`fit_linear_gaussian_policy`: the contextual linear-Gaussian policy
+  ``theta ~ N(W^T phi(s), Sigma)``, ``W^T = (Phi^T D Phi + lambda I)^{-1} Phi^T D Theta``;
+- :func:`latent_em_update`: the bridge to the weighted latent EM of
+  ``promplan.solvers.reduction`` (re-weighting feeds the latent-space EM, d_j = p_j).
+
+Every update reports the Gaussian KL both ways, the entropy and the effective sample
+size, so a caller can see what a sample-KL bound let through.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+import scipy.linalg as sla
+from scipy.optimize import brentq
+
+from promplan.errors import InvalidInputError, NoSolutionFound
+from promplan.solvers.linalg import cholesky, floor_covariance, symmetrize
+from promplan.solvers.policy_search._common import check_epsilon, effective_sample_size
+from promplan.validation import FloatArray, as_array, check_choice, check_range, freeze
+
+__all__ = [
+    "GaussianUpdate",
+    "LinearGaussianPolicy",
+    "fit_linear_gaussian_policy",
+    "gaussian_entropy",
+    "two_way_gaussian_kl",
+    "kl_bounded_update",
+    "latent_em_update",
+    "weighted_ml_update",
+]
+
+DIVERGENCES = ("forward", "reverse")
+
+
+class GaussianUpdate(NamedTuple):
+    """A new Gaussian search distribution and what the update did.
+
+    Attributes
+    ----------
+    mean : (M,) array
+    cov : (M, M) array
+        Symmetric positive definite.
+    kl : float
+        ``KL(new || old)`` [nats] (nan without an old distribution).
+    kl_reverse : float
+        ``KL(old || new)`` [nats] (nan without an old distribution).
+    entropy : float
+        Differential entropy of the new Gaussian [nats].
+    nu : float
+        Multiplier of the Gaussian-KL bound (0: the plain weighted-ML step).
+    floored : bool
+        Whether the covariance floor lifted an eigenvalue (e.g. fewer samples than M).
+    effective_sample_size : float
+        ``(sum d)^2 / sum d^2`` of the weights used.
+    """
+
+    mean: FloatArray
+    cov: FloatArray
+    kl: float
+    kl_reverse: float
+    entropy: float
+    nu: float
+    floored: bool
+    effective_sample_size: float
+
+
+class LinearGaussianPolicy(NamedTuple):
+    """Contextual policy ``theta ~ N(gain^T phi(s), cov)``.
+
+    Attributes
+    ----------
+    gain : (k, M) array
+        W: maps features ``phi(s) (k,)`` to the mean parameters ``(M,)``.
+    cov : (M, M) array
+    """
+
+    gain: FloatArray
+    cov: FloatArray
+
+    def mean(self, features: Any) -> FloatArray:
+        """Mean parameters ``(n, M)`` for features ``(n, k)`` (or ``(M,)`` for ``(k,)``)."""
+        phi = np.asarray(features, dtype=float)
+        return phi @ self.gain
+
+
+def gaussian_entropy(cov: FloatArray) -> float:
+    """Differential entropy ``0.5 log det(2 pi e Sigma)`` [nats] of a Gaussian."""
+    n = cov.shape[0]
+    return 0.5 * (n * np.log(2.0 * np.pi * np.e) + cholesky(cov).logdet())
+
+
+def _check_params_weights(params: Any, weights: Any) -> tuple[FloatArray, FloatArray]:
+    sizes: dict[str, int] = {}
+    theta = as_array("params", params, ("N", None), sizes=sizes)
+    d = as_array("weights", weights, ("N",), sizes=sizes)
+    if np.any(d < 0) or not np.any(d > 0):
+        raise InvalidInputError("weights", "non-negative weights, at least one positive",
+                                f"min {d.min():.3g}, max {d.max():.3g}")
+    return theta, d / d.sum()
+
+
+def _weighted_moments(theta: FloatArray, p: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Weighted mean and unbiased weighted covariance (normalised weights p)."""
+    z = 1.0 - float(p @ p)
+    if z <= 1e-12:
+        raise InvalidInputError(
+            "weights", "at least two rollouts with non-zero weight (unbiased normaliser "
+            "Z = 1 - sum p^2 > 0)", f"Z = {z:.3g} (all weight on one rollout)")
+    mu = p @ theta
+    c = theta - mu
+    return mu, symmetrize((c * p[:, None]).T @ c / z)
+
+
+def _check_old(mean: Any, cov: Any, m: int) -> tuple[FloatArray, FloatArray]:
+    mu0 = as_array("mean", mean, (m,))
+    s0 = as_array("cov", cov, (m, m))
+    return mu0, s0
+
+
+def _floor_if_needed(cov: FloatArray, floor: float) -> tuple[FloatArray, bool]:
+    """``floor_covariance`` only when needed: one Cholesky of ``cov - level I`` decides."""
+    level = floor * float(np.trace(cov)) / cov.shape[0]
+    try:
+        np.linalg.cholesky(cov - level * np.eye(cov.shape[0]))
+        return cov, False
+    except np.linalg.LinAlgError:
+        return floor_covariance(cov, floor), True
+
+
+def two_way_gaussian_kl(
+    mu: FloatArray, cov: FloatArray, mu0: FloatArray, cov0: FloatArray
+) -> tuple[float, float, float]:
+    """``(KL(new || old), KL(old || new), log det cov)`` from one Cholesky of each.
+
+    With ``cov = L L^T``, ``cov0 = L0 L0^T`` and ``A = L0^-1 L`` (triangular):
+    ``tr(cov0^-1 cov) = |A|_F^2``, ``tr(cov^-1 cov0) = |A^-1|_F^2``.
+    """
+    n = mu.shape[0]
+    l1, l0 = cholesky(cov).L, cholesky(cov0).L
+    a = sla.solve_triangular(l0, l1, lower=True, check_finite=False)
+    a_inv = sla.solve_triangular(a, np.eye(n), lower=True, check_finite=False)
+    diff = mu - mu0
+    m0 = sla.solve_triangular(l0, diff, lower=True, check_finite=False)
+    m1 = sla.solve_triangular(l1, diff, lower=True, check_finite=False)
+    ld1 = 2.0 * float(np.sum(np.log(np.diag(l1))))
+    ld0 = 2.0 * float(np.sum(np.log(np.diag(l0))))
+    kl = 0.5 * (float(np.sum(a * a)) + float(m0 @ m0) - n + ld0 - ld1)
+    kl_rev = 0.5 * (float(np.sum(a_inv * a_inv)) + float(m1 @ m1) - n + ld1 - ld0)
+    return kl, kl_rev, ld1
+
+
+def _entropy_from_logdet(n: int, logdet: float) -> float:
+    return 0.5 * (n * np.log(2.0 * np.pi * np.e) + logdet)
+
+
+def _finish(mu: FloatArray, cov: FloatArray, mu0: FloatArray | None, s0: FloatArray | None,
+            nu: float, floored: bool, p: FloatArray) -> GaussianUpdate:
+    if mu0 is not None and s0 is not None:
+        kl, kl_rev, logdet = two_way_gaussian_kl(mu, cov, mu0, s0)
+    else:
+        kl = kl_rev = float("nan")
+        logdet = cholesky(cov).logdet()
+    freeze(mu, cov)
+    return GaussianUpdate(mu, cov, kl, kl_rev, _entropy_from_logdet(mu.shape[0], logdet),
+                          nu, floored, effective_sample_size(p))
+
+
+def weighted_ml_update(
+    params: Any, weights: Any, mean: Any = None, cov: Any = None, *,
+    floor: float = 1e-8,
+) -> GaussianUpdate:
+    """Weighted maximum-likelihood Gaussian from weighted rollouts.
+
+    Parameters
+    ----------
+    params : (N, M) array
+        Rollout parameters theta_i.
+    weights : (N,) array
+        d_i >= 0 (any scale; e.g. ``RepsResult.weights``). At least two non-zero.
+    mean, cov : (M,), (M, M) arrays, optional
+        The old distribution, only to report the Gaussian KLs.
+    floor : float
+        Relative eigenvalue floor: eigenvalues below ``floor * trace / M`` are lifted
+        (``floored=True``). With fewer effective samples than M the ML covariance is
+        singular, so this floor is what keeps it positive definite: the resulting
+        Gaussian KL is then large and honest; prefer :func:`kl_bounded_update`.
+
+    Returns
+    -------
+    GaussianUpdate
+    """
+    theta, p = _check_params_weights(params, weights)
+    floor = check_range("floor", floor, 0.0, 1.0, low_open=True)
+    mu, s = _weighted_moments(theta, p)
+    s_f, floored = _floor_if_needed(s, floor)
+    old = (None, None) if mean is None else _check_old(mean, cov, theta.shape[1])
+    return _finish(mu, s_f, old[0], old[1], 0.0, floored, p)
+
+
+class _WhitenedFamily:
+    """KL of ``N(mu(nu), Sigma(nu))`` to the old Gaussian in O(M) per nu.
+
+    ``mu(nu) = (m + nu mu0) / (1 + nu)``,
+    ``Sigma(nu) = [S + nu Sigma0 + nu/(1+nu) delta delta^T] / (1 + nu)``, delta = m - mu0.
+    Whitened by ``Sigma0 = L L^T`` and diagonalised once (``L^-1 S L^-T = U diag(s) U^T``).
+    """
+
+    def __init__(self, centred: FloatArray, p: FloatArray, delta: FloatArray,
+                 l0: FloatArray) -> None:
+        # whitened scaled samples X = sqrt(p / Z) C L0^-T: S' = X^T X (one solve, N RHS)
+        z = 1.0 - float(p @ p)
+        x = sla.solve_triangular(l0, (centred * np.sqrt(p / z)[:, None]).T, lower=True,
+                                 check_finite=False)
+        vals, vecs = np.linalg.eigh(x @ x.T)
+        self.s = np.maximum(vals, 0.0)
+        self.dv = vecs.T @ sla.solve_triangular(l0, delta, lower=True, check_finite=False)
+        self.d2 = float(self.dv @ self.dv)
+        self.m = delta.shape[0]
+        self.logdet0 = 2.0 * float(np.sum(np.log(np.diag(l0))))
+
+    def logdet_whitened(self, nu: float) -> float:
+        """log det of the whitened Sigma(nu) (-inf when singular)."""
+        c = nu / (1.0 + nu)
+        lam = self.s + nu
+        with np.errstate(divide="ignore"):
+            inv = 1.0 / lam
+            q = float(self.dv @ (inv * self.dv)) if np.all(lam > 0) else np.inf
+            return float(np.sum(np.log(lam))) + float(np.log1p(c * q)) - self.m * np.log1p(nu)
+
+    def kl(self, nu: float, direction: str) -> float:
+        m, s, dv, d2 = self.m, self.s, self.dv, self.d2
+        c = nu / (1.0 + nu)
+        lam = s + nu                                   # eigenvalues of (1+nu) Sigma' - c dd^T
+        if not np.all(lam > 0):
+            return np.inf
+        inv = 1.0 / lam
+        q = float(dv @ (inv * dv))
+        logdet = float(np.sum(np.log(lam))) + float(np.log1p(c * q)) - m * np.log1p(nu)
+        if direction == "forward":                     # KL(new || old)
+            tr = (float(np.sum(s)) + nu * m + c * d2) / (1.0 + nu)
+            return 0.5 * (tr + d2 / (1.0 + nu) ** 2 - m - logdet)
+        # KL(old || new): Sigma'^-1 = (1+nu) [diag(inv) - c inv d d^T inv / (1 + c q)]
+        v = inv * dv
+        tr_inv = (1.0 + nu) * (float(np.sum(inv)) - c * float(v @ v) / (1.0 + c * q))
+        e = dv / (1.0 + nu)                            # whitened mu - mu0 (rotated)
+        quad = (1.0 + nu) * (float(e @ (inv * e)) - c * float(v @ e) ** 2 / (1.0 + c * q))
+        return 0.5 * (tr_inv + quad - m + logdet)
+
+
+def kl_bounded_update(
+    params: Any, weights: Any, mean: Any, cov: Any, epsilon: float, *,
+    divergence: str = "forward", floor: float = 1e-8, rtol: float = 1e-10,
+) -> GaussianUpdate:
+    """Weighted-ML update whose Gaussian KL to the old distribution equals epsilon.
+
+    The update is the maximiser of ``sum_i p_i log N(theta_i | mu, Sigma) -
+    nu KL(N(mu0, Sigma0) || N(mu, Sigma))``, in closed form for every ``nu >= 0``:
+
+        mu(nu)    = (m + nu mu0) / (1 + nu)
+        Sigma(nu) = [S + nu Sigma0 + nu / (1 + nu) (m - mu0)(m - mu0)^T] / (1 + nu)
+
+    (m, S the weighted mean and unbiased weighted covariance), and ``nu`` is found by
+    Brent's method in ``log nu`` so that the chosen Gaussian KL equals epsilon. With
+    ``divergence="reverse"`` the held KL is ``KL(old || new)`` and the result is the
+    exact KL-constrained weighted ML; with ``"forward"`` (default) it is
+    ``KL(new || old)``, the direction REPS bounds on the samples, held exactly along
+    the same family (the forward-KL-constrained optimum has no closed form; this is
+    its closed-form surrogate, not the exact maximiser). If the plain weighted-ML step
+    is already within epsilon it is returned (``nu = 0``). Works with fewer samples
+    than dimensions (``nu > 0`` keeps Sigma positive definite). Cost: one
+    eigendecomposition of an (M, M) matrix and O(M) per root-finding step.
+
+    Parameters
+    ----------
+    params : (N, M) array
+    weights : (N,) array
+        d_i >= 0, at least two non-zero.
+    mean, cov : (M,), (M, M) arrays
+        The old search distribution N(mu0, Sigma0).
+    epsilon : float
+        Bound on the Gaussian KL > 0 [nats].
+    divergence : {"forward", "reverse"}
+    floor : float
+        Relative eigenvalue floor of the result (see :func:`weighted_ml_update`).
+    rtol : float
+        Relative tolerance on nu.
+
+    Returns
+    -------
+    GaussianUpdate
+        ``kl`` / ``kl_reverse`` report both directions; the chosen one equals epsilon
+        to about 1e-9 relative when the bound is active.
+    """
+    theta, p = _check_params_weights(params, weights)
+    mu0, s0 = _check_old(mean, cov, theta.shape[1])
+    eps = check_epsilon("epsilon", epsilon)
+    direction = check_choice("divergence", divergence, DIVERGENCES)
+    m, s = _weighted_moments(theta, p)
+    delta = m - mu0
+    fam = _WhitenedFamily(theta - m, p, delta, cholesky(s0).L)
+    nu = 0.0
+    if not fam.kl(0.0, direction) <= eps:   # also true for an infinite (singular) KL
+        hi = 1.0
+        while fam.kl(hi, direction) > eps:
+            hi *= 16.0
+            if hi > 1e30:
+                raise NoSolutionFound("kl_bounded_update", hi, "KL does not fall below "
+                                      "epsilon as the update shrinks to the old Gaussian")
+        lo = hi / 16.0
+        while lo > 1e-30 and fam.kl(lo, direction) <= eps:
+            lo /= 16.0
+        t = brentq(lambda t: fam.kl(float(np.exp(t)), direction) - eps,
+                   np.log(lo), np.log(hi), xtol=rtol, rtol=rtol, maxiter=200)
+        nu = float(np.exp(t))
+    mu = (m + nu * mu0) / (1.0 + nu)
+    sig = symmetrize((s + nu * s0 + (nu / (1.0 + nu)) * np.outer(delta, delta)) / (1.0 + nu))
+    if nu == 0.0:
+        sig_f, floored = _floor_if_needed(sig, floor)
+        return _finish(mu, sig_f, mu0, s0, nu, floored, p)
+    # nu > 0: Sigma >= nu/(1+nu) Sigma0 is positive definite; KLs and entropy in O(M)
+    freeze(mu, sig)
+    logdet = fam.logdet_whitened(nu) + fam.logdet0
+    return GaussianUpdate(mu, sig, fam.kl(nu, "forward"), fam.kl(nu, "reverse"),
+                          _entropy_from_logdet(fam.m, logdet), nu, False,
+                          effective_sample_size(p))
+
+
+def fit_linear_gaussian_policy(
+    features: Any, params: Any, weights: Any, *, ridge: float = 1e-6, floor: float = 1e-8,
+) -> LinearGaussianPolicy:
+    """Weighted ridge fit of ``theta ~ N(W^T phi(s), Sigma)`` (contextual REPS' M-step).
+
+    ``W = (Phi^T D Phi + lambda I)^{-1} Phi^T D Theta`` (Cholesky solve, never an
+    inverse); ``Sigma`` the weighted residual covariance with the unbiased normaliser.
+
+    Parameters
+    ----------
+    features : (N, k) array
+        phi(s_i) (include a constant feature for an offset, see
+        :func:`~promplan.solvers.policy_search.contextual_reps.linear_features`).
+    params : (N, M) array
+    weights : (N,) array
+        d_i >= 0 (e.g. ``ContextualRepsResult.weights``).
+    ridge : float
+        lambda >= 0, relative to ``trace(Phi^T D Phi) / k``.
+    floor : float
+        Relative eigenvalue floor of Sigma.
+    """
+    theta, p = _check_params_weights(params, weights)
+    phi = as_array("features", features, (theta.shape[0], None))
+    ridge = check_range("ridge", ridge, 0.0, None)
+    gram = (phi * p[:, None]).T @ phi
+    k = gram.shape[0]
+    gram[np.diag_indices(k)] += ridge * max(float(np.trace(gram)) / k, 1e-300)
+    gain = cholesky(gram).solve((phi * p[:, None]).T @ theta)
+    res = theta - phi @ gain
+    z = 1.0 - float(p @ p)
+    if z <= 1e-12:
+        raise InvalidInputError("weights", "at least two rollouts with non-zero weight",
+                                "all weight on one rollout")
+    cov = floor_covariance((res * p[:, None]).T @ res / z, floor)
+    freeze(gain, cov)
+    return LinearGaussianPolicy(gain, cov)
+
+
+def latent_em_update(demos: Any, weights: Any, model: Any, **kwargs: Any) -> Any:
+    """Re-fit a (reduced) ProMP by the weighted latent EM with ``d_j = weights[j]``.
+
+    The bridge of math.md ("Dimensionality reduction", weighted M-step): the
+    re-weighting of a policy-search step becomes the per-trajectory weights of the
+    EM of :mod:`promplan.solvers.reduction`, which then updates ``(mu_v, Sigma_v)``,
+    Omega and Sigma_y together. ``demos`` are the rollouts' trajectories
+    ``(n_j, d)``; ``model`` the current reduced ProMP; extra keyword arguments go to
+    the reduction EM.
+
+    Raises
+    ------
+    NotImplementedError
+        If :mod:`promplan.solvers.reduction` does not provide a weighted EM.
+    """
+    try:
+        from promplan.solvers import reduction  # noqa: PLC0415 - optional sibling
+    except ImportError as exc:
+        raise NotImplementedError("promplan.solvers.reduction is not available") from exc
+    fit = getattr(reduction, "fit_reduced_promp_em", None) or getattr(reduction, "weighted_em",
+                                                                   None)
+    if fit is None:
+        raise NotImplementedError("promplan.solvers.reduction has no weighted EM entry point")
+    d = as_array("weights", weights, (None,))
+    return fit(demos, weights=d, init=model, **kwargs)
