@@ -18,6 +18,7 @@ from promplan.geometry.clik.pseudoinverse import (
 from promplan.geometry.clik.results import IKResult, TrajectoryIKResult
 from promplan.geometry.clik.secondary import SECONDARY_TASKS, compute_secondary_motion
 from promplan.geometry.clik.solver import CLIKOptions, CLIKSolver, solve_clik
+from promplan.geometry.clik.trajectory import solve_clik_trajectory
 
 __all__ = [
     "METHODS",
@@ -31,4 +32,5 @@ __all__ = [
     "compute_secondary_motion",
     "filter_singular_values",
     "solve_clik",
+    "solve_clik_trajectory",
 ]

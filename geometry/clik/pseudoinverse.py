@@ -40,7 +40,9 @@ __all__ = [
     "PseudoInverse",
     "compute_pseudoinverse",
     "damped_gains",
+    "effective_singular_values",
     "filter_singular_values",
+    "inverse_condition",
 ]
 
 METHODS = ("pinv", "dls", "filtered")
@@ -100,24 +102,45 @@ def _condition(effective: FloatArray) -> float:
     return float(np.max(effective) / lo)
 
 
+def _rank(sigma: FloatArray) -> int:
+    top = float(sigma[0]) if sigma.size else 0.0
+    return int(np.count_nonzero(sigma > RCOND * max(top, 1e-300)))
+
+
+def effective_singular_values(sigma: FloatArray, method: str, damping: float, sigma0: float,
+                              nu: float) -> tuple[FloatArray, FloatArray]:
+    """(gains ``g(sigma)``, effective singular values ``1 / g``; inf where ``g = 0``)."""
+    k = sigma.size
+    rank = _rank(sigma)
+    if method == "filtered":
+        effective = filter_singular_values(sigma, sigma0, nu)
+        return 1.0 / effective, effective
+    if method == "dls":
+        gains = damped_gains(sigma, damping)
+        positive = gains > 0
+        effective = np.full(k, np.inf)
+        effective[positive] = 1.0 / gains[positive]
+        return gains, effective
+    gains = np.zeros(k)
+    gains[:rank] = 1.0 / sigma[:rank]
+    effective = np.full(k, np.inf)
+    effective[:rank] = sigma[:rank]
+    return gains, effective
+
+
+def inverse_condition(sigma: FloatArray, method: str, damping: float, sigma0: float,
+                      nu: float) -> float:
+    """Condition number of the effective singular values of method's inverse (inf if unbounded)."""
+    return _condition(effective_singular_values(sigma, method, damping, sigma0, nu)[1])
+
+
 def pseudoinverse_from_svd(u: FloatArray, sigma: FloatArray, vt: FloatArray, method: str,
                            damping: float, sigma0: float, nu: float) -> PseudoInverse:
     """:class:`PseudoInverse` from a full SVD ``J = u diag(sigma) vt`` (no validation)."""
     k = sigma.size
-    rank = int(np.count_nonzero(sigma > RCOND * max(float(sigma[0]) if k else 0.0, 1e-300)))
-    if method == "filtered":
-        effective = filter_singular_values(sigma, sigma0, nu)
-        gains = 1.0 / effective
-    elif method == "dls":
-        gains = damped_gains(sigma, damping)
-        with np.errstate(divide="ignore"):
-            effective = np.where(gains > 0, 1.0 / np.where(gains > 0, gains, 1.0), np.inf)
-    else:
-        gains = np.zeros(k)
-        gains[:rank] = 1.0 / sigma[:rank]
-        effective = np.where(np.arange(k) < rank, sigma, np.inf)
+    gains, effective = effective_singular_values(sigma, method, damping, sigma0, nu)
     matrix: FloatArray = (vt[:k].T * gains) @ u[:, :k].T
-    v_range = vt[:rank]
+    v_range = vt[:_rank(sigma)]
     null: FloatArray = np.eye(vt.shape[0]) - v_range.T @ v_range
     return PseudoInverse(matrix, null, _condition(effective), sigma)
 

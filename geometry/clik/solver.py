@@ -31,7 +31,11 @@ import numpy as np
 import pinocchio as pin
 
 from promplan.errors import InvalidInputError
-from promplan.geometry.clik.pseudoinverse import METHODS, pseudoinverse_from_svd
+from promplan.geometry.clik.pseudoinverse import (
+    METHODS,
+    inverse_condition,
+    pseudoinverse_from_svd,
+)
 from promplan.geometry.clik.results import IKResult
 from promplan.geometry.clik.secondary import SECONDARY_TASKS, compute_secondary_motion
 from promplan.geometry.robot import Robot
@@ -224,7 +228,7 @@ class CLIKSolver:
         w = opt.orientation_weight
         best: tuple[float, FloatArray, float, float, FloatArray] | None = None
         iterations = 0
-        inverse_condition = 0.0
+        worst_condition = 0.0
         low = np.where(np.isfinite(lo), lo, -np.pi)
         high = np.where(np.isfinite(hi), hi, np.pi)
         for attempt in range(opt.restarts + 1):
@@ -238,7 +242,7 @@ class CLIKSolver:
                     best = (err, q.copy(), err_p, err_o, J)
                 if err_p <= opt.position_tolerance and err_o <= opt.orientation_tolerance:
                     return self._result(q, True, err_p, err_o, iterations, attempt, J,
-                                        inverse_condition)
+                                        worst_condition)
                 history.append(err)
                 if (len(history) > opt.stall_window
                         and err > opt.stall_ratio * history[-1 - opt.stall_window]):
@@ -246,23 +250,25 @@ class CLIKSolver:
                 if len(history) > opt.max_iterations:
                     break
                 dq, condition = self._step(q, e, J, err, lo, hi)
-                inverse_condition = max(inverse_condition, condition)
+                worst_condition = max(worst_condition, condition)
                 q = q + dq
                 iterations += 1
         assert best is not None
         _, q_best, err_p, err_o, J = best
         return self._result(q_best, False, err_p, err_o, iterations, opt.restarts, J,
-                            inverse_condition)
+                            worst_condition)
 
-    @staticmethod
-    def _result(q: FloatArray, success: bool, err_p: float, err_o: float, iterations: int,
-                restarts: int, J: FloatArray, inverse_condition: float) -> IKResult:
+    def _result(self, q: FloatArray, success: bool, err_p: float, err_o: float,
+                iterations: int, restarts: int, J: FloatArray,
+                max_inverse_condition: float) -> IKResult:
+        opt = self.options
         sigma = np.linalg.svd(J, compute_uv=False)
         condition = float(sigma[0] / sigma[-1]) if sigma[-1] > 0 else float("inf")
+        final = inverse_condition(sigma, opt.method, opt.damping, opt.sigma0, opt.nu)
         q = q.copy()
         q.setflags(write=False)
         return IKResult(q, success, err_p, err_o, iterations, restarts, condition,
-                        inverse_condition)
+                        max(max_inverse_condition, final))
 
 
 def solve_clik(
