@@ -1,0 +1,232 @@
+"""Contextual ProMP: a ProMP whose parameters depend on a context vector s.
+
+Model (math.md, "Contextual ProMP"): the parameters and the context are jointly
+Gaussian,
+
+    [v; s] ~ N([mu_v; mu_s], [[S_vv, S_vs], [S_sv, S_ss]]),
+
+so ``p(v | s) = N(mu_v + K (s - mu_s), S_vv - K S_sv)`` with ``K = S_vs S_ss^-1``:
+the linear-Gaussian model ``mu_v(s) = mu_v + K (s - mu_s)`` with a context-independent
+covariance. :meth:`ContextualProMP.condition_context` evaluates it through
+:func:`promplan.solvers.gaussian.condition_gaussian` (exact observation of the
+context block) and returns an ordinary :class:`~promplan.solvers.promp.ProMP`.
+
+Fit (:func:`fit_contextual_promp`): per-demo ridge weights w_j (as
+:func:`~promplan.solvers.promp.fit_promp`), then the weighted ML mean and covariance
+of ``[w_j; s_j]``, regularised so that a rank-deficient sample (fewer demos than
+weights + contexts) stays usable: the weight block is eigenvalue-floored like
+``fit_promp`` (``cov_floor``), and ``context_reg * trace(S_ss)/c * I`` (plus
+``context_reg_abs * I``) is added to the context block (a ridge on the regression
+of w on s). Adding PSD blocks to the diagonal keeps the joint PSD.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from promplan.errors import InvalidInputError
+from promplan.solvers.basis import GaussianBasis
+from promplan.solvers.gaussian import condition_gaussian
+from promplan.solvers.linalg import cholesky, floor_covariance, symmetrize
+from promplan.solvers.promp import ProMP, fit_promp
+from promplan.validation import FloatArray, as_array, check_range, describe, freeze
+
+__all__ = ["FORMAT", "ContextualFitResult", "ContextualProMP", "fit_contextual_promp"]
+
+#: ``type`` tag of :meth:`ContextualProMP.to_dict`.
+FORMAT = "promplan.contextual_promp"
+
+
+@dataclass(frozen=True, eq=False)
+class ContextualProMP:
+    """Joint Gaussian over ProMP parameters v and a context s.
+
+    Parameters
+    ----------
+    promp : ProMP
+        The marginal ProMP ``v ~ N(mu_v, S_vv)`` (it also carries basis, noise,
+        projection, offset and duration).
+    context_mean : (c,) array
+        mu_s [context units].
+    context_cov : (c, c) array
+        S_ss (symmetric positive definite).
+    cross_cov : (M, c) array
+        S_vs = Cov(v, s).
+    """
+
+    promp: ProMP
+    context_mean: FloatArray
+    context_cov: FloatArray
+    cross_cov: FloatArray
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.promp, ProMP):
+            raise InvalidInputError("promp", "a ProMP", describe(self.promp))
+        mu_s = as_array("context_mean", np.atleast_1d(self.context_mean), (None,), copy=True)
+        c = mu_s.shape[0]
+        if c < 1:
+            raise InvalidInputError("context_mean", "at least one context dimension", "0")
+        s_ss = as_array("context_cov", self.context_cov, (c, c), copy=True)
+        if float(np.abs(s_ss - s_ss.T).max()) > 1e-8 * (float(np.abs(s_ss).max()) + 1e-300):
+            raise InvalidInputError("context_cov", "a symmetric matrix", "asymmetric")
+        try:
+            np.linalg.cholesky(s_ss)
+        except np.linalg.LinAlgError as exc:
+            raise InvalidInputError("context_cov", "a positive definite matrix",
+                                    "a matrix that is not positive definite") from exc
+        s_vs = as_array("cross_cov", self.cross_cov, (self.promp.n_params, c), copy=True)
+        freeze(mu_s, s_ss, s_vs)
+        object.__setattr__(self, "context_mean", mu_s)
+        object.__setattr__(self, "context_cov", s_ss)
+        object.__setattr__(self, "cross_cov", s_vs)
+
+    @property
+    def n_context(self) -> int:
+        """c, the context dimension."""
+        return int(self.context_mean.shape[0])
+
+    def gain(self) -> FloatArray:
+        """K = S_vs S_ss^-1, shape (M, c): d mu_v / d s."""
+        return cholesky(self.context_cov).solve(self.cross_cov.T).T
+
+    def _joint(self) -> tuple[FloatArray, FloatArray]:
+        p = self.promp
+        mean = np.concatenate([p.mean, self.context_mean])
+        cov = np.block([[p.cov, self.cross_cov], [self.cross_cov.T, self.context_cov]])
+        return mean, symmetrize(cov)
+
+    def condition_context(self, context: Any) -> ProMP:
+        """The ProMP ``p(v | s = context)``.
+
+        Parameters
+        ----------
+        context : (c,) array_like (a float when c = 1)
+
+        Returns
+        -------
+        ProMP
+            Same basis, noise, projection, offset and duration as :attr:`promp`.
+        """
+        s = as_array("context", np.atleast_1d(np.asarray(context, dtype=float)),
+                     (self.n_context,))
+        m = self.promp.n_params
+        mean, cov = self._joint()
+        h = np.zeros((self.n_context, m + self.n_context))
+        h[:, m:] = np.eye(self.n_context)
+        post = condition_gaussian(mean, cov, h, s, np.zeros((self.n_context, self.n_context)))
+        v_mean = np.array(post.mean[:m])
+        v_cov = symmetrize(post.cov[:m, :m])
+        return self.promp.with_params(v_mean, v_cov)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-safe dict: ``type``, ``version``, ``promp`` (ProMP.to_dict form),
+        ``context_mean`` (c), ``context_cov`` (c x c), ``cross_cov`` (M x c)."""
+        return {
+            "type": FORMAT,
+            "version": 1,
+            "promp": self.promp.to_dict(),
+            "context_mean": self.context_mean.tolist(),
+            "context_cov": self.context_cov.tolist(),
+            "cross_cov": self.cross_cov.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ContextualProMP:
+        """Inverse of :meth:`to_dict`."""
+        if not isinstance(data, dict):
+            raise InvalidInputError("data", "a dict (ContextualProMP.to_dict form)",
+                                    describe(data))
+        if data.get("type", FORMAT) != FORMAT:
+            raise InvalidInputError("data.type", repr(FORMAT), repr(data.get("type")))
+        missing = [k for k in ("promp", "context_mean", "context_cov", "cross_cov")
+                   if k not in data]
+        if missing:
+            raise InvalidInputError("data", f"keys {missing}", repr(sorted(data)))
+        return cls(ProMP.from_dict(data["promp"]), data["context_mean"], data["context_cov"],
+                   data["cross_cov"])
+
+
+class ContextualFitResult(NamedTuple):
+    """Result of :func:`fit_contextual_promp`.
+
+    Attributes
+    ----------
+    model : ContextualProMP
+    demo_weights : (N, d N_f) array
+        Per-demo ridge weights w_j.
+    contexts : (N, c) array
+        The validated contexts.
+    """
+
+    model: ContextualProMP
+    demo_weights: FloatArray
+    contexts: FloatArray
+
+
+def fit_contextual_promp(
+    demos: Sequence[Any] | FloatArray,
+    contexts: Any,
+    n_basis: int = 20,
+    *,
+    weights: Any = None,
+    phases: Sequence[Any] | None = None,
+    basis: GaussianBasis | None = None,
+    duration: float = 1.0,
+    ridge: float = 1e-8,
+    cov_floor: float = 1e-6,
+    cov_floor_abs: float = 1e-10,
+    context_reg: float = 1e-6,
+    context_reg_abs: float = 1e-12,
+) -> ContextualFitResult:
+    """Fit ``p(w, s)`` from demonstrations paired with contexts.
+
+    Parameters
+    ----------
+    demos : sequence of (n_j, d) arrays or (N, n, d) array
+        As for :func:`~promplan.solvers.promp.fit_promp`.
+    contexts : (N, c) array_like, or (N,) for a scalar context
+    n_basis, weights, phases, basis, duration, ridge, cov_floor, cov_floor_abs
+        As for :func:`~promplan.solvers.promp.fit_promp` (weights are the d_j).
+    context_reg, context_reg_abs : float
+        Relative / absolute ridge added to S_ss (module docstring).
+
+    Returns
+    -------
+    ContextualFitResult
+
+    Raises
+    ------
+    InvalidInputError
+        Bad demos (see fit_promp), contexts of the wrong shape or non-finite,
+        negative regularisers.
+    """
+    n_demos = len(demos)
+    raw = np.asarray(contexts, dtype=float) if not isinstance(contexts, np.ndarray) else contexts
+    if raw.ndim == 1:
+        raw = raw[:, None]
+    s = as_array("contexts", raw, (n_demos, None))
+    if s.shape[1] < 1:
+        raise InvalidInputError("contexts", f"shape ({n_demos}, c) with c >= 1", f"{s.shape}")
+    context_reg = check_range("context_reg", context_reg, low=0.0)
+    context_reg_abs = check_range("context_reg_abs", context_reg_abs, low=0.0)
+    fit = fit_promp(demos, n_basis, method="ridge", weights=weights, phases=phases,
+                    basis=basis, duration=duration, ridge=ridge, cov_floor=cov_floor,
+                    cov_floor_abs=cov_floor_abs)
+    w = fit.demo_weights
+    dj = np.ones(n_demos) if weights is None else np.asarray(weights, dtype=float)
+    total = float(dj.sum())
+    mu_s = dj @ s / total
+    cs = s - mu_s
+    cw = w - fit.promp.mean
+    s_ss = symmetrize((cs * dj[:, None]).T @ cs / total)
+    c = s.shape[1]
+    level = context_reg * float(np.trace(s_ss)) / c + context_reg_abs
+    s_ss = s_ss + max(level, 1e-300) * np.eye(c)
+    s_ss = floor_covariance(s_ss, absolute=context_reg_abs)
+    s_ws = (cw * dj[:, None]).T @ cs / total
+    model = ContextualProMP(fit.promp, mu_s, s_ss, s_ws)
+    return ContextualFitResult(model, w, s)
