@@ -1,0 +1,97 @@
+"""The one small backend interface of the collision module, and the backend registry.
+
+A backend is built once for a (robot, scene, pair table) and then answers, for a batch of
+configurations ``Q (N, n)``:
+
+- :meth:`CollisionBackend.waypoint_collisions`: yes/no per configuration (fast path),
+- :meth:`CollisionBackend.pair_collisions`: flags per pair ``(N, P)``,
+- :meth:`CollisionBackend.distances`: signed distances ``(N, P)`` with witness points and
+  normals (:class:`~promplan.geometry.collision.results.DistanceArrays`).
+
+Backends: ``"coal"`` (default; Pinocchio's GeometryModel, exact signed distance, pair
+loops in C++) and ``"fcl"`` (python-fcl, the design card's binding; GJK, errors up to
+about 2e-3 m, see architecture.md).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any, ClassVar
+
+import numpy as np
+import numpy.typing as npt
+
+from promplan.errors import ModelError
+from promplan.geometry.collision.pairs import PairTable
+from promplan.geometry.collision.results import DistanceArrays
+from promplan.geometry.scene import Scene
+from promplan.validation import FloatArray, check_choice
+
+__all__ = ["CollisionBackend", "available_backends", "make_backend", "register_backend"]
+
+_REGISTRY: dict[str, type[CollisionBackend]] = {}
+
+
+class CollisionBackend(ABC):
+    """Collision and distance queries for one robot, scene and pair table.
+
+    Parameters
+    ----------
+    robot : promplan.geometry.robot.Robot
+    scene : Scene
+    pairs : PairTable
+    """
+
+    name: ClassVar[str] = ""
+
+    def __init__(self, robot: Any, scene: Scene, pairs: PairTable) -> None:
+        if int(robot.model.nq) != int(robot.model.nv):
+            raise ModelError(
+                f"robot {robot.name!r} has nq={robot.model.nq} != nv={robot.model.nv}; the "
+                "collision module needs one coordinate per joint (revolute/prismatic)"
+            )
+        self.robot = robot
+        self.scene = scene
+        self.pairs = pairs
+
+    @abstractmethod
+    def waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
+        """(N,) True where any pair collides at configuration ``Q[i]`` (Q: (N, n) [rad])."""
+
+    @abstractmethod
+    def pair_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
+        """(N, P) collision flag of every pair at every configuration."""
+
+    @abstractmethod
+    def distances(self, Q: FloatArray, *, witnesses: bool = True) -> DistanceArrays:
+        """Signed distances (N, P) [m]; witness points and normals when ``witnesses``."""
+
+
+def register_backend(cls: type[CollisionBackend]) -> type[CollisionBackend]:
+    """Class decorator adding a backend under ``cls.name``."""
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def available_backends() -> tuple[str, ...]:
+    """Names of the registered backends, default first: ``("coal", "fcl")``."""
+    _load_builtin()
+    return tuple(_REGISTRY)
+
+
+def make_backend(name: str, robot: Any, scene: Scene, pairs: PairTable) -> CollisionBackend:
+    """Build backend ``name`` (InvalidInputError listing the valid names if unknown)."""
+    check_choice("backend", name, available_backends())
+    return _REGISTRY[name](robot, scene, pairs)
+
+
+def _load_builtin() -> None:
+    if not _REGISTRY:
+        from promplan.geometry.collision import coal_backend, fcl_backend  # noqa: F401
+
+
+def witness_arrays(distance: FloatArray, p_robot: FloatArray,
+                   n_robot_to_other: FloatArray) -> DistanceArrays:
+    """DistanceArrays from coal's convention (``p_other = p_robot + d n``, n robot->other)."""
+    p_other = p_robot + distance[..., None] * n_robot_to_other
+    return DistanceArrays(distance, p_robot, p_other, -n_robot_to_other)

@@ -1,0 +1,234 @@
+"""Whole-trajectory collision and distance checks: the public entry points.
+
+:class:`CollisionChecker` binds a robot, a scene, a backend and the pair table once; the
+functions :func:`check_trajectory`, :func:`trajectory_in_collision` and
+:func:`distance_jacobians` reuse a small cache of checkers keyed by the (immutable) robot
+and scene objects, so calling them in a loop does not rebuild the geometry.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from promplan.errors import InvalidInputError
+from promplan.geometry.collision.backend import CollisionBackend, make_backend
+from promplan.geometry.collision.jacobians import (
+    SELECTIONS,
+    point_distance_gradients,
+    select_pairs,
+)
+from promplan.geometry.collision.pairs import PairTable, build_pairs
+from promplan.geometry.collision.results import (
+    DistanceJacobians,
+    SweptReport,
+    TrajectoryCollisionReport,
+)
+from promplan.geometry.collision.swept import (
+    SweptResolution,
+    check_swept,
+    interior_configurations,
+    motion_bound_matrix,
+)
+from promplan.geometry.scene import Scene
+from promplan.validation import FloatArray, as_array, check_choice, freeze
+
+__all__ = [
+    "CollisionChecker",
+    "check_trajectory",
+    "distance_jacobians",
+    "get_checker",
+    "trajectory_in_collision",
+]
+
+_CACHE_SIZE = 8
+_CACHE: OrderedDict[tuple[int, int, str, bool], CollisionChecker] = OrderedDict()
+
+
+class CollisionChecker:
+    """Collision and distance queries of one robot in one scene with one backend.
+
+    Parameters
+    ----------
+    robot : promplan.geometry.robot.Robot
+    scene : Scene
+    backend : str
+        One of :func:`~promplan.geometry.collision.available_backends` (``"coal"``
+        default, ``"fcl"``).
+    self_collision : bool
+        Also check robot self pairs (``Robot.adjacent_pairs`` excluded).
+    """
+
+    def __init__(self, robot: Any, scene: Scene, *, backend: str = "coal",
+                 self_collision: bool = False) -> None:
+        if not hasattr(robot, "collision_model") or not hasattr(robot, "model"):
+            raise InvalidInputError("robot", "a promplan.geometry.robot.Robot",
+                                    type(robot).__name__)
+        if not isinstance(scene, Scene):
+            raise InvalidInputError("scene", "a promplan.geometry.scene.Scene",
+                                    type(scene).__name__)
+        self.robot = robot
+        self.scene = scene
+        self.self_collision = bool(self_collision)
+        self.pairs: PairTable = build_pairs(robot, scene, self_collision=self.self_collision)
+        self.backend: CollisionBackend = make_backend(backend, robot, scene, self.pairs)
+        self._bound: FloatArray | None = None
+
+    @property
+    def backend_name(self) -> str:
+        """Name of the backend in use."""
+        return self.backend.name
+
+    def _configurations(self, Q: Any) -> FloatArray:
+        arr = np.asarray(Q) if isinstance(Q, (list, tuple, np.ndarray)) else Q
+        if isinstance(arr, np.ndarray) and arr.ndim == 1:
+            arr = arr[None, :]
+        out: FloatArray = np.ascontiguousarray(
+            as_array("Q", arr, (None, int(self.robot.n_dofs))))
+        return out
+
+    def _motion_bound(self, resolution: SweptResolution) -> FloatArray | None:
+        if resolution.mode != "cartesian":
+            return None
+        if self._bound is None:
+            self._bound = motion_bound_matrix(self.robot)
+        return self._bound
+
+    # -- queries ------------------------------------------------------------------
+
+    def waypoint_collisions(self, Q: Any) -> npt.NDArray[np.bool_]:
+        """(N,) True where any checked pair collides at waypoint ``Q[i]`` (Q: (N, n) [rad])."""
+        out = self.backend.waypoint_collisions(self._configurations(Q))
+        freeze(out)
+        return out
+
+    def in_collision(self, Q: Any, *, swept_resolution: Any = None) -> bool:
+        """Yes/no: does the trajectory ``Q (N, n)`` collide (at or between waypoints)?
+
+        ``swept_resolution``: None (waypoints only), a max joint step [rad], or a
+        :class:`SweptResolution`.
+        """
+        Qc = self._configurations(Q)
+        if bool(np.any(self.backend.waypoint_collisions(Qc))):
+            return True
+        if swept_resolution is None:
+            return False
+        res = SweptResolution.coerce(swept_resolution)
+        Qs, _, _, _ = interior_configurations(Qc, res, self._motion_bound(res))
+        return bool(len(Qs)) and bool(np.any(self.backend.waypoint_collisions(Qs)))
+
+    def check(self, Q: Any, *, distances: bool = True, witnesses: bool = True,
+              swept_resolution: Any = None) -> TrajectoryCollisionReport:
+        """Flags (and signed distances, witness points, normals) of every pair per waypoint.
+
+        Parameters
+        ----------
+        Q : (N, n) [rad]
+            Joint trajectory (a single (n,) configuration is accepted as N = 1).
+        distances : bool
+            Compute signed distances; flags are then ``distance <= 0``. Without, flags come
+            from the backend's collision test and distance fields are None.
+        witnesses : bool
+            With distances: also witness points and normals.
+        swept_resolution : None | float | SweptResolution
+            Check between waypoints too (a float is a max joint step [rad]).
+
+        Returns
+        -------
+        TrajectoryCollisionReport
+        """
+        Qc = self._configurations(Q)
+        if distances:
+            arrays = self.backend.distances(Qc, witnesses=witnesses)
+            pair_collision = arrays.distance <= 0.0
+            fields = arrays
+        else:
+            pair_collision = self.backend.pair_collisions(Qc)
+            fields = None
+        swept: SweptReport | None = None
+        if swept_resolution is not None:
+            res = SweptResolution.coerce(swept_resolution)
+            swept = check_swept(self.backend, Qc, res, pair_collision, self._motion_bound(res))
+        in_collision: npt.NDArray[np.bool_] = np.any(pair_collision, axis=1)
+        out = TrajectoryCollisionReport(
+            backend=self.backend.name, pairs=self.pairs, in_collision=in_collision,
+            pair_collision=pair_collision,
+            distance=None if fields is None else fields.distance,
+            point_robot=None if fields is None else fields.point_robot,
+            point_other=None if fields is None else fields.point_other,
+            normal=None if fields is None else fields.normal, swept=swept)
+        freeze(*(a for a in (out.in_collision, out.pair_collision, out.distance,
+                             out.point_robot, out.point_other, out.normal) if a is not None))
+        return out
+
+    def distance_jacobians(self, Q: Any, *, select: str = "closest") -> DistanceJacobians:
+        """Signed distances and ``d distance / dq`` of selected pairs at every waypoint.
+
+        Parameters
+        ----------
+        Q : (N, n) [rad]
+        select : str
+            ``"closest"`` (K = 1 pair per waypoint), ``"per_geometry"`` (the closest pair
+            of each moving robot geometry) or ``"all"`` (K = P).
+
+        Returns
+        -------
+        DistanceJacobians
+            ``distance (N, K)``, ``jacobian (N, K, n)`` = n^T (J_p(p_robot) - J_p(p_other)),
+            ``pair_index (N, K)``.
+        """
+        check_choice("select", select, SELECTIONS)
+        Qc = self._configurations(Q)
+        arrays = self.backend.distances(Qc, witnesses=True)
+        cols = select_pairs(arrays.distance, self.pairs, select)
+        jac = point_distance_gradients(self.robot, Qc, self.pairs, arrays, cols)
+        dist = np.take_along_axis(arrays.distance, cols, axis=1)
+        freeze(dist, jac, cols)
+        return DistanceJacobians(dist, jac, cols, self.pairs)
+
+
+def get_checker(robot: Any, scene: Scene, *, backend: str = "coal",
+                self_collision: bool = False) -> CollisionChecker:
+    """A cached :class:`CollisionChecker` (the last few robot/scene/backend combinations)."""
+    key = (id(robot), id(scene), str(backend), bool(self_collision))
+    checker = _CACHE.get(key)
+    if checker is None or checker.robot is not robot or checker.scene is not scene:
+        checker = CollisionChecker(robot, scene, backend=backend, self_collision=self_collision)
+        _CACHE[key] = checker
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    else:
+        _CACHE.move_to_end(key)
+    return checker
+
+
+def check_trajectory(robot: Any, scene: Scene, Q: Any, *, backend: str = "coal",
+                     distances: bool = True, witnesses: bool = True,
+                     swept_resolution: Any = None,
+                     self_collision: bool = False) -> TrajectoryCollisionReport:
+    """Collision flags, signed distances, witness points and normals along ``Q (N, n)``.
+
+    See :meth:`CollisionChecker.check`; the checker is cached per (robot, scene, backend,
+    self_collision).
+    """
+    return get_checker(robot, scene, backend=backend, self_collision=self_collision).check(
+        Q, distances=distances, witnesses=witnesses, swept_resolution=swept_resolution)
+
+
+def trajectory_in_collision(robot: Any, scene: Scene, Q: Any, *, backend: str = "coal",
+                            swept_resolution: Any = None,
+                            self_collision: bool = False) -> bool:
+    """Yes/no fast path: does ``Q (N, n)`` collide (see :meth:`CollisionChecker.in_collision`)."""
+    return get_checker(robot, scene, backend=backend, self_collision=self_collision
+                       ).in_collision(Q, swept_resolution=swept_resolution)
+
+
+def distance_jacobians(robot: Any, scene: Scene, Q: Any, *, backend: str = "coal",
+                       select: str = "closest",
+                       self_collision: bool = False) -> DistanceJacobians:
+    """Distances and their joint Jacobians (see :meth:`CollisionChecker.distance_jacobians`)."""
+    return get_checker(robot, scene, backend=backend, self_collision=self_collision
+                       ).distance_jacobians(Q, select=select)

@@ -1,0 +1,126 @@
+"""The default backend: coal through Pinocchio's GeometryModel.
+
+The robot's capsules and the scene's obstacles (attached to the universe joint) live in
+one ``pinocchio.GeometryModel`` with the pairs of the
+:class:`~promplan.geometry.collision.pairs.PairTable`; ``pin.computeCollisions`` /
+``pin.computeDistances`` run the pair loop in C++ per configuration, and the yes/no fast
+path runs the whole batch in C++ (``pin.computeCollisionsInParallel`` over a
+``GeometryPool``). Distances are exact signed distances on primitives and convex meshes
+(negative = penetration depth); a non-convex mesh gives exact separation distances and a
+per-triangle depth. No broadphase manager is used for distances (coal's report a wrong
+minimum, coal PR #885).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from promplan.errors import SolverError
+from promplan.geometry.collision.backend import (
+    CollisionBackend,
+    register_backend,
+    witness_arrays,
+)
+from promplan.geometry.collision.pairs import PairTable
+from promplan.geometry.collision.results import DistanceArrays
+from promplan.geometry.collision.shapes import coal_geometry
+from promplan.geometry.scene import Scene
+from promplan.validation import FloatArray
+
+__all__ = ["CoalBackend", "build_geometry_model"]
+
+N_THREADS = 1
+"""Threads for the batched yes/no query (the machines here share 2 cores)."""
+
+
+def build_geometry_model(robot: Any, scene: Scene, pairs: PairTable) -> Any:
+    """One ``pinocchio.GeometryModel``: robot geometries, then obstacles, then the pairs."""
+    import pinocchio as pin
+
+    gm = pin.GeometryModel()
+    for obj in robot.collision_model.geometryObjects:
+        gm.addGeometryObject(pin.GeometryObject(obj))
+    for ob in scene.obstacles:
+        placement = pin.SE3(np.array(ob.pose[:3, :3]), np.array(ob.pose[:3, 3]))
+        gm.addGeometryObject(pin.GeometryObject(f"obstacle/{ob.name}", 0, 0, placement,
+                                                coal_geometry(ob)))
+    for i, j in zip(pairs.first, pairs.second, strict=True):
+        gm.addCollisionPair(pin.CollisionPair(int(i), int(j)))
+    return gm
+
+
+@register_backend
+class CoalBackend(CollisionBackend):
+    """coal via Pinocchio (exact signed distance; C++ pair loops)."""
+
+    name = "coal"
+
+    def __init__(self, robot: Any, scene: Scene, pairs: PairTable) -> None:
+        super().__init__(robot, scene, pairs)
+        import pinocchio as pin
+
+        self._pin = pin
+        self.geometry_model = build_geometry_model(robot, scene, pairs)
+        self._data = robot.model.createData()
+        self._gdata = pin.GeometryData(self.geometry_model)
+        # references into the C++ result vectors: refreshed in place by every call
+        self._dres = list(self._gdata.distanceResults)
+        self._cres = list(self._gdata.collisionResults)
+        self._pool: Any = None
+
+    def waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
+        """(N,) any-pair collision per configuration, the whole batch in one C++ call."""
+        N = Q.shape[0]
+        if N == 0 or len(self.pairs) == 0:
+            return np.zeros(N, dtype=bool)
+        pin = self._pin
+        if self._pool is None:
+            self._pool = pin.GeometryPool(self.robot.model, self.geometry_model, N_THREADS)
+        try:
+            res = pin.computeCollisionsInParallel(N_THREADS, self._pool,
+                                                  np.asfortranarray(Q.T), True, False)
+        except RuntimeError as exc:
+            raise SolverError(f"coal batched collision check failed: {exc}") from exc
+        return np.asarray(res, dtype=bool).reshape(N)
+
+    def pair_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
+        """(N, P) flags; one C++ pair loop per configuration."""
+        pin, m, d, gm, gd = self._pin, self.robot.model, self._data, self.geometry_model, \
+            self._gdata
+        out = np.zeros((Q.shape[0], len(self.pairs)), dtype=bool)
+        res = self._cres
+        try:
+            for i, q in enumerate(Q):
+                if pin.computeCollisions(m, d, gm, gd, q, False):
+                    out[i] = [r.isCollision() for r in res]
+        except RuntimeError as exc:
+            raise SolverError(f"coal collision check failed: {exc}") from exc
+        return out
+
+    def distances(self, Q: FloatArray, *, witnesses: bool = True) -> DistanceArrays:
+        """Signed distances (N, P); one C++ pair loop per configuration."""
+        pin, m, d, gm, gd = self._pin, self.robot.model, self._data, self.geometry_model, \
+            self._gdata
+        N, P = Q.shape[0], len(self.pairs)
+        dist = np.empty((N, P))
+        p1 = np.empty((N, P, 3)) if witnesses else None
+        nrm = np.empty((N, P, 3)) if witnesses else None
+        res = self._dres
+        if P == 0:
+            return witness_arrays(dist, np.empty((N, 0, 3)), np.empty((N, 0, 3))) \
+                if witnesses else DistanceArrays(dist, None, None, None)
+        try:
+            for i, q in enumerate(Q):
+                pin.computeDistances(m, d, gm, gd, q)
+                dist[i] = [r.min_distance for r in res]
+                if p1 is not None and nrm is not None:
+                    p1[i] = [r.getNearestPoint1() for r in res]
+                    nrm[i] = [r.normal for r in res]
+        except RuntimeError as exc:
+            raise SolverError(f"coal distance computation failed: {exc}") from exc
+        if p1 is None or nrm is None:
+            return DistanceArrays(dist, None, None, None)
+        return witness_arrays(dist, p1, nrm)

@@ -1,0 +1,96 @@
+"""Which geometry pairs are checked: robot links against obstacles, and robot self pairs.
+
+Layout (the column order of every ``(N, n_pairs)`` array of a report): obstacle pairs
+first, robot-geometry-major (for each moving robot geometry, every obstacle in scene
+order), then the self-collision pairs (robot geometry i < j) when requested. In the
+combined geometry model the robot geometries keep their indices ``0..G-1`` and obstacle
+``k`` is geometry ``G + k``.
+
+Robot geometries that never move (attached to the world, ``Robot.base_links``) are not
+paired with obstacles: their status does not depend on the configuration (a floor under
+the base would otherwise always collide). Self pairs exclude ``Robot.adjacent_pairs`` and
+pairs of two fixed geometries.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from promplan.geometry.scene import Scene
+from promplan.validation import freeze
+
+__all__ = ["PairTable", "build_pairs"]
+
+
+@dataclass(frozen=True)
+class PairTable:
+    """The checked pairs.
+
+    Attributes
+    ----------
+    names : tuple of (str, str)
+        ``(robot geometry, obstacle or second robot geometry)`` per pair.
+    first, second : (P,) int
+        Indices in the combined geometry model (robot first).
+    is_self : (P,) bool
+        Self-collision pair (both robot geometries).
+    n_robot_geoms : int
+        G, number of robot geometries.
+    n_obstacle_pairs : int
+        Number of leading obstacle pairs.
+    """
+
+    names: tuple[tuple[str, str], ...]
+    first: npt.NDArray[np.int64]
+    second: npt.NDArray[np.int64]
+    is_self: npt.NDArray[np.bool_]
+    n_robot_geoms: int
+    n_obstacle_pairs: int
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def index(self, first: str, second: str) -> int:
+        """Column of the pair ``(first, second)`` (either order); KeyError if not checked."""
+        for k, (a, b) in enumerate(self.names):
+            if (a, b) == (first, second) or (a, b) == (second, first):
+                return k
+        raise KeyError(f"pair ({first!r}, {second!r}) is not checked")
+
+
+def build_pairs(robot: Any, scene: Scene, *, self_collision: bool) -> PairTable:
+    """Pairs for ``robot`` (a :class:`promplan.geometry.robot.Robot`) against ``scene``."""
+    objs = list(robot.collision_model.geometryObjects)
+    G = len(objs)
+    fixed = {o.name for o in objs if int(o.parentJoint) == 0} | set(robot.base_links)
+    moving = [i for i, o in enumerate(objs) if o.name not in fixed]
+    names: list[tuple[str, str]] = []
+    first: list[int] = []
+    second: list[int] = []
+    for i in moving:
+        for k, ob in enumerate(scene.obstacles):
+            names.append((objs[i].name, ob.name))
+            first.append(i)
+            second.append(G + k)
+    n_obs = len(names)
+    if self_collision:
+        excluded = {frozenset(p) for p in robot.adjacent_pairs}
+        for i in range(G):
+            for j in range(i + 1, G):
+                a, b = objs[i].name, objs[j].name
+                if frozenset((a, b)) in excluded or (a in fixed and b in fixed):
+                    continue
+                if int(objs[i].parentJoint) == int(objs[j].parentJoint):
+                    continue
+                names.append((a, b))
+                first.append(i)
+                second.append(j)
+    f = np.asarray(first, dtype=np.int64)
+    s = np.asarray(second, dtype=np.int64)
+    is_self = np.arange(len(names)) >= n_obs
+    freeze(f, s, is_self)
+    return PairTable(tuple(names), f, s, is_self, G, n_obs)

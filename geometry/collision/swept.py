@@ -1,0 +1,196 @@
+"""Swept checks between waypoints: subdivide each segment so nothing tunnels.
+
+The robot moves on the straight joint-space segment ``q(s) = q_k + s (q_{k+1} - q_k)``,
+s in [0, 1]. Each segment is cut into ``n_k`` equal sub-steps, with either
+
+- ``max_joint_step`` [rad]: ``n_k = ceil(max_j |dq_j| / step)``, or
+- ``max_cartesian_step`` [m]: ``n_k = ceil(B_k / step)`` with the motion bound
+  ``B_k = max_g sum_j R[g, j] |dq_j|`` (:func:`motion_bound_matrix`), an upper bound on
+  the displacement of ANY point of ANY robot geometry along the segment.
+
+With the Cartesian mode, no robot point moves more than ``step`` between two checked
+configurations; a robot geometry of radius r crossing a wall of thickness t must move at
+least ``t + 2 r`` through it, so a step below ``t + 2 r`` cannot tunnel (self pairs move
+relative to each other by at most twice the step).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from promplan.errors import InvalidInputError, ModelError
+from promplan.geometry.collision.backend import CollisionBackend
+from promplan.geometry.collision.results import SweptReport
+from promplan.geometry.collision.shapes import geometry_extent
+from promplan.validation import FloatArray, check_range, freeze
+
+__all__ = ["MAX_SWEPT_SAMPLES", "SweptResolution", "check_swept", "interior_configurations",
+           "motion_bound_matrix",
+           "segment_samples"]
+
+MAX_SWEPT_SAMPLES = 2_000_000
+"""Refuse more interior configurations than this in one swept check (raise the step)."""
+
+_REVOLUTE = ("JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevoluteUnaligned")
+_PRISMATIC = ("JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismaticUnaligned")
+
+
+@dataclass(frozen=True)
+class SweptResolution:
+    """How finely segments are subdivided: exactly one of the two bounds.
+
+    Attributes
+    ----------
+    max_joint_step : float | None
+        Largest change of any joint between checked configurations [rad or m].
+    max_cartesian_step : float | None
+        Largest motion of any robot point between checked configurations [m].
+    """
+
+    max_joint_step: float | None = None
+    max_cartesian_step: float | None = None
+
+    def __post_init__(self) -> None:
+        if (self.max_joint_step is None) == (self.max_cartesian_step is None):
+            raise InvalidInputError("swept_resolution", "exactly one of max_joint_step, "
+                                    "max_cartesian_step", repr(self))
+        if self.max_joint_step is not None:
+            object.__setattr__(self, "max_joint_step", check_range(
+                "swept_resolution.max_joint_step", self.max_joint_step, 0.0, low_open=True))
+        if self.max_cartesian_step is not None:
+            object.__setattr__(self, "max_cartesian_step", check_range(
+                "swept_resolution.max_cartesian_step", self.max_cartesian_step, 0.0,
+                low_open=True))
+
+    @property
+    def mode(self) -> str:
+        """``"joint"`` or ``"cartesian"``."""
+        return "joint" if self.max_joint_step is not None else "cartesian"
+
+    @property
+    def step(self) -> float:
+        """The bound in use."""
+        return float(self.max_joint_step if self.max_joint_step is not None
+                     else self.max_cartesian_step)  # type: ignore[arg-type]
+
+    @classmethod
+    def coerce(cls, value: Any) -> SweptResolution:
+        """A SweptResolution from itself or a number (a max joint step [rad])."""
+        if isinstance(value, SweptResolution):
+            return value
+        return cls(max_joint_step=check_range("swept_resolution", value, 0.0, low_open=True))
+
+
+def motion_bound_matrix(robot: Any) -> FloatArray:
+    """Lever arms ``R (G, n)`` [m per rad or m per m] of every robot geometry.
+
+    The displacement of any point of geometry g when the joints change by dq is at most
+    ``sum_j R[g, j] |dq_j|``: for a revolute joint j upstream of g, R is the sum of the
+    joint-placement lengths from j down to g's joint, plus g's placement offset and extent
+    (triangle inequality; configuration independent); a prismatic joint contributes 1
+    (and its travel lengthens the lever of revolute joints above it).
+
+    Raises
+    ------
+    ModelError
+        For joints other than 1-DoF revolute or prismatic.
+    """
+    model = robot.model
+    objs = list(robot.collision_model.geometryObjects)
+    R = np.zeros((len(objs), int(model.nv)))
+    kinds = [j.shortname() for j in model.joints]
+    for jid in range(1, model.njoints):
+        if kinds[jid] not in _REVOLUTE + _PRISMATIC:
+            raise ModelError(f"joint {model.names[jid]!r} is a {kinds[jid]}; the Cartesian "
+                             "motion bound supports 1-DoF revolute and prismatic joints")
+    travel = np.maximum(np.abs(np.nan_to_num(robot.q_min, posinf=0, neginf=0)),
+                        np.abs(np.nan_to_num(robot.q_max, posinf=0, neginf=0)))
+    for g, obj in enumerate(objs):
+        lever = float(np.linalg.norm(obj.placement.translation)) + geometry_extent(obj.geometry)
+        jid = int(obj.parentJoint)
+        while jid > 0:
+            iv = int(model.idx_vs[jid])
+            if kinds[jid] in _REVOLUTE:
+                R[g, iv] = lever
+            else:
+                R[g, iv] = 1.0
+                lever += float(travel[iv])
+            lever += float(np.linalg.norm(model.jointPlacements[jid].translation))
+            jid = int(model.parents[jid])
+    freeze(R)
+    return R
+
+
+def segment_samples(Q: FloatArray, resolution: SweptResolution,
+                    bound: FloatArray | None) -> npt.NDArray[np.int64]:
+    """(N-1,) sub-steps per segment for ``resolution`` (``bound``: motion_bound_matrix)."""
+    dQ = np.abs(np.diff(Q, axis=0))
+    if resolution.mode == "joint":
+        motion = dQ.max(axis=1) if dQ.size else np.zeros(len(dQ))
+    else:
+        if bound is None:
+            raise InvalidInputError("bound", "motion_bound_matrix(robot) (G, n) for the "
+                                    "Cartesian mode", "None")
+        motion = (dQ @ bound.T).max(axis=1) if bound.size else np.zeros(len(dQ))
+    n = np.maximum(1, np.ceil(motion / resolution.step - 1e-12)).astype(np.int64)
+    return n
+
+
+def interior_configurations(
+    Q: FloatArray, resolution: SweptResolution, bound: FloatArray | None
+) -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray, npt.NDArray[np.int64]]:
+    """Interior configurations of all segments of ``Q (N, n)``.
+
+    Returns
+    -------
+    Qs : (M, n) configurations, segment by segment
+    segment : (M,) int, the segment k of each
+    s : (M,) in (0, 1), its position on the segment
+    n_samples : (N-1,) int, sub-steps per segment (``n - 1`` interior configurations)
+    """
+    n_seg = max(Q.shape[0] - 1, 0)
+    if n_seg == 0:
+        return np.zeros((0, Q.shape[1])), np.zeros(0, np.int64), np.zeros(0), \
+            np.zeros(0, np.int64)
+    n = segment_samples(Q, resolution, bound)
+    total = int(np.sum(n - 1))
+    if total > MAX_SWEPT_SAMPLES:
+        raise InvalidInputError(
+            "swept_resolution", f"a step giving at most {MAX_SWEPT_SAMPLES} interior "
+            "configurations", f"{total} with {resolution}")
+    seg = np.repeat(np.arange(n_seg), n - 1)
+    start = np.concatenate([[0], np.cumsum(n - 1)[:-1]])
+    s = (np.arange(total) - np.repeat(start, n - 1) + 1) / np.repeat(n, n - 1)
+    Qs: FloatArray = Q[seg] + s[:, None] * (Q[seg + 1] - Q[seg])
+    return Qs, seg, s, n
+
+
+def check_swept(backend: CollisionBackend, Q: FloatArray, resolution: SweptResolution,
+                waypoint_pairs: npt.NDArray[np.bool_], bound: FloatArray | None,
+                ) -> SweptReport:
+    """Swept check of every segment of ``Q (N, n)``.
+
+    ``waypoint_pairs (N, P)`` are the pair flags at the waypoints (the segment endpoints);
+    interior configurations are checked in one batched yes/no call, then per pair only
+    where something collides.
+    """
+    N, P = waypoint_pairs.shape
+    n_seg = max(N - 1, 0)
+    Qs, seg, s, n = interior_configurations(Q, resolution, bound)
+    hit = backend.waypoint_collisions(Qs) if len(Qs) else np.zeros(0, dtype=bool)
+    pair = waypoint_pairs[:-1] | waypoint_pairs[1:] if n_seg else np.zeros((0, P), bool)
+    first = np.full(n_seg, np.nan)
+    first[waypoint_pairs[1:].any(axis=1)] = 1.0
+    if np.any(hit):
+        idx = np.flatnonzero(hit)
+        pair_hits = backend.pair_collisions(Qs[idx])
+        np.logical_or.at(pair, seg[idx], pair_hits)
+        np.fmin.at(first, seg[idx], s[idx])
+    first[waypoint_pairs[:-1].any(axis=1)] = 0.0
+    collision = pair.any(axis=1) | ~np.isnan(first)
+    freeze(n, collision, first, pair)
+    return SweptReport(resolution.mode, resolution.step, n, collision, first, pair)
