@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from promplan.errors import InvalidInputError
+from promplan.solvers.linalg import cholesky
 from promplan.validation import FloatArray, as_array, check_range
 
 __all__ = [
@@ -21,6 +22,7 @@ __all__ = [
     "check_log_base",
     "check_returns",
     "effective_sample_size",
+    "gaussian_logpdf",
     "return_scale",
     "sample_kl",
     "softmax_from_log",
@@ -87,3 +89,11 @@ def sample_kl(p: FloatArray, log_base: FloatArray) -> float:
 def effective_sample_size(p: FloatArray) -> float:
     """Kish's effective sample size ``1 / sum p_i^2`` of normalised weights."""
     return float(1.0 / np.sum(p * p))
+
+
+def gaussian_logpdf(x: FloatArray, mean: FloatArray, cov: FloatArray) -> FloatArray:
+    """log N(x_i | mean, cov) ``(N,)`` for x ``(N, M)`` through a Cholesky factor."""
+    ch = cholesky(cov)
+    z = ch.solve_lower((x - mean).T)
+    m = x.shape[1]
+    return -0.5 * (np.sum(z * z, axis=0) + m * np.log(2.0 * np.pi) + ch.logdet())

@@ -24,8 +24,8 @@ from promplan.validation import FloatArray
 __all__ = ["casadi_contextual_dual", "casadi_dual_reps_dual", "casadi_reps_eta"]
 
 _OPTS: dict[str, Any] = {
-    "ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
-    "ipopt.tol": 1e-12, "ipopt.bound_relax_factor": 0.0, "ipopt.acceptable_tol": 1e-10, "ipopt.max_iter": 500,
+    "ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-12,
+    "ipopt.bound_relax_factor": 0.0, "ipopt.acceptable_tol": 1e-10, "ipopt.max_iter": 500,
 }
 
 
@@ -110,7 +110,7 @@ def casadi_dual_reps_dual(
     lam = opti.variable() if log_ratio_bad is not None else ca.MX(0.0)
     kap = opti.variable() if log_ratio_good is not None else ca.MX(0.0)
     c = eta - lam + kap
-    b = ca.DM(r[used])
+    b: Any = ca.DM(r[used])
     obj = eta * epsilon
     if log_ratio_bad is not None:
         opti.subject_to(lam >= 0)

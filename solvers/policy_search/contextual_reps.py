@@ -122,7 +122,7 @@ def _features(contexts: Any, features: Features, n: int) -> FloatArray:
         s = as_array("contexts", contexts, (n, None))
         phi = as_array("features(contexts)", features(s), (n, None))
     else:
-        kind = check_choice("features", features, FEATURES + ("precomputed",))
+        kind = check_choice("features", features, (*FEATURES, "precomputed"))
         if kind == "precomputed":
             phi = as_array("contexts", contexts, (n, None))
         else:
@@ -285,7 +285,7 @@ def solve_contextual_reps(
         greedy = x < 1e-7
     else:
         x, th_z, its, greedy = _newton(r_std, z, lb[used], eps, tol, max_iter)
-    g_std, grad, _, p_used = _terms(x, th_z, r_std, z, lb[used], eps)
+    _g_std, grad, _, p_used = _terms(x, th_z, r_std, z, lb[used], eps)
     p = np.zeros(n)
     p[used] = p_used
     theta = (tmap @ th_z) * scale

@@ -41,15 +41,16 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from promplan.errors import InvalidInputError, NoSolutionFound
+from promplan.solvers.linalg import floor_covariance
 from promplan.solvers.policy_search._common import (
     check_epsilon,
     check_log_base,
     check_returns,
     effective_sample_size,
+    gaussian_logpdf,
     return_scale,
     sample_kl,
 )
-from promplan.solvers.linalg import cholesky, floor_covariance
 from promplan.validation import FloatArray, as_array, check_choice, check_range, freeze
 
 __all__ = ["DualRepsResult", "dual_reps_dual", "dual_reps_log_ratios", "gaussian_logpdf",
@@ -101,14 +102,6 @@ class DualRepsResult(NamedTuple):
     effective_sample_size: float
 
 
-def gaussian_logpdf(x: FloatArray, mean: FloatArray, cov: FloatArray) -> FloatArray:
-    """log N(x_i | mean, cov) ``(N,)`` for x ``(N, M)`` through a Cholesky factor."""
-    ch = cholesky(cov)
-    z = ch.solve_lower((x - mean).T)
-    m = x.shape[1]
-    return -0.5 * (np.sum(z * z, axis=0) + m * np.log(2.0 * np.pi) + ch.logdet())
-
-
 def dual_reps_log_ratios(
     params: Any, returns: Any, mean: Any, cov: Any, *, bad_fraction: float = 0.2,
     good_fraction: float | None = None, floor: float = 1e-6,
@@ -148,7 +141,7 @@ def dual_reps_log_ratios(
 
     def count(name: str, frac: float) -> int:
         frac = check_range(name, frac, 0.0, 1.0, low_open=True, high_open=True)
-        k = int(round(frac * theta.shape[0]))
+        k = round(frac * theta.shape[0])
         if k < 2:
             raise InvalidInputError(name, "a fraction selecting at least 2 rollouts",
                                     f"{frac} of {theta.shape[0]}")

@@ -21,6 +21,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from promplan.errors import InvalidInputError
 from promplan.solvers.linalg import floor_covariance, symmetrize
 from promplan.solvers.policy_search._common import check_returns, effective_sample_size
 from promplan.validation import FloatArray, as_array, check_range, freeze
@@ -86,8 +87,6 @@ def pi2_cma_update(
     d = as_array("weights", weights, ("N",), sizes=sizes)
     mu0 = as_array("old_mean", old_mean, ("M",), sizes=sizes)
     if np.any(d < 0) or not np.any(d > 0):
-        from promplan.errors import InvalidInputError
-
         raise InvalidInputError("weights", "non-negative weights, at least one positive",
                                 f"min {d.min():.3g}, max {d.max():.3g}")
     p = d / d.sum()

@@ -127,7 +127,7 @@ def reps_dual(
     lb = check_log_base(importance_weights, r.shape[0])
     r_max = float(np.max(r[np.isfinite(lb)]))
     a = r - r_max
-    log_z, p, mean_u, var_u = _dual_terms(float(eta), a, lb)
+    log_z, _p, mean_u, var_u = _dual_terms(float(eta), a, lb)
     g = eta * eps + r_max + eta * log_z
     return float(g), eps + log_z - mean_u, var_u / eta
 

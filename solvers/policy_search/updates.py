@@ -35,9 +35,9 @@ __all__ = [
     "LinearGaussianPolicy",
     "fit_linear_gaussian_policy",
     "gaussian_entropy",
-    "two_way_gaussian_kl",
     "kl_bounded_update",
     "latent_em_update",
+    "two_way_gaussian_kl",
     "weighted_ml_update",
 ]
 
@@ -375,28 +375,39 @@ def fit_linear_gaussian_policy(
     return LinearGaussianPolicy(gain, cov)
 
 
-def latent_em_update(demos: Any, weights: Any, model: Any, **kwargs: Any) -> Any:
-    """Re-fit a (reduced) ProMP by the weighted latent EM with ``d_j = weights[j]``.
+def latent_em_update(trajectories: Any, weights: Any, model: Any, **kwargs: Any) -> Any:
+    """Re-fit a reduced ProMP by the weighted latent EM with ``d_j = weights[j]``.
 
-    The bridge of math.md ("Dimensionality reduction", weighted M-step): the
-    re-weighting of a policy-search step becomes the per-trajectory weights of the
-    EM of :mod:`promplan.solvers.reduction`, which then updates ``(mu_v, Sigma_v)``,
-    Omega and Sigma_y together. ``demos`` are the rollouts' trajectories
-    ``(n_j, d)``; ``model`` the current reduced ProMP; extra keyword arguments go to
-    the reduction EM.
+    The bridge of math.md ("Dimensionality reduction", weighted M-step, A.10
+    corrected): the re-weighting of a policy-search step becomes the per-trajectory
+    weights d_j of :func:`promplan.solvers.reduction.weighted_em.fit_reduced_promp`,
+    which then updates ``(mu_v, Sigma_v)``, Omega and Sigma_y together (only the
+    weight ratios matter, so REPS/PI2 weights can be passed as they are).
 
-    Raises
-    ------
-    NotImplementedError
-        If :mod:`promplan.solvers.reduction` does not provide a weighted EM.
+    Parameters
+    ----------
+    trajectories : sequence of (n_j, d) arrays
+        The rollouts' trajectories [DoF units].
+    weights : (N_d,) array
+        d_j >= 0, e.g. ``RepsResult.weights``.
+    model : ProMP or int
+        The current reduced ProMP (its basis, latent size, duration and projection
+        start the EM) or the latent size M_f.
+    **kwargs
+        Passed on to ``fit_reduced_promp`` (``basis``, ``max_iter``, ``tol``,
+        ``update_omega``, ...).
+
+    Returns
+    -------
+    promplan.solvers.reduction.results.ReducedFit
     """
-    try:
-        from promplan.solvers import reduction  # noqa: PLC0415 - optional sibling
-    except ImportError as exc:
-        raise NotImplementedError("promplan.solvers.reduction is not available") from exc
-    fit = getattr(reduction, "fit_reduced_promp_em", None) or getattr(reduction, "weighted_em",
-                                                                   None)
-    if fit is None:
-        raise NotImplementedError("promplan.solvers.reduction has no weighted EM entry point")
+    from promplan.solvers.reduction.weighted_em import fit_reduced_promp
+
     d = as_array("weights", weights, (None,))
-    return fit(demos, weights=d, init=model, **kwargs)
+    if isinstance(model, (int, np.integer)):
+        return fit_reduced_promp(trajectories, int(model), weights=d, **kwargs)
+    opts: dict[str, Any] = {"basis": model.basis, "duration": model.duration}
+    if model.projection is not None:
+        opts["omega_init"] = model.projection
+    opts.update(kwargs)
+    return fit_reduced_promp(trajectories, model.n_params, weights=d, **opts)
