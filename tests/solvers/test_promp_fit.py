@@ -1,0 +1,140 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal
+
+from promplan import InvalidInputError
+from promplan.solvers.basis import GaussianBasis
+from promplan.solvers.promp import demo_statistics, fit_promp, log_likelihood
+
+from .promp_helpers import random_spd
+
+
+def planted_demos(rng: np.random.Generator, n_demos: int, lengths, n_dofs: int = 2,
+                  n_basis: int = 5, noise: float = 1e-3):
+    """Demos drawn from a planted ProMP w ~ N(mu, Sigma), y = Phi w + N(0, noise^2 I)."""
+    basis = GaussianBasis(n_basis)
+    nw = n_dofs * n_basis
+    mu = rng.standard_normal(nw)
+    cov = random_spd(rng, nw, 0.05)
+    w = rng.multivariate_normal(mu, cov, size=n_demos)
+    demos = []
+    for j in range(n_demos):
+        n = lengths[j % len(lengths)]
+        g = basis(np.linspace(0, 1, n))
+        y = g @ w[j].reshape(n_dofs, n_basis).T
+        demos.append(y + noise * rng.standard_normal(y.shape))
+    return basis, mu, cov, demos
+
+
+@pytest.mark.parametrize("method", ["ridge", "em"])
+def test_fit_recovers_planted_distribution_from_unequal_lengths(method: str) -> None:
+    rng = np.random.default_rng(0)
+    basis, mu, cov, demos = planted_demos(rng, 3000, [30, 41, 57], noise=1e-3)
+    res = fit_promp(demos, basis=basis, method=method)
+    p = res.promp
+    se = np.sqrt(np.diag(cov) / 3000)
+    assert np.all(np.abs(p.mean - mu) < 5 * se + 1e-4)
+    assert np.linalg.norm(p.cov - cov) / np.linalg.norm(cov) < 0.08
+    if method == "em":
+        np.testing.assert_allclose(np.diag(p.noise_cov), 1e-6, rtol=0.1)
+        assert res.converged and res.n_iter >= 1
+    assert res.demo_weights.shape == (3000, 10)
+
+
+def test_log_likelihood_matches_dense_marginal() -> None:
+    rng = np.random.default_rng(1)
+    basis, mu, cov, demos = planted_demos(rng, 4, [7, 9], noise=0.05)
+    noise = random_spd(rng, 2, 0.01)
+    dj = np.array([1.0, 0.5, 2.0, 0.0])
+    st = demo_statistics(demos, basis, weights=dj)
+    expected = 0.0
+    for j, y in enumerate(demos):
+        g = basis(np.linspace(0, 1, y.shape[0]))
+        psi = np.einsum("ab,tf->tabf", np.eye(2), g).reshape(-1, 10)  # rows (t, dof)
+        c = psi @ cov @ psi.T + np.kron(np.eye(y.shape[0]), noise)
+        expected += dj[j] * multivariate_normal(psi @ mu, c).logpdf(y.ravel())
+    np.testing.assert_allclose(log_likelihood(st, mu, cov, noise), expected, rtol=1e-10)
+
+
+def test_em_never_decreases_likelihood_and_improves_on_ridge() -> None:
+    rng = np.random.default_rng(2)
+    basis, _, _, demos = planted_demos(rng, 12, [20, 33], n_dofs=3, n_basis=6, noise=0.02)
+    res = fit_promp(demos, basis=basis, method="em", tol=0.0, max_iter=40)
+    ll = np.array(res.log_likelihood)
+    assert len(ll) == 41 and res.n_iter == 40
+    assert np.all(np.diff(ll) >= -1e-9 * np.abs(ll[:-1]))
+    assert ll[-1] > ll[0]
+    st = demo_statistics(demos, basis)
+    p = res.promp
+    # the reported objective is the one of the returned parameters (up to the final floor)
+    np.testing.assert_allclose(log_likelihood(st, p.mean, p.cov, p.noise_cov), ll[-1],
+                               rtol=1e-6)
+    np.linalg.cholesky(p.cov)
+    np.linalg.cholesky(p.noise_cov)
+
+
+@pytest.mark.parametrize("method", ["ridge", "em"])
+def test_integer_weights_equal_duplicated_demos_and_scale_invariance(method: str) -> None:
+    rng = np.random.default_rng(3)
+    basis, _, _, demos = planted_demos(rng, 5, [15, 22], noise=0.01)
+    dj = np.array([2, 1, 3, 1, 1])
+    dup = [y for y, k in zip(demos, dj, strict=True) for _ in range(k)]
+    kw = {"basis": basis, "method": method, "max_iter": 5, "tol": 0.0}
+    a = fit_promp(demos, weights=dj, **kw).promp
+    b = fit_promp(dup, **kw).promp
+    c = fit_promp(demos, weights=7.5 * dj, **kw).promp
+    for q in (b, c):
+        np.testing.assert_allclose(a.mean, q.mean, atol=1e-9)
+        np.testing.assert_allclose(a.cov, q.cov, atol=1e-9 * np.abs(a.cov).max())
+        np.testing.assert_allclose(a.noise_cov, q.noise_cov, rtol=1e-7)
+    # a zero weight drops the demo
+    z = fit_promp(demos, weights=[1, 1, 1, 1, 0], **kw).promp
+    d = fit_promp(demos[:4], **kw).promp
+    np.testing.assert_allclose(z.mean, d.mean, atol=1e-9)
+
+
+def test_explicit_phases_equal_default_and_rank_deficient_prior_is_floored() -> None:
+    rng = np.random.default_rng(4)
+    basis, _, _, demos = planted_demos(rng, 3, [25, 30], n_dofs=3, n_basis=8)
+    a = fit_promp(demos, basis=basis)
+    b = fit_promp(demos, basis=basis, phases=[np.linspace(0, 1, len(y)) for y in demos])
+    np.testing.assert_array_equal(a.promp.mean, b.promp.mean)
+    # 3 demos, 24 weights: the ML covariance has rank 2; the floor keeps it PD
+    vals = np.linalg.eigvalsh(a.promp.cov)
+    assert vals.min() >= 0.99e-6 * np.trace(a.promp.cov) / 24
+    assert a.promp.n_params == 24
+
+
+def test_fit_from_3d_array_and_default_basis() -> None:
+    rng = np.random.default_rng(5)
+    y = rng.standard_normal((4, 30, 2))
+    p = fit_promp(y, 7).promp
+    assert p.basis.n_basis == 7 and p.n_dofs == 2 and p.mean.shape == (14,)
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "field"),
+    [
+        (([],), {}, "demos"),
+        (([np.zeros((10, 2)), np.zeros((10, 3))],), {}, "demos"),
+        (([np.full((10, 2), np.nan)],), {}, "demos"),
+        (([np.zeros((10, 2))],), {"method": "gibbs"}, "method"),
+        (([np.zeros((10, 2))] * 2,), {"weights": [1.0, -1.0]}, "weights"),
+        (([np.zeros((10, 2))] * 2,), {"weights": [0.0, 0.0]}, "weights"),
+        (([np.zeros((10, 2))] * 2,), {"weights": [1.0]}, "weights"),
+        (([np.zeros((10, 2))],), {"phases": [np.linspace(0, 2, 10)]}, "phases"),
+        (([np.zeros((10, 2))],), {"phases": [np.linspace(0, 1, 9)]}, "phases"),
+        (([np.zeros((10, 2))],), {"phases": []}, "phases"),
+        (([np.zeros((1, 2))],), {}, "demos"),
+        (([np.zeros(10)],), {}, "demos"),
+        (([np.zeros((10, 2))],), {"ridge": -1.0}, "ridge"),
+        (([np.zeros((10, 2))],), {"noise_floor": 0.0}, "noise_floor"),
+        (([np.zeros((10, 2))], 0), {}, "n_basis"),
+        ((np.zeros((10, 2)),), {}, "demos"),
+    ],
+)
+def test_bad_fit_input_is_rejected(args, kwargs, field: str) -> None:
+    with pytest.raises(InvalidInputError, match=field):
+        fit_promp(*args, **kwargs)
