@@ -1,0 +1,233 @@
+"""Track a joint reference in MuJoCo and record what happened, step by step.
+
+Two controllers (``SimulationModel.controller``), both with error dynamics of natural
+frequency ``w`` and damping ratio ``zeta`` (``e = q_ref - q``):
+
+- ``"computed_torque"``: ``tau = (M(q) + h D) a + c(q, qd) - f_passive(q, qd)`` with
+  ``a = qdd_ref + w^2 e + 2 zeta w de``: ``M`` applied as ``mj_mulM`` (sparse), ``c`` is
+  ``qfrc_bias`` (Coriolis, centrifugal, gravity), ``f_passive`` the joint springs and
+  dampers, and ``h D`` (step times joint damping) compensates the implicit integration of
+  the damping, so that ``qdd = a`` exactly in the integrator. The controller uses
+  ``mj_step1`` / ``mj_step2``, so ``M`` and ``c`` are those of the current state (not one
+  step stale). It is not told about contacts: a contact disturbs it as it would a real one.
+- ``"position"``: MuJoCo position servos (``kp = M_jj w^2``, ``kv = 2 zeta w M_jj``,
+  integrated implicitly) with gravity compensation through the actuators; the target is
+  ``q_ref + (kv / kp) qd_ref``, i.e. the servo torque is ``kp e + kv de + g(q)``.
+
+Per step the loop records the state, the demanded (unsaturated) and applied torques, the
+contacts MuJoCo found (``d.contact[:d.ncon]``), and optionally the signed distance of
+every monitored link-obstacle geom pair (``mj_geomDistance``). Everything else (errors,
+violations, summaries) is computed afterwards from these arrays, vectorised.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from promplan.errors import ModelError
+from promplan.geometry.validation.reference import Reference
+from promplan.geometry.validation.scene_model import SimulationModel
+from promplan.validation import FloatArray, freeze
+
+__all__ = ["SimulationTrace", "simulate_tracking"]
+
+IntArray = npt.NDArray[np.int64]
+
+
+class SimulationTrace(NamedTuple):
+    """What one simulation recorded (read-only arrays).
+
+    Attributes
+    ----------
+    t : (K+1,) [s]
+        Sample times; sample k is the state at the start of step k.
+    q_ref, qd_ref : (K+1, n) [rad, rad/s]
+        The reference.
+    q, qd : (K+1, n) [rad, rad/s]
+        Executed positions and velocities (NaN after a divergence).
+    tau_command : (K+1, n) [N m]
+        Torque the controller demanded, before actuator saturation.
+    tau_applied : (K+1, n) [N m]
+        Joint torque the actuators applied (saturated, ``qfrc_actuator``).
+    contact_step : (C,) int
+        Step index of every MuJoCo contact found.
+    contact_geoms : (C, 2) int
+        Its geom ids.
+    contact_dist : (C,) [m]
+        Its signed distance (negative: penetration).
+    contact_pos : (C, 3) [m]
+        Its world position.
+    distance_step : (D,) int
+        Steps at which distances were measured.
+    distances : (D, P) [m]
+        Signed distance of each ``SimulationModel.distance_pairs`` pair, capped at the
+        cap (a value equal to the cap means "at least the cap").
+    diverged_step : int
+        First step at which MuJoCo reported a bad acceleration (and reset), ``-1`` if none.
+    """
+
+    t: FloatArray
+    q_ref: FloatArray
+    qd_ref: FloatArray
+    q: FloatArray
+    qd: FloatArray
+    tau_command: FloatArray
+    tau_applied: FloatArray
+    contact_step: IntArray
+    contact_geoms: IntArray
+    contact_dist: FloatArray
+    contact_pos: FloatArray
+    distance_step: IntArray
+    distances: FloatArray
+    diverged_step: int
+
+
+class _Recorder:
+    """Preallocated buffers for the per-step records."""
+
+    def __init__(self, n_samples: int, n: int, n_pairs: int, n_distance_samples: int) -> None:
+        self.q = np.full((n_samples, n), np.nan)
+        self.qd = np.full((n_samples, n), np.nan)
+        self.tau_command = np.full((n_samples, n), np.nan)
+        self.tau_applied = np.full((n_samples, n), np.nan)
+        self.contact_step: list[IntArray] = []
+        self.contact_geoms: list[IntArray] = []
+        self.contact_dist: list[FloatArray] = []
+        self.contact_pos: list[FloatArray] = []
+        self.distance_step = np.zeros(n_distance_samples, dtype=np.int64)
+        self.distances = np.full((n_distance_samples, n_pairs), np.nan)
+        self.n_distance = 0
+
+    def record_contacts(self, d: Any, k: int) -> None:
+        contact = d.contact
+        count = len(contact.dist)
+        self.contact_step.append(np.full(count, k, dtype=np.int64))
+        self.contact_geoms.append(np.array(contact.geom, dtype=np.int64))
+        self.contact_dist.append(np.array(contact.dist, dtype=float))
+        self.contact_pos.append(np.array(contact.pos, dtype=float))
+
+    def trace(self, ref: Reference, diverged_step: int) -> SimulationTrace:
+        def cat(parts: list[Any], shape: tuple[int, ...], dtype: type) -> Any:
+            return np.concatenate(parts) if parts else np.zeros(shape, dtype=dtype)
+
+        arrays = (
+            self.q, self.qd, self.tau_command, self.tau_applied,
+            cat(self.contact_step, (0,), np.int64), cat(self.contact_geoms, (0, 2), np.int64),
+            cat(self.contact_dist, (0,), float), cat(self.contact_pos, (0, 3), float),
+            self.distance_step[: self.n_distance].copy(), self.distances[: self.n_distance].copy(),
+        )
+        freeze(*arrays)
+        return SimulationTrace(ref.t, ref.q, ref.qd, *arrays, diverged_step=diverged_step)
+
+
+def _check_layout(sim: SimulationModel) -> None:
+    m = sim.model
+    n = sim.n_dofs
+    identity = np.arange(n)
+    if not (m.nq == m.nv == m.nu == n and np.array_equal(sim.qpos_index, identity)
+            and np.array_equal(sim.dof_index, identity)
+            and np.array_equal(sim.actuator_index, identity)):
+        raise ModelError(
+            "the validation needs an MJCF whose only joints are the robot's 1-DoF joints, in "
+            f"the robot's order: nq={m.nq}, nv={m.nv}, nu={m.nu} for {n} robot joints"
+        )
+
+
+def simulate_tracking(
+    sim: SimulationModel,
+    ref: Reference,
+    *,
+    frequency: float = 30.0,
+    damping_ratio: float = 1.0,
+    distances: bool = True,
+    distance_stride: int = 1,
+    distance_cap: float = 1.0,
+) -> SimulationTrace:
+    """Run the controller of ``sim`` on ``ref`` from the reference's initial state.
+
+    Parameters
+    ----------
+    sim : SimulationModel
+        Compiled robot + scene (its ``sim_dt`` must be the reference's step).
+    ref : Reference
+        From :func:`~promplan.geometry.validation.reference.resample_reference`.
+    frequency : float
+        Natural frequency ``w`` of the computed-torque error dynamics [rad/s] (the
+        position servos' gains were fixed when ``sim`` was built).
+    damping_ratio : float
+        Damping ratio ``zeta`` of the computed-torque error dynamics.
+    distances : bool
+        Measure the signed distance of every monitored link-obstacle pair.
+    distance_stride : int
+        Measure every ``distance_stride`` steps (and at the last sample).
+    distance_cap : float
+        ``distmax`` of ``mj_geomDistance`` [m].
+
+    Returns
+    -------
+    SimulationTrace
+        Deterministic: the same inputs give bit-identical arrays.
+    """
+    _check_layout(sim)
+    m = sim.model
+    d = mujoco.MjData(m)
+    n = sim.n_dofs
+    K = len(ref.t) - 1
+    pairs = sim.distance_pairs if distances else np.zeros((0, 2), dtype=np.int64)
+    measure = np.zeros(K + 1, dtype=bool)
+    if len(pairs):
+        measure[::distance_stride] = True
+        measure[K] = True
+    rec = _Recorder(K + 1, n, len(pairs), int(measure.sum()))
+    pair_list = [(int(a), int(b)) for a, b in pairs]
+    qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
+    qpos[:] = ref.q[0]
+    qvel[:] = ref.qd[0]
+    bad_acc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+    computed_torque = sim.controller == "computed_torque"
+    kp_ct, kd_ct = frequency**2, 2.0 * damping_ratio * frequency
+    h_damping = m.opt.timestep * m.dof_damping
+    target = ref.q + (sim.kv / np.where(sim.kp > 0, sim.kp, 1.0)) * ref.qd
+    q_ref, qd_ref, qdd_ref = ref.q, ref.qd, ref.qdd
+    Ma = np.zeros(n)
+    gravcomp = np.zeros((K + 1, n))
+    diverged = -1
+    for k in range(K + 1):
+        mujoco.mj_step1(m, d)  # kinematics, collisions, M, bias, passive at state k
+        rec.q[k] = qpos
+        rec.qd[k] = qvel
+        if d.ncon:
+            rec.record_contacts(d, k)
+        if measure[k]:
+            row = rec.distances[rec.n_distance]
+            rec.distance_step[rec.n_distance] = k
+            for p, (g1, g2) in enumerate(pair_list):
+                row[p] = mujoco.mj_geomDistance(m, d, g1, g2, distance_cap, None)
+            rec.n_distance += 1
+        if computed_torque:
+            a = qdd_ref[k] + kp_ct * (q_ref[k] - qpos) + kd_ct * (qd_ref[k] - qvel)
+            mujoco.mj_mulM(m, d, Ma, a)
+            tau = Ma + h_damping * a + d.qfrc_bias - d.qfrc_passive
+            rec.tau_command[k] = tau
+            ctrl[:] = tau
+        else:
+            gravcomp[k] = d.qfrc_gravcomp
+            ctrl[:] = target[k]
+        if k == K:
+            mujoco.mj_fwdActuation(m, d)
+            rec.tau_applied[k] = d.qfrc_actuator
+            break
+        mujoco.mj_step2(m, d)
+        rec.tau_applied[k] = d.qfrc_actuator
+        if bad_acc.number:
+            diverged = k
+            rec.q[k + 1:] = np.nan
+            rec.qd[k + 1:] = np.nan
+            break
+    if not computed_torque:
+        rec.tau_command[:] = sim.kp * (target - rec.q) - sim.kv * rec.qd + gravcomp
+    return rec.trace(ref, diverged)

@@ -1,0 +1,251 @@
+"""Validate a planned joint trajectory by simulating it in MuJoCo: the public entry point.
+
+:func:`validate_trajectory` compiles the robot's MJCF with the scene's obstacles
+(:mod:`.scene_model`), resamples the plan at the simulation step (:mod:`.reference`),
+tracks it with a computed-torque or position-servo controller (:mod:`.tracking`) and
+turns the recording into a :class:`~.report.ValidationReport` (:mod:`.checks`): tracking
+error, contacts and penetration per (link, obstacle), self contacts, planned and executed
+joint position / velocity limits, demanded torque against the torque limits, near-miss
+clearance per link-obstacle pair, and a success flag with its reasons.
+
+The run is deterministic (MuJoCo is, single-threaded, from a fresh ``MjData``): the same
+inputs give an identical report.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from promplan.errors import InvalidInputError
+from promplan.geometry.validation.checks import (
+    compute_tracking_error,
+    find_limit_violations,
+    summarize_clearances,
+    summarize_contacts,
+)
+from promplan.geometry.validation.reference import resample_reference, waypoint_times
+from promplan.geometry.validation.report import ValidationReport
+from promplan.geometry.validation.scene_model import (
+    CONTROLLERS,
+    RobotLike,
+    SimulationModel,
+    build_simulation_model,
+)
+from promplan.geometry.validation.tracking import SimulationTrace, simulate_tracking
+from promplan.validation import FloatArray, as_array, check_choice, check_int, check_range
+
+__all__ = ["MAX_STEPS", "validate_trajectory"]
+
+MAX_STEPS = 2_000_000
+"""Largest number of simulation steps one validation may run."""
+
+_PLANNED_TOL = 1e-9  # [rad], [rad/s]: the plan itself gets no slack
+_TORQUE_TOL = 1e-6  # [N m]: a demand above tau_max saturates the actuator
+
+
+def _check_robot(robot: Any) -> RobotLike:
+    missing = [a for a in ("name", "mjcf_path", "joint_names", "q_min", "q_max", "v_max",
+                           "tau_max") if not hasattr(robot, a)]
+    if missing:
+        raise InvalidInputError("robot", "a promplan.geometry.robot.Robot (load_robot(...))",
+                                f"{type(robot).__name__} without {', '.join(missing)}")
+    checked: RobotLike = robot
+    return checked
+
+
+def _split_timing(duration: Any, t: Any, n_waypoints: int) -> tuple[Any, Any]:
+    """Accept ``duration`` positionally as either a scalar [s] or the times (N,) [s]."""
+    if t is None and duration is not None and np.ndim(duration) == 1:
+        return None, duration
+    return duration, t
+
+
+def validate_trajectory(
+    robot: Any,
+    scene: Any | None,
+    Q: Any,
+    duration: Any = None,
+    *,
+    t: Any = None,
+    Qd: Any = None,
+    Qdd: Any = None,
+    controller: str = "computed_torque",
+    sim_dt: float = 0.001,
+    frequency: float = 30.0,
+    damping_ratio: float = 1.0,
+    distances: bool = True,
+    distance_stride: int = 1,
+    distance_cap: float = 1.0,
+    clearance_threshold: float = 0.02,
+    require_clearance: bool = False,
+    tracking_tolerance: float = 0.05,
+    position_tolerance: float = 1e-3,
+    velocity_tolerance: float = 1e-2,
+    contact_tolerance: float = 0.0,
+    keep_trace: bool = True,
+) -> ValidationReport:
+    """Simulate the plan ``Q`` on ``robot`` among ``scene``'s obstacles and report.
+
+    Parameters
+    ----------
+    robot : Robot
+        A robot with an MJCF model (``load_robot("arm7")``).
+    scene : Scene or None
+        Obstacles (None: none).
+    Q : (N, n) [rad]
+        Planned joint positions, N >= 2 waypoints, n = ``robot.n_dofs``.
+    duration : float [s] or (N,) [s], optional
+        Total duration (waypoints evenly spread), or the waypoint times; exactly one of
+        ``duration`` and ``t``.
+    t : (N,) [s], optional
+        Strictly increasing waypoint times (shifted to start at 0).
+    Qd, Qdd : (N, n) [rad/s, rad/s^2], optional
+        Waypoint velocities / accelerations: the reference is then the cubic / quintic
+        Hermite spline through them (else a not-a-knot cubic spline through ``Q``).
+    controller : str
+        ``"computed_torque"`` (default) or ``"position"``.
+    sim_dt : float
+        Simulation step [s], in (0, 0.01].
+    frequency, damping_ratio : float
+        Error dynamics of the controller: natural frequency [rad/s] and damping ratio.
+    distances : bool
+        Measure link-obstacle distances (``mj_geomDistance``) for the clearance.
+    distance_stride : int
+        Measure every this many steps.
+    distance_cap : float
+        Distances are computed up to this value [m] (farther pairs report the cap).
+    clearance_threshold : float
+        A pair closer than this [m] (but not penetrating) is a near miss.
+    require_clearance : bool
+        Count near misses as failures.
+    tracking_tolerance : float
+        Largest acceptable absolute tracking error [rad].
+    position_tolerance, velocity_tolerance : float
+        Allowed excess of the executed motion beyond the position [rad] and velocity
+        [rad/s] limits (MuJoCo's limits are soft); the planned motion gets none.
+    contact_tolerance : float
+        Contacts shallower than this [m] are ignored (0: any penetration counts).
+    keep_trace : bool
+        Attach the per-step :class:`SimulationTrace` to the report (for plots, renders).
+
+    Returns
+    -------
+    ValidationReport
+
+    Raises
+    ------
+    InvalidInputError
+        Bad shapes, NaN, unknown controller (valid ones listed), bad options.
+    ModelError
+        The robot has no usable MJCF.
+    SceneError
+        A malformed obstacle.
+    SolverError
+        MuJoCo failed to compile the model.
+    """
+    robot = _check_robot(robot)
+    controller = check_choice("controller", controller, CONTROLLERS)
+    n = len(robot.joint_names)
+    sizes: dict[str, int] = {}
+    Q_arr = as_array("Q", Q, ("N", n), sizes=sizes)
+    if Q_arr.shape[0] < 2:
+        raise InvalidInputError("Q", f"at least 2 waypoints of shape (N, {n})",
+                                f"shape {Q_arr.shape}")
+    Qd_arr = None if Qd is None else as_array("Qd", Qd, ("N", n), sizes=sizes)
+    Qdd_arr = None if Qdd is None else as_array("Qdd", Qdd, ("N", n), sizes=sizes)
+    duration, t = _split_timing(duration, t, Q_arr.shape[0])
+    t_arr = waypoint_times(Q_arr.shape[0], duration, t)
+    sim_dt = check_range("sim_dt", sim_dt, 0.0, 0.01, low_open=True)
+    n_steps = max(1, round(float(t_arr[-1]) / sim_dt))
+    if n_steps > MAX_STEPS:
+        raise InvalidInputError("duration / sim_dt", f"at most {MAX_STEPS} simulation steps",
+                                f"{n_steps} steps ({t_arr[-1]} s at {sim_dt} s)")
+    frequency = check_range("frequency", frequency, 0.0, low_open=True)
+    damping_ratio = check_range("damping_ratio", damping_ratio, 0.0, low_open=True)
+    distance_stride = check_int("distance_stride", distance_stride, low=1)
+    distance_cap = check_range("distance_cap", distance_cap, 0.0, low_open=True)
+    clearance_threshold = check_range("clearance_threshold", clearance_threshold, 0.0)
+    tracking_tolerance = check_range("tracking_tolerance", tracking_tolerance, 0.0)
+    position_tolerance = check_range("position_tolerance", position_tolerance, 0.0)
+    velocity_tolerance = check_range("velocity_tolerance", velocity_tolerance, 0.0)
+    contact_tolerance = check_range("contact_tolerance", contact_tolerance, 0.0)
+
+    sim = build_simulation_model(robot, scene, controller=controller, sim_dt=sim_dt,
+                                 q0=Q_arr[0], servo_frequency=frequency,
+                                 servo_damping_ratio=damping_ratio)
+    ref = resample_reference(t_arr, Q_arr, sim_dt, Qd=Qd_arr, Qdd=Qdd_arr)
+    trace = simulate_tracking(sim, ref, frequency=frequency, damping_ratio=damping_ratio,
+                              distances=bool(distances), distance_stride=distance_stride,
+                              distance_cap=distance_cap)
+    return _build_report(
+        robot, sim, trace, t_arr, Q_arr, Qd_arr,
+        clearance_threshold=clearance_threshold, require_clearance=bool(require_clearance),
+        tracking_tolerance=tracking_tolerance, position_tolerance=position_tolerance,
+        velocity_tolerance=velocity_tolerance, contact_tolerance=contact_tolerance,
+        keep_trace=bool(keep_trace),
+    )
+
+
+def _build_report(robot: RobotLike, sim: SimulationModel, trace: SimulationTrace,
+                  t_way: FloatArray, Q: FloatArray, Qd: FloatArray | None, *,
+                  clearance_threshold: float, require_clearance: bool,
+                  tracking_tolerance: float, position_tolerance: float,
+                  velocity_tolerance: float, contact_tolerance: float,
+                  keep_trace: bool) -> ValidationReport:
+    names = tuple(robot.joint_names)
+    q_min, q_max = np.asarray(robot.q_min, float), np.asarray(robot.q_max, float)
+    v_max, tau_max = np.asarray(robot.v_max, float), np.asarray(robot.tau_max, float)
+    t = trace.t
+    planned_t = np.concatenate([t, t_way])
+    planned_q = np.vstack([trace.q_ref, Q])
+    planned_qd = trace.qd_ref if Qd is None else np.vstack([trace.qd_ref, Qd])
+    planned_qd_t = t if Qd is None else planned_t
+    violations = [
+        *find_limit_violations("position", "planned", planned_t, planned_q, q_min, q_max,
+                               names, _PLANNED_TOL),
+        *find_limit_violations("velocity", "planned", planned_qd_t, planned_qd, -v_max, v_max,
+                               names, _PLANNED_TOL),
+        *find_limit_violations("position", "executed", t, trace.q, q_min, q_max, names,
+                               position_tolerance),
+        *find_limit_violations("velocity", "executed", t, trace.qd, -v_max, v_max, names,
+                               velocity_tolerance),
+        *find_limit_violations("torque", "executed", t, trace.tau_command, -tau_max, tau_max,
+                               names, _TORQUE_TOL),
+    ]
+    tracking = compute_tracking_error(t, trace.q, trace.q_ref)
+    contacts, self_contacts = summarize_contacts(sim, trace, contact_tolerance)
+    clearances = summarize_clearances(sim, trace, contacts, clearance_threshold)
+    near = tuple((c.link, c.obstacle) for c in clearances if c.near_miss)
+    depths = [c.max_penetration for c in (*contacts, *self_contacts)]
+    notes = tuple(f"mesh obstacle {name!r} is not convex: MuJoCo collides its convex hull"
+                  for name in sim.non_convex_meshes)
+    reasons: list[str] = []
+    diverged = trace.diverged_step >= 0
+    if diverged:
+        reasons.append(f"simulation diverged (MuJoCo bad acceleration) at "
+                       f"t={t[trace.diverged_step]:.3f} s")
+    reasons += [c.describe("contact") for c in contacts]
+    reasons += [c.describe("self contact") for c in self_contacts]
+    reasons += [v.describe() for v in violations]
+    if tracking.worst > tracking_tolerance:
+        j = int(np.argmax(tracking.max))
+        reasons.append(f"tracking error of {names[j]} {tracking.worst:.3g} rad exceeds the "
+                       f"tolerance {tracking_tolerance:.3g} rad at "
+                       f"t={tracking.time_of_max[j]:.3f} s")
+    if require_clearance:
+        reasons += [f"near miss {c.link} - {c.obstacle}: clearance {1e3 * c.min_distance:.1f} mm "
+                    f"< {1e3 * clearance_threshold:.1f} mm at t={c.time:.3f} s"
+                    for c in clearances if c.near_miss]
+    return ValidationReport(
+        robot=str(robot.name), controller=sim.controller, sim_dt=sim.sim_dt,
+        duration=float(t[-1]), n_steps=len(t) - 1, joint_names=names, tracking=tracking,
+        contacts=contacts, self_contacts=self_contacts,
+        max_penetration=float(max(depths, default=0.0)), violations=tuple(violations),
+        clearances=clearances,
+        min_clearance=min((c.min_distance for c in clearances), default=None),
+        clearance_threshold=clearance_threshold, near_misses=near, diverged=diverged,
+        notes=notes, success=not reasons, reasons=tuple(reasons),
+        trace=trace if keep_trace else None,
+    )
