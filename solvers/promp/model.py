@@ -60,6 +60,15 @@ class ConditionResult(NamedTuple):
     jitter: float
 
 
+def _owned(name: str, value: Any, shape: tuple[Any, ...]) -> FloatArray:
+    """Validated read-only array; frozen float64 inputs are shared, anything else copied."""
+    shared = (isinstance(value, np.ndarray) and value.dtype == np.float64
+              and not value.flags.writeable)
+    arr = as_array(name, value, shape, copy=not shared)
+    freeze(arr)
+    return arr
+
+
 def _symmetric(name: str, a: FloatArray) -> None:
     scale = float(np.abs(a).max()) if a.size else 0.0
     if a.size and float(np.abs(a - a.T).max()) > 1e-8 * (scale + 1e-300):
@@ -96,7 +105,8 @@ class ProMP:
 
     Notes
     -----
-    Arrays are copied and made read-only. Construction validates shapes,
+    Arrays are copied and made read-only (read-only float64 arrays are shared, so
+    derived ProMPs share their basis, projection and noise arrays). Construction validates shapes,
     finiteness, symmetry and non-negative diagonals (not full PSD-ness, which would
     cost an eigendecomposition per object).
     """
@@ -118,23 +128,18 @@ class ProMP:
         nw = d * self.basis.n_basis
         proj = None
         if self.projection is not None:
-            proj = as_array("projection", self.projection, (nw, None), copy=True)
+            proj = _owned("projection", self.projection, (nw, None))
             if proj.shape[1] < 1:
                 raise InvalidInputError("projection", f"shape ({nw}, M) with M >= 1",
                                         f"shape {proj.shape}")
-            freeze(proj)
         m = nw if proj is None else proj.shape[1]
-        mean = as_array("mean", self.mean, (m,), copy=True)
-        cov = as_array("cov", self.cov, (m, m), copy=True)
+        mean = _owned("mean", self.mean, (m,))
+        cov = _owned("cov", self.cov, (m, m))
         _symmetric("cov", cov)
-        noise = as_array("noise_cov", self.noise_cov, (d, d), copy=True)
+        noise = _owned("noise_cov", self.noise_cov, (d, d))
         _symmetric("noise_cov", noise)
-        off = None
-        if self.offset is not None:
-            off = as_array("offset", self.offset, (nw,), copy=True)
-            freeze(off)
+        off = None if self.offset is None else _owned("offset", self.offset, (nw,))
         duration = check_range("duration", self.duration, low=0.0, low_open=True)
-        freeze(mean, cov, noise)
         for name, value in (("n_dofs", d), ("mean", mean), ("cov", cov), ("noise_cov", noise),
                             ("projection", proj), ("offset", off), ("duration", duration)):
             object.__setattr__(self, name, value)

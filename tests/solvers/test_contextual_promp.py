@@ -1,0 +1,110 @@
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from promplan import InvalidInputError
+from promplan.solvers.basis import GaussianBasis
+from promplan.solvers.contextual_promp import ContextualProMP, fit_contextual_promp
+from promplan.solvers.promp import ProMP
+
+from .promp_helpers import random_spd
+
+
+def linear_context_demos(rng: np.random.Generator, n: int = 60):
+    """Demos whose weights depend linearly on a 2-D context: w = a + B s + noise."""
+    basis = GaussianBasis(6)
+    a = rng.standard_normal(12)
+    b = rng.standard_normal((12, 2))
+    s = rng.uniform(-1, 1, size=(n, 2))
+    w = a + s @ b.T + 0.01 * rng.standard_normal((n, 12))
+    x = np.linspace(0, 1, 40)
+    g = basis(x)
+    demos = np.stack([g @ wj.reshape(2, 6).T for wj in w])
+    return basis, a, b, s, demos, x
+
+
+def test_conditioning_on_a_context_recovers_the_linear_map() -> None:
+    rng = np.random.default_rng(0)
+    basis, a, b, s, demos, x = linear_context_demos(rng)
+    res = fit_contextual_promp(demos, s, basis=basis)
+    m = res.model
+    assert m.n_context == 2 and res.contexts.shape == (60, 2)
+    np.testing.assert_allclose(m.gain(), b, atol=0.02)
+    for ctx in ([0.3, -0.5], [0.0, 0.9]):
+        p = m.condition_context(ctx)
+        assert isinstance(p, ProMP)
+        np.testing.assert_allclose(p.mean, a + b @ np.asarray(ctx), atol=0.02)
+        truth = basis(x) @ (a + b @ np.asarray(ctx)).reshape(2, 6).T
+        np.testing.assert_allclose(p.mean_trajectory(x), truth, atol=0.03)
+        # the conditional spread is the residual spread, far below the marginal one
+        assert p.std_trajectory(x, include_noise=False).max() < 0.1 * m.promp.std_trajectory(
+            x, include_noise=False).max()
+
+
+def test_condition_context_matches_gaussian_closed_form() -> None:
+    rng = np.random.default_rng(1)
+    basis = GaussianBasis(4)
+    joint = random_spd(rng, 8 + 3)
+    mean = rng.standard_normal(11)
+    p = ProMP(basis, 2, mean[:8], joint[:8, :8], 1e-4 * np.eye(2))
+    m = ContextualProMP(p, mean[8:], joint[8:, 8:], joint[:8, 8:])
+    s = rng.standard_normal(3)
+    k = joint[:8, 8:] @ np.linalg.inv(joint[8:, 8:])
+    q = m.condition_context(s)
+    np.testing.assert_allclose(q.mean, mean[:8] + k @ (s - mean[8:]), atol=1e-10)
+    np.testing.assert_allclose(q.cov, joint[:8, :8] - k @ joint[8:, :8], atol=1e-10)
+    np.testing.assert_array_equal(q.noise_cov, p.noise_cov)
+
+
+def test_contextual_with_projected_marginal_keeps_projection() -> None:
+    rng = np.random.default_rng(2)
+    basis = GaussianBasis(5)
+    joint = random_spd(rng, 4 + 1)
+    om = rng.standard_normal((10, 4))
+    p = ProMP(basis, 2, np.zeros(4), joint[:4, :4], 1e-4 * np.eye(2), projection=om,
+              offset=np.ones(10))
+    m = ContextualProMP(p, [0.0], joint[4:, 4:], joint[:4, 4:])
+    q = m.condition_context(0.7)
+    assert q.projection is p.projection and q.n_params == 4
+    assert np.abs(q.mean - 0.7 * joint[:4, 4] / joint[4, 4]).max() < 1e-10
+
+
+def test_scalar_contexts_weights_and_round_trip() -> None:
+    rng = np.random.default_rng(3)
+    t = np.linspace(0, 1, 30)
+    s = rng.uniform(0, 1, 25)
+    demos = [np.stack([c * np.sin(np.pi * t), t], 1) + 1e-3 * rng.standard_normal((30, 2))
+             for c in s]
+    res = fit_contextual_promp(demos, s, 8, weights=np.full(25, 3.0))
+    same = fit_contextual_promp(demos, s, 8)
+    np.testing.assert_allclose(res.model.cross_cov, same.model.cross_cov, atol=1e-12)
+    p = res.model.condition_context(0.5)
+    np.testing.assert_allclose(p.mean_trajectory([0.5])[0], [0.5, 0.5], atol=0.01)
+    m2 = ContextualProMP.from_dict(json.loads(json.dumps(res.model.to_dict())))
+    np.testing.assert_array_equal(m2.condition_context(0.2).mean,
+                                  res.model.condition_context(0.2).mean)
+
+
+def test_bad_contextual_input_is_rejected() -> None:
+    rng = np.random.default_rng(4)
+    demos = rng.standard_normal((5, 20, 2))
+    with pytest.raises(InvalidInputError, match="contexts"):
+        fit_contextual_promp(demos, np.zeros((4, 1)), 5)
+    with pytest.raises(InvalidInputError, match="contexts"):
+        fit_contextual_promp(demos, np.full(5, np.nan), 5)
+    with pytest.raises(InvalidInputError, match="demos"):
+        fit_contextual_promp([], np.zeros((0, 1)), 5)
+    with pytest.raises(InvalidInputError, match="context_reg"):
+        fit_contextual_promp(demos, np.zeros(5), 5, context_reg=-1.0)
+    m = fit_contextual_promp(demos, rng.standard_normal((5, 2)), 5).model
+    with pytest.raises(InvalidInputError, match="context"):
+        m.condition_context([1.0])
+    with pytest.raises(InvalidInputError, match="context_cov"):
+        ContextualProMP(m.promp, [0.0], [[-1.0]], np.zeros((10, 1)))
+    with pytest.raises(InvalidInputError, match="cross_cov"):
+        ContextualProMP(m.promp, [0.0], [[1.0]], np.zeros((9, 1)))
+    with pytest.raises(InvalidInputError, match="data"):
+        ContextualProMP.from_dict({"promp": {}})
