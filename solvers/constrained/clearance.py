@@ -1,0 +1,154 @@
+"""Obstacle clearance rows: signed distance >= d_safe, linearised for the SQP.
+
+math.md: ``n^T (p(w_k) + J_p (w - w_k)) >= d_safe`` with p the closest point on the robot,
+n the separating normal and J_p its Jacobian with respect to w (chain rule through
+the kinematics and ``Phi_t^T``; for a reduced ProMP also through Omega: the design
+rows of :meth:`ProMP.design` already include it). Two implementations of the SQP's
+:class:`~promplan.solvers.constrained.problem.NonlinearConstraint`:
+
+- :class:`PointClearance`: a point ProMP (its DoFs are coordinates, Frank et al.'s 2D
+  setups) among spheres / circles; distances and normals are analytic,
+  ``d = |y_t - c| - r``, ``dd/dv = n^T H_t``.
+- :class:`RobotClearance` (in :mod:`~promplan.solvers.constrained.robot_clearance`):
+  a joint-space ProMP of a robot in a scene, with the collision module's signed
+  distances, witness points and distance Jacobians.
+
+Rows are kept at every phase of a grid that should be denser than the steps the
+plan is executed at, so that the clearance also holds between steps (the basis makes
+the trajectory smooth; ``evaluate`` checks every row).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from promplan.errors import InvalidInputError
+from promplan.solvers.constrained.problem import Linearization
+from promplan.validation import FloatArray, as_array, check_range
+
+__all__ = ["PointClearance", "normals_with_fallback"]
+
+
+def normals_with_fallback(diff: FloatArray, tangent: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Unit normals ``diff / |diff|`` and the norms; a zero ``diff`` uses a direction
+    orthogonal to the path tangent (so that a path through an obstacle's centre is
+    pushed sideways, not left without a gradient).
+
+    Parameters
+    ----------
+    diff : (..., p) array
+        Point minus obstacle centre.
+    tangent : (..., p) array
+        Path velocity at the same steps (broadcastable to diff).
+    """
+    dist = np.linalg.norm(diff, axis=-1)
+    n = diff / np.maximum(dist, 1e-300)[..., None]
+    small = dist < 1e-9
+    if small.any():
+        p = diff.shape[-1]
+        t = np.broadcast_to(tangent, diff.shape)[small]
+        e = np.zeros_like(t)
+        e[:, -1 if p > 1 else 0] = 1.0
+        # Gram-Schmidt of a fixed axis against the tangent.
+        tn = t / np.maximum(np.linalg.norm(t, axis=-1, keepdims=True), 1e-300)
+        alt = e - np.sum(e * tn, axis=-1, keepdims=True) * tn
+        bad = np.linalg.norm(alt, axis=-1) < 1e-6
+        alt[bad] = np.roll(e[bad], 1, axis=-1)
+        n[small] = alt / np.linalg.norm(alt, axis=-1, keepdims=True)
+    return n, dist
+
+
+class PointClearance:
+    """Spheres (circles in 2D) that the trajectory point must clear by ``d_safe``.
+
+    Parameters
+    ----------
+    promp : ProMP
+        The point ProMP (conditioned prior); ``dofs`` of it are the coordinates.
+    centers : (K, p) array
+        Obstacle centres in the coordinates of ``dofs``.
+    radii : (K,) array
+        Radii (> 0).
+    phase : (n,) array
+        Phase grid where the clearance is enforced.
+    d_safe : float
+        Required signed distance (>= 0) [units of the DoFs].
+    dofs : sequence of int, optional
+        DoFs of the point (default: all, p = d).
+    activation : float, optional
+        ``linearize`` keeps only rows with distance below ``d_safe + activation``
+        (default: all rows).
+    chance : bool
+        Tighten by ``kappa |J L|`` under an alpha (linearised variance of the distance).
+    """
+
+    name = "clearance"
+
+    def __init__(self, promp: Any, centers: Any, radii: Any, phase: FloatArray,
+                 d_safe: float = 0.0, *, dofs: Any = None, activation: float | None = None,
+                 chance: bool = True) -> None:
+        d = promp.n_dofs
+        sel = np.arange(d) if dofs is None else np.asarray(dofs, dtype=int)
+        if sel.ndim != 1 or sel.size == 0 or sel.min() < 0 or sel.max() >= d:
+            raise InvalidInputError("clearance.dofs", f"DoF indices in [0, {d - 1}]",
+                                    repr(dofs))
+        p = sel.size
+        c = as_array("clearance.centers", np.atleast_2d(centers), (None, p))
+        r = as_array("clearance.radii", np.atleast_1d(radii), (c.shape[0],))
+        if np.any(r <= 0):
+            raise InvalidInputError("clearance.radii", "positive radii", repr(r))
+        self.d_safe = check_range("clearance.d_safe", d_safe, low=0.0)
+        self.activation = None if activation is None else check_range(
+            "clearance.activation", activation, low=0.0)
+        self.chance = bool(chance)
+        self.centers, self.radii, self.phase = c, r, np.asarray(phase, dtype=float)
+        n = self.phase.shape[0]
+        H = promp.design(self.phase, 0).reshape(n, d, -1)[:, sel]  # (n, p, M)
+        self._H = H
+        self._c = promp.mean_trajectory(self.phase, 0)[:, sel] - H @ promp.mean
+        Hd = promp.design(self.phase, 1).reshape(n, d, -1)[:, sel]
+        self._Hd = Hd
+        self._cd = promp.mean_trajectory(self.phase, 1)[:, sel] - Hd @ promp.mean
+
+    def points(self, v: FloatArray) -> FloatArray:
+        """The point trajectory (n, p) for parameters v."""
+        return np.asarray(self._H @ v + self._c)
+
+    def _rows(self, v: FloatArray) -> Linearization:
+        y = self.points(v)  # (n, p)
+        vel = self._Hd @ v + self._cd
+        diff = y[:, None, :] - self.centers[None, :, :]  # (n, K, p)
+        normal, dist = normals_with_fallback(diff, vel[:, None, :])
+        sd = dist - self.radii[None, :]  # (n, K)
+        inside = sd < 0
+        for k in np.flatnonzero(inside.any(axis=0)):
+            # A path through an obstacle: the steps inside get one separating normal, the
+            # offset of the deepest step across the path (perpendicular to the tangent), so
+            # that their half-spaces agree instead of pushing the entering steps back and
+            # the leaving steps forward.
+            deep = int(np.argmin(sd[:, k]))
+            t = vel[deep] / max(float(np.linalg.norm(vel[deep])), 1e-300)
+            across = diff[deep, k] - (diff[deep, k] @ t) * t
+            n_k, _ = normals_with_fallback(across[None, :], vel[deep][None, :])
+            normal[inside[:, k], k] = n_k[0]
+            sd[inside[:, k], k] = diff[inside[:, k], k] @ n_k[0] - self.radii[k]
+        values = sd.ravel()  # row t*K + k
+        jac = np.einsum("nkp,npm->nkm", normal, self._H).reshape(values.size, -1)
+        K = self.radii.size
+        return Linearization(values, jac, np.full(values.size, self.d_safe),
+                             np.repeat(self.phase, K), np.tile(np.arange(K), self.phase.size))
+
+    def evaluate(self, v: FloatArray) -> Linearization:
+        """All rows at v: signed distances (n K,), Jacobians (n K, M), bounds, labels."""
+        return self._rows(v)
+
+    def linearize(self, v: FloatArray) -> Linearization:
+        """Rows at v, restricted to distances below ``d_safe + activation``."""
+        lin = self._rows(v)
+        if self.activation is None:
+            return lin
+        keep = lin.values <= self.d_safe + self.activation
+        return Linearization(lin.values[keep], lin.jacobian[keep], lin.lower[keep],
+                             lin.phase[keep], lin.item[keep])

@@ -1,0 +1,193 @@
+"""One call: condition a ProMP on via-points, then constrain it (the public entry point).
+
+``condition_constrained(promp, via_points=..., limits=..., walls=..., clearance=...,
+alpha=...)`` does math.md's "Constrained conditioning (the QP)":
+
+1. condition on the via-points (exact and noisy joint-space observations, then
+   task-space points, linearised and iterated): mu', Sigma';
+2. factor Sigma' (Cholesky with the least jitter; a rank-deficient Sigma' is
+   regularised by that jitter) and build the rows: via-point equalities, joint
+   position / velocity / acceleration limits and walls at every step of the phase
+   grid, clearance (nonlinear, re-linearised by the SQP);
+3. with an ``alpha``, tighten every limit and clearance row by ``kappa sigma``
+   (``kappa = z_{1-alpha}``, ``sigma`` the row's standard deviation under Sigma');
+4. solve the whitened QP / SQP; return a **new** ProMP with the mean moved to the
+   solution and the covariance Sigma' kept, so that each (linear) limit holds with
+   probability >= 1 - alpha under the returned distribution (exactly for linear rows;
+   to first order for clearance).
+
+Covariance choice: the conditioned Sigma' is kept, not shrunk (Frank et al. also
+optimise a Cholesky factor of the covariance; see ``promplan.solvers.constrained.ipopt``
+for that objective). When the tightening cannot be met with Sigma' (a limit band
+narrower than ``2 kappa sigma_t``), the status is "infeasible" and the conflict names
+the limit row.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from scipy.stats import norm
+
+from promplan.errors import InvalidInputError
+from promplan.solvers.constrained.limits import JointLimits, Wall, limit_blocks, wall_blocks
+from promplan.solvers.constrained.problem import ConstrainedProblem, NonlinearConstraint
+from promplan.solvers.constrained.result import ConstrainedResult, Timings, WarmStart
+from promplan.solvers.constrained.sqp import SQPOptions, solve_constrained_problem
+from promplan.solvers.constrained.viapoints import (
+    TaskViaPoint,
+    TaskViaPointConstraint,
+    condition_task_via_points,
+    via_point_blocks,
+)
+from promplan.solvers.linalg import cholesky
+from promplan.validation import FloatArray, as_array, check_int, check_range, describe
+
+__all__ = ["condition_constrained", "kappa_from_alpha", "phase_grid"]
+
+
+def kappa_from_alpha(alpha: float | None) -> float:
+    """``z_{1-alpha}`` (0 for ``alpha=None``: constraints on the mean only).
+
+    Raises
+    ------
+    InvalidInputError
+        alpha outside the open interval (0, 1).
+    """
+    if alpha is None:
+        return 0.0
+    a = check_range("alpha", alpha, 0.0, 1.0, low_open=True, high_open=True)
+    return float(norm.ppf(1.0 - a))
+
+
+def phase_grid(steps: Any) -> FloatArray:
+    """A phase grid: an int n gives ``linspace(0, 1, n)``; an array is validated in [0, 1]."""
+    if isinstance(steps, (int, np.integer)) and not isinstance(steps, bool):
+        return np.linspace(0.0, 1.0, check_int("steps", steps, low=2))
+    x = as_array("steps", steps, (None,))
+    if x.size < 1 or x.min() < 0 or x.max() > 1:
+        raise InvalidInputError("steps", "an int >= 2 or phases in [0, 1]", describe(steps))
+    return x
+
+
+def _split_via_points(promp: Any, via_points: Any) -> tuple[list[Any], list[TaskViaPoint]]:
+    from promplan.solvers.promp import Observation
+
+    if isinstance(via_points, (Observation, TaskViaPoint)):
+        via_points = (via_points,)
+    if not isinstance(via_points, Sequence):
+        raise InvalidInputError("via_points", "a sequence of Observation / TaskViaPoint",
+                                describe(via_points))
+    joint, task = [], []
+    for i, vp in enumerate(via_points):
+        if isinstance(vp, Observation):
+            d = promp.n_dofs
+            if (vp.dofs is None and vp.size != d) or (vp.dofs is not None and max(vp.dofs) >= d):
+                raise InvalidInputError(f"via_points[{i}].dofs",
+                                        f"DoF indices in [0, {d - 1}] (values for all {d} "
+                                        "DoFs when dofs is None)",
+                                        repr(vp.dofs if vp.dofs is not None else vp.size))
+            joint.append(vp)
+        elif isinstance(vp, TaskViaPoint):
+            task.append(vp)
+        else:
+            raise InvalidInputError(f"via_points[{i}]", "an Observation or a TaskViaPoint",
+                                    describe(vp))
+    return joint, task
+
+
+def condition_constrained(
+    promp: Any,
+    *,
+    via_points: Sequence[Any] = (),
+    limits: JointLimits | None = None,
+    walls: Sequence[Wall] = (),
+    clearance: Sequence[NonlinearConstraint] | NonlinearConstraint = (),
+    alpha: float | None = None,
+    steps: Any = 100,
+    robot: Any = None,
+    options: SQPOptions | None = None,
+    warm_start: WarmStart | None = None,
+) -> ConstrainedResult:
+    """Most likely ProMP under via-points, limits, walls and clearance (math.md QP).
+
+    Parameters
+    ----------
+    promp : ProMP
+        Prior (full or reduced).
+    via_points : sequence of Observation or TaskViaPoint
+        Exact observations are equalities of the mean (and zero-variance points of
+        the returned covariance); noisy ones are soft (conditioned on only);
+        TaskViaPoint needs ``robot``.
+    limits : JointLimits, optional
+        Position / velocity / acceleration bounds per DoF (``JointLimits.from_robot``).
+    walls : sequence of Wall
+        Half-spaces on the trajectory.
+    clearance : NonlinearConstraint or sequence of them
+        :class:`PointClearance` (point ProMP among spheres) or
+        :class:`~promplan.solvers.constrained.robot_clearance.RobotClearance`; build
+        them on the *prior* ProMP (rows depend only on the basis and the offset).
+    alpha : float in (0, 1), optional
+        Chance level: every limit / clearance row holds with probability 1 - alpha
+        under the returned ProMP (None: constraints on the mean only).
+    steps : int or (n,) array
+        Phase grid of the limits (int n: ``linspace(0, 1, n)``).
+    robot : Robot, optional
+        For task-space via-points.
+    options : SQPOptions
+    warm_start : WarmStart, optional
+        ``result.warm_start`` of a similar earlier request (same limits and steps).
+
+    Returns
+    -------
+    ConstrainedResult
+        ``status`` in ``STATUSES``; never raises for an infeasible request.
+
+    Raises
+    ------
+    InvalidInputError
+        NaN via-point, unknown DoF, alpha outside (0, 1), malformed limits.
+    """
+    t0 = time.perf_counter()
+    from promplan.solvers.promp import ProMP
+
+    if not isinstance(promp, ProMP):
+        raise InvalidInputError("promp", "a ProMP", describe(promp))
+    kappa = kappa_from_alpha(alpha)
+    phase = phase_grid(steps)
+    joint_vps, task_vps = _split_via_points(promp, via_points)
+    if task_vps and robot is None:
+        raise InvalidInputError("robot", "a Robot for task-space via-points", "None")
+    lims = None if limits is None else limits.validated(promp.n_dofs)
+    nls: tuple[NonlinearConstraint, ...] = (
+        (clearance,) if hasattr(clearance, "linearize")  # type: ignore[assignment]
+        else tuple(clearance))
+    for i, nl in enumerate(nls):
+        if not hasattr(nl, "linearize") or not hasattr(nl, "evaluate"):
+            raise InvalidInputError(f"clearance[{i}]", "a NonlinearConstraint (PointClearance, "
+                                    "RobotClearance)", describe(nl))
+
+    cond = promp.condition(joint_vps).promp if joint_vps else promp
+    mean, cov = cond.mean, cond.cov
+    if task_vps:
+        task = TaskViaPointConstraint(promp, robot, task_vps)
+        mean, cov, _ = condition_task_via_points(mean, cov, task)
+        cond = promp.with_params(mean, cov)
+        nls = (*nls, task)
+    factor = cholesky(cov, max_tries=14).L
+    blocks = [*via_point_blocks(promp, joint_vps)]
+    if lims is not None:
+        blocks += limit_blocks(promp, lims, phase)
+    blocks += wall_blocks(promp, tuple(walls), phase)
+    problem = ConstrainedProblem(np.array(mean), factor, tuple(blocks), nls, kappa)
+    t1 = time.perf_counter()
+    out = solve_constrained_problem(problem, options=options, warm_start=warm_start)
+    new = cond if out.status == "infeasible" else cond.with_params(out.v, cond.cov)
+    t2 = time.perf_counter()
+    return ConstrainedResult(out.status, new, out.iterations, out.qp_solves, out.residuals,
+                             Timings(t1 - t0, out.solve_time, t2 - t0), out.conflicts,
+                             float(out.z @ out.z) if out.status != "infeasible" else 0.0,
+                             out.warm_start, out.message)

@@ -1,0 +1,171 @@
+"""Value types of constrained conditioning: constraint blocks and the weight-space problem.
+
+Everything here lives in the ProMP's parameter space ``v`` (``v = w`` for a full ProMP;
+``w = Omega v + offset`` for a reduced one, math.md "Dimensionality reduction"). A
+constraint block is a set of linear rows ``lower <= A v <= upper`` (an equality when
+``lower == upper``); nonlinear constraints (obstacle clearance, task-space via-points)
+produce such blocks when linearised at an iterate (see :class:`NonlinearConstraint`).
+
+The problem solved (math.md, "Constrained conditioning (the QP)") is
+
+    minimise (v - mu')^T Sigma'^{-1} (v - mu')  subject to the blocks,
+
+worked in whitened variables ``v = mu' + L z`` with ``L L^T = Sigma'`` so that the
+objective is ``|z|^2`` and no inverse is ever formed. A block marked ``chance`` is
+tightened by ``kappa sqrt(a^T Sigma' a) = kappa |a^T L|`` per row, kappa = z_{1-alpha}.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol
+
+import numpy as np
+import scipy.linalg as sla
+
+from promplan.validation import FloatArray, freeze
+
+__all__ = [
+    "ConstrainedProblem",
+    "ConstraintBlock",
+    "Linearization",
+    "NonlinearConstraint",
+    "row_label",
+]
+
+
+class ConstraintBlock(NamedTuple):
+    """Linear rows ``lower <= A v <= upper`` sharing one name.
+
+    Attributes
+    ----------
+    name : str
+        Constraint family, e.g. ``"position_limit"``, ``"via_point[0]"``,
+        ``"clearance"``. Used to name conflicting constraints.
+    A : (m, M) array
+        Rows in parameter space.
+    lower, upper : (m,) arrays
+        Bounds (``-inf`` / ``inf`` for a missing side; equal for an equality) in the
+        row's units (rad, rad/s, m ...).
+    phase : (m,) array
+        Phase of each row (for reports).
+    item : (m,) int array
+        The DoF (limits, via-points) or the pair index (clearance) of each row.
+    chance : bool
+        Tighten by ``kappa |a^T L|`` when the problem has an alpha.
+    """
+
+    name: str
+    A: FloatArray
+    lower: FloatArray
+    upper: FloatArray
+    phase: FloatArray
+    item: np.ndarray
+    chance: bool = True
+
+    @property
+    def n_rows(self) -> int:
+        """Number of rows m."""
+        return int(self.A.shape[0])
+
+
+def row_label(block: ConstraintBlock, row: int, side: str) -> str:
+    """Human-readable name of one row of a block (``side`` is "lower", "upper" or "equal")."""
+    return f"{block.name} {side} (item {int(block.item[row])}, phase {block.phase[row]:.4g})"
+
+
+class Linearization(NamedTuple):
+    """A nonlinear constraint ``g(v) >= lower`` (or ``== lower``) linearised at ``v_k``.
+
+    Attributes
+    ----------
+    values : (m,) array
+        ``g(v_k)``.
+    jacobian : (m, M) array
+        ``dg/dv`` at ``v_k``.
+    lower : (m,) array
+        Required lower bound (``d_safe`` for clearance, the target for an equality).
+    phase : (m,) array
+    item : (m,) int array
+        Pair / DoF index of each row.
+    equality : bool
+        Rows are equalities ``g(v) == lower``.
+    """
+
+    values: FloatArray
+    jacobian: FloatArray
+    lower: FloatArray
+    phase: FloatArray
+    item: np.ndarray
+    equality: bool = False
+
+    def block(self, name: str, v_k: FloatArray, chance: bool) -> ConstraintBlock:
+        """Rows ``g(v_k) + J (v - v_k) >= lower`` as a linear block in ``v``."""
+        shift = self.jacobian @ v_k - self.values
+        lo = self.lower + shift
+        hi = lo.copy() if self.equality else np.full_like(lo, np.inf)
+        return ConstraintBlock(name, self.jacobian, lo, hi, self.phase, self.item,
+                               chance and not self.equality)
+
+
+class NonlinearConstraint(Protocol):
+    """What the SQP needs from a nonlinear constraint (clearance, task via-point).
+
+    ``linearize(v)`` returns the rows at the parameter iterate ``v`` (it may drop rows far
+    from active, e.g. pairs farther than an activation distance); ``evaluate(v)`` returns
+    the true values and bounds of *every* row so that the final check is exhaustive.
+    """
+
+    name: str
+    chance: bool
+
+    def linearize(self, v: FloatArray) -> Linearization:
+        """Rows linearised at ``v``."""
+        ...
+
+    def evaluate(self, v: FloatArray) -> Linearization:
+        """All rows (with Jacobians, for the chance tightening) at ``v``."""
+        ...
+
+
+@dataclass(frozen=True)
+class ConstrainedProblem:
+    """The weight-space problem: a Gaussian and constraints on its parameters.
+
+    Parameters
+    ----------
+    mean : (M,) array
+        mu' (the prior conditioned on via-points and context).
+    factor : (M, M) array
+        L with ``L L^T = Sigma'`` (lower Cholesky factor of the possibly floored
+        conditioned covariance); the whitening map is ``v = mean + L z``.
+    blocks : tuple of ConstraintBlock
+        Linear constraints (limits, joint-space via-points, walls).
+    nonlinear : tuple of NonlinearConstraint
+        Constraints re-linearised by the SQP (clearance, task-space via-points).
+    kappa : float
+        Chance tightening z_{1-alpha} (0 = constraints on the mean only).
+    """
+
+    mean: FloatArray
+    factor: FloatArray
+    blocks: tuple[ConstraintBlock, ...] = ()
+    nonlinear: tuple[NonlinearConstraint, ...] = ()
+    kappa: float = 0.0
+
+    def __post_init__(self) -> None:
+        freeze(self.mean, self.factor)
+
+    @property
+    def n_params(self) -> int:
+        """Number of parameters M."""
+        return int(self.mean.shape[0])
+
+    def params_from_whitened(self, z: FloatArray) -> FloatArray:
+        """``v = mean + L z``."""
+        return self.mean + self.factor @ z
+
+    def whitened_from_params(self, v: FloatArray) -> FloatArray:
+        """``z = L^{-1} (v - mean)`` (triangular solve)."""
+        return np.asarray(sla.solve_triangular(self.factor, v - self.mean, lower=True,
+                                               check_finite=False))

@@ -1,0 +1,271 @@
+"""The weight-space QP in whitened variables, solved through qpsolvers (OSQP default).
+
+With ``v = mu' + L z`` (``L L^T = Sigma'``) the objective of math.md's constrained
+conditioning, ``(v - mu')^T Sigma'^{-1} (v - mu')``, is ``|z|^2`` and every linear row
+``lower <= a^T v <= upper`` becomes ``lower - a^T mu' <= (L^T a)^T z <= upper - a^T mu'``;
+a chance row is tightened by ``kappa |L^T a|`` (math.md: ``a^T mu <= b - z_{1-alpha}
+sqrt(a^T Sigma' a)``). So the QP is the projection of the origin onto a polytope:
+
+    minimise 1/2 |z|^2   subject to   lo <= C z <= hi,   C = A L  (rows normalised).
+
+Most of the thousands of limit rows are inactive. They are handled by a working set
+(cutting planes): solve with the rows violated or near-active at the start point plus
+the warm-start rows, check *all* rows, add the violated ones, repeat. Because the
+objective is a projection, a subproblem solution that satisfies every row is the
+optimum of the full problem. The final active set is then re-solved exactly
+(least-norm solution of the active equalities) so via-points hold to round-off,
+which an ADMM solver alone does not give.
+
+An infeasible subproblem means the full problem is infeasible; the rows taking part
+are found by :func:`promplan.solvers.constrained.infeasibility.find_conflicting_rows`.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+
+from promplan.errors import SolverError
+from promplan.validation import FloatArray
+
+__all__ = ["QPOptions", "WhitenedQP", "WhitenedSolution", "solve_whitened_qp"]
+
+
+class QPOptions(NamedTuple):
+    """Settings of the whitened QP.
+
+    Attributes
+    ----------
+    solver : str
+        qpsolvers backend ("osqp" default; "clarabel" also installed).
+    tolerance : float
+        Allowed violation of a row after normalisation, in the row's units.
+    eps : float
+        Solver absolute/relative tolerance.
+    margin : float
+        Rows whose slack at the start point is below ``margin`` (normalised units,
+        i.e. whitened distance) enter the initial working set.
+    max_rounds : int
+        Cutting-plane rounds before giving up.
+    max_iter : int
+        OSQP iteration limit per solve.
+    """
+
+    solver: str = "osqp"
+    tolerance: float = 1e-7
+    eps: float = 1e-9
+    margin: float = 0.5
+    max_rounds: int = 30
+    max_iter: int = 20000
+
+
+class WhitenedQP(NamedTuple):
+    """``minimise 1/2 |z|^2  s.t.  lo <= C z <= hi`` (rows with ``lo == hi`` are equalities).
+
+    Attributes
+    ----------
+    C : (m, M) array
+        Rows (normalised to unit norm where non-zero).
+    lo, hi : (m,) arrays
+    scale : (m,) array
+        The norms the rows were divided by (0 for rows that z cannot move).
+    """
+
+    C: FloatArray
+    lo: FloatArray
+    hi: FloatArray
+    scale: FloatArray
+
+    @staticmethod
+    def from_rows(C: FloatArray, lo: FloatArray, hi: FloatArray) -> WhitenedQP:
+        """Normalise rows ``lo <= C z <= hi`` (zero rows are kept with scale 0)."""
+        norms = np.sqrt(np.einsum("ij,ij->i", C, C))
+        big = norms > 1e-12 * max(1.0, float(norms.max(initial=0.0)))
+        s = np.where(big, norms, 1.0)
+        return WhitenedQP(C / s[:, None], lo / s, hi / s, np.where(big, norms, 0.0))
+
+    def violation(self, z: FloatArray) -> FloatArray:
+        """Per-row violation ``max(lo - C z, C z - hi, 0)`` in the rows' original units."""
+        r = self.C @ z
+        v = np.maximum(np.maximum(self.lo - r, r - self.hi), 0.0)
+        return v * np.where(self.scale > 0, self.scale, 1.0)
+
+
+class WhitenedSolution(NamedTuple):
+    """Outcome of :func:`solve_whitened_qp`.
+
+    Attributes
+    ----------
+    status : str
+        "solved", "infeasible" or "solver_failed".
+    z : (M,) array
+        Solution (the start point when not solved).
+    working : (m,) bool array
+        Rows in the final working set.
+    active : (m,) bool array
+        Rows active at the solution.
+    rounds : int
+        Subproblems solved.
+    message : str
+    """
+
+    status: str
+    z: FloatArray
+    working: np.ndarray
+    active: np.ndarray
+    rounds: int
+    message: str = ""
+
+
+def _solve_subproblem(qp: WhitenedQP, rows: np.ndarray, z0: FloatArray,
+                      box: tuple[FloatArray, FloatArray] | None,
+                      options: QPOptions) -> tuple[str, FloatArray, str]:
+    """Solve the QP restricted to ``rows`` with qpsolvers; returns (status, z, message)."""
+    from qpsolvers import Problem, solve_problem
+
+    n = z0.shape[0]
+    C, lo, hi = qp.C[rows], qp.lo[rows], qp.hi[rows]
+    eq = lo == hi
+    up = ~eq & np.isfinite(hi)
+    dn = ~eq & np.isfinite(lo)
+    G = np.vstack([C[up], -C[dn]])
+    h = np.concatenate([hi[up], -lo[dn]])
+    problem = Problem(
+        sp.eye(n, format="csc"), np.zeros(n),
+        sp.csc_matrix(G) if G.shape[0] else None, h if G.shape[0] else None,
+        sp.csc_matrix(C[eq]) if eq.any() else None, lo[eq] if eq.any() else None,
+        None if box is None else box[0], None if box is None else box[1],
+    )
+    kwargs: dict[str, Any] = {}
+    if options.solver == "osqp":
+        kwargs = {"eps_abs": options.eps, "eps_rel": options.eps, "polishing": True,
+                  "max_iter": options.max_iter, "eps_prim_inf": 1e-7}
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            sol = solve_problem(problem, solver=options.solver, initvals=z0, **kwargs)
+    except Exception as exc:  # backend crash: re-raised typed
+        raise SolverError(f"QP backend {options.solver!r} failed: {exc}") from exc
+    if sol.found and sol.x is not None and np.all(np.isfinite(sol.x)):
+        return "solved", np.asarray(sol.x, dtype=float), ""
+    extras = sol.extras if isinstance(sol.extras, dict) else {}
+    info = extras.get("info")
+    text = str(getattr(info, "status", "")) if info is not None else str(extras.get("status", ""))
+    text = text.replace("SolverStatus.", "").replace("PrimalInfeasible", "primal infeasible")
+    if "infeasible" in text.lower() and "dual" not in text.lower():
+        return "infeasible", z0, text
+    x = getattr(sol, "x", None)
+    if x is not None and np.all(np.isfinite(x)):
+        # Inaccurate / iteration-limited: usable when the rows hold (checked by caller).
+        viol = qp.violation(np.asarray(x, dtype=float))[rows].max(initial=0.0)
+        if viol <= 100 * options.tolerance:
+            return "solved", np.asarray(x, dtype=float), text
+    return "solver_failed", z0, text or "no solution"
+
+
+def _polish(qp: WhitenedQP, z: FloatArray, active: np.ndarray,
+            tol: float) -> FloatArray:
+    """Least-norm point of the active rows as equalities, kept if it stays feasible.
+
+    Minimising |z|^2 on the active face ``C_A z = b_A`` gives ``z = C_A^+ b_A``; the
+    sides come from where z sits. Returns z unchanged when the active rows are
+    degenerate or the polished point violates another row.
+    """
+    if not active.any():
+        return np.zeros_like(z) if qp.violation(np.zeros_like(z)).max(initial=0.0) <= tol else z
+    CA = qp.C[active]
+    r = CA @ z
+    b = np.where(np.abs(r - qp.lo[active]) <= np.abs(r - qp.hi[active]),
+                 qp.lo[active], qp.hi[active])
+    zp, *_ = np.linalg.lstsq(CA, b, rcond=1e-10)
+    if np.abs(CA @ zp - b).max() > tol or qp.violation(zp).max(initial=0.0) > tol:
+        return z
+    # The multipliers of the face must have the right signs (else z was optimal).
+    lam, *_ = np.linalg.lstsq(CA.T, zp, rcond=1e-10)
+    upper = b == qp.hi[active]
+    eq = qp.lo[active] == qp.hi[active]
+    ok = eq | np.where(upper, lam <= 1e-8, lam >= -1e-8)
+    return zp if ok.all() else z
+
+
+def solve_whitened_qp(
+    qp: WhitenedQP,
+    *,
+    z0: FloatArray | None = None,
+    working: np.ndarray | None = None,
+    box: tuple[FloatArray, FloatArray] | None = None,
+    options: QPOptions | None = None,
+) -> WhitenedSolution:
+    """Solve ``minimise 1/2 |z|^2  s.t.  lo <= C z <= hi`` by a working set of rows.
+
+    Parameters
+    ----------
+    qp : WhitenedQP
+        Rows (m of them) in whitened coordinates.
+    z0 : (M,) array, optional
+        Start point (warm start; 0 by default).
+    working : (m,) bool array, optional
+        Rows to include from the start (warm start across requests / SQP iterations).
+    box : ((M,), (M,)) arrays, optional
+        Bounds on z (the SQP's trust region).
+    options : QPOptions
+
+    Returns
+    -------
+    WhitenedSolution
+    """
+    options = options or QPOptions()
+    m, n = qp.C.shape
+    z = np.zeros(n) if z0 is None else np.asarray(z0, dtype=float)
+    if box is not None:
+        z = np.clip(z, box[0], box[1])
+    tol = options.tolerance
+    # Rows z cannot move must hold as they are.
+    fixed = qp.scale == 0
+    if fixed.any():
+        bad = fixed & ((qp.lo > tol) | (qp.hi < -tol))
+        if bad.any():
+            return WhitenedSolution("infeasible", z, bad, np.zeros(m, bool), 0,
+                                    "constraints violated where the distribution has no "
+                                    "variance")
+    r = qp.C @ z
+    slack = np.minimum(r - qp.lo, qp.hi - r)
+    work = (~fixed) & ((slack < options.margin) | (qp.lo == qp.hi))
+    if working is not None and working.shape == (m,):
+        work |= working & ~fixed
+    rounds = 0
+    while True:
+        rounds += 1
+        rows = np.flatnonzero(work)
+        if rows.size == 0 and box is None:
+            z = np.zeros(n)
+            status, msg = "solved", ""
+        else:
+            status, z_new, msg = _solve_subproblem(qp, rows, z, box, options)
+            if status != "solved" and options.solver != "clarabel":
+                fallback = options._replace(solver="clarabel")
+                status2, z2, msg2 = _solve_subproblem(qp, rows, z, box, fallback)
+                if status2 == "solved" or status == "solver_failed":
+                    status, z_new, msg = status2, z2, msg2
+            if status != "solved":
+                return WhitenedSolution(status, z, work, np.zeros(m, bool), rounds, msg)
+            z = z_new
+        viol = qp.violation(z)
+        new = (viol > tol) & ~work & ~fixed
+        if not new.any():
+            break
+        if rounds >= options.max_rounds:
+            return WhitenedSolution("solver_failed", z, work, np.zeros(m, bool), rounds,
+                                    "working set did not settle")
+        work |= new
+    r = qp.C @ z
+    act_tol = max(10 * tol, 1e-6)
+    active = (~fixed) & ((r - qp.lo <= act_tol) | (qp.hi - r <= act_tol))
+    if box is None:
+        z = _polish(qp, z, active, tol)
+        r = qp.C @ z
+        active = (~fixed) & ((r - qp.lo <= act_tol) | (qp.hi - r <= act_tol))
+    return WhitenedSolution("solved", z, work, active, rounds)

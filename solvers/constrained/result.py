@@ -1,0 +1,140 @@
+"""The result of a constrained conditioning: status, new ProMP, diagnostics.
+
+Statuses (the documented set, :data:`STATUSES`):
+
+- ``"solved"``: every constraint holds at the returned mean (limits and clearance
+  tightened by ``kappa sigma`` when an alpha was given), via-points are hit, the SQP
+  converged.
+- ``"infeasible"``: no parameter vector satisfies the constraints; ``conflicts`` names
+  a set of constraints that cannot hold together (from a Farkas certificate). The
+  returned ``promp`` is the unconstrained conditioned ProMP, never a silently
+  violating plan dressed as a solution.
+- ``"not_converged"``: the SQP hit its iteration limit; ``promp`` is the last iterate
+  and ``residuals`` say by how much it violates.
+- ``"solver_failed"``: the QP backend failed (message in ``message``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+from promplan.validation import FloatArray
+
+__all__ = ["STATUSES", "Conflict", "ConstrainedResult", "Residuals", "Timings", "WarmStart"]
+
+STATUSES = ("solved", "infeasible", "not_converged", "solver_failed")
+
+
+class Conflict(NamedTuple):
+    """One constraint taking part in an infeasibility.
+
+    Attributes
+    ----------
+    name : str
+        Constraint family (``"position_limit"``, ``"via_point[0]"``, ``"clearance"``...).
+    side : str
+        ``"lower"``, ``"upper"`` or ``"equal"``.
+    item : int
+        DoF (limits, via-points) or (link, obstacle) pair index (clearance).
+    phases : tuple of float
+        Phases of the rows involved.
+    weight : float
+        Largest Farkas multiplier among the rows (relative importance).
+    """
+
+    name: str
+    side: str
+    item: int
+    phases: tuple[float, ...]
+    weight: float
+
+    def __str__(self) -> str:
+        ph = self.phases
+        where = f"phase {ph[0]:.3g}" if len(ph) == 1 else f"phases {ph[0]:.3g}..{ph[-1]:.3g}"
+        return f"{self.name} ({self.side}, item {self.item}, {where})"
+
+
+class Residuals(NamedTuple):
+    """Constraint residuals at the returned mean (0 = exactly satisfied).
+
+    Attributes
+    ----------
+    equality : float
+        Largest |via-point residual| (joint and task space) [rad, m].
+    inequality : float
+        Largest violation of a (tightened) linear limit, ``max(0, ...)``.
+    clearance : float
+        Largest violation of a (tightened) nonlinear inequality (clearance).
+    min_clearance : float
+        Smallest true nonlinear constraint margin ``g(v) - lower`` (inf when none).
+    """
+
+    equality: float = 0.0
+    inequality: float = 0.0
+    clearance: float = 0.0
+    min_clearance: float = float("inf")
+
+
+class Timings(NamedTuple):
+    """Wall times [s] of the phases of one call."""
+
+    setup: float = 0.0
+    solve: float = 0.0
+    total: float = 0.0
+
+
+class WarmStart(NamedTuple):
+    """Reusable solver state for a similar request (same constraint layout).
+
+    Attributes
+    ----------
+    z : (M,) array
+        Whitened solution.
+    active : dict
+        Block name -> row indices that were in the working set.
+    """
+
+    z: FloatArray
+    active: dict[str, Any]
+
+
+class ConstrainedResult(NamedTuple):
+    """Outcome of :func:`~promplan.solvers.constrained.condition_constrained`.
+
+    Attributes
+    ----------
+    status : str
+        One of :data:`STATUSES`.
+    promp : ProMP
+        The new ProMP: mean moved to the QP solution, covariance the conditioned one.
+    iterations : int
+        SQP iterations (1 for a pure QP).
+    qp_solves : int
+        QPs solved (cutting-plane rounds summed over SQP iterations).
+    residuals : Residuals
+    timings : Timings
+    conflicts : tuple of Conflict
+        Conflicting constraints when infeasible (empty otherwise).
+    objective : float
+        Mahalanobis distance squared ``(v - mu')^T Sigma'^{-1} (v - mu')`` = 2 KL between
+        the new and the conditioned distribution (same covariance).
+    warm_start : WarmStart | None
+        Pass as ``warm_start=`` to a similar request.
+    message : str
+    """
+
+    status: str
+    promp: Any
+    iterations: int
+    qp_solves: int
+    residuals: Residuals
+    timings: Timings
+    conflicts: tuple[Conflict, ...]
+    objective: float
+    warm_start: WarmStart | None
+    message: str = ""
+
+    @property
+    def ok(self) -> bool:
+        """True when ``status == "solved"``."""
+        return self.status == "solved"

@@ -1,0 +1,252 @@
+"""Sequential QPs until the true nonlinear constraints hold (math.md, obstacle clearance).
+
+At the iterate ``v_k = mu' + L z_k`` every nonlinear constraint ``g(v) >= lower``
+(clearance: signed distance >= d_safe) is linearised,
+``g(v_k) + J (v - v_k) >= lower`` (+ ``kappa |J^T L|`` for a chance row), joined
+with the fixed linear rows (limits, via-points, walls) and the whitened QP of
+:mod:`~promplan.solvers.constrained.qp` is solved inside a trust region
+``|z - z_k|_inf <= Delta``. Step control: a step is accepted when the true constraint
+violation does not grow (or is within tolerance); otherwise it is halved (and Delta
+with it). Iterations stop when the step is below ``step_tolerance`` and the true
+(tightened) constraints hold. Because ``z_k`` satisfies its own linearisation once
+feasible, the objective ``|z|^2`` never increases along feasible iterates.
+The QP working set is carried across iterations and returned as a warm start.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from promplan.solvers.constrained.infeasibility import conflicts_from_rows, find_conflicting_rows
+from promplan.solvers.constrained.problem import ConstrainedProblem, ConstraintBlock
+from promplan.solvers.constrained.qp import QPOptions, WhitenedQP, solve_whitened_qp
+from promplan.solvers.constrained.result import Conflict, Residuals, WarmStart
+from promplan.validation import FloatArray
+
+__all__ = ["SQPOptions", "SolveOutcome", "evaluate_residuals", "solve_constrained_problem",
+           "whiten_blocks"]
+
+
+class SQPOptions(NamedTuple):
+    """Settings of the SQP loop.
+
+    Attributes
+    ----------
+    max_iterations : int
+        SQP iterations (each one QP with cutting-plane rounds).
+    step_tolerance : float
+        Stop when ``|z_{k+1} - z_k| <= step_tolerance (1 + |z_k|)``.
+    feasibility_tolerance : float
+        Allowed violation of a true constraint [its units: rad, m].
+    trust_radius : float
+        Initial trust region on each whitened coordinate (Delta).
+    accept_violation : float
+        A step whose true violation is below this is accepted even if the violation
+        grew (the second-order error of the linearisation near convergence; the next
+        iterations remove it).
+    qp : QPOptions
+    """
+
+    max_iterations: int = 30
+    step_tolerance: float = 1e-6
+    feasibility_tolerance: float = 1e-6
+    trust_radius: float = 3.0
+    accept_violation: float = 1e-4
+    qp: QPOptions = QPOptions()
+    verbose: bool = False
+
+
+class SolveOutcome(NamedTuple):
+    """What :func:`solve_constrained_problem` returns (weight space only)."""
+
+    status: str
+    v: FloatArray
+    z: FloatArray
+    iterations: int
+    qp_solves: int
+    residuals: Residuals
+    conflicts: tuple[Conflict, ...]
+    warm_start: WarmStart
+    solve_time: float
+    message: str
+
+
+def whiten_blocks(mean: FloatArray, L: FloatArray, blocks: Sequence[ConstraintBlock],
+                  kappa: float) -> WhitenedQP:
+    """Rows of ``blocks`` in whitened variables, chance rows tightened by ``kappa |L^T a|``.
+
+    Returns the normalised :class:`WhitenedQP` ``lo <= C z <= hi`` with ``C = A L``.
+    """
+    if not blocks:
+        n = mean.shape[0]
+        return WhitenedQP(np.zeros((0, n)), np.zeros(0), np.zeros(0), np.zeros(0))
+    A = np.vstack([b.A for b in blocks])
+    lo = np.concatenate([b.lower for b in blocks])
+    hi = np.concatenate([b.upper for b in blocks])
+    C = A @ L
+    r0 = A @ mean
+    lo = lo - r0
+    hi = hi - r0
+    if kappa > 0:
+        chance = np.concatenate([np.full(b.n_rows, b.chance) for b in blocks])
+        t = kappa * np.sqrt(np.einsum("ij,ij->i", C, C)) * chance
+        lo = np.where(np.isfinite(lo), lo + t, lo)
+        hi = np.where(np.isfinite(hi), hi - t, hi)
+    return WhitenedQP.from_rows(C, lo, hi)
+
+
+def _nonlinear_blocks(problem: ConstrainedProblem, v: FloatArray,
+                      evaluate: bool) -> list[ConstraintBlock]:
+    out = []
+    for nl in problem.nonlinear:
+        lin = nl.evaluate(v) if evaluate else nl.linearize(v)
+        out.append(lin.block(nl.name, v, nl.chance))
+    return out
+
+
+def evaluate_residuals(problem: ConstrainedProblem, z: FloatArray,
+                       linear: WhitenedQP | None = None) -> Residuals:
+    """True residuals at ``v = mu' + L z`` of every (tightened) constraint of ``problem``."""
+    v = problem.params_from_whitened(z)
+    lin = linear if linear is not None else whiten_blocks(
+        problem.mean, problem.factor, problem.blocks, problem.kappa)
+    viol = lin.violation(z)
+    eq_rows = lin.lo == lin.hi
+    equality = float(viol[eq_rows].max(initial=0.0))
+    inequality = float(viol[~eq_rows].max(initial=0.0))
+    clearance = 0.0
+    min_clear = float("inf")
+    for nl in problem.nonlinear:
+        e = nl.evaluate(v)
+        if e.values.size == 0:
+            continue
+        if e.equality:
+            equality = max(equality, float(np.abs(e.values - e.lower).max()))
+            continue
+        tight = problem.kappa * np.linalg.norm(e.jacobian @ problem.factor, axis=1) \
+            if (problem.kappa > 0 and nl.chance) else 0.0
+        margin = e.values - tight - e.lower
+        min_clear = min(min_clear, float(margin.min()))
+        clearance = max(clearance, float(np.maximum(-margin, 0.0).max()))
+    return Residuals(equality, inequality, clearance, min_clear)
+
+
+def _violation(res: Residuals) -> float:
+    return max(res.equality, res.inequality, res.clearance)
+
+
+def solve_constrained_problem(
+    problem: ConstrainedProblem,
+    *,
+    options: SQPOptions | None = None,
+    warm_start: WarmStart | None = None,
+) -> SolveOutcome:
+    """Solve a :class:`ConstrainedProblem` (QP if purely linear, SQP otherwise).
+
+    Parameters
+    ----------
+    problem : ConstrainedProblem
+    options : SQPOptions
+    warm_start : WarmStart, optional
+        From a previous result with the same linear constraint layout.
+
+    Returns
+    -------
+    SolveOutcome
+        ``status`` in {"solved", "infeasible", "not_converged", "solver_failed"}; on
+        infeasibility ``conflicts`` names the constraints (grouped rows).
+    """
+    options = options or SQPOptions()
+    t0 = time.perf_counter()
+    n = problem.n_params
+    L = problem.factor
+    linear = whiten_blocks(problem.mean, L, problem.blocks, problem.kappa)
+    m_lin = linear.C.shape[0]
+    z: FloatArray = np.zeros(n)
+    work_lin = np.zeros(m_lin, bool)
+    if warm_start is not None and warm_start.z.shape == (n,):
+        z = np.array(warm_start.z, dtype=float)
+        prev = warm_start.active.get("linear")
+        if isinstance(prev, np.ndarray) and prev.shape == (m_lin,):
+            work_lin = prev.copy()
+    tol = options.feasibility_tolerance
+    qp_opts = options.qp._replace(tolerance=min(options.qp.tolerance, tol))
+    has_nl = bool(problem.nonlinear)
+    radius = options.trust_radius
+    qp_solves = 0
+    best: tuple[float, FloatArray] | None = None
+    res_z = evaluate_residuals(problem, z, linear) if has_nl else None
+    status, message = "not_converged", ""
+    conflicts: tuple[Conflict, ...] = ()
+    it = 0
+    for it in range(1, options.max_iterations + 1):
+        v = problem.params_from_whitened(z)
+        nl_blocks = _nonlinear_blocks(problem, v, evaluate=False) if has_nl else []
+        nl_qp = whiten_blocks(problem.mean, L, nl_blocks, problem.kappa)
+        qp = WhitenedQP(*(np.concatenate([a, b]) for a, b in zip(linear, nl_qp, strict=True)))
+        working = np.concatenate([work_lin, np.ones(nl_qp.C.shape[0], bool)])
+        box = (z - radius, z + radius) if has_nl else None
+        sol = solve_whitened_qp(qp, z0=z, working=working, box=box, options=qp_opts)
+        qp_solves += sol.rounds
+        if sol.status != "solved" and box is not None:
+            sol = solve_whitened_qp(qp, z0=z, working=working, options=qp_opts)
+            qp_solves += sol.rounds
+        if sol.status != "solved":
+            # Infeasible for sure only with a Farkas certificate (solvers also stop on
+            # "insufficient progress" for nearly infeasible problems).
+            rows = find_conflicting_rows(qp, tolerance=tol)
+            if rows:
+                conflicts = conflicts_from_rows(rows, [*problem.blocks, *nl_blocks])
+                status, message = "infeasible", sol.message or "constraints conflict"
+                if has_nl:
+                    message += " (at the linearisation of the nonlinear constraints)"
+            else:
+                status, message = "solver_failed", sol.message
+            break
+        work_lin = sol.working[:m_lin] | work_lin
+        if not has_nl:
+            z = sol.z
+            status = "solved"
+            break
+        step = sol.z - z
+        if res_z is None:
+            res_z = evaluate_residuals(problem, z, linear)
+        viol_old = _violation(res_z)
+        tau = 1.0
+        for _ in range(8):
+            cand = z + tau * step
+            res_c = evaluate_residuals(problem, cand, linear)
+            if _violation(res_c) <= max(options.accept_violation, viol_old):
+                break
+            tau *= 0.5
+        if tau < 1.0:
+            radius = max(radius * 0.5, 1e-3)
+        z_prev, z, res_z = z, cand, res_c
+        if options.verbose:
+            print(f"sqp {it}: |z|^2={z @ z:.6g} viol={_violation(res_z):.3g} tau={tau:.3g} "
+                  f"step={np.linalg.norm(z - z_prev):.3g} radius={radius:.3g} "
+                  f"rows={qp.C.shape[0]} rounds={sol.rounds}")
+        if _violation(res_z) <= tol:
+            obj = float(z @ z)
+            if best is None or obj <= best[0]:
+                best = (obj, z.copy())
+        if (np.linalg.norm(z - z_prev) <= options.step_tolerance * (1 + np.linalg.norm(z_prev))
+                and _violation(res_z) <= tol):
+            status = "solved"
+            break
+    else:
+        message = f"SQP stopped after {options.max_iterations} iterations"
+        if best is not None:
+            z = best[1]
+            message += " (returning the best feasible iterate)"
+    residuals = evaluate_residuals(problem, z, linear)
+    if status == "solved" and _violation(residuals) > tol:
+        status, message = "not_converged", "constraints violated beyond tolerance"
+    v = problem.params_from_whitened(z)
+    warm = WarmStart(z.copy(), {"linear": work_lin.copy()})
+    return SolveOutcome(status, v, z, it, qp_solves, residuals, conflicts, warm,
+                        time.perf_counter() - t0, message)

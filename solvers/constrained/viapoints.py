@@ -1,0 +1,164 @@
+"""Via-points: joint-space equalities and task-space points through the kinematics.
+
+Joint space: an exact :class:`~promplan.solvers.promp.Observation` (noise None / 0) is
+first conditioned on (math.md, Gaussian conditioning: the conditioned mu', Sigma' of
+the constrained QP) and then kept as equality rows ``H v = y* - H b`` so that the QP
+moves the mean only along directions that keep it (block ``"via_point[i]"``, rows per
+observed DoF). Noisy observations are conditioned on only (soft via-points).
+
+Task space: :class:`TaskViaPoint` asks a robot frame to be at a position at a phase.
+The map ``v -> p(q(v))`` is nonlinear; the prior is conditioned on its linearisation
+``p(q_k) + J_p Phi^T Omega (v - v_k) = p*`` iterated at the posterior mean (Gauss-Newton
+on the posterior mode, the iterated-Kalman form), and the SQP keeps the linearised
+equality, re-linearised at each iterate (:class:`TaskViaPointConstraint`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from promplan.errors import InvalidInputError
+from promplan.solvers.constrained.problem import ConstraintBlock, Linearization
+from promplan.solvers.gaussian import condition_gaussian
+from promplan.validation import FloatArray, as_array, check_range, freeze
+
+__all__ = ["TaskViaPoint", "TaskViaPointConstraint", "condition_task_via_points",
+           "via_point_blocks"]
+
+
+def via_point_blocks(promp: Any, observations: Sequence[Any]) -> list[ConstraintBlock]:
+    """Equality rows of the exact joint-space observations (one block per observation).
+
+    Parameters
+    ----------
+    promp : ProMP
+    observations : sequence of Observation
+        Already validated; noisy ones are skipped (soft via-points are conditioned on).
+    """
+    from promplan.solvers.promp import stack_observations
+
+    out = []
+    for i, obs in enumerate(observations):
+        if obs.noise is not None and np.any(obs.noise_matrix()):
+            continue
+        st = stack_observations(obs, promp.basis, promp.n_dofs, promp.duration)
+        H = st.H if promp.projection is None else st.H @ promp.projection
+        y = st.y if promp.offset is None else st.y - st.H @ promp.offset
+        dofs = np.arange(promp.n_dofs) if obs.dofs is None else np.asarray(obs.dofs)
+        out.append(ConstraintBlock(f"via_point[{i}]", H, y.copy(), y.copy(),
+                                   np.full(y.shape[0], obs.phase), dofs, chance=False))
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class TaskViaPoint:
+    """A robot frame position at one phase (exact).
+
+    Parameters
+    ----------
+    phase : float
+        In [0, 1].
+    position : (3,) array  [m]
+        World position of the frame.
+    frame : str, optional
+        Frame name (default: the robot's end effector).
+    """
+
+    phase: float
+    position: FloatArray
+    frame: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "phase", check_range("task_via_point.phase", self.phase,
+                                                      0.0, 1.0))
+        p = as_array("task_via_point.position", self.position, (3,), copy=True)
+        freeze(p)
+        object.__setattr__(self, "position", p)
+
+
+class TaskViaPointConstraint:
+    """Nonlinear equalities ``p_frame(q(v, x_i)) = p*_i`` for the SQP.
+
+    Parameters
+    ----------
+    promp : ProMP
+        Joint-space ProMP of the robot (``n_dofs == robot.n_dofs``).
+    robot : Robot
+    points : sequence of TaskViaPoint
+    """
+
+    chance = False
+
+    def __init__(self, promp: Any, robot: Any, points: Sequence[TaskViaPoint],
+                 name: str = "task_via_point") -> None:
+        self.name = name
+        self.robot = robot
+        self.points = tuple(points)
+        phases = np.array([p.phase for p in self.points])
+        self._H = promp.design(phases, 0).reshape(len(self.points), promp.n_dofs, -1)
+        self._c = (promp.mean_trajectory(phases, 0)
+                   - np.einsum("kjm,m->kj", self._H, promp.mean))
+        self._phase = np.repeat(phases, 3)
+        self._target = np.concatenate([p.position for p in self.points])
+        self._item = np.tile(np.arange(3), len(self.points))
+
+    def joints(self, v: FloatArray) -> FloatArray:
+        """Joint configurations (K, n) at the via-point phases for parameters v."""
+        return np.asarray(np.einsum("kjm,m->kj", self._H, v) + self._c)
+
+    def linearize(self, v: FloatArray) -> Linearization:
+        """Positions and d p / d v (3K, M) at v."""
+        from promplan.geometry.kinematics import frame_jacobians, frame_positions
+
+        Q = self.joints(v)
+        vals = np.empty((len(self.points), 3))
+        jac = np.empty((len(self.points), 3, self._H.shape[2]))
+        for k, pt in enumerate(self.points):
+            vals[k] = frame_positions(self.robot, Q[k:k + 1], pt.frame)[0]
+            J = frame_jacobians(self.robot, Q[k:k + 1], pt.frame)[0, :3]
+            jac[k] = J @ self._H[k]
+        return Linearization(vals.ravel(), jac.reshape(-1, self._H.shape[2]), self._target,
+                             self._phase, self._item, equality=True)
+
+    evaluate = linearize
+
+
+def condition_task_via_points(mean: FloatArray, cov: FloatArray,
+                              constraint: TaskViaPointConstraint, *,
+                              iterations: int = 20, tolerance: float = 1e-9,
+                              ) -> tuple[FloatArray, FloatArray, float]:
+    """Condition N(mean, cov) on the task-space via-points, linearised and iterated.
+
+    Each iteration conditions the *prior* on ``J (v - v_k) = p* - p(v_k)`` (the
+    linearisation at the current posterior mean v_k), which converges to the mode of
+    the posterior on the nonlinear constraint when the Gauss-Newton steps converge.
+
+    Returns
+    -------
+    mean : (M,) array
+    cov : (M, M) array
+    residual : float
+        ``max |p(mean) - p*|`` [m] at the returned mean.
+    """
+    v = mean.copy()
+    post_mean, post_cov = mean, cov
+    resid = np.inf
+    for _ in range(iterations):
+        lin = constraint.linearize(v)
+        resid = float(np.abs(lin.values - lin.lower).max())
+        if resid <= tolerance:
+            break
+        y = lin.lower - lin.values + lin.jacobian @ v
+        post = condition_gaussian(mean, cov, lin.jacobian, y, np.zeros((y.size, y.size)))
+        v = post.mean
+        post_mean, post_cov = post.mean, post.cov
+    else:
+        lin = constraint.linearize(v)
+        resid = float(np.abs(lin.values - lin.lower).max())
+    if not np.all(np.isfinite(v)):
+        raise InvalidInputError("task_via_points", "reachable positions", "a diverging update")
+    return post_mean, post_cov, resid
