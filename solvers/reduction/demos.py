@@ -1,0 +1,179 @@
+"""Per-demonstration sufficient statistics for the reduction EM (computed once).
+
+For ``Phi_t^T = I_d kron g_t^T`` (math.md, notation) every quantity the EM needs
+from a trajectory ``Y^j`` (n_j, d) is a function of three small matrices:
+
+    K_j = sum_t g_t g_t^T   (N_f, N_f)   the basis Gram of the demo's phase grid,
+    C_j = sum_t y_t g_t^T   (d, N_f)     = Y_j^T g_j,
+    Q_j = sum_t y_t y_t^T   (d, d)       = Y_j^T Y_j,
+
+so that ``G_j = sum_t Phi_t Sigma_y^{-1} Phi_t^T = Sigma_y^{-1} kron K_j`` and
+``sum_t Phi_t Sigma_y^{-1} y_t = vec(Sigma_y^{-1} C_j)`` (DoF-major). Demos that
+share a phase grid share ``K``; they form a *group*, and per-iteration work is done
+once per group plus a few small operations per demo, independent of N_t.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from promplan.errors import InvalidInputError
+from promplan.solvers.basis import GaussianBasis
+from promplan.validation import FloatArray, as_array, describe
+
+__all__ = ["DemoStats", "compute_demo_stats", "ridge_weights", "validate_weights"]
+
+
+class DemoStats(NamedTuple):
+    """Sufficient statistics of N_d demonstrations (see the module docstring).
+
+    Attributes
+    ----------
+    n_dofs, n_basis : int
+        d and N_f.
+    weights : (N_d,) array
+        Trajectory weights d_j >= 0 (sum > 0).
+    lengths : (N_d,) int array
+        Steps n_j of every demo.
+    C : (N_d, d, N_f) array
+        ``Y_j^T g_j``.
+    Q : (N_d, d, d) array
+        ``Y_j^T Y_j``.
+    grams : (n_groups, N_f, N_f) array
+        ``K`` of every distinct phase grid.
+    groups : tuple of (n_g,) int arrays
+        Demo indices of every group (same order as ``grams``).
+    """
+
+    n_dofs: int
+    n_basis: int
+    weights: FloatArray
+    lengths: np.ndarray
+    C: FloatArray
+    Q: FloatArray
+    grams: FloatArray
+    groups: tuple[np.ndarray, ...]
+
+    @property
+    def weighted_C(self) -> FloatArray:
+        """``d_j C_j``, shape (N_d, d, N_f)."""
+        return self.weights[:, None, None] * self.C
+
+    @property
+    def weighted_Q(self) -> FloatArray:
+        """``sum_j d_j Q_j``, shape (d, d)."""
+        return np.tensordot(self.weights, self.Q, axes=1)
+
+    @property
+    def group_weights(self) -> FloatArray:
+        """``D_g = sum_{j in g} d_j`` per group, shape (n_groups,)."""
+        return np.array([self.weights[m].sum() for m in self.groups])
+
+    @property
+    def n_demos(self) -> int:
+        """Number of demonstrations N_d."""
+        return int(self.weights.shape[0])
+
+
+def validate_weights(weights: Any, n_demos: int) -> FloatArray:
+    """Check per-trajectory weights: shape (N_d,), finite, >= 0, positive sum."""
+    if weights is None:
+        return np.ones(n_demos)
+    w = as_array("weights", weights, (n_demos,), copy=True)
+    if np.any(w < 0.0):
+        raise InvalidInputError("weights", "non-negative values d_j >= 0", f"min {w.min():.6g}")
+    if not np.sum(w) > 0.0:
+        raise InvalidInputError("weights", "at least one positive weight (sum d_j > 0)",
+                                "all weights zero")
+    return w
+
+
+def compute_demo_stats(
+    demos: Sequence[Any],
+    basis: GaussianBasis,
+    *,
+    weights: Any = None,
+    phases: Sequence[Any] | None = None,
+) -> DemoStats:
+    """Validate demonstrations and compute their sufficient statistics once.
+
+    Parameters
+    ----------
+    demos : sequence of (n_j, d) arrays
+        Trajectories, possibly of different lengths n_j >= 1, same d.
+    basis : GaussianBasis
+        The N_f basis functions (per DoF).
+    weights : (N_d,) array_like, optional
+        Trajectory weights d_j >= 0 with a positive sum (default: all 1).
+    phases : sequence of (n_j,) arrays in [0, 1], optional
+        Phase of every step (default ``linspace(0, 1, n_j)``).
+
+    Returns
+    -------
+    DemoStats
+        Cost O(sum_j n_j N_f (N_f + d)), done once per fit.
+    """
+    if isinstance(demos, np.ndarray) and demos.ndim == 3:
+        demos = list(demos)
+    if not isinstance(demos, Sequence) or isinstance(demos, (str, bytes)) or len(demos) == 0:
+        raise InvalidInputError("demos", "a non-empty sequence of (n_j, d) arrays",
+                                describe(demos))
+    sizes: dict[str, int] = {}
+    ys = [as_array(f"demos[{j}]", y, (None, "d"), sizes=sizes) for j, y in enumerate(demos)]
+    for j, y in enumerate(ys):
+        if y.shape[0] < 1 or y.shape[1] < 1:
+            raise InvalidInputError(f"demos[{j}]", "shape (n_j >= 1, d >= 1)", f"shape {y.shape}")
+    n_d = len(ys)
+    if phases is not None:
+        if len(phases) != n_d:
+            raise InvalidInputError("phases", f"a sequence of {n_d} phase arrays",
+                                    f"length {len(phases)}")
+        xs = [as_array(f"phases[{j}]", p, (ys[j].shape[0],)) for j, p in enumerate(phases)]
+    else:
+        xs = [np.linspace(0.0, 1.0, y.shape[0]) for y in ys]
+    w = validate_weights(weights, n_d)
+    d, nf = ys[0].shape[1], basis.n_basis
+    keys: dict[bytes, int] = {}
+    cache: dict[bytes, FloatArray] = {}
+    grams: list[FloatArray] = []
+    members: list[list[int]] = []
+    C = np.empty((n_d, d, nf))
+    Q = np.empty((n_d, d, d))
+    for j, (y, x) in enumerate(zip(ys, xs, strict=True)):
+        key = x.tobytes()
+        if key not in keys:
+            g_new = basis(x) if phases is not None else basis(x, check=False)
+            keys[key] = len(grams)
+            cache[key] = g_new
+            grams.append(g_new.T @ g_new)
+            members.append([])
+        g = cache[key]
+        members[keys[key]].append(j)
+        C[j] = y.T @ g
+        Q[j] = y.T @ y
+    return DemoStats(
+        n_dofs=d, n_basis=nf, weights=w,
+        lengths=np.array([y.shape[0] for y in ys]),
+        C=C, Q=Q, grams=np.array(grams),
+        groups=tuple(np.array(m, dtype=int) for m in members),
+    )
+
+
+def ridge_weights(stats: DemoStats, ridge: float) -> FloatArray:
+    """Per-demo ridge weights ``W_j = C_j (K_j + ridge I)^{-1}`` (math.md, ProMP fit).
+
+    Returns
+    -------
+    W : (N_d, d, N_f) array
+        ``W[j].reshape(-1)`` is the DoF-major weight vector w_j.
+    """
+    out = np.empty_like(stats.C)
+    eye = np.eye(stats.n_basis)
+    for k, members in zip(stats.grams, stats.groups, strict=True):
+        rhs = stats.C[members].reshape(-1, stats.n_basis)  # rows: (j, dof)
+        sol = np.linalg.solve(k + ridge * eye, rhs.T).T
+        out[members] = sol.reshape(members.size, stats.n_dofs, stats.n_basis)
+    return out

@@ -1,0 +1,110 @@
+"""The weighted EM loop shared by parameter-space and joint-space reduction.
+
+One iteration: E-step (posteriors and L(theta_k)), then the M-step blocks
+(mu_v, Sigma_v) -> Omega -> Sigma_y (math.md, ProMPs DR). The loop stops when the
+relative change of the weighted marginal log-likelihood,
+``|L_k - L_{k-1}| / max(|L_{k-1}|, 1)``, falls to ``tol``, or after ``max_iter``
+M-steps. The returned trace holds L(theta_0), ..., L(theta_K) [nats]: the last
+entry belongs to the returned parameters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from promplan.errors import InvalidInputError
+from promplan.solvers.basis import GaussianBasis
+from promplan.solvers.reduction.demos import DemoStats, compute_demo_stats
+from promplan.solvers.reduction.estep import EStep, LatentModel, e_step
+from promplan.solvers.reduction.mstep import (
+    COV_FLOOR,
+    NOISE_FLOOR,
+    update_latent_gaussian,
+    update_noise,
+)
+from promplan.validation import FloatArray, check_int, check_range, freeze
+
+__all__ = ["EMOptions", "EMTrace", "make_basis", "prepare_stats", "run_em"]
+
+OmegaStep = Callable[[DemoStats, EStep], FloatArray]
+
+
+class EMOptions(NamedTuple):
+    """Stopping rule and floors of the EM (validated by :meth:`checked`)."""
+
+    max_iter: int = 500
+    tol: float = 1e-7
+    cov_floor: float = COV_FLOOR
+    noise_floor: float = NOISE_FLOOR
+
+    def checked(self) -> EMOptions:
+        """Validate every field (raises InvalidInputError naming it)."""
+        return EMOptions(
+            check_int("max_iter", self.max_iter, low=0),
+            check_range("tol", self.tol, low=0.0),
+            check_range("cov_floor", self.cov_floor, low=0.0, high=1.0),
+            check_range("noise_floor", self.noise_floor, low=0.0),
+        )
+
+
+class EMTrace(NamedTuple):
+    """Final parameters and the log-likelihood trace of :func:`run_em`."""
+
+    model: LatentModel
+    log_likelihood: FloatArray
+    n_iter: int
+    converged: bool
+
+
+def make_basis(basis: GaussianBasis | int) -> GaussianBasis:
+    """A GaussianBasis, or one with that many functions (default widths, no margin)."""
+    if isinstance(basis, GaussianBasis):
+        return basis
+    return GaussianBasis(check_int("basis", basis, low=1))
+
+
+def prepare_stats(demos: Any, basis: GaussianBasis | int, weights: Any,
+                  phases: Any) -> tuple[GaussianBasis, DemoStats]:
+    """Validate the inputs of a fit and compute the sufficient statistics once."""
+    b = make_basis(basis)
+    return b, compute_demo_stats(demos, b, weights=weights, phases=phases)
+
+
+def run_em(stats: DemoStats, model: LatentModel, omega_step: OmegaStep | None,
+           options: EMOptions) -> EMTrace:
+    """Iterate the weighted EM from ``model`` (see the module docstring).
+
+    Parameters
+    ----------
+    omega_step : callable or None
+        ``(stats, e_step) -> Omega (d N_f, M)``; None keeps Omega fixed.
+    """
+    w = stats.weights
+    trace: list[float] = []
+    converged = False
+    n_iter = 0
+    while True:
+        es = e_step(stats, model)
+        ll = es.weighted_loglik(w)
+        if not np.isfinite(ll):
+            raise InvalidInputError("demos", "data with a finite likelihood under the model",
+                                    f"L = {ll} at iteration {n_iter}")
+        if trace and abs(ll - trace[-1]) <= options.tol * max(abs(trace[-1]), 1.0):
+            trace.append(ll)
+            converged = True
+            break
+        trace.append(ll)
+        if n_iter >= options.max_iter:
+            break
+        mean, cov = update_latent_gaussian(stats, es, options.cov_floor)
+        omega = model.omega if omega_step is None else omega_step(stats, es)
+        noise = update_noise(stats, es, omega, floor=options.cov_floor,
+                             absolute=options.noise_floor)
+        model = LatentModel(omega, mean, cov, noise)
+        n_iter += 1
+    out = np.array(trace)
+    freeze(out)
+    return EMTrace(model, out, n_iter, converged)

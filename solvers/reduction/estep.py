@@ -1,0 +1,171 @@
+"""Information-form E-step and weighted marginal log-likelihood (math.md, ProMPs DR).
+
+Model: ``Y^j = Psi_j (Omega v + o) + eps``, ``v ~ N(mu_v, Sigma_v)``,
+``eps ~ N(0, I_{n_j} kron Sigma_y)``, with A_j = Psi_j Omega, R_j = I kron Sigma_y.
+
+With ``Sigma_v = L L^T`` (Cholesky, no inverse of Sigma_v needed, so a singular
+Sigma_v is fine) and ``H_j = A_j^T R_j^{-1} A_j = Omega^T (Sigma_y^{-1} kron K_j) Omega``:
+
+    F_j = I + L^T H_j L                       (M x M, >= I)
+    b_j = A_j^T R_j^{-1} (Y^j - Psi_j m_w) = Omega^T vec(Sigma_y^{-1} (C_j - M_w K_j))
+    Sigma_post,j = L F_j^{-1} L^T,  mu_j = mu_v + L F_j^{-1} L^T b_j
+
+which is ``(Sigma_v^{-1} + H_j)^{-1}`` and ``Sigma_post (Sigma_v^{-1} mu_v + A^T R^{-1} Y)``
+of math.md written without ``Sigma_v^{-1}``. The marginal log-likelihood uses the
+Woodbury identity and the matrix determinant lemma:
+
+    log N(Y^j | A mu_v, A Sigma_v A^T + R)
+      = -1/2 [ n_j (d log 2 pi + log|Sigma_y|) + log|F_j|
+               + tr(Sigma_y^{-1} E_j) - c_j^T F_j^{-1} c_j ],   c_j = L^T b_j,
+
+with ``E_j = sum_t e_t e_t^T = Q_j - C_j M_w^T - M_w C_j^T + M_w K_j M_w^T`` the
+scatter of the residual to the mean weights ``m_w = Omega mu_v + o``
+(``M_w = m_w.reshape(d, N_f)``). No (d n_j x d n_j) matrix is ever formed.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import scipy.linalg as sla
+
+from promplan.solvers.linalg import cholesky
+from promplan.solvers.reduction.demos import DemoStats
+from promplan.validation import FloatArray
+
+__all__ = ["EStep", "LatentModel", "e_step", "mean_outer", "weighted_scatter"]
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+class LatentModel(NamedTuple):
+    """Parameters theta = (Omega, mu_v, Sigma_v, Sigma_y) (+ optional offset o).
+
+    Attributes
+    ----------
+    omega : (d N_f, M) array
+    mean : (M,) array
+    cov : (M, M) array
+    noise_cov : (d, d) array
+    offset : (d N_f,) array or None
+    """
+
+    omega: FloatArray
+    mean: FloatArray
+    cov: FloatArray
+    noise_cov: FloatArray
+    offset: FloatArray | None = None
+
+
+class EStep(NamedTuple):
+    """Posteriors p(v | Y^j) and the per-demo marginal log-likelihoods.
+
+    Attributes
+    ----------
+    post_mean : (N_d, M) array
+        mu_j.
+    post_cov : (n_groups, M, M) array
+        Sigma_post of every group (shared by demos on the same phase grid).
+    loglik : (N_d,) array
+        log N(Y^j | A_j mu_v, A_j Sigma_v A_j^T + R_j) [nats].
+    """
+
+    post_mean: FloatArray
+    post_cov: FloatArray
+    loglik: FloatArray
+
+    def weighted_loglik(self, weights: FloatArray) -> float:
+        """L = sum_j d_j log p(Y^j) [nats]."""
+        return float(weights @ self.loglik)
+
+
+def _kron_gram(omega3: FloatArray, left: FloatArray, gram: FloatArray) -> FloatArray:
+    """``Omega^T (left kron gram) Omega`` for ``omega3 = Omega.reshape(d, N_f, M)``."""
+    d, nf, m = omega3.shape
+    u = (left @ omega3.reshape(d, nf * m)).reshape(d * nf, m)
+    t = np.matmul(gram, omega3).reshape(d * nf, m)
+    return u.T @ t
+
+
+def pair_sum(x: FloatArray, y: FloatArray) -> FloatArray:
+    """``sum_j x_j y_j^T`` for stacks x (n, p, f), y (n, q, f): shape (p, q)."""
+    n, p, f = x.shape
+    return x.transpose(1, 0, 2).reshape(p, n * f) @ y.transpose(1, 0, 2).reshape(-1, n * f).T
+
+
+def mean_outer(stats: DemoStats, mw: FloatArray, weights: FloatArray) -> FloatArray:
+    """``sum_j d_j M_j K_j M_j^T`` for weight matrices ``mw`` (N_d, q, N_f), shape (q, q)."""
+    q = mw.shape[1]
+    out = np.zeros((q, q))
+    for k, members in zip(stats.grams, stats.groups, strict=True):
+        mk = mw[members]
+        out += pair_sum(weights[members, None, None] * mk, mk @ k)
+    return 0.5 * (out + out.T)
+
+
+def weighted_scatter(stats: DemoStats, mw: FloatArray, weights: FloatArray) -> FloatArray:
+    """``sum_j d_j E_j`` with ``E_j = sum_t (y_t - M_j g_t)(y_t - M_j g_t)^T``.
+
+    Parameters
+    ----------
+    mw : (N_d, d, N_f) array
+        Weight matrices M_j.
+    weights : (N_d,) array
+
+    Returns
+    -------
+    (d, d) array
+    """
+    cm = pair_sum(weights[:, None, None] * stats.C, mw)
+    out = np.tensordot(weights, stats.Q, axes=1) - cm - cm.T + mean_outer(stats, mw, weights)
+    return 0.5 * (out + out.T)
+
+
+def e_step(stats: DemoStats, model: LatentModel) -> EStep:
+    """Posterior of v for every demo and the marginal log-likelihoods (module docstring).
+
+    Cost per call: O(n_groups (d N_f)^2 M + N_d (d^2 N_f + d N_f M + M^2)),
+    independent of the number of steps.
+    """
+    d, nf = stats.n_dofs, stats.n_basis
+    n_d = stats.n_demos
+    omega = model.omega
+    m = omega.shape[1]
+    sy = cholesky(model.noise_cov)
+    sy_inv = sy.solve(np.eye(d))
+    sy_logdet = sy.logdet()
+    lv = cholesky(model.cov).L
+    mean_w = omega @ model.mean
+    if model.offset is not None:
+        mean_w = mean_w + model.offset
+    mw = mean_w.reshape(d, nf)
+    omega3 = omega.reshape(d, nf, m)
+
+    post_mean = np.empty((n_d, m))
+    post_cov = np.empty((len(stats.groups), m, m))
+    loglik = np.empty(n_d)
+    syc = np.matmul(sy_inv, stats.C).reshape(n_d, d * nf)  # Sy^-1 C_j, flattened DoF-major
+    tr_q = stats.Q.reshape(n_d, d * d) @ sy_inv.reshape(-1)
+    tr_c = syc @ mean_w
+    sy_mw = sy_inv @ mw
+    eye = np.eye(m)
+    for gi, (k, members) in enumerate(zip(stats.grams, stats.groups, strict=True)):
+        h = _kron_gram(omega3, sy_inv, k)
+        f = eye + lv.T @ h @ lv
+        cf = sla.cho_factor(0.5 * (f + f.T), lower=True, check_finite=False)
+        logdet_f = 2.0 * float(np.sum(np.log(np.diag(cf[0]))))
+        sy_mwk = (sy_mw @ k).reshape(-1)
+        b = syc[members] @ omega - sy_mwk @ omega  # Omega^T vec(Sy^-1 (C_j - M_w K))
+        c = b @ lv
+        u = sla.cho_solve(cf, c.T, check_finite=False).T  # F^-1 c
+        post_mean[members] = model.mean + u @ lv.T
+        lf = sla.cho_solve(cf, lv.T, check_finite=False)  # F^-1 L^T
+        pc = lv @ lf
+        post_cov[gi] = 0.5 * (pc + pc.T)
+        tr_e = tr_q[members] - 2.0 * tr_c[members] + float(sy_mwk @ mean_w)
+        n_j = stats.lengths[members]
+        loglik[members] = -0.5 * (
+            n_j * (d * LOG_2PI + sy_logdet) + logdet_f + tr_e - np.sum(c * u, axis=1)
+        )
+    return EStep(post_mean, post_cov, loglik)

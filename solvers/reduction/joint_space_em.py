@@ -1,0 +1,120 @@
+"""Joint-space (DoF, synergy) reduction of ProMPs by weighted EM (math.md, joint-space variant).
+
+Model (the book's chapter 7): ``y_t = Omega Phi_t^T v + eps`` with Omega (d, r),
+``Phi_t^T = I_r kron g_t^T`` and ``v ~ N(mu_v, Sigma_v)`` of dimension r N_f: r latent
+"synergy" trajectories, each with N_f weights, mixed into the d DoFs. In the
+DoF-major weight layout of :mod:`promplan.solvers.basis`, ``W = Omega V`` with
+``V = v.reshape(r, N_f)``, i.e. ``w = (Omega kron I_{N_f}) v``: the fit is a
+:class:`~promplan.solvers.promp.ProMP` with ``projection = kron(Omega, I_{N_f})``.
+
+E-step, Sigma_v, mu_v and Sigma_y updates are those of the parameter-space EM with
+that projection; the Omega step is the joint-space one (Sigma_y cancels, exact).
+Initialisation: Omega = the r leading eigenvectors of the weighted uncentred DoF
+second moment ``sum_j d_j W_j W_j^T / D`` of the per-demo ridge weights,
+``V_j = Omega^T W_j``, mu_v and Sigma_v their weighted moments (floored like the
+parameter-space initialisation), Sigma_y the residual covariance.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from promplan.solvers.basis import GaussianBasis
+from promplan.solvers.promp import ProMP
+from promplan.solvers.reduction.demos import DemoStats, ridge_weights
+from promplan.solvers.reduction.em import EMOptions, prepare_stats, run_em
+from promplan.solvers.reduction.errors import LatentSizeError
+from promplan.solvers.reduction.estep import EStep, LatentModel
+from promplan.solvers.reduction.mstep import COV_FLOOR, NOISE_FLOOR, update_omega_joint
+from promplan.solvers.reduction.results import ReducedFit
+from promplan.solvers.reduction.weighted_em import initial_noise, weighted_moments
+from promplan.validation import FloatArray, as_array, check_int, check_range, freeze
+
+__all__ = ["fit_joint_space_promp", "initial_joint_model", "projection_from_joint"]
+
+
+def projection_from_joint(omega: FloatArray, n_basis: int) -> FloatArray:
+    """``Omega kron I_{N_f}``: the (d N_f, r N_f) weight projection of a (d, r) Omega."""
+    return np.kron(omega, np.eye(n_basis))
+
+
+def initial_joint_model(stats: DemoStats, n_latent: int, *, ridge: float = 1e-6,
+                        omega: FloatArray | None = None,
+                        noise_floor: float = NOISE_FLOOR) -> LatentModel:
+    """PCA initialisation of the joint-space EM (module docstring); Omega (d, r) optional."""
+    d, nf = stats.n_dofs, stats.n_basis
+    wj = ridge_weights(stats, ridge)  # (N_d, d, N_f)
+    if omega is None:
+        sw = stats.weights
+        second = np.einsum("j,jaf,jbf->ab", sw, wj, wj) / sw.sum()
+        _, vecs = np.linalg.eigh(second)
+        omega = vecs[:, ::-1][:, :n_latent].copy()
+        v = np.matmul(omega.T, wj)
+    else:
+        v = np.linalg.lstsq(omega, wj.transpose(1, 0, 2).reshape(d, -1), rcond=None)[0]
+        v = v.reshape(n_latent, -1, nf).transpose(1, 0, 2)
+    v = v.reshape(stats.n_demos, n_latent * nf)
+    mean, cov = weighted_moments(stats, v)
+    full = projection_from_joint(omega, nf)
+    noise = initial_noise(stats, (v @ full.T).reshape(-1, d, nf), noise_floor)
+    return LatentModel(full, mean, cov, noise)
+
+
+def fit_joint_space_promp(
+    demos: Sequence[Any],
+    n_latent: int,
+    *,
+    basis: GaussianBasis | int = 20,
+    weights: Any = None,
+    phases: Sequence[Any] | None = None,
+    duration: float = 1.0,
+    max_iter: int = 500,
+    tol: float = 1e-7,
+    ridge: float = 1e-6,
+    omega_init: Any = None,
+    cov_floor: float = COV_FLOOR,
+    noise_floor: float = NOISE_FLOOR,
+) -> ReducedFit:
+    """Fit a joint-space reduced ProMP ``y_t = Omega Phi_t^T v`` by the weighted EM.
+
+    Parameters are those of
+    :func:`~promplan.solvers.reduction.weighted_em.fit_reduced_promp`, except
+    ``n_latent`` = r (1 <= r <= d, the number of synergies) and ``omega_init``
+    of shape (d, r).
+
+    Returns
+    -------
+    ReducedFit
+        ``omega`` is (d, r); ``promp.projection`` is ``kron(omega, I_{N_f})`` and
+        ``promp.mean`` / ``promp.cov`` are over v (r N_f).
+
+    Raises
+    ------
+    InvalidInputError
+        Bad demos, weights or options.
+    LatentSizeError
+        ``n_latent`` outside [1, d].
+    """
+    options = EMOptions(max_iter, tol, cov_floor, noise_floor).checked()
+    b, stats = prepare_stats(demos, basis, weights, phases)
+    d, nf = stats.n_dofs, stats.n_basis
+    r = check_int("n_latent", n_latent)
+    if not 1 <= r <= d:
+        raise LatentSizeError("n_latent", r, d, "at most d, the number of DoFs")
+    ridge = check_range("ridge", ridge, low=0.0)
+    omega0 = None if omega_init is None else as_array("omega_init", omega_init, (d, r), copy=True)
+    model = initial_joint_model(stats, r, ridge=ridge, omega=omega0, noise_floor=noise_floor)
+
+    def omega_step(s: DemoStats, es: EStep) -> FloatArray:
+        return projection_from_joint(update_omega_joint(s, es, r), nf)
+
+    result = run_em(stats, model, omega_step, options)
+    fitted = result.model
+    joint = np.array(fitted.omega[::nf, ::nf])  # kron(Omega, I)[a N_f, b N_f] = Omega[a, b]
+    freeze(joint)
+    promp = ProMP(b, d, fitted.mean, fitted.cov, fitted.noise_cov,
+                  projection=fitted.omega, duration=duration)
+    return ReducedFit(promp, joint, result.log_likelihood, result.n_iter, result.converged)

@@ -1,0 +1,163 @@
+"""Parameter-space reduction of ProMPs by weighted EM (seed A.4 to A.11, math.md corrected).
+
+Model: ``y_t = Phi_t^T Omega v + eps``, ``v ~ N(mu_v, Sigma_v)`` (M_f dims),
+``Omega`` (d N_f, M_f), ``eps ~ N(0, Sigma_y)``; every trajectory j has a weight
+d_j >= 0 (policy-search re-weighting). The fit maximises the weighted marginal
+log-likelihood ``L = sum_j d_j log N(Y^j | A mu_v, A Sigma_v A^T + R)``.
+
+Initialisation (math.md): per-demo ridge weights w_j, Omega = the M_f leading
+eigenvectors of their weighted *uncentred* second moment ``sum_j d_j w_j w_j^T / D``
+(so the mean weight lies in the span; the model has no offset), ``v_j = Omega^T w_j``,
+mu_v and Sigma_v their weighted mean and covariance (eigenvalues lifted to 1e-3 of
+their mean so that EM can move every direction), Sigma_y the residual covariance
+of ``Phi^T Omega v_j``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from promplan.solvers.basis import GaussianBasis
+from promplan.solvers.linalg import floor_covariance
+from promplan.solvers.promp import ProMP
+from promplan.solvers.reduction.demos import DemoStats, ridge_weights
+from promplan.solvers.reduction.em import EMOptions, prepare_stats, run_em
+from promplan.solvers.reduction.errors import LatentSizeError
+from promplan.solvers.reduction.estep import LatentModel, weighted_scatter
+from promplan.solvers.reduction.mstep import COV_FLOOR, NOISE_FLOOR, update_omega_parameter
+from promplan.solvers.reduction.results import ReducedFit
+from promplan.validation import FloatArray, as_array, check_int, check_range, freeze
+
+__all__ = [
+    "INIT_COV_FLOOR",
+    "fit_reduced_promp",
+    "initial_model",
+    "initial_noise",
+    "weighted_moments",
+]
+
+#: Relative eigenvalue floor of the initial Sigma_v (times its mean eigenvalue).
+INIT_COV_FLOOR = 1e-3
+
+
+def weighted_moments(stats: DemoStats, v: FloatArray) -> tuple[FloatArray, FloatArray]:
+    w = stats.weights
+    mean = w @ v / w.sum()
+    dev = v - mean
+    cov = (w[:, None] * dev).T @ dev / w.sum()
+    return mean, floor_covariance(cov, INIT_COV_FLOOR)
+
+
+def initial_noise(stats: DemoStats, w_fit: FloatArray, noise_floor: float) -> FloatArray:
+    """Residual covariance of the weights ``w_fit`` (N_d, d, N_f) to the data, (d, d)."""
+    total = weighted_scatter(stats, w_fit, stats.weights)
+    return floor_covariance(total / float(stats.weights @ stats.lengths), 1e-6,
+                            absolute=max(noise_floor, 1e-12))
+
+
+def initial_model(stats: DemoStats, n_latent: int, *, ridge: float = 1e-6,
+                  omega: FloatArray | None = None,
+                  noise_floor: float = NOISE_FLOOR) -> LatentModel:
+    """PCA initialisation of the parameter-space EM (module docstring).
+
+    Parameters
+    ----------
+    omega : (d N_f, M_f) array, optional
+        Use this Omega instead of the PCA one (v_j by least squares).
+    """
+    d, nf = stats.n_dofs, stats.n_basis
+    wj = ridge_weights(stats, ridge).reshape(stats.n_demos, d * nf)
+    v: FloatArray
+    if omega is None:
+        sw = stats.weights
+        second = (sw[:, None] * wj).T @ wj / sw.sum()
+        _, vecs = np.linalg.eigh(second)
+        omega = vecs[:, ::-1][:, :n_latent].copy()
+        v = wj @ omega
+    else:
+        v = np.linalg.lstsq(omega, wj.T, rcond=None)[0].T
+    mean, cov = weighted_moments(stats, v)
+    noise = initial_noise(stats, (v @ omega.T).reshape(-1, d, nf), noise_floor)
+    return LatentModel(omega, mean, cov, noise)
+
+
+def fit_reduced_promp(
+    demos: Sequence[Any],
+    n_latent: int,
+    *,
+    basis: GaussianBasis | int = 20,
+    weights: Any = None,
+    phases: Sequence[Any] | None = None,
+    duration: float = 1.0,
+    max_iter: int = 500,
+    tol: float = 1e-7,
+    ridge: float = 1e-6,
+    omega_init: Any = None,
+    update_omega: bool = True,
+    cov_floor: float = COV_FLOOR,
+    noise_floor: float = NOISE_FLOOR,
+) -> ReducedFit:
+    """Fit a parameter-space reduced ProMP by the weighted EM (math.md, ProMPs DR).
+
+    Parameters
+    ----------
+    demos : sequence of (n_j, d) arrays
+        Demonstrations [DoF units], lengths may differ; each on ``linspace(0, 1, n_j)``
+        unless ``phases`` is given.
+    n_latent : int
+        M_f, 1 <= M_f <= d N_f.
+    basis : GaussianBasis or int
+        The basis (or its number of functions N_f).
+    weights : (N_d,) array_like, optional
+        Trajectory weights d_j >= 0, positive sum (default all 1). Only ratios matter.
+    phases : sequence of (n_j,) arrays in [0, 1], optional
+    duration : float
+        Movement duration T [s] stored in the ProMP.
+    max_iter, tol : int, float
+        At most ``max_iter`` M-steps; stop when ``|dL| / max(|L|, 1) <= tol``.
+    ridge : float
+        Ridge of the per-demo weight fits used by the initialisation.
+    omega_init : (d N_f, M_f) array, optional
+        Initial Omega (default: PCA, module docstring).
+    update_omega : bool
+        False keeps Omega fixed (with ``omega_init = I`` this is the full-space ProMP EM).
+    cov_floor, noise_floor : float
+        Relative floor of Sigma_v and Sigma_y, absolute floor of Sigma_y [units^2]
+        (see :mod:`promplan.solvers.reduction.mstep`).
+
+    Returns
+    -------
+    ReducedFit
+        ``promp`` is ``ProMP(projection=Omega, mean=mu_v, cov=Sigma_v, noise_cov=Sigma_y)``.
+
+    Raises
+    ------
+    InvalidInputError
+        Bad demos (shape, NaN), weights (negative, all zero) or options.
+    LatentSizeError
+        ``n_latent`` outside [1, d N_f].
+    """
+    options = EMOptions(max_iter, tol, cov_floor, noise_floor).checked()
+    b, stats = prepare_stats(demos, basis, weights, phases)
+    n_w = stats.n_dofs * stats.n_basis
+    m = check_int("n_latent", n_latent)
+    if not 1 <= m <= n_w:
+        raise LatentSizeError("n_latent", m, n_w, "at most d N_f, the number of weights")
+    ridge = check_range("ridge", ridge, low=0.0)
+    omega0 = None if omega_init is None else as_array("omega_init", omega_init, (n_w, m), copy=True)
+    model = initial_model(stats, m, ridge=ridge, omega=omega0, noise_floor=noise_floor)
+    gram_pinv = np.linalg.pinv(stats.grams[0], hermitian=True) if len(stats.groups) == 1 else None
+
+    def omega_step(s: DemoStats, es: Any) -> FloatArray:
+        return update_omega_parameter(s, es, gram_pinv)
+
+    result = run_em(stats, model, omega_step if update_omega else None, options)
+    fitted = result.model
+    omega = np.array(fitted.omega)
+    promp = ProMP(b, stats.n_dofs, fitted.mean, fitted.cov, fitted.noise_cov,
+                  projection=omega, duration=duration)
+    freeze(omega)
+    return ReducedFit(promp, omega, result.log_likelihood, result.n_iter, result.converged)
