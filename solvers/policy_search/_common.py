@@ -83,7 +83,7 @@ def softmax_from_log(logits: FloatArray) -> FloatArray:
 def sample_kl(p: FloatArray, log_base: FloatArray) -> float:
     """Sample KL ``sum_i p_i log(p_i / q_i)`` [nats] of weights ``p`` to the base ``q``."""
     mask = p > 0
-    return float(np.sum(p[mask] * (np.log(p[mask]) - log_base[mask])))
+    return max(0.0, float(np.sum(p[mask] * (np.log(p[mask]) - log_base[mask]))))
 
 
 def effective_sample_size(p: FloatArray) -> float:

@@ -207,9 +207,13 @@ def _newton_free(y0: FloatArray, free: np.ndarray, args: tuple[Any, ...], tol: f
             t = min(t, 0.9 * y[0] / -step[0])
         while True:
             y_new = y + t * step
+            if y_new[0] - y_new[1] + y_new[2] <= 1e-12 * max(1.0, abs(y_new[0])):
+                return y, it, False            # ran into c -> 0: no KKT point here
             g_new, grad_new, hess_new, _, _ = _terms(y_new, *args)
-            if g_new <= g + 1e-4 * t * float(gf @ step_f) or t < 1e-14:
+            if g_new <= g + 1e-4 * t * float(gf @ step_f):
                 break
+            if t < 1e-14:
+                return y, it, False
             t *= 0.5
         y, g, grad, hess = y_new, g_new, grad_new, hess_new
         if y[0] - y[1] + y[2] < 1e-10 or y[0] < 1e-10:
