@@ -50,7 +50,7 @@ def test_reps_optimality_gradient_zero_and_kl_equals_epsilon(n: int, eps: float)
 def test_reps_derivatives_match_finite_differences() -> None:
     r = _returns(40, 3)
     for eta in (0.3, 2.0, 17.0):
-        g, dg, d2g = reps_dual(eta, r, 0.4)
+        _g, dg, d2g = reps_dual(eta, r, 0.4)
         h = 1e-5 * eta
         gp, dgp, _ = reps_dual(eta + h, r, 0.4)
         gm, dgm, _ = reps_dual(eta - h, r, 0.4)
@@ -165,7 +165,7 @@ def test_contextual_dual_derivatives_match_finite_differences() -> None:
     r, s = _contextual(60, 2)
     phi = linear_features(s)
     x = np.array([1.7, 0.3, -0.5, 1.1])
-    g, grad, hess = contextual_reps_dual(x[0], x[1:], r, phi, 0.4)
+    _g, grad, hess = contextual_reps_dual(x[0], x[1:], r, phi, 0.4)
     h = 1e-6
     for k in range(4):
         e = np.zeros(4)
@@ -240,7 +240,7 @@ def test_dual_reps_constraints_hold_at_solution(xi: float, eg: float | None,
 def test_dual_reps_gradient_matches_finite_differences() -> None:
     _, r, l_bad, l_good, _ = _dual_setup(3)
     y = np.array([2.0, 0.3, 0.2])
-    g, grad, hess = dual_reps_dual(y, r, l_bad, 0.5, 1.0, l_good, 0.8)
+    _g, grad, hess = dual_reps_dual(y, r, l_bad, 0.5, 1.0, l_good, 0.8)
     h = 1e-6
     for k in range(3):
         e = np.zeros(3)
