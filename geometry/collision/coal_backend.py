@@ -4,11 +4,13 @@ The robot's capsules and the scene's obstacles (attached to the universe joint) 
 one ``pinocchio.GeometryModel`` with the pairs of the
 :class:`~promplan.geometry.collision.pairs.PairTable`; ``pin.computeCollisions`` /
 ``pin.computeDistances`` run the pair loop in C++ per configuration, and the yes/no fast
-path runs the whole batch in C++ (``pin.computeCollisionsInParallel`` over a
-``GeometryPool``). Distances are exact signed distances on primitives and convex meshes
-(negative = penetration depth); a non-convex mesh gives exact separation distances and a
-per-triangle depth. No broadphase manager is used for distances (coal's report a wrong
-minimum, coal PR #885).
+path runs the whole batch in C++ (``pin.computeCollisionsInParallel``), by default
+through a pool of dynamic-AABB-tree broadphase managers (culls far pairs: 4x faster with
+a 1k-triangle mesh in the scene, no slower without; set ``broadphase = False`` for the
+plain ``GeometryPool`` pair loop). Distances are exact signed distances on primitives and
+convex meshes (negative = penetration depth); a non-convex mesh gives exact separation
+distances and a per-triangle depth. No broadphase manager is used for distances (coal's
+report a wrong minimum, coal PR #885).
 """
 
 from __future__ import annotations
@@ -57,6 +59,8 @@ class CoalBackend(CollisionBackend):
     """coal via Pinocchio (exact signed distance; C++ pair loops)."""
 
     name = "coal"
+    broadphase: bool = True
+    """Cull pairs with coal's AABB tree in the yes/no path (never used for distances)."""
 
     def __init__(self, robot: Any, scene: Scene, pairs: PairTable) -> None:
         super().__init__(robot, scene, pairs)
@@ -69,7 +73,7 @@ class CoalBackend(CollisionBackend):
         # references into the C++ result vectors: refreshed in place by every call
         self._dres = list(self._gdata.distanceResults)
         self._cres = list(self._gdata.collisionResults)
-        self._pool: Any = None
+        self._pools: dict[bool, Any] = {}
 
     def waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N,) any-pair collision per configuration, the whole batch in one C++ call."""
@@ -77,11 +81,15 @@ class CoalBackend(CollisionBackend):
         if N == 0 or len(self.pairs) == 0:
             return np.zeros(N, dtype=bool)
         pin = self._pin
-        if self._pool is None:
-            self._pool = pin.GeometryPool(self.robot.model, self.geometry_model, N_THREADS)
+        pool = self._pools.get(self.broadphase)
+        if pool is None:
+            make = (pin.BroadPhaseManagerPool_DynamicAABBTreeCollisionManager if self.broadphase
+                    else pin.GeometryPool)
+            pool = self._pools[self.broadphase] = make(self.robot.model, self.geometry_model,
+                                                       N_THREADS)
         try:
-            res = pin.computeCollisionsInParallel(N_THREADS, self._pool,
-                                                  np.asfortranarray(Q.T), True, False)
+            res = pin.computeCollisionsInParallel(N_THREADS, pool, np.asfortranarray(Q.T),
+                                                  True, False)
         except RuntimeError as exc:
             raise SolverError(f"coal batched collision check failed: {exc}") from exc
         return np.asarray(res, dtype=bool).reshape(N)

@@ -111,6 +111,10 @@ def test_self_collision_pairs_and_distances(bimanual) -> None:
     fcl = CollisionChecker(bimanual, Scene(), backend="fcl", self_collision=True).check(Q)
     assert np.abs(fcl.distance - rep.distance).max() < 2e-3
     assert rep.in_collision.any()  # random bimanual configurations do self-collide
+    # the yes/no path (broadphase-culled or plain pair loop) agrees with the pair flags
+    for broadphase in (True, False):
+        checker.backend.broadphase = broadphase  # type: ignore[attr-defined]
+        assert np.array_equal(checker.waypoint_collisions(Q), rep.in_collision)
     assert not CollisionChecker(bimanual, Scene()).check(Q).pairs.names  # no pairs without it
 
 
