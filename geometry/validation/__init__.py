@@ -8,7 +8,9 @@ See :func:`validate_trajectory` for the options, :class:`ValidationReport` for t
 result, :func:`render_frames` and :func:`plot_tracking` for pictures.
 """
 
+from promplan.geometry.validation.plot import plot_tracking
 from promplan.geometry.validation.reference import Reference, resample_reference, waypoint_times
+from promplan.geometry.validation.render import RenderError, render_frames, save_png
 from promplan.geometry.validation.report import (
     ContactSummary,
     LimitViolation,
@@ -31,12 +33,16 @@ __all__ = [
     "LimitViolation",
     "PairClearance",
     "Reference",
+    "RenderError",
     "SimulationModel",
     "SimulationTrace",
     "TrackingError",
     "ValidationReport",
     "build_simulation_model",
+    "plot_tracking",
+    "render_frames",
     "resample_reference",
+    "save_png",
     "simulate_tracking",
     "spec_from_robot_and_scene",
     "validate_trajectory",

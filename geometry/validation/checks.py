@@ -62,7 +62,7 @@ def find_limit_violations(
     lower: FloatArray,
     upper: FloatArray,
     joint_names: Sequence[str],
-    tolerance: float,
+    tolerance: float | FloatArray,
 ) -> list[LimitViolation]:
     """Samples where ``values`` leave ``[lower - tol, upper + tol]``, one entry per joint.
 
@@ -75,22 +75,23 @@ def find_limit_violations(
         Non-finite rows (after a divergence) are ignored.
     lower, upper : (n,)
         Bounds (``±inf`` for none).
-    tolerance : float
-        Allowed excess (same unit as ``values``).
+    tolerance : float or (K,)
+        Allowed excess (same unit as ``values``), one for all or one per sample.
     """
     valid = np.all(np.isfinite(values), axis=1)
     v = values[valid]
     tv = t[valid]
+    tol = np.broadcast_to(np.asarray(tolerance, dtype=float), t.shape)[valid][:, None]
     if len(v) == 0:
         return []
     above = v - upper
     below = lower - v
     excess = np.maximum(above, below)
-    beyond = excess > tolerance
+    beyond = excess > tol
     counts = beyond.sum(axis=0)
     out = []
     for j in (int(i) for i in np.flatnonzero(counts)):
-        k = int(np.argmax(excess[:, j]))
+        k = int(np.argmax(np.where(beyond[:, j], excess[:, j], -np.inf)))
         limit = upper[j] if above[k, j] >= below[k, j] else lower[j]
         out.append(LimitViolation(
             quantity=quantity, source=source, joint=joint_names[j], count=int(counts[j]),

@@ -123,8 +123,9 @@ def validate_trajectory(
     tracking_tolerance : float
         Largest acceptable absolute tracking error [rad].
     position_tolerance, velocity_tolerance : float
-        Allowed excess of the executed motion beyond the position [rad] and velocity
-        [rad/s] limits (MuJoCo's limits are soft); the planned motion gets none.
+        Allowed excess beyond the position [rad] and velocity [rad/s] limits of the
+        executed motion (MuJoCo's limits are soft) and of the interpolating spline between
+        waypoints; the given waypoints ``Q`` (and ``Qd``) themselves get none.
     contact_tolerance : float
         Contacts shallower than this [m] are ignored (0: any penetration counts).
     keep_trace : bool
@@ -198,15 +199,24 @@ def _build_report(robot: RobotLike, sim: SimulationModel, trace: SimulationTrace
     q_min, q_max = np.asarray(robot.q_min, float), np.asarray(robot.q_max, float)
     v_max, tau_max = np.asarray(robot.v_max, float), np.asarray(robot.tau_max, float)
     t = trace.t
-    planned_t = np.concatenate([t, t_way])
-    planned_q = np.vstack([trace.q_ref, Q])
-    planned_qd = trace.qd_ref if Qd is None else np.vstack([trace.qd_ref, Qd])
-    planned_qd_t = t if Qd is None else planned_t
+    # The plan's own samples get no slack; the spline between them gets the executed
+    # tolerances (a not-a-knot spline may overshoot a waypoint that sits on a limit).
+    planned_t = np.concatenate([t_way, t])
+    planned_q = np.vstack([Q, trace.q_ref])
+    q_tol = np.concatenate([np.full(len(t_way), _PLANNED_TOL),
+                            np.full(len(t), position_tolerance)])
+    if Qd is None:
+        planned_qd_t, planned_qd = t, trace.qd_ref
+        v_tol: float | FloatArray = velocity_tolerance
+    else:
+        planned_qd_t, planned_qd = planned_t, np.vstack([Qd, trace.qd_ref])
+        v_tol = np.concatenate([np.full(len(t_way), _PLANNED_TOL),
+                                np.full(len(t), velocity_tolerance)])
     violations = [
         *find_limit_violations("position", "planned", planned_t, planned_q, q_min, q_max,
-                               names, _PLANNED_TOL),
+                               names, q_tol),
         *find_limit_violations("velocity", "planned", planned_qd_t, planned_qd, -v_max, v_max,
-                               names, _PLANNED_TOL),
+                               names, v_tol),
         *find_limit_violations("position", "executed", t, trace.q, q_min, q_max, names,
                                position_tolerance),
         *find_limit_violations("velocity", "executed", t, trace.qd, -v_max, v_max, names,
