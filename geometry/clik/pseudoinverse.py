@@ -42,6 +42,7 @@ __all__ = [
     "damped_gains",
     "effective_singular_values",
     "filter_singular_values",
+    "gains_and_rank",
     "inverse_condition",
 ]
 
@@ -95,7 +96,8 @@ def damped_gains(sigma: FloatArray, damping: float) -> FloatArray:
     return out
 
 
-def _condition(effective: FloatArray) -> float:
+def condition_of(effective: FloatArray) -> float:
+    """max / min of effective singular values (inf if one is inf or the min is 0)."""
     lo = float(np.min(effective)) if effective.size else 0.0
     if not np.isfinite(lo) or lo <= 0.0:
         return float("inf")
@@ -103,35 +105,43 @@ def _condition(effective: FloatArray) -> float:
 
 
 def _rank(sigma: FloatArray) -> int:
-    top = float(sigma[0]) if sigma.size else 0.0
-    return int(np.count_nonzero(sigma > RCOND * max(top, 1e-300)))
+    if not sigma.size:
+        return 0
+    return int(np.count_nonzero(sigma > RCOND * max(float(sigma[0]), 1e-300)))
+
+
+def gains_and_rank(sigma: FloatArray, method: str, damping: float, sigma0: float,
+                   nu: float) -> tuple[FloatArray, FloatArray, int]:
+    """(gains ``g(sigma)``, effective singular values ``1 / g`` (inf where ``g = 0``), rank)."""
+    k = sigma.size
+    rank = _rank(sigma)
+    if method == "filtered":
+        effective = filter_singular_values(sigma, sigma0, nu)
+        return 1.0 / effective, effective, rank
+    if method == "dls":
+        gains = damped_gains(sigma, damping)
+        effective = np.full(k, np.inf)
+        positive = gains > 0
+        effective[positive] = 1.0 / gains[positive]
+        return gains, effective, rank
+    gains = np.zeros(k)
+    gains[:rank] = 1.0 / sigma[:rank]
+    effective = np.full(k, np.inf)
+    effective[:rank] = sigma[:rank]
+    return gains, effective, rank
 
 
 def effective_singular_values(sigma: FloatArray, method: str, damping: float, sigma0: float,
                               nu: float) -> tuple[FloatArray, FloatArray]:
     """(gains ``g(sigma)``, effective singular values ``1 / g``; inf where ``g = 0``)."""
-    k = sigma.size
-    rank = _rank(sigma)
-    if method == "filtered":
-        effective = filter_singular_values(sigma, sigma0, nu)
-        return 1.0 / effective, effective
-    if method == "dls":
-        gains = damped_gains(sigma, damping)
-        positive = gains > 0
-        effective = np.full(k, np.inf)
-        effective[positive] = 1.0 / gains[positive]
-        return gains, effective
-    gains = np.zeros(k)
-    gains[:rank] = 1.0 / sigma[:rank]
-    effective = np.full(k, np.inf)
-    effective[:rank] = sigma[:rank]
+    gains, effective, _ = gains_and_rank(sigma, method, damping, sigma0, nu)
     return gains, effective
 
 
 def inverse_condition(sigma: FloatArray, method: str, damping: float, sigma0: float,
                       nu: float) -> float:
     """Condition number of the effective singular values of method's inverse (inf if unbounded)."""
-    return _condition(effective_singular_values(sigma, method, damping, sigma0, nu)[1])
+    return condition_of(effective_singular_values(sigma, method, damping, sigma0, nu)[1])
 
 
 def pseudoinverse_from_svd(u: FloatArray, sigma: FloatArray, vt: FloatArray, method: str,
@@ -142,7 +152,7 @@ def pseudoinverse_from_svd(u: FloatArray, sigma: FloatArray, vt: FloatArray, met
     matrix: FloatArray = (vt[:k].T * gains) @ u[:, :k].T
     v_range = vt[:_rank(sigma)]
     null: FloatArray = np.eye(vt.shape[0]) - v_range.T @ v_range
-    return PseudoInverse(matrix, null, _condition(effective), sigma)
+    return PseudoInverse(matrix, null, condition_of(effective), sigma)
 
 
 def compute_pseudoinverse(J: FloatArray, method: str = "filtered", *, damping: float = 0.01,

@@ -33,11 +33,12 @@ import pinocchio as pin
 from promplan.errors import InvalidInputError
 from promplan.geometry.clik.pseudoinverse import (
     METHODS,
+    condition_of,
+    gains_and_rank,
     inverse_condition,
-    pseudoinverse_from_svd,
 )
 from promplan.geometry.clik.results import IKResult
-from promplan.geometry.clik.secondary import SECONDARY_TASKS, compute_secondary_motion
+from promplan.geometry.clik.secondary import SECONDARY_TASKS, SecondaryTask
 from promplan.geometry.robot import Robot
 from promplan.validation import FloatArray, as_array, check_choice, check_int, check_range
 
@@ -155,6 +156,8 @@ class CLIKSolver:
             self.q_rest = robot.q_mid
         else:
             self.q_rest = as_array("options.q_rest", self.options.q_rest, (robot.n_dofs,))
+        self.secondary = SecondaryTask(self.options.secondary, self.options.secondary_gain,
+                                       robot.q_min, robot.q_max, self.q_rest)
 
     def start_configuration(self, q0: Any) -> FloatArray:
         """Validated start ``(n,)`` (default mid-range)."""
@@ -186,39 +189,49 @@ class CLIKSolver:
         w = opt.orientation_weight
         return np.concatenate((ep, w * eo)), np.vstack((J6[:3], w * J6[3:])), err_p, err_o
 
+    def _direction(self, J: FloatArray, residual: FloatArray,
+                   dq0: FloatArray | None) -> tuple[FloatArray, float]:
+        """``J^# residual + (I - J^+ J) dq0`` by matrix-vector products on the thin SVD."""
+        opt = self.options
+        u, sigma, vt = np.linalg.svd(J, full_matrices=False)
+        gains, effective, rank = gains_and_rank(sigma, opt.method, opt.damping, opt.sigma0,
+                                                opt.nu)
+        dq: FloatArray = vt.T @ (gains * (u.T @ residual))
+        if dq0 is not None:
+            v_range = vt[:rank]
+            dq += dq0 - v_range.T @ (v_range @ dq0)
+        return dq, condition_of(effective)
+
     def _step(self, q: FloatArray, e: FloatArray, J: FloatArray, err: float,
               lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, float]:
         """Limit-aware step ``dq`` and the inverse's condition number (module docstring)."""
         opt = self.options
-        n = q.size
-        dq0 = compute_secondary_motion(opt.secondary, q, opt.secondary_gain, lo, hi, self.q_rest)
-        if err < opt.secondary_fade:
-            dq0 *= err / opt.secondary_fade
+        dq0 = None
+        if self.secondary.active:
+            dq0 = self.secondary.motion(q)
+            if err < opt.secondary_fade:
+                dq0 *= err / opt.secondary_fade
         task = opt.gain * e
-        free = np.ones(n, dtype=bool)
-        dq = np.zeros(n)
-        condition = float("nan")
-        for _ in range(n):
-            Jf = J[:, free]
-            u, sigma, vt = np.linalg.svd(Jf, full_matrices=True)
-            inv = pseudoinverse_from_svd(u, sigma, vt, opt.method, opt.damping, opt.sigma0,
-                                         opt.nu)
-            if condition != condition:  # first pass: the full task Jacobian
-                condition = inv.condition
-            residual = task - J[:, ~free] @ dq[~free]
-            dq[free] = inv.matrix @ residual + inv.null_projector @ dq0[free]
+        dq, condition = self._direction(J, task, dq0)
+        free = None
+        for _ in range(q.size):
             biggest = float(np.max(np.abs(dq)))
             if biggest > opt.max_step:
                 dq *= opt.max_step / biggest
             new = q + dq
-            over = free & ((new > hi) | (new < lo))
+            over = (new > hi) | (new < lo)
+            if free is not None:
+                over &= free
             if not over.any():
                 break
-            dq[over] = np.clip(new[over], lo[over], hi[over]) - q[over]
-            free &= ~over
+            dq[over] = np.minimum(np.maximum(new[over], lo[over]), hi[over]) - q[over]
+            free = ~over if free is None else free & ~over
             if not free.any():
                 break
-        return np.clip(q + dq, lo, hi) - q, condition
+            fixed = ~free
+            dq[free], _ = self._direction(J[:, free], task - J[:, fixed] @ dq[fixed],
+                                          None if dq0 is None else dq0[free])
+        return np.minimum(np.maximum(q + dq, lo), hi) - q, condition
 
     def solve_unchecked(self, p: FloatArray, R: FloatArray | None, q: FloatArray,
                         lo: FloatArray, hi: FloatArray) -> IKResult:

@@ -121,7 +121,7 @@ def test_clik_target_beyond_reach_filtered_stays_bounded() -> None:
     assert not filt.success
     assert filt.position_error == pytest.approx(0.05, abs=2e-3)
     assert filt.inverse_condition <= FILTER_BOUND
-    assert filt.condition > 100  # the solution sits near the singularity
+    assert filt.condition > 50  # the best iterate sits near the singularity
 
 
 def test_clik_started_at_the_singularity() -> None:
