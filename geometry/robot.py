@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -86,8 +86,8 @@ class Robot:
     """
 
     name: str
-    model: Any
-    collision_model: Any
+    model: Any = field(repr=False)
+    collision_model: Any = field(repr=False)
     mjcf_path: Path | None
     n_dofs: int
     joint_names: tuple[str, ...]
