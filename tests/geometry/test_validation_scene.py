@@ -1,0 +1,155 @@
+"""Scene obstacles in the MuJoCo model: every shape, its pose, distances and contacts."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import pytest
+
+from promplan.errors import SceneError
+from promplan.geometry.robot import load_robot
+from promplan.geometry.scene import Obstacle, Scene
+from promplan.geometry.validation import build_simulation_model, validate_trajectory
+from promplan.geometry.validation.scene_model import OBSTACLE_PREFIX
+
+# With q = 0 the arm stands straight up the world z axis; link4's capsule is the
+# segment z in [0.74, 0.94] on the z axis with radius 0.05.
+Q_UP = np.zeros((2, 7))
+LINK4_Z = 0.84
+LINK4_R = 0.05
+
+
+@pytest.fixture(scope="module")
+def arm() -> object:
+    return load_robot("arm7")
+
+
+def pose(p: list[float], R: np.ndarray | None = None) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = p
+    if R is not None:
+        T[:3, :3] = R
+    return T
+
+
+ROT_X90 = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # local z -> world -y
+# Half-space whose solid is x >= 0.3: local z (outward normal) -> world -x.
+FACE_MINUS_X = np.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]])
+
+
+def cube_mesh(lo: list[float], hi: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                        for z in (lo[2], hi[2])])
+    faces = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                      [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    return corners, faces
+
+
+def obstacle_at(shape: str, gap: float) -> Obstacle:
+    """An obstacle whose surface nearest to link4's axis is the plane x = gap + 0.05."""
+    x = gap + LINK4_R  # surface position
+    if shape == "box":
+        return Obstacle.box("ob", [0.1, 0.1, 0.05], pose([x + 0.1, 0.0, LINK4_Z]))
+    if shape == "sphere":
+        return Obstacle.sphere("ob", 0.1, pose([x + 0.1, 0.0, LINK4_Z]))
+    if shape == "capsule":
+        return Obstacle.capsule("ob", 0.05, 0.1, pose([x + 0.05, 0.0, LINK4_Z]))
+    if shape == "cylinder":  # lying along world y: tests the pose rotation
+        return Obstacle.cylinder("ob", 0.05, 0.4, pose([x + 0.05, 0.0, LINK4_Z], ROT_X90))
+    if shape == "halfspace":
+        return Obstacle.halfspace("ob", pose([x, 0.0, 0.0], FACE_MINUS_X))
+    if shape == "mesh":
+        V, F = cube_mesh([-0.1, -0.1, -0.05], [0.1, 0.1, 0.05])
+        return Obstacle.mesh("ob", V, F, pose([x + 0.1, 0.0, LINK4_Z]))
+    raise AssertionError(shape)
+
+
+SHAPES = ("box", "sphere", "capsule", "cylinder", "halfspace", "mesh")
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_clearance_of_each_shape_matches_geometry(arm, shape) -> None:
+    gap = 0.25
+    report = validate_trajectory(arm, Scene((obstacle_at(shape, gap),)), Q_UP, 0.05,
+                                 keep_trace=False, clearance_threshold=0.3)
+    assert report.success, report.reasons
+    c = {(c.link, c.obstacle): c for c in report.clearances}[("link4", "ob")]
+    assert c.min_distance == pytest.approx(gap, abs=1e-4)
+    assert c.near_miss
+    assert report.notes == ()
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_penetration_of_each_shape_is_a_contact(arm, shape) -> None:
+    depth = 0.01
+    report = validate_trajectory(arm, Scene((obstacle_at(shape, -depth),)), Q_UP, 0.05,
+                                 keep_trace=False)
+    assert not report.success
+    assert ("link4", "ob") in report.contact_pairs
+    contact = {(c.link, c.other): c for c in report.contacts}[("link4", "ob")]
+    # Deepest at the start, before the contact force pushes the arm out.
+    assert contact.max_penetration == pytest.approx(depth, abs=1e-3)
+    assert contact.first_time == 0.0
+
+
+def test_scene_geoms_types_sizes_and_collision_bits(arm) -> None:
+    scene = Scene(tuple(dataclasses.replace(obstacle_at(s, 0.25), name=s) for s in SHAPES))
+    sim = build_simulation_model(arm, scene)
+    m = sim.model
+    assert sim.obstacle_names == SHAPES
+    expected = {"box": mujoco.mjtGeom.mjGEOM_BOX, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+                "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
+                "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
+                "halfspace": mujoco.mjtGeom.mjGEOM_PLANE, "mesh": mujoco.mjtGeom.mjGEOM_MESH}
+    for name, kind in expected.items():
+        g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, OBSTACLE_PREFIX + name)
+        assert g >= 0 and m.geom_type[g] == kind
+        assert m.geom_bodyid[g] == 0
+        assert sim.geom_obstacle[g] == SHAPES.index(name) and sim.geom_link[g] == -1
+    g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, OBSTACLE_PREFIX + "capsule")
+    assert np.allclose(m.geom_size[g][:2], [0.05, 0.05])  # radius, half length
+    # Links 1..7 (link0 is welded to the world) against every obstacle.
+    assert len(sim.distance_pairs) == 7 * len(SHAPES)
+    assert sim.link_names == tuple(f"link{i}" for i in range(8))
+    assert m.opt.timestep == 0.001 and m.nu == 7
+
+
+def test_non_convex_mesh_is_noted(arm) -> None:
+    # An L-shaped prism (non-convex) far from the arm.
+    outline = np.array([[0, 0], [0.2, 0], [0.2, 0.05], [0.05, 0.05], [0.05, 0.2], [0, 0.2]])
+    V = np.vstack([np.c_[outline, np.zeros(6)], np.c_[outline, np.full(6, 0.1)]])
+    F = np.array([[0, 2, 1], [0, 3, 2], [0, 5, 3], [3, 5, 4],
+                  [6, 7, 8], [6, 8, 9], [6, 9, 11], [9, 10, 11],
+                  [0, 1, 7], [0, 7, 6], [1, 2, 8], [1, 8, 7], [2, 3, 9], [2, 9, 8],
+                  [3, 4, 10], [3, 10, 9], [4, 5, 11], [4, 11, 10], [5, 0, 6], [5, 6, 11]])
+    scene = Scene((Obstacle.mesh("ell", V, F, pose([1.0, 1.0, 0.0])),
+                   Obstacle.mesh("cube", *cube_mesh([0, 0, 0], [0.1, 0.1, 0.1]),
+                                 pose([-1.0, 1.0, 0.0]))))
+    report = validate_trajectory(arm, scene, Q_UP, 0.02, keep_trace=False)
+    assert report.success
+    assert len(report.notes) == 1 and "'ell'" in report.notes[0]
+
+
+def test_robot_world_geoms_count_as_obstacles(arm, tmp_path) -> None:
+    """A floor written in the robot's own MJCF is an obstacle named after its geom."""
+    text = arm.mjcf_path.read_text().replace(
+        "<worldbody>", '<worldbody>\n    <geom name="mjcf_floor" type="plane" size="0 0 1" '
+        'pos="0 0 0.5"/>', 1)
+    path = tmp_path / "arm_floor.xml"
+    path.write_text(text)
+    robot = dataclasses.replace(arm, mjcf_path=path)
+    scene = Scene((Obstacle.sphere("ball", 0.05, pose([1.0, 0.0, 1.0])),))
+    sim = build_simulation_model(robot, scene)
+    assert sim.obstacle_names == ("ball", "mjcf_floor")
+    report = validate_trajectory(robot, scene, Q_UP, 0.02, keep_trace=False)
+    assert ("link1", "mjcf_floor") in report.contact_pairs  # link1 spans z 0.16..0.34
+
+
+def test_duplicate_obstacle_names_are_rejected(arm) -> None:
+    class Loose:  # a scene-like object that skipped Scene's own validation
+        obstacles = (obstacle_at("sphere", 0.2), obstacle_at("box", 0.2))
+
+    with pytest.raises(SceneError, match="duplicate obstacle name"):
+        build_simulation_model(arm, Loose())
