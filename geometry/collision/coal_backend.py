@@ -112,23 +112,29 @@ class CoalBackend(CollisionBackend):
         """Signed distances (N, P); one C++ pair loop per configuration."""
         pin, m, d, gm, gd = self._pin, self.robot.model, self._data, self.geometry_model, \
             self._gdata
+        import coal
+
         N, P = Q.shape[0], len(self.pairs)
         dist = np.empty((N, P))
-        p1 = np.empty((N, P, 3)) if witnesses else None
-        nrm = np.empty((N, P, 3)) if witnesses else None
-        res = self._dres
         if P == 0:
-            return witness_arrays(dist, np.empty((N, 0, 3)), np.empty((N, 0, 3))) \
-                if witnesses else DistanceArrays(dist, None, None, None)
+            empty = np.empty((N, 0, 3))
+            return witness_arrays(dist, empty, empty) if witnesses else \
+                DistanceArrays(dist, None, None, None)
+        res = self._dres
+        point1 = coal.DistanceResult.getNearestPoint1
+        normal = coal.DistanceResult.normal.fget
+        p1: list[Any] = []
+        nrm: list[Any] = []
         try:
             for i, q in enumerate(Q):
                 pin.computeDistances(m, d, gm, gd, q)
                 dist[i] = [r.min_distance for r in res]
-                if p1 is not None and nrm is not None:
-                    p1[i] = [r.getNearestPoint1() for r in res]
-                    nrm[i] = [r.normal for r in res]
+                if witnesses:  # unbound accessors; concatenate copies now (views go stale)
+                    p1.append(np.concatenate(list(map(point1, res))))
+                    nrm.append(np.concatenate(list(map(normal, res))))
         except RuntimeError as exc:
             raise SolverError(f"coal distance computation failed: {exc}") from exc
-        if p1 is None or nrm is None:
+        if not witnesses:
             return DistanceArrays(dist, None, None, None)
-        return witness_arrays(dist, p1, nrm)
+        return witness_arrays(dist, np.stack(p1).reshape(N, P, 3),
+                              np.stack(nrm).reshape(N, P, 3))
