@@ -131,13 +131,13 @@ def main(quick: bool = False) -> None:
     )
     coal = CollisionChecker(robot, with_mesh)
 
-    def yes_no() -> bool:
+    def coal_yes_no() -> bool:
         return coal.in_collision(Q)
 
     plain = []
     for broadphase in (True, False):
         coal.backend.broadphase = broadphase  # type: ignore[attr-defined]
-        plain.append(median_time(yes_no, repeat=repeat))
+        plain.append(median_time(coal_yes_no, repeat=repeat))
     print_table("coal yes/no with and without broadphase culling (+ mesh scene, ms)",
                 ["AABB-tree broadphase", "plain pair loop"],
                 [[f"{plain[0] * 1e3:.2f}", f"{plain[1] * 1e3:.2f}"]])
