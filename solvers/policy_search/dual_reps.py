@@ -104,13 +104,16 @@ class DualRepsResult(NamedTuple):
 
 def dual_reps_log_ratios(
     params: Any, returns: Any, mean: Any, cov: Any, *, bad_fraction: float = 0.2,
-    good_fraction: float | None = None, floor: float = 1e-6,
+    good_fraction: float | None = None, prior_strength: float | None = None,
 ) -> tuple[FloatArray, FloatArray | None]:
     """Log-ratios ``l = log q(theta_i) - log p_x(theta_i)`` to fitted bad/good Gaussians.
 
-    ``p_bad`` (``p_good``) is the ML Gaussian of the ``bad_fraction`` worst
-    (``good_fraction`` best) rollouts, its covariance floored (relative ``floor``) so it
-    stays positive definite with few rollouts.
+    ``p_bad`` (``p_good``) is the Gaussian of the ``bad_fraction`` worst
+    (``good_fraction`` best) rollouts: their mean, and their scatter shrunk towards the
+    sampling covariance with ``m0 = prior_strength`` pseudo-observations (default M),
+    ``Sigma_x = (sum_k (theta_k - m)(theta_k - m)^T + m0 Sigma_q) / (k - 1 + m0)``
+    (a conjugate-prior estimate). Without it, a few rollouts in many dimensions give a
+    singular Gaussian whose log-ratios are huge and the dual is ill-conditioned.
 
     Parameters
     ----------
@@ -120,6 +123,8 @@ def dual_reps_log_ratios(
         The search distribution q the rollouts were drawn from.
     bad_fraction, good_fraction : float in (0, 1)
         Fractions of rollouts forming each cluster (at least 2 rollouts).
+    prior_strength : float, optional
+        m0 >= 0 pseudo-observations of the covariance shrinkage (default M).
 
     Returns
     -------
@@ -133,10 +138,13 @@ def dual_reps_log_ratios(
     log_q = gaussian_logpdf(theta, mu, sig)
     order = np.argsort(r)
 
+    m0 = float(theta.shape[1]) if prior_strength is None else check_range(
+        "prior_strength", prior_strength, 0.0, None)
+
     def ratio(idx: np.ndarray) -> FloatArray:
         sel = theta[idx]
         c = sel - sel.mean(axis=0)
-        s = floor_covariance(c.T @ c / max(len(idx) - 1, 1), floor)
+        s = floor_covariance((c.T @ c + m0 * sig) / (len(idx) - 1 + m0))
         return log_q - gaussian_logpdf(theta, sel.mean(axis=0), s)
 
     def count(name: str, frac: float) -> int:

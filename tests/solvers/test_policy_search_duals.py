@@ -214,12 +214,18 @@ def _check_kkt(res, eps: float, xi: float | None, eg: float | None) -> None:  # 
         assert res.kappa * (eg - res.kl_good) == pytest.approx(0.0, abs=1e-6)
 
 
-@pytest.mark.parametrize("xi,eg,active", [(0.5, None, ()), (3.7, None, ("lambda",)),
-                                          (3.9, None, ("lambda",)),
-                                          (0.5, 0.7, ("kappa",)), (3.0, 0.75, ("kappa",))])
-def test_dual_reps_constraints_hold_at_solution(xi: float, eg: float | None,
+@pytest.mark.parametrize("dxi,deg,active", [(-0.5, None, ()), (0.1, None, ("lambda",)),
+                                            (0.3, None, ("lambda",)),
+                                            (-0.5, -0.05, ("kappa",)),
+                                            (-0.5, 0.2, ()),
+                                            (0.1, 0.03, ("lambda", "kappa"))])
+def test_dual_reps_constraints_hold_at_solution(dxi: float, deg: float | None,
                                                 active: tuple[str, ...]) -> None:
+    """Bounds set relative to the plain REPS solution, so each case activates what it says."""
     _, r, l_bad, l_good, _ = _dual_setup()
+    free = solve_dual_reps(r, 0.5, l_bad, 0.0, log_ratio_good=l_good, epsilon_good=1e3)
+    xi = free.kl_bad + dxi
+    eg = None if deg is None else free.kl_good + deg
     res = solve_dual_reps(r, 0.5, l_bad, xi, log_ratio_good=l_good if eg else None,
                           epsilon_good=eg)
     assert res.active == active
