@@ -60,14 +60,7 @@ def frame_poses(robot: Robot, Q: Any, frame: str | None = None) -> FloatArray:
 
 def frame_positions(robot: Robot, Q: Any, frame: str | None = None) -> FloatArray:
     """World positions ``(N, 3)`` [m] of one frame along a joint trajectory ``Q (N, n)``."""
-    Q = robot.check_configurations(Q)
-    fid = robot.frame_id(robot.end_effector if frame is None else frame)
-    model = robot.model
-    data = model.createData()
-    out = np.empty((Q.shape[0], 3))
-    for k, q in enumerate(Q):
-        pin.forwardKinematics(model, data, q)
-        out[k] = pin.updateFramePlacement(model, data, fid).translation
+    out: FloatArray = np.ascontiguousarray(frame_poses(robot, Q, frame)[:, :3, 3])
     return out
 
 
