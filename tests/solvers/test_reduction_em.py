@@ -321,17 +321,18 @@ def test_identity_omega_is_the_full_space_promp_em() -> None:
     truth = random_model(rng, 2, 4, 8)
     demos = sample_demos(rng, basis, truth, [15] * 40)
     eye = np.eye(8)
+    # Same start as fit_promp's EM (ridge weights with lambda = 1e-8, their ML moments:
+    # the initial floors are inactive here), then 30 identical EM iterations.
     ours = fit_reduced_promp(demos, 8, basis=basis, omega_init=eye, update_omega=False,
-                             tol=1e-13, max_iter=5000)
-    assert ours.converged
+                             ridge=1e-8, tol=0.0, max_iter=30)
     np.testing.assert_array_equal(ours.promp.projection, eye)
-    theirs = fit_promp(demos, 4, method="em", basis=basis, tol=1e-13, max_iter=5000,
+    theirs = fit_promp(demos, 4, method="em", basis=basis, ridge=1e-8, tol=0.0, max_iter=30,
                        cov_floor=0.0, cov_floor_abs=0.0)
-    assert theirs.converged
-    np.testing.assert_allclose(ours.log_likelihood[-1], theirs.log_likelihood[-1], rtol=1e-9)
-    np.testing.assert_allclose(ours.promp.mean, theirs.promp.mean, rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(ours.promp.cov, theirs.promp.cov, rtol=1e-4, atol=1e-7)
-    np.testing.assert_allclose(ours.promp.noise_cov, theirs.promp.noise_cov, rtol=1e-5)
+    assert ours.n_iter == theirs.n_iter == 30
+    np.testing.assert_allclose(ours.log_likelihood, theirs.log_likelihood, rtol=1e-11)
+    np.testing.assert_allclose(ours.promp.mean, theirs.promp.mean, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ours.promp.cov, theirs.promp.cov, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(ours.promp.noise_cov, theirs.promp.noise_cov, rtol=1e-9)
     # one step from the same start equals the dense reference with Omega = I
     start = LatentModel(eye, truth.omega @ truth.mean, truth.omega @ truth.cov @ truth.omega.T
                         + 0.1 * eye, truth.noise_cov)
