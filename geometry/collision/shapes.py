@@ -17,6 +17,21 @@ from promplan.geometry.scene import Obstacle
 __all__ = ["coal_geometry", "fcl_geometry", "fcl_geometry_from_coal", "geometry_extent"]
 
 
+def _primitive(lib: Any, obstacle: Obstacle) -> Any:
+    """The primitive of ``obstacle`` in ``lib`` (coal and python-fcl share the signatures)."""
+    s = obstacle.shape
+    if s == "box":
+        return lib.Box(*(2.0 * np.asarray(obstacle.half_extents, dtype=float)))
+    if s == "sphere":
+        return lib.Sphere(float(obstacle.radius))  # type: ignore[arg-type]
+    if s in ("capsule", "cylinder"):
+        make = lib.Capsule if s == "capsule" else lib.Cylinder
+        return make(float(obstacle.radius), float(obstacle.length))  # type: ignore[arg-type]
+    if s == "halfspace":
+        return lib.Halfspace(np.array([0.0, 0.0, 1.0]), 0.0)
+    raise SceneError("shape", f"unsupported shape {s!r}")
+
+
 def coal_geometry(obstacle: Obstacle) -> Any:
     """The coal collision geometry of ``obstacle`` (in its own frame).
 
@@ -25,64 +40,41 @@ def coal_geometry(obstacle: Obstacle) -> Any:
     """
     import coal
 
-    s = obstacle.shape
-    if s == "box":
-        h = np.asarray(obstacle.half_extents, dtype=float)
-        return coal.Box(*(2.0 * h))
-    if s == "sphere":
-        return coal.Sphere(float(obstacle.radius))  # type: ignore[arg-type]
-    if s == "capsule":
-        return coal.Capsule(float(obstacle.radius), float(obstacle.length))  # type: ignore[arg-type]
-    if s == "cylinder":
-        return coal.Cylinder(float(obstacle.radius), float(obstacle.length))  # type: ignore[arg-type]
-    if s == "halfspace":
-        return coal.Halfspace(np.array([0.0, 0.0, 1.0]), 0.0)
-    if s == "mesh":
-        V = np.ascontiguousarray(obstacle.vertices, dtype=float)
-        F = np.ascontiguousarray(obstacle.faces, dtype=np.int32)
-        bvh = coal.BVHModelOBBRSS()
-        bvh.beginModel(len(F), len(V))
-        bvh.addVertices(V)
-        bvh.addTriangles(F)
-        bvh.endModel()
-        if obstacle.convex:
-            bvh.buildConvexHull(True, "Qt")
-            return bvh.convex
-        return bvh
-    raise SceneError("shape", f"unsupported shape {s!r}")
+    if obstacle.shape != "mesh":
+        return _primitive(coal, obstacle)
+    V = np.ascontiguousarray(obstacle.vertices, dtype=float)
+    F = np.ascontiguousarray(obstacle.faces, dtype=np.int32)
+    bvh = coal.BVHModelOBBRSS()
+    bvh.beginModel(len(F), len(V))
+    bvh.addVertices(V)
+    bvh.addTriangles(F)
+    bvh.endModel()
+    if obstacle.convex:
+        bvh.buildConvexHull(True, "Qt")
+        return bvh.convex
+    return bvh
 
 
 def fcl_geometry(obstacle: Obstacle) -> Any:
     """The python-fcl geometry of ``obstacle`` (mesh: ``BVHModel``, or ``Convex`` hull)."""
     import fcl
 
-    s = obstacle.shape
-    if s == "box":
-        return fcl.Box(*(2.0 * np.asarray(obstacle.half_extents, dtype=float)))
-    if s == "sphere":
-        return fcl.Sphere(float(obstacle.radius))  # type: ignore[arg-type]
-    if s == "capsule":
-        return fcl.Capsule(float(obstacle.radius), float(obstacle.length))  # type: ignore[arg-type]
-    if s == "cylinder":
-        return fcl.Cylinder(float(obstacle.radius), float(obstacle.length))  # type: ignore[arg-type]
-    if s == "halfspace":
-        return fcl.Halfspace(np.array([0.0, 0.0, 1.0]), 0.0)
-    if s == "mesh":
-        V = np.asarray(obstacle.vertices, dtype=float)
-        F = np.asarray(obstacle.faces, dtype=np.int64)
-        if obstacle.convex:
-            import trimesh
+    if obstacle.shape != "mesh":
+        return _primitive(fcl, obstacle)
+    V = np.asarray(obstacle.vertices, dtype=float)
+    F = np.asarray(obstacle.faces, dtype=np.int64)
+    if obstacle.convex:
+        import trimesh
 
-            hull = trimesh.Trimesh(V, F, process=False).convex_hull
-            Vh = np.asarray(hull.vertices, dtype=float)
-            Fh = np.asarray(hull.faces, dtype=np.int64)
-            return fcl.Convex(Vh, len(Fh), np.column_stack([np.full(len(Fh), 3), Fh]).ravel())
-        m = fcl.BVHModel()
-        m.beginModel(len(V), len(F))
-        m.addSubModel(V, F)
-        m.endModel()
-        return m
-    raise SceneError("shape", f"unsupported shape {s!r}")
+        hull = trimesh.Trimesh(V, F, process=False).convex_hull
+        Vh = np.asarray(hull.vertices, dtype=float)
+        Fh = np.asarray(hull.faces, dtype=np.int64)
+        return fcl.Convex(Vh, len(Fh), np.column_stack([np.full(len(Fh), 3), Fh]).ravel())
+    m = fcl.BVHModel()
+    m.beginModel(len(V), len(F))
+    m.addSubModel(V, F)
+    m.endModel()
+    return m
 
 
 def fcl_geometry_from_coal(name: str, geometry: Any) -> Any:
