@@ -17,7 +17,6 @@ from promplan.solvers.reduction.latent_size import count_free_parameters
 from .test_reduction_em import random_model, sample_demos
 
 
-
 @pytest.fixture(scope="module")
 def planted() -> tuple[GaussianBasis, list[np.ndarray]]:
     rng = np.random.default_rng(21)
