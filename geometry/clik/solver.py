@@ -15,7 +15,11 @@ cross a limit, that joint is clamped to the limit, its motion is removed from th
 (``e <- alpha e - J_c dq_c``) and the step is recomputed with the remaining joints, up to n
 times. Steps are scaled to ``||dq||_inf <= max_step``. The secondary motion fades
 proportionally to the task error below ``secondary_fade`` so it cannot create an error
-floor (second-order leakage), keeping the final Newton-like convergence.
+floor (second-order leakage), and the regularisation (lambda of damped least squares,
+sigma_0 of the filter) fades the same way below ``regularisation_fade``, so the last
+iterations are Newton steps: near a singularity a fixed damping would slow the final
+convergence to a crawl (per-iteration factor ``lambda^2 / (sigma^2 + lambda^2)``). Above
+that error the inverses are exactly those of math.md; set it to 0 to keep them fixed.
 
 A stall (the error did not shrink by ``stall_ratio`` over ``stall_window`` iterations, or
 the iteration budget of an attempt ran out) triggers a restart from a random configuration
@@ -75,6 +79,11 @@ class CLIKOptions:
         k_0 of the null-space task [rad per iteration at a limit / per rad of posture error].
     secondary_fade : float > 0 [m]
         Below this task error the null-space motion scales with the error.
+    regularisation_fade : float >= 0 [m]
+        Below this task error the damping lambda (``"dls"``) and the filter's sigma_0
+        (``"filtered"``) scale with the error (Levenberg-Marquardt style), so the last
+        steps are Newton steps and converge fast even near a singularity; 0 keeps them
+        fixed.
     q_rest : tuple of float, optional
         Posture of the ``"posture"`` task (default: mid-range).
     restarts : int >= 0
@@ -100,6 +109,7 @@ class CLIKOptions:
     secondary: str = "joint_limits"
     secondary_gain: float = 0.05
     secondary_fade: float = 1e-3
+    regularisation_fade: float = 1e-3
     q_rest: tuple[float, ...] | None = None
     restarts: int = 10
     stall_window: int = 8
@@ -115,6 +125,7 @@ class CLIKOptions:
             check_range(f"options.{field}", getattr(self, field), 0.0, low_open=True)
         check_range("options.nu", self.nu, -2.0 * np.sqrt(2.0), low_open=True)
         check_range("options.secondary_gain", self.secondary_gain, 0.0)
+        check_range("options.regularisation_fade", self.regularisation_fade, 0.0)
         check_range("options.stall_ratio", self.stall_ratio, 0.0, 1.0, low_open=True,
                     high_open=True)
         check_int("options.max_iterations", self.max_iterations, low=1)
@@ -189,13 +200,16 @@ class CLIKSolver:
         w = opt.orientation_weight
         return np.concatenate((ep, w * eo)), np.vstack((J6[:3], w * J6[3:])), err_p, err_o
 
-    def _direction(self, J: FloatArray, residual: FloatArray,
-                   dq0: FloatArray | None) -> tuple[FloatArray, float]:
-        """``J^# residual + (I - J^+ J) dq0`` by matrix-vector products on the thin SVD."""
+    def _direction(self, J: FloatArray, residual: FloatArray, dq0: FloatArray | None,
+                   scale: float) -> tuple[FloatArray, float]:
+        """``J^# residual + (I - J^+ J) dq0`` by matrix-vector products on the thin SVD.
+
+        ``scale`` in (0, 1] multiplies the regularisation (lambda, sigma_0).
+        """
         opt = self.options
         u, sigma, vt = np.linalg.svd(J, full_matrices=False)
-        gains, effective, rank = gains_and_rank(sigma, opt.method, opt.damping, opt.sigma0,
-                                                opt.nu)
+        gains, effective, rank = gains_and_rank(sigma, opt.method, scale * opt.damping,
+                                                scale * opt.sigma0, opt.nu)
         dq: FloatArray = vt.T @ (gains * (u.T @ residual))
         if dq0 is not None:
             v_range = vt[:rank]
@@ -212,7 +226,10 @@ class CLIKSolver:
             if err < opt.secondary_fade:
                 dq0 *= err / opt.secondary_fade
         task = opt.gain * e
-        dq, condition = self._direction(J, task, dq0)
+        scale = 1.0
+        if err < opt.regularisation_fade:
+            scale = max(err / opt.regularisation_fade, 1e-12)
+        dq, condition = self._direction(J, task, dq0, scale)
         free = None
         for _ in range(q.size):
             biggest = float(np.max(np.abs(dq)))
@@ -230,7 +247,7 @@ class CLIKSolver:
                 break
             fixed = ~free
             dq[free], _ = self._direction(J[:, free], task - J[:, fixed] @ dq[fixed],
-                                          None if dq0 is None else dq0[free])
+                                          None if dq0 is None else dq0[free], scale)
         return np.minimum(np.maximum(q + dq, lo), hi) - q, condition
 
     def solve_unchecked(self, p: FloatArray, R: FloatArray | None, q: FloatArray,

@@ -150,6 +150,21 @@ def test_clik_started_at_the_singularity() -> None:
             assert r.inverse_condition <= FILTER_BOUND
 
 
+def test_regularisation_fade_restores_fast_final_convergence_near_singularity() -> None:
+    """A target near the stretched singularity: fixed damping crawls, faded damping does not."""
+    q_target = np.array([0.3, 0.2, 0.0, 0.01, 0.0, 0.0, 0.0])
+    p = frame_positions(ARM, q_target[None])[0]
+    q0 = q_target + np.array([0.05, -0.05, 0.05, 0.04, 0.05, 0.05, 0.0])
+    slow = {"restarts": 0, "max_iterations": 200, "stall_window": 300, "secondary": "none"}
+    for method in ("dls", "filtered"):
+        fixed = solve_clik(ARM, p, q0=q0, options=CLIKOptions(
+            method=method, regularisation_fade=0.0, **slow))
+        faded = solve_clik(ARM, p, q0=q0, options=CLIKOptions(method=method, **slow))
+        assert fixed.success and faded.success
+        assert faded.iterations < fixed.iterations
+        assert faded.condition > 100  # it really is near the singularity
+
+
 # --- convergence ----------------------------------------------------------------------------
 
 TARGET_Q = ARM.random_configurations(60, np.random.default_rng(11))
