@@ -30,6 +30,7 @@ __all__ = ["main", "make_workload"]
 N_WAYPOINTS = 100
 N_OBSTACLES = 10
 CLEARANCE = 0.02  # [m] obstacles keep at least this distance to the trajectory
+CONSERVATIVE = SweptResolution(contact_tolerance=1e-3)
 
 
 def _trajectory(robot: Any) -> np.ndarray:
@@ -88,8 +89,9 @@ def make_workload() -> tuple[Any, np.ndarray, Scene, Scene]:
 
 
 def _time_queries(checker: CollisionChecker, Q: np.ndarray, sweep: SweptResolution,
-                  repeat: int) -> tuple[float, float, float, float]:
-    """Median seconds of: yes/no, distances, distances + witnesses, swept yes/no."""
+                  repeat: int) -> tuple[float, float, float, float, float]:
+    """Median seconds of: yes/no, distances, distances + witnesses, swept yes/no (fixed
+    subdivision and conservative advancement)."""
     def yes_no() -> bool:
         return checker.in_collision(Q)
 
@@ -102,8 +104,13 @@ def _time_queries(checker: CollisionChecker, Q: np.ndarray, sweep: SweptResoluti
     def swept() -> bool:
         return checker.in_collision(Q, swept_resolution=sweep)
 
+    def advance() -> bool:
+        return checker.in_collision(Q, swept_resolution=CONSERVATIVE)
+
+    few = max(3, repeat // 2)
     return (median_time(yes_no, repeat=repeat), median_time(distances, repeat=repeat),
-            median_time(full, repeat=repeat), median_time(swept, repeat=max(3, repeat // 2)))
+            median_time(full, repeat=repeat), median_time(swept, repeat=few),
+            median_time(advance, repeat=few))
 
 
 def main(quick: bool = False) -> None:
@@ -118,15 +125,16 @@ def main(quick: bool = False) -> None:
             t0 = time.perf_counter()
             checker = CollisionChecker(robot, scene, backend=backend)
             build = time.perf_counter() - t0
-            yes_no, dist, full, swept = _time_queries(checker, Q, sweep, repeat)
+            yes_no, dist, full, swept, advance = _time_queries(checker, Q, sweep, repeat)
             n_pairs = len(checker.pairs)
             rows.append([backend, scene_name, n_pairs, f"{yes_no * 1e3:.2f}",
                          f"{dist * 1e3:.2f}", f"{full * 1e3:.2f}", f"{swept * 1e3:.2f}",
-                         f"{build * 1e3:.1f}"])
+                         f"{advance * 1e3:.2f}", f"{build * 1e3:.1f}"])
     print_table(
         "Collision: arm7, 100 waypoints (ms per trajectory; goals: yes/no <= 2, distances <= 5)",
         ["backend", "scene", "pairs", "yes/no", "signed distances", "+ witnesses & normals",
-         f"swept yes/no (1 cm, {n_interior} extra configs)", "build checker"],
+         f"swept yes/no (1 cm, {n_interior} extra configs)",
+         "swept yes/no (conservative advancement, 1 mm)", "build checker"],
         rows,
     )
     coal = CollisionChecker(robot, with_mesh)

@@ -29,6 +29,7 @@ from promplan.geometry.collision.results import (
 )
 from promplan.geometry.collision.swept import (
     SweptResolution,
+    advance_conservatively,
     check_swept,
     interior_configurations,
     motion_bound_matrix,
@@ -91,7 +92,7 @@ class CollisionChecker:
         return out
 
     def _motion_bound(self, resolution: SweptResolution) -> FloatArray | None:
-        if resolution.mode != "cartesian":
+        if resolution.mode == "joint":
             return None
         if self._bound is None:
             self._bound = motion_bound_matrix(self.robot)
@@ -109,7 +110,7 @@ class CollisionChecker:
         """Yes/no: does the trajectory ``Q (N, n)`` collide (at or between waypoints)?
 
         ``swept_resolution``: None (waypoints only), a max joint step [rad], or a
-        :class:`SweptResolution`.
+        :class:`SweptResolution` (joint step, Cartesian step or conservative advancement).
         """
         Qc = self._configurations(Q)
         if bool(np.any(self.backend.waypoint_collisions(Qc))):
@@ -117,7 +118,12 @@ class CollisionChecker:
         if swept_resolution is None:
             return False
         res = SweptResolution.coerce(swept_resolution)
-        Qs, _, _, _ = interior_configurations(Qc, res, self._motion_bound(res))
+        bound = self._motion_bound(res)
+        if res.mode == "conservative" and bound is not None:
+            _, first, _ = advance_conservatively(self.backend, Qc, res.step, bound,
+                                                 stop_at_first=True)
+            return bool(np.any(~np.isnan(first)))
+        Qs, _, _, _ = interior_configurations(Qc, res, bound)
         return bool(len(Qs)) and bool(np.any(self.backend.waypoint_collisions(Qs)))
 
     def check(self, Q: Any, *, distances: bool = True, witnesses: bool = True,

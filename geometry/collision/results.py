@@ -43,12 +43,14 @@ class SweptReport:
     Attributes
     ----------
     mode : str
-        ``"joint"`` (max joint step [rad]) or ``"cartesian"`` (max motion of any robot
-        point [m], from the kinematic motion bound).
+        ``"joint"`` (max joint step [rad]), ``"cartesian"`` (max motion of any robot
+        point [m], from the kinematic motion bound) or ``"conservative"`` (conservative
+        advancement with a contact tolerance [m]).
     resolution : float
-        The step bound used.
+        The step bound (or contact tolerance) used.
     n_samples : (N-1,) int
-        Sub-intervals per segment (``n_samples - 1`` interior configurations checked).
+        Sub-intervals per segment (``n_samples - 1`` interior configurations checked);
+        conservative mode: distance evaluations per segment.
     collision : (N-1,) bool
         Any collision on the closed segment ``[q_k, q_{k+1}]`` (endpoints included).
     first_contact : (N-1,) float

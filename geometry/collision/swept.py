@@ -12,6 +12,16 @@ With the Cartesian mode, no robot point moves more than ``step`` between two che
 configurations; a robot geometry of radius r crossing a wall of thickness t must move at
 least ``t + 2 r`` through it, so a step below ``t + 2 r`` cannot tunnel (self pairs move
 relative to each other by at most twice the step).
+
+The third mode, ``contact_tolerance`` [m], is conservative advancement (continuous
+collision detection): at s the signed distance d_p of every pair is known and pair p
+moves towards contact at most at rate ``B_p = sum_j (R[a, j] + R[b, j]) |dq_j|`` per unit
+s, so the segment is free up to ``s + min_p d_p / B_p``; the check advances by that step
+(all segments in one batch per iteration) and reports a contact where some d_p <=
+``contact_tolerance``; that pair then leaves the step computation and the others keep
+advancing, so the per-pair flags cover the whole segment. It cannot tunnel through any obstacle, however thin; a reported
+contact is a configuration within the tolerance of touching (a near miss counts). It
+needs exact distances (coal; python-fcl's GJK error is ~2e-3 m: use a larger tolerance).
 """
 
 from __future__ import annotations
@@ -28,9 +38,15 @@ from promplan.geometry.collision.results import SweptReport
 from promplan.geometry.collision.shapes import geometry_extent
 from promplan.validation import FloatArray, check_range, freeze
 
-__all__ = ["MAX_SWEPT_SAMPLES", "SweptResolution", "check_swept", "interior_configurations",
-           "motion_bound_matrix",
-           "segment_samples"]
+__all__ = [
+    "MAX_SWEPT_SAMPLES",
+    "SweptResolution",
+    "advance_conservatively",
+    "check_swept",
+    "interior_configurations",
+    "motion_bound_matrix",
+    "segment_samples",
+]
 
 MAX_SWEPT_SAMPLES = 2_000_000
 """Refuse more interior configurations than this in one swept check (raise the step)."""
@@ -41,7 +57,7 @@ _PRISMATIC = ("JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismat
 
 @dataclass(frozen=True)
 class SweptResolution:
-    """How finely segments are subdivided: exactly one of the two bounds.
+    """How segments are checked: exactly one of the three settings.
 
     Attributes
     ----------
@@ -49,15 +65,24 @@ class SweptResolution:
         Largest change of any joint between checked configurations [rad or m].
     max_cartesian_step : float | None
         Largest motion of any robot point between checked configurations [m].
+    contact_tolerance : float | None
+        Conservative advancement: distance [m] at or below which a contact is reported.
     """
 
     max_joint_step: float | None = None
     max_cartesian_step: float | None = None
+    contact_tolerance: float | None = None
 
     def __post_init__(self) -> None:
-        if (self.max_joint_step is None) == (self.max_cartesian_step is None):
+        given = [v is not None for v in (self.max_joint_step, self.max_cartesian_step,
+                                         self.contact_tolerance)]
+        if sum(given) != 1:
             raise InvalidInputError("swept_resolution", "exactly one of max_joint_step, "
-                                    "max_cartesian_step", repr(self))
+                                    "max_cartesian_step, contact_tolerance", repr(self))
+        if self.contact_tolerance is not None:
+            object.__setattr__(self, "contact_tolerance", check_range(
+                "swept_resolution.contact_tolerance", self.contact_tolerance, 0.0,
+                low_open=True))
         if self.max_joint_step is not None:
             object.__setattr__(self, "max_joint_step", check_range(
                 "swept_resolution.max_joint_step", self.max_joint_step, 0.0, low_open=True))
@@ -68,14 +93,18 @@ class SweptResolution:
 
     @property
     def mode(self) -> str:
-        """``"joint"`` or ``"cartesian"``."""
-        return "joint" if self.max_joint_step is not None else "cartesian"
+        """``"joint"``, ``"cartesian"`` or ``"conservative"``."""
+        if self.max_joint_step is not None:
+            return "joint"
+        return "cartesian" if self.max_cartesian_step is not None else "conservative"
 
     @property
     def step(self) -> float:
-        """The bound in use."""
-        return float(self.max_joint_step if self.max_joint_step is not None
-                     else self.max_cartesian_step)  # type: ignore[arg-type]
+        """The bound in use (the contact tolerance in the conservative mode)."""
+        for v in (self.max_joint_step, self.max_cartesian_step, self.contact_tolerance):
+            if v is not None:
+                return float(v)
+        raise InvalidInputError("swept_resolution", "one setting", "none")  # unreachable
 
     @classmethod
     def coerce(cls, value: Any) -> SweptResolution:
@@ -128,6 +157,9 @@ def motion_bound_matrix(robot: Any) -> FloatArray:
 def segment_samples(Q: FloatArray, resolution: SweptResolution,
                     bound: FloatArray | None) -> npt.NDArray[np.int64]:
     """(N-1,) sub-steps per segment for ``resolution`` (``bound``: motion_bound_matrix)."""
+    if resolution.mode == "conservative":
+        raise InvalidInputError("swept_resolution", "a joint or Cartesian step for fixed "
+                                "subdivision", "the conservative mode")
     dQ = np.abs(np.diff(Q, axis=0))
     if resolution.mode == "joint":
         motion = dQ.max(axis=1) if dQ.size else np.zeros(len(dQ))
@@ -174,23 +206,87 @@ def check_swept(backend: CollisionBackend, Q: FloatArray, resolution: SweptResol
                 ) -> SweptReport:
     """Swept check of every segment of ``Q (N, n)``.
 
-    ``waypoint_pairs (N, P)`` are the pair flags at the waypoints (the segment endpoints);
-    interior configurations are checked in one batched yes/no call, then per pair only
-    where something collides.
+    ``waypoint_pairs (N, P)`` are the pair flags at the waypoints (the segment endpoints).
+    Fixed subdivision: interior configurations are checked in one batched yes/no call,
+    then per pair only where something collides. Conservative mode: see the module text.
     """
     N, P = waypoint_pairs.shape
     n_seg = max(N - 1, 0)
-    Qs, seg, s, n = interior_configurations(Q, resolution, bound)
-    hit = backend.waypoint_collisions(Qs) if len(Qs) else np.zeros(0, dtype=bool)
-    pair = waypoint_pairs[:-1] | waypoint_pairs[1:] if n_seg else np.zeros((0, P), bool)
-    first = np.full(n_seg, np.nan)
-    first[waypoint_pairs[1:].any(axis=1)] = 1.0
-    if np.any(hit):
-        idx = np.flatnonzero(hit)
-        pair_hits = backend.pair_collisions(Qs[idx])
-        np.logical_or.at(pair, seg[idx], pair_hits)
-        np.fmin.at(first, seg[idx], s[idx])
-    first[waypoint_pairs[:-1].any(axis=1)] = 0.0
+    if resolution.mode == "conservative":
+        if bound is None:
+            raise InvalidInputError("bound", "motion_bound_matrix(robot)", "None")
+        n, first, pair = advance_conservatively(backend, Q, resolution.step, bound)
+    else:
+        Qs, seg, s, n = interior_configurations(Q, resolution, bound)
+        hit = backend.waypoint_collisions(Qs) if len(Qs) else np.zeros(0, dtype=bool)
+        pair = np.zeros((n_seg, P), dtype=bool)
+        first = np.full(n_seg, np.nan)
+        if np.any(hit):
+            idx = np.flatnonzero(hit)
+            np.logical_or.at(pair, seg[idx], backend.pair_collisions(Qs[idx]))
+            np.fmin.at(first, seg[idx], s[idx])
+    if n_seg:
+        pair |= waypoint_pairs[:-1] | waypoint_pairs[1:]
+        ends = waypoint_pairs[1:].any(axis=1)
+        first[ends & np.isnan(first)] = 1.0
+        first[waypoint_pairs[:-1].any(axis=1)] = 0.0
     collision = pair.any(axis=1) | ~np.isnan(first)
     freeze(n, collision, first, pair)
     return SweptReport(resolution.mode, resolution.step, n, collision, first, pair)
+
+
+def advance_conservatively(
+    backend: CollisionBackend, Q: FloatArray, tolerance: float, bound: FloatArray, *,
+    stop_at_first: bool = False, max_iterations: int = 100_000,
+) -> tuple[npt.NDArray[np.int64], FloatArray, npt.NDArray[np.bool_]]:
+    """Conservative advancement along every segment of ``Q (N, n)`` (interiors only).
+
+    All segments advance together, one batched distance call per iteration. A pair that
+    comes within ``tolerance`` is recorded and leaves the step computation, so the others
+    keep advancing (per-pair flags over the whole segment) unless ``stop_at_first``.
+
+    Returns
+    -------
+    n_steps : (N-1,) distance evaluations per segment
+    first_contact : (N-1,) s of the first configuration within ``tolerance``, NaN if none
+    pair_contact : (N-1, P) pairs that come within ``tolerance`` on the segment
+    """
+    pairs = backend.pairs
+    G = pairs.n_robot_geoms
+    n_seg, P = max(Q.shape[0] - 1, 0), len(pairs)
+    steps = np.zeros(n_seg, dtype=np.int64)
+    first = np.full(n_seg, np.nan)
+    contact = np.zeros((n_seg, P), dtype=bool)
+    if n_seg == 0 or P == 0:
+        return steps, first, contact
+    dQ = np.diff(Q, axis=0)
+    B = np.abs(dQ) @ bound.T  # (S, G) motion of each robot geometry per unit s
+    other = np.where(pairs.is_self, B[:, np.minimum(pairs.second, G - 1)], 0.0)
+    rate = B[:, pairs.first] + other  # (S, P) approach speed bound per unit s
+    s = np.zeros(n_seg)
+    pending = rate > 0  # pairs whose status on the segment is still open
+    active = np.flatnonzero(pending.any(axis=1))
+    for _ in range(max_iterations):
+        if active.size == 0:
+            break
+        d = backend.distances(Q[active] + s[active, None] * dQ[active],
+                              witnesses=False).distance
+        steps[active] += 1
+        close = (d <= tolerance) & pending[active]
+        hit = close.any(axis=1)
+        new = active[hit & np.isnan(first[active])]
+        first[new] = s[new]
+        contact[active] |= close
+        pending[active] &= ~close
+        if stop_at_first:
+            pending[active[hit]] = False
+        open_rate = np.where(pending[active], rate[active], 0.0)
+        with np.errstate(divide="ignore"):
+            ds = np.where(open_rate > 0, d / open_rate, np.inf).min(axis=1)
+        s[active] += ds
+        active = active[(s[active] < 1.0) & pending[active].any(axis=1)]
+    else:
+        raise InvalidInputError("swept_resolution", f"a contact tolerance reached within "
+                                f"{max_iterations} advancement steps",
+                                f"contact_tolerance={tolerance}")
+    return steps, first, contact

@@ -205,3 +205,43 @@ def test_bad_inputs_are_clear_errors(arm) -> None:
                          swept_resolution=1e-9)
     single = check_trajectory(arm, scene, arm.q_mid)
     assert single.distance.shape[0] == 1
+
+
+def test_conservative_advancement_never_tunnels(arm) -> None:
+    _, Q = _wall_case(arm)
+    q0 = Q[0]
+    shoulder = capsule_segments(arm, q0)["link2"][0]
+    sheet = Scene((Obstacle.box("sheet", [0.3, 1e-6, 0.3],  # 2 micrometres thick
+                                pose_from_position_quaternion([0.6, 0.0, shoulder[2]])),))
+    ca = SweptResolution(contact_tolerance=1e-3)
+    rep = check_trajectory(arm, sheet, Q, swept_resolution=ca)
+    assert rep.swept.mode == "conservative" and rep.swept.collision.tolist() == [True]
+    fine = check_trajectory(arm, sheet, Q, distances=False,
+                            swept_resolution=SweptResolution(max_cartesian_step=2e-3))
+    assert fine.swept.collision.tolist() == [True]
+    # CA stops at (or just before) the first sampled contact
+    assert fine.swept.first_contact[0] - 0.01 < rep.swept.first_contact[0] \
+        <= fine.swept.first_contact[0]
+    s = rep.swept.first_contact[0]
+    at = check_trajectory(arm, sheet, Q[0] + s * (Q[1] - Q[0]))
+    assert at.min_distance[0] <= 1e-3
+    assert trajectory_in_collision(arm, sheet, Q, swept_resolution=ca)
+    assert not trajectory_in_collision(arm, sheet, Q)
+
+
+def test_conservative_advancement_is_sound(arm) -> None:
+    rng = np.random.default_rng(7)
+    scene = Scene(tuple(
+        Obstacle.sphere(f"s{i}", 0.08, pose_from_position_quaternion(
+            rng.uniform([-0.6, -0.6, 0.3], [0.6, 0.6, 1.1]))) for i in range(6)))
+    Q = arm.random_configurations(12, rng)
+    checker = CollisionChecker(arm, scene)
+    ca = checker.check(Q, distances=False,
+                       swept_resolution=SweptResolution(contact_tolerance=1e-3)).swept
+    fine = checker.check(Q, distances=False,
+                         swept_resolution=SweptResolution(max_cartesian_step=0.01)).swept
+    assert fine.collision.any() and not fine.collision.all()  # a test that can fail
+    # every sampled collision is found, and nothing reported free by CA collides
+    assert np.all(ca.collision[fine.collision])
+    assert np.all(ca.pair_collision[fine.pair_collision])
+    assert np.all(ca.first_contact[fine.collision] <= fine.first_contact[fine.collision])
