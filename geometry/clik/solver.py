@@ -13,7 +13,9 @@ matching ``e``), ``J^#`` the pseudoinverse chosen by ``options.method`` ("pinv",
 Joint limits are respected by construction (limit-aware clamping): when ``q + dq`` would
 cross a limit, that joint is clamped to the limit, its motion is removed from the task
 (``e <- alpha e - J_c dq_c``) and the step is recomputed with the remaining joints, up to n
-times. Steps are scaled to ``||dq||_inf <= max_step``. The secondary motion fades
+times. Steps are scaled to ``||dq||_inf <= max_step``; a step that increases the error is
+undone and retried with half its size (backtracking), so full steps (alpha = 1) cannot
+oscillate. The secondary motion fades
 proportionally to the task error below ``secondary_fade`` so it cannot create an error
 floor (second-order leakage), and the regularisation (lambda of damped least squares,
 sigma_0 of the filter) fades the same way below ``regularisation_fade``, so the last
@@ -217,7 +219,7 @@ class CLIKSolver:
         return dq, condition_of(effective)
 
     def _step(self, q: FloatArray, e: FloatArray, J: FloatArray, err: float,
-              lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, float]:
+              lo: FloatArray, hi: FloatArray, max_step: float) -> tuple[FloatArray, float]:
         """Limit-aware step ``dq`` and the inverse's condition number (module docstring)."""
         opt = self.options
         dq0 = None
@@ -233,8 +235,8 @@ class CLIKSolver:
         free = None
         for _ in range(q.size):
             biggest = float(np.max(np.abs(dq)))
-            if biggest > opt.max_step:
-                dq *= opt.max_step / biggest
+            if biggest > max_step:
+                dq *= max_step / biggest
             new = q + dq
             over = (new > hi) | (new < lo)
             if free is not None:
@@ -265,22 +267,32 @@ class CLIKSolver:
             if attempt > 0:
                 q = self.rng.uniform(low, high)
             history: list[float] = []
-            for _ in range(opt.max_iterations + 1):
+            max_step = opt.max_step
+            previous: tuple[FloatArray, FloatArray, FloatArray, float, float] | None = None
+            for k in range(opt.max_iterations + 1):
                 e, J, err_p, err_o = self._error(q, p, R)
                 err = float(np.hypot(err_p, w * err_o))
-                if best is None or err < best[0]:
-                    best = (err, q.copy(), err_p, err_o, J)
-                if err_p <= opt.position_tolerance and err_o <= opt.orientation_tolerance:
-                    return self._result(q, True, err_p, err_o, iterations, attempt, J,
-                                        worst_condition)
-                history.append(err)
-                if (len(history) > opt.stall_window
-                        and err > opt.stall_ratio * history[-1 - opt.stall_window]):
+                if previous is not None and err > previous[3]:
+                    # overshoot: back to the previous iterate, with half the last step
+                    q, e, J, err, last = previous
+                    max_step = 0.5 * last
+                    previous = None
+                else:
+                    max_step = opt.max_step
+                    if best is None or err < best[0]:
+                        best = (err, q.copy(), err_p, err_o, J)
+                    if err_p <= opt.position_tolerance and err_o <= opt.orientation_tolerance:
+                        return self._result(q, True, err_p, err_o, iterations, attempt, J,
+                                            worst_condition)
+                    history.append(err)
+                    if (len(history) > opt.stall_window
+                            and err > opt.stall_ratio * history[-1 - opt.stall_window]):
+                        break
+                if k == opt.max_iterations:
                     break
-                if len(history) > opt.max_iterations:
-                    break
-                dq, condition = self._step(q, e, J, err, lo, hi)
+                dq, condition = self._step(q, e, J, err, lo, hi, max_step)
                 worst_condition = max(worst_condition, condition)
+                previous = (q, e, J, err, float(np.max(np.abs(dq))))
                 q = q + dq
                 iterations += 1
         assert best is not None
