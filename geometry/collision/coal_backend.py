@@ -116,8 +116,8 @@ class CoalBackend(CollisionBackend):
 
         N, P = Q.shape[0], len(self.pairs)
         dist = np.empty((N, P))
-        if P == 0:
-            empty = np.empty((N, 0, 3))
+        if P == 0 or N == 0:
+            empty = np.empty((N, P, 3))
             return witness_arrays(dist, empty, empty) if witnesses else \
                 DistanceArrays(dist, None, None, None)
         res = self._dres

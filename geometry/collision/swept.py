@@ -19,9 +19,10 @@ moves towards contact at most at rate ``B_p = sum_j (R[a, j] + R[b, j]) |dq_j|``
 s, so the segment is free up to ``s + min_p d_p / B_p``; the check advances by that step
 (all segments in one batch per iteration) and reports a contact where some d_p <=
 ``contact_tolerance``; that pair then leaves the step computation and the others keep
-advancing, so the per-pair flags cover the whole segment. It cannot tunnel through any obstacle, however thin; a reported
-contact is a configuration within the tolerance of touching (a near miss counts). It
-needs exact distances (coal; python-fcl's GJK error is ~2e-3 m: use a larger tolerance).
+advancing, so the per-pair flags cover the whole segment. It cannot tunnel through any
+obstacle, however thin; a reported contact is a configuration within the tolerance of
+touching (a near miss counts). It needs exact distances (coal; python-fcl's GJK error is
+~2e-3 m: use a larger tolerance).
 """
 
 from __future__ import annotations

@@ -12,6 +12,7 @@ from promplan.geometry.collision import (
     SweptResolution,
     available_backends,
     check_trajectory,
+    distance_jacobians,
     motion_bound_matrix,
     trajectory_in_collision,
 )
@@ -205,6 +206,24 @@ def test_bad_inputs_are_clear_errors(arm) -> None:
                          swept_resolution=1e-9)
     single = check_trajectory(arm, scene, arm.q_mid)
     assert single.distance.shape[0] == 1
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("n_waypoints", [0, 1, 2])
+def test_degenerate_sizes(arm, backend: str, n_waypoints: int) -> None:
+    ball = Scene((Obstacle.sphere("s", 0.1, pose_from_position_quaternion([0.5, 0.5, 1.2])),))
+    for scene in (ball, Scene()):
+        Q = np.zeros((n_waypoints, 7))
+        rep = check_trajectory(arm, scene, Q, backend=backend,
+                               swept_resolution=SweptResolution(contact_tolerance=1e-3))
+        P = len(rep.pair_names)
+        assert rep.distance.shape == (n_waypoints, P)
+        assert rep.normal.shape == (n_waypoints, P, 3)
+        assert rep.swept.collision.shape == (max(n_waypoints - 1, 0),)
+        jac = distance_jacobians(arm, scene, Q, backend=backend, select="per_geometry")
+        assert jac.jacobian.shape == (n_waypoints, 7 if P else 0, 7)
+        assert rep.collision_free
+        assert not trajectory_in_collision(arm, scene, Q, backend=backend, swept_resolution=0.1)
 
 
 def test_conservative_advancement_never_tunnels(arm) -> None:
