@@ -1,0 +1,193 @@
+"""Wire encodings of the service's messages: JSON and a binary array-carrying format.
+
+JSON (Zenoh encoding ``application/json``) carries arrays as nested lists: readable and
+what any Zenoh client can send, but a 1000x7 float64 trajectory costs milliseconds.
+
+The binary encoding (Zenoh encoding :data:`BINARY_ENCODING`) carries every numpy array
+as a raw little-endian buffer, with dtype and shape in a small JSON header::
+
+    b"PPB1" | header length (uint32 LE) | header (UTF-8 JSON) | zero padding to 8 |
+    buffer 0 | padding to 8 | buffer 1 | ...
+
+The header is ``{"doc": <message with each array replaced by {"__nd__": i}>,
+"arrays": [{"dtype": "<f8", "shape": [1000, 7], "offset": 0}, ...]}`` with offsets
+relative to the first buffer. Decoding is zero-copy (read-only views of the payload).
+Accepted dtypes: :data:`BINARY_DTYPES`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from typing import Any, Literal
+
+import numpy as np
+
+from promplan.service.errors import InvalidRequest
+
+__all__ = [
+    "BINARY_DTYPES",
+    "BINARY_ENCODING",
+    "JSON_ENCODING",
+    "Format",
+    "decode",
+    "decode_binary",
+    "decode_json",
+    "encode",
+    "encode_binary",
+    "encode_json",
+    "format_from_encoding",
+]
+
+#: Zenoh encoding string of JSON messages.
+JSON_ENCODING = "application/json"
+#: Zenoh encoding string of binary messages.
+BINARY_ENCODING = "application/x-promplan-binary"
+#: dtypes a binary message may carry (little-endian or byte-sized).
+BINARY_DTYPES: frozenset[str] = frozenset({"<f8", "<f4", "<i8", "<i4", "|u1", "|b1"})
+
+Format = Literal["json", "binary"]
+
+_MAGIC = b"PPB1"
+_MARK = "__nd__"
+_MAX_DEPTH = 64
+
+
+def format_from_encoding(encoding: str | None) -> Format:
+    """The message format of a Zenoh encoding string (JSON unless it names the binary one)."""
+    if encoding is not None and encoding.split(";", 1)[0] == BINARY_ENCODING:
+        return "binary"
+    return "json"
+
+
+def _to_jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return value.item()
+    raise TypeError(f"cannot encode {type(value).__name__} as JSON")
+
+
+def encode_json(message: Any) -> bytes:
+    """Encode a message (dicts, lists, numbers, strings, numpy arrays) as JSON bytes."""
+    return json.dumps(message, default=_to_jsonable, allow_nan=False,
+                      separators=(",", ":")).encode()
+
+
+def _reject_constant(name: str) -> Any:
+    raise InvalidRequest(f"JSON constant {name} is not allowed (values must be finite)",
+                         field="payload")
+
+
+def decode_json(payload: bytes) -> Any:
+    """Decode JSON bytes; malformed input raises :class:`InvalidRequest` (field ``payload``)."""
+    try:
+        return json.loads(payload, parse_constant=_reject_constant)
+    except InvalidRequest:
+        raise
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise InvalidRequest(f"malformed JSON: {exc}", field="payload") from exc
+
+
+def _pad(n: int) -> int:
+    return -n % 8
+
+
+def encode_binary(message: Any) -> bytes:
+    """Encode a message with every numpy array as a raw little-endian buffer."""
+    buffers: list[bytes] = []
+    specs: list[dict[str, Any]] = []
+    offset = 0
+
+    def strip(value: Any) -> Any:
+        nonlocal offset
+        if isinstance(value, np.ndarray):
+            arr = value
+            if arr.dtype.byteorder == ">" or (arr.dtype.byteorder == "=" and
+                                              np.little_endian is False):
+                arr = arr.astype(arr.dtype.newbyteorder("<"))
+            dtype = arr.dtype.str
+            if dtype not in BINARY_DTYPES:
+                arr = arr.astype(np.float64)
+                dtype = "<f8"
+            raw = np.ascontiguousarray(arr).tobytes()
+            specs.append({"dtype": dtype, "shape": list(arr.shape), "offset": offset})
+            buffers.append(raw + b"\0" * _pad(len(raw)))
+            offset += len(raw) + _pad(len(raw))
+            return {_MARK: len(specs) - 1}
+        if isinstance(value, dict):
+            return {k: strip(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [strip(v) for v in value]
+        return value
+
+    doc = strip(message)
+    header = encode_json({"doc": doc, "arrays": specs})
+    head = _MAGIC + struct.pack("<I", len(header)) + header
+    return b"".join([head, b"\0" * _pad(len(head)), *buffers])
+
+
+def decode_binary(payload: bytes) -> Any:
+    """Decode a binary message; arrays come back as read-only views of ``payload``."""
+    if len(payload) < 8 or payload[:4] != _MAGIC:
+        raise InvalidRequest("not a promplan binary message (bad magic)", field="payload")
+    (n_header,) = struct.unpack_from("<I", payload, 4)
+    if 8 + n_header > len(payload):
+        raise InvalidRequest("binary header runs past the payload", field="payload")
+    header = decode_json(payload[8:8 + n_header])
+    if not isinstance(header, dict) or not isinstance(header.get("arrays"), list):
+        raise InvalidRequest("binary header must hold 'doc' and 'arrays'", field="payload")
+    start = 8 + n_header + _pad(8 + n_header)
+    view = memoryview(payload)
+    arrays: list[np.ndarray] = []
+    for i, spec in enumerate(header["arrays"]):
+        arrays.append(_array_from_spec(view, start, spec, i))
+
+    def restore(value: Any, depth: int) -> Any:
+        if depth > _MAX_DEPTH:
+            raise InvalidRequest("message nested too deeply", field="payload")
+        if isinstance(value, dict):
+            if set(value) == {_MARK}:
+                idx = value[_MARK]
+                if not isinstance(idx, int) or not 0 <= idx < len(arrays):
+                    raise InvalidRequest(f"array reference {idx!r} out of range",
+                                         field="payload")
+                return arrays[idx]
+            return {k: restore(v, depth + 1) for k, v in value.items()}
+        if isinstance(value, list):
+            return [restore(v, depth + 1) for v in value]
+        return value
+
+    return restore(header.get("doc"), 0)
+
+
+def _array_from_spec(view: memoryview, start: int, spec: Any, i: int) -> np.ndarray:
+    field = f"payload.arrays[{i}]"
+    if not isinstance(spec, dict):
+        raise InvalidRequest("array spec must be an object", field=field)
+    dtype, shape, offset = spec.get("dtype"), spec.get("shape"), spec.get("offset")
+    if dtype not in BINARY_DTYPES:
+        raise InvalidRequest(f"dtype must be one of {sorted(BINARY_DTYPES)}, got {dtype!r}",
+                             field=field)
+    if (not isinstance(shape, list) or not all(isinstance(s, int) and s >= 0 for s in shape)
+            or not isinstance(offset, int) or offset < 0):
+        raise InvalidRequest("shape must be a list of sizes >= 0 and offset an int >= 0",
+                             field=field)
+    dt = np.dtype(dtype)
+    nbytes = math.prod(shape) * dt.itemsize
+    begin = start + offset
+    if begin + nbytes > len(view):
+        raise InvalidRequest(f"array of {nbytes} bytes runs past the payload", field=field)
+    arr = np.frombuffer(view[begin:begin + nbytes], dtype=dt).reshape(shape)
+    return arr
+
+
+def encode(message: Any, fmt: Format) -> bytes:
+    """Encode ``message`` in ``fmt`` ("json" or "binary")."""
+    return encode_binary(message) if fmt == "binary" else encode_json(message)
+
+
+def decode(payload: bytes, fmt: Format) -> Any:
+    """Decode ``payload`` in ``fmt``; malformed input raises :class:`InvalidRequest`."""
+    return decode_binary(payload) if fmt == "binary" else decode_json(payload)

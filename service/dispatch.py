@@ -1,0 +1,202 @@
+"""Serve one encoded request: bytes in, bytes out, every failure an error reply.
+
+This is the transport-free core that worker processes (and inline operations on the
+server's dispatch thread) run: decode, check the schema version and the envelope,
+validate the operation's params, check the deadline, call the operation, encode the
+reply. Nothing raises out of :func:`serve_request`: every exception becomes an error
+reply with a documented code (:mod:`promplan.service.errors`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+from pydantic import ValidationError
+
+from promplan.errors import (
+    ConvergenceError,
+    InvalidInputError,
+    ModelError,
+    NoSolutionFound,
+    SceneError,
+    SolverError,
+)
+from promplan.service.codec import BINARY_ENCODING, JSON_ENCODING, Format, decode, encode
+from promplan.service.errors import (
+    InternalError,
+    InvalidRequest,
+    ServiceError,
+    UnsupportedVersion,
+)
+from promplan.service.operations import Context, Limits, Operation, get_operation
+from promplan.service.schemas import SCHEMA_VERSION, SUPPORTED_VERSIONS, RequestEnvelope
+
+__all__ = [
+    "Reply",
+    "encode_error",
+    "field_path",
+    "peek_request_id",
+    "serve_request",
+    "service_error_from",
+]
+
+
+class Reply(NamedTuple):
+    """An encoded reply: ``ok`` (result) or not (error reply), payload and Zenoh encoding."""
+
+    ok: bool
+    payload: bytes
+    encoding: str
+
+
+def field_path(loc: Sequence[int | str], prefix: str = "params") -> str:
+    """Dotted path of a pydantic error location: ``('obs', 0, 'value') -> params.obs[0].value``."""
+    out = prefix
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def service_error_from(exc: BaseException, prefix: str = "params") -> ServiceError:
+    """Map any exception to the :class:`ServiceError` reported on the wire."""
+    if isinstance(exc, ServiceError):
+        return exc
+    if isinstance(exc, ValidationError):
+        errors = exc.errors(include_url=False)
+        first = errors[0]
+        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+        return InvalidRequest(f"{first['msg']}{more}", field=field_path(first["loc"], prefix))
+    if isinstance(exc, InvalidInputError):
+        return InvalidRequest(str(exc), field=f"{prefix}.{exc.argument}")
+    if isinstance(exc, SceneError):
+        return InvalidRequest(str(exc), field=f"{prefix}.scene.{exc.field}")
+    if isinstance(exc, ModelError):
+        return InvalidRequest(str(exc), field=prefix)
+    if isinstance(exc, (NoSolutionFound, ConvergenceError)):
+        from promplan.service.errors import Infeasible
+
+        return Infeasible(str(exc))
+    if isinstance(exc, SolverError):
+        return InternalError(f"solver failure: {exc}")
+    return InternalError(f"{type(exc).__name__}: {exc}")
+
+
+def _envelope(request_id: str | None, operation: str, server_id: str) -> dict[str, Any]:
+    return {"schema": SCHEMA_VERSION, "id": request_id, "operation": operation,
+            "server": server_id}
+
+
+def _encoding(fmt: Format) -> str:
+    return BINARY_ENCODING if fmt == "binary" else JSON_ENCODING
+
+
+def encode_error(error: ServiceError, operation: str, server_id: str,
+                 fmt: Format = "json") -> Reply:
+    """The error reply of ``error`` (its ``request_id`` echoed)."""
+    message = _envelope(error.request_id, operation, server_id)
+    message["error"] = error.to_dict()
+    return Reply(False, encode(message, fmt), _encoding(fmt))
+
+
+def peek_request_id(payload: bytes, fmt: Format) -> str | None:
+    """Best-effort request id of an encoded request (None if it cannot be read)."""
+    try:
+        doc = decode(payload, fmt)
+    except Exception:
+        return None
+    rid = doc.get("id") if isinstance(doc, dict) else None
+    return rid if isinstance(rid, str) else None
+
+
+def _decode_envelope(payload: bytes, fmt: Format, limits: Limits) -> tuple[RequestEnvelope,
+                                                                        str | None]:
+    if len(payload) > limits.max_request_bytes:
+        raise InvalidRequest(f"request of {len(payload)} bytes exceeds the limit "
+                             f"{limits.max_request_bytes}", field="payload")
+    doc = decode(payload, fmt)
+    if not isinstance(doc, dict):
+        raise InvalidRequest(f"request must be an object, got {type(doc).__name__}",
+                             field="payload")
+    rid = doc.get("id") if isinstance(doc.get("id"), str) else None
+    version = doc.get("schema")
+    if version is None:
+        raise InvalidRequest(f"missing schema version (send \"schema\": {SCHEMA_VERSION})",
+                             field="schema", request_id=rid)
+    if isinstance(version, bool) or not isinstance(version, int) or (
+            version not in SUPPORTED_VERSIONS):
+        raise UnsupportedVersion(f"schema version {version!r} is not supported; supported: "
+                                 f"{sorted(SUPPORTED_VERSIONS)}", field="schema",
+                                 request_id=rid)
+    try:
+        envelope = RequestEnvelope.model_validate(doc)
+    except ValidationError as exc:
+        err = service_error_from(exc, prefix="")
+        err.request_id = rid
+        raise err from exc
+    return envelope, rid
+
+
+def run_operation(op: Operation, envelope: RequestEnvelope, context: Context) -> dict[str, Any]:
+    """Validate ``envelope.params`` for ``op``, run it, return the reply as a plain dict."""
+    context.check_deadline("start")
+    request = op.request.model_validate(envelope.params)
+    reply = op.func(request, context)
+    return reply.model_dump(mode="python")
+
+
+def serve_request(
+    operation: str,
+    payload: bytes,
+    fmt: Format,
+    *,
+    received_at: float | None = None,
+    server_id: str = "",
+    limits: Limits | None = None,
+    on_deadline: Callable[[float], None] | None = None,
+) -> Reply:
+    """Serve one encoded request; never raises.
+
+    Parameters
+    ----------
+    operation : str
+        The operation name (the key chunk after ``promplan/v1/``).
+    payload : bytes
+        The encoded request envelope.
+    fmt : {"json", "binary"}
+        Encoding of ``payload``; the reply uses the same.
+    received_at : float, optional
+        ``time.time()`` [s] of the query's receipt (the deadline counts from it).
+    server_id : str
+        Echoed in the reply.
+    limits : Limits, optional
+        The server's limits (size, default deadline).
+    on_deadline : callable, optional
+        Called with the request's absolute deadline (``time.time()`` [s]) once known:
+        the worker pool uses it to stop a worker that overruns it.
+    """
+    limits = limits or Limits()
+    received_at = time.time() if received_at is None else received_at
+    rid: str | None = None
+    try:
+        envelope, rid = _decode_envelope(payload, fmt, limits)
+        op = get_operation(operation)
+        budget = envelope.deadline_ms if envelope.deadline_ms is not None else (
+            limits.default_deadline_ms)
+        context = Context(deadline=received_at + budget / 1e3, server_id=server_id,
+                          limits=limits)
+        if on_deadline is not None:
+            on_deadline(context.deadline or 0.0)
+        result = run_operation(op, envelope, context)
+        message = _envelope(rid, operation, server_id)
+        message["result"] = result
+        try:
+            return Reply(True, encode(message, fmt), _encoding(fmt))
+        except (TypeError, ValueError) as exc:
+            raise InternalError(f"result could not be encoded: {exc}") from exc
+    except Exception as exc:
+        error = service_error_from(exc)
+        if error.request_id is None:
+            error.request_id = rid
+        return encode_error(error, operation, server_id, fmt)

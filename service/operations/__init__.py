@@ -1,0 +1,181 @@
+"""The registry of service operations: the embedding API.
+
+Each capability is one small module of this package defining ``OPERATIONS``, a tuple of
+:class:`Operation`: a name, a request model, a reply model and a plain function
+``func(request, context) -> reply`` that needs no Zenoh. A module whose library has not
+landed (its import of ``promplan.solvers...`` / ``promplan.geometry...`` fails) is simply
+not registered; :func:`unavailable` says why.
+
+Embedding without Zenoh::
+
+    from promplan.service.operations import call
+    reply = call("info", {})
+
+Adding an operation: write ``promplan/service/operations/<capability>.py`` with request
+and reply models (subclasses of :class:`promplan.service.schemas.Model`), the function,
+and ``OPERATIONS = (Operation("name", "summary", Request, Reply, func),)``; then add the
+module name to :data:`MODULES`. The server, the clients, ``promplan call`` and ``info``
+pick it up.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from pydantic import BaseModel
+
+from promplan.service.errors import DeadlineExceeded, InvalidRequest
+
+__all__ = [
+    "MODULES",
+    "Context",
+    "Limits",
+    "Operation",
+    "call",
+    "get_operation",
+    "registry",
+    "unavailable",
+]
+
+#: Capability modules, in the order ``info`` lists them.
+MODULES: tuple[str, ...] = (
+    "info",
+    "gaussian",
+    "promp",
+    "policy_search",
+    "collision",
+    "validation",
+    "constrained",
+    "plan",
+)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Limits a server enforces (reported by ``info``)."""
+
+    max_request_bytes: int = 16 * 1024 * 1024
+    max_array_elements: int = 4_000_000
+    max_queue: int = 64
+    workers: int = 1
+    default_deadline_ms: float = 60_000.0
+
+
+@dataclass(frozen=True)
+class Context:
+    """What an operation knows about the request it serves.
+
+    Attributes
+    ----------
+    deadline : float or None
+        Absolute ``time.time()`` [s] after which the work is useless (None: none).
+    server_id : str
+        Id of the serving server ("" when embedded).
+    limits : Limits
+        The serving server's limits.
+    """
+
+    deadline: float | None = None
+    server_id: str = ""
+    limits: Limits = field(default_factory=Limits)
+
+    def remaining(self) -> float | None:
+        """Seconds left before the deadline (None without one)."""
+        return None if self.deadline is None else self.deadline - time.time()
+
+    def check_deadline(self, stage: str = "") -> None:
+        """Raise :class:`DeadlineExceeded` if the deadline has passed."""
+        left = self.remaining()
+        if left is not None and left <= 0:
+            where = f" at {stage}" if stage else ""
+            raise DeadlineExceeded(f"deadline passed{where} ({-left * 1e3:.1f} ms late)")
+
+
+@dataclass(frozen=True)
+class Operation:
+    """One service operation.
+
+    Attributes
+    ----------
+    name : str
+        Key chunk: the operation is served on ``promplan/v1/<name>``.
+    summary : str
+        One line for ``info`` and ``promplan call --help``.
+    request, reply : type of pydantic model
+        Schemas of ``params`` and of ``result``.
+    func : callable
+        ``func(request, context) -> reply``: the library call.
+    idempotent : bool
+        Safe to retry on another server (all pure computations are).
+    inline : bool
+        Cheap and solver-free: served on the server's dispatch thread, not a worker.
+    """
+
+    name: str
+    summary: str
+    request: type[BaseModel]
+    reply: type[BaseModel]
+    func: Callable[[Any, Context], BaseModel]
+    idempotent: bool = True
+    inline: bool = False
+
+
+_REGISTRY: dict[str, Operation] = {}
+_UNAVAILABLE: dict[str, str] = {}
+_LOADED = False
+
+
+def _load() -> None:
+    global _LOADED
+    if _LOADED:
+        return
+    for module in MODULES:
+        qualified = f"{__name__}.{module}"
+        try:
+            mod = importlib.import_module(qualified)
+        except ImportError as exc:  # the capability's library has not landed
+            missing = getattr(exc, "name", None) or ""
+            if missing == qualified or missing.startswith("promplan.") or not missing:
+                _UNAVAILABLE[module] = f"{type(exc).__name__}: {exc}"
+                continue
+            raise
+        for op in getattr(mod, "OPERATIONS", ()):
+            _REGISTRY[op.name] = op
+    _LOADED = True
+
+
+def registry() -> Mapping[str, Operation]:
+    """The registered operations by name (loads the capability modules once)."""
+    _load()
+    return dict(_REGISTRY)
+
+
+def unavailable() -> Mapping[str, str]:
+    """Capability modules not registered, with the import error that kept them out."""
+    _load()
+    return dict(_UNAVAILABLE)
+
+
+def get_operation(name: str) -> Operation:
+    """The operation ``name``; unknown names raise :class:`InvalidRequest` listing valid ones."""
+    ops = registry()
+    if name not in ops:
+        raise InvalidRequest(
+            f"unknown operation {name!r}; valid: {', '.join(sorted(ops))}", field="operation"
+        )
+    return ops[name]
+
+
+def call(name: str, params: BaseModel | Mapping[str, Any],
+         context: Context | None = None) -> BaseModel:
+    """Run operation ``name`` in-process (no Zenoh): validate ``params``, call, return the reply.
+
+    Validation errors are pydantic ``ValidationError``; library errors are promplan errors.
+    """
+    op = get_operation(name)
+    request = params if isinstance(params, op.request) else op.request.model_validate(params)
+    return op.func(request, context or Context())

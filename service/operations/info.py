@@ -1,0 +1,80 @@
+"""``info``: what this server offers (version, operations, robots, limits)."""
+
+from __future__ import annotations
+
+import importlib
+
+from promplan import __version__
+from promplan.service.codec import BINARY_ENCODING, JSON_ENCODING
+from promplan.service.operations import Context, Operation, registry, unavailable
+from promplan.service.schemas import SCHEMA_VERSION, SUPPORTED_VERSIONS, Model
+
+__all__ = ["InfoReply", "InfoRequest", "OperationInfo", "info"]
+
+
+class InfoRequest(Model):
+    """``info`` takes no parameters."""
+
+
+class OperationInfo(Model):
+    """One registered operation."""
+
+    name: str
+    summary: str
+    idempotent: bool
+
+
+class InfoReply(Model):
+    """What the server offers.
+
+    ``unavailable`` maps capability modules that are not registered to the reason
+    (their library is missing). ``limits`` are the server's enforced limits.
+    """
+
+    version: str
+    schema_versions: list[int]
+    server: str
+    operations: list[OperationInfo]
+    unavailable: dict[str, str]
+    robots: list[str]
+    encodings: list[str]
+    limits: dict[str, float]
+
+
+def _robots() -> list[str]:
+    try:
+        robot = importlib.import_module("promplan.geometry.robot")
+    except ImportError:
+        return []
+    available = getattr(robot, "available_robots", None)
+    return sorted(available()) if callable(available) else []
+
+
+def info(request: InfoRequest, context: Context) -> InfoReply:
+    """Describe the serving server (or the embedded library when called in-process)."""
+    del request
+    ops = registry()
+    limits = context.limits
+    return InfoReply(
+        version=__version__,
+        schema_versions=sorted(SUPPORTED_VERSIONS | {SCHEMA_VERSION}),
+        server=context.server_id,
+        operations=[OperationInfo(name=o.name, summary=o.summary, idempotent=o.idempotent)
+                    for o in ops.values()],
+        unavailable=dict(unavailable()),
+        robots=_robots(),
+        encodings=[JSON_ENCODING, BINARY_ENCODING],
+        limits={
+            "max_request_bytes": limits.max_request_bytes,
+            "max_array_elements": limits.max_array_elements,
+            "max_queue": limits.max_queue,
+            "workers": limits.workers,
+            "default_deadline_ms": limits.default_deadline_ms,
+        },
+    )
+
+
+OPERATIONS = (
+    Operation("info", "version, operations, robots and limits of this server",
+              InfoRequest, InfoReply, info, inline=True),
+)

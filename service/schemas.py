@@ -1,0 +1,149 @@
+"""Typed request and reply schemas of the service (pydantic v2), schema version 1.
+
+Every message is an envelope carrying the schema version:
+
+request (the query payload)::
+
+    {"schema": 1, "id": "r-17", "deadline_ms": 2000, "params": {...operation fields...}}
+
+result (a Zenoh reply)::
+
+    {"schema": 1, "id": "r-17", "operation": "info", "server": "<id>", "result": {...}}
+
+error (a Zenoh error reply, ``reply_err``)::
+
+    {"schema": 1, "id": "r-17", "operation": "info", "server": "<id>",
+     "error": {"code": "invalid_request", "message": "...", "field": "params.value"}}
+
+``id`` is optional (the client's request id, echoed), ``deadline_ms`` is the time budget
+in milliseconds counted from the server's receipt of the query (relative, so clocks of
+different machines need not agree). Arrays are nested JSON lists, or raw buffers in the
+binary encoding (:mod:`promplan.service.codec`).
+
+Operation models derive from :class:`Model` (frozen, unknown fields refused, NaN/inf
+refused) and use the array types :data:`Vector`, :data:`Matrix`, :data:`Array3` and
+:func:`array_type`.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PlainSerializer,
+    PlainValidator,
+    WithJsonSchema,
+)
+
+from promplan.validation import FloatArray
+
+__all__ = [
+    "MAX_ARRAY_ELEMENTS",
+    "SCHEMA_VERSION",
+    "SUPPORTED_VERSIONS",
+    "Array3",
+    "ErrorBody",
+    "Matrix",
+    "Model",
+    "RequestEnvelope",
+    "Vector",
+    "array_type",
+]
+
+#: Schema version written into every message.
+SCHEMA_VERSION = 1
+#: Versions this server accepts.
+SUPPORTED_VERSIONS: frozenset[int] = frozenset({1})
+#: Largest array (number of elements) accepted in one field.
+MAX_ARRAY_ELEMENTS = 4_000_000
+
+
+class Model(BaseModel):
+    """Base of every schema: immutable, no unknown fields, no NaN/inf, arrays allowed."""
+
+    model_config = ConfigDict(
+        frozen=True, extra="forbid", allow_inf_nan=False, arbitrary_types_allowed=True
+    )
+
+
+def _validator(ndim: int | None) -> Any:
+    def to_array(value: Any) -> FloatArray:
+        if isinstance(value, (str, bytes, dict)) or value is None:
+            raise ValueError(f"expected a numeric array, got {type(value).__name__}")
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ValueError("expected a numeric array (nested lists of numbers)") from exc
+        if ndim is not None and arr.ndim != ndim:
+            raise ValueError(f"expected a {ndim}-d array, got shape {arr.shape}")
+        if arr.size > MAX_ARRAY_ELEMENTS:
+            raise ValueError(f"array of {arr.size} elements exceeds the limit "
+                             f"{MAX_ARRAY_ELEMENTS}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError("expected finite values, got NaN or inf")
+        if arr is value and arr.flags.writeable:
+            arr = arr.copy()  # never alias (and freeze) the caller's array
+        arr.setflags(write=False)
+        return arr
+
+    return to_array
+
+
+def _serialize(arr: FloatArray) -> Any:
+    return arr
+
+
+def _json_schema(ndim: int | None) -> dict[str, Any]:
+    schema: dict[str, Any] = {"type": "number"}
+    for _ in range(ndim if ndim is not None else 1):
+        schema = {"type": "array", "items": schema}
+    if ndim is None:
+        schema = {"description": "numeric array (nested lists of any depth)"}
+    return schema
+
+
+def array_type(ndim: int | None = None) -> Any:
+    """A float64 array field type of ``ndim`` dimensions (None: any), finite, read-only.
+
+    In Python it is a numpy array; in JSON nested lists; in the binary encoding a raw
+    little-endian buffer.
+    """
+    return Annotated[
+        np.ndarray,
+        PlainValidator(_validator(ndim)),
+        PlainSerializer(_serialize, when_used="always"),
+        WithJsonSchema(_json_schema(ndim)),
+    ]
+
+
+#: (n,) float64 array.
+Vector = array_type(1)
+#: (n, m) float64 array.
+Matrix = array_type(2)
+#: (n, m, k) float64 array.
+Array3 = array_type(3)
+
+
+class RequestEnvelope(Model):
+    """The envelope of a request; ``params`` is validated by the operation's model."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    schema_: int = Field(alias="schema", description="schema version (1)")
+    id: str | None = Field(default=None, max_length=200, description="client request id")
+    deadline_ms: float | None = Field(
+        default=None, gt=0, description="time budget [ms] from the server's receipt"
+    )
+    params: dict[str, Any] = Field(default_factory=dict, description="operation fields")
+
+
+class ErrorBody(Model):
+    """The ``error`` object of an error reply."""
+
+    code: str
+    message: str
+    field: str | None = None

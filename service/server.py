@@ -1,0 +1,237 @@
+"""The Zenoh server: queryables, liveliness token, admission control, worker dispatch.
+
+A server declares, on its session:
+
+- ``promplan/v1/*`` with ``complete=True``: the public keys, one per operation
+  (``promplan/v1/info``, ...). Zenoh's default query target (BEST_MATCHING) sends a
+  query to ONE complete queryable, so a raw ``get`` from any Zenoh client gets exactly
+  one answer even with several servers running (measured: with non-complete queryables
+  every server executes every query).
+- ``promplan/v1/@<server-id>/*``: the worker-private keys of this server (a chunk
+  starting with ``@`` is never matched by wildcards), for clients that pick servers.
+- the liveliness token ``promplan/v1/servers/<server-id>``: discovery.
+
+Queries arrive through FIFO channels read by intake threads (a callback queryable would
+serialise). Inline operations (``info``) are answered right there; the others are
+admitted into a bounded queue (full: an immediate ``overloaded`` error) and served by
+the worker process pool (:mod:`promplan.service.workers`). Every query is finalised.
+
+Use :func:`serve` to open a session and serve, :func:`attach` to serve on a session
+another part of the process owns.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from promplan.service.codec import format_from_encoding
+from promplan.service.config import server_config
+from promplan.service.dispatch import (
+    Reply,
+    encode_error,
+    peek_request_id,
+    serve_request,
+    service_error_from,
+)
+from promplan.service.errors import InvalidRequest, Overloaded
+from promplan.service.operations import Limits, registry
+from promplan.service.workers import Job, WorkerPool, default_workers
+
+__all__ = [
+    "KEY_PREFIX",
+    "SERVERS_KEY",
+    "Server",
+    "attach",
+    "private_prefix",
+    "serve",
+]
+
+#: Prefix of every public key.
+KEY_PREFIX = "promplan/v1"
+#: Liveliness key expression of the servers (one token ``promplan/v1/servers/<id>`` each).
+SERVERS_KEY = f"{KEY_PREFIX}/servers"
+#: An empty query payload stands for this request (no params, current schema).
+EMPTY_REQUEST = b'{"schema":1}'
+
+
+def private_prefix(server_id: str) -> str:
+    """Key prefix of a server's worker-private keys: ``promplan/v1/@<server-id>``."""
+    return f"{KEY_PREFIX}/@{server_id}"
+
+
+def _stderr(message: str) -> None:
+    print(f"promplan server: {message}", file=sys.stderr, flush=True)
+
+
+class Server:
+    """A promplan server on a Zenoh session.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        The session to declare on.
+    workers : int, optional
+        Worker processes (default: the core count).
+    limits : Limits, optional
+        Queue bound, request size limit, default deadline (``workers`` is overwritten).
+    owns_session : bool
+        Close the session on :meth:`close`.
+    log : callable, optional
+        Receives one-line events; default stderr.
+    """
+
+    def __init__(self, session: zenoh.Session, *, workers: int | None = None,
+                 limits: Limits | None = None, owns_session: bool = False,
+                 log: Callable[[str], None] | None = None) -> None:
+        n_workers = default_workers() if workers is None else int(workers)
+        if n_workers < 1:
+            raise InvalidRequest(f"workers must be >= 1, got {n_workers}", field="workers")
+        base = limits or Limits()
+        self.limits = Limits(max_request_bytes=base.max_request_bytes,
+                             max_array_elements=base.max_array_elements,
+                             max_queue=base.max_queue, workers=n_workers,
+                             default_deadline_ms=base.default_deadline_ms)
+        self.session = session
+        self.server_id = str(session.zid())
+        self.owns_session = owns_session
+        self.log = log or _stderr
+        self.operations = registry()
+        self.pool = WorkerPool(n_workers, self.server_id, self.limits, log=self.log)
+        self.served = 0
+        self.refused = 0
+        self._closed = False
+        self._declared: list[Any] = []
+        self._threads: list[threading.Thread] = []
+        for key in (f"{KEY_PREFIX}/*", f"{private_prefix(self.server_id)}/*"):
+            queryable = session.declare_queryable(
+                key, zenoh.handlers.FifoChannel(1024), complete=True)
+            self._declared.append(queryable)
+            thread = threading.Thread(target=self._intake, args=(queryable.handler,),
+                                      name=f"promplan-intake-{len(self._threads)}",
+                                      daemon=True)
+            self._threads.append(thread)
+        self.token = session.liveliness().declare_token(f"{SERVERS_KEY}/{self.server_id}")
+        for thread in self._threads:
+            thread.start()
+
+    @property
+    def worker_pids(self) -> list[int]:
+        """Process ids of the current worker processes."""
+        return self.pool.pids
+
+    def _intake(self, handler: Any) -> None:
+        while True:
+            try:
+                query = handler.recv()
+            except zenoh.ZError:  # channel closed: the queryable was undeclared
+                return
+            try:
+                self._admit(query)
+            except Exception as exc:  # never let one query kill the intake thread
+                self.log(f"query on {query.key_expr} failed: {exc}")
+                query.drop()
+
+    def _admit(self, query: Any) -> None:
+        received_at = time.time()
+        key = str(query.key_expr)
+        operation = key.rsplit("/", 1)[-1]
+        encoding = query.encoding
+        fmt = format_from_encoding(str(encoding) if encoding is not None else None)
+        payload_z = query.payload
+        payload = payload_z.to_bytes() if payload_z is not None else b""
+        if not payload:
+            payload = EMPTY_REQUEST
+            fmt = "json"
+
+        def respond(reply: Reply) -> None:
+            try:
+                if reply.ok:
+                    query.reply(query.key_expr, reply.payload, encoding=reply.encoding)
+                else:
+                    query.reply_err(reply.payload, encoding=reply.encoding)
+            finally:
+                query.drop()
+
+        error: Exception | None = None
+        op = self.operations.get(operation)
+        if any(c in operation for c in "*$") or "*" in key:
+            error = InvalidRequest(f"the key must name one operation, got {key!r}; valid: "
+                                   + ", ".join(sorted(self.operations)), field="operation")
+        elif len(payload) > self.limits.max_request_bytes:
+            error = InvalidRequest(f"request of {len(payload)} bytes exceeds the limit "
+                                   f"{self.limits.max_request_bytes}", field="payload")
+        elif op is None or op.inline:
+            # inline operations, and unknown ones (answered with the valid list)
+            self.served += 1
+            respond(serve_request(operation, payload, fmt, received_at=received_at,
+                                  server_id=self.server_id, limits=self.limits))
+            return
+        elif not self.pool.submit(Job(operation, payload, fmt, received_at, respond)):
+            self.refused += 1
+            error = Overloaded(f"admission queue full ({self.limits.max_queue} requests); "
+                               "retry later or on another server")
+        else:
+            self.served += 1
+            return
+        err = service_error_from(error)
+        err.request_id = peek_request_id(payload, fmt) if len(payload) < 65536 else None
+        respond(encode_error(err, operation, self.server_id, fmt))
+
+    def close(self) -> None:
+        """Stop serving: undeclare, drain admitted work, stop workers, join threads."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.token.undeclare()
+        except Exception as exc:
+            self.log(f"token undeclare: {exc}")
+        for queryable in self._declared:
+            try:
+                queryable.undeclare()
+            except Exception as exc:
+                self.log(f"queryable undeclare: {exc}")
+        for thread in self._threads:
+            thread.join()
+        self.pool.close()
+        if self.owns_session:
+            self.session.close()
+
+    def __enter__(self) -> Server:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def attach(session: zenoh.Session, *, workers: int | None = None,
+           limits: Limits | None = None,
+           log: Callable[[str], None] | None = None) -> Server:
+    """Serve promplan on a session another part of the process owns.
+
+    The caller keeps the session: :meth:`Server.close` undeclares and stops the workers
+    but leaves the session open.
+    """
+    return Server(session, workers=workers, limits=limits, owns_session=False, log=log)
+
+
+def serve(config: zenoh.Config | str | Path | None = None, *, workers: int | None = None,
+          limits: Limits | None = None,
+          log: Callable[[str], None] | None = None) -> Server:
+    """Open a session (``config``: a zenoh.Config, a JSON5 file, or None for the
+    embedded default) and serve on it; :meth:`Server.close` closes the session too."""
+    conf = config if isinstance(config, zenoh.Config) else server_config(config)
+    session = zenoh.open(conf)
+    try:
+        return Server(session, workers=workers, limits=limits, owns_session=True, log=log)
+    except Exception:
+        session.close()
+        raise
+

@@ -1,0 +1,82 @@
+"""Entry point of a worker process: ``python -m promplan.service.worker_main SERVER_ID LIMITS``.
+
+Reads request frames on stdin and writes frames on the original stdout (``print`` in
+operations goes to stderr). A frame is a 4-byte little-endian length and a pickled
+tuple; see :mod:`promplan.service.workers` for the protocol. Started by the server
+(trusted pipes only).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import signal
+import struct
+import sys
+from typing import IO, Any
+
+__all__ = ["main", "read_frame", "write_frame"]
+
+_HEADER = struct.Struct("<I")
+
+
+def write_frame(out: IO[bytes], message: Any) -> None:
+    """Write one frame (length + pickle) and flush."""
+    data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+    out.write(_HEADER.pack(len(data)) + data)
+    out.flush()
+
+
+def _read_exact(fd: int, n: int) -> bytes:
+    chunks = []
+    while n:
+        chunk = os.read(fd, n)
+        if not chunk:
+            raise EOFError("pipe closed")
+        chunks.append(chunk)
+        n -= len(chunk)
+    return b"".join(chunks)
+
+
+def read_frame(fd: int) -> Any:
+    """Read one frame from file descriptor ``fd`` (EOFError when the pipe closes)."""
+    (n,) = _HEADER.unpack(_read_exact(fd, _HEADER.size))
+    return pickle.loads(_read_exact(fd, n))
+
+
+def main(argv: list[str]) -> int:
+    """Serve request frames until EOF or a ``None`` frame."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)  # stray prints must not corrupt the frame stream
+    from promplan.service.dispatch import serve_request
+    from promplan.service.operations import Limits, registry
+
+    server_id = argv[0]
+    limits = Limits(**json.loads(argv[1]))
+    registry()
+    write_frame(out, ("ready", os.getpid()))
+
+    def publish(deadline: float) -> None:
+        write_frame(out, ("deadline", deadline))
+
+    fd = sys.stdin.fileno()
+    while True:
+        try:
+            message = read_frame(fd)
+        except (EOFError, OSError):
+            return 0
+        if message is None:
+            return 0
+        operation, payload, fmt, received_at = message
+        reply = serve_request(operation, payload, fmt, received_at=received_at,
+                              server_id=server_id, limits=limits, on_deadline=publish)
+        try:
+            write_frame(out, ("reply", *reply))
+        except (BrokenPipeError, OSError):
+            return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
