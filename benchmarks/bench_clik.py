@@ -51,8 +51,8 @@ def _ours(robot: Robot, method: str, orientation: bool, restarts: int) -> Solve:
                                                    orientation_tolerance=TOLERANCE))
 
     def solve(T: np.ndarray) -> tuple[bool, int]:
-        r = solver.solve_unchecked(T[:3, 3], T[:3, :3] if orientation else None,
-                                   robot.q_mid.copy(), robot.q_min, robot.q_max)
+        p, R = solver.check_targets(T[:3, 3], T[:3, :3] if orientation else None)
+        r = solver.solve_unchecked(p, R, robot.q_mid.copy(), robot.q_min, robot.q_max)
         return r.success, r.iterations
 
     return solve

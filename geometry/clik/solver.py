@@ -30,6 +30,7 @@ within the limits, drawn from a generator seeded by ``options.seed`` (determinis
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -114,7 +115,7 @@ class CLIKOptions:
     regularisation_fade: float = 1e-3
     q_rest: tuple[float, ...] | None = None
     restarts: int = 10
-    stall_window: int = 8
+    stall_window: int = 15
     stall_ratio: float = 0.5
     seed: int = 0
 
@@ -147,22 +148,35 @@ def check_rotation(name: str, value: Any) -> FloatArray:
 
 
 class CLIKSolver:
-    """A reusable CLIK solver for one robot, frame and options (owns its work buffers).
+    """A reusable CLIK solver for one robot, task frame(s) and options (owns its buffers).
 
     Parameters
     ----------
     robot : Robot
-    frame : str, optional
-        Task frame (default ``robot.end_effector``).
+    frame : str or sequence of str, optional
+        Task frame (default ``robot.end_effector``), or several frames solved together
+        (stacked tasks, e.g. ``("left_ee", "right_ee")`` of the bimanual robot): targets
+        are then ``(k, 3)`` positions and ``(k, 3, 3)`` orientations.
     options : CLIKOptions, optional
     """
 
-    def __init__(self, robot: Robot, frame: str | None = None,
+    def __init__(self, robot: Robot, frame: str | Sequence[str] | None = None,
                  options: CLIKOptions | None = None) -> None:
         self.robot = robot
         self.options = options or CLIKOptions()
-        self.frame = robot.end_effector if frame is None else frame
-        self.frame_id = robot.frame_id(self.frame)
+        self.single = frame is None or isinstance(frame, str)
+        if frame is None:
+            frames: tuple[str, ...] = (robot.end_effector,)
+        elif isinstance(frame, str):
+            frames = (frame,)
+        else:
+            frames = tuple(frame)
+            if not frames:
+                raise InvalidInputError("frame", "a frame name or a non-empty sequence of them",
+                                        "an empty sequence")
+        self.frames = frames
+        self.frame = frames[0]
+        self.frame_ids = tuple(robot.frame_id(f) for f in frames)
         self.data = robot.model.createData()
         self.rng = np.random.default_rng(self.options.seed)
         if self.options.q_rest is None:
@@ -178,10 +192,31 @@ class CLIKSolver:
             return self.robot.q_mid.copy()
         return as_array("q0", q0, (self.robot.n_dofs,), copy=True)
 
+    def check_targets(self, position: Any, orientation: Any, name: str = "position",
+                      orientation_name: str = "orientation") -> tuple[
+                          FloatArray, FloatArray | None]:
+        """Validated targets as ``(k, 3)`` positions and ``(k, 3, 3)`` rotations or None.
+
+        One frame: ``position (3,)``, ``orientation (3, 3)``; k frames: ``(k, 3)``,
+        ``(k, 3, 3)``.
+        """
+        k = len(self.frames)
+        if self.single:
+            p = as_array(name, position, (3,)).reshape(1, 3)
+            if orientation is None:
+                return p, None
+            return p, check_rotation(orientation_name, orientation).reshape(1, 3, 3)
+        p = as_array(name, position, (k, 3))
+        if orientation is None:
+            return p, None
+        R = as_array(orientation_name, orientation, (k, 3, 3))
+        for i in range(k):
+            check_rotation(f"{orientation_name}[{i}]", R[i])
+        return p, R
+
     def solve(self, position: Any, orientation: Any = None, q0: Any = None) -> IKResult:
         """Solve for one target (validated); see :func:`solve_clik`."""
-        p = as_array("position", position, (3,))
-        R = None if orientation is None else check_rotation("orientation", orientation)
+        p, R = self.check_targets(position, orientation)
         q = self.start_configuration(q0)
         return self.solve_unchecked(p, R, q, self.robot.q_min, self.robot.q_max)
 
@@ -189,18 +224,29 @@ class CLIKSolver:
 
     def _error(self, q: FloatArray, p: FloatArray, R: FloatArray | None) -> tuple[
             FloatArray, FloatArray, float, float]:
-        """(e, J, position error, orientation error) at ``q``."""
-        opt = self.options
-        J6 = pin.computeFrameJacobian(self.robot.model, self.data, q, self.frame_id, _LWA)
-        pose = self.data.oMf[self.frame_id]
-        ep = p - pose.translation
-        err_p = float(np.sqrt(ep @ ep))
+        """(e, J, position error, orientation error) at ``q``; targets ``(k, 3)``, ``(k, 3, 3)``.
+
+        The errors are the largest over the frames.
+        """
+        model, data = self.robot.model, self.data
+        if len(self.frame_ids) == 1:
+            fid = self.frame_ids[0]
+            jacobians = [pin.computeFrameJacobian(model, data, q, fid, _LWA)]
+            poses = [data.oMf[fid]]
+        else:
+            pin.computeJointJacobians(model, data, q)
+            poses = [pin.updateFramePlacement(model, data, fid) for fid in self.frame_ids]
+            jacobians = [pin.getFrameJacobian(model, data, fid, _LWA) for fid in self.frame_ids]
+        ep = p - np.array([pose.translation for pose in poses])
+        err_p = float(np.sqrt(np.max(np.sum(ep * ep, axis=1))))
+        linear = [J6[:3] for J6 in jacobians]
         if R is None:
-            return ep, J6[:3], err_p, 0.0
-        eo = pin.log3(R @ pose.rotation.T)
-        err_o = float(np.sqrt(eo @ eo))
-        w = opt.orientation_weight
-        return np.concatenate((ep, w * eo)), np.vstack((J6[:3], w * J6[3:])), err_p, err_o
+            return ep.ravel(), np.vstack(linear), err_p, 0.0
+        eo = np.array([pin.log3(R[i] @ pose.rotation.T) for i, pose in enumerate(poses)])
+        err_o = float(np.sqrt(np.max(np.sum(eo * eo, axis=1))))
+        w = self.options.orientation_weight
+        J = np.vstack(linear + [w * J6[3:] for J6 in jacobians])
+        return np.concatenate((ep.ravel(), w * eo.ravel())), J, err_p, err_o
 
     def _direction(self, J: FloatArray, residual: FloatArray, dq0: FloatArray | None,
                    scale: float) -> tuple[FloatArray, float]:
@@ -254,7 +300,11 @@ class CLIKSolver:
 
     def solve_unchecked(self, p: FloatArray, R: FloatArray | None, q: FloatArray,
                         lo: FloatArray, hi: FloatArray) -> IKResult:
-        """CLIK from ``q`` within the box ``[lo, hi]`` (inputs already validated)."""
+        """CLIK from ``q (n,)`` within the box ``[lo, hi]`` (inputs already validated).
+
+        ``p (k, 3)`` and ``R (k, 3, 3)`` or None are the targets of the k task frames
+        (as returned by :meth:`check_targets`).
+        """
         opt = self.options
         q = np.clip(q, lo, hi)
         w = opt.orientation_weight
@@ -319,7 +369,7 @@ def solve_clik(
     orientation: Any = None,
     *,
     q0: Any = None,
-    frame: str | None = None,
+    frame: str | Sequence[str] | None = None,
     options: CLIKOptions | None = None,
 ) -> IKResult:
     """Joint configuration placing ``frame`` at a target, by closed-loop inverse kinematics.
@@ -328,13 +378,14 @@ def solve_clik(
     ----------
     robot : Robot
     position : (3,) [m]
-        Target position of the frame origin in the world.
+        Target position of the frame origin in the world; ``(k, 3)`` for k frames.
     orientation : (3, 3), optional
-        Target rotation matrix of the frame (world); position only when None.
+        Target rotation matrix of the frame (world), ``(k, 3, 3)`` for k frames; position
+        only when None.
     q0 : (n,) [rad], optional
         Start configuration (default ``robot.q_mid``).
-    frame : str, optional
-        Task frame (default ``robot.end_effector``).
+    frame : str or sequence of str, optional
+        Task frame (default ``robot.end_effector``) or frames solved together.
     options : CLIKOptions, optional
 
     Returns

@@ -11,12 +11,13 @@ waypoint draw within that box.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from promplan.geometry.clik.results import IKResult, TrajectoryIKResult
-from promplan.geometry.clik.solver import CLIKOptions, CLIKSolver, check_rotation
+from promplan.geometry.clik.solver import CLIKOptions, CLIKSolver
 from promplan.geometry.robot import Robot
 from promplan.validation import as_array, check_range, freeze
 
@@ -29,7 +30,7 @@ def solve_clik_trajectory(
     orientations: Any = None,
     *,
     q0: Any = None,
-    frame: str | None = None,
+    frame: str | Sequence[str] | None = None,
     options: CLIKOptions | None = None,
     dt: float | None = None,
 ) -> TrajectoryIKResult:
@@ -39,13 +40,13 @@ def solve_clik_trajectory(
     ----------
     robot : Robot
     positions : (N, 3) [m]
-        Target positions of the frame origin.
+        Target positions of the frame origin; ``(N, k, 3)`` for k frames.
     orientations : (N, 3, 3), optional
-        Target rotation matrices (position only when None).
+        Target rotation matrices, ``(N, k, 3, 3)`` for k frames (position only when None).
     q0 : (n,) [rad], optional
         Start configuration of the first waypoint (default ``robot.q_mid``).
-    frame : str, optional
-        Task frame (default ``robot.end_effector``).
+    frame : str or sequence of str, optional
+        Task frame (default ``robot.end_effector``) or frames solved together.
     options : CLIKOptions, optional
     dt : float > 0 [s], optional
         Sampling period; bounds each joint step by ``v_max dt``.
@@ -55,24 +56,29 @@ def solve_clik_trajectory(
     TrajectoryIKResult
         One row per waypoint.
     """
-    P = as_array("positions", positions, (None, 3))
+    solver = CLIKSolver(robot, frame, options)
+    k_frames = len(solver.frames)
+    frame_shape: tuple[int, ...] = () if solver.single else (k_frames,)
+    P = as_array("positions", positions, (None, *frame_shape, 3))
     n_points = P.shape[0]
     Rs = None
     if orientations is not None:
-        Rs = as_array("orientations", orientations, (n_points, 3, 3))
-        for k in range(n_points):
-            check_rotation(f"orientations[{k}]", Rs[k])
+        Rs = as_array("orientations", orientations, (n_points, *frame_shape, 3, 3))
+    targets = [
+        solver.check_targets(P[k], None if Rs is None else Rs[k], f"positions[{k}]",
+                             f"orientations[{k}]")
+        for k in range(n_points)
+    ]
     if dt is not None:
         dt = check_range("dt", dt, 0.0, low_open=True)
-    solver = CLIKSolver(robot, frame, options)
     q = solver.start_configuration(q0)
     results: list[IKResult] = []
-    for k in range(n_points):
+    for k, (p, R) in enumerate(targets):
         lo, hi = robot.q_min, robot.q_max
         if dt is not None and k > 0:
             lo = np.maximum(lo, q - robot.v_max * dt)
             hi = np.minimum(hi, q + robot.v_max * dt)
-        out = solver.solve_unchecked(P[k], None if Rs is None else Rs[k], q, lo, hi)
+        out = solver.solve_unchecked(p, R, q, lo, hi)
         results.append(out)
         q = np.array(out.q)
     fields = [np.array([getattr(r, name) for r in results]) for name in IKResult._fields]

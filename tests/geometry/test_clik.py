@@ -246,6 +246,30 @@ def test_bimanual_left_arm_only_moves_left_joints() -> None:
     np.testing.assert_array_equal(r.q[7:], BIMANUAL.q_mid[7:])
 
 
+def test_bimanual_both_hands_together() -> None:
+    """Stacked tasks: both end effectors reach their poses at once (14 joints, 12 rows)."""
+    hands = ("left_ee", "right_ee")
+    Q = BIMANUAL.random_configurations(12, np.random.default_rng(8))
+    left, right = (frame_poses(BIMANUAL, Q, h) for h in hands)
+    solver = CLIKSolver(BIMANUAL, hands)
+    ok = 0
+    for L, R in zip(left, right, strict=True):
+        targets = np.stack((L[:3, 3], R[:3, 3]))
+        rotations = np.stack((L[:3, :3], R[:3, :3]))
+        r = solver.solve(targets, rotations)
+        ok += r.success
+        if r.success:
+            for hand, T in zip(hands, (L, R), strict=True):
+                reached = frame_poses(BIMANUAL, np.asarray(r.q)[None], hand)[0]
+                assert np.linalg.norm(reached[:3, 3] - T[:3, 3]) <= 1e-6
+                assert np.linalg.norm(pin.log3(T[:3, :3] @ reached[:3, :3].T)) <= 1e-6
+    assert ok >= 11
+    with pytest.raises(InvalidInputError, match=r"\(2, 3\)"):
+        solver.solve(np.zeros(3))
+    with pytest.raises(InvalidInputError, match="frame"):
+        CLIKSolver(BIMANUAL, ())
+
+
 # --- trajectories ---------------------------------------------------------------------------
 
 def test_trajectory_tracking_warm_started_and_velocity_limited() -> None:
@@ -265,6 +289,20 @@ def test_trajectory_tracking_warm_started_and_velocity_limited() -> None:
     positions_only = solve_clik_trajectory(ARM, T[:, :3, 3], q0=Q_ref[0])
     assert positions_only.all_succeeded
     assert np.all(positions_only.orientation_error == 0)
+
+
+def test_bimanual_trajectory_two_frames() -> None:
+    t = np.linspace(0, 1, 15)
+    Q_ref = BIMANUAL.q_mid + 0.3 * np.sin(np.pi * t)[:, None]
+    hands = ("left_ee", "right_ee")
+    P = np.stack([frame_positions(BIMANUAL, Q_ref, h) for h in hands], axis=1)  # (15, 2, 3)
+    res = solve_clik_trajectory(BIMANUAL, P, frame=hands, q0=Q_ref[0], dt=0.1)
+    assert res.Q.shape == (15, 14) and res.all_succeeded
+    for i, hand in enumerate(hands):
+        assert np.max(np.linalg.norm(frame_positions(BIMANUAL, res.Q, hand) - P[:, i],
+                                     axis=1)) <= 1e-6
+    with pytest.raises(InvalidInputError, match="positions"):
+        solve_clik_trajectory(BIMANUAL, P[:, 0], frame=hands)
 
 
 # --- errors ---------------------------------------------------------------------------------
