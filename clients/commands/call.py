@@ -1,0 +1,59 @@
+"""``promplan call <operation> [request.json]``: one request from the shell, reply printed."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+HELP = "send one request to the service and print the reply (JSON)"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Add the operation, the request file and the client options."""
+    from promplan.clients.client import add_client_arguments
+
+    parser.add_argument("operation", help="operation name (see `promplan info`)")
+    parser.add_argument("request", nargs="?", default=None,
+                        help="JSON file with the operation's params ('-' for stdin; "
+                        "default: no params)")
+    parser.add_argument("--server", help="pin a server id (default: least loaded)")
+    add_client_arguments(parser)
+
+
+def read_params(source: str | None) -> dict[str, Any]:
+    """Params from a JSON file or stdin; a full envelope's ``params`` is unwrapped."""
+    if source is None:
+        return {}
+    text = sys.stdin.read() if source == "-" else Path(source).read_text()
+    data = json.loads(text)
+    if isinstance(data, dict) and "params" in data and "schema" in data:
+        data = data["params"]
+    if not isinstance(data, dict):
+        raise SystemExit(f"promplan call: the request must be a JSON object, got "
+                         f"{type(data).__name__}")
+    return data
+
+
+def run(args: argparse.Namespace) -> int:
+    """Send the request; print the reply envelope; exit 1 on an error reply."""
+    from promplan.clients.client import ClientError, client_from_args
+    from promplan.service.codec import encode_json
+    from promplan.service.errors import ServiceError
+
+    params = read_params(args.request)
+    with client_from_args(args) as client:
+        try:
+            doc = client.request_raw(args.operation, params, server=args.server)
+        except ServiceError as exc:
+            print(encode_json({"id": exc.request_id, "server": exc.server,
+                               "error": exc.to_dict()}).decode())
+            print(f"promplan call: {exc}", file=sys.stderr)
+            return 1
+        except ClientError as exc:
+            print(f"promplan call: {exc}", file=sys.stderr)
+            return 1
+    print(encode_json(doc).decode())
+    return 0

@@ -1,0 +1,35 @@
+"""``promplan info``: what the running servers (or this installation) offer."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+HELP = "show the servers' version, operations, robots and limits (--local: no Zenoh)"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Add ``--local`` and the client options."""
+    from promplan.clients.client import add_client_arguments
+
+    parser.add_argument("--local", action="store_true",
+                        help="describe this installation without contacting a server")
+    add_client_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Print one info JSON object per discovered server (or the local one)."""
+    from promplan.service.operations import call
+
+    if args.local:
+        print(json.dumps(call("info", {}).model_dump(mode="json"), indent=2))
+        return 0
+    from promplan.clients.client import client_from_args
+
+    with client_from_args(args) as client:
+        servers = client.servers(wait=min(args.timeout, 2.0))
+        targets: list[str | None] = list(servers) if servers else [None]
+        for server in targets:
+            reply = client.info(server=server)
+            print(json.dumps(reply.model_dump(mode="json"), indent=2))
+    return 0

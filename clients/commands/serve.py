@@ -1,0 +1,64 @@
+"""``promplan serve``: run a planning server until Ctrl-C or SIGTERM."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+HELP = "run a promplan server (Zenoh queryables on promplan/v1/<operation>)"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Add the server's options."""
+    from promplan.service.config import DEFAULT_ENDPOINT
+
+    parser.add_argument("--config", help="Zenoh JSON5 configuration file (client/peer mode, "
+                        "endpoints, TLS, ACL, user/password); default: a peer listening on "
+                        f"{DEFAULT_ENDPOINT}")
+    parser.add_argument("--mode", choices=["peer", "client"], help="override the Zenoh mode")
+    parser.add_argument("--listen", action="append", metavar="ENDPOINT",
+                        help="listen endpoint (repeatable), e.g. tcp/127.0.0.1:17447")
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
+                        help="connect endpoint (repeatable), e.g. a router tcp/10.0.0.1:7447")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="worker processes (default: the core count)")
+    parser.add_argument("--max-queue", type=int, default=64,
+                        help="admission queue bound; beyond it requests get 'overloaded'")
+    parser.add_argument("--max-request-bytes", type=int, default=16 * 1024 * 1024,
+                        help="largest accepted request payload")
+
+
+def wait_for_signal() -> None:
+    """Block until SIGINT or SIGTERM."""
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        while not stop.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Serve until interrupted; 0 on a clean shutdown."""
+    from promplan.service.config import server_config
+    from promplan.service.operations import Limits
+    from promplan.service.server import serve
+
+    limits = Limits(max_queue=args.max_queue, max_request_bytes=args.max_request_bytes)
+    conf = server_config(args.config, mode=args.mode, listen=args.listen,
+                         connect=args.connect)
+    server = serve(conf, workers=args.workers, limits=limits)
+    try:
+        ops = ", ".join(sorted(server.operations))
+        print(f"promplan server {server.server_id} ready: {server.limits.workers} workers, "
+              f"operations: {ops}", file=sys.stderr, flush=True)
+        wait_for_signal()
+    finally:
+        server.close()
+        print("promplan server stopped", file=sys.stderr, flush=True)
+    return 0
