@@ -1,0 +1,208 @@
+"""Batch planning: a JSONL file of requests in, a JSONL file of results out.
+
+Input lines: ``{"id": "r1", "operation": "condition_gaussian", "params": {...}}``
+(``id`` defaults to ``line-<n>``; ids must be unique). Output lines, one per finished
+request, appended and flushed as each result arrives::
+
+    {"id": "r1", "operation": "...", "ok": true, "server": "...", "result": {...}}
+    {"id": "r2", "operation": "...", "ok": false, "error": {"code": "...", ...}}
+
+Requests run with bounded concurrency over all discovered servers (the client's
+least-outstanding choice). A final answer (a result, or an error the request itself
+caused: ``invalid_request``, ``unsupported_version``, ``infeasible``,
+``deadline_exceeded``) is written; a transient failure that outlived the client's
+retries (no responder, timeout, ``overloaded``, ``internal``) is not, so rerunning the
+same command resumes: ids already in the output are skipped, a torn last line from a
+crash is cut off, and nothing is lost or duplicated.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+from collections import Counter
+from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, as_completed, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from promplan.clients.client import Client, ClientError
+from promplan.errors import InvalidInputError
+from promplan.service.errors import ServiceError
+
+__all__ = ["BatchRequest", "BatchSummary", "finished_ids", "read_requests", "run_batch"]
+
+_TRANSIENT = frozenset({"overloaded", "internal"})
+
+
+@dataclass(frozen=True)
+class BatchRequest:
+    """One line of the requests file."""
+
+    id: str
+    operation: str
+    params: dict[str, Any]
+
+
+@dataclass
+class BatchSummary:
+    """What a batch run did."""
+
+    total: int = 0
+    skipped: int = 0
+    ok: int = 0
+    failed: int = 0
+    pending: int = 0
+    errors: Counter[str] = field(default_factory=Counter)
+    servers: Counter[str] = field(default_factory=Counter)
+
+    def lines(self) -> list[str]:
+        """A readable summary."""
+        out = [f"{self.total} requests: {self.skipped} already done, {self.ok} ok, "
+               f"{self.failed} failed, {self.pending} not finished (rerun to resume)"]
+        if self.errors:
+            out.append("errors: " + ", ".join(f"{k} {v}" for k, v in sorted(self.errors.items())))
+        if self.servers:
+            out.append("servers: " + ", ".join(f"{k[:8]} {v}"
+                                               for k, v in sorted(self.servers.items())))
+        return out
+
+
+def read_requests(path: str | Path) -> list[BatchRequest]:
+    """Parse the requests file (blank lines ignored); bad lines raise InvalidInputError."""
+    requests: list[BatchRequest] = []
+    seen: set[str] = set()
+    with open(path, encoding="utf-8") as f:
+        for n, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            where = f"{path}:{n}"
+            try:
+                doc = json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise InvalidInputError(where, "a JSON object per line", str(exc)) from exc
+            if not isinstance(doc, dict) or not isinstance(doc.get("operation"), str):
+                raise InvalidInputError(where, 'an object with "operation" (and "params")',
+                                        line.strip()[:80])
+            rid = str(doc.get("id", f"line-{n}"))
+            if rid in seen:
+                raise InvalidInputError(where, "unique request ids", f"duplicate id {rid!r}")
+            seen.add(rid)
+            params = doc.get("params", {})
+            if not isinstance(params, dict):
+                raise InvalidInputError(f"{where}.params", "an object", type(params).__name__)
+            requests.append(BatchRequest(rid, doc["operation"], params))
+    return requests
+
+
+def finished_ids(path: str | Path) -> set[str]:
+    """Ids already in a results file; a torn (unterminated) last line is cut off."""
+    p = Path(path)
+    if not p.exists():
+        return set()
+    data = p.read_bytes()
+    if data and not data.endswith(b"\n"):
+        cut = data.rfind(b"\n") + 1
+        with open(p, "r+b") as f:
+            f.truncate(cut)
+        data = data[:cut]
+    ids: set[str] = set()
+    for line in data.splitlines():
+        try:
+            doc = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(doc, dict) and "id" in doc:
+            ids.add(str(doc["id"]))
+    return ids
+
+
+def _run_one(client: Client, request: BatchRequest) -> dict[str, Any]:
+    try:
+        doc = client.request_raw(request.operation, request.params, request_id=request.id)
+    except ServiceError as exc:
+        transient = exc.code in _TRANSIENT
+        return {"id": request.id, "operation": request.operation, "ok": False,
+                "server": exc.server, "error": exc.to_dict(), "_transient": transient}
+    except ClientError as exc:
+        return {"id": request.id, "operation": request.operation, "ok": False,
+                "error": {"code": type(exc).__name__, "message": str(exc)},
+                "_transient": True}
+    return {"id": request.id, "operation": request.operation, "ok": True,
+            "server": doc.get("server"), "result": doc.get("result")}
+
+
+def _progress(total: int, initial: int, enabled: bool) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, disable=not enabled, unit="req",
+                dynamic_ncols=True)
+
+
+def _bounded(executor: ThreadPoolExecutor, client: Client, todo: Iterator[BatchRequest],
+             concurrency: int) -> Iterator[Future[dict[str, Any]]]:
+    running: set[Future[dict[str, Any]]] = set()
+    for request in todo:
+        running.add(executor.submit(_run_one, client, request))
+        if len(running) >= concurrency:
+            done, running = wait(running, return_when=FIRST_COMPLETED)
+            yield from done
+    yield from as_completed(running)
+
+
+def _write(out: IO[str], lock: threading.Lock, record: dict[str, Any]) -> None:
+    from promplan.service.codec import encode_json
+
+    line = encode_json(record).decode() + "\n"
+    with lock:
+        out.write(line)
+        out.flush()
+        os.fsync(out.fileno())
+
+
+def run_batch(requests_path: str | Path, results_path: str | Path, client: Client, *,
+              concurrency: int = 8, progress: bool = True) -> BatchSummary:
+    """Run every request not yet in ``results_path``; append each final answer.
+
+    Parameters
+    ----------
+    requests_path, results_path : path
+        JSONL in, JSONL out (appended; created if missing).
+    client : Client
+        Connected client (its servers are discovered through liveliness).
+    concurrency : int
+        Requests in flight at once (over all servers).
+    progress : bool
+        Show a tqdm progress bar on stderr.
+    """
+    if concurrency < 1:
+        raise InvalidInputError("concurrency", "an integer >= 1", repr(concurrency))
+    requests = read_requests(requests_path)
+    done = finished_ids(results_path)
+    summary = BatchSummary(total=len(requests))
+    todo = [r for r in requests if r.id not in done]
+    summary.skipped = len(requests) - len(todo)
+    lock = threading.Lock()
+    bar = _progress(len(requests), summary.skipped, progress)
+    try:
+        with open(results_path, "a", encoding="utf-8") as out, \
+                ThreadPoolExecutor(max_workers=concurrency) as executor:
+            for future in _bounded(executor, client, iter(todo), concurrency):
+                record = future.result()
+                if record.pop("_transient", False):
+                    summary.pending += 1
+                    summary.errors[str(record["error"]["code"])] += 1
+                    continue
+                _write(out, lock, record)
+                if record["ok"]:
+                    summary.ok += 1
+                    summary.servers[str(record.get("server"))] += 1
+                else:
+                    summary.failed += 1
+                    summary.errors[str(record["error"]["code"])] += 1
+                bar.update(1)
+    finally:
+        bar.close()
+    return summary
