@@ -20,6 +20,7 @@ import subprocess
 import sys
 import tempfile
 import textwrap
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -134,6 +135,15 @@ def _ms(t: float | None) -> str:
     return "-" if t is None else f"{1e3 * t:.3f}"
 
 
+def _reps_ml_update(theta: np.ndarray, j: np.ndarray, mu: np.ndarray | None = None,
+                    cov: np.ndarray | None = None) -> Any:
+    return weighted_ml_update(theta, solve_reps(j, EPS).weights, mu, cov)
+
+
+def _reps_kl_update(theta: np.ndarray, j: np.ndarray, mu: np.ndarray, cov: np.ndarray) -> Any:
+    return kl_bounded_update(theta, solve_reps(j, EPS).weights, mu, cov, EPS)
+
+
 def r1_rows(quick: bool) -> None:
     """Print the R1 table (ours vs mushroom-rl)."""
     repeat = 5 if quick else 15
@@ -143,11 +153,10 @@ def r1_rows(quick: bool) -> None:
     for (d, n), (key, pr) in zip(SIZES, problems.items(), strict=True):
         th, j, mu, cov = pr["theta"], pr["J"], pr["mu"], pr["cov"]
         res = solve_reps(j, EPS)
-        t_dual = median_time(lambda j=j: solve_reps(j, EPS), repeat=repeat, number=5)
-        t_upd = median_time(lambda j=j, th=th: weighted_ml_update(th, solve_reps(j, EPS).weights),
-                            repeat=repeat)
-        t_kl = median_time(lambda j=j, th=th, mu=mu, cov=cov: kl_bounded_update(
-            th, solve_reps(j, EPS).weights, mu, cov, EPS), repeat=repeat)
+        t_dual = median_time(partial(solve_reps, j, EPS), repeat=repeat, number=5)
+        t_upd = median_time(partial(_reps_ml_update, th, j), repeat=repeat)
+        t_kl = median_time(partial(_reps_kl_update, th, j, mu, cov), repeat=repeat)
+        t_rep = median_time(partial(_reps_ml_update, th, j, mu, cov), repeat=repeat)
         ml = weighted_ml_update(th, res.weights, mu, cov)
         klb = kl_bounded_update(th, res.weights, mu, cov, EPS)
         pk = peer.get(key) if peer else None
@@ -159,6 +168,8 @@ def r1_rows(quick: bool) -> None:
         rows.append([d, n, "promplan REPS update (dual + weighted ML)", _ms(t_upd),
                      ratio(p_upd, t_upd), f"{res.sample_kl:.4f}", f"{ml.kl:.3f}",
                      f"{ml.kl_reverse:.3f}"])
+        rows.append([d, n, "promplan REPS update + both Gaussian KLs reported", _ms(t_rep),
+                     "-", f"{res.sample_kl:.4f}", f"{ml.kl:.3f}", f"{ml.kl_reverse:.3f}"])
         rows.append([d, n, "promplan KL-bounded update (dual + M-step at KL=eps)", _ms(t_kl),
                      ratio(p_con, t_kl), f"{res.sample_kl:.4f}", f"{klb.kl:.3f}",
                      f"{klb.kl_reverse:.3f}"])
@@ -194,8 +205,8 @@ def solver_rows(quick: bool) -> None:
         j = pr["J"]
         a, b = solve_reps(j, EPS), solve_reps(j, EPS, solver="casadi")
         rows.append(["episodic REPS", n,
-                     _ms(median_time(lambda j=j: solve_reps(j, EPS), repeat=repeat)),
-                     _ms(median_time(lambda j=j: solve_reps(j, EPS, solver="casadi"),
+                     _ms(median_time(partial(solve_reps, j, EPS), repeat=repeat)),
+                     _ms(median_time(partial(solve_reps, j, EPS, solver="casadi"),
                                      repeat=repeat)),
                      f"{abs(a.eta - b.eta) / a.eta:.1e}",
                      f"{np.max(np.abs(a.weights - b.weights)):.1e}"])
@@ -204,21 +215,22 @@ def solver_rows(quick: bool) -> None:
         a2 = solve_contextual_reps(r, s, EPS, features="quadratic")
         b2 = solve_contextual_reps(r, s, EPS, features="quadratic", solver="casadi")
         rows.append(["contextual REPS (quadratic, k=6)", n,
-                     _ms(median_time(lambda r=r, s=s: solve_contextual_reps(
-                         r, s, EPS, features="quadratic"), repeat=repeat)),
-                     _ms(median_time(lambda r=r, s=s: solve_contextual_reps(
-                         r, s, EPS, features="quadratic", solver="casadi"), repeat=repeat)),
+                     _ms(median_time(partial(solve_contextual_reps, r, s, EPS,
+                                             features="quadratic"), repeat=repeat)),
+                     _ms(median_time(partial(solve_contextual_reps, r, s, EPS,
+                                             features="quadratic", solver="casadi"),
+                                     repeat=repeat)),
                      f"{abs(a2.eta - b2.eta) / a2.eta:.1e}",
                      f"{np.max(np.abs(a2.weights - b2.weights)):.1e}"])
-        lb, lg = dual_reps_log_ratios(pr["theta"], j, pr["mu"], pr["cov"], good_fraction=0.2)
+        lb, _ = dual_reps_log_ratios(pr["theta"], j, pr["mu"], pr["cov"])
         xi = solve_dual_reps(j, EPS, lb, 0.0).kl_bad + 0.2     # make the repulsion active
         a3 = solve_dual_reps(j, EPS, lb, xi)
         b3 = solve_dual_reps(j, EPS, lb, xi, solver="casadi")
         rows.append([f"Dual REPS (active: {','.join(a3.active) or 'none'})", n,
-                     _ms(median_time(lambda j=j, lb=lb, xi=xi: solve_dual_reps(j, EPS, lb, xi),
+                     _ms(median_time(partial(solve_dual_reps, j, EPS, lb, xi),
                                      repeat=repeat)),
-                     _ms(median_time(lambda j=j, lb=lb, xi=xi: solve_dual_reps(
-                         j, EPS, lb, xi, solver="casadi"), repeat=repeat)),
+                     _ms(median_time(partial(solve_dual_reps, j, EPS, lb, xi,
+                                             solver="casadi"), repeat=repeat)),
                      f"{abs(a3.eta - b3.eta) / a3.eta:.1e}",
                      f"{np.max(np.abs(a3.weights - b3.weights)):.1e}"])
     print_table("Dual solvers: numeric (default) vs CasADi/IPOPT (ms; relative eta and "

@@ -149,6 +149,8 @@ def _solve_standardised(
         else:
             lo = s
         s_new = s - f / var_u if var_u > 1e-300 else np.nan
+        if abs(s_new - s) > 4.0:                 # trust region in log eta
+            s_new = s + np.copysign(4.0, s_new - s)
         if not (lo < s_new < hi):
             if np.isfinite(lo) and np.isfinite(hi):
                 s_new = 0.5 * (lo + hi)

@@ -119,8 +119,8 @@ def _weighted_moments(theta: FloatArray, p: FloatArray) -> tuple[FloatArray, Flo
             "weights", "at least two rollouts with non-zero weight (unbiased normaliser "
             "Z = 1 - sum p^2 > 0)", f"Z = {z:.3g} (all weight on one rollout)")
     mu = p @ theta
-    c = theta - mu
-    return mu, symmetrize((c * p[:, None]).T @ c / z)
+    x = (theta - mu) * np.sqrt(p / z)[:, None]
+    return mu, x.T @ x          # X^T X is evaluated as a symmetric rank-k product
 
 
 def _check_old(mean: Any, cov: Any, m: int) -> tuple[FloatArray, FloatArray]:
@@ -129,14 +129,18 @@ def _check_old(mean: Any, cov: Any, m: int) -> tuple[FloatArray, FloatArray]:
     return mu0, s0
 
 
-def _floor_if_needed(cov: FloatArray, floor: float) -> tuple[FloatArray, bool]:
-    """``floor_covariance`` only when needed: one Cholesky of ``cov - level I`` decides."""
+def _factor_with_floor(cov: FloatArray, floor: float) -> tuple[FloatArray, FloatArray, bool]:
+    """``(cov', L, floored)``: cov' = cov unless its Cholesky fails or shows a pivot
+    ``L_ii^2`` below ``floor * trace / M`` (then ``floor_covariance``); L = chol(cov')."""
     level = floor * float(np.trace(cov)) / cov.shape[0]
     try:
-        np.linalg.cholesky(cov - level * np.eye(cov.shape[0]))
-        return cov, False
+        factor = np.linalg.cholesky(cov)
+        if float(np.min(np.diag(factor))) ** 2 >= level:
+            return cov, factor, False
     except np.linalg.LinAlgError:
-        return floor_covariance(cov, floor), True
+        pass
+    floored = floor_covariance(cov, floor)
+    return floored, cholesky(floored).L, True
 
 
 def two_way_gaussian_kl(
@@ -147,8 +151,12 @@ def two_way_gaussian_kl(
     With ``cov = L L^T``, ``cov0 = L0 L0^T`` and ``A = L0^-1 L`` (triangular):
     ``tr(cov0^-1 cov) = |A|_F^2``, ``tr(cov^-1 cov0) = |A^-1|_F^2``.
     """
+    return _two_way_kl(mu, cholesky(cov).L, mu0, cholesky(cov0).L)
+
+
+def _two_way_kl(mu: FloatArray, l1: FloatArray, mu0: FloatArray, l0: FloatArray
+                ) -> tuple[float, float, float]:
     n = mu.shape[0]
-    l1, l0 = cholesky(cov).L, cholesky(cov0).L
     a = sla.solve_triangular(l0, l1, lower=True, check_finite=False)
     a_inv = sla.solve_triangular(a, np.eye(n), lower=True, check_finite=False)
     diff = mu - mu0
@@ -165,13 +173,13 @@ def _entropy_from_logdet(n: int, logdet: float) -> float:
     return 0.5 * (n * np.log(2.0 * np.pi * np.e) + logdet)
 
 
-def _finish(mu: FloatArray, cov: FloatArray, mu0: FloatArray | None, s0: FloatArray | None,
-            nu: float, floored: bool, p: FloatArray) -> GaussianUpdate:
+def _finish(mu: FloatArray, cov: FloatArray, factor: FloatArray, mu0: FloatArray | None,
+            s0: FloatArray | None, nu: float, floored: bool, p: FloatArray) -> GaussianUpdate:
     if mu0 is not None and s0 is not None:
-        kl, kl_rev, logdet = two_way_gaussian_kl(mu, cov, mu0, s0)
+        kl, kl_rev, logdet = _two_way_kl(mu, factor, mu0, cholesky(s0).L)
     else:
         kl = kl_rev = float("nan")
-        logdet = cholesky(cov).logdet()
+        logdet = 2.0 * float(np.sum(np.log(np.diag(factor))))
     freeze(mu, cov)
     return GaussianUpdate(mu, cov, kl, kl_rev, _entropy_from_logdet(mu.shape[0], logdet),
                           nu, floored, effective_sample_size(p))
@@ -192,8 +200,9 @@ def weighted_ml_update(
     mean, cov : (M,), (M, M) arrays, optional
         The old distribution, only to report the Gaussian KLs.
     floor : float
-        Relative eigenvalue floor: eigenvalues below ``floor * trace / M`` are lifted
-        (``floored=True``). With fewer effective samples than M the ML covariance is
+        Relative eigenvalue floor: when the Cholesky factor of the ML covariance fails or
+        has a pivot ``L_ii^2 < floor * trace / M``, eigenvalues below that level are
+        lifted (``floored=True``). With fewer effective samples than M the ML covariance is
         singular, so this floor is what keeps it positive definite: the resulting
         Gaussian KL is then large and honest; prefer :func:`kl_bounded_update`.
 
@@ -204,9 +213,9 @@ def weighted_ml_update(
     theta, p = _check_params_weights(params, weights)
     floor = check_range("floor", floor, 0.0, 1.0, low_open=True)
     mu, s = _weighted_moments(theta, p)
-    s_f, floored = _floor_if_needed(s, floor)
+    s_f, factor, floored = _factor_with_floor(s, floor)
     old = (None, None) if mean is None else _check_old(mean, cov, theta.shape[1])
-    return _finish(mu, s_f, old[0], old[1], 0.0, floored, p)
+    return _finish(mu, s_f, factor, old[0], old[1], 0.0, floored, p)
 
 
 class _WhitenedFamily:
@@ -327,8 +336,8 @@ def kl_bounded_update(
     mu = (m + nu * mu0) / (1.0 + nu)
     sig = symmetrize((s + nu * s0 + (nu / (1.0 + nu)) * np.outer(delta, delta)) / (1.0 + nu))
     if nu == 0.0:
-        sig_f, floored = _floor_if_needed(sig, floor)
-        return _finish(mu, sig_f, mu0, s0, nu, floored, p)
+        sig_f, factor, floored = _factor_with_floor(sig, floor)
+        return _finish(mu, sig_f, factor, mu0, s0, nu, floored, p)
     # nu > 0: Sigma >= nu/(1+nu) Sigma0 is positive definite; KLs and entropy in O(M)
     freeze(mu, sig)
     logdet = fam.logdet_whitened(nu) + fam.logdet0

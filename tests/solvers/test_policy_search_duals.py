@@ -286,3 +286,26 @@ def test_pi2_equal_costs_uniform_and_bad_h() -> None:
     np.testing.assert_allclose(pi2_weights(np.zeros(4)).weights, 0.25)
     with pytest.raises(InvalidInputError, match="h"):
         pi2_weights([1.0, 2.0], h=0.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 400), log_eps=st.floats(-9.0, 1.5),
+       ties=st.booleans(), heavy=st.booleans())
+def test_reps_robust_over_random_inputs(seed: int, n: int, log_eps: float, ties: bool,
+                                        heavy: bool) -> None:
+    rng = np.random.default_rng(seed)
+    r = rng.standard_cauchy(n) if heavy else rng.normal(size=n)
+    if ties:
+        r = np.round(r)
+    eps = float(np.exp(log_eps))
+    res = solve_reps(r, eps)
+    assert np.all(np.isfinite(res.weights)) and res.weights.sum() == pytest.approx(1.0)
+    if res.status == "optimal":
+        assert res.sample_kl == pytest.approx(eps, abs=1e-9)
+    elif res.status == "greedy":
+        n_best = int(np.sum(r == r.max()))
+        assert eps >= np.log(n / n_best) - 1e-12
+        assert res.sample_kl == pytest.approx(np.log(n / n_best))
+    else:
+        assert res.status == "returns_equal"
+        assert np.all(r == r[0])
