@@ -1,0 +1,202 @@
+"""ProMP operations: ``fit_promp``, ``condition_promp`` and ``promp_trajectory``.
+
+The wire form of a ProMP (:class:`ProMPModel`) mirrors ``ProMP.to_dict`` with array
+fields, so the binary encoding carries mean and covariance as raw buffers.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+from promplan.service.operations import Context, Operation
+from promplan.service.schemas import Array3, Matrix, Model, Vector
+from promplan.solvers.promp import Observation, ProMP, fit_promp
+
+__all__ = [
+    "ConditionPrompReply",
+    "ConditionPrompRequest",
+    "FitPrompReply",
+    "FitPrompRequest",
+    "ObservationModel",
+    "ProMPModel",
+    "TrajectoryReply",
+    "TrajectoryRequest",
+    "model_from_promp",
+    "promp_from_model",
+]
+
+
+class BasisModel(Model):
+    """Gaussian basis: ``n_basis`` centres in phase with a shared ``width``."""
+
+    n_basis: int = Field(ge=1, le=10_000)
+    centers: Vector
+    width: float = Field(gt=0)
+
+
+class ProMPModel(Model):
+    """A ProMP on the wire (``ProMP.to_dict`` with arrays).
+
+    Shapes: ``mean (M,)``, ``cov (M, M)``, ``noise_cov (d, d)``, ``projection
+    (d N_f, M)`` or null, ``offset (d N_f,)`` or null; ``duration`` [s].
+    """
+
+    basis: BasisModel
+    n_dofs: int = Field(ge=1, le=1_000)
+    mean: Vector
+    cov: Matrix
+    noise_cov: Matrix
+    projection: Matrix | None = None
+    offset: Vector | None = None
+    duration: float = Field(default=1.0, gt=0)
+
+
+def promp_from_model(m: ProMPModel) -> ProMP:
+    """The library ProMP of a wire model (validated by ``ProMP.from_dict``)."""
+    data: dict[str, Any] = m.model_dump(mode="python")
+    return ProMP.from_dict(data)
+
+
+def model_from_promp(p: ProMP) -> ProMPModel:
+    """The wire model of a library ProMP."""
+    return ProMPModel(
+        basis=BasisModel(n_basis=p.basis.n_basis, centers=p.basis.center_values,
+                         width=float(p.basis.widths[0])),
+        n_dofs=p.n_dofs, mean=p.mean, cov=p.cov, noise_cov=p.noise_cov,
+        projection=p.projection, offset=p.offset, duration=p.duration)
+
+
+class ObservationModel(Model):
+    """One observation (see ``promplan.solvers.promp.Observation``).
+
+    ``value (k,)`` at ``phase`` in [0, 1] for ``dofs`` (null: all d), ``derivative`` 0/1/2,
+    ``noise`` a variance, a (k, k) covariance, or null/0 for exact conditioning.
+    """
+
+    phase: float = Field(ge=0.0, le=1.0)
+    value: Vector
+    dofs: list[int] | None = None
+    derivative: Literal[0, 1, 2] = 0
+    noise: float | Matrix | None = None
+
+    def to_observation(self) -> Observation:
+        """The library observation (validated)."""
+        return Observation(self.phase, self.value,
+                           None if self.dofs is None else tuple(self.dofs),
+                           self.derivative, self.noise)
+
+
+class FitPrompRequest(Model):
+    """Demonstrations ``demos`` (each (n_j, d)), ``n_basis`` per DoF, ``method``
+    "ridge" or "em", optional per-demo ``weights (N,)`` and ``duration`` [s]."""
+
+    demos: list[Matrix] = Field(min_length=1, max_length=100_000)
+    n_basis: int = Field(default=20, ge=1, le=1_000)
+    method: Literal["ridge", "em"] = "ridge"
+    weights: Vector | None = None
+    duration: float = Field(default=1.0, gt=0)
+    max_iter: int = Field(default=100, ge=1, le=10_000)
+
+
+class FitPrompReply(Model):
+    """The fitted ProMP and fit diagnostics (EM objective per iteration)."""
+
+    promp: ProMPModel
+    log_likelihood: list[float]
+    n_iter: int
+    converged: bool
+
+
+def fit(request: FitPrompRequest, context: Context) -> FitPrompReply:
+    """Fit a full-weight ProMP (ridge or EM, math.md ProMP fitting)."""
+    context.check_deadline("fit_promp")
+    result = fit_promp(list(request.demos), request.n_basis, method=request.method,
+                       weights=request.weights, duration=request.duration,
+                       max_iter=request.max_iter)
+    return FitPrompReply(promp=model_from_promp(result.promp),
+                         log_likelihood=[float(v) for v in result.log_likelihood],
+                         n_iter=int(result.n_iter), converged=bool(result.converged))
+
+
+class ConditionPrompRequest(Model):
+    """Condition ``promp`` on ``observations``; with ``n_steps`` > 0 the reply also holds
+    the posterior mean and standard deviation on ``linspace(0, 1, n_steps)``."""
+
+    promp: ProMPModel
+    observations: list[ObservationModel] = Field(min_length=1, max_length=10_000)
+    n_steps: int = Field(default=0, ge=0, le=100_000)
+
+
+class ConditionPrompReply(Model):
+    """Posterior ProMP, residual per observation, jitter, and optional mean/std (n, d)."""
+
+    promp: ProMPModel
+    residuals: list[Vector]
+    jitter: float
+    mean: Matrix | None = None
+    std: Matrix | None = None
+
+
+def condition(request: ConditionPrompRequest, context: Context) -> ConditionPrompReply:
+    """Exact or noisy conditioning of a ProMP (math.md ProMP conditioning)."""
+    promp = promp_from_model(request.promp)
+    observations = [o.to_observation() for o in request.observations]
+    context.check_deadline("condition_promp")
+    result = promp.condition(observations)
+    mean = std = None
+    if request.n_steps:
+        phase = np.linspace(0.0, 1.0, request.n_steps)
+        mean = result.promp.mean_trajectory(phase)
+        std = result.promp.std_trajectory(phase)
+    return ConditionPrompReply(promp=model_from_promp(result.promp),
+                               residuals=list(result.residuals), jitter=float(result.jitter),
+                               mean=mean, std=std)
+
+
+class TrajectoryRequest(Model):
+    """Mean and std of ``promp`` on ``linspace(0, 1, n_steps)`` (``derivative`` 0/1/2),
+    plus ``n_samples`` sampled trajectories drawn with ``seed``."""
+
+    promp: ProMPModel
+    n_steps: int = Field(default=100, ge=1, le=100_000)
+    derivative: Literal[0, 1, 2] = 0
+    n_samples: int = Field(default=0, ge=0, le=10_000)
+    seed: int = 0
+    include_noise: bool = True
+
+
+class TrajectoryReply(Model):
+    """``phase (n,)``, ``mean (n, d)``, ``std (n, d)``, ``samples (n_samples, n, d)``."""
+
+    phase: Vector
+    mean: Matrix
+    std: Matrix
+    samples: Array3 | None = None
+
+
+def trajectory(request: TrajectoryRequest, context: Context) -> TrajectoryReply:
+    """Trajectory distribution of a ProMP."""
+    promp = promp_from_model(request.promp)
+    phase = np.linspace(0.0, 1.0, request.n_steps)
+    context.check_deadline("promp_trajectory")
+    mean = promp.mean_trajectory(phase, request.derivative)
+    std = promp.std_trajectory(phase, request.derivative, include_noise=request.include_noise)
+    samples = None
+    if request.n_samples:
+        samples = promp.sample(request.n_samples, phase, np.random.default_rng(request.seed),
+                               derivative=request.derivative,
+                               include_noise=request.include_noise)
+    return TrajectoryReply(phase=phase, mean=mean, std=std, samples=samples)
+
+
+OPERATIONS = (
+    Operation("fit_promp", "fit a ProMP to demonstrations (ridge or EM)",
+              FitPrompRequest, FitPrompReply, fit),
+    Operation("condition_promp", "condition a ProMP on via-points (exact or noisy)",
+              ConditionPrompRequest, ConditionPrompReply, condition),
+    Operation("promp_trajectory", "mean, std and samples of a ProMP's trajectories",
+              TrajectoryRequest, TrajectoryReply, trajectory),
+)
