@@ -24,6 +24,7 @@ from promplan.solvers.reduction import fit_dmp_pca, fit_joint_space_promp, fit_r
 from promplan.solvers.reduction.demos import DemoStats, compute_demo_stats
 from promplan.solvers.reduction.estep import LatentModel, e_step
 from promplan.solvers.reduction.mstep import (
+    posterior_moments,
     update_latent_gaussian,
     update_noise,
     update_omega_parameter,
@@ -38,8 +39,9 @@ def em_iteration(stats: DemoStats, model: LatentModel, gram_pinv: Any) -> Latent
     """One E-step (with L) and the three M-step blocks."""
     es = e_step(stats, model)
     mean, cov = update_latent_gaussian(stats, es)
-    omega = update_omega_parameter(stats, es, gram_pinv)
-    return LatentModel(omega, mean, cov, update_noise(stats, es, omega))
+    mom = posterior_moments(stats, es)
+    omega = update_omega_parameter(stats, mom, gram_pinv)
+    return LatentModel(omega, mean, cov, update_noise(stats, mom, omega))
 
 
 def _iteration_time(stats: DemoStats, m: int, repeat: int) -> float:

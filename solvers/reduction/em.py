@@ -18,10 +18,12 @@ import numpy as np
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.reduction.demos import DemoStats, compute_demo_stats
-from promplan.solvers.reduction.estep import EStep, LatentModel, e_step
+from promplan.solvers.reduction.estep import LatentModel, e_step
 from promplan.solvers.reduction.mstep import (
     COV_FLOOR,
     NOISE_FLOOR,
+    PosteriorMoments,
+    posterior_moments,
     update_latent_gaussian,
     update_noise,
 )
@@ -29,7 +31,7 @@ from promplan.validation import FloatArray, check_int, check_range, freeze
 
 __all__ = ["EMOptions", "EMTrace", "make_basis", "prepare_stats", "run_em"]
 
-OmegaStep = Callable[[DemoStats, EStep], FloatArray]
+OmegaStep = Callable[[DemoStats, PosteriorMoments], FloatArray]
 
 
 class EMOptions(NamedTuple):
@@ -80,7 +82,7 @@ def run_em(stats: DemoStats, model: LatentModel, omega_step: OmegaStep | None,
     Parameters
     ----------
     omega_step : callable or None
-        ``(stats, e_step) -> Omega (d N_f, M)``; None keeps Omega fixed.
+        ``(stats, posterior moments) -> Omega (d N_f, M)``; None keeps Omega fixed.
     """
     w = stats.weights
     trace: list[float] = []
@@ -100,8 +102,9 @@ def run_em(stats: DemoStats, model: LatentModel, omega_step: OmegaStep | None,
         if n_iter >= options.max_iter:
             break
         mean, cov = update_latent_gaussian(stats, es, options.cov_floor)
-        omega = model.omega if omega_step is None else omega_step(stats, es)
-        noise = update_noise(stats, es, omega, floor=options.cov_floor,
+        mom = posterior_moments(stats, es)
+        omega = model.omega if omega_step is None else omega_step(stats, mom)
+        noise = update_noise(stats, mom, omega, floor=options.cov_floor,
                              absolute=options.noise_floor)
         model = LatentModel(omega, mean, cov, noise)
         n_iter += 1

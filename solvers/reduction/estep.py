@@ -80,12 +80,10 @@ class EStep(NamedTuple):
         return float(weights @ self.loglik)
 
 
-def _kron_gram(omega3: FloatArray, left: FloatArray, gram: FloatArray) -> FloatArray:
-    """``Omega^T (left kron gram) Omega`` for ``omega3 = Omega.reshape(d, N_f, M)``."""
+def _kron_gram(omega3: FloatArray, omega_s: FloatArray, gram: FloatArray) -> FloatArray:
+    """``Omega^T (Sy^-1 kron K) Omega`` from ``omega_s = (Sy^-1 kron I) Omega``, (M, M)."""
     d, nf, m = omega3.shape
-    u = (left @ omega3.reshape(d, nf * m)).reshape(d * nf, m)
-    t = np.matmul(gram, omega3).reshape(d * nf, m)
-    return u.T @ t
+    return omega_s.T @ np.matmul(gram, omega3).reshape(d * nf, m)
 
 
 def pair_sum(x: FloatArray, y: FloatArray) -> FloatArray:
@@ -145,26 +143,31 @@ def e_step(stats: DemoStats, model: LatentModel) -> EStep:
     post_mean = np.empty((n_d, m))
     post_cov = np.empty((len(stats.groups), m, m))
     loglik = np.empty(n_d)
-    syc = np.matmul(sy_inv, stats.C).reshape(n_d, d * nf)  # Sy^-1 C_j, flattened DoF-major
-    tr_q = stats.Q.reshape(n_d, d * d) @ sy_inv.reshape(-1)
-    tr_c = syc @ mean_w
+    c_flat = stats.C.reshape(n_d, d * nf)
     sy_mw = sy_inv @ mw
+    tr_q = stats.Q.reshape(n_d, d * d) @ sy_inv.reshape(-1)  # tr(Sy^-1 Q_j)
+    tr_c = c_flat @ sy_mw.reshape(-1)  # tr(Sy^-1 C_j M_w^T)
     eye = np.eye(m)
+    omega_s = (sy_inv @ omega3.reshape(d, nf * m)).reshape(d * nf, m)  # (Sy^-1 kron I) Omega
     for gi, (k, members) in enumerate(zip(stats.grams, stats.groups, strict=True)):
-        h = _kron_gram(omega3, sy_inv, k)
+        h = _kron_gram(omega3, omega_s, k)
         f = eye + lv.T @ h @ lv
         cf = sla.cho_factor(0.5 * (f + f.T), lower=True, check_finite=False)
         logdet_f = 2.0 * float(np.sum(np.log(np.diag(cf[0]))))
         sy_mwk = (sy_mw @ k).reshape(-1)
-        b = syc[members] @ omega - sy_mwk @ omega  # Omega^T vec(Sy^-1 (C_j - M_w K))
+        # b_j = Omega^T vec(Sy^-1 (C_j - M_w K)) = vec(C_j)^T (Sy^-1 kron I) Omega - ...
+        rows = c_flat if members.size == n_d else c_flat[members]
+        b = rows @ omega_s - sy_mwk @ omega
         c = b @ lv
         u = sla.cho_solve(cf, c.T, check_finite=False).T  # F^-1 c
         post_mean[members] = model.mean + u @ lv.T
         lf = sla.cho_solve(cf, lv.T, check_finite=False)  # F^-1 L^T
         pc = lv @ lf
         post_cov[gi] = 0.5 * (pc + pc.T)
-        tr_e = tr_q[members] - 2.0 * tr_c[members] + float(sy_mwk @ mean_w)
-        n_j = stats.lengths[members]
+        whole = members.size == n_d
+        tr_e = (tr_q - 2.0 * tr_c if whole else tr_q[members] - 2.0 * tr_c[members]) + float(
+            sy_mwk @ mean_w)
+        n_j = stats.lengths if whole else stats.lengths[members]
         loglik[members] = -0.5 * (
             n_j * (d * LOG_2PI + sy_logdet) + logdet_f + tr_e - np.sum(c * u, axis=1)
         )

@@ -27,8 +27,13 @@ from promplan.solvers.promp import ProMP
 from promplan.solvers.reduction.demos import DemoStats, ridge_weights
 from promplan.solvers.reduction.em import EMOptions, prepare_stats, run_em
 from promplan.solvers.reduction.errors import LatentSizeError
-from promplan.solvers.reduction.estep import EStep, LatentModel
-from promplan.solvers.reduction.mstep import COV_FLOOR, NOISE_FLOOR, update_omega_joint
+from promplan.solvers.reduction.estep import LatentModel
+from promplan.solvers.reduction.mstep import (
+    COV_FLOOR,
+    NOISE_FLOOR,
+    PosteriorMoments,
+    update_omega_joint,
+)
 from promplan.solvers.reduction.results import ReducedFit
 from promplan.solvers.reduction.weighted_em import initial_noise, weighted_moments
 from promplan.validation import FloatArray, as_array, check_int, check_range, freeze
@@ -108,8 +113,8 @@ def fit_joint_space_promp(
     omega0 = None if omega_init is None else as_array("omega_init", omega_init, (d, r), copy=True)
     model = initial_joint_model(stats, r, ridge=ridge, omega=omega0, noise_floor=noise_floor)
 
-    def omega_step(s: DemoStats, es: EStep) -> FloatArray:
-        return projection_from_joint(update_omega_joint(s, es, r), nf)
+    def omega_step(s: DemoStats, mom: PosteriorMoments) -> FloatArray:
+        return projection_from_joint(update_omega_joint(s, mom, r), nf)
 
     result = run_em(stats, model, omega_step, options)
     fitted = result.model

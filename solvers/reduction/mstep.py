@@ -24,18 +24,22 @@ floors are inactive on any data with noise above round-off.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from promplan.solvers.linalg import cholesky, floor_covariance
 from promplan.solvers.reduction.demos import DemoStats
-from promplan.solvers.reduction.estep import EStep, mean_outer, pair_sum, weighted_scatter
+from promplan.solvers.reduction.estep import EStep
 from promplan.validation import FloatArray
 
 __all__ = [
     "COV_FLOOR",
     "NOISE_FLOOR",
+    "PosteriorMoments",
     "floor_cov",
-    "posterior_spread",
+    "kron_trace",
+    "posterior_moments",
     "update_latent_gaussian",
     "update_noise",
     "update_omega_joint",
@@ -73,17 +77,37 @@ def update_latent_gaussian(stats: DemoStats, es: EStep,
     return mean, floor_cov(cov / total, floor)
 
 
-def _second_moments(stats: DemoStats, es: EStep) -> list[FloatArray]:
-    """``S_g = sum_{j in g} d_j (Sigma_post,g + mu_j mu_j^T)`` per group."""
-    out = []
+class PosteriorMoments(NamedTuple):
+    """Weighted posterior moments shared by the Omega and Sigma_y steps (one pass over demos).
+
+    Attributes
+    ----------
+    b0 : (d, N_f, M) array
+        ``sum_j d_j vec(C_j) mu_j^T`` (DoF-major rows).
+    second : (n_groups, M, M) array
+        ``S_g = sum_{j in g} d_j (Sigma_post,g + mu_j mu_j^T)``.
+    """
+
+    b0: FloatArray
+    second: FloatArray
+
+
+def posterior_moments(stats: DemoStats, es: EStep) -> PosteriorMoments:
+    """Compute :class:`PosteriorMoments`; O(N_d d N_f M), the only per-demo work of the M-step."""
+    d, nf = stats.n_dofs, stats.n_basis
+    m = es.post_mean.shape[1]
+    wmu = stats.weights[:, None] * es.post_mean
+    b0 = (stats.C.reshape(-1, d * nf).T @ wmu).reshape(d, nf, m)
+    second = np.empty((len(stats.groups), m, m))
     for gi, members in enumerate(stats.groups):
-        wg = stats.weights[members]
-        mu = es.post_mean[members]
-        out.append(wg.sum() * es.post_cov[gi] + (wg[:, None] * mu).T @ mu)
-    return out
+        whole = members.size == stats.n_demos
+        mu = es.post_mean if whole else es.post_mean[members]
+        wm = wmu if whole else wmu[members]
+        second[gi] = stats.weights[members].sum() * es.post_cov[gi] + wm.T @ mu
+    return PosteriorMoments(b0, second)
 
 
-def update_omega_parameter(stats: DemoStats, es: EStep,
+def update_omega_parameter(stats: DemoStats, mom: PosteriorMoments,
                            gram_pinv: FloatArray | None = None) -> FloatArray:
     """A.10 corrected: the exact Omega step in parameter space, shape (d N_f, M).
 
@@ -93,59 +117,65 @@ def update_omega_parameter(stats: DemoStats, es: EStep,
         ``K^+`` of the single group (pass it to avoid recomputing; ignored with
         several groups).
     """
-    d, nf = stats.n_dofs, stats.n_basis
-    m = es.post_mean.shape[1]
-    b0 = (stats.weighted_C.reshape(-1, d * nf).T @ es.post_mean).reshape(d, nf, m)
-    s_g = _second_moments(stats, es)
+    d, nf, m = mom.b0.shape
     if len(stats.groups) == 1:
         kp = np.linalg.pinv(stats.grams[0], hermitian=True) if gram_pinv is None else gram_pinv
-        x = np.matmul(kp, b0).reshape(d * nf, m)
+        x = np.matmul(kp, mom.b0).reshape(d * nf, m)
         # S^-1 through its Cholesky factor (M x M); x @ S^-1 avoids a threaded
         # many-right-hand-side triangular solve, which is slow on a busy machine.
-        s_inv = cholesky(s_g[0]).solve(np.eye(m))
+        s_inv = cholesky(mom.second[0]).solve(np.eye(m))
         return np.asarray(x @ s_inv)
     # sum_g (S_g kron K_g) vec(Omega_a) = vec(B0_a), column-major vec of (N_f, M) blocks
-    big = sum(np.kron(s, k) for s, k in zip(s_g, stats.grams, strict=True))
-    rhs = b0.transpose(2, 1, 0).reshape(m * nf, d)  # [m * N_f + f, a]
+    big = sum(np.kron(s, k) for s, k in zip(mom.second, stats.grams, strict=True))
+    rhs = mom.b0.transpose(2, 1, 0).reshape(m * nf, d)  # [m * N_f + f, a]
     sol = cholesky(np.asarray(big)).solve(rhs)
     return np.asarray(sol.reshape(m, nf, d).transpose(2, 1, 0).reshape(d * nf, m))
 
 
-def posterior_spread(stats: DemoStats, es: EStep, mix: FloatArray, n_out: int) -> FloatArray:
-    """``sum_g D_g sum_t (I kron g_t^T) mix Sigma_post,g mix^T (I kron g_t)``, shape (q, q).
+def kron_trace(mix: FloatArray, second: FloatArray, gram: FloatArray, n_out: int) -> FloatArray:
+    """``sum_t (I_q kron g_t^T) mix S mix^T (I_q kron g_t)`` for one phase grid, (q, q).
 
     Parameters
     ----------
     mix : (q N_f, M) array
-        Maps v to the weights of q outputs (Omega for Sigma_y; I for joint space).
-    n_out : int
-        q.
+        Maps v to the weights of q outputs (Omega for Sigma_y).
+    second : (M, M) array
+        A second moment S of v.
+    gram : (N_f, N_f) array
+        K = sum_t g_t g_t^T.
     """
-    nf, m = stats.n_basis, mix.shape[1]
-    mix3 = mix.reshape(n_out, nf, m)
-    out = np.zeros((n_out, n_out))
-    for gi, (k, members) in enumerate(zip(stats.grams, stats.groups, strict=True)):
-        t1 = (mix @ es.post_cov[gi]).reshape(n_out, nf * m)
-        t2 = np.matmul(k, mix3).reshape(n_out, nf * m)
-        out += stats.weights[members].sum() * (t1 @ t2.T)
-    return 0.5 * (out + out.T)
+    nf, m = gram.shape[0], mix.shape[1]
+    t1 = (mix @ second).reshape(n_out, nf * m)
+    t2 = np.matmul(gram, mix.reshape(n_out, nf, m)).reshape(n_out, nf * m)
+    out = t1 @ t2.T
+    return np.asarray(0.5 * (out + out.T))
 
 
-def update_omega_joint(stats: DemoStats, es: EStep, n_latent: int) -> FloatArray:
-    """Joint-space Omega step (math.md, joint-space variant), shape (d, r)."""
-    nf = stats.n_basis
-    v = es.post_mean.reshape(-1, n_latent, nf)
-    num = pair_sum(stats.weighted_C, v)  # (d, r)
-    den = mean_outer(stats, v, stats.weights)
-    den += posterior_spread(stats, es, np.eye(n_latent * nf), n_latent)
-    return np.asarray(cholesky(den).solve(num.T).T)
+def update_omega_joint(stats: DemoStats, mom: PosteriorMoments, n_latent: int) -> FloatArray:
+    """Joint-space Omega step (math.md, joint-space variant), shape (d, r).
+
+    ``Omega = (sum_j d_j C_j V_j^T) (sum_g sum_t Phi_t^T S_g Phi_t)^{-1}``, where
+    ``C_j V_j^T = sum_f C_j[:, f] mu_j[b N_f + f]`` is read off ``b0``.
+    """
+    d, nf, _ = mom.b0.shape
+    r = n_latent
+    num = np.einsum("afbf->ab", mom.b0.reshape(d, nf, r, nf))
+    den = sum(np.einsum("afbg,fg->ab", s.reshape(r, nf, r, nf), k)
+              for s, k in zip(mom.second, stats.grams, strict=True))
+    return np.asarray(cholesky(np.asarray(den)).solve(num.T).T)
 
 
-def update_noise(stats: DemoStats, es: EStep, omega: FloatArray, *,
+def update_noise(stats: DemoStats, mom: PosteriorMoments, omega: FloatArray, *,
                  floor: float = COV_FLOOR, absolute: float = NOISE_FLOOR) -> FloatArray:
-    """A.11 corrected: Sigma_y from the residuals to ``Omega mu_j`` plus the posterior spread."""
-    d, nf = stats.n_dofs, stats.n_basis
-    w = stats.weights
-    mj = (es.post_mean @ omega.T).reshape(-1, d, nf)
-    total = weighted_scatter(stats, mj, w) + posterior_spread(stats, es, omega, d)
-    return floor_cov(total / float(w @ stats.lengths), floor, absolute)
+    """A.11 corrected: Sigma_y from the residuals to ``Omega mu_j`` plus the posterior spread.
+
+    ``sum_j d_j sum_t E[(y_t - Phi_t^T Omega v)(...)^T] = sum_j d_j Q_j - X - X^T
+    + sum_g sum_t Phi_t^T Omega S_g Omega^T Phi_t`` with ``X = sum_j d_j C_j M_j^T``
+    (``M_j = (Omega mu_j).reshape(d, N_f)``) read off ``b0``: no per-demo work.
+    """
+    d, nf, m = mom.b0.shape
+    cross = mom.b0.reshape(d, nf * m) @ omega.reshape(d, nf * m).T
+    total = np.tensordot(stats.weights, stats.Q, axes=1) - cross - cross.T
+    for s, k in zip(mom.second, stats.grams, strict=True):
+        total = total + kron_trace(omega, s, k, d)
+    return floor_cov(total / float(stats.weights @ stats.lengths), floor, absolute)

@@ -27,7 +27,12 @@ from promplan.solvers.reduction.demos import DemoStats, ridge_weights
 from promplan.solvers.reduction.em import EMOptions, prepare_stats, run_em
 from promplan.solvers.reduction.errors import LatentSizeError
 from promplan.solvers.reduction.estep import LatentModel, weighted_scatter
-from promplan.solvers.reduction.mstep import COV_FLOOR, NOISE_FLOOR, update_omega_parameter
+from promplan.solvers.reduction.mstep import (
+    COV_FLOOR,
+    NOISE_FLOOR,
+    PosteriorMoments,
+    update_omega_parameter,
+)
 from promplan.solvers.reduction.results import ReducedFit
 from promplan.validation import FloatArray, as_array, check_int, check_range, freeze
 
@@ -151,8 +156,8 @@ def fit_reduced_promp(
     model = initial_model(stats, m, ridge=ridge, omega=omega0, noise_floor=noise_floor)
     gram_pinv = np.linalg.pinv(stats.grams[0], hermitian=True) if len(stats.groups) == 1 else None
 
-    def omega_step(s: DemoStats, es: Any) -> FloatArray:
-        return update_omega_parameter(s, es, gram_pinv)
+    def omega_step(s: DemoStats, mom: PosteriorMoments) -> FloatArray:
+        return update_omega_parameter(s, mom, gram_pinv)
 
     result = run_em(stats, model, omega_step if update_omega else None, options)
     fitted = result.model
