@@ -7,6 +7,10 @@ restarts on stall (seeded); pink (pin-pink, QP-based differential IK with its co
 limits, solver OSQP, dt = 1, position cost 1, orientation cost 0 or 1) runs up to 100 steps
 from the same start on the same targets in the same run. Time per solve is the median over
 the targets after a warm-up solve.
+
+A second table runs the three pseudoinverses along a task-space line that leaves the
+workspace through the stretched-arm singularity and comes back (math.md: behaviour
+through a singularity).
 """
 
 from __future__ import annotations
@@ -20,7 +24,13 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common import have, print_table
-from promplan.geometry.clik import METHODS, CLIKOptions, CLIKSolver
+from promplan.geometry.clik import (
+    METHODS,
+    CLIKOptions,
+    CLIKSolver,
+    solve_clik,
+    solve_clik_trajectory,
+)
 from promplan.geometry.kinematics import frame_poses
 from promplan.geometry.robot import Robot, load_robot
 
@@ -89,6 +99,35 @@ def _pink(robot: Robot, orientation: bool) -> Solve:
     return solve
 
 
+def through_singularity(robot: Robot, quick: bool) -> None:
+    """Track a vertical line that leaves the workspace past the stretched singularity."""
+    s = np.linspace(0.0, 1.0, 31 if quick else 61)
+    top = float(frame_poses(robot, np.zeros((1, robot.n_dofs)))[0, 2, 3])
+    z = 1.0 + (top + 0.06 - 1.0) * np.sin(np.pi * s)  # peaks 6 cm beyond the reach
+    P = np.stack([np.full_like(s, 0.05), np.zeros_like(s), z], axis=1)
+    q0 = np.asarray(solve_clik(robot, P[0]).q)
+    shoulder = frame_poses(robot, np.zeros((1, robot.n_dofs)), "link2")[0, :3, 3]
+    reachable = int(np.sum(np.linalg.norm(P - shoulder, axis=1) <= top - shoulder[2]))
+    rows: list[list[Any]] = []
+    for method in METHODS:
+        opts = CLIKOptions(method=method, restarts=0, secondary="none")
+        t0 = time.perf_counter()
+        res = solve_clik_trajectory(robot, P, q0=q0, options=opts)
+        seconds = time.perf_counter() - t0
+        rows.append([
+            method, f"{int(res.success.sum())}/{len(s)}", float(res.position_error.max()),
+            float(np.abs(np.diff(res.Q, axis=0)).max()), float(res.inverse_condition.max()),
+            int(res.iterations.sum()), seconds * 1e3,
+        ])
+    print_table(
+        f"CLIK through a singularity: arm7 tracking a vertical line to 6 cm beyond its reach "
+        f"and back ({len(s)} waypoints, {reachable} reachable; no restarts)",
+        ["method", "waypoints reached", "max error [m]", "max joint step [rad]",
+         "max inverse condition", "iterations", "ms total"],
+        rows,
+    )
+
+
 def main(quick: bool = False) -> None:
     """Print success rate and median time per solve for each method and for pink."""
     robot = load_robot("arm7")
@@ -117,6 +156,7 @@ def main(quick: bool = False) -> None:
             ["solver", "success", "median ms / solve", "median iterations"],
             rows,
         )
+    through_singularity(robot, quick)
 
 
 if __name__ == "__main__":
