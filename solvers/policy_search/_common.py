@@ -23,6 +23,7 @@ __all__ = [
     "check_returns",
     "effective_sample_size",
     "gaussian_logpdf",
+    "log_normalise",
     "return_scale",
     "sample_kl",
     "softmax_from_log",
@@ -72,6 +73,14 @@ def return_scale(returns: FloatArray, log_base: FloatArray) -> float:
         return 0.0
     std = float(np.std(used))
     return std if std > 1e-12 * spread else spread
+
+
+def log_normalise(logits: FloatArray) -> tuple[float, FloatArray]:
+    """``(log sum exp(logits), softmax(logits))``, max-shifted (never overflows)."""
+    m = float(np.max(logits))
+    e = np.exp(logits - m)
+    s0 = float(e.sum())
+    return m + float(np.log(s0)), e / s0
 
 
 def softmax_from_log(logits: FloatArray) -> FloatArray:

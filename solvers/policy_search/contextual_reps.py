@@ -40,6 +40,7 @@ from promplan.solvers.policy_search._common import (
     check_log_base,
     check_returns,
     effective_sample_size,
+    log_normalise,
     return_scale,
     sample_kl,
     softmax_from_log,
@@ -147,12 +148,7 @@ def _terms(x: float, th: FloatArray, r: FloatArray, z: FloatArray, lb: FloatArra
     """Standardised dual value, gradient, Hessian and weights at (x, theta_z)."""
     adv = r - z @ th
     u = adv / x
-    logits = lb + u
-    m = float(np.max(logits))
-    e = np.exp(logits - m)
-    s0 = float(e.sum())
-    p = e / s0
-    log_z = m + float(np.log(s0))
+    log_z, p = log_normalise(lb + u)
     feats = np.hstack([u[:, None], z])
     mean = p @ feats
     cen = feats - mean
@@ -212,11 +208,7 @@ def contextual_reps_dual(
     phi_bar = np.exp(lb[used]) @ phi[used]
     adv = r[used] - phi[used] @ th
     u = adv / eta
-    logits = lb[used] + u
-    m = float(np.max(logits))
-    e = np.exp(logits - m)
-    p = e / e.sum()
-    log_z = m + float(np.log(e.sum()))
+    log_z, p = log_normalise(lb[used] + u)
     feats = np.hstack([u[:, None], phi[used]])
     mean = p @ feats
     cen = feats - mean
@@ -291,10 +283,7 @@ def solve_contextual_reps(
     theta = (tmap @ th_z) * scale
     eta = x * scale
     adv = r[used] - phi[used] @ theta
-    logits = lb[used] + adv / eta
-    mx = float(np.max(logits))
-    g = eta * eps + float(theta @ phi_bar) + eta * (mx + float(np.log(np.sum(np.exp(logits -
-                                                                                   mx)))))
+    g = eta * eps + float(theta @ phi_bar) + eta * log_normalise(lb[used] + adv / eta)[0]
     return _result(eta, theta, p, phi, lb, eps, g, float(np.max(np.abs(grad))), its,
                    "greedy" if greedy else "optimal", solver, phi_bar)
 

@@ -48,6 +48,7 @@ from promplan.solvers.policy_search._common import (
     check_returns,
     effective_sample_size,
     gaussian_logpdf,
+    log_normalise,
     return_scale,
     sample_kl,
 )
@@ -170,12 +171,7 @@ def _terms(y: FloatArray, r: FloatArray, lb_: FloatArray, lg: FloatArray, lbase:
     c = eta - lam + kap
     b = r + lam * lb_ - kap * lg
     u = b / c
-    logits = lbase + u
-    m = float(np.max(logits))
-    e = np.exp(logits - m)
-    s0 = float(e.sum())
-    p = e / s0
-    log_z = m + float(np.log(s0))
+    log_z, p = log_normalise(lbase + u)
     klq = float(p @ u) - log_z
     g = eta * eps - lam * xi + kap * eg + c * log_z
     grad = np.array([eps - klq, klq + float(p @ lb_) - xi, eg - klq - float(p @ lg)])

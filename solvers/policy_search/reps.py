@@ -39,6 +39,7 @@ from promplan.solvers.policy_search._common import (
     check_log_base,
     check_returns,
     effective_sample_size,
+    log_normalise,
     return_scale,
     sample_kl,
     softmax_from_log,
@@ -91,14 +92,10 @@ def _dual_terms(
 ) -> tuple[float, FloatArray, float, float]:
     """At standardised temperature x: (log sum q exp(a/x), p, E_p[a/x], Var_p[a/x])."""
     u = a / x
-    logits = log_base + u
-    m = float(np.max(logits))
-    e = np.exp(logits - m)
-    s0 = float(e.sum())
-    p = e / s0
+    log_z, p = log_normalise(log_base + u)
     mean_u = float(p @ u)
     du = u - mean_u
-    return m + float(np.log(s0)), p, mean_u, float(p @ (du * du))
+    return log_z, p, mean_u, float(p @ (du * du))
 
 
 def reps_dual(
@@ -241,9 +238,7 @@ def _result(
     if returns is not None and 0.0 < eta < np.inf:
         a = returns - r_max
         used = np.isfinite(lb)
-        logits = lb[used] + a[used] / eta
-        m = float(np.max(logits))
-        g = eta * eps + r_max + eta * (m + float(np.log(np.sum(np.exp(logits - m)))))
+        g = eta * eps + r_max + eta * log_normalise(lb[used] + a[used] / eta)[0]
     else:
         g = r_max  # the primal optimum E_p[R] of the closed-form cases
     p = np.asarray(p, dtype=float)
