@@ -185,6 +185,24 @@ def test_clik_reaches_random_reachable_positions(method: str) -> None:
     np.testing.assert_allclose(err, [r.position_error for r in results], atol=1e-12)
 
 
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), method=st.sampled_from(METHODS),
+       with_orientation=st.booleans())
+def test_clik_property_reachable_targets_are_reached(seed: int, method: str,
+                                                     with_orientation: bool) -> None:
+    rng = np.random.default_rng(seed)
+    goal = frame_poses(ARM, ARM.random_configurations(1, rng))[0]
+    q0 = ARM.random_configurations(1, rng)[0]
+    r = solve_clik(ARM, goal[:3, 3], goal[:3, :3] if with_orientation else None, q0=q0,
+                   options=CLIKOptions(method=method, restarts=20, seed=seed % 1000))
+    assert r.success
+    assert np.all(r.q >= ARM.q_min) and np.all(r.q <= ARM.q_max)
+    reached = frame_poses(ARM, np.asarray(r.q)[None])[0]
+    assert np.linalg.norm(reached[:3, 3] - goal[:3, 3]) <= 1e-6
+    if with_orientation:
+        assert np.linalg.norm(pin.log3(goal[:3, :3] @ reached[:3, :3].T)) <= 1e-6
+
+
 def test_clik_reaches_random_reachable_poses() -> None:
     solver = CLIKSolver(ARM, options=CLIKOptions(orientation_tolerance=1e-6))
     results = [solver.solve(T[:3, 3], T[:3, :3]) for T in TARGETS[:30]]
