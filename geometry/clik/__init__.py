@@ -2,13 +2,14 @@
 
 - :mod:`~promplan.geometry.clik.pseudoinverse`: plain, damped and filtered pseudoinverses.
 - :mod:`~promplan.geometry.clik.secondary`: null-space tasks (joint limits, posture).
-- :mod:`~promplan.geometry.clik.solver`: :func:`solve_clik`, :class:`CLIKSolver`,
-  :class:`CLIKOptions`.
+- :mod:`~promplan.geometry.clik.options`: :class:`CLIKOptions`.
+- :mod:`~promplan.geometry.clik.solver`: :func:`solve_clik`, :class:`CLIKSolver`.
 - :mod:`~promplan.geometry.clik.trajectory`: :func:`solve_clik_trajectory` (task-space
   trajectory to joint trajectory, warm-started waypoint to waypoint).
 - :mod:`~promplan.geometry.clik.results`: :class:`IKResult`, :class:`TrajectoryIKResult`.
 """
 
+from promplan.geometry.clik.options import CLIKOptions
 from promplan.geometry.clik.pseudoinverse import (
     METHODS,
     PseudoInverse,
@@ -17,7 +18,7 @@ from promplan.geometry.clik.pseudoinverse import (
 )
 from promplan.geometry.clik.results import IKResult, TrajectoryIKResult
 from promplan.geometry.clik.secondary import SECONDARY_TASKS, compute_secondary_motion
-from promplan.geometry.clik.solver import CLIKOptions, CLIKSolver, solve_clik
+from promplan.geometry.clik.solver import CLIKSolver, solve_clik
 from promplan.geometry.clik.trajectory import solve_clik_trajectory
 
 __all__ = [
