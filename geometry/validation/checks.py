@@ -3,7 +3,7 @@
 Each function reads the recorded arrays once: tracking error statistics, limit
 violations of any (K, n) quantity against per-joint bounds, penetrating contacts grouped
 per (link, obstacle) and per (link, link), and the clearance of each link-obstacle pair
-(the minimum of the measured distances and of the contacts' signed distances).
+(the exact minimum of ``mj_geomDistance`` over the samples, bounded by the contacts).
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from promplan.geometry.validation.clearance import compute_pair_minima
 from promplan.geometry.validation.report import (
     ContactSummary,
     LimitViolation,
@@ -160,26 +161,25 @@ def summarize_contacts(sim: SimulationModel, trace: SimulationTrace, tolerance: 
 
 
 def summarize_clearances(sim: SimulationModel, trace: SimulationTrace,
-                         contacts: Sequence[ContactSummary], threshold: float
+                         contacts: Sequence[ContactSummary], threshold: float, cap: float
                          ) -> tuple[PairClearance, ...]:
-    """Minimum signed distance per (link, obstacle) over the measured samples.
+    """Minimum signed distance per (link, obstacle) over all samples.
 
-    A pair's minimum is the smaller of its measured distances (``mj_geomDistance``,
-    several geoms of a link folded together) and minus its deepest contact penetration,
-    so a penetration between two distance samples still shows. Empty when no distances
-    were measured.
+    A pair's minimum is the exact per-sample minimum of ``mj_geomDistance`` over its geom
+    pairs (several geoms of a link folded together; :func:`.clearance.compute_pair_minima`),
+    and at most minus its deepest contact penetration. Empty when no geom poses were
+    recorded.
     """
-    if trace.distances.shape[0] == 0 or trace.distances.shape[1] == 0:
+    if trace.geom_xpos.shape[0] == 0 or len(sim.distance_pairs) == 0:
         return ()
-    names = sim.pair_names(sim.distance_pairs)
+    valid = int(np.all(np.isfinite(trace.q), axis=1).sum())
+    minima = compute_pair_minima(sim.model, sim.distance_pairs, trace.geom_xpos[:valid],
+                                 trace.geom_xmat[:valid], cap)
     best: dict[tuple[str, str], tuple[float, float]] = {}
-    column_min = trace.distances.min(axis=0)
-    column_arg = trace.distances.argmin(axis=0)
-    for p, key in enumerate(names):
-        value = float(column_min[p])
-        time = float(trace.t[trace.distance_step[column_arg[p]]])
+    for key, value, k in zip(sim.pair_names(sim.distance_pairs), minima.distance.tolist(),
+                             minima.step.tolist(), strict=True):
         if key not in best or value < best[key][0]:
-            best[key] = (value, time)
+            best[key] = (value, float(trace.t[k]))
     for c in contacts:
         key = (c.link, c.other)
         if key in best and -c.max_penetration < best[key][0]:

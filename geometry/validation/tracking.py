@@ -15,9 +15,9 @@ frequency ``w`` and damping ratio ``zeta`` (``e = q_ref - q``):
   ``q_ref + (kv / kp) qd_ref``, i.e. the servo torque is ``kp e + kv de + g(q)``.
 
 Per step the loop records the state, the demanded (unsaturated) and applied torques, the
-contacts MuJoCo found (``d.contact[:d.ncon]``), and optionally the signed distance of
-every monitored link-obstacle geom pair (``mj_geomDistance``). Everything else (errors,
-violations, summaries) is computed afterwards from these arrays, vectorised.
+contacts MuJoCo found (``d.contact[:d.ncon]``), and optionally the world pose of every
+geom (for the clearance, :mod:`.clearance`). Everything else (errors, violations,
+distances, summaries) is computed afterwards from these arrays.
 """
 
 from __future__ import annotations
@@ -61,13 +61,13 @@ class SimulationTrace(NamedTuple):
         Its signed distance (negative: penetration).
     contact_pos : (C, 3) [m]
         Its world position.
-    distance_step : (D,) int
-        Steps at which distances were measured.
-    distances : (D, P) [m]
-        Signed distance of each ``SimulationModel.distance_pairs`` pair, capped at the
-        cap (a value equal to the cap means "at least the cap").
+    geom_xpos : (K+1, ngeom, 3) [m]
+        World position of every geom per sample (``(0, ngeom, 3)`` unless requested).
+    geom_xmat : (K+1, ngeom, 9)
+        World orientation (row-major rotation) of every geom per sample.
     diverged_step : int
-        First step at which MuJoCo reported a bad acceleration (and reset), ``-1`` if none.
+        First step at which MuJoCo reported a bad (NaN, inf or huge) acceleration or
+        control, ``-1`` if none; the samples after it are NaN.
     """
 
     t: FloatArray
@@ -81,15 +81,15 @@ class SimulationTrace(NamedTuple):
     contact_geoms: IntArray
     contact_dist: FloatArray
     contact_pos: FloatArray
-    distance_step: IntArray
-    distances: FloatArray
+    geom_xpos: FloatArray
+    geom_xmat: FloatArray
     diverged_step: int
 
 
 class _Recorder:
     """Preallocated buffers for the per-step records."""
 
-    def __init__(self, n_samples: int, n: int, n_pairs: int, n_distance_samples: int) -> None:
+    def __init__(self, n_samples: int, n: int, n_geoms: int, poses: bool) -> None:
         self.q = np.full((n_samples, n), np.nan)
         self.qd = np.full((n_samples, n), np.nan)
         self.tau_command = np.full((n_samples, n), np.nan)
@@ -98,9 +98,9 @@ class _Recorder:
         self.contact_geoms: list[IntArray] = []
         self.contact_dist: list[FloatArray] = []
         self.contact_pos: list[FloatArray] = []
-        self.distance_step = np.zeros(n_distance_samples, dtype=np.int64)
-        self.distances = np.full((n_distance_samples, n_pairs), np.nan)
-        self.n_distance = 0
+        n_poses = n_samples if poses else 0
+        self.geom_xpos = np.zeros((n_poses, n_geoms, 3))
+        self.geom_xmat = np.zeros((n_poses, n_geoms, 9))
 
     def record_contacts(self, d: Any, k: int) -> None:
         contact = d.contact
@@ -118,7 +118,7 @@ class _Recorder:
             self.q, self.qd, self.tau_command, self.tau_applied,
             cat(self.contact_step, (0,), np.int64), cat(self.contact_geoms, (0, 2), np.int64),
             cat(self.contact_dist, (0,), float), cat(self.contact_pos, (0, 3), float),
-            self.distance_step[: self.n_distance].copy(), self.distances[: self.n_distance].copy(),
+            self.geom_xpos, self.geom_xmat,
         )
         freeze(*arrays)
         return SimulationTrace(ref.t, ref.q, ref.qd, *arrays, diverged_step=diverged_step)
@@ -143,9 +143,7 @@ def simulate_tracking(
     *,
     frequency: float = 30.0,
     damping_ratio: float = 1.0,
-    distances: bool = True,
-    distance_stride: int = 1,
-    distance_cap: float = 1.0,
+    record_poses: bool = True,
 ) -> SimulationTrace:
     """Run the controller of ``sim`` on ``ref`` from the reference's initial state.
 
@@ -160,12 +158,8 @@ def simulate_tracking(
         position servos' gains were fixed when ``sim`` was built).
     damping_ratio : float
         Damping ratio ``zeta`` of the computed-torque error dynamics.
-    distances : bool
-        Measure the signed distance of every monitored link-obstacle pair.
-    distance_stride : int
-        Measure every ``distance_stride`` steps (and at the last sample).
-    distance_cap : float
-        ``distmax`` of ``mj_geomDistance`` [m].
+    record_poses : bool
+        Record every geom's world pose per sample (needed for the clearance).
 
     Returns
     -------
@@ -177,22 +171,22 @@ def simulate_tracking(
     d = mujoco.MjData(m)
     n = sim.n_dofs
     K = len(ref.t) - 1
-    pairs = sim.distance_pairs if distances else np.zeros((0, 2), dtype=np.int64)
-    measure = np.zeros(K + 1, dtype=bool)
-    if len(pairs):
-        measure[::distance_stride] = True
-        measure[K] = True
-    rec = _Recorder(K + 1, n, len(pairs), int(measure.sum()))
-    pair_list = [(int(a), int(b)) for a, b in pairs]
+    rec = _Recorder(K + 1, n, m.ngeom, record_poses)
     qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
+    xpos, xmat = d.geom_xpos, d.geom_xmat
     qpos[:] = ref.q[0]
     qvel[:] = ref.qd[0]
     bad_acc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+    bad_ctrl = d.warning[mujoco.mjtWarning.mjWARN_BADCTRL]
     computed_torque = sim.controller == "computed_torque"
     kp_ct, kd_ct = frequency**2, 2.0 * damping_ratio * frequency
+    # a_k = feedforward_k - kp q - kd qd, with the reference part precomputed.
+    feedforward = ref.qdd + kp_ct * ref.q + kd_ct * ref.qd
     h_damping = m.opt.timestep * m.dof_damping
+    damped = bool(np.any(h_damping))
     target = ref.q + (sim.kv / np.where(sim.kp > 0, sim.kp, 1.0)) * ref.qd
-    q_ref, qd_ref, qdd_ref = ref.q, ref.qd, ref.qdd
+    bias, passive, actuator = d.qfrc_bias, d.qfrc_passive, d.qfrc_actuator
+    tau_command, tau_applied = rec.tau_command, rec.tau_applied
     Ma = np.zeros(n)
     gravcomp = np.zeros((K + 1, n))
     diverged = -1
@@ -202,28 +196,27 @@ def simulate_tracking(
         rec.qd[k] = qvel
         if d.ncon:
             rec.record_contacts(d, k)
-        if measure[k]:
-            row = rec.distances[rec.n_distance]
-            rec.distance_step[rec.n_distance] = k
-            for p, (g1, g2) in enumerate(pair_list):
-                row[p] = mujoco.mj_geomDistance(m, d, g1, g2, distance_cap, None)
-            rec.n_distance += 1
+        if record_poses:
+            rec.geom_xpos[k] = xpos
+            rec.geom_xmat[k] = xmat
         if computed_torque:
-            a = qdd_ref[k] + kp_ct * (q_ref[k] - qpos) + kd_ct * (qd_ref[k] - qvel)
+            a = feedforward[k] - kp_ct * qpos - kd_ct * qvel
             mujoco.mj_mulM(m, d, Ma, a)
-            tau = Ma + h_damping * a + d.qfrc_bias - d.qfrc_passive
-            rec.tau_command[k] = tau
+            tau = Ma + bias - passive
+            if damped:
+                tau += h_damping * a
+            tau_command[k] = tau
             ctrl[:] = tau
         else:
             gravcomp[k] = d.qfrc_gravcomp
             ctrl[:] = target[k]
         if k == K:
             mujoco.mj_fwdActuation(m, d)
-            rec.tau_applied[k] = d.qfrc_actuator
+            tau_applied[k] = actuator
             break
         mujoco.mj_step2(m, d)
-        rec.tau_applied[k] = d.qfrc_actuator
-        if bad_acc.number:
+        tau_applied[k] = actuator
+        if bad_acc.number or bad_ctrl.number:
             diverged = k
             rec.q[k + 1:] = np.nan
             rec.qd[k + 1:] = np.nan

@@ -34,7 +34,7 @@ from promplan.geometry.validation.scene_model import (
     build_simulation_model,
 )
 from promplan.geometry.validation.tracking import SimulationTrace, simulate_tracking
-from promplan.validation import FloatArray, as_array, check_choice, check_int, check_range
+from promplan.validation import FloatArray, as_array, check_choice, check_range
 
 __all__ = ["MAX_STEPS", "validate_trajectory"]
 
@@ -76,7 +76,6 @@ def validate_trajectory(
     frequency: float = 30.0,
     damping_ratio: float = 1.0,
     distances: bool = True,
-    distance_stride: int = 1,
     distance_cap: float = 1.0,
     clearance_threshold: float = 0.02,
     require_clearance: bool = False,
@@ -111,11 +110,10 @@ def validate_trajectory(
     frequency, damping_ratio : float
         Error dynamics of the controller: natural frequency [rad/s] and damping ratio.
     distances : bool
-        Measure link-obstacle distances (``mj_geomDistance``) for the clearance.
-    distance_stride : int
-        Measure every this many steps.
+        Compute each link-obstacle pair's minimum distance over all samples (exact per
+        sample, ``mj_geomDistance`` with a branch and bound) for the clearance.
     distance_cap : float
-        Distances are computed up to this value [m] (farther pairs report the cap).
+        Distances are exact up to this value [m] (farther pairs report the cap).
     clearance_threshold : float
         A pair closer than this [m] (but not penetrating) is a near miss.
     require_clearance : bool
@@ -165,7 +163,6 @@ def validate_trajectory(
                                 f"{n_steps} steps ({t_arr[-1]} s at {sim_dt} s)")
     frequency = check_range("frequency", frequency, 0.0, low_open=True)
     damping_ratio = check_range("damping_ratio", damping_ratio, 0.0, low_open=True)
-    distance_stride = check_int("distance_stride", distance_stride, low=1)
     distance_cap = check_range("distance_cap", distance_cap, 0.0, low_open=True)
     clearance_threshold = check_range("clearance_threshold", clearance_threshold, 0.0)
     tracking_tolerance = check_range("tracking_tolerance", tracking_tolerance, 0.0)
@@ -178,10 +175,9 @@ def validate_trajectory(
                                  servo_damping_ratio=damping_ratio)
     ref = resample_reference(t_arr, Q_arr, sim_dt, Qd=Qd_arr, Qdd=Qdd_arr)
     trace = simulate_tracking(sim, ref, frequency=frequency, damping_ratio=damping_ratio,
-                              distances=bool(distances), distance_stride=distance_stride,
-                              distance_cap=distance_cap)
+                              record_poses=bool(distances))
     return _build_report(
-        robot, sim, trace, t_arr, Q_arr, Qd_arr,
+        robot, sim, trace, t_arr, Q_arr, Qd_arr, distance_cap=distance_cap,
         clearance_threshold=clearance_threshold, require_clearance=bool(require_clearance),
         tracking_tolerance=tracking_tolerance, position_tolerance=position_tolerance,
         velocity_tolerance=velocity_tolerance, contact_tolerance=contact_tolerance,
@@ -191,7 +187,7 @@ def validate_trajectory(
 
 def _build_report(robot: RobotLike, sim: SimulationModel, trace: SimulationTrace,
                   t_way: FloatArray, Q: FloatArray, Qd: FloatArray | None, *,
-                  clearance_threshold: float, require_clearance: bool,
+                  distance_cap: float, clearance_threshold: float, require_clearance: bool,
                   tracking_tolerance: float, position_tolerance: float,
                   velocity_tolerance: float, contact_tolerance: float,
                   keep_trace: bool) -> ValidationReport:
@@ -226,7 +222,7 @@ def _build_report(robot: RobotLike, sim: SimulationModel, trace: SimulationTrace
     ]
     tracking = compute_tracking_error(t, trace.q, trace.q_ref)
     contacts, self_contacts = summarize_contacts(sim, trace, contact_tolerance)
-    clearances = summarize_clearances(sim, trace, contacts, clearance_threshold)
+    clearances = summarize_clearances(sim, trace, contacts, clearance_threshold, distance_cap)
     near = tuple((c.link, c.obstacle) for c in clearances if c.near_miss)
     depths = [c.max_penetration for c in (*contacts, *self_contacts)]
     notes = tuple(f"mesh obstacle {name!r} is not convex: MuJoCo collides its convex hull"

@@ -198,6 +198,18 @@ def test_torque_saturation_is_reported(arm) -> None:
     assert not report.success
 
 
+def test_unstable_simulation_is_reported_as_diverged(arm) -> None:
+    """Gains far beyond what a 1 ms step can integrate blow the simulation up."""
+    free = dataclasses.replace(arm, tau_max=np.full(7, np.inf))
+    Q = min_jerk(QA, QB, 11)
+    report = validate_trajectory(free, None, Q, 0.5, frequency=1e4)
+    assert report.diverged and not report.success
+    assert report.reasons[0].startswith("simulation diverged")
+    trace = report.trace
+    assert 0 <= trace.diverged_step < report.n_steps
+    assert np.all(np.isnan(trace.q[trace.diverged_step + 1:]))
+
+
 # ----------------------------------------------------------------------------- determinism
 
 
@@ -229,16 +241,19 @@ def test_report_dict_is_json_safe(arm) -> None:
     assert "trace" not in back
 
 
-def test_distances_off_and_strided(arm) -> None:
+def test_distances_off_and_capped(arm) -> None:
     scene = Scene((Obstacle.box("box", [0.1, 0.1, 0.1], translation([0.5, 0.3, 0.6])),))
     Q = min_jerk(QA, QB)
     full = validate_trajectory(arm, scene, Q, 2.0, keep_trace=False)
     off = validate_trajectory(arm, scene, Q, 2.0, distances=False, keep_trace=False)
-    strided = validate_trajectory(arm, scene, Q, 2.0, distance_stride=10, keep_trace=False)
+    capped = validate_trajectory(arm, scene, Q, 2.0, distance_cap=0.05, keep_trace=False)
     assert off.clearances == () and off.min_clearance is None
-    assert full.min_clearance is not None and strided.min_clearance is not None
-    assert full.min_clearance <= strided.min_clearance <= full.min_clearance + 0.01
     assert len(full.clearances) == 7  # links 1..7 (link0 is welded to the world)
+    for a, b in zip(full.clearances, capped.clearances, strict=True):
+        assert (a.link, a.obstacle) == (b.link, b.obstacle)
+        assert b.min_distance == pytest.approx(min(a.min_distance, 0.05), abs=1e-12)
+    # The rest of the report does not depend on the distances.
+    assert dataclasses.replace(full, clearances=(), min_clearance=None) == off
 
 
 def test_waypoint_times_and_velocities(arm) -> None:
@@ -289,8 +304,8 @@ def test_bad_inputs_raise_clear_errors(arm) -> None:
         validate_trajectory(arm, None, Q, 1.0, Qdd=np.zeros_like(Q))
     with pytest.raises(InvalidInputError, match="Qd"):
         validate_trajectory(arm, None, Q, 1.0, Qd=np.zeros((10, 7)))
-    with pytest.raises(InvalidInputError, match="distance_stride"):
-        validate_trajectory(arm, None, Q, 1.0, distance_stride=0)
+    with pytest.raises(InvalidInputError, match="distance_cap"):
+        validate_trajectory(arm, None, Q, 1.0, distance_cap=0.0)
     with pytest.raises(InvalidInputError, match="robot"):
         validate_trajectory(object(), None, Q, 1.0)
     with pytest.raises(ModelError, match="MJCF"):

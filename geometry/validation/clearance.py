@@ -1,0 +1,225 @@
+"""Exact minimum clearance of every link-obstacle pair over a simulated motion, cheaply.
+
+Calling ``mj_geomDistance`` for every pair at every step costs K x P calls (56 000 for a
+2 s motion at 1 kHz with 28 pairs, about 35 ms from Python). Only each pair's minimum
+over time (and when it happened) is reported, so a branch and bound gives the same
+answer with a few calls per pair:
+
+1. every geom is enclosed in a *swept sphere*, a segment plus a radius (a capsule or a
+   cylinder: its axis and radius; a sphere: its centre and radius; anything else: its
+   centre and bounding radius ``geom_rbound``; a box: its longest axis, and its
+   bounding sphere too); an infinite plane stays a plane;
+2. for all steps and pairs at once (numpy), the signed distance of the enclosing
+   shapes is a lower bound ``LB[k, p]`` of the true signed distance (distances of
+   supersets are smaller; a translation separating the supersets separates the shapes,
+   so penetration depths are bounded too);
+3. per pair, steps are visited by increasing bound and evaluated exactly with
+   ``mj_geomDistance`` (the recorded geom pose written into ``d.geom_xpos`` /
+   ``d.geom_xmat``, no kinematics) until the bound comes within ``RESOLUTION`` of the
+   best value found: the remaining steps cannot be closer by more than that. The
+   result is the minimum of the per-step distances to within ``RESOLUTION`` plus twice
+   MuJoCo's ``ccd_tolerance`` (the accuracy of its convex distances, which the bound
+   may exceed by that much), found with a handful of calls per pair.
+
+The swept-sphere bound needs segment-segment distances, computed vectorised by the
+closest-point algorithm for two segments (clamped line parameters; Ericson, Real-Time
+Collision Detection, section 5.1.9).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from promplan.validation import FloatArray
+
+__all__ = ["RESOLUTION", "PairMinima", "compute_pair_minima", "lower_bounds",
+           "segment_distance"]
+
+IntArray = npt.NDArray[np.int64]
+
+RESOLUTION = 1e-6
+"""[m] Steps whose bound is within this of the best distance found are not evaluated."""
+
+_EPS = 1e-12  # relative parallelism test
+_POINT = 1e-300  # squared length below which a segment is a point
+
+
+def segment_distance(p1: FloatArray, q1: FloatArray, p2: FloatArray, q2: FloatArray
+                     ) -> FloatArray:
+    """Distance between segments ``[p1, q1]`` and ``[p2, q2]``, broadcast over leading axes.
+
+    Parameters
+    ----------
+    p1, q1, p2, q2 : (..., 3) [m]
+        Segment end points (a segment may be a point).
+
+    Returns
+    -------
+    (...,) [m]
+    """
+    d1 = q1 - p1
+    d2 = q2 - p2
+    r = p1 - p2
+    a = np.einsum("...k,...k->...", d1, d1)
+    e = np.einsum("...k,...k->...", d2, d2)
+    f = np.einsum("...k,...k->...", d2, r)
+    c = np.einsum("...k,...k->...", d1, r)
+    b = np.einsum("...k,...k->...", d1, d2)
+    a_point = a <= _POINT
+    e_point = e <= _POINT
+    safe_a = np.where(a_point, 1.0, a)
+    safe_e = np.where(e_point, 1.0, e)
+    denom = a * e - b * b
+    general = denom > _EPS * np.maximum(a * e, _EPS)
+    s = np.where(general, np.clip((b * f - c * e) / np.where(general, denom, 1.0), 0.0, 1.0),
+                 0.0)
+    t = (b * s + f) / safe_e
+    s = np.where(t < 0.0, np.clip(-c / safe_a, 0.0, 1.0),
+                 np.where(t > 1.0, np.clip((b - c) / safe_a, 0.0, 1.0), s))
+    t = np.clip(t, 0.0, 1.0)
+    # Degenerate segments (points).
+    s = np.where(a_point, 0.0, np.where(e_point, np.clip(-c / safe_a, 0.0, 1.0), s))
+    t = np.where(a_point, np.where(e_point, 0.0, np.clip(f / safe_e, 0.0, 1.0)),
+                 np.where(e_point, 0.0, t))
+    gap = p1 + d1 * s[..., None] - p2 - d2 * t[..., None]
+    out: FloatArray = np.sqrt(np.einsum("...k,...k->...", gap, gap))
+    return out
+
+
+def _swept_sphere(m: Any, geoms: IntArray) -> tuple[IntArray, FloatArray, FloatArray]:
+    """(local axis 0/1/2, half length, radius) of a swept sphere enclosing each geom.
+
+    Capsule / cylinder: their z axis and radius. Sphere: a point. Box: the longest axis,
+    radius the norm of the two other half extents. Anything else: centre + ``rbound``.
+    """
+    kind = m.geom_type[geoms]
+    size = m.geom_size[geoms]
+    axial = (kind == mujoco.mjtGeom.mjGEOM_CAPSULE) | (kind == mujoco.mjtGeom.mjGEOM_CYLINDER)
+    sphere = kind == mujoco.mjtGeom.mjGEOM_SPHERE
+    box = kind == mujoco.mjtGeom.mjGEOM_BOX
+    longest = np.argmax(size, axis=1)
+    axis = np.where(box, longest, 2).astype(np.int64)
+    box_half = size[np.arange(len(geoms)), longest]
+    box_radius = np.sqrt(np.maximum((size**2).sum(axis=1) - box_half**2, 0.0))
+    half: FloatArray = np.select([axial, box], [size[:, 1], box_half], 0.0)
+    radius: FloatArray = np.select([axial | sphere, box], [size[:, 0], box_radius],
+                                   m.geom_rbound[geoms])
+    return axis, half, radius
+
+
+def _segments(xpos: FloatArray, xmat: FloatArray, axis: IntArray, half: FloatArray
+              ) -> tuple[FloatArray, FloatArray]:
+    """End points of each geom's swept-sphere segment (world), broadcast over steps."""
+    rows = xmat.reshape(*xmat.shape[:-1], 3, 3)  # row-major rotation: columns = local axes
+    direction = np.take_along_axis(rows, np.broadcast_to(axis[:, None, None],
+                                                         (*rows.shape[:-1], 1)), axis=-1)
+    offset = direction[..., 0] * half[..., None]
+    return xpos - offset, xpos + offset
+
+
+def lower_bounds(m: Any, pairs: IntArray, xpos: FloatArray, xmat: FloatArray,
+                 obstacle_xpos: FloatArray, obstacle_xmat: FloatArray) -> FloatArray:
+    """``LB[k, p]`` <= signed distance of pair p at step k (see the module docstring).
+
+    Parameters
+    ----------
+    m : mujoco.MjModel
+    pairs : (P, 2) int
+        (moving geom, static geom) ids.
+    xpos : (K, ngeom, 3), xmat : (K, ngeom, 9)
+        Recorded world poses of all geoms per step.
+    obstacle_xpos : (ngeom, 3), obstacle_xmat : (ngeom, 9)
+        World poses of the (static) geoms.
+    """
+    a, b = pairs[:, 0], pairs[:, 1]
+    moving, index = np.unique(a, return_inverse=True)
+    axis_a, half_a, radius_a = _swept_sphere(m, moving)
+    ends_p, ends_q = _segments(xpos[:, moving], xmat[:, moving], axis_a, half_a)
+    pa, qa = ends_p[:, index], ends_q[:, index]  # (K, P, 3)
+    radius_a = radius_a[index]
+    axis_b, half_b, radius_b = _swept_sphere(m, b)
+    pb, qb = _segments(obstacle_xpos[b], obstacle_xmat[b], axis_b, half_b)  # (P, 3)
+    bound = segment_distance(pa, qa, pb[None], qb[None]) - radius_a - radius_b
+    box = np.flatnonzero(m.geom_type[b] == mujoco.mjtGeom.mjGEOM_BOX)
+    if len(box):  # a box is also inside its bounding sphere: keep the larger bound
+        centre = obstacle_xpos[b[box]][None]
+        sphere = (segment_distance(pa[:, box], qa[:, box], centre, centre)
+                  - radius_a[box] - m.geom_rbound[b[box]])
+        bound[:, box] = np.maximum(bound[:, box], sphere)
+    plane = m.geom_type[b] == mujoco.mjtGeom.mjGEOM_PLANE
+    if np.any(plane):
+        normal = obstacle_xmat[b][:, [2, 5, 8]]
+        height_p = np.einsum("kpi,pi->kp", pa - obstacle_xpos[b], normal)
+        height_q = np.einsum("kpi,pi->kp", qa - obstacle_xpos[b], normal)
+        bound = np.where(plane, np.minimum(height_p, height_q) - radius_a, bound)
+    result: FloatArray = bound
+    return result
+
+
+class PairMinima(NamedTuple):
+    """Per pair: the smallest signed distance over the steps and where it happened.
+
+    Attributes
+    ----------
+    distance : (P,) [m]
+        Capped at ``cap`` (a pair never closer than the cap reports the cap).
+    step : (P,) int
+        Step of the minimum (of the smallest bound for capped pairs).
+    evaluations : int
+        ``mj_geomDistance`` calls made.
+    """
+
+    distance: FloatArray
+    step: IntArray
+    evaluations: int
+
+
+def compute_pair_minima(m: Any, pairs: IntArray, xpos: FloatArray, xmat: FloatArray,
+                        cap: float) -> PairMinima:
+    """Exact per-pair minimum of ``mj_geomDistance`` over recorded steps (branch and bound).
+
+    Parameters
+    ----------
+    m : mujoco.MjModel
+    pairs : (P, 2) int
+        (moving geom, static geom) ids; the second geom must not move.
+    xpos : (K, ngeom, 3), xmat : (K, ngeom, 9)
+        Geom world poses recorded per step.
+    cap : float [m]
+        ``distmax``: distances are exact below it.
+    """
+    P = len(pairs)
+    K = xpos.shape[0]
+    distance = np.full(P, float(cap))
+    step = np.zeros(P, dtype=np.int64)
+    if P == 0 or K == 0:
+        return PairMinima(distance, step, 0)
+    d = mujoco.MjData(m)
+    static_xpos = xpos[0].copy()
+    static_xmat = xmat[0].copy()
+    bound = lower_bounds(m, pairs, xpos, xmat, static_xpos, static_xmat)
+    d.geom_xpos[:] = static_xpos
+    d.geom_xmat[:] = static_xmat
+    geom_xpos, geom_xmat = d.geom_xpos, d.geom_xmat
+    evaluations = 0
+    for p, (ga, gb) in enumerate(pairs.tolist()):
+        lb = bound[:, p]
+        order = np.argsort(lb, kind="stable")
+        step[p] = order[0]
+        best = float(cap)
+        for k in order.tolist():
+            if lb[k] >= best - RESOLUTION:
+                break
+            geom_xpos[ga] = xpos[k, ga]
+            geom_xmat[ga] = xmat[k, ga]
+            value = mujoco.mj_geomDistance(m, d, ga, gb, cap, None)
+            evaluations += 1
+            if value < best:
+                best = value
+                step[p] = k
+        distance[p] = best
+    return PairMinima(distance, step, evaluations)

@@ -1,0 +1,106 @@
+"""Branch-and-bound clearance: segment distances and agreement with brute force."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from promplan.geometry.robot import load_robot
+from promplan.geometry.scene import Obstacle, Scene
+from promplan.geometry.validation import build_simulation_model
+from promplan.geometry.validation.clearance import (
+    RESOLUTION,
+    compute_pair_minima,
+    lower_bounds,
+    segment_distance,
+)
+from promplan.geometry.validation.reference import resample_reference, waypoint_times
+from promplan.geometry.validation.tracking import simulate_tracking
+
+points = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3)
+
+
+@settings(max_examples=60, deadline=None)
+@given(p1=points, q1=points, p2=points, q2=points, degenerate=st.integers(0, 3))
+def test_segment_distance_matches_dense_sampling(p1, q1, p2, q2, degenerate) -> None:
+    p1, q1, p2, q2 = (np.array(v) for v in (p1, q1, p2, q2))
+    if degenerate & 1:
+        q1 = p1.copy()
+    if degenerate & 2:
+        q2 = p2.copy()
+    got = float(segment_distance(p1, q1, p2, q2))
+    s = np.linspace(0.0, 1.0, 401)
+    a = p1 + s[:, None] * (q1 - p1)
+    b = p2 + s[:, None] * (q2 - p2)
+    brute = np.linalg.norm(a[:, None] - b[None], axis=-1).min()
+    step = max(np.linalg.norm(q1 - p1), np.linalg.norm(q2 - p2)) / 400
+    assert got <= brute + 1e-9  # never above a realised distance: a valid bound
+    assert got >= brute - step - 1e-9
+
+
+def test_segment_distance_parallel_and_broadcast() -> None:
+    p1 = np.array([[0.0, 0, 0], [0, 0, 0]])
+    q1 = np.array([[1.0, 0, 0], [1, 0, 0]])
+    p2 = np.array([[0.5, 1, 0], [2, 0, 1]])
+    q2 = np.array([[1.5, 1, 0], [3, 0, 1]])
+    assert np.allclose(segment_distance(p1, q1, p2, q2), [1.0, np.sqrt(2.0)])
+
+
+@pytest.fixture(scope="module")
+def recorded() -> tuple[object, object]:
+    robot = load_robot("arm7")
+    T = np.eye(4)
+    scene = Scene((
+        Obstacle.sphere("ball", 0.1, _at(T, [0.5, -0.4, 0.9])),
+        Obstacle.box("crate", [0.15, 0.15, 0.1], _at(T, [0.6, 0.5, 0.3])),
+        Obstacle.cylinder("post", 0.05, 1.0, _at(T, [-0.5, 0.3, 0.5])),
+        Obstacle.capsule("bar", 0.04, 0.6, _at(T, [0.3, 0.0, 1.3])),
+        Obstacle.halfspace("floor"),
+    ))
+    sim = build_simulation_model(robot, scene)
+    s = np.linspace(0.0, 1.0, 41)[:, None]
+    qa = np.array([0.0, 0.3, 0.0, -1.5, 0.0, 1.2, 0.0])
+    qb = np.array([1.0, -0.3, 0.5, -1.0, 0.5, 0.6, 1.0])
+    Q = qa + (qb - qa) * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    ref = resample_reference(waypoint_times(41, 0.6), Q, 0.001)
+    return sim, simulate_tracking(sim, ref)
+
+
+def _at(T: np.ndarray, p: list[float]) -> np.ndarray:
+    out = T.copy()
+    out[:3, 3] = p
+    return out
+
+
+def test_branch_and_bound_equals_brute_force(recorded) -> None:
+    sim, trace = recorded
+    m = sim.model
+    cap = 2.0
+    minima = compute_pair_minima(m, sim.distance_pairs, trace.geom_xpos, trace.geom_xmat, cap)
+    d = mujoco.MjData(m)
+    K = trace.geom_xpos.shape[0]
+    brute = np.empty((K, len(sim.distance_pairs)))
+    for k in range(K):
+        d.qpos[:] = trace.q[k]
+        mujoco.mj_kinematics(m, d)
+        for p, (a, b) in enumerate(sim.distance_pairs):
+            brute[k, p] = mujoco.mj_geomDistance(m, d, int(a), int(b), cap, None)
+    tol = RESOLUTION + 2 * m.opt.ccd_tolerance
+    assert np.allclose(minima.distance, brute.min(axis=0), rtol=0.0, atol=tol)
+    assert np.array_equal(brute[minima.step, np.arange(len(minima.step))], minima.distance)
+    assert minima.evaluations < brute.size / 5  # the bound prunes most steps
+    bounds = lower_bounds(m, sim.distance_pairs, trace.geom_xpos, trace.geom_xmat,
+                          trace.geom_xpos[0], trace.geom_xmat[0])
+    # Valid bounds, up to the accuracy of MuJoCo's convex (GJK) distances.
+    assert np.all(bounds <= brute + 2 * m.opt.ccd_tolerance)
+
+
+def test_capped_pairs_report_the_cap(recorded) -> None:
+    sim, trace = recorded
+    minima = compute_pair_minima(sim.model, sim.distance_pairs, trace.geom_xpos,
+                                 trace.geom_xmat, 0.05)
+    assert np.all(minima.distance <= 0.05)
+    assert np.any(minima.distance == 0.05)
