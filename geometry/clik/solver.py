@@ -66,6 +66,9 @@ def check_rotation(name: str, value: Any) -> FloatArray:
 class CLIKSolver:
     """A reusable CLIK solver for one robot, task frame(s) and options (owns its buffers).
 
+    Not thread-safe (one Pinocchio ``Data``); a solve is deterministic: its restarts draw
+    from a generator seeded with ``options.seed`` afresh for every solve.
+
     Parameters
     ----------
     robot : Robot
@@ -94,7 +97,6 @@ class CLIKSolver:
         self.frame = frames[0]
         self.frame_ids = tuple(robot.frame_id(f) for f in frames)
         self.data = robot.model.createData()
-        self.rng = np.random.default_rng(self.options.seed)
         if self.options.q_rest is None:
             self.q_rest = robot.q_mid
         else:
@@ -229,9 +231,12 @@ class CLIKSolver:
         worst_condition = 0.0
         low = np.where(np.isfinite(lo), lo, -np.pi)
         high = np.where(np.isfinite(hi), hi, np.pi)
+        rng: np.random.Generator | None = None
         for attempt in range(opt.restarts + 1):
             if attempt > 0:
-                q = self.rng.uniform(low, high)
+                # seeded per solve: the same problem gives the same answer whatever came before
+                rng = rng or np.random.default_rng(opt.seed)
+                q = rng.uniform(low, high)
             history: list[float] = []
             max_step = opt.max_step
             previous: tuple[FloatArray, FloatArray, FloatArray, float, float] | None = None

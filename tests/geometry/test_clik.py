@@ -253,6 +253,10 @@ def test_restarts_are_seeded_and_used_on_stall() -> None:
     assert not a.success and a.restarts == 3
     np.testing.assert_array_equal(a.q, b.q)
     assert a.iterations == b.iterations
+    solver = CLIKSolver(ARM, options=opts)  # a reused solver: same answer every time
+    again = [solver.solve(far) for _ in range(2)]
+    np.testing.assert_array_equal(again[0].q, a.q)
+    np.testing.assert_array_equal(again[1].q, a.q)
     c = solve_clik(ARM, far, options=CLIKOptions(restarts=0))
     assert a.position_error <= c.position_error  # best over the attempts is kept
 
