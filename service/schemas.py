@@ -36,6 +36,7 @@ from pydantic import (
     Field,
     PlainSerializer,
     PlainValidator,
+    SerializationInfo,
     WithJsonSchema,
 )
 
@@ -93,8 +94,8 @@ def _validator(ndim: int | None) -> Any:
     return to_array
 
 
-def _serialize(arr: FloatArray) -> Any:
-    return arr
+def _serialize(arr: FloatArray, info: SerializationInfo) -> Any:
+    return arr.tolist() if info.mode_is_json() else arr
 
 
 def _json_schema(ndim: int | None) -> dict[str, Any]:

@@ -1,0 +1,31 @@
+"""One valid example request per operation (tests check every registered op has one)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def _promp_model() -> dict[str, Any]:
+    from promplan.service.operations import call
+
+    t = np.linspace(0, 1, 30)
+    demos = [np.stack([np.sin(2 * t + 0.1 * k), np.cos(t) + 0.05 * k], axis=1)
+             for k in range(5)]
+    return call("fit_promp", {"demos": demos, "n_basis": 6}).promp.model_dump(mode="json")
+
+
+def examples() -> dict[str, dict[str, Any]]:
+    promp = _promp_model()
+    t = np.linspace(0, 1, 30)
+    return {
+        "info": {},
+        "condition_gaussian": {"mean": [0.0, 0.0], "cov": [[1.0, 0.2], [0.2, 1.0]],
+                               "H": [[1.0, 0.0]], "y": [1.0]},
+        "fit_promp": {"demos": [np.stack([np.sin(t + k), np.cos(t)], 1).tolist()
+                                for k in range(4)], "n_basis": 5},
+        "condition_promp": {"promp": promp, "observations": [
+            {"phase": 1.0, "value": [0.3, 0.2]}], "n_steps": 10},
+        "promp_trajectory": {"promp": promp, "n_steps": 20, "n_samples": 2},
+    }

@@ -1,0 +1,95 @@
+"""Codec: JSON and binary round trips, and malformed input -> invalid_request."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from promplan.service.codec import (
+    BINARY_ENCODING,
+    decode_binary,
+    decode_json,
+    encode_binary,
+    encode_json,
+    format_from_encoding,
+)
+from promplan.service.errors import InvalidRequest
+
+_shapes = hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=5)
+arrays = st.one_of(
+    hnp.arrays(np.float64, _shapes, elements=st.floats(-1e6, 1e6)),
+    hnp.arrays(np.float32, _shapes, elements=st.floats(-1e3, 1e3, width=32)),
+    hnp.arrays(np.int64, _shapes, elements=st.integers(-10**12, 10**12)),
+    hnp.arrays(np.int32, _shapes, elements=st.integers(-1000, 1000)),
+    hnp.arrays(np.uint8, _shapes),
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(a=arrays, b=arrays, label=st.text(max_size=10))
+def test_binary_round_trip_keeps_dtype_shape_and_values(a: np.ndarray, b: np.ndarray,
+                                                        label: str) -> None:
+    message = {"x": a, "nested": [1, {"y": b, "s": label}], "n": None}
+    out = decode_binary(encode_binary(message))
+    for got, want in ((out["x"], a), (out["nested"][1]["y"], b)):
+        assert got.dtype == want.dtype.newbyteorder("<") or got.dtype == want.dtype
+        assert got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
+    assert out["nested"][1]["s"] == label and out["nested"][0] == 1 and out["n"] is None
+
+
+def test_binary_big_endian_input_is_stored_little_endian() -> None:
+    a = np.arange(5, dtype=">f8")
+    out = decode_binary(encode_binary({"a": a}))["a"]
+    assert out.dtype.str == "<f8"
+    np.testing.assert_array_equal(out, a)
+
+
+def test_json_round_trip_of_arrays_is_nested_lists() -> None:
+    a = np.arange(6.0).reshape(2, 3)
+    assert decode_json(encode_json({"a": a})) == {"a": a.tolist()}
+
+
+@pytest.mark.parametrize("payload", [
+    b"", b"PPB", b"XXXX\x00\x00\x00\x00", b"PPB1" + struct.pack("<I", 1000) + b"{}",
+    b"PPB1" + struct.pack("<I", 2) + b"[]",
+])
+def test_malformed_binary_is_invalid_request(payload: bytes) -> None:
+    with pytest.raises(InvalidRequest) as info:
+        decode_binary(payload)
+    assert info.value.field is not None and info.value.field.startswith("payload")
+
+
+def test_binary_array_running_past_payload_is_refused() -> None:
+    good = encode_binary({"a": np.zeros(10)})
+    with pytest.raises(InvalidRequest, match="runs past"):
+        decode_binary(good[:-16])
+
+
+def test_binary_refuses_object_dtype_spec() -> None:
+    header = encode_json({"doc": {"__nd__": 0},
+                          "arrays": [{"dtype": "|O", "shape": [1], "offset": 0}]})
+    with pytest.raises(InvalidRequest, match="dtype"):
+        decode_binary(b"PPB1" + struct.pack("<I", len(header)) + header + b"\0" * 16)
+
+
+@pytest.mark.parametrize("payload", [b"{", b"\xff\xfe", b'{"a": NaN}', b"[Infinity]"])
+def test_malformed_or_non_finite_json_is_invalid_request(payload: bytes) -> None:
+    with pytest.raises(InvalidRequest):
+        decode_json(payload)
+
+
+def test_non_finite_result_cannot_be_encoded() -> None:
+    with pytest.raises(ValueError):
+        encode_json({"x": float("nan")})
+
+
+def test_format_from_encoding() -> None:
+    assert format_from_encoding(BINARY_ENCODING) == "binary"
+    assert format_from_encoding("application/json") == "json"
+    assert format_from_encoding(None) == "json"

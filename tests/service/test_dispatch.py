@@ -1,0 +1,120 @@
+"""serve_request in-process: every bad input is an error reply with a documented code."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import promplan_op_examples
+import pytest
+
+from promplan.service.codec import decode, encode
+from promplan.service.dispatch import serve_request
+from promplan.service.errors import ERROR_CODES
+from promplan.service.operations import Limits, call, registry, unavailable
+
+GAUSS = {"mean": [0.0, 0.0], "cov": [[1.0, 0.0], [0.0, 1.0]], "H": [[1.0, 0.0]], "y": [1.0]}
+
+
+def _serve(op: str, message: object, fmt: str = "json", **kw: object) -> dict:
+    payload = message if isinstance(message, bytes) else encode(message, fmt)  # type: ignore[arg-type]
+    reply = serve_request(op, payload, fmt, server_id="s", **kw)  # type: ignore[arg-type]
+    doc = decode(reply.payload, fmt)  # type: ignore[arg-type]
+    assert doc["schema"] == 1 and doc["operation"] == op and doc["server"] == "s"
+    assert ("result" in doc) == reply.ok and ("error" in doc) != reply.ok
+    if not reply.ok:
+        assert doc["error"]["code"] in ERROR_CODES
+    return doc
+
+
+def test_every_registered_operation_has_an_example_and_runs() -> None:
+    examples = promplan_op_examples.examples()
+    assert set(registry()) <= set(examples), "add an example request for new operations"
+    for op in registry():
+        for fmt in ("json", "binary"):
+            doc = _serve(op, {"schema": 1, "id": f"{op}-{fmt}", "params": examples[op]}, fmt)
+            assert "result" in doc, doc
+            assert doc["id"] == f"{op}-{fmt}"
+
+
+def test_info_lists_operations_and_unavailable_capabilities() -> None:
+    reply = call("info", {})
+    assert sorted(o.name for o in reply.operations) == sorted(registry())
+    assert set(reply.unavailable) == set(unavailable())
+    assert reply.schema_versions == [1]
+
+
+def test_condition_gaussian_matches_closed_form() -> None:
+    doc = _serve("condition_gaussian", {"schema": 1, "params": {
+        "mean": [1.0, 2.0], "cov": [[2.0, 0.5], [0.5, 1.0]], "H": [[1.0, 0.0]], "y": [3.0],
+        "noise_cov": [[0.5]]}})
+    k = np.array([2.0, 0.5]) / 2.5
+    np.testing.assert_allclose(doc["result"]["mean"], [1.0, 2.0] + k * 2.0)
+    np.testing.assert_allclose(doc["result"]["cov"],
+                               np.array([[2.0, 0.5], [0.5, 1.0]]) - np.outer(k, [2.0, 0.5]))
+
+
+@pytest.mark.parametrize(("message", "code", "field"), [
+    (b"{not json", "invalid_request", "payload"),
+    (b"[1, 2]", "invalid_request", "payload"),
+    ({"params": GAUSS}, "invalid_request", "schema"),
+    ({"schema": 2, "params": GAUSS}, "unsupported_version", "schema"),
+    ({"schema": "1", "params": GAUSS}, "unsupported_version", "schema"),
+    ({"schema": 1, "params": {**GAUSS, "y": "one"}}, "invalid_request", "params.y"),
+    ({"schema": 1, "params": {**GAUSS, "y": [float("nan")]}}, "invalid_request", "payload"),
+    ({"schema": 1, "params": {**GAUSS, "extra": 1}}, "invalid_request", "params.extra"),
+    ({"schema": 1, "params": {**GAUSS, "H": [[1.0, 0.0, 0.0]]}}, "invalid_request", "params.H"),
+    ({"schema": 1, "params": {k: v for k, v in GAUSS.items() if k != "y"}},
+     "invalid_request", "params.y"),
+    ({"schema": 1, "deadline_ms": -5, "params": GAUSS}, "invalid_request", "deadline_ms"),
+    ({"schema": 1, "bogus": True, "params": GAUSS}, "invalid_request", "bogus"),
+])
+def test_bad_requests_get_coded_errors_with_field(message: object, code: str,
+                                                  field: str) -> None:
+    if isinstance(message, dict) and any(isinstance(v, float) and v != v for v in
+                                         message.get("params", {}).get("y", [])):
+        message = json.dumps(message).encode()  # NaN literal in the JSON text
+    doc = _serve("condition_gaussian", message)
+    assert doc["error"]["code"] == code, doc
+    assert doc["error"]["field"] == field, doc
+
+
+def test_nan_in_binary_array_is_refused_with_field_path() -> None:
+    params = {**GAUSS, "y": np.array([np.nan])}
+    doc = _serve("condition_gaussian", {"schema": 1, "params": params}, "binary")
+    assert doc["error"]["code"] == "invalid_request"
+    assert doc["error"]["field"] == "params.y"
+
+
+def test_unknown_operation_lists_valid_ones() -> None:
+    doc = _serve("no_such_op", {"schema": 1, "id": "q"})
+    assert doc["error"]["code"] == "invalid_request" and doc["error"]["field"] == "operation"
+    assert "condition_gaussian" in doc["error"]["message"] and doc["id"] == "q"
+
+
+def test_request_over_size_limit_is_refused() -> None:
+    big = {"schema": 1, "params": {**GAUSS, "y": np.zeros(10_000)}}
+    doc = _serve("condition_gaussian", big, "binary", limits=Limits(max_request_bytes=4096))
+    assert doc["error"]["code"] == "invalid_request" and doc["error"]["field"] == "payload"
+
+
+def test_huge_array_over_element_limit_is_refused() -> None:
+    huge = {"schema": 1, "params": {**GAUSS, "y": np.zeros(4_000_001)}}
+    doc = _serve("condition_gaussian", huge, "binary",
+                 limits=Limits(max_request_bytes=1 << 30))
+    assert doc["error"]["code"] == "invalid_request" and doc["error"]["field"] == "params.y"
+    assert "limit" in doc["error"]["message"]
+
+
+def test_deadline_already_passed_is_deadline_exceeded() -> None:
+    doc = _serve("condition_gaussian", {"schema": 1, "deadline_ms": 10, "params": GAUSS},
+                 received_at=time.time() - 1.0)
+    assert doc["error"]["code"] == "deadline_exceeded"
+
+
+def test_infeasible_maps_from_no_solution_found() -> None:
+    from promplan.errors import NoSolutionFound
+    from promplan.service.dispatch import service_error_from
+
+    assert service_error_from(NoSolutionFound(None, "x")).code == "infeasible"
