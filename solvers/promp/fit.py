@@ -207,6 +207,16 @@ def log_likelihood(st: DemoStatistics, mean: FloatArray, cov: FloatArray,
     return _e_step(st, mean, cov, noise_cov)[2]
 
 
+def _inverse(chol: Any) -> FloatArray:
+    """Inverse of the factored SPD matrix from its lower Cholesky factor (LAPACK potri)."""
+    inv, info = sla.lapack.dpotri(chol.L, lower=1)
+    if info != 0:  # pragma: no cover - a valid factor always inverts
+        return symmetrize(chol.solve(np.eye(chol.L.shape[0])))
+    low = np.tril(inv)
+    out: FloatArray = low + np.tril(inv, -1).T
+    return out
+
+
 def _e_step(st: DemoStatistics, mean: FloatArray, cov: FloatArray, noise_cov: FloatArray,
             ) -> tuple[FloatArray, list[FloatArray], float]:
     """Posterior means (N, M), posterior covariances per group, and L (current params)."""
@@ -215,7 +225,7 @@ def _e_step(st: DemoStatistics, mean: FloatArray, cov: FloatArray, noise_cov: Fl
     cs = cholesky(cov, max_tries=14)
     cy = cholesky(noise_cov, max_tries=14)
     sy_inv = cy.solve(np.eye(d))
-    cov_inv = cs.solve(np.eye(cov.shape[0]))
+    cov_inv = _inverse(cs)
     prior_info = cov_inv @ mean
     m0 = mean.reshape(d, nf)
     means = np.empty((st.gty.shape[0], d * nf))
@@ -227,7 +237,7 @@ def _e_step(st: DemoStatistics, mean: FloatArray, cov: FloatArray, noise_cov: Fl
         # Psi^T R^-1 Y^j, DoF-major: (Sigma_y^-1 Y^T G) flattened (N_g, d N_f)
         info = np.matmul(sy_inv, st.gty[idx].transpose(0, 2, 1)).reshape(len(idx), -1)
         means[idx] = cp.solve((info + prior_info).T).T
-        posts.append(symmetrize(cp.solve(np.eye(p.shape[0]))))
+        posts.append(_inverse(cp))
         # log-likelihood of the current parameters
         rr = _residual_scatter(st, idx, gtg, np.broadcast_to(m0, (len(idx), d, nf)))
         q1 = np.einsum("ab,jba->j", sy_inv, rr)
@@ -366,15 +376,15 @@ def fit_promp(
             cov_new += post * (dg / dsum)
             wmat = means[idx].reshape(len(idx), d, -1)
             rr = _residual_scatter(st, idx, gtg, wmat)
-            spread_t = np.einsum("ifkg,fg->ik", post.reshape(d, -1, d, gtg.shape[0]), gtg)
+            nf = gtg.shape[0]
+            # sum_t Phi_t^T Sigma_post Phi_t = [tr(Sigma_post[i, k blocks] G^T G)]_ik
+            spread_t = (post.reshape(d, nf, d, nf) * gtg[None, :, None, :]).sum(axis=(1, 3))
             scatter += np.einsum("j,jab->ab", st.weights[idx], rr)
             scatter += spread_t * dg
         mu = mu_new
+        # spread + posterior covariances: PD by construction (the E-step's Cholesky
+        # adds the least jitter should round-off say otherwise)
         cov = symmetrize(cov_new)
-        try:
-            np.linalg.cholesky(cov)
-        except np.linalg.LinAlgError:
-            cov = floor(cov)
         noise = _floor_noise(scatter / float(st.weights @ st.n_steps), noise_floor)
     else:
         history.append(log_likelihood(st, mu, cov, noise))
