@@ -264,3 +264,28 @@ def test_conservative_advancement_is_sound(arm) -> None:
     assert np.all(ca.collision[fine.collision])
     assert np.all(ca.pair_collision[fine.pair_collision])
     assert np.all(ca.first_contact[fine.collision] <= fine.first_contact[fine.collision])
+
+
+def test_conservative_advancement_self_pairs(bimanual) -> None:
+    rng = np.random.default_rng(8)
+    checker = CollisionChecker(bimanual, Scene(), self_collision=True)
+    C = bimanual.random_configurations(200, rng)
+    hits = C[checker.waypoint_collisions(C)]  # self-colliding configurations
+    segments = []
+    for c in hits:  # free endpoints a, b whose segment passes through c at s = 0.5
+        for _ in range(30):
+            delta = rng.normal(size=bimanual.n_dofs)
+            delta *= rng.uniform(0.2, 1.0) / np.linalg.norm(delta)
+            ends = np.array([c - delta, c + delta])
+            if not checker.waypoint_collisions(ends).any():
+                segments.append(ends)
+                break
+    assert len(segments) >= 2
+    Q = np.concatenate(segments[:3])
+    ca = checker.check(Q, distances=False,
+                       swept_resolution=SweptResolution(contact_tolerance=1e-3)).swept
+    fine = checker.check(Q, distances=False,
+                         swept_resolution=SweptResolution(max_cartesian_step=0.01)).swept
+    assert fine.pair_collision.any()
+    assert np.all(ca.pair_collision[fine.pair_collision])
+    assert np.all(ca.collision[fine.collision])

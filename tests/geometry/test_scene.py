@@ -194,3 +194,35 @@ def test_constructors_validate() -> None:
         Scene((Obstacle.sphere("a", 0.1),)).obstacle("b")
     moved = Obstacle.sphere("a", 0.1).with_pose(pose_from_position_quaternion([1, 0, 0]))
     assert np.allclose(moved.position, [1, 0, 0])
+
+
+@st.composite
+def obstacles(draw: st.DrawFn, name: str) -> Obstacle:
+    shape = draw(st.sampled_from(SHAPES))
+    size = st.floats(0.01, 2.0)
+    pose = pose_from_position_quaternion(
+        draw(st.lists(st.floats(-3, 3), min_size=3, max_size=3)), draw(quaternions()))
+    if shape == "box":
+        return Obstacle.box(name, draw(st.lists(size, min_size=3, max_size=3)), pose)
+    if shape == "sphere":
+        return Obstacle.sphere(name, draw(size), pose)
+    if shape in ("capsule", "cylinder"):
+        make = Obstacle.capsule if shape == "capsule" else Obstacle.cylinder
+        return make(name, draw(size), draw(size), pose)
+    if shape == "halfspace":
+        return Obstacle.halfspace(name, pose)
+    V = np.array(draw(st.lists(st.lists(st.floats(-1, 1), min_size=3, max_size=3),
+                               min_size=3, max_size=8)))
+    F = np.array([[0, 1, 2], [len(V) - 1, 0, 1]])
+    return Obstacle.mesh(name, V, F, pose, convex=draw(st.booleans()))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.data())
+def test_random_scenes_round_trip(data: st.DataObject) -> None:
+    n = data.draw(st.integers(0, 5))
+    scene = Scene(tuple(data.draw(obstacles(f"o{i}")) for i in range(n)))
+    back = Scene.from_dict(json.loads(json.dumps(scene.to_dict())))
+    assert back == scene
+    for a, b in zip(scene, back, strict=True):
+        assert np.allclose(a.pose, b.pose, atol=1e-12)
