@@ -8,10 +8,15 @@ Public API (see docs/policy_search.md):
 - updates: :func:`weighted_ml_update`, :func:`kl_bounded_update`,
   :func:`fit_linear_gaussian_policy`, :func:`pi2_cma_update`, :func:`latent_em_update`;
 - reuse: :class:`RolloutBuffer`, :func:`mixture_importance_weights`;
-- the ask/tell :class:`PolicySearchOptimizer`.
+- the ask/tell :class:`PolicySearchOptimizer` and
+  :class:`ContextualPolicySearchOptimizer` (contextual REPS, linear-Gaussian policy).
 """
 
 from promplan.solvers.policy_search._common import gaussian_logpdf
+from promplan.solvers.policy_search.contextual_optimizer import (
+    ContextualPolicySearchOptimizer,
+    ContextualUpdateRecord,
+)
 from promplan.solvers.policy_search.contextual_reps import (
     ContextualRepsResult,
     contextual_reps_dual,
@@ -51,7 +56,9 @@ from promplan.solvers.policy_search.updates import (
 )
 
 __all__ = [
+    "ContextualPolicySearchOptimizer",
     "ContextualRepsResult",
+    "ContextualUpdateRecord",
     "DualRepsResult",
     "EntropyCollapseError",
     "EntropyCollapseWarning",

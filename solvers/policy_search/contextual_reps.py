@@ -175,10 +175,16 @@ def _newton(r: FloatArray, z: FloatArray, lb: FloatArray, eps: float, tol: float
         t = 1.0
         if x + step[0] <= 0:
             t = 0.9 * x / -step[0]
+        # near the optimum the decrease is below round-off of g: take the Newton step
+        tiny = -(grad @ step) < 1e-13 * max(1.0, abs(g))
         while True:
             x_new, th_new = x + t * step[0], th + t * step[1:]
             g_new, grad_new, hess_new, _ = _terms(x_new, th_new, r, z, lb, eps)
-            if g_new <= g + 1e-4 * t * (grad @ step) or t < 1e-12:
+            if tiny or g_new <= g + 1e-4 * t * (grad @ step):
+                break
+            if t < 1e-12:                 # round-off floor: no decrease is measurable
+                if np.max(np.abs(grad)) <= np.sqrt(tol):
+                    return x, th, it, False
                 break
             t *= 0.5
         x, th, g, grad, hess = x_new, th_new, g_new, grad_new, hess_new

@@ -209,15 +209,16 @@ def _newton_free(y0: FloatArray, free: np.ndarray, args: tuple[Any, ...], tol: f
             t = min(t, 0.9 * c / -dc)
         if y[0] + step[0] <= 0:
             t = min(t, 0.9 * y[0] / -step[0])
+        tiny = -float(gf @ step_f) < 1e-13 * max(1.0, abs(g))   # below round-off of g
         while True:
             y_new = y + t * step
             if y_new[0] - y_new[1] + y_new[2] <= 1e-12 * max(1.0, abs(y_new[0])):
                 return y, it, False            # ran into c -> 0: no KKT point here
             g_new, grad_new, hess_new, _, _ = _terms(y_new, *args)
-            if g_new <= g + 1e-4 * t * float(gf @ step_f):
+            if tiny or g_new <= g + 1e-4 * t * float(gf @ step_f):
                 break
-            if t < 1e-14:
-                return y, it, False
+            if t < 1e-14:                  # round-off floor: accept a near-stationary point
+                return y, it, bool(np.max(np.abs(gf)) <= np.sqrt(tol))
             t *= 0.5
         y, g, grad, hess = y_new, g_new, grad_new, hess_new
         if y[0] - y[1] + y[2] < 1e-10 or y[0] < 1e-10:

@@ -334,16 +334,26 @@ class PolicySearchOptimizer:
                               float(1.0 / np.sum(p * p)))
 
     def _check_collapse(self, entropy: float) -> bool:
-        m = self._mean.shape[0]
-        collapsed = (entropy - self._entropy0) / m < float(np.log(self.collapse_ratio))
-        if collapsed and not self.collapsed:
-            msg = (f"entropy collapse: geometric-mean std is "
-                   f"{np.exp((entropy - self._entropy0) / m):.2e} of its initial value "
-                   f"(threshold {self.collapse_ratio:g}) after {len(self._history) + 1} "
-                   "updates")
-            if self.on_collapse == "raise":
-                raise EntropyCollapseError(msg, len(self._history) + 1)
-            if self.on_collapse == "warn":
-                warnings.warn(msg, EntropyCollapseWarning, stacklevel=3)
+        collapsed = detect_collapse(entropy, self._entropy0, self._mean.shape[0],
+                                    self.collapse_ratio, self.on_collapse,
+                                    len(self._history) + 1, already=self.collapsed)
         self.collapsed = self.collapsed or collapsed
         return collapsed
+
+
+def detect_collapse(entropy: float, entropy0: float, m: int, ratio: float, mode: str,
+                    iteration: int, *, already: bool = False) -> bool:
+    """Whether the geometric-mean std ``exp((H - H0) / M)`` fell below ``ratio``.
+
+    On the first detection (``already`` False) warns, raises or stays silent per
+    ``mode`` ("warn", "raise", "ignore").
+    """
+    collapsed = (entropy - entropy0) / m < float(np.log(ratio))
+    if collapsed and not already:
+        msg = (f"entropy collapse: geometric-mean std is {np.exp((entropy - entropy0) / m):.2e}"
+               f" of its initial value (threshold {ratio:g}) after {iteration} updates")
+        if mode == "raise":
+            raise EntropyCollapseError(msg, iteration)
+        if mode == "warn":
+            warnings.warn(msg, EntropyCollapseWarning, stacklevel=4)
+    return collapsed

@@ -115,3 +115,30 @@ def test_optimizer_validation() -> None:
     opt = PolicySearchOptimizer(np.zeros(2), np.eye(2), seed=0)
     with pytest.raises(InvalidInputError, match="returns"):
         opt.tell(opt.ask(4), [1.0, np.nan, 0.0, 1.0])
+
+
+def test_contextual_optimizer_learns_a_linear_context_map() -> None:
+    from promplan.solvers.policy_search import ContextualPolicySearchOptimizer
+
+    gain_true = np.array([[1.0, -0.5], [0.3, 0.8], [0.0, 1.2]])       # (M=3, n_s=2)
+    bias = np.array([0.5, -0.2, 0.1])
+
+    def ret(s: np.ndarray, th: np.ndarray) -> np.ndarray:
+        return -np.sum((th - (s @ gain_true.T + bias)) ** 2, axis=1)
+
+    rng = np.random.default_rng(1)
+    opt = ContextualPolicySearchOptimizer(np.zeros(3), np.eye(3), n_contexts=2, epsilon=0.5,
+                                          seed=1, on_collapse="ignore")
+    test_s = rng.uniform(-1, 1, size=(200, 2))
+    start = float(np.mean(ret(test_s, opt.mean(test_s))))
+    for _ in range(60):
+        s = rng.uniform(-1, 1, size=(40, 2))
+        theta = opt.ask(s)
+        rec = opt.tell(s, theta, ret(s, theta))
+        assert rec.sample_kl == pytest.approx(0.5, abs=1e-6) and np.isfinite(rec.gaussian_kl)
+    assert start < -1.0
+    assert float(np.mean(ret(test_s, opt.mean(test_s)))) > -1e-3
+    np.testing.assert_allclose(opt.policy.gain, np.vstack([bias, gain_true.T]), atol=0.05)
+    with pytest.raises(InvalidInputError, match="gain"):
+        ContextualPolicySearchOptimizer(np.zeros(3), np.eye(3), n_contexts=2,
+                                        features=lambda s: s)
