@@ -22,9 +22,10 @@ import numpy as np
 import numpy.typing as npt
 
 from promplan.errors import SolverError
+from promplan.geometry.robot import Robot
+from promplan.geometry.scene import Scene
 from promplan.geometry.validation.scene_model import (
     OBSTACLE_PREFIX,
-    RobotLike,
     spec_from_robot_and_scene,
 )
 from promplan.validation import as_array, check_int, check_range
@@ -80,7 +81,7 @@ def _configurations(trajectory: Any, n: int) -> Any:
     return as_array("Q", Q, (None, n))
 
 
-def _picture_model(robot: RobotLike, scene: Any | None, width: int, height: int
+def _picture_model(robot: Robot, scene: Scene | None, width: int, height: int
                    ) -> tuple[Any, npt.NDArray[np.int64]]:
     """Robot + scene with a key light, finite floor tiles and a big enough offscreen buffer."""
     spec, _ = spec_from_robot_and_scene(robot, scene)
@@ -104,8 +105,8 @@ def _picture_model(robot: RobotLike, scene: Any | None, width: int, height: int
 
 
 def render_frames(
-    robot: RobotLike,
-    scene: Any | None,
+    robot: Robot,
+    scene: Scene | None,
     trajectory: Any,
     out_dir: str | Path,
     *,

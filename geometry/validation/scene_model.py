@@ -25,13 +25,15 @@ obstacles) never collide with each other; a mesh collides as its convex hull.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import mujoco
 import numpy as np
 import numpy.typing as npt
 
 from promplan.errors import ModelError, SceneError, SolverError
+from promplan.geometry.robot import Robot
+from promplan.geometry.scene import Scene
 from promplan.validation import FloatArray, as_array, check_choice, check_range, freeze
 
 __all__ = [
@@ -52,20 +54,6 @@ IntArray = npt.NDArray[np.int64]
 
 _OBSTACLE_RGBA = (0.85, 0.25, 0.25, 0.6)
 _PLANE_RGBA = (0.55, 0.55, 0.6, 1.0)
-
-
-class RobotLike(Protocol):
-    """What the validation needs of :class:`promplan.geometry.robot.Robot`."""
-
-    name: str
-    mjcf_path: Any
-    n_dofs: int
-    joint_names: tuple[str, ...]
-    q_min: FloatArray
-    q_max: FloatArray
-    v_max: FloatArray
-    tau_max: FloatArray
-    adjacent_pairs: tuple[tuple[str, str], ...]
 
 
 @dataclass(frozen=True, eq=False)
@@ -210,7 +198,7 @@ def _robot_collision_bits(spec: Any) -> tuple[int, int]:
     return contype, conaffinity
 
 
-def _add_adjacent_excludes(spec: Any, robot: RobotLike) -> None:
+def _add_adjacent_excludes(spec: Any, robot: Robot) -> None:
     """``<exclude>`` for the robot's adjacent pairs whose geoms the MJCF names, if missing."""
     body_of = {}
     for body in spec.worldbody.find_all(mujoco.mjtObj.mjOBJ_BODY):
@@ -235,7 +223,7 @@ def _finite_range(limit: float) -> tuple[bool, list[float]]:
     return False, [0.0, 0.0]
 
 
-def _add_actuators(spec: Any, robot: RobotLike, controller: str) -> None:
+def _add_actuators(spec: Any, robot: Robot, controller: str) -> None:
     for actuator in list(spec.actuators):
         spec.delete(actuator)
     for key in list(spec.keys):
@@ -266,7 +254,7 @@ def _add_actuators(spec: Any, robot: RobotLike, controller: str) -> None:
             joint.actfrcrange = force_range
 
 
-def spec_from_robot_and_scene(robot: RobotLike, scene: Any | None, *,
+def spec_from_robot_and_scene(robot: Robot, scene: Scene | None, *,
                               controller: str = "computed_torque",
                               sim_dt: float = 0.001) -> tuple[Any, tuple[str, ...]]:
     """A :class:`mujoco.MjSpec` of the robot's MJCF with the scene's obstacles added.
@@ -382,8 +370,8 @@ def _servo_gains(m: Any, dof_index: IntArray, q0: FloatArray, qpos_index: IntArr
 
 
 def build_simulation_model(
-    robot: RobotLike,
-    scene: Any | None = None,
+    robot: Robot,
+    scene: Scene | None = None,
     *,
     controller: str = "computed_torque",
     sim_dt: float = 0.001,
@@ -405,7 +393,7 @@ def build_simulation_model(
         Simulation time step [s], in (0, 0.01].
     q0 : (n,) [rad], optional
         Configuration whose joint-space inertia diagonal scales the servo gains
-        (default: mid-range); only for ``"position"``.
+        (default: ``robot.q_mid``); only for ``"position"``.
     servo_frequency : float
         Servo natural frequency w [rad/s]: ``kp = M_jj w^2``, ``kv = 2 zeta w M_jj``.
     servo_damping_ratio : float
@@ -442,7 +430,7 @@ def build_simulation_model(
     kp: FloatArray = np.zeros(n)
     kv: FloatArray = np.zeros(n)
     if controller == "position":
-        q_start = as_array("q0", _mid_range(robot) if q0 is None else q0, (n,))
+        q_start = as_array("q0", robot.q_mid if q0 is None else q0, (n,))
         kp, kv = _servo_gains(m, dof_index, q_start, qpos_index,
                               check_range("servo_frequency", servo_frequency, 0.0, low_open=True),
                               check_range("servo_damping_ratio", servo_damping_ratio, 0.0,
@@ -460,10 +448,3 @@ def build_simulation_model(
         geom_obstacle=geom_obstacle, distance_pairs=pairs, kp=kp, kv=kv,
         non_convex_meshes=non_convex,
     )
-
-
-def _mid_range(robot: RobotLike) -> FloatArray:
-    lo = np.where(np.isfinite(robot.q_min), robot.q_min, 0.0)
-    hi = np.where(np.isfinite(robot.q_max), robot.q_max, 0.0)
-    mid: FloatArray = 0.5 * (lo + hi)
-    return mid

@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 
 from promplan.errors import InvalidInputError
+from promplan.geometry.robot import Robot
+from promplan.geometry.scene import Scene
 from promplan.geometry.validation.checks import (
     compute_tracking_error,
     find_limit_violations,
@@ -29,7 +31,6 @@ from promplan.geometry.validation.reference import resample_reference, waypoint_
 from promplan.geometry.validation.report import ValidationReport
 from promplan.geometry.validation.scene_model import (
     CONTROLLERS,
-    RobotLike,
     SimulationModel,
     build_simulation_model,
 )
@@ -45,13 +46,13 @@ _PLANNED_TOL = 1e-9  # [rad], [rad/s]: the plan itself gets no slack
 _TORQUE_TOL = 1e-6  # [N m]: a demand above tau_max saturates the actuator
 
 
-def _check_robot(robot: Any) -> RobotLike:
+def _check_robot(robot: Any) -> Robot:
     missing = [a for a in ("name", "mjcf_path", "joint_names", "q_min", "q_max", "v_max",
                            "tau_max") if not hasattr(robot, a)]
     if missing:
         raise InvalidInputError("robot", "a promplan.geometry.robot.Robot (load_robot(...))",
                                 f"{type(robot).__name__} without {', '.join(missing)}")
-    checked: RobotLike = robot
+    checked: Robot = robot
     return checked
 
 
@@ -64,7 +65,7 @@ def _split_timing(duration: Any, t: Any, n_waypoints: int) -> tuple[Any, Any]:
 
 def validate_trajectory(
     robot: Any,
-    scene: Any | None,
+    scene: Scene | None,
     Q: Any,
     duration: Any = None,
     *,
@@ -185,7 +186,7 @@ def validate_trajectory(
     )
 
 
-def _build_report(robot: RobotLike, sim: SimulationModel, trace: SimulationTrace,
+def _build_report(robot: Robot, sim: SimulationModel, trace: SimulationTrace,
                   t_way: FloatArray, Q: FloatArray, Qd: FloatArray | None, *,
                   distance_cap: float, clearance_threshold: float, require_clearance: bool,
                   tracking_tolerance: float, position_tolerance: float,

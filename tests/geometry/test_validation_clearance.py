@@ -49,30 +49,30 @@ def test_segment_distance_parallel_and_broadcast() -> None:
     assert np.allclose(segment_distance(p1, q1, p2, q2), [1.0, np.sqrt(2.0)])
 
 
+def _at(p: list[float]) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = p
+    return T
+
+
+SCENE = Scene((
+    Obstacle.sphere("ball", 0.1, _at([0.5, -0.4, 0.9])),
+    Obstacle.box("crate", [0.15, 0.15, 0.1], _at([0.6, 0.5, 0.3])),
+    Obstacle.cylinder("post", 0.05, 1.0, _at([-0.5, 0.3, 0.5])),
+    Obstacle.capsule("bar", 0.04, 0.6, _at([0.3, 0.0, 1.3])),
+    Obstacle.halfspace("floor"),
+))
+
+
 @pytest.fixture(scope="module")
 def recorded() -> tuple[object, object]:
-    robot = load_robot("arm7")
-    T = np.eye(4)
-    scene = Scene((
-        Obstacle.sphere("ball", 0.1, _at(T, [0.5, -0.4, 0.9])),
-        Obstacle.box("crate", [0.15, 0.15, 0.1], _at(T, [0.6, 0.5, 0.3])),
-        Obstacle.cylinder("post", 0.05, 1.0, _at(T, [-0.5, 0.3, 0.5])),
-        Obstacle.capsule("bar", 0.04, 0.6, _at(T, [0.3, 0.0, 1.3])),
-        Obstacle.halfspace("floor"),
-    ))
-    sim = build_simulation_model(robot, scene)
+    sim = build_simulation_model(load_robot("arm7"), SCENE)
     s = np.linspace(0.0, 1.0, 41)[:, None]
     qa = np.array([0.0, 0.3, 0.0, -1.5, 0.0, 1.2, 0.0])
     qb = np.array([1.0, -0.3, 0.5, -1.0, 0.5, 0.6, 1.0])
     Q = qa + (qb - qa) * (10 * s**3 - 15 * s**4 + 6 * s**5)
     ref = resample_reference(waypoint_times(41, 0.6), Q, 0.001)
     return sim, simulate_tracking(sim, ref)
-
-
-def _at(T: np.ndarray, p: list[float]) -> np.ndarray:
-    out = T.copy()
-    out[:3, 3] = p
-    return out
 
 
 def test_branch_and_bound_equals_brute_force(recorded) -> None:
@@ -104,3 +104,19 @@ def test_capped_pairs_report_the_cap(recorded) -> None:
                                  trace.geom_xmat, 0.05)
     assert np.all(minima.distance <= 0.05)
     assert np.any(minima.distance == 0.05)
+
+
+def test_clearance_agrees_with_the_collision_module(recorded) -> None:
+    """MuJoCo's clearance of the executed motion equals coal's (promplan.geometry.collision)."""
+    from promplan.geometry.collision import check_trajectory
+    from promplan.geometry.validation.checks import summarize_clearances
+
+    sim, trace = recorded
+    ours = {(c.link, c.obstacle): c.min_distance
+            for c in summarize_clearances(sim, trace, (), 0.02, 2.0)}
+    coal = check_trajectory(load_robot("arm7"), SCENE, trace.q, witnesses=False)
+    theirs = dict(zip(coal.pair_names, coal.distance.min(axis=0), strict=True))
+    common = sorted(set(ours) & set(theirs))
+    assert len(common) == len(ours) == 35
+    for key in common:
+        assert ours[key] == pytest.approx(theirs[key], abs=1e-5), key
