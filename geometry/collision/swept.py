@@ -15,14 +15,15 @@ relative to each other by at most twice the step).
 
 The third mode, ``contact_tolerance`` [m], is conservative advancement (continuous
 collision detection): at s the signed distance d_p of every pair is known and pair p
-moves towards contact at most at rate ``B_p = sum_j (R[a, j] + R[b, j]) |dq_j|`` per unit
-s, so the segment is free up to ``s + min_p d_p / B_p``; the check advances by that step
-(all segments in one batch per iteration) and reports a contact where some d_p <=
-``contact_tolerance``; that pair then leaves the step computation and the others keep
-advancing, so the per-pair flags cover the whole segment. It cannot tunnel through any
-obstacle, however thin; a reported contact is a configuration within the tolerance of
-touching (a near miss counts). It needs exact distances (coal; python-fcl's GJK error is
-~2e-3 m: use a larger tolerance).
+approaches contact at most at rate ``B_p = sum_j R[a, j] |dq_j|`` per unit s (self pairs:
+only the joints not shared by both chains, :func:`pair_rate_matrix`), so the segment is
+free up to ``s + min_p d_p / B_p``. The check advances by that step (all segments in one
+batch per iteration) and reports a contact where some d_p <= ``contact_tolerance``; that
+pair then leaves the step computation and the others keep advancing, so the per-pair
+flags cover the whole segment. It cannot tunnel through any obstacle, however thin; a
+reported contact is a configuration within the tolerance of touching (a near miss
+counts). It needs exact distances (coal; python-fcl's GJK error is ~2e-3 m: use a larger
+tolerance).
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ __all__ = [
     "check_swept",
     "interior_configurations",
     "motion_bound_matrix",
+    "pair_rate_matrix",
     "segment_samples",
 ]
 
@@ -236,6 +238,22 @@ def check_swept(backend: CollisionBackend, Q: FloatArray, resolution: SweptResol
     return SweptReport(resolution.mode, resolution.step, n, collision, first, pair)
 
 
+def pair_rate_matrix(bound: FloatArray, first: npt.NDArray[np.int64],
+                     second: npt.NDArray[np.int64], is_self: npt.NDArray[np.bool_],
+                     n_robot_geoms: int) -> FloatArray:
+    """(P, n) bound on how fast each pair's distance can shrink per unit joint motion.
+
+    Obstacle pair: ``R[a]``. Self pair: joints shared by both chains move the two
+    geometries rigidly together (the distance does not change), so only the others count:
+    ``R[a] * [j not in chain(b)] + R[b] * [j not in chain(a)]`` (``R > 0`` marks a chain).
+    """
+    Ra = bound[first]
+    Rb = bound[np.where(is_self, second, 0).clip(max=n_robot_geoms - 1)]
+    own = np.where(Rb > 0, 0.0, Ra) + np.where(Ra > 0, 0.0, Rb)
+    out: FloatArray = np.where(is_self[:, None], own, Ra)
+    return out
+
+
 def advance_conservatively(
     backend: CollisionBackend, Q: FloatArray, tolerance: float, bound: FloatArray, *,
     stop_at_first: bool = False, max_iterations: int = 100_000,
@@ -261,9 +279,8 @@ def advance_conservatively(
     if n_seg == 0 or P == 0:
         return steps, first, contact
     dQ = np.diff(Q, axis=0)
-    B = np.abs(dQ) @ bound.T  # (S, G) motion of each robot geometry per unit s
-    other = np.where(pairs.is_self, B[:, np.minimum(pairs.second, G - 1)], 0.0)
-    rate = B[:, pairs.first] + other  # (S, P) approach speed bound per unit s
+    rate = np.abs(dQ) @ pair_rate_matrix(bound, pairs.first, pairs.second,
+                                         pairs.is_self, G).T  # (S, P) per unit s
     s = np.zeros(n_seg)
     pending = rate > 0  # pairs whose status on the segment is still open
     active = np.flatnonzero(pending.any(axis=1))
