@@ -138,3 +138,30 @@ def test_fit_from_3d_array_and_default_basis() -> None:
 def test_bad_fit_input_is_rejected(args, kwargs, field: str) -> None:
     with pytest.raises(InvalidInputError, match=field):
         fit_promp(*args, **kwargs)
+
+
+def test_rank_deficient_prior_conditioning_hits_or_reports() -> None:
+    from promplan.solvers.promp import Observation
+
+    rng = np.random.default_rng(6)
+    t = np.linspace(0, 1, 100)
+    demos = [np.stack([np.sin(2 * np.pi * t) + 0.01 * rng.standard_normal(100),
+                       t + 0.01 * rng.standard_normal(100)], 1) for _ in range(3)]
+    p = fit_promp(demos, 20).promp  # 3 demos, 40 weights
+    far = [Observation(0.3, [5.0, -4.0]), Observation(0.6, [2.0], dofs=(1,), derivative=1),
+           Observation(0.9, [-3.0, 3.0])]
+    res = p.condition(far)
+    q = res.promp
+    np.testing.assert_allclose(q.mean_trajectory([0.3])[0], [5.0, -4.0], atol=1e-8)
+    np.testing.assert_allclose(q.mean_trajectory([0.6], 1)[0, 1], 2.0, atol=1e-8)
+    np.testing.assert_allclose(q.mean_trajectory([0.9])[0], [-3.0, 3.0], atol=1e-8)
+    assert max(np.abs(r).max() for r in res.residuals) < 1e-8
+    # contradictory exact observations cannot both hold: the miss is reported
+    clash = [Observation(0.5, [1.0], dofs=(0,)), Observation(0.5, [2.0], dofs=(0,))]
+    res = p.condition(clash)
+    assert res.jitter > 0.0
+    miss = np.concatenate(res.residuals)
+    assert np.abs(miss).max() > 0.4
+    m = res.promp.mean_trajectory([0.5])[0, 0]
+    np.testing.assert_allclose(miss, [1.0 - m, 2.0 - m], atol=1e-12)
+    np.testing.assert_allclose(m, 1.5, atol=1e-3)  # the compromise between the two
