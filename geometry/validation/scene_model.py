@@ -174,6 +174,12 @@ def _add_obstacle(spec: Any, obstacle: Any, index: int) -> bool:
     elif shape == "mesh":
         vertices = np.asarray(obstacle.vertices, dtype=float)
         faces = np.asarray(obstacle.faces, dtype=np.int64)
+        spread = vertices - vertices.mean(axis=0)
+        scale = float(np.abs(spread).max()) if spread.size else 0.0
+        if len(vertices) < 4 or np.linalg.matrix_rank(spread, tol=1e-9 * max(scale, 1e-300)) < 3:
+            raise SceneError(f"{where}.vertices", "MuJoCo collides a mesh as its convex hull, "
+                             "which needs a volume: this mesh is flat (fewer than 4 "
+                             "non-coplanar vertices); give it a thickness or use a box")
         mesh = spec.add_mesh()
         mesh.name = f"{OBSTACLE_PREFIX}mesh{index}"
         mesh.uservert = vertices.reshape(-1).tolist()

@@ -153,3 +153,23 @@ def test_duplicate_obstacle_names_are_rejected(arm) -> None:
 
     with pytest.raises(SceneError, match="duplicate obstacle name"):
         build_simulation_model(arm, Loose())
+
+
+def test_flat_mesh_is_a_scene_error(arm) -> None:
+    flat = Obstacle.mesh("sheet", [[0, 0, 0], [0.2, 0, 0], [0, 0.2, 0], [0.2, 0.2, 0]],
+                         [[0, 1, 2], [1, 3, 2]], pose([0.5, 0.0, 0.5]))
+    with pytest.raises(SceneError, match="flat") as err:
+        validate_trajectory(arm, Scene((flat,)), Q_UP, 0.05)
+    assert err.value.field == "scene.obstacles[0].vertices"
+
+
+def test_bimanual_robot_holds_still_among_obstacles() -> None:
+    robot = load_robot("bimanual14")
+    scene = Scene((Obstacle.halfspace("floor"),
+                   Obstacle.box("table", [0.3, 0.5, 0.02], pose([0.8, 0.0, 0.6]))))
+    report = validate_trajectory(robot, scene, np.zeros((2, 14)), 0.1)
+    assert report.success, report.reasons
+    assert report.tracking.worst < 1e-6
+    # 14 moving links (torso and both link0 are welded to the world) x 2 obstacles.
+    assert len(report.clearances) == 28
+    assert {c.obstacle for c in report.clearances} == {"floor", "table"}
