@@ -58,6 +58,10 @@ class CollisionBackend(ABC):
     def waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N,) True where any pair collides at configuration ``Q[i]`` (Q: (N, n) [rad])."""
 
+    def any_collision(self, Q: FloatArray) -> bool:
+        """Whether any configuration of ``Q (N, n)`` collides (may stop at the first)."""
+        return bool(np.any(self.waypoint_collisions(Q)))
+
     @abstractmethod
     def pair_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N, P) collision flag of every pair at every configuration."""

@@ -113,7 +113,7 @@ class CollisionChecker:
         :class:`SweptResolution` (joint step, Cartesian step or conservative advancement).
         """
         Qc = self._configurations(Q)
-        if bool(np.any(self.backend.waypoint_collisions(Qc))):
+        if self.backend.any_collision(Qc):
             return True
         if swept_resolution is None:
             return False
@@ -124,7 +124,7 @@ class CollisionChecker:
                                                  stop_at_first=True)
             return bool(np.any(~np.isnan(first)))
         Qs, _, _, _ = interior_configurations(Qc, res, bound)
-        return bool(len(Qs)) and bool(np.any(self.backend.waypoint_collisions(Qs)))
+        return bool(len(Qs)) and self.backend.any_collision(Qs)
 
     def check(self, Q: Any, *, distances: bool = True, witnesses: bool = True,
               swept_resolution: Any = None) -> TrajectoryCollisionReport:

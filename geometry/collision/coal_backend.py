@@ -77,6 +77,13 @@ class CoalBackend(CollisionBackend):
 
     def waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N,) any-pair collision per configuration, the whole batch in one C++ call."""
+        return self._batch(Q, stop_in_batch=False)
+
+    def any_collision(self, Q: FloatArray) -> bool:
+        """Yes/no for the batch; the C++ loop stops at the first colliding configuration."""
+        return bool(np.any(self._batch(Q, stop_in_batch=True)))
+
+    def _batch(self, Q: FloatArray, *, stop_in_batch: bool) -> npt.NDArray[np.bool_]:
         N = Q.shape[0]
         if N == 0 or len(self.pairs) == 0:
             return np.zeros(N, dtype=bool)
@@ -89,7 +96,7 @@ class CoalBackend(CollisionBackend):
                                                        N_THREADS)
         try:
             res = pin.computeCollisionsInParallel(N_THREADS, pool, np.asfortranarray(Q.T),
-                                                  True, False)
+                                                  True, stop_in_batch)
         except RuntimeError as exc:
             raise SolverError(f"coal batched collision check failed: {exc}") from exc
         return np.asarray(res, dtype=bool).reshape(N)
