@@ -29,7 +29,8 @@ JSON format (``Scene.to_dict`` / ``Scene.from_dict``; ``Scene.save`` / ``Scene.l
      ]}
 
 ``pose`` is either ``{"position": [x, y, z], "quaternion": [w, x, y, z]}`` (scalar first;
-normalised on load; either key may be omitted: zero / identity) or ``{"matrix": 4 x 4}``;
+normalised on load; either key may be omitted: zero / identity) or ``{"matrix": 4 x 4}``
+(4 rows of 4, row-major, last row ``[0, 0, 0, 1]``);
 a missing pose is the identity. A mesh gives either ``"file"`` (resolved relative to the
 scene file's folder by :meth:`Scene.load`; optional ``"scale"``, a number or 3 numbers)
 or inline ``"vertices"`` and ``"faces"``. ``to_dict`` writes poses as position +
