@@ -18,6 +18,7 @@ import numpy as np
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.reduction.demos import DemoStats, compute_demo_stats
+from promplan.solvers.reduction.errors import LatentSizeError
 from promplan.solvers.reduction.estep import LatentModel, e_step
 from promplan.solvers.reduction.mstep import (
     COV_FLOOR,
@@ -29,7 +30,14 @@ from promplan.solvers.reduction.mstep import (
 )
 from promplan.validation import FloatArray, check_int, check_range, freeze
 
-__all__ = ["EMOptions", "EMTrace", "make_basis", "prepare_stats", "run_em"]
+__all__ = [
+    "EMOptions",
+    "EMTrace",
+    "check_latent_size",
+    "make_basis",
+    "prepare_stats",
+    "run_em",
+]
 
 OmegaStep = Callable[[DemoStats, PosteriorMoments], FloatArray]
 
@@ -73,6 +81,14 @@ def prepare_stats(demos: Any, basis: GaussianBasis | int, weights: Any,
     """Validate the inputs of a fit and compute the sufficient statistics once."""
     b = make_basis(basis)
     return b, compute_demo_stats(demos, b, weights=weights, phases=phases)
+
+
+def check_latent_size(n_latent: int, limit: int, reason: str) -> int:
+    """Validate a latent size in [1, limit] (LatentSizeError above the limit)."""
+    m = check_int("n_latent", n_latent, low=1)
+    if m > limit:
+        raise LatentSizeError("n_latent", m, limit, reason)
+    return m
 
 
 def run_em(stats: DemoStats, model: LatentModel, omega_step: OmegaStep | None,

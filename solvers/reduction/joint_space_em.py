@@ -25,8 +25,7 @@ import numpy as np
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.promp import ProMP
 from promplan.solvers.reduction.demos import DemoStats, ridge_weights
-from promplan.solvers.reduction.em import EMOptions, prepare_stats, run_em
-from promplan.solvers.reduction.errors import LatentSizeError
+from promplan.solvers.reduction.em import EMOptions, check_latent_size, prepare_stats, run_em
 from promplan.solvers.reduction.estep import LatentModel
 from promplan.solvers.reduction.mstep import (
     COV_FLOOR,
@@ -36,7 +35,7 @@ from promplan.solvers.reduction.mstep import (
 )
 from promplan.solvers.reduction.results import ReducedFit
 from promplan.solvers.reduction.weighted_em import initial_noise, weighted_moments
-from promplan.validation import FloatArray, as_array, check_int, check_range, freeze
+from promplan.validation import FloatArray, as_array, check_range, freeze
 
 __all__ = ["fit_joint_space_promp", "initial_joint_model", "projection_from_joint"]
 
@@ -106,9 +105,7 @@ def fit_joint_space_promp(
     options = EMOptions(max_iter, tol, cov_floor, noise_floor).checked()
     b, stats = prepare_stats(demos, basis, weights, phases)
     d, nf = stats.n_dofs, stats.n_basis
-    r = check_int("n_latent", n_latent)
-    if not 1 <= r <= d:
-        raise LatentSizeError("n_latent", r, d, "at most d, the number of DoFs")
+    r = check_latent_size(n_latent, d, "at most d, the number of DoFs")
     ridge = check_range("ridge", ridge, low=0.0)
     omega0 = None if omega_init is None else as_array("omega_init", omega_init, (d, r), copy=True)
     model = initial_joint_model(stats, r, ridge=ridge, omega=omega0, noise_floor=noise_floor)

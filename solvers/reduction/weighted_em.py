@@ -24,8 +24,7 @@ from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.linalg import floor_covariance
 from promplan.solvers.promp import ProMP
 from promplan.solvers.reduction.demos import DemoStats, ridge_weights
-from promplan.solvers.reduction.em import EMOptions, prepare_stats, run_em
-from promplan.solvers.reduction.errors import LatentSizeError
+from promplan.solvers.reduction.em import EMOptions, check_latent_size, prepare_stats, run_em
 from promplan.solvers.reduction.estep import LatentModel, weighted_scatter
 from promplan.solvers.reduction.mstep import (
     COV_FLOOR,
@@ -34,7 +33,7 @@ from promplan.solvers.reduction.mstep import (
     update_omega_parameter,
 )
 from promplan.solvers.reduction.results import ReducedFit
-from promplan.validation import FloatArray, as_array, check_int, check_range, freeze
+from promplan.validation import FloatArray, as_array, check_range, freeze
 
 __all__ = [
     "INIT_COV_FLOOR",
@@ -148,9 +147,7 @@ def fit_reduced_promp(
     options = EMOptions(max_iter, tol, cov_floor, noise_floor).checked()
     b, stats = prepare_stats(demos, basis, weights, phases)
     n_w = stats.n_dofs * stats.n_basis
-    m = check_int("n_latent", n_latent)
-    if not 1 <= m <= n_w:
-        raise LatentSizeError("n_latent", m, n_w, "at most d N_f, the number of weights")
+    m = check_latent_size(n_latent, n_w, "at most d N_f, the number of weights")
     ridge = check_range("ridge", ridge, low=0.0)
     omega0 = None if omega_init is None else as_array("omega_init", omega_init, (n_w, m), copy=True)
     model = initial_model(stats, m, ridge=ridge, omega=omega0, noise_floor=noise_floor)
