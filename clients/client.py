@@ -75,6 +75,8 @@ class Client:
         Use this session instead of opening one (it is not closed by :meth:`close`).
     connect : list of str, optional
         Endpoints to connect to (overrides the configuration's).
+    mode : {"peer", "client"}, optional
+        Zenoh mode (overrides the configuration's; "client" to go through a router).
     timeout : float
         Default time budget per request [s] (sent to the server as ``deadline_ms``).
     encoding : {"json", "binary"}
@@ -87,7 +89,7 @@ class Client:
 
     def __init__(self, config: zenoh.Config | str | Path | None = None, *,
                  session: zenoh.Session | None = None, connect: list[str] | None = None,
-                 timeout: float = 30.0, encoding: Format = "json", retries: int = 3,
+                 mode: str | None = None, timeout: float = 30.0, encoding: Format = "json", retries: int = 3,
                  discovery_timeout: float = 2.0) -> None:
         from promplan.service.config import client_config
 
@@ -95,7 +97,7 @@ class Client:
             raise ClientError(f"encoding must be 'json' or 'binary', got {encoding!r}")
         if session is None:
             conf = config if isinstance(config, zenoh.Config) else client_config(
-                config, connect=connect)
+                config, connect=connect, mode=mode)
             session = zenoh.open(conf)
             self._owns_session = True
         else:

@@ -1,0 +1,115 @@
+"""Batch runner (resume, torn lines, exactly once) and the call/batch/info commands."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import promplan_zenoh_helpers as zh
+import pytest
+import zenoh
+
+from promplan.clients.batch import finished_ids, read_requests, run_batch
+from promplan.clients.client import Client
+from promplan.errors import InvalidInputError
+from promplan.service.config import server_config
+from promplan.service.server import Server, attach, serve
+
+
+@pytest.fixture(scope="module")
+def endpoint() -> Iterator[str]:
+    ep = zh.endpoint(zh.free_port())
+    server = serve(server_config(listen=[ep]), workers=1, log=lambda _m: None)
+    yield ep
+    server.close()
+
+
+def _write_requests(path: Path, n: int, bad: set[int] = frozenset()) -> None:  # type: ignore[assignment]
+    with open(path, "w") as f:
+        for i in range(n):
+            params = {"mean": [0.0], "cov": [[1.0]], "H": [[1.0]], "y": [float(i)]}
+            if i in bad:
+                params["H"] = [[1.0, 1.0]]
+            f.write(json.dumps({"id": f"q{i}", "operation": "condition_gaussian",
+                                "params": params}) + "\n")
+
+
+def test_batch_writes_each_result_once_and_resumes(endpoint: str, tmp_path: Path) -> None:
+    requests, results = tmp_path / "in.jsonl", tmp_path / "out.jsonl"
+    _write_requests(requests, 30, bad={7})
+    # a previous run finished q0..q9 and crashed while writing q10
+    with Client(connect=[endpoint]) as c:
+        first = run_batch(requests, results, c, concurrency=4, progress=False)
+        assert first.ok == 29 and first.failed == 1 and first.pending == 0
+        lines = results.read_text().splitlines()
+        kept = [ln for ln in lines if json.loads(ln)["id"] in {f"q{i}" for i in range(10)}]
+        results.write_text("\n".join(kept) + "\n" + lines[-1][: len(lines[-1]) // 2])
+        assert finished_ids(results) == {f"q{i}" for i in range(10)}  # torn line cut
+        second = run_batch(requests, results, c, concurrency=4, progress=False)
+    assert second.skipped == 10 and second.ok + second.failed == 20
+    docs = [json.loads(ln) for ln in results.read_text().splitlines()]
+    assert sorted(d["id"] for d in docs) == sorted(f"q{i}" for i in range(30))
+    by_id = {d["id"]: d for d in docs}
+    assert by_id["q7"]["ok"] is False and by_id["q7"]["error"]["code"] == "invalid_request"
+    assert by_id["q3"]["result"]["mean"] == pytest.approx([3.0])
+
+
+def test_read_requests_refuses_duplicates_and_garbage(tmp_path: Path) -> None:
+    p = tmp_path / "r.jsonl"
+    p.write_text('{"id": "a", "operation": "info"}\n{"id": "a", "operation": "info"}\n')
+    with pytest.raises(InvalidInputError, match="duplicate"):
+        read_requests(p)
+    p.write_text('{"operation": "info"}\n\nnot json\n')
+    with pytest.raises(InvalidInputError, match="r.jsonl:3"):
+        read_requests(p)
+    p.write_text('{"operation": "info"}\n')
+    assert read_requests(p)[0].id == "line-1"
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "promplan", *args], capture_output=True,
+                          text=True, env=zh.env(), timeout=120)
+
+
+def test_call_info_and_batch_commands(endpoint: str, tmp_path: Path) -> None:
+    request = tmp_path / "req.json"
+    request.write_text(json.dumps({"mean": [0.0], "cov": [[1.0]], "H": [[1.0]], "y": [2.0]}))
+    done = _cli("call", "condition_gaussian", str(request), "--connect", endpoint)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["result"]["mean"] == pytest.approx([2.0])
+    bad = _cli("call", "no_such_op", "--connect", endpoint)
+    assert bad.returncode == 1 and json.loads(bad.stdout)["error"]["code"] == "invalid_request"
+    info = _cli("info", "--connect", endpoint)
+    assert info.returncode == 0 and json.loads(info.stdout)["version"]
+    requests, results = tmp_path / "in.jsonl", tmp_path / "out.jsonl"
+    _write_requests(requests, 12)
+    batch = _cli("batch", str(requests), "-o", str(results), "--connect", endpoint,
+                 "--no-progress", "--binary")
+    assert batch.returncode == 0, batch.stderr
+    assert "12 ok" in batch.stderr and len(results.read_text().splitlines()) == 12
+    again = _cli("batch", str(requests), "-o", str(results), "--connect", endpoint,
+                 "--no-progress")
+    assert again.returncode == 0 and "12 already done" in again.stderr
+    assert len(results.read_text().splitlines()) == 12
+
+
+def test_attach_serves_on_a_session_the_caller_owns() -> None:
+    ep = zh.endpoint(zh.free_port())
+    conf = zenoh.Config()
+    conf.insert_json5("listen/endpoints", json.dumps([ep]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(conf)
+    try:
+        server: Server = attach(session, workers=1, log=lambda _m: None)
+        with Client(connect=[ep]) as c:
+            assert c.info().server == str(session.zid())
+        server.close()
+        assert not session.is_closed()
+        with Client(connect=[ep], timeout=2, retries=0, discovery_timeout=0.3) as c, \
+                pytest.raises(Exception, match="no reply"):
+            c.info()
+    finally:
+        session.close()

@@ -1,0 +1,162 @@
+"""Two servers behind `promplan router`: one answer for raw clients, load spread, worker
+death during a batch, access control and clean shutdown."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+
+import promplan_zenoh_helpers as zh
+import pytest
+import zenoh
+
+from promplan.clients.batch import run_batch
+from promplan.clients.client import Client, NoResponder
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Iterator[tuple[str, list[zh.Proc]]]:
+    port = zh.free_port()
+    router = zh.start_router(port)
+    servers = [zh.start_server(connect=[zh.endpoint(port)], workers=1,
+                               extra=["--mode", "client"]) for _ in range(2)]
+    yield zh.endpoint(port), servers
+    for s in servers:
+        assert s.stop() == 0
+    assert router.stop() == 0
+
+
+def test_raw_client_through_router_gets_exactly_one_reply(
+        cluster: tuple[str, list[zh.Proc]]) -> None:
+    router, servers = cluster
+    session = zh.raw_session([router], mode="client")
+    try:
+        assert zh.wait_for(lambda: len(list(session.liveliness().get(
+            "promplan/v1/servers/*", timeout=2))) == 2)
+        for consolidation in (None, zenoh.ConsolidationMode.NONE):
+            for _ in range(10):
+                replies = list(session.get("promplan/v1/info", consolidation=consolidation,
+                                           timeout=5))
+                assert len(replies) == 1
+                doc = json.loads(replies[0].ok.payload.to_bytes())
+                assert doc["server"] in {s.server_id for s in servers}
+    finally:
+        session.close()
+
+
+def test_client_discovers_both_and_spreads_load(cluster: tuple[str, list[zh.Proc]]) -> None:
+    router, servers = cluster
+    with Client(connect=[router], mode="client", timeout=20) as c:
+        assert zh.wait_for(lambda: len(c.servers()) == 2)
+        assert set(c.servers()) == {s.server_id for s in servers}
+        used: Counter[str] = Counter()
+        lock = threading.Lock()
+
+        def work() -> None:
+            for i in range(20):
+                doc = c.request_raw("condition_gaussian", {
+                    "mean": [0.0], "cov": [[1.0]], "H": [[1.0]], "y": [float(i)]})
+                with lock:
+                    used[doc["server"]] += 1
+
+        threads = [threading.Thread(target=work) for _ in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert sum(used.values()) == 80 and len(used) == 2
+
+
+def test_worker_killed_during_batch_every_result_exactly_once(
+        cluster: tuple[str, list[zh.Proc]], tmp_path: Path) -> None:
+    router, servers = cluster
+    requests = tmp_path / "requests.jsonl"
+    results = tmp_path / "results.jsonl"
+    n = 150
+    with open(requests, "w") as f:
+        for i in range(n):
+            f.write(json.dumps({"id": f"r{i}", "operation": "fit_promp", "params": {
+                "demos": [[[0.01 * k * (1 + j), float(i)] for k in range(40)]
+                          for j in range(3)], "n_basis": 8}}) + "\n")
+    victims = zh.children(servers[0].popen.pid)
+    assert victims, "no worker process found"
+    killed = threading.Event()
+
+    def kill_when_started() -> None:
+        zh.wait_for(lambda: results.exists() and results.stat().st_size > 0, 30)
+        for pid in victims:
+            os.kill(pid, signal.SIGKILL)
+        killed.set()
+
+    killer = threading.Thread(target=kill_when_started)
+    killer.start()
+    with Client(connect=[router], mode="client", timeout=30) as c:
+        assert zh.wait_for(lambda: len(c.servers()) == 2)
+        summary = run_batch(requests, results, c, concurrency=6, progress=False)
+    killer.join()
+    assert killed.is_set()
+    ids = [json.loads(line)["id"] for line in results.read_text().splitlines()]
+    assert sorted(ids) == sorted(f"r{i}" for i in range(n)) and len(ids) == len(set(ids))
+    assert summary.ok == n and summary.pending == 0 and summary.failed == 0
+    assert all(json.loads(line)["ok"] for line in results.read_text().splitlines())
+    assert zh.wait_for(lambda: len(zh.children(servers[0].popen.pid)) == 1)
+    assert not any(zh.pid_alive(p) for p in victims)
+    # the server replaced its worker and still serves
+    with Client(connect=[router], mode="client", timeout=20) as c:
+        assert c.info(server=servers[0].server_id).server == servers[0].server_id
+
+
+SERVER_ID = "5e7e"
+# `**` never matches a chunk starting with `@`: an ACL covering the service must name the
+# worker-private keys of each server too, so servers get fixed ids (Zenoh config `id`).
+ACL = """{
+  mode: "router",
+  access_control: {
+    enabled: true,
+    default_permission: "allow",
+    rules: [{ id: "no-queries", messages: ["query"], flows: ["ingress"],
+              permission: "deny", key_exprs: ["promplan/**", "promplan/v1/@5e7e/**"] }],
+    subjects: [{ id: "everyone" }],
+    policies: [{ rules: ["no-queries"], subjects: ["everyone"] }],
+  },
+}"""
+
+
+def test_access_control_denial_gets_nothing_and_a_clear_error(tmp_path: Path) -> None:
+    config = tmp_path / "acl.json5"
+    config.write_text(ACL)
+    router_port, server_port = zh.free_port(), zh.free_port()
+    router = zh.start_router(router_port, config)
+    server_config = tmp_path / "server.json5"
+    server_config.write_text(json.dumps({
+        "id": SERVER_ID, "mode": "peer", "scouting": {"multicast": {"enabled": False}},
+        "listen": {"endpoints": [zh.endpoint(server_port)]},
+        "connect": {"endpoints": [zh.endpoint(router_port)]}}))
+    server = zh.start_server(workers=1, extra=["--config", str(server_config)])
+    assert server.server_id == SERVER_ID
+    try:
+        with Client(connect=[zh.endpoint(router_port)], mode="client", timeout=3,
+                    retries=1) as denied:
+            assert zh.wait_for(lambda: len(denied.servers()) == 1)  # liveliness allowed
+            with pytest.raises(NoResponder, match="access-control"):
+                denied.info()
+        with Client(connect=[zh.endpoint(server_port)], timeout=10) as direct:
+            assert direct.info().server == server.server_id  # not through the router
+    finally:
+        assert server.stop() == 0
+        assert router.stop() == 0
+
+
+def test_shutdown_leaves_no_process_behind() -> None:
+    port = zh.free_port()
+    server = zh.start_server(listen=[zh.endpoint(port)], workers=2)
+    workers = zh.children(server.popen.pid)
+    assert len(workers) == 2 and all(zh.pid_alive(p) for p in workers)
+    assert server.stop() == 0
+    assert zh.wait_for(lambda: not any(zh.pid_alive(p) for p in workers), 10)
+    assert any("stopped" in line for line in server.lines)
