@@ -89,8 +89,8 @@ class Client:
 
     def __init__(self, config: zenoh.Config | str | Path | None = None, *,
                  session: zenoh.Session | None = None, connect: list[str] | None = None,
-                 mode: str | None = None, timeout: float = 30.0, encoding: Format = "json", retries: int = 3,
-                 discovery_timeout: float = 2.0) -> None:
+                 mode: str | None = None, timeout: float = 30.0, encoding: Format = "json",
+                 retries: int = 3, discovery_timeout: float = 2.0) -> None:
         from promplan.service.config import client_config
 
         if encoding not in ("json", "binary"):

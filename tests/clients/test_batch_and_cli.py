@@ -63,7 +63,7 @@ def test_read_requests_refuses_duplicates_and_garbage(tmp_path: Path) -> None:
     with pytest.raises(InvalidInputError, match="duplicate"):
         read_requests(p)
     p.write_text('{"operation": "info"}\n\nnot json\n')
-    with pytest.raises(InvalidInputError, match="r.jsonl:3"):
+    with pytest.raises(InvalidInputError, match=r"r\.jsonl:3"):
         read_requests(p)
     p.write_text('{"operation": "info"}\n')
     assert read_requests(p)[0].id == "line-1"
