@@ -85,7 +85,8 @@ class SimulationModel:
     kp, kv : (n,)
         Position-servo gains [N m/rad, N m s/rad] (zeros for computed torque).
     non_convex_meshes : tuple of str
-        Mesh obstacles that are not convex: MuJoCo collides their convex hull.
+        Mesh obstacles that are not convex (and not declared ``convex=True``): MuJoCo
+        collides their convex hull.
     """
 
     model: Any
@@ -128,16 +129,25 @@ def _quat_from_rotation(R: FloatArray) -> FloatArray:
     return quat
 
 
-def _is_convex(vertices: FloatArray, faces: npt.NDArray[Any]) -> bool:
-    """Whether a closed triangle mesh is convex: every vertex lies behind every face plane."""
-    tri = vertices[faces]
-    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+def _is_convex(vertices: FloatArray, faces: npt.NDArray[Any], chunk: int = 512) -> bool:
+    """Whether a triangle mesh is convex: each face plane has all vertices on one side.
+
+    Only the convex hull's vertices need testing (they bound every other vertex); faces
+    are processed in chunks so that memory stays ``O(chunk x hull vertices)``.
+    """
+    from scipy.spatial import ConvexHull
+
+    extreme = vertices[ConvexHull(vertices).vertices]
     scale = float(np.ptp(vertices, axis=0).max()) or 1.0
-    offsets = np.einsum("fk,vk->fv", normals, vertices) - np.einsum(
-        "fk,fk->f", normals, tri[:, 0])[:, None]
-    tol = 1e-9 * scale * (np.linalg.norm(normals, axis=1)[:, None] + 1e-300)
-    # Convex iff for each face all vertices are on one side (either orientation).
-    return bool(np.all((offsets <= tol).all(axis=1) | (offsets >= -tol).all(axis=1)))
+    for start in range(0, len(faces), chunk):
+        tri = vertices[faces[start:start + chunk]]
+        normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        offsets = normals @ extreme.T - np.einsum("fk,fk->f", normals, tri[:, 0])[:, None]
+        tol = 1e-9 * scale * (np.linalg.norm(normals, axis=1)[:, None] + 1e-300)
+        one_side = (offsets <= tol).all(axis=1) | (offsets >= -tol).all(axis=1)
+        if not one_side.all():
+            return False
+    return True
 
 
 def _add_obstacle(spec: Any, obstacle: Any, index: int) -> bool:
@@ -187,7 +197,7 @@ def _add_obstacle(spec: Any, obstacle: Any, index: int) -> bool:
         mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
         geom.type = mujoco.mjtGeom.mjGEOM_MESH
         geom.meshname = mesh.name
-        non_convex = not _is_convex(vertices, faces)
+        non_convex = not getattr(obstacle, "convex", False) and not _is_convex(vertices, faces)
     else:
         raise SceneError(f"{where}.shape", f"unknown obstacle shape {shape!r}; valid choices: "
                          "'box', 'sphere', 'capsule', 'cylinder', 'halfspace', 'mesh'")

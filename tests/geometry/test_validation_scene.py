@@ -173,3 +173,22 @@ def test_bimanual_robot_holds_still_among_obstacles() -> None:
     # 14 moving links (torso and both link0 are welded to the world) x 2 obstacles.
     assert len(report.clearances) == 28
     assert {c.obstacle for c in report.clearances} == {"floor", "table"}
+
+
+def test_missing_adjacent_excludes_are_added(tmp_path) -> None:
+    """A user MJCF without <contact><exclude> gets the robot's adjacent pairs excluded."""
+    import re
+
+    robot = load_robot("bimanual14")
+    text = re.sub(r"<contact>.*?</contact>", "", robot.mjcf_path.read_text(), flags=re.S)
+    path = tmp_path / "no_excludes.xml"
+    path.write_text(text)
+    bare = dataclasses.replace(robot, mjcf_path=path)
+    m = build_simulation_model(bare, None).model
+    excluded = {frozenset((mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, s >> 16),
+                           mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, s & 0xFFFF)))
+                for s in m.exclude_signature}
+    wanted = {frozenset(p) for p in robot.adjacent_pairs}
+    assert excluded == wanted
+    report = validate_trajectory(bare, None, np.zeros((2, 14)), 0.05, keep_trace=False)
+    assert report.self_contacts == ()
