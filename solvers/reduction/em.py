@@ -61,12 +61,14 @@ class EMOptions(NamedTuple):
 
 
 class EMTrace(NamedTuple):
-    """Final parameters and the log-likelihood trace of :func:`run_em`."""
+    """Final parameters, the log-likelihood trace of :func:`run_em` and the posterior
+    means ``latents`` (N_d, M) of every demo under the final parameters."""
 
     model: LatentModel
     log_likelihood: FloatArray
     n_iter: int
     converged: bool
+    latents: FloatArray
 
 
 def make_basis(basis: GaussianBasis | int) -> GaussianBasis:
@@ -125,5 +127,6 @@ def run_em(stats: DemoStats, model: LatentModel, omega_step: OmegaStep | None,
         model = LatentModel(omega, mean, cov, noise)
         n_iter += 1
     out = np.array(trace)
-    freeze(out)
-    return EMTrace(model, out, n_iter, converged)
+    latents = es.post_mean
+    freeze(out, latents)
+    return EMTrace(model, out, n_iter, converged, latents)

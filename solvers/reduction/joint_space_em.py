@@ -119,4 +119,5 @@ def fit_joint_space_promp(
     freeze(joint)
     promp = ProMP(b, d, fitted.mean, fitted.cov, fitted.noise_cov,
                   projection=fitted.omega, duration=duration)
-    return ReducedFit(promp, joint, result.log_likelihood, result.n_iter, result.converged)
+    return ReducedFit(promp, joint, result.log_likelihood, result.n_iter, result.converged,
+                      result.latents)

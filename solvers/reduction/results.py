@@ -27,6 +27,8 @@ class ReducedFit(NamedTuple):
         Number of M-steps taken.
     converged : bool
         Whether the relative change of L fell to ``tol`` before ``max_iter``.
+    latents : (N_d, M) array
+        Posterior means E[v | Y^j] of every demo under ``promp`` (M = M_f, or r N_f).
     """
 
     promp: ProMP
@@ -34,3 +36,4 @@ class ReducedFit(NamedTuple):
     log_likelihood: FloatArray
     n_iter: int
     converged: bool
+    latents: FloatArray

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.linalg import floor_covariance
 from promplan.solvers.promp import ProMP
@@ -40,6 +41,7 @@ __all__ = [
     "fit_reduced_promp",
     "initial_model",
     "initial_noise",
+    "model_from_promp",
     "weighted_moments",
 ]
 
@@ -88,6 +90,25 @@ def initial_model(stats: DemoStats, n_latent: int, *, ridge: float = 1e-6,
     return LatentModel(omega, mean, cov, noise)
 
 
+def model_from_promp(init: Any, stats: DemoStats, n_latent: int, omega_init: Any) -> LatentModel:
+    """The EM parameters of a warm-start ProMP, checked against the data and M_f."""
+    if not isinstance(init, ProMP):
+        raise InvalidInputError("init", "a promplan.solvers.promp.ProMP", type(init).__name__)
+    if omega_init is not None:
+        raise InvalidInputError("omega_init", "None when init is given", "both given")
+    if init.n_dofs != stats.n_dofs or init.basis.n_basis != stats.n_basis:
+        raise InvalidInputError("init", f"a ProMP with {stats.n_dofs} DoFs and "
+                                f"{stats.n_basis} basis functions",
+                                f"{init.n_dofs} DoFs, {init.basis.n_basis} basis functions")
+    if init.n_params != n_latent or init.offset is not None:
+        raise InvalidInputError("init", f"n_params = n_latent = {n_latent} and no offset",
+                                f"n_params {init.n_params}, offset "
+                                f"{'set' if init.offset is not None else 'None'}")
+    omega = np.eye(init.n_weights) if init.projection is None else np.array(init.projection)
+    return LatentModel(omega, np.array(init.mean), np.array(init.cov),
+                       np.array(init.noise_cov))
+
+
 def fit_reduced_promp(
     demos: Sequence[Any],
     n_latent: int,
@@ -100,6 +121,7 @@ def fit_reduced_promp(
     tol: float = 1e-7,
     ridge: float = 1e-6,
     omega_init: Any = None,
+    init: ProMP | None = None,
     update_omega: bool = True,
     cov_floor: float = COV_FLOOR,
     noise_floor: float = NOISE_FLOOR,
@@ -125,7 +147,12 @@ def fit_reduced_promp(
     ridge : float
         Ridge of the per-demo weight fits used by the initialisation.
     omega_init : (d N_f, M_f) array, optional
-        Initial Omega (default: PCA, module docstring).
+        Initial Omega (default: PCA, module docstring); mu_v, Sigma_v, Sigma_y are
+        then initialised from the least-squares latents of the ridge weights.
+    init : ProMP, optional
+        Warm start from all the parameters of this ProMP (projection Omega, or I for a
+        full ProMP, mean, cov, noise_cov; its offset must be None), e.g. the current
+        policy of a policy-search loop. Exclusive with ``omega_init``.
     update_omega : bool
         False keeps Omega fixed (with ``omega_init = I`` this is the full-space ProMP EM).
     cov_floor, noise_floor : float
@@ -149,8 +176,12 @@ def fit_reduced_promp(
     n_w = stats.n_dofs * stats.n_basis
     m = check_latent_size(n_latent, n_w, "at most d N_f, the number of weights")
     ridge = check_range("ridge", ridge, low=0.0)
-    omega0 = None if omega_init is None else as_array("omega_init", omega_init, (n_w, m), copy=True)
-    model = initial_model(stats, m, ridge=ridge, omega=omega0, noise_floor=noise_floor)
+    if init is not None:
+        model = model_from_promp(init, stats, m, omega_init)
+    else:
+        omega0 = (None if omega_init is None
+                  else as_array("omega_init", omega_init, (n_w, m), copy=True))
+        model = initial_model(stats, m, ridge=ridge, omega=omega0, noise_floor=noise_floor)
     gram_pinv = np.linalg.pinv(stats.grams[0], hermitian=True) if len(stats.groups) == 1 else None
 
     def omega_step(s: DemoStats, mom: PosteriorMoments) -> FloatArray:
@@ -162,4 +193,5 @@ def fit_reduced_promp(
     promp = ProMP(b, stats.n_dofs, fitted.mean, fitted.cov, fitted.noise_cov,
                   projection=omega, duration=duration)
     freeze(omega)
-    return ReducedFit(promp, omega, result.log_likelihood, result.n_iter, result.converged)
+    return ReducedFit(promp, omega, result.log_likelihood, result.n_iter, result.converged,
+                      result.latents)

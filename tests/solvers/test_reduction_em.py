@@ -436,3 +436,29 @@ def test_bad_input_raises_promplan_errors(small) -> None:
         fit_reduced_promp(demos, 2, basis=basis, omega_init=np.ones((10, 3)))
     with pytest.raises(InvalidInputError, match="tol"):
         fit_reduced_promp(demos, 2, basis=basis, tol=-1.0)
+
+
+# ------------------------------------------------------------- warm start and latents
+
+
+def test_warm_start_continues_the_em_and_latents_are_posterior_means(small) -> None:
+    basis, _, demos = small
+    first = fit_reduced_promp(demos, 2, basis=basis, tol=0, max_iter=10)
+    again = fit_reduced_promp(demos, 2, basis=basis, init=first.promp, tol=0, max_iter=10)
+    assert again.log_likelihood[0] == pytest.approx(first.log_likelihood[-1], rel=1e-12)
+    longer = fit_reduced_promp(demos, 2, basis=basis, tol=0, max_iter=20)
+    np.testing.assert_allclose(again.log_likelihood, longer.log_likelihood[10:], rtol=1e-10)
+    model = LatentModel(first.promp.projection, first.promp.mean, first.promp.cov,
+                        first.promp.noise_cov)
+    for j, (mu, _, _, _) in enumerate(dense_posteriors(demos, basis, model)):
+        np.testing.assert_allclose(first.latents[j], mu, rtol=1e-8, atol=1e-10)
+    # the reduced ProMP survives the plain-dict round trip
+    back = ProMP.from_dict(first.promp.to_dict())
+    np.testing.assert_allclose(back.projection, first.promp.projection)
+    with pytest.raises(InvalidInputError, match="init"):
+        fit_reduced_promp(demos, 3, basis=basis, init=first.promp)
+    with pytest.raises(InvalidInputError, match="omega_init"):
+        fit_reduced_promp(demos, 2, basis=basis, init=first.promp,
+                          omega_init=first.promp.projection)
+    with pytest.raises(InvalidInputError, match="init"):
+        fit_reduced_promp(demos, 2, basis=GaussianBasis(4), init=first.promp)
