@@ -14,6 +14,7 @@ inputs give an identical report.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -56,7 +57,7 @@ def _check_robot(robot: Any) -> Robot:
     return checked
 
 
-def _split_timing(duration: Any, t: Any, n_waypoints: int) -> tuple[Any, Any]:
+def _split_timing(duration: Any, t: Any) -> tuple[Any, Any]:
     """Accept ``duration`` positionally as either a scalar [s] or the times (N,) [s]."""
     if t is None and duration is not None and np.ndim(duration) == 1:
         return None, duration
@@ -64,8 +65,8 @@ def _split_timing(duration: Any, t: Any, n_waypoints: int) -> tuple[Any, Any]:
 
 
 def validate_trajectory(
-    robot: Any,
-    scene: Scene | None,
+    robot: Robot,
+    scene: Scene | Mapping[str, Any] | None,
     Q: Any,
     duration: Any = None,
     *,
@@ -92,8 +93,8 @@ def validate_trajectory(
     ----------
     robot : Robot
         A robot with an MJCF model (``load_robot("arm7")``).
-    scene : Scene or None
-        Obstacles (None: none).
+    scene : Scene, dict or None
+        Obstacles (None: none); a dict is read with ``Scene.from_dict`` (the JSON format).
     Q : (N, n) [rad]
         Planned joint positions, N >= 2 waypoints, n = ``robot.n_dofs``.
     duration : float [s] or (N,) [s], optional
@@ -116,7 +117,8 @@ def validate_trajectory(
     distance_cap : float
         Distances are exact up to this value [m] (farther pairs report the cap).
     clearance_threshold : float
-        A pair closer than this [m] (but not penetrating) is a near miss.
+        A pair closer than this [m] (but not penetrating) is a near miss; at most
+        ``distance_cap``.
     require_clearance : bool
         Count near misses as failures.
     tracking_tolerance : float
@@ -155,7 +157,7 @@ def validate_trajectory(
                                 f"shape {Q_arr.shape}")
     Qd_arr = None if Qd is None else as_array("Qd", Qd, ("N", n), sizes=sizes)
     Qdd_arr = None if Qdd is None else as_array("Qdd", Qdd, ("N", n), sizes=sizes)
-    duration, t = _split_timing(duration, t, Q_arr.shape[0])
+    duration, t = _split_timing(duration, t)
     t_arr = waypoint_times(Q_arr.shape[0], duration, t)
     sim_dt = check_range("sim_dt", sim_dt, 0.0, 0.01, low_open=True)
     n_steps = max(1, round(float(t_arr[-1]) / sim_dt))
@@ -165,12 +167,15 @@ def validate_trajectory(
     frequency = check_range("frequency", frequency, 0.0, low_open=True)
     damping_ratio = check_range("damping_ratio", damping_ratio, 0.0, low_open=True)
     distance_cap = check_range("distance_cap", distance_cap, 0.0, low_open=True)
-    clearance_threshold = check_range("clearance_threshold", clearance_threshold, 0.0)
+    clearance_threshold = check_range("clearance_threshold", clearance_threshold, 0.0,
+                                      distance_cap)
     tracking_tolerance = check_range("tracking_tolerance", tracking_tolerance, 0.0)
     position_tolerance = check_range("position_tolerance", position_tolerance, 0.0)
     velocity_tolerance = check_range("velocity_tolerance", velocity_tolerance, 0.0)
     contact_tolerance = check_range("contact_tolerance", contact_tolerance, 0.0)
 
+    if isinstance(scene, Mapping):
+        scene = Scene.from_dict(scene)
     sim = build_simulation_model(robot, scene, controller=controller, sim_dt=sim_dt,
                                  q0=Q_arr[0], servo_frequency=frequency,
                                  servo_damping_ratio=damping_ratio)

@@ -230,8 +230,11 @@ def test_same_inputs_give_identical_reports(arm) -> None:
 
 
 def test_report_dict_is_json_safe(arm) -> None:
-    report = validate_trajectory(arm, Scene((Obstacle.halfspace("floor"),)),
-                                 min_jerk(QA, QB, 11), 1.0, keep_trace=False)
+    scene = Scene((Obstacle.halfspace("floor"),))
+    report = validate_trajectory(arm, scene, min_jerk(QA, QB, 11), 1.0, keep_trace=False)
+    # The scene may come as its JSON dict (as a service request carries it).
+    assert validate_trajectory(arm, scene.to_dict(), min_jerk(QA, QB, 11), 1.0,
+                               keep_trace=False) == report
     d = report.to_dict()
     text = json.dumps(d, allow_nan=False)
     back = json.loads(text)
@@ -306,6 +309,8 @@ def test_bad_inputs_raise_clear_errors(arm) -> None:
         validate_trajectory(arm, None, Q, 1.0, Qd=np.zeros((10, 7)))
     with pytest.raises(InvalidInputError, match="distance_cap"):
         validate_trajectory(arm, None, Q, 1.0, distance_cap=0.0)
+    with pytest.raises(InvalidInputError, match="clearance_threshold"):
+        validate_trajectory(arm, None, Q, 1.0, distance_cap=0.1, clearance_threshold=0.2)
     with pytest.raises(InvalidInputError, match="robot"):
         validate_trajectory(object(), None, Q, 1.0)
     with pytest.raises(ModelError, match="MJCF"):
