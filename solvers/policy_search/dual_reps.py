@@ -52,6 +52,7 @@ from promplan.solvers.policy_search._common import (
     return_scale,
     sample_kl,
 )
+from promplan.solvers.policy_search.reps import solve_reps
 from promplan.validation import FloatArray, as_array, check_choice, check_range, freeze
 
 __all__ = ["DualRepsResult", "dual_reps_dual", "dual_reps_log_ratios", "gaussian_logpdf",
@@ -82,7 +83,8 @@ class DualRepsResult(NamedTuple):
     iterations : int
         Newton iterations over all tried active sets.
     status : str
-        ``"optimal"``.
+        ``"optimal"`` (a multiplier active), or the episodic REPS status when
+        lambda = kappa = 0 solves it (``"optimal"``, ``"greedy"``, ``"returns_equal"``).
     solver : str
     effective_sample_size : float
     """
@@ -311,20 +313,37 @@ def solve_dual_reps(
     scale = return_scale(r, lbase) or 1.0
     rs = (r[used] - np.max(r[used])) / scale
     args = (rs, lb_[used], lg[used], lbase[used], eps, xi, eg)
+    problem = {"epsilon": eps, "xi": xi, "epsilon_good": eg}
+    bounds = (have_bad, have_good, xi, eg, tol)
+    # active set {} (lambda = kappa = 0) is episodic REPS: its robust solver also covers
+    # the greedy and flat cases (eta = 0 / inf)
+    reps = solve_reps(r[used], eps, importance_weights=np.exp(lbase[used]), solver=solver)
+    p_reps = np.array(reps.weights)
+    if _feasible(p_reps, reps.sample_kl, lb_[used], lg[used], bounds):
+        return _result(n, used, p_reps, (reps.eta, 0.0, 0.0), (), reps.iterations,
+                       reps.status, solver, lb_, lg, lbase, have_bad, have_good, eps, xi, eg,
+                       float(np.max(r[used])), scale, args)
     y0 = np.array([1.0 / np.sqrt(2.0 * eps), 0.0, 0.0])
-    total = 0
+    total = reps.iterations
     found: tuple[FloatArray, tuple[str, ...]] | None = None
     if solver == "casadi":
         from promplan.solvers.policy_search.casadi_duals import casadi_dual_reps_dual
 
-        y, total = casadi_dual_reps_dual(rs, lb_[used] if have_bad else None,
-                                         lg[used] if have_good else None, lbase[used],
-                                         eps, xi, eg)
+        try:
+            y, its = casadi_dual_reps_dual(rs, lb_[used] if have_bad else None,
+                                           lg[used] if have_good else None, lbase[used],
+                                           eps, xi, eg)
+        except NoSolutionFound as exc:
+            raise NoSolutionFound(problem, exc.result, str(exc)) from exc
+        total += its
         act = tuple(nm for nm, v in (("lambda", y[1]), ("kappa", y[2])) if v > 1e-9)
-        found = (y, act)
+        _, _, _, p_c, klq_c = _terms(y, *args)
+        if _feasible(p_c, klq_c, lb_[used], lg[used], bounds, tol_kl=1e-6):
+            found = (y, act)
     else:
         for lam_free, kap_free in product((False, True), repeat=2):
-            if (lam_free and not have_bad) or (kap_free and not have_good):
+            if (not lam_free and not kap_free) or (lam_free and not have_bad) or (
+                    kap_free and not have_good):
                 continue
             free = np.array([True, lam_free, kap_free])
             y, its, ok = _newton_free(y0, free, args, tol, max_iter)
@@ -340,22 +359,46 @@ def solve_dual_reps(
                 break
     if found is None:
         raise NoSolutionFound(
-            {"epsilon": eps, "xi": xi, "epsilon_good": eg}, {"iterations": total},
+            problem, {"iterations": total},
             "Dual REPS: no KKT point; KL(pi||p_bad) >= xi (and KL(pi||p_good) <= "
             "epsilon_good) cannot hold within KL(p||q) <= epsilon on these rollouts")
     y, act = found
-    g_std, grad, _, p_used, klq = _terms(y, *args)
+    _, _, _, p_used, _ = _terms(y, *args)
+    return _result(n, used, p_used, (y[0] * scale, y[1] * scale, y[2] * scale), act, total,
+                   "optimal", solver, lb_, lg, lbase, have_bad, have_good, eps, xi, eg,
+                   float(np.max(r[used])), scale, args, y)
+
+
+def _feasible(p: FloatArray, klq: float, lb_: FloatArray, lg: FloatArray,
+              bounds: tuple[bool, bool, float, float, float], tol_kl: float = 1e-8) -> bool:
+    """Primal feasibility of weights p (on the used samples) for the two KL bounds."""
+    have_bad, have_good, xi, eg, _ = bounds
+    ok_bad = not have_bad or klq + float(p @ lb_) >= xi - tol_kl
+    ok_good = not have_good or klq + float(p @ lg) <= eg + tol_kl
+    return bool(ok_bad and ok_good)
+
+
+def _result(n: int, used: np.ndarray, p_used: FloatArray, mult: tuple[float, float, float],
+            act: tuple[str, ...], its: int, status: str, solver: str, lb_: FloatArray,
+            lg: FloatArray, lbase: FloatArray, have_bad: bool, have_good: bool, eps: float,
+            xi: float, eg: float, r_max: float, scale: float, args: tuple[Any, ...],
+            y_std: FloatArray | None = None) -> DualRepsResult:
     p = np.zeros(n)
     p[used] = p_used
     freeze(p)
+    klq = sample_kl(p, lbase)
     klb = klq + float(p_used @ lb_[used]) if have_bad else float("nan")
     klg = klq + float(p_used @ lg[used]) if have_good else float("nan")
-    g = g_std * scale + float(np.max(r[used]))
-    grad = np.array([grad[0], grad[1] if have_bad else 0.0, grad[2] if have_good else 0.0])
+    if y_std is not None:
+        g = _terms(y_std, *args)[0] * scale + r_max
+    else:   # lambda = kappa = 0: g = E_p[R] + eta (eps - KL), the REPS dual (and primal) value
+        e_r = float(p_used @ (args[0] * scale + r_max))
+        g = e_r + mult[0] * (eps - klq) if np.isfinite(mult[0]) else e_r
+    grad = np.array([eps - klq, klb - xi if have_bad else 0.0, eg - klg if have_good else 0.0])
     freeze(grad)
     return DualRepsResult(
-        eta=float(y[0] * scale), lam=float(y[1] * scale), kappa=float(y[2] * scale),
-        weights=p, sample_kl=sample_kl(p, lbase), kl_bad=klb, kl_good=klg,
-        dual_value=float(g), gradient=grad, active=act, iterations=total,
-        status="optimal", solver=solver, effective_sample_size=effective_sample_size(p),
+        eta=float(mult[0]), lam=float(mult[1]), kappa=float(mult[2]), weights=p,
+        sample_kl=klq, kl_bad=klb, kl_good=klg, dual_value=float(g), gradient=grad,
+        active=act, iterations=its, status=status, solver=solver,
+        effective_sample_size=effective_sample_size(p),
     )

@@ -309,3 +309,25 @@ def test_reps_robust_over_random_inputs(seed: int, n: int, log_eps: float, ties:
     else:
         assert res.status == "returns_equal"
         assert np.all(r == r[0])
+
+
+def test_dual_reps_dual_value_and_greedy_case() -> None:
+    _, r, l_bad, _, _ = _dual_setup()
+    a = solve_dual_reps(r, 0.5, l_bad, 0.0)
+    assert a.dual_value == pytest.approx(solve_reps(r, 0.5).dual_value, rel=1e-10)
+    xi = a.kl_bad + 0.1
+    b = solve_dual_reps(r, 0.5, l_bad, xi)
+    assert b.active == ("lambda",)
+    g, grad, _ = dual_reps_dual(np.array([b.eta, b.lam, b.kappa]), r, l_bad, 0.5, xi)
+    assert b.dual_value == pytest.approx(g, rel=1e-9)
+    assert np.max(np.abs(grad[:2])) < 1e-6
+    assert b.dual_value >= b.weights @ r - 1e-9          # weak duality
+    # an epsilon the greedy weights satisfy: eta = 0, status from REPS, constraint checked
+    g = solve_dual_reps(r, 10.0, l_bad, 0.5)
+    assert g.status == "greedy" and g.eta == 0.0 and g.kl_bad >= 0.5
+
+
+def test_dual_reps_casadi_checks_feasibility() -> None:
+    _, r, l_bad, _, _ = _dual_setup()
+    with pytest.raises(NoSolutionFound):
+        solve_dual_reps(r, 0.5, l_bad, 50.0, solver="casadi")
