@@ -28,4 +28,18 @@ def examples() -> dict[str, dict[str, Any]]:
         "condition_promp": {"promp": promp, "observations": [
             {"phase": 1.0, "value": [0.3, 0.2]}], "n_steps": 10},
         "promp_trajectory": {"promp": promp, "n_steps": 20, "n_samples": 2},
+        "reps": {"returns": np.linspace(-1, 1, 20).tolist(), "epsilon": 0.5},
+        "contextual_reps": {"returns": np.sin(np.arange(20.0)).tolist(),
+                            "contexts": np.cos(np.arange(40.0)).reshape(20, 2).tolist(),
+                            "epsilon": 0.5},
+        "dual_reps": {"returns": np.linspace(-1, 1, 20).tolist(), "epsilon": 0.5,
+                      "log_ratio_bad": np.cos(np.arange(20.0)).tolist(), "xi": 0.1},
+        "pi2": {"costs": np.linspace(0, 1, 10).tolist(), "h": 5.0},
+        "check_collision": {"robot": "arm7", "Q": np.zeros((5, 7)).tolist(), "scene": SCENE},
+        "validate": {"robot": "arm7", "Q": np.zeros((10, 7)).tolist(), "duration": 0.2,
+                     "scene": SCENE},
     }
+
+
+SCENE = {"obstacles": [{"name": "ball", "shape": "sphere", "radius": 0.1,
+                        "pose": {"position": [0.4, 0.0, 0.5], "quaternion": [1, 0, 0, 0]}}]}

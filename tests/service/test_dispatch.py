@@ -118,3 +118,26 @@ def test_infeasible_maps_from_no_solution_found() -> None:
     from promplan.service.dispatch import service_error_from
 
     assert service_error_from(NoSolutionFound(None, "x")).code == "infeasible"
+
+
+def test_scene_errors_carry_the_field_path_and_files_are_not_read() -> None:
+    if "check_collision" not in registry():
+        pytest.skip("collision library not installed")
+    bad = {"Q": [[0.0] * 7], "scene": {"obstacles": [{"name": "m", "shape": "mesh",
+                                                       "source": "/etc/passwd"}]}}
+    doc = _serve("check_collision", {"schema": 1, "params": bad})
+    assert doc["error"]["code"] == "invalid_request"
+    assert doc["error"]["field"] == "params.scene.obstacles[0].source"
+    wrong = {"Q": [[0.0] * 3], "robot": "arm7"}
+    doc = _serve("check_collision", {"schema": 1, "params": wrong})
+    assert doc["error"]["field"] == "params.Q"
+    doc = _serve("check_collision", {"schema": 1, "params": {**wrong, "robot": "nope"}})
+    assert doc["error"]["field"] == "params.robot" and "arm7" in doc["error"]["message"]
+
+
+def test_reps_reply_realises_the_kl_bound() -> None:
+    reply = call("reps", {"returns": np.linspace(-3, 3, 50), "epsilon": 0.3})
+    assert reply.sample_kl == pytest.approx(0.3, abs=1e-6)
+    assert reply.weights.sum() == pytest.approx(1.0)
+    flat = call("reps", {"returns": np.ones(4), "epsilon": 0.3})
+    assert flat.eta is None  # infinite temperature travels as null
