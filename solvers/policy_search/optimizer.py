@@ -130,7 +130,7 @@ class PolicySearchOptimizer:
     kl_bound : float, optional
         Gaussian-KL bound of ``"kl_bounded"`` (default ``epsilon``) [nats].
     n_samples : int, optional
-        Rollouts per ``ask`` (default ``max(10, 4 + 3 ln M)``, CMA-ES' rule, doubled).
+        Rollouts per ``ask`` (default ``max(10, 2 floor(4 + 3 ln M))``: twice CMA-ES' rule).
     seed : int or numpy.random.Generator, optional
         Seed of the sampling generator.
     h : float
