@@ -23,6 +23,7 @@ from promplan.solvers.reduction.estep import LatentModel, e_step
 from promplan.solvers.reduction.mstep import (
     COV_FLOOR,
     NOISE_FLOOR,
+    NOISE_REL_FLOOR,
     PosteriorMoments,
     posterior_moments,
     update_latent_gaussian,
@@ -34,6 +35,7 @@ __all__ = [
     "EMOptions",
     "EMTrace",
     "check_latent_size",
+    "data_noise_floor",
     "make_basis",
     "prepare_stats",
     "run_em",
@@ -78,11 +80,22 @@ def make_basis(basis: GaussianBasis | int) -> GaussianBasis:
     return GaussianBasis(check_int("basis", basis, low=1))
 
 
-def prepare_stats(demos: Any, basis: GaussianBasis | int, weights: Any,
-                  phases: Any) -> tuple[GaussianBasis, DemoStats]:
-    """Validate the inputs of a fit and compute the sufficient statistics once."""
+def prepare_stats(demos: Any, basis: GaussianBasis | int, weights: Any, phases: Any,
+                  options: EMOptions) -> tuple[GaussianBasis, DemoStats, EMOptions]:
+    """Validate the inputs of a fit, compute the sufficient statistics once and set the
+    data-relative noise floor (:func:`data_noise_floor`) in the checked options."""
     b = make_basis(basis)
-    return b, compute_demo_stats(demos, b, weights=weights, phases=phases)
+    stats = compute_demo_stats(demos, b, weights=weights, phases=phases)
+    checked = options.checked()
+    return b, stats, checked._replace(noise_floor=data_noise_floor(stats, checked.noise_floor))
+
+
+def data_noise_floor(stats: DemoStats, absolute: float) -> float:
+    """Absolute eigenvalue floor of Sigma_y: ``max(absolute, NOISE_REL_FLOOR * ms)``,
+    ``ms = sum_j d_j tr(Q_j) / (d sum_j d_j n_j)`` the data's mean square [units^2]."""
+    ms = float(np.trace(np.tensordot(stats.weights, stats.Q, axes=1)))
+    ms /= stats.n_dofs * float(stats.weights @ stats.lengths)
+    return max(absolute, NOISE_REL_FLOOR * ms)
 
 
 def check_latent_size(n_latent: int, limit: int, reason: str) -> int:

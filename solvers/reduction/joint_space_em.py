@@ -102,13 +102,14 @@ def fit_joint_space_promp(
     LatentSizeError
         ``n_latent`` outside [1, d].
     """
-    options = EMOptions(max_iter, tol, cov_floor, noise_floor).checked()
-    b, stats = prepare_stats(demos, basis, weights, phases)
+    b, stats, options = prepare_stats(demos, basis, weights, phases,
+                                      EMOptions(max_iter, tol, cov_floor, noise_floor))
     d, nf = stats.n_dofs, stats.n_basis
     r = check_latent_size(n_latent, d, "at most d, the number of DoFs")
     ridge = check_range("ridge", ridge, low=0.0)
     omega0 = None if omega_init is None else as_array("omega_init", omega_init, (d, r), copy=True)
-    model = initial_joint_model(stats, r, ridge=ridge, omega=omega0, noise_floor=noise_floor)
+    model = initial_joint_model(stats, r, ridge=ridge, omega=omega0,
+                                noise_floor=options.noise_floor)
 
     def omega_step(s: DemoStats, mom: PosteriorMoments) -> FloatArray:
         return projection_from_joint(update_omega_joint(s, mom, r), nf)

@@ -17,9 +17,12 @@ conditional-maximisation EM whose marginal likelihood cannot decrease:
   / sum_j d_j n_j`` (A.11 corrected; ``sum_j d_j n_j = D N_t`` for equal lengths).
 
 The floors: ``Sigma_v`` and ``Sigma_y`` are symmetrised and their eigenvalues
-lifted to ``max(absolute, floor * trace / n)`` (:func:`promplan.solvers.linalg.floor_covariance`);
-with the defaults (``floor = 1e-10``, absolute noise floor ``1e-12`` [units^2]) the
-floors are inactive on any data with noise above round-off.
+lifted to ``max(absolute, floor * trace / n)`` (:func:`promplan.solvers.linalg.floor_covariance`),
+``floor = 1e-10``; for Sigma_y the absolute level is
+``max(noise_floor, 1e-8 * mean_j,t |y_t|^2 / d)`` (noise std at least 1e-4 of the data's
+RMS; below that the residual scatter computed from sufficient statistics is round-off).
+The floors are inactive on data with a noise above that level; when active they may
+lower L by round-off-sized amounts.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ from promplan.validation import FloatArray
 __all__ = [
     "COV_FLOOR",
     "NOISE_FLOOR",
+    "NOISE_REL_FLOOR",
     "PosteriorMoments",
     "floor_cov",
     "kron_trace",
@@ -50,6 +54,9 @@ __all__ = [
 COV_FLOOR = 1e-10
 #: Absolute eigenvalue floor of Sigma_y [DoF units^2].
 NOISE_FLOOR = 1e-12
+#: Floor of Sigma_y relative to the data's mean square per DoF (noise std >= 1e-4 RMS):
+#: below it the residual scatter, computed from sufficient statistics, is round-off.
+NOISE_REL_FLOOR = 1e-8
 
 
 def floor_cov(cov: FloatArray, floor: float = COV_FLOOR, absolute: float = 0.0) -> FloatArray:

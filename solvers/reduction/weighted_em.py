@@ -171,8 +171,8 @@ def fit_reduced_promp(
     LatentSizeError
         ``n_latent`` outside [1, d N_f].
     """
-    options = EMOptions(max_iter, tol, cov_floor, noise_floor).checked()
-    b, stats = prepare_stats(demos, basis, weights, phases)
+    b, stats, options = prepare_stats(demos, basis, weights, phases,
+                                      EMOptions(max_iter, tol, cov_floor, noise_floor))
     n_w = stats.n_dofs * stats.n_basis
     m = check_latent_size(n_latent, n_w, "at most d N_f, the number of weights")
     ridge = check_range("ridge", ridge, low=0.0)
@@ -181,7 +181,7 @@ def fit_reduced_promp(
     else:
         omega0 = (None if omega_init is None
                   else as_array("omega_init", omega_init, (n_w, m), copy=True))
-        model = initial_model(stats, m, ridge=ridge, omega=omega0, noise_floor=noise_floor)
+        model = initial_model(stats, m, ridge=ridge, omega=omega0, noise_floor=options.noise_floor)
     gram_pinv = np.linalg.pinv(stats.grams[0], hermitian=True) if len(stats.groups) == 1 else None
 
     def omega_step(s: DemoStats, mom: PosteriorMoments) -> FloatArray:

@@ -462,3 +462,22 @@ def test_warm_start_continues_the_em_and_latents_are_posterior_means(small) -> N
                           omega_init=first.promp.projection)
     with pytest.raises(InvalidInputError, match="init"):
         fit_reduced_promp(demos, 2, basis=GaussianBasis(4), init=first.promp)
+
+
+def test_covariances_stay_positive_definite_on_degenerate_data() -> None:
+    """Noise-free demos in a 1-D family, fewer demos than latent dimensions: the floors."""
+    rng = np.random.default_rng(0)
+    basis = GaussianBasis(5)
+    g = basis(np.linspace(0.0, 1.0, 30))
+    w = rng.standard_normal((2, 5))
+    demos = [g @ (w * (1 + 0.1 * rng.standard_normal())).T for _ in range(3)]
+    mean_square = np.mean([np.mean(y**2) for y in demos])
+    for m in (1, 5, 10):
+        fit = fit_reduced_promp(demos, m, basis=basis, max_iter=200)
+        assert np.all(np.isfinite(fit.log_likelihood))
+        noise = np.linalg.eigvalsh(fit.promp.noise_cov)
+        assert noise.min() >= 1e-8 * mean_square * (1 - 1e-9)
+        assert np.linalg.eigvalsh(fit.promp.cov).min() > 0.0
+        np.linalg.cholesky(fit.promp.cov)
+        ll = fit.log_likelihood
+        assert np.all(np.diff(ll) >= -1e-9 * np.abs(ll[1:]))
