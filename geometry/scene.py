@@ -44,7 +44,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -82,6 +82,14 @@ _SHAPE_KEYS: dict[str, tuple[str, ...]] = {
     "mesh": ("file", "scale", "vertices", "faces", "convex"),
 }
 _COMMON_KEYS = ("name", "shape", "pose")
+_PARAMS: dict[str, tuple[str, ...]] = {  # Obstacle fields per shape (source/scale optional)
+    "box": ("half_extents",),
+    "sphere": ("radius",),
+    "capsule": ("radius", "length"),
+    "cylinder": ("radius", "length"),
+    "halfspace": (),
+    "mesh": ("vertices", "faces", "source", "scale"),
+}
 _POSE_KEYS = ("position", "quaternion", "matrix")
 
 
@@ -194,23 +202,27 @@ def _choice(where: str, value: Any, choices: Sequence[str], what: str) -> str:
     return value
 
 
+def _join(where: str, key: str) -> str:
+    return f"{where}.{key}" if where else key
+
+
 def _mesh_arrays(where: str, vertices: Any, faces: Any) -> tuple[FloatArray, npt.NDArray[Any]]:
-    V: FloatArray = _array(f"{where}.vertices", vertices, (None, 3))
+    vkey, fkey = _join(where, "vertices"), _join(where, "faces")
+    V: FloatArray = _array(vkey, vertices, (None, 3))
     try:
         F_float = np.asarray(faces, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise SceneError(f"{where}.faces", "expected an integer array of shape (F, 3)") from exc
+        raise SceneError(fkey, "expected an integer array of shape (F, 3)") from exc
     if F_float.ndim != 2 or F_float.shape[1] != 3 or F_float.shape[0] == 0:
-        raise SceneError(f"{where}.faces", f"expected shape (F, 3) with F >= 1, got "
-                         f"{F_float.shape}")
+        raise SceneError(fkey, f"expected shape (F, 3) with F >= 1, got {F_float.shape}")
     if not np.all(np.isfinite(F_float)) or np.any(F_float != np.round(F_float)):
-        raise SceneError(f"{where}.faces", "expected integer vertex indices")
+        raise SceneError(fkey, "expected integer vertex indices")
     F = F_float.astype(np.int64)
     if V.shape[0] < 3:
-        raise SceneError(f"{where}.vertices", f"expected at least 3 vertices, got {V.shape[0]}")
+        raise SceneError(vkey, f"expected at least 3 vertices, got {V.shape[0]}")
     if F.min() < 0 or F.max() >= V.shape[0]:
-        raise SceneError(f"{where}.faces", f"vertex indices must lie in [0, {V.shape[0] - 1}], "
-                         f"got [{F.min()}, {F.max()}]")
+        raise SceneError(fkey, f"vertex indices must lie in [0, {V.shape[0] - 1}], got "
+                         f"[{F.min()}, {F.max()}]")
     return V, F
 
 
@@ -239,8 +251,9 @@ class Obstacle:
     """One obstacle: a shape with its parameters and a world pose.
 
     Use the constructors :meth:`box`, :meth:`sphere`, :meth:`capsule`, :meth:`cylinder`,
-    :meth:`halfspace`, :meth:`mesh` and :meth:`mesh_file` (they validate); arrays are
-    read-only.
+    :meth:`halfspace`, :meth:`mesh` and :meth:`mesh_file`, or the fields directly
+    (``Obstacle("ball", "sphere", radius=0.1, pose=T)``): every construction is validated
+    (SceneError naming the field) and the arrays are stored read-only.
 
     Attributes
     ----------
@@ -264,7 +277,7 @@ class Obstacle:
 
     name: str
     shape: str
-    pose: FloatArray
+    pose: FloatArray = field(default_factory=lambda: np.eye(4))
     half_extents: FloatArray | None = None
     radius: float | None = None
     length: float | None = None
@@ -274,35 +287,70 @@ class Obstacle:
     scale: FloatArray | None = None
     convex: bool = False
 
+    def __post_init__(self) -> None:
+        def put(key: str, value: Any) -> None:
+            if isinstance(value, np.ndarray):
+                value = value.copy()
+                freeze(value)
+            object.__setattr__(self, key, value)
+
+        if not isinstance(self.name, str) or not self.name:
+            raise SceneError("name", f"expected a non-empty string, got {self.name!r}")
+        shape = _choice("shape", self.shape, SHAPES, "obstacle shape")
+        put("pose", _check_pose("pose", np.eye(4) if self.pose is None else self.pose))
+        needed = _PARAMS[shape]
+        for key in ("half_extents", "radius", "length", "vertices", "faces", "source", "scale"):
+            value = getattr(self, key)
+            if key in needed and key not in ("source", "scale") and value is None:
+                raise SceneError(key, f"required for shape {shape!r}")
+            if key not in needed and value is not None:
+                raise SceneError(key, f"not a parameter of shape {shape!r}; its parameters: "
+                                 + (", ".join(repr(k) for k in needed) or "none"))
+        if shape == "box":
+            h = _vector("half_extents", self.half_extents, 3)
+            for i, v in enumerate(h):
+                _positive(f"half_extents[{i}]", v)
+            put("half_extents", h)
+        if self.radius is not None:
+            put("radius", _positive("radius", self.radius))
+        if self.length is not None:
+            put("length", _positive("length", self.length))
+        if shape == "mesh":
+            V, F = _mesh_arrays("", self.vertices, self.faces)
+            put("vertices", V)
+            put("faces", F)
+            if self.source is not None and not isinstance(self.source, str):
+                raise SceneError("source", f"expected a path string, got {self.source!r}")
+            if self.scale is not None:
+                put("scale", _scale("scale", self.scale))
+        if not isinstance(self.convex, (bool, np.bool_)):
+            raise SceneError("convex", f"expected True or False, got {self.convex!r}")
+        put("convex", bool(self.convex))
+
     # -- constructors -------------------------------------------------------------
 
     @classmethod
     def box(cls, name: str, half_extents: npt.ArrayLike, pose: npt.ArrayLike | None = None,
             ) -> Obstacle:
         """Box of half sizes ``half_extents (3,)`` [m] centred at the pose origin."""
-        h = _vector("half_extents", half_extents, 3)
-        for i, v in enumerate(h):
-            _positive(f"half_extents[{i}]", v)
-        return cls._make(name, "box", pose, half_extents=h)
+        return cls._make(name, "box", pose, half_extents=half_extents)
 
     @classmethod
     def sphere(cls, name: str, radius: float, pose: npt.ArrayLike | None = None) -> Obstacle:
         """Sphere of ``radius`` [m] centred at the pose origin."""
-        return cls._make(name, "sphere", pose, radius=_positive("radius", radius))
+        return cls._make(name, "sphere", pose, radius=radius)
 
     @classmethod
     def capsule(cls, name: str, radius: float, length: float,
                 pose: npt.ArrayLike | None = None) -> Obstacle:
         """Capsule: points within ``radius`` of the z segment of full ``length`` [m]."""
-        return cls._make(name, "capsule", pose, radius=_positive("radius", radius),
-                         length=_positive("length", length))
+        return cls._make(name, "capsule", pose, radius=radius, length=length)
 
     @classmethod
     def cylinder(cls, name: str, radius: float, length: float,
                  pose: npt.ArrayLike | None = None) -> Obstacle:
         """Cylinder of ``radius`` and full ``length`` along local z [m]."""
-        return cls._make(name, "cylinder", pose, radius=_positive("radius", radius),
-                         length=_positive("length", length))
+        return cls._make(name, "cylinder", pose, radius=radius, length=length)
 
     @classmethod
     def halfspace(cls, name: str, pose: npt.ArrayLike | None = None) -> Obstacle:
@@ -313,8 +361,7 @@ class Obstacle:
     def mesh(cls, name: str, vertices: npt.ArrayLike, faces: npt.ArrayLike,
              pose: npt.ArrayLike | None = None, *, convex: bool = False) -> Obstacle:
         """Triangle mesh ``vertices (V, 3)`` [m], ``faces (F, 3)`` in the obstacle frame."""
-        V, F = _mesh_arrays("mesh", vertices, faces)
-        return cls._make(name, "mesh", pose, vertices=V, faces=F, convex=bool(convex))
+        return cls._make(name, "mesh", pose, vertices=vertices, faces=faces, convex=convex)
 
     @classmethod
     def mesh_file(cls, name: str, path: str | Path, pose: npt.ArrayLike | None = None, *,
@@ -330,12 +377,7 @@ class Obstacle:
 
     @classmethod
     def _make(cls, name: str, shape: str, pose: npt.ArrayLike | None, **params: Any) -> Obstacle:
-        if not isinstance(name, str) or not name:
-            raise SceneError("name", f"expected a non-empty string, got {name!r}")
-        T = np.eye(4) if pose is None else _check_pose("pose", pose).copy()
-        for value in (T, *params.values()):
-            if isinstance(value, np.ndarray):
-                freeze(value)
+        T: Any = np.eye(4) if pose is None else pose  # validated in __post_init__
         return cls(name=name, shape=shape, pose=T, **params)
 
     # -- value semantics ----------------------------------------------------------
@@ -363,9 +405,7 @@ class Obstacle:
 
     def with_pose(self, pose: npt.ArrayLike) -> Obstacle:
         """The same obstacle at another world pose (4, 4)."""
-        T = _check_pose("pose", pose).copy()
-        freeze(T)
-        return Obstacle(**{**self._fields(), "pose": T})
+        return Obstacle(**{**self._fields(), "pose": pose})
 
     def _fields(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in ("name", "shape", "pose", "half_extents", "radius",
@@ -441,20 +481,25 @@ class Obstacle:
             raise SceneError(f"{where}.{exc.field}", str(exc).split(": ", 1)[-1]) from exc
 
 
+def _scale(where: str, scale: Any) -> FloatArray:
+    try:
+        s_arr = np.asarray(scale, dtype=float)
+    except (TypeError, ValueError):
+        s_arr = np.array(np.nan)
+    if s_arr.shape not in ((), (3,)) or not np.all(np.isfinite(s_arr)) or np.any(s_arr <= 0):
+        raise SceneError(where, f"expected a positive number or 3 positive numbers, got "
+                         f"{scale!r}")
+    out: FloatArray = np.broadcast_to(s_arr, (3,)).astype(float).copy()
+    return out
+
+
 def _mesh_from_file(where: str, scale_where: str, name: str, source: str, pose: Any,
                     scale: Any, convex: bool, base_dir: Path) -> Obstacle:
     path = Path(source)
     if not path.is_absolute():
         path = base_dir / path
     V, F = _load_mesh_file(where, path)
-    try:
-        s_arr = np.asarray(scale, dtype=float)
-    except (TypeError, ValueError):
-        s_arr = np.array(np.nan)
-    if s_arr.shape not in ((), (3,)) or not np.all(np.isfinite(s_arr)) or np.any(s_arr <= 0):
-        raise SceneError(scale_where, f"expected a positive number or 3 positive numbers, "
-                         f"got {scale!r}")
-    s = np.broadcast_to(s_arr, (3,)).astype(float).copy()
+    s = _scale(scale_where, scale)
     return Obstacle._make(name, "mesh", pose, vertices=V * s, faces=F, source=source, scale=s,
                           convex=convex)
 

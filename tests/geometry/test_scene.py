@@ -226,3 +226,22 @@ def test_random_scenes_round_trip(data: st.DataObject) -> None:
     assert back == scene
     for a, b in zip(scene, back, strict=True):
         assert np.allclose(a.pose, b.pose, atol=1e-12)
+
+
+def test_direct_construction_is_validated() -> None:
+    T = pose_from_position_quaternion([1, 2, 3])
+    ball = Obstacle("ball", "sphere", radius=0.1, pose=T)
+    assert ball == Obstacle.sphere("ball", 0.1, T)
+    assert not ball.pose.flags.writeable
+    assert np.allclose(Obstacle("floor", "halfspace").pose, np.eye(4))
+    with pytest.raises(SceneError, match="required") as info:
+        Obstacle("c", "capsule", radius=0.1)
+    assert info.value.field == "length"
+    with pytest.raises(SceneError, match="'radius'") as info:
+        Obstacle("s", "sphere", radius=0.1, half_extents=[1, 1, 1])
+    assert info.value.field == "half_extents"
+    with pytest.raises(SceneError, match="valid choices"):
+        Obstacle("x", "cone")
+    with pytest.raises(SceneError) as info:
+        Obstacle("m", "mesh", vertices=[[0, 0, 0], [1, 0, 0]], faces=[[0, 1, 1]])
+    assert info.value.field == "vertices"
