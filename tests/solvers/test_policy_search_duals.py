@@ -331,3 +331,30 @@ def test_dual_reps_casadi_checks_feasibility() -> None:
     _, r, l_bad, _, _ = _dual_setup()
     with pytest.raises(NoSolutionFound):
         solve_dual_reps(r, 0.5, l_bad, 50.0, solver="casadi")
+
+
+def test_zero_importance_weight_equals_dropping_the_rollout() -> None:
+    r = _returns(12, 5)
+    w = np.ones(12)
+    w[[2, 7]] = 0.0
+    keep = w > 0
+    a = solve_reps(r, 0.4, importance_weights=w)
+    b = solve_reps(r[keep], 0.4)
+    assert a.eta == pytest.approx(b.eta, rel=1e-9)
+    assert np.all(a.weights[~keep] == 0.0)
+    np.testing.assert_allclose(a.weights[keep], b.weights, atol=1e-12)
+    rc, s = _contextual(40, 6)
+    c = solve_contextual_reps(rc, s, 0.4, importance_weights=np.r_[np.zeros(5), np.ones(35)])
+    d = solve_contextual_reps(rc[5:], s[5:], 0.4)
+    assert c.eta == pytest.approx(d.eta, rel=1e-7)
+    np.testing.assert_allclose(c.weights[5:], d.weights, atol=1e-9)
+
+
+def test_contextual_integer_importance_weights_equal_duplicates() -> None:
+    r, s = _contextual(30, 8)
+    w = (np.arange(30) % 3 + 1).astype(float)
+    a = solve_contextual_reps(r, s, 0.3, importance_weights=w)
+    idx = np.repeat(np.arange(30), w.astype(int))
+    b = solve_contextual_reps(r[idx], s[idx], 0.3)
+    assert a.eta == pytest.approx(b.eta, rel=1e-7)
+    np.testing.assert_allclose(a.theta, b.theta, atol=1e-6 * (1 + np.abs(b.theta).max()))
