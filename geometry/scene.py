@@ -30,7 +30,7 @@ JSON format (``Scene.to_dict`` / ``Scene.from_dict``; ``Scene.save`` / ``Scene.l
 
 ``pose`` is either ``{"position": [x, y, z], "quaternion": [w, x, y, z]}`` (scalar first;
 normalised on load; either key may be omitted: zero / identity) or ``{"matrix": 4 x 4}``
-(4 rows of 4, row-major, last row ``[0, 0, 0, 1]``);
+(4 rows of 4, row-major, last row ``[0, 0, 0, 1]``; a bare 4 x 4 list is accepted too);
 a missing pose is the identity. A mesh gives either ``"file"`` (resolved relative to the
 scene file's folder by :meth:`Scene.load`; optional ``"scale"``, a number or 3 numbers)
 or inline ``"vertices"`` and ``"faces"``. ``to_dict`` writes poses as position +
@@ -531,6 +531,8 @@ def _mesh_from_dict(where: str, name: str, d: Mapping[str, Any], pose: FloatArra
 def _pose_from_dict(where: str, d: Any) -> FloatArray:
     if d is None:
         return np.eye(4)
+    if isinstance(d, Sequence) and not isinstance(d, (str, bytes)):
+        return _check_pose(where, d)  # a bare 4 x 4 matrix
     if not isinstance(d, Mapping):
         raise SceneError(where, 'expected {"position": [x, y, z], "quaternion": [w, x, y, z]} '
                          'or {"matrix": 4x4}')

@@ -80,6 +80,9 @@ def test_from_dict_builds_every_shape() -> None:
     post = scene.obstacle("post")
     assert np.allclose(post.pose[:3, :3] @ [0, 0, 1], [0, -1, 0], atol=1e-4)
     assert np.allclose(scene.obstacle("floor").pose, np.eye(4))
+    bare = Scene.from_dict({"obstacles": [{"name": "b", "shape": "sphere", "radius": 0.1,
+                                           "pose": ball.pose.tolist()}]})
+    assert np.array_equal(bare.obstacle("b").pose, ball.pose)
     with pytest.raises(ValueError):
         table.pose[0, 0] = 2.0  # read-only
 
