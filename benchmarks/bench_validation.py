@@ -77,9 +77,11 @@ def _brute_force_minima(sim: Any, trace: Any, cap: float) -> np.ndarray:
     d = mujoco.MjData(m)
     pairs = [(int(a), int(b)) for a, b in sim.distance_pairs]
     best = np.full(len(pairs), cap)
+    mujoco.mj_kinematics(m, d)  # the static obstacles' poses
+    geoms = sim.monitored_geoms
     for k in range(len(trace.t)):
-        d.geom_xpos[:] = trace.geom_xpos[k]
-        d.geom_xmat[:] = trace.geom_xmat[k]
+        d.geom_xpos[geoms] = trace.geom_xpos[k]
+        d.geom_xmat[geoms] = trace.geom_xmat[k]
         row = [mujoco.mj_geomDistance(m, d, a, b, cap, None) for a, b in pairs]
         np.minimum(best, row, out=best)
     return best
@@ -110,8 +112,8 @@ def main(quick: bool = False) -> None:
     sim = build_simulation_model(robot, beside)
     ref = resample_reference(waypoint_times(len(Q), 2.0), Q, sim.sim_dt)
     trace = simulate_tracking(sim, ref)
-    minima = compute_pair_minima(sim.model, sim.distance_pairs, trace.geom_xpos,
-                                 trace.geom_xmat, 1.0)
+    minima = compute_pair_minima(sim.model, sim.distance_pairs, sim.monitored_geoms,
+                                 trace.geom_xpos, trace.geom_xmat, 1.0)
     assert np.allclose(minima.distance, _brute_force_minima(sim, trace, 1.0), atol=1e-5)
     parts = [
         ("(part) compiling robot + scene with MjSpec",
@@ -119,8 +121,8 @@ def main(quick: bool = False) -> None:
         ("(part) simulating 2000 steps with contacts and geom poses",
          lambda: simulate_tracking(sim, ref)),
         (f"(part) clearance by branch and bound ({minima.evaluations} distance calls)",
-         lambda: compute_pair_minima(sim.model, sim.distance_pairs, trace.geom_xpos,
-                                     trace.geom_xmat, 1.0)),
+         lambda: compute_pair_minima(sim.model, sim.distance_pairs, sim.monitored_geoms,
+                                     trace.geom_xpos, trace.geom_xmat, 1.0)),
         (f"(part) clearance by brute force ({len(trace.t) * len(sim.distance_pairs)} calls)",
          lambda: _brute_force_minima(sim, trace, 1.0)),
     ]

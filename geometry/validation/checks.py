@@ -173,8 +173,8 @@ def summarize_clearances(sim: SimulationModel, trace: SimulationTrace,
     if trace.geom_xpos.shape[0] == 0 or len(sim.distance_pairs) == 0:
         return ()
     valid = int(np.all(np.isfinite(trace.q), axis=1).sum())
-    minima = compute_pair_minima(sim.model, sim.distance_pairs, trace.geom_xpos[:valid],
-                                 trace.geom_xmat[:valid], cap)
+    minima = compute_pair_minima(sim.model, sim.distance_pairs, sim.monitored_geoms,
+                                 trace.geom_xpos[:valid], trace.geom_xmat[:valid], cap)
     best: dict[tuple[str, str], tuple[float, float]] = {}
     for key, value, k in zip(sim.pair_names(sim.distance_pairs), minima.distance.tolist(),
                              minima.step.tolist(), strict=True):

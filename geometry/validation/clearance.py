@@ -37,7 +37,7 @@ import numpy.typing as npt
 from promplan.validation import FloatArray
 
 __all__ = ["RESOLUTION", "PairMinima", "compute_pair_minima", "lower_bounds",
-           "segment_distance"]
+           "segment_distance", "static_poses"]
 
 IntArray = npt.NDArray[np.int64]
 
@@ -121,8 +121,24 @@ def _segments(xpos: FloatArray, xmat: FloatArray, axis: IntArray, half: FloatArr
     return xpos - offset, xpos + offset
 
 
-def lower_bounds(m: Any, pairs: IntArray, xpos: FloatArray, xmat: FloatArray,
-                 obstacle_xpos: FloatArray, obstacle_xmat: FloatArray) -> FloatArray:
+def _local_index(geoms: IntArray, ids: IntArray) -> IntArray:
+    """Position of each geom id of ``ids`` in the sorted ``geoms``."""
+    index: IntArray = np.searchsorted(geoms, ids)
+    if np.any(index >= len(geoms)) or np.any(geoms[np.minimum(index, len(geoms) - 1)] != ids):
+        raise ValueError("every moving geom of the pairs must be among the recorded geoms")
+    return index
+
+
+def static_poses(m: Any) -> tuple[FloatArray, FloatArray]:
+    """World poses ``(ngeom, 3)``, ``(ngeom, 9)`` of all geoms at ``qpos0`` (static ones hold)."""
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    return d.geom_xpos.copy(), d.geom_xmat.copy()
+
+
+def lower_bounds(m: Any, pairs: IntArray, geoms: IntArray, xpos: FloatArray,
+                 xmat: FloatArray, static_xpos: FloatArray, static_xmat: FloatArray
+                 ) -> FloatArray:
     """``LB[k, p]`` <= signed distance of pair p at step k (see the module docstring).
 
     Parameters
@@ -130,31 +146,33 @@ def lower_bounds(m: Any, pairs: IntArray, xpos: FloatArray, xmat: FloatArray,
     m : mujoco.MjModel
     pairs : (P, 2) int
         (moving geom, static geom) ids.
-    xpos : (K, ngeom, 3), xmat : (K, ngeom, 9)
-        Recorded world poses of all geoms per step.
-    obstacle_xpos : (ngeom, 3), obstacle_xmat : (ngeom, 9)
-        World poses of the (static) geoms.
+    geoms : (G,) int
+        Sorted ids of the moving geoms whose poses were recorded.
+    xpos : (K, G, 3), xmat : (K, G, 9)
+        Their recorded world poses per step.
+    static_xpos : (ngeom, 3), static_xmat : (ngeom, 9)
+        World poses of the static geoms (:func:`static_poses`).
     """
-    a, b = pairs[:, 0], pairs[:, 1]
-    moving, index = np.unique(a, return_inverse=True)
-    axis_a, half_a, radius_a = _swept_sphere(m, moving)
-    ends_p, ends_q = _segments(xpos[:, moving], xmat[:, moving], axis_a, half_a)
+    b = pairs[:, 1]
+    index = _local_index(geoms, pairs[:, 0])
+    axis_a, half_a, radius_g = _swept_sphere(m, geoms)
+    ends_p, ends_q = _segments(xpos, xmat, axis_a, half_a)  # (K, G, 3)
     pa, qa = ends_p[:, index], ends_q[:, index]  # (K, P, 3)
-    radius_a = radius_a[index]
+    radius_a = radius_g[index]
     axis_b, half_b, radius_b = _swept_sphere(m, b)
-    pb, qb = _segments(obstacle_xpos[b], obstacle_xmat[b], axis_b, half_b)  # (P, 3)
+    pb, qb = _segments(static_xpos[b], static_xmat[b], axis_b, half_b)  # (P, 3)
     bound = segment_distance(pa, qa, pb[None], qb[None]) - radius_a - radius_b
     box = np.flatnonzero(m.geom_type[b] == mujoco.mjtGeom.mjGEOM_BOX)
     if len(box):  # a box is also inside its bounding sphere: keep the larger bound
-        centre = obstacle_xpos[b[box]][None]
+        centre = static_xpos[b[box]][None]
         sphere = (segment_distance(pa[:, box], qa[:, box], centre, centre)
                   - radius_a[box] - m.geom_rbound[b[box]])
         bound[:, box] = np.maximum(bound[:, box], sphere)
     plane = m.geom_type[b] == mujoco.mjtGeom.mjGEOM_PLANE
     if np.any(plane):
-        normal = obstacle_xmat[b][:, [2, 5, 8]]
-        height_p = np.einsum("kpi,pi->kp", pa - obstacle_xpos[b], normal)
-        height_q = np.einsum("kpi,pi->kp", qa - obstacle_xpos[b], normal)
+        normal = static_xmat[b][:, [2, 5, 8]]
+        height_p = np.einsum("kpi,pi->kp", pa - static_xpos[b], normal)
+        height_q = np.einsum("kpi,pi->kp", qa - static_xpos[b], normal)
         bound = np.where(plane, np.minimum(height_p, height_q) - radius_a, bound)
     result: FloatArray = bound
     return result
@@ -178,17 +196,19 @@ class PairMinima(NamedTuple):
     evaluations: int
 
 
-def compute_pair_minima(m: Any, pairs: IntArray, xpos: FloatArray, xmat: FloatArray,
-                        cap: float) -> PairMinima:
-    """Exact per-pair minimum of ``mj_geomDistance`` over recorded steps (branch and bound).
+def compute_pair_minima(m: Any, pairs: IntArray, geoms: IntArray, xpos: FloatArray,
+                        xmat: FloatArray, cap: float) -> PairMinima:
+    """Per-pair minimum of ``mj_geomDistance`` over recorded steps (branch and bound).
 
     Parameters
     ----------
     m : mujoco.MjModel
     pairs : (P, 2) int
         (moving geom, static geom) ids; the second geom must not move.
-    xpos : (K, ngeom, 3), xmat : (K, ngeom, 9)
-        Geom world poses recorded per step.
+    geoms : (G,) int
+        Sorted ids of the moving geoms whose poses were recorded.
+    xpos : (K, G, 3), xmat : (K, G, 9)
+        Their world poses recorded per step.
     cap : float [m]
         ``distmax``: distances are exact below it.
     """
@@ -198,24 +218,25 @@ def compute_pair_minima(m: Any, pairs: IntArray, xpos: FloatArray, xmat: FloatAr
     step = np.zeros(P, dtype=np.int64)
     if P == 0 or K == 0:
         return PairMinima(distance, step, 0)
+    static_xpos, static_xmat = static_poses(m)
+    bound = lower_bounds(m, pairs, geoms, xpos, xmat, static_xpos, static_xmat)
     d = mujoco.MjData(m)
-    static_xpos = xpos[0].copy()
-    static_xmat = xmat[0].copy()
-    bound = lower_bounds(m, pairs, xpos, xmat, static_xpos, static_xmat)
     d.geom_xpos[:] = static_xpos
     d.geom_xmat[:] = static_xmat
     geom_xpos, geom_xmat = d.geom_xpos, d.geom_xmat
+    local = _local_index(geoms, pairs[:, 0]).tolist()
     evaluations = 0
     for p, (ga, gb) in enumerate(pairs.tolist()):
         lb = bound[:, p]
         order = np.argsort(lb, kind="stable")
         step[p] = order[0]
         best = float(cap)
+        i = local[p]
         for k in order.tolist():
             if lb[k] >= best - RESOLUTION:
                 break
-            geom_xpos[ga] = xpos[k, ga]
-            geom_xmat[ga] = xmat[k, ga]
+            geom_xpos[ga] = xpos[k, i]
+            geom_xmat[ga] = xmat[k, i]
             value = mujoco.mj_geomDistance(m, d, ga, gb, cap, None)
             evaluations += 1
             if value < best:

@@ -82,6 +82,8 @@ class SimulationModel:
     distance_pairs : (P, 2) int
         ``(robot geom, obstacle geom)`` pairs whose distance is monitored: collidable
         robot geoms on moving bodies against collidable obstacle geoms.
+    monitored_geoms : (G,) int
+        Sorted ids of the robot geoms in ``distance_pairs`` (their poses are recorded).
     kp, kv : (n,)
         Position-servo gains [N m/rad, N m s/rad] (zeros for computed torque).
     non_convex_meshes : tuple of str
@@ -100,6 +102,7 @@ class SimulationModel:
     geom_link: IntArray
     geom_obstacle: IntArray
     distance_pairs: IntArray
+    monitored_geoms: IntArray
     kp: FloatArray
     kv: FloatArray
     non_convex_meshes: tuple[str, ...] = ()
@@ -455,12 +458,15 @@ def build_simulation_model(
         m.actuator_biasprm[actuator_index, 1] = -kp
         m.actuator_biasprm[actuator_index, 2] = -kv
     links, obstacles, geom_link, geom_obstacle, pairs = _classify_geoms(m)
-    for arr in (qpos_index, dof_index, actuator_index, geom_link, geom_obstacle, pairs, kp, kv):
+    monitored = np.unique(pairs[:, 0]).astype(np.int64)
+    for arr in (qpos_index, dof_index, actuator_index, geom_link, geom_obstacle, pairs,
+                monitored, kp, kv):
         freeze(arr)
     return SimulationModel(
         model=m, controller=controller, joint_names=tuple(robot.joint_names),
         qpos_index=qpos_index, dof_index=dof_index, actuator_index=actuator_index,
         link_names=links, obstacle_names=obstacles, geom_link=geom_link,
-        geom_obstacle=geom_obstacle, distance_pairs=pairs, kp=kp, kv=kv,
+        geom_obstacle=geom_obstacle, distance_pairs=pairs, monitored_geoms=monitored,
+        kp=kp, kv=kv,
         non_convex_meshes=non_convex,
     )

@@ -61,10 +61,11 @@ class SimulationTrace(NamedTuple):
         Its signed distance (negative: penetration).
     contact_pos : (C, 3) [m]
         Its world position.
-    geom_xpos : (K+1, ngeom, 3) [m]
-        World position of every geom per sample (``(0, ngeom, 3)`` unless requested).
-    geom_xmat : (K+1, ngeom, 9)
-        World orientation (row-major rotation) of every geom per sample.
+    geom_xpos : (K+1, G, 3) [m]
+        World position of each ``SimulationModel.monitored_geoms`` geom per sample
+        (``(0, G, 3)`` unless requested).
+    geom_xmat : (K+1, G, 9)
+        Its world orientation (row-major rotation) per sample.
     diverged_step : int
         First step at which MuJoCo reported a bad (NaN, inf or huge) acceleration or
         control, ``-1`` if none; the samples after it are NaN.
@@ -159,7 +160,7 @@ def simulate_tracking(
     damping_ratio : float
         Damping ratio ``zeta`` of the computed-torque error dynamics.
     record_poses : bool
-        Record every geom's world pose per sample (needed for the clearance).
+        Record the monitored geoms' world poses per sample (needed for the clearance).
 
     Returns
     -------
@@ -171,7 +172,14 @@ def simulate_tracking(
     d = mujoco.MjData(m)
     n = sim.n_dofs
     K = len(ref.t) - 1
-    rec = _Recorder(K + 1, n, m.ngeom, record_poses)
+    monitored = sim.monitored_geoms
+    record_poses = record_poses and len(monitored) > 0
+    # A contiguous id range (the usual case: a robot's geoms follow the world's) is a
+    # slice, copied faster than a gather.
+    select: slice | IntArray = monitored
+    if record_poses and np.array_equal(monitored, np.arange(monitored[0], monitored[-1] + 1)):
+        select = slice(int(monitored[0]), int(monitored[-1]) + 1)
+    rec = _Recorder(K + 1, n, len(monitored), record_poses)
     qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
     xpos, xmat = d.geom_xpos, d.geom_xmat
     qpos[:] = ref.q[0]
@@ -197,8 +205,8 @@ def simulate_tracking(
         if d.ncon:
             rec.record_contacts(d, k)
         if record_poses:
-            rec.geom_xpos[k] = xpos
-            rec.geom_xmat[k] = xmat
+            rec.geom_xpos[k] = xpos[select]
+            rec.geom_xmat[k] = xmat[select]
         if computed_torque:
             a = feedforward[k] - kp_ct * qpos - kd_ct * qvel
             mujoco.mj_mulM(m, d, Ma, a)

@@ -40,8 +40,9 @@ from promplan.validation import FloatArray, as_array, check_choice, check_range
 
 __all__ = ["MAX_STEPS", "validate_trajectory"]
 
-MAX_STEPS = 2_000_000
-"""Largest number of simulation steps one validation may run."""
+MAX_STEPS = 200_000
+"""Largest number of simulation steps one validation may run (200 s at 1 kHz: the
+recording then holds about 180 MB for a 7-DoF arm)."""
 
 _PLANNED_TOL = 1e-9  # [rad], [rad/s]: the plan itself gets no slack
 _TORQUE_TOL = 1e-6  # [N m]: a demand above tau_max saturates the actuator

@@ -16,6 +16,7 @@ from promplan.geometry.validation.clearance import (
     compute_pair_minima,
     lower_bounds,
     segment_distance,
+    static_poses,
 )
 from promplan.geometry.validation.reference import resample_reference, waypoint_times
 from promplan.geometry.validation.tracking import simulate_tracking
@@ -79,9 +80,11 @@ def test_branch_and_bound_equals_brute_force(recorded) -> None:
     sim, trace = recorded
     m = sim.model
     cap = 2.0
-    minima = compute_pair_minima(m, sim.distance_pairs, trace.geom_xpos, trace.geom_xmat, cap)
+    minima = compute_pair_minima(m, sim.distance_pairs, sim.monitored_geoms, trace.geom_xpos,
+                                 trace.geom_xmat, cap)
     d = mujoco.MjData(m)
     K = trace.geom_xpos.shape[0]
+    assert trace.geom_xpos.shape == (len(trace.t), 7, 3)  # links 1..7 only
     brute = np.empty((K, len(sim.distance_pairs)))
     for k in range(K):
         d.qpos[:] = trace.q[k]
@@ -92,16 +95,16 @@ def test_branch_and_bound_equals_brute_force(recorded) -> None:
     assert np.allclose(minima.distance, brute.min(axis=0), rtol=0.0, atol=tol)
     assert np.array_equal(brute[minima.step, np.arange(len(minima.step))], minima.distance)
     assert minima.evaluations < brute.size / 5  # the bound prunes most steps
-    bounds = lower_bounds(m, sim.distance_pairs, trace.geom_xpos, trace.geom_xmat,
-                          trace.geom_xpos[0], trace.geom_xmat[0])
+    bounds = lower_bounds(m, sim.distance_pairs, sim.monitored_geoms, trace.geom_xpos,
+                          trace.geom_xmat, *static_poses(m))
     # Valid bounds, up to the accuracy of MuJoCo's convex (GJK) distances.
     assert np.all(bounds <= brute + 2 * m.opt.ccd_tolerance)
 
 
 def test_capped_pairs_report_the_cap(recorded) -> None:
     sim, trace = recorded
-    minima = compute_pair_minima(sim.model, sim.distance_pairs, trace.geom_xpos,
-                                 trace.geom_xmat, 0.05)
+    minima = compute_pair_minima(sim.model, sim.distance_pairs, sim.monitored_geoms,
+                                 trace.geom_xpos, trace.geom_xmat, 0.05)
     assert np.all(minima.distance <= 0.05)
     assert np.any(minima.distance == 0.05)
 
