@@ -320,10 +320,12 @@ class ProMP:
         w = v if self.projection is None else v @ self.projection.T
         if self.offset is not None:
             w = w + self.offset
-        y = np.matmul(w.reshape(v.shape[0], self.n_dofs, -1), g.T).transpose(0, 2, 1)
+        # y[s, k, i] = sum_f g[k, f] W_s[i, f] (one BLAS contraction, output (S, n, d))
+        y = np.einsum("kf,sif->ski", g, w.reshape(v.shape[0], self.n_dofs, -1), optimize=True)
         if include_noise and derivative == 0:
             y = y + rng.standard_normal(y.shape) @ self._noise_factor().T
-        return np.ascontiguousarray(y)
+        out: FloatArray = y
+        return out
 
     # ------------------------------------------------------------------ conditioning
     def condition(self, observations: Observation | Sequence[Observation]) -> ConditionResult:
