@@ -61,6 +61,11 @@ class CollisionChecker:
         default, ``"fcl"``).
     self_collision : bool
         Also check robot self pairs (``Robot.adjacent_pairs`` excluded).
+
+    Notes
+    -----
+    A checker owns mutable Pinocchio/coal work data: use one per thread (the service runs
+    one process per worker). Results are immutable and safe to share.
     """
 
     def __init__(self, robot: Any, scene: Scene, *, backend: str = "coal",

@@ -12,6 +12,12 @@ LOCAL_WORLD_ALIGNED frame (velocity of the point at the joint origin o_j, world 
 So ``n^T J_p(p) = n^T J_v,j + ((p - o_j) x n)^T J_w,j``; obstacles have J = 0. The
 gradient is exact where the closest points move smoothly (distinct, non-parallel
 features); at ties between features it is one element of the subdifferential.
+
+This is the gradient behind math.md's linearised obstacle clearance (constrained
+conditioning): with q = Phi_t^T w, ``d(w) ~ d(w_k) + n^T J_p Phi_t^T (w - w_k) >= d_safe``.
+math.md writes the constant term as ``n^T p(w_k)``; that equals the signed distance only
+when measured from the obstacle's witness point, ``n^T (p_robot - p_other)``, so use the
+distance returned here as the constant.
 """
 
 from __future__ import annotations
