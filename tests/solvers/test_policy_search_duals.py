@@ -358,3 +358,20 @@ def test_contextual_integer_importance_weights_equal_duplicates() -> None:
     b = solve_contextual_reps(r[idx], s[idx], 0.3)
     assert a.eta == pytest.approx(b.eta, rel=1e-7)
     np.testing.assert_allclose(a.theta, b.theta, atol=1e-6 * (1 + np.abs(b.theta).max()))
+
+
+@settings(max_examples=15, deadline=None)
+@given(shift=st.floats(-1e5, 1e5), scale=st.floats(1e-2, 1e2))
+def test_contextual_and_dual_weights_invariant_to_affine_returns(shift: float,
+                                                                 scale: float) -> None:
+    r, s = _contextual(60, 3)
+    a = solve_contextual_reps(r, s, 0.5)
+    b = solve_contextual_reps(scale * r + shift, s, 0.5)
+    np.testing.assert_allclose(b.weights, a.weights, atol=1e-7)
+    assert b.eta == pytest.approx(scale * a.eta, rel=1e-6)
+    _, rd, l_bad, _, _ = _dual_setup()
+    xi = solve_dual_reps(rd, 0.5, l_bad, 0.0).kl_bad + 0.1
+    c = solve_dual_reps(rd, 0.5, l_bad, xi)
+    d = solve_dual_reps(scale * rd + shift, 0.5, l_bad, xi)
+    np.testing.assert_allclose(d.weights, c.weights, atol=1e-7)
+    assert d.lam == pytest.approx(scale * c.lam, rel=1e-6)
