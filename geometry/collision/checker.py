@@ -8,6 +8,7 @@ and scene objects, so calling them in a loop does not rebuild the geometry.
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 from typing import Any
 
@@ -46,7 +47,7 @@ __all__ = [
 ]
 
 _CACHE_SIZE = 8
-_CACHE: OrderedDict[tuple[int, int, str, bool], CollisionChecker] = OrderedDict()
+_LOCAL = threading.local()  # one checker cache per thread (checkers hold work data)
 
 
 class CollisionChecker:
@@ -203,16 +204,21 @@ class CollisionChecker:
 
 def get_checker(robot: Any, scene: Scene, *, backend: str = "coal",
                 self_collision: bool = False) -> CollisionChecker:
-    """A cached :class:`CollisionChecker` (the last few robot/scene/backend combinations)."""
+    """A cached :class:`CollisionChecker` (the last few robot/scene/backend combinations,
+    per thread)."""
+    cache: OrderedDict[tuple[int, int, str, bool], CollisionChecker] | None = getattr(
+        _LOCAL, "cache", None)
+    if cache is None:
+        cache = _LOCAL.cache = OrderedDict()
     key = (id(robot), id(scene), str(backend), bool(self_collision))
-    checker = _CACHE.get(key)
+    checker = cache.get(key)
     if checker is None or checker.robot is not robot or checker.scene is not scene:
         checker = CollisionChecker(robot, scene, backend=backend, self_collision=self_collision)
-        _CACHE[key] = checker
-        while len(_CACHE) > _CACHE_SIZE:
-            _CACHE.popitem(last=False)
+        cache[key] = checker
+        while len(cache) > _CACHE_SIZE:
+            cache.popitem(last=False)
     else:
-        _CACHE.move_to_end(key)
+        cache.move_to_end(key)
     return checker
 
 

@@ -289,3 +289,20 @@ def test_conservative_advancement_self_pairs(bimanual) -> None:
     assert fine.pair_collision.any()
     assert np.all(ca.pair_collision[fine.pair_collision])
     assert np.all(ca.collision[fine.collision])
+
+
+def test_checker_cache(arm) -> None:
+    import threading
+
+    from promplan.geometry.collision import get_checker
+
+    scene = _scene()
+    a = get_checker(arm, scene)
+    assert get_checker(arm, scene) is a
+    assert get_checker(arm, scene, backend="fcl") is not a
+    assert get_checker(arm, Scene(scene.obstacles)) is not a
+    other: list[object] = []
+    t = threading.Thread(target=lambda: other.append(get_checker(arm, scene)))
+    t.start()
+    t.join()
+    assert other[0] is not a  # one cache per thread
