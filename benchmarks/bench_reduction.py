@@ -31,8 +31,21 @@ from promplan.solvers.reduction.mstep import (
 )
 from promplan.solvers.reduction.weighted_em import initial_model
 
-#: movement_primitives 0.9.1 full-space EM on W1 (architecture.md) [ms].
+#: movement_primitives 0.9.1 full-space EM on W1 (architecture.md) [ms], used when the
+#: peer cannot be run here.
 PEER_EM_MS = 846.0
+
+
+def peer_em_ms(quick: bool) -> tuple[float, str]:
+    """movement_primitives' full-space EM on W1 [ms], measured in this run if possible."""
+    try:
+        from benchmarks.bench_primitives import peer_timings
+    except ImportError:
+        return PEER_EM_MS, "architecture.md"
+    data, source = peer_timings(quick)
+    if data is None or "em" not in data:
+        return PEER_EM_MS, f"architecture.md ({source})"
+    return 1e3 * float(data["em"]), f"measured now, {source}"
 
 
 def em_iteration(stats: DemoStats, model: LatentModel, gram_pinv: Any) -> LatentModel:
@@ -56,15 +69,17 @@ def bench_w1(quick: bool) -> None:
     basis = GaussianBasis(20)
     stats = compute_demo_stats(demos, basis)
     repeat = 3 if quick else 7
+    peer_ms, source = peer_em_ms(quick)
     rows = []
     for m in (3, 5, 10, 20):
         it = _iteration_time(stats, m, repeat)
         fit = fit_reduced_promp(demos, m, basis=basis)
         full = median_time(partial(fit_reduced_promp, demos, m, basis=basis), repeat=repeat)
         rows.append([m, f"{it * 1e3:.3f}", fit.n_iter, fit.converged, f"{full * 1e3:.1f}",
-                     f"{PEER_EM_MS / (full * 1e3):.1f}x", f"{fit.log_likelihood[-1]:.1f}"])
+                     f"{peer_ms / (full * 1e3):.1f}x", f"{fit.log_likelihood[-1]:.1f}"])
     print_table(
-        "Parameter-space EM on W1 (tol 1e-7; peer: movement_primitives full-space EM 846 ms)",
+        f"Parameter-space EM on W1 (tol 1e-7); peer: movement_primitives full-space EM "
+        f"{peer_ms:.0f} ms ({source}), target {peer_ms / 10:.1f} ms",
         ["M_f", "1 iteration [ms]", "iterations", "converged", "full fit [ms]",
          "vs peer", "L [nats]"], rows)
 
