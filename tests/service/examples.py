@@ -35,6 +35,14 @@ def examples() -> dict[str, dict[str, Any]]:
         "dual_reps": {"returns": np.linspace(-1, 1, 20).tolist(), "epsilon": 0.5,
                       "log_ratio_bad": np.cos(np.arange(20.0)).tolist(), "xi": 0.1},
         "pi2": {"costs": np.linspace(0, 1, 10).tolist(), "h": 5.0},
+        "condition_constrained": {"promp": promp, "via_points": [
+            {"phase": 1.0, "value": [0.3, 0.2]}], "limits": {"position_min": [-2.0, -2.0],
+                                                            "position_max": [2.0, 2.0]},
+            "steps": 20, "n_steps": 10},
+        "plan": {"robot": "arm7", "demos": [
+            (np.outer(np.sin(np.pi * t / 2), 0.3 * np.ones(7)) + 0.02 * k).tolist()
+            for k in range(4)], "n_basis": 5, "goal": [0.2] * 7, "n_steps": 20,
+            "scene": SCENE},
         "check_collision": {"robot": "arm7", "Q": np.zeros((5, 7)).tolist(), "scene": SCENE},
         "validate": {"robot": "arm7", "Q": np.zeros((10, 7)).tolist(), "duration": 0.2,
                      "scene": SCENE},

@@ -141,3 +141,25 @@ def test_reps_reply_realises_the_kl_bound() -> None:
     assert reply.weights.sum() == pytest.approx(1.0)
     flat = call("reps", {"returns": np.ones(4), "epsilon": 0.3})
     assert flat.eta is None  # infinite temperature travels as null
+
+
+def test_infeasible_constraints_are_the_infeasible_code() -> None:
+    if "condition_constrained" not in registry():
+        pytest.skip("constrained library not installed")
+    promp = promplan_op_examples.examples()["condition_constrained"]["promp"]
+    params = {"promp": promp, "via_points": [{"phase": 1.0, "value": [3.0, 0.0]}],
+              "limits": {"position_min": [-2.0, -2.0], "position_max": [2.0, 2.0]},
+              "steps": 20}
+    doc = _serve("condition_constrained", {"schema": 1, "params": params})
+    assert doc["error"]["code"] == "infeasible"
+    assert "via_point" in doc["error"]["message"] and "limit" in doc["error"]["message"]
+
+
+def test_plan_reaches_the_goal_within_limits() -> None:
+    if "plan" not in registry():
+        pytest.skip("plan needs every library")
+    reply = call("plan", promplan_op_examples.examples()["plan"])
+    assert reply.conditioning.status == "solved"
+    np.testing.assert_allclose(reply.Q[-1], [0.2] * 7, atol=1e-6)
+    assert reply.Q.shape == (20, 7) and set(reply.timings_ms) == {"fit", "condition",
+                                                                   "collision"}

@@ -1,0 +1,183 @@
+"""``condition_constrained``: the most likely ProMP under via-points, joint limits, walls,
+point clearance and chance constraints (math.md, constrained conditioning, the QP).
+
+A request with no solution is answered with the ``infeasible`` error code; its message
+names the conflicting constraints (from the solver's Farkas certificate).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+from promplan.service.errors import Infeasible
+from promplan.service.operations import Context, Operation
+from promplan.service.operations.promp import ObservationModel, ProMPModel, model_from_promp
+from promplan.service.operations.promp import promp_from_model as _promp
+from promplan.service.schemas import Matrix, Model, Vector
+from promplan.solvers.constrained import (
+    ConstrainedResult,
+    JointLimits,
+    PointClearance,
+    TaskViaPoint,
+    Wall,
+    condition_constrained,
+    phase_grid,
+)
+
+__all__ = ["ConstrainedReply", "ConstrainedRequest", "constrained_from_request"]
+
+
+class LimitsModel(Model):
+    """Per-DoF bounds (d,): positions [rad], speed and acceleration magnitudes."""
+
+    position_min: Vector | None = None
+    position_max: Vector | None = None
+    velocity_max: Vector | None = None
+    acceleration_max: Vector | None = None
+
+
+class WallModel(Model):
+    """Half-space ``normal . y <= offset`` on the trajectory (all steps)."""
+
+    normal: Vector
+    offset: float
+    name: str = "wall"
+
+
+class PointClearanceModel(Model):
+    """Spheres (``centers (K, p)``, ``radii (K,)``) the point ``dofs`` must clear by
+    ``d_safe`` (a point ProMP: the DoFs are coordinates)."""
+
+    centers: Matrix
+    radii: Vector
+    d_safe: float = Field(default=0.0, ge=0)
+    dofs: list[int] | None = None
+
+
+class TaskViaPointModel(Model):
+    """A robot frame position [m] at ``phase`` (needs ``robot``)."""
+
+    phase: float = Field(ge=0, le=1)
+    position: Vector
+    frame: str | None = None
+
+
+class ConstrainedRequest(Model):
+    """Prior ``promp`` plus constraints; ``robot`` (a shipped name) for task via-points and
+    ``robot_limits``; ``alpha`` the chance level; ``steps`` the limit phase grid."""
+
+    promp: ProMPModel
+    via_points: list[ObservationModel] = Field(default_factory=list, max_length=10_000)
+    task_via_points: list[TaskViaPointModel] = Field(default_factory=list, max_length=1_000)
+    robot: str | None = None
+    robot_limits: bool = False
+    limits: LimitsModel | None = None
+    walls: list[WallModel] = Field(default_factory=list, max_length=1_000)
+    point_clearance: PointClearanceModel | None = None
+    alpha: float | None = Field(default=None, gt=0, lt=1)
+    steps: int = Field(default=100, ge=2, le=10_000)
+    covariance: Literal["keep", "scale"] = "keep"
+    n_steps: int = Field(default=0, ge=0, le=100_000)
+
+
+class ConflictModel(Model):
+    """One constraint of an infeasibility certificate."""
+
+    name: str
+    side: str
+    item: int
+    phases: list[float]
+    weight: float
+
+
+class ConstrainedReply(Model):
+    """``status`` ("solved", "not_converged", "solver_failed"), the ProMP, residuals
+    (``min_clearance`` null without clearance) and optional mean/std ``(n_steps, d)``."""
+
+    status: str
+    promp: ProMPModel
+    iterations: int
+    objective: float | None
+    message: str
+    cov_scale: float
+    residuals: dict[str, float | None]
+    conflicts: list[ConflictModel]
+    mean: Matrix | None = None
+    std: Matrix | None = None
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def constrained_from_request(request: ConstrainedRequest, robot: Any = None
+                             ) -> ConstrainedResult:
+    """Run ``condition_constrained`` for a request (``robot``: a loaded Robot or None)."""
+    prior = _promp(request.promp)
+    limits = None
+    if request.robot_limits:
+        if robot is None:
+            from promplan.service.errors import InvalidRequest
+
+            raise InvalidRequest("robot_limits needs a robot", field="params.robot")
+        limits = JointLimits.from_robot(robot)
+    if request.limits is not None:
+        lm = request.limits
+        limits = JointLimits(lm.position_min, lm.position_max, lm.velocity_max,
+                             lm.acceleration_max)
+    clearance: list[Any] = []
+    if request.point_clearance is not None:
+        pc = request.point_clearance
+        clearance.append(PointClearance(prior, pc.centers, pc.radii, phase_grid(request.steps),
+                                        pc.d_safe, dofs=pc.dofs))
+    via: list[Any] = [o.to_observation() for o in request.via_points]
+    via += [TaskViaPoint(t.phase, t.position, t.frame) for t in request.task_via_points]
+    return condition_constrained(
+        prior, via_points=via, limits=limits,
+        walls=[Wall(w.normal, w.offset, w.name) for w in request.walls],
+        clearance=clearance, alpha=request.alpha, steps=request.steps, robot=robot,
+        covariance=request.covariance)
+
+
+def reply_from_result(result: ConstrainedResult, n_steps: int) -> ConstrainedReply:
+    """The wire reply of a constrained result; ``infeasible`` raises :class:`Infeasible`."""
+    conflicts = [ConflictModel(name=c.name, side=c.side, item=int(c.item),
+                               phases=[float(p) for p in c.phases], weight=float(c.weight))
+                 for c in result.conflicts]
+    if result.status == "infeasible":
+        names = ", ".join(f"{c.name}[{c.item}] {c.side}" for c in conflicts) or "unknown"
+        raise Infeasible(f"the constraints cannot hold together; conflicting: {names}. "
+                         f"{result.message}".strip())
+    mean = std = None
+    if n_steps:
+        phase = np.linspace(0.0, 1.0, n_steps)
+        mean = result.promp.mean_trajectory(phase)
+        std = result.promp.std_trajectory(phase)
+    return ConstrainedReply(
+        status=result.status, promp=model_from_promp(result.promp),
+        iterations=int(result.iterations), objective=_finite(float(result.objective)),
+        message=result.message, cov_scale=float(result.cov_scale),
+        residuals={k: _finite(float(v)) for k, v in result.residuals._asdict().items()},
+        conflicts=conflicts, mean=mean, std=std)
+
+
+def constrained(request: ConstrainedRequest, context: Context) -> ConstrainedReply:
+    """Constrained (chance-constrained, obstacle-aware) conditioning."""
+    robot = None
+    if request.robot is not None:
+        from promplan.service.operations.world import robot_by_name
+
+        robot = robot_by_name(request.robot)
+    context.check_deadline("condition_constrained")
+    return reply_from_result(constrained_from_request(request, robot), request.n_steps)
+
+
+OPERATIONS = (
+    Operation("condition_constrained",
+              "ProMP conditioning under via-points, limits, walls, clearance, chance "
+              "constraints", ConstrainedRequest, ConstrainedReply, constrained),
+)

@@ -1,0 +1,116 @@
+"""``plan``: the whole pipeline in one call.
+
+demonstrations (or a ProMP) -> fit -> constrained conditioning on the goal/via-points
+under the robot's joint limits (chance-constrained with ``alpha``) -> the mean joint
+trajectory -> collision check in the scene -> optional MuJoCo validation. The deadline
+is checked between stages; ``timings_ms`` says where the time went.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from pydantic import Field
+
+from promplan.service.errors import InvalidRequest
+from promplan.service.operations import Context, Operation
+from promplan.service.operations.collision import CollisionReply, CollisionRequest, check_collision
+from promplan.service.operations.constrained import (
+    ConstrainedReply,
+    ConstrainedRequest,
+    TaskViaPointModel,
+    constrained,
+)
+from promplan.service.operations.promp import FitPrompRequest, ObservationModel, ProMPModel, fit
+from promplan.service.operations.validation import ValidateReply, ValidateRequest, validate
+from promplan.service.schemas import Matrix, Model, Vector
+
+__all__ = ["PlanReply", "PlanRequest", "plan"]
+
+
+class PlanRequest(Model):
+    """What to plan: ``demos`` (each (n_j, n_dofs) [rad]) or a fitted ``promp``; a joint
+    ``goal (n_dofs,)`` [rad] and/or ``start``, extra ``via_points``, or an end-effector
+    ``task_goal (3,)`` [m]; the ``scene``; ``alpha`` chance level; ``duration`` [s]."""
+
+    robot: str = "arm7"
+    scene: dict[str, Any] | None = None
+    demos: list[Matrix] | None = Field(default=None, min_length=1, max_length=10_000)
+    promp: ProMPModel | None = None
+    n_basis: int = Field(default=10, ge=2, le=200)
+    start: Vector | None = None
+    goal: Vector | None = None
+    task_goal: Vector | None = None
+    via_points: list[ObservationModel] = Field(default_factory=list, max_length=1_000)
+    alpha: float | None = Field(default=None, gt=0, lt=1)
+    n_steps: int = Field(default=100, ge=2, le=10_000)
+    duration: float = Field(default=2.0, gt=0, le=600)
+    validate_in_mujoco: bool = False
+
+
+class PlanReply(Model):
+    """``ok`` (conditioning solved, collision free, and validated if asked), the
+    trajectory ``Q (n_steps, n_dofs)`` [rad] with its ``std``, and each stage's reply."""
+
+    ok: bool
+    Q: Matrix
+    std: Matrix
+    conditioning: ConstrainedReply
+    collision: CollisionReply
+    validation: ValidateReply | None
+    timings_ms: dict[str, float]
+
+
+def plan(request: PlanRequest, context: Context) -> PlanReply:
+    """Run the pipeline (each stage is the corresponding operation)."""
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+
+    def lap(stage: str) -> None:
+        nonlocal t0
+        now = time.perf_counter()
+        timings[stage] = (now - t0) * 1e3
+        t0 = now
+        context.check_deadline(stage)
+
+    promp = request.promp
+    if request.demos is not None and promp is None:
+        promp = fit(FitPrompRequest(demos=request.demos, n_basis=request.n_basis,
+                                    duration=request.duration), context).promp
+        lap("fit")
+    elif promp is None or request.demos is not None:
+        raise InvalidRequest("give exactly one of demos and promp", field="params.demos")
+    via = list(request.via_points)
+    if request.start is not None:
+        via.append(ObservationModel(phase=0.0, value=request.start))
+    if request.goal is not None:
+        via.append(ObservationModel(phase=1.0, value=request.goal))
+    task = [] if request.task_goal is None else [
+        TaskViaPointModel(phase=1.0, position=request.task_goal)]
+    conditioned = constrained(ConstrainedRequest(
+        promp=promp, via_points=via, task_via_points=task, robot=request.robot,
+        robot_limits=True, alpha=request.alpha, steps=min(request.n_steps, 200),
+        n_steps=request.n_steps), context)
+    lap("condition")
+    Q, std = conditioned.mean, conditioned.std
+    if Q is None or std is None:
+        raise InvalidRequest("n_steps must be >= 2", field="params.n_steps")
+    collision = check_collision(CollisionRequest(robot=request.robot, scene=request.scene,
+                                                 Q=Q), context)
+    lap("collision")
+    validation = None
+    if request.validate_in_mujoco:
+        validation = validate(ValidateRequest(robot=request.robot, scene=request.scene, Q=Q,
+                                              duration=request.duration), context)
+        lap("validation")
+    ok = (conditioned.status == "solved" and collision.collision_free
+          and (validation is None or validation.success))
+    return PlanReply(ok=ok, Q=Q, std=std, conditioning=conditioned, collision=collision,
+                     validation=validation, timings_ms=timings)
+
+
+OPERATIONS = (
+    Operation("plan", "the whole pipeline: fit, constrained conditioning, collision check, "
+              "MuJoCo validation", PlanRequest, PlanReply, plan),
+)
