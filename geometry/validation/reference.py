@@ -31,8 +31,8 @@ class Reference(NamedTuple):
     Attributes
     ----------
     t : (K+1,) [s]
-        Sample times ``k * sim_dt`` (from 0; the last one is the duration, rounded to
-        the step).
+        Sample times ``k * sim_dt`` from 0; ``K = max(1, round(duration / sim_dt))``, so
+        the last one is the duration rounded to the step.
     q, qd, qdd : (K+1, n) [rad, rad/s, rad/s^2]
         Positions, velocities and accelerations of the interpolating spline.
     """
@@ -100,7 +100,9 @@ def resample_reference(t: FloatArray, Q: FloatArray, sim_dt: float, *,
                                 "Qdd without Qd")
     T = float(t[-1])
     K = max(1, round(T / sim_dt))
-    ts = np.minimum(np.arange(K + 1) * sim_dt, T)
+    # The step need not divide the duration: the last sample is within half a step of
+    # it, and the splines extend smoothly over that half step.
+    ts = np.arange(K + 1) * sim_dt
     if Qdd is not None and Qd is not None:
         spline = BPoly.from_derivatives(t, np.stack([Q, Qd, Qdd], axis=1))
         q, qd, qdd = spline(ts), spline.derivative(1)(ts), spline.derivative(2)(ts)

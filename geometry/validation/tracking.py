@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from promplan.errors import ModelError
+from promplan.errors import InvalidInputError, ModelError
 from promplan.geometry.validation.reference import Reference
 from promplan.geometry.validation.scene_model import SimulationModel
 from promplan.validation import FloatArray, freeze
@@ -169,6 +169,12 @@ def simulate_tracking(
     """
     _check_layout(sim)
     m = sim.model
+    if len(ref.t) < 2 or not np.isclose(ref.t[1] - ref.t[0], m.opt.timestep, rtol=1e-9,
+                                        atol=0.0):
+        raise InvalidInputError("ref", f"a reference sampled every sim_dt = {m.opt.timestep} s "
+                                "(resample_reference with the model's step)",
+                                f"{len(ref.t)} samples"
+                                + (f", step {ref.t[1] - ref.t[0]}" if len(ref.t) > 1 else ""))
     d = mujoco.MjData(m)
     n = sim.n_dofs
     K = len(ref.t) - 1

@@ -161,7 +161,10 @@ def validate_trajectory(
     duration, t = _split_timing(duration, t)
     t_arr = waypoint_times(Q_arr.shape[0], duration, t)
     sim_dt = check_range("sim_dt", sim_dt, 0.0, 0.01, low_open=True)
-    n_steps = max(1, round(float(t_arr[-1]) / sim_dt))
+    if t_arr[-1] < sim_dt:
+        raise InvalidInputError("duration", f"at least one simulation step (sim_dt = {sim_dt} s)",
+                                f"{t_arr[-1]} s")
+    n_steps = round(float(t_arr[-1]) / sim_dt)
     if n_steps > MAX_STEPS:
         raise InvalidInputError("duration / sim_dt", f"at most {MAX_STEPS} simulation steps",
                                 f"{n_steps} steps ({t_arr[-1]} s at {sim_dt} s)")

@@ -303,6 +303,8 @@ def test_bad_inputs_raise_clear_errors(arm) -> None:
         validate_trajectory(arm, None, Q, -1.0)
     with pytest.raises(InvalidInputError, match="sim_dt"):
         validate_trajectory(arm, None, Q, 1.0, sim_dt=0.0)
+    with pytest.raises(InvalidInputError, match="at least one simulation step"):
+        validate_trajectory(arm, None, Q, 0.0004)
     with pytest.raises(InvalidInputError, match="Qdd"):
         validate_trajectory(arm, None, Q, 1.0, Qdd=np.zeros_like(Q))
     with pytest.raises(InvalidInputError, match="Qd"):
