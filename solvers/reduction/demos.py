@@ -132,6 +132,10 @@ def compute_demo_stats(
             raise InvalidInputError("phases", f"a sequence of {n_d} phase arrays",
                                     f"length {len(phases)}")
         xs = [as_array(f"phases[{j}]", p, (ys[j].shape[0],)) for j, p in enumerate(phases)]
+        for j, x in enumerate(xs):
+            if x.size and (x.min() < 0.0 or x.max() > 1.0):
+                raise InvalidInputError(f"phases[{j}]", "values in [0, 1]",
+                                        f"range [{x.min():.6g}, {x.max():.6g}]")
     else:
         xs = [np.linspace(0.0, 1.0, y.shape[0]) for y in ys]
     w = validate_weights(weights, n_d)
@@ -145,7 +149,7 @@ def compute_demo_stats(
     for j, (y, x) in enumerate(zip(ys, xs, strict=True)):
         key = x.tobytes()
         if key not in keys:
-            g_new = basis(x) if phases is not None else basis(x, check=False)
+            g_new = basis(x, check=False)
             keys[key] = len(grams)
             cache[key] = g_new
             grams.append(g_new.T @ g_new)

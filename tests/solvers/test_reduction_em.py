@@ -436,6 +436,12 @@ def test_bad_input_raises_promplan_errors(small) -> None:
         fit_reduced_promp(demos, 2, basis=basis, omega_init=np.ones((10, 3)))
     with pytest.raises(InvalidInputError, match="tol"):
         fit_reduced_promp(demos, 2, basis=basis, tol=-1.0)
+    phases = [np.linspace(0.0, 1.0, y.shape[0]) for y in demos]
+    phases[4] = phases[4] * 2.0
+    with pytest.raises(InvalidInputError, match=r"phases\[4\]"):
+        fit_reduced_promp(demos, 2, basis=basis, phases=phases)
+    with pytest.raises(InvalidInputError, match="phases"):
+        fit_reduced_promp(demos, 2, basis=basis, phases=phases[:2])
 
 
 # ------------------------------------------------------------- warm start and latents
