@@ -6,16 +6,18 @@ penetration per (link, obstacle) pair and between links, the joint position / ve
 pair with the near misses under a threshold, and a success flag with the reasons it
 failed. Every field is a plain Python value (floats, ints, strings, tuples), so reports
 compare with ``==`` (the raw :class:`~promplan.geometry.validation.tracking.SimulationTrace`
-rides along but is excluded from comparison) and :meth:`ValidationReport.to_dict` is
-JSON-safe.
+rides along but is excluded from comparison), :meth:`ValidationReport.to_dict` is
+JSON-safe and :meth:`ValidationReport.from_dict` reads it back.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from typing import Any
 
+from promplan.errors import InvalidInputError
 from promplan.geometry.validation.tracking import SimulationTrace
 
 __all__ = [
@@ -253,3 +255,57 @@ class ValidationReport:
                                for f in fields(self) if f.name != "trace"}
         out["tracking"]["worst"] = _json_float(self.tracking.worst)
         return out
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ValidationReport:
+        """Rebuild a report from :meth:`to_dict` output (``trace`` is None).
+
+        Raises
+        ------
+        InvalidInputError
+            A missing or malformed field (named).
+        """
+        try:
+            tracking = d["tracking"]
+            return cls(
+                robot=str(d["robot"]), controller=str(d["controller"]),
+                sim_dt=float(d["sim_dt"]), duration=float(d["duration"]),
+                n_steps=int(d["n_steps"]), joint_names=tuple(d["joint_names"]),
+                tracking=TrackingError(
+                    rms=_floats(tracking["rms"]), max=_floats(tracking["max"]),
+                    time_of_max=_floats(tracking["time_of_max"])),
+                contacts=tuple(_contact(c) for c in d["contacts"]),
+                self_contacts=tuple(_contact(c) for c in d["self_contacts"]),
+                max_penetration=float(d["max_penetration"]),
+                violations=tuple(LimitViolation(
+                    quantity=v["quantity"], source=v["source"], joint=v["joint"],
+                    count=int(v["count"]), limit=float(v["limit"]),
+                    worst_value=float(v["worst_value"]), excess=float(v["excess"]),
+                    time=float(v["time"])) for v in d["violations"]),
+                clearances=tuple(PairClearance(
+                    link=c["link"], obstacle=c["obstacle"],
+                    min_distance=float(c["min_distance"]), time=float(c["time"]),
+                    near_miss=bool(c["near_miss"])) for c in d["clearances"]),
+                min_clearance=None if d["min_clearance"] is None
+                else float(d["min_clearance"]),
+                clearance_threshold=float(d["clearance_threshold"]),
+                near_misses=tuple((str(a), str(b)) for a, b in d["near_misses"]),
+                diverged=bool(d["diverged"]), notes=tuple(d["notes"]),
+                success=bool(d["success"]), reasons=tuple(d["reasons"]),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InvalidInputError("report", "a dict from ValidationReport.to_dict()",
+                                    f"{type(exc).__name__}: {exc}") from exc
+
+
+def _floats(values: Any) -> tuple[float, ...]:
+    """Floats back from JSON (``float("inf")`` reads the strings "inf", "-inf", "nan")."""
+    return tuple(float(v) for v in values)
+
+
+def _contact(c: Mapping[str, Any]) -> ContactSummary:
+    x, y, z = (float(v) for v in c["position"])
+    return ContactSummary(link=c["link"], other=c["other"], n_steps=int(c["n_steps"]),
+                          first_time=float(c["first_time"]), last_time=float(c["last_time"]),
+                          max_penetration=float(c["max_penetration"]),
+                          time_of_max=float(c["time_of_max"]), position=(x, y, z))

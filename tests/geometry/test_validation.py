@@ -242,6 +242,20 @@ def test_report_dict_is_json_safe(arm) -> None:
     assert back["tracking"]["max"] == list(report.tracking.max)
     assert back["clearances"][0]["link"] == report.clearances[0].link
     assert "trace" not in back
+    assert ValidationReport.from_dict(back) == report
+    with pytest.raises(InvalidInputError, match="report"):
+        ValidationReport.from_dict({"robot": "arm7"})
+
+
+def test_failed_report_round_trips_through_json(arm) -> None:
+    Q = _sweep()
+    pose = frame_poses(arm, Q[50:51], "link4")[0]
+    scene = Scene((Obstacle.sphere("ball", 0.03, translation(pose[:3, 3] + 0.1 * pose[:3, 2])),))
+    report = validate_trajectory(arm, scene, Q, 2.0, keep_trace=False)
+    assert report.contacts and report.reasons and not report.success
+    back = ValidationReport.from_dict(json.loads(json.dumps(report.to_dict(),
+                                                            allow_nan=False)))
+    assert back == report
 
 
 def test_distances_off_and_capped(arm) -> None:
