@@ -23,7 +23,7 @@ import time
 import uuid
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import zenoh
 from pydantic import BaseModel
@@ -45,6 +45,23 @@ __all__ = [
 ]
 
 R = TypeVar("R", bound=BaseModel)
+
+if TYPE_CHECKING:
+    from promplan.service.operations.collision import CollisionReply
+    from promplan.service.operations.constrained import ConstrainedReply
+    from promplan.service.operations.plan import PlanReply
+    from promplan.service.operations.policy_search import (
+        ContextualRepsReply,
+        DualRepsReply,
+        Pi2Reply,
+        RepsReply,
+    )
+    from promplan.service.operations.promp import (
+        ConditionPrompReply,
+        FitPrompReply,
+        TrajectoryReply,
+    )
+    from promplan.service.operations.validation import ValidateReply
 
 
 class ClientError(PromplanError):
@@ -85,6 +102,11 @@ class Client:
         Extra attempts of an idempotent request after a retryable failure.
     discovery_timeout : float
         How long the first request waits for a server's liveliness token [s].
+
+    Every operation has a method (``client.condition_promp(promp=..., observations=...)``)
+    taking the request model positionally or its fields as keywords, plus ``timeout=``
+    [s]; it returns the operation's reply model. :meth:`call` reaches any operation by
+    name.
     """
 
     def __init__(self, config: zenoh.Config | str | Path | None = None, *,
@@ -256,6 +278,10 @@ class Client:
                                timeout=timeout, request_id=request_id, server=server)
         return op.reply.model_validate(doc["result"])
 
+    def _op(self, operation: str, request: BaseModel | None, fields: dict[str, Any]) -> Any:
+        timeout = fields.pop("timeout", None)
+        return self._typed(operation, get_operation(operation).reply, request, fields, timeout)
+
     def _typed(self, operation: str, cls: type[R], request: BaseModel | None,
                fields: Mapping[str, Any], timeout: float | None) -> R:
         params: BaseModel | Mapping[str, Any] = request if request is not None else fields
@@ -285,6 +311,61 @@ class Client:
 
         return self._typed("condition_gaussian", ConditionGaussianReply, request, fields,
                            timeout)
+
+    def fit_promp(self, request: BaseModel | None = None, /,
+                  **fields: Any) -> FitPrompReply:
+        """``fit_promp``: fit a ProMP to demonstrations."""
+        return self._op("fit_promp", request, fields)
+
+    def condition_promp(self, request: BaseModel | None = None, /,
+                        **fields: Any) -> ConditionPrompReply:
+        """``condition_promp``: condition a ProMP on via-points."""
+        return self._op("condition_promp", request, fields)
+
+    def promp_trajectory(self, request: BaseModel | None = None, /,
+                         **fields: Any) -> TrajectoryReply:
+        """``promp_trajectory``: mean, std and samples of a ProMP."""
+        return self._op("promp_trajectory", request, fields)
+
+    def reps(self, request: BaseModel | None = None, /,
+             **fields: Any) -> RepsReply:
+        """``reps``: episodic REPS weights, eta, KL."""
+        return self._op("reps", request, fields)
+
+    def contextual_reps(self, request: BaseModel | None = None, /,
+                        **fields: Any) -> ContextualRepsReply:
+        """``contextual_reps``: contextual REPS."""
+        return self._op("contextual_reps", request, fields)
+
+    def dual_reps(self, request: BaseModel | None = None, /,
+                  **fields: Any) -> DualRepsReply:
+        """``dual_reps``: Dual REPS."""
+        return self._op("dual_reps", request, fields)
+
+    def pi2(self, request: BaseModel | None = None, /,
+            **fields: Any) -> Pi2Reply:
+        """``pi2``: PI2 weights."""
+        return self._op("pi2", request, fields)
+
+    def check_collision(self, request: BaseModel | None = None, /,
+                        **fields: Any) -> CollisionReply:
+        """``check_collision``: collision check of a trajectory."""
+        return self._op("check_collision", request, fields)
+
+    def validate(self, request: BaseModel | None = None, /,
+                 **fields: Any) -> ValidateReply:
+        """``validate``: MuJoCo validation of a trajectory."""
+        return self._op("validate", request, fields)
+
+    def condition_constrained(self, request: BaseModel | None = None, /,
+                              **fields: Any) -> ConstrainedReply:
+        """``condition_constrained``: constrained conditioning."""
+        return self._op("condition_constrained", request, fields)
+
+    def plan(self, request: BaseModel | None = None, /,
+             **fields: Any) -> PlanReply:
+        """``plan``: the whole pipeline."""
+        return self._op("plan", request, fields)
 
     def call(self, operation: str, request: BaseModel | None = None, *,
              timeout: float | None = None, **fields: Any) -> Any:

@@ -72,7 +72,8 @@ def test_every_operation_end_to_end(server: tuple[zh.Proc, str], encoding: str) 
     examples = promplan_op_examples.examples()
     with Client(connect=[server[1]], encoding=encoding, timeout=30) as c:  # type: ignore[arg-type]
         for op in registry():
-            reply = c.call(op, **examples[op])
+            method = getattr(c, op)  # one typed method per operation
+            reply = method(**examples[op])
             assert type(reply) is registry()[op].reply
 
 
