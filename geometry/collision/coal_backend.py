@@ -106,11 +106,14 @@ class CoalBackend(CollisionBackend):
         pin, m, d, gm, gd = self._pin, self.robot.model, self._data, self.geometry_model, \
             self._gdata
         out = np.zeros((Q.shape[0], len(self.pairs)), dtype=bool)
+        import coal
+
         res = self._cres
+        is_collision = coal.CollisionResult.isCollision
         try:
             for i, q in enumerate(Q):
                 if pin.computeCollisions(m, d, gm, gd, q, False):
-                    out[i] = [r.isCollision() for r in res]
+                    out[i] = list(map(is_collision, res))
         except RuntimeError as exc:
             raise SolverError(f"coal collision check failed: {exc}") from exc
         return out
@@ -128,6 +131,8 @@ class CoalBackend(CollisionBackend):
             return witness_arrays(dist, empty, empty) if witnesses else \
                 DistanceArrays(dist, None, None, None)
         res = self._dres
+        # unbound accessors: 7x faster than attribute lookup on boost.python objects
+        min_distance = coal.DistanceResult.min_distance.fget
         point1 = coal.DistanceResult.getNearestPoint1
         normal = coal.DistanceResult.normal.fget
         p1: list[Any] = []
@@ -135,8 +140,8 @@ class CoalBackend(CollisionBackend):
         try:
             for i, q in enumerate(Q):
                 pin.computeDistances(m, d, gm, gd, q)
-                dist[i] = [r.min_distance for r in res]
-                if witnesses:  # unbound accessors; concatenate copies now (views go stale)
+                dist[i] = list(map(min_distance, res))
+                if witnesses:  # concatenate copies now (the results are reused)
                     p1.append(np.concatenate(list(map(point1, res))))
                     nrm.append(np.concatenate(list(map(normal, res))))
         except RuntimeError as exc:
