@@ -185,10 +185,11 @@ def test_planned_velocity_beyond_its_limit_is_reported(arm) -> None:
     assert not report.success
 
 
-def test_torque_saturation_is_reported(arm) -> None:
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_torque_saturation_is_reported(arm, controller) -> None:
     # joint2 needs about 28 N m against gravity on this motion.
     weak = dataclasses.replace(arm, tau_max=np.where(np.arange(7) == 1, 25.0, arm.tau_max))
-    report = validate_trajectory(weak, None, min_jerk(QA, QB), 2.0)
+    report = validate_trajectory(weak, None, min_jerk(QA, QB), 2.0, controller=controller)
     torque = report.violations_of("torque", "executed")
     assert [v.joint for v in torque] == ["joint2"]
     assert abs(torque[0].worst_value) > 25.0 and torque[0].limit in (-25.0, 25.0)
