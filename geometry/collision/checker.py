@@ -90,8 +90,8 @@ class CollisionChecker:
         return self.backend.name
 
     def _configurations(self, Q: Any) -> FloatArray:
-        arr = np.asarray(Q) if isinstance(Q, (list, tuple, np.ndarray)) else Q
-        if isinstance(arr, np.ndarray) and arr.ndim == 1:
+        arr = as_array("Q", Q)  # numeric and finite (NaN -> InvalidInputError)
+        if arr.ndim == 1:
             arr = arr[None, :]
         out: FloatArray = np.ascontiguousarray(
             as_array("Q", arr, (None, int(self.robot.n_dofs))))
