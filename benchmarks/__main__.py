@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import pkgutil
-import sys
-from pathlib import Path
+import os
+
+# Single-threaded BLAS: small solves with many right-hand sides run 10-50x slower with
+# OpenBLAS threads on a shared 2-core machine, and timings should not depend on load.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import pkgutil  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 
 def main() -> int:
