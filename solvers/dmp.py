@@ -33,7 +33,8 @@ least-squares fit of the demo's forcing term):
 
 Integration (:meth:`DMP.rollout`): the system is linear in (y, z) with a known input
 f(t), so each step is advanced exactly for the homogeneous part (2 x 2 matrix
-exponential shared by all DoFs) and by Simpson's rule for the input (4th order);
+exponential shared by all DoFs) and by Simpson's rule for the input (4th order), the
+step recursion run in C as an AR(2) filter (``scipy.signal.lfilter``);
 a callable (state-dependent) coupling switches to classic RK4. Both cost O(N_t d).
 """
 
@@ -45,6 +46,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.linalg as sla
+import scipy.signal as sps
 
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
@@ -445,12 +447,19 @@ def _integrate_linear(state0: FloatArray, u: FloatArray, u_mid: FloatArray, h: f
     drive = (h / 6.0) * (b_full[None, :, None] * u[:-1, None, :]
                          + 4.0 * b_half[None, :, None] * u_mid[:, None, :])
     drive[:, 1, :] += (h / 6.0) * u[1:] / tau
-    out = np.empty((u.shape[0], 2, state0.shape[1]))
+    n, d = u.shape[0], state0.shape[1]
+    out = np.empty((n, 2, d))
     out[0] = state0
-    s = state0
-    for k in range(u.shape[0] - 1):
-        s = e_full @ s + drive[k]
-        out[k + 1] = s
+    out[1] = e_full @ state0 + drive[0]
+    if n > 2:
+        # s_{k+1} = E s_k + c_k is, by Cayley-Hamilton, the AR(2) recursion
+        # s_{k+2} - tr(E) s_{k+1} + det(E) s_k = c_{k+1} + (E - tr(E) I) c_k,
+        # run in C by lfilter (direct form II transposed, initial state from s_0, s_1).
+        tr = float(np.trace(e_full))
+        det = float(np.linalg.det(e_full))
+        v = drive[1:] + np.einsum("ab,kbd->kad", e_full - tr * np.eye(2), drive[:-1])
+        zi = np.stack([tr * out[1] - det * out[0], -det * out[1]])  # (2, 2, d)
+        out[2:], _ = sps.lfilter([1.0], [1.0, -tr, det], v, axis=0, zi=zi)
     return out
 
 
