@@ -192,3 +192,20 @@ def test_missing_adjacent_excludes_are_added(tmp_path) -> None:
     assert excluded == wanted
     report = validate_trajectory(bare, None, np.zeros((2, 14)), 0.05, keep_trace=False)
     assert report.self_contacts == ()
+
+
+def test_position_servo_gains_scale_with_the_joint_inertia(arm) -> None:
+    """kp = M_jj w^2, kv = 2 zeta w M_jj with M from Pinocchio's CRBA at q0."""
+    import pinocchio as pin
+
+    q0 = np.array([0.3, -0.4, 0.2, -1.2, 0.1, 0.8, 0.0])
+    sim = build_simulation_model(arm, None, controller="position", q0=q0,
+                                 servo_frequency=20.0, servo_damping_ratio=0.7)
+    M = pin.crba(arm.model, pin.Data(arm.model), q0)
+    inertia = np.diag(M) + sim.model.dof_armature
+    assert np.allclose(sim.kp, inertia * 20.0**2, rtol=1e-9)
+    assert np.allclose(sim.kv, 2 * 0.7 * 20.0 * inertia, rtol=1e-9)
+    m = sim.model
+    assert np.allclose(m.actuator_gainprm[:, 0], sim.kp)
+    assert np.allclose(m.actuator_biasprm[:, 1:3], -np.c_[sim.kp, sim.kv])
+    assert np.all(m.jnt_actgravcomp == 1) and np.allclose(m.jnt_actfrcrange[:, 1], arm.tau_max)
