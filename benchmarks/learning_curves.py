@@ -10,7 +10,8 @@ mode near the start and the best mode further away,
     R(theta) = 0.6 exp(-|theta - b|^2 / 0.5) + 1.0 exp(-|theta - a|^2 / 0.5),
     b = (-1.0, -0.5) (local), a = (1.8, 1.4) (best);
 
-REPS vs Dual REPS vs PI2 (PI2-CMA), 20 rollouts per update: rollouts until the
+REPS (plain and KL-bounded M-step) vs Dual REPS (one bad Gaussian, or three k-means
+clusters of bad rollouts) vs PI2 (PI2-CMA), 20 rollouts per update: rollouts until the
 search mean is within 0.25 of the best mode (and how many seeds get there).
 
 Task 2, via-points for a 7-DoF kinematic ProMP: a ProMP (20 basis per joint) fitted
@@ -78,6 +79,8 @@ def task1(seeds: int) -> tuple[dict[str, np.ndarray], int, list[list[Any]]]:
         "REPS + KL-bounded": {"method": "reps", "epsilon": 0.5, "update": "kl_bounded"},
         "Dual REPS": {"method": "dual_reps", "epsilon": 0.5, "xi": 1.0,
                       "bad_fraction": 0.3},
+        "Dual REPS, 3 bad clusters": {"method": "dual_reps", "epsilon": 0.5, "xi": 1.0,
+                                      "bad_fraction": 0.45, "n_clusters": 3},
         "PI2 (PI2-CMA)": {"method": "pi2_cma", "h": 10.0},
     }
     curves: dict[str, np.ndarray] = {}

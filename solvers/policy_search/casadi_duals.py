@@ -93,40 +93,31 @@ def casadi_contextual_dual(
 
 
 def casadi_dual_reps_dual(
-    r: FloatArray, log_ratio_bad: FloatArray | None, log_ratio_good: FloatArray | None,
-    log_base: FloatArray, epsilon: float, xi: float, epsilon_good: float,
+    r: FloatArray, ell: FloatArray, sign: FloatArray, bound: FloatArray,
+    log_base: FloatArray, epsilon: float,
 ) -> tuple[FloatArray, int]:
-    """Minimise the Dual REPS dual over ``(eta, lambda, kappa)`` with IPOPT.
+    """Minimise the Dual REPS dual over ``(eta, mu_1..J)`` with IPOPT.
 
-    ``g = eta eps - lambda xi + kappa eps_g + c logsumexp(log q + B / c)``,
-    ``c = eta - lambda + kappa > 0``, ``B = r + lambda l_bad - kappa l_good``
-    (standardised units; see :mod:`promplan.solvers.policy_search.dual_reps`).
-    Missing constraints (``None`` log-ratios) fix their multiplier at 0.
-    Returns ``((eta, lambda, kappa), iterations)``.
+    ``g = eta eps - sum_j s_j mu_j b_j + c logsumexp(log q + B / c)``,
+    ``c = eta - sum_j s_j mu_j > 0``, ``B = r + sum_j s_j mu_j l_j``, ``mu_j >= 0``, with
+    ``s_j = +1`` for a repulsive constraint (b_j = xi_k) and ``-1`` for the attractive
+    one (b_j = epsilon_good), standardised units (see
+    :mod:`promplan.solvers.policy_search.dual_reps`); r, l ``(J, N)`` and log q on the
+    used samples. Returns ``((eta, mu_1..J), iterations)``.
     """
-    lb, used = _finite(log_base)
     opti = ca.Opti()
     eta = opti.variable()
-    lam = opti.variable() if log_ratio_bad is not None else ca.MX(0.0)
-    kap = opti.variable() if log_ratio_good is not None else ca.MX(0.0)
-    c = eta - lam + kap
-    b: Any = ca.DM(r[used])
-    obj = eta * epsilon
-    if log_ratio_bad is not None:
-        opti.subject_to(lam >= 0)
-        opti.set_initial(lam, 0.0)
-        b = b + lam * ca.DM(log_ratio_bad[used])
-        obj = obj - lam * xi
-    if log_ratio_good is not None:
-        opti.subject_to(kap >= 0)
-        opti.set_initial(kap, 0.0)
-        b = b - kap * ca.DM(log_ratio_good[used])
-        obj = obj + kap * epsilon_good
+    mu = opti.variable(len(sign))
+    sm = ca.DM(sign) * mu
+    c = eta - ca.sum1(sm)
+    b = ca.DM(r) + ca.mtimes(ca.DM(ell).T, sm)
+    opti.subject_to(mu >= 0)
     opti.subject_to(c >= 1e-8)
     opti.set_initial(eta, 1.0 / np.sqrt(2.0 * epsilon))
-    opti.minimize(obj + c * ca.logsumexp(ca.DM(lb) + b / c))
+    opti.set_initial(mu, 0.0)
+    opti.minimize(eta * epsilon - ca.dot(sm, ca.DM(bound))
+                  + c * ca.logsumexp(ca.DM(log_base) + b / c))
     sol, its = _solve(opti, "Dual REPS dual")
-    values = [float(sol.value(eta)),
-              float(sol.value(lam)) if log_ratio_bad is not None else 0.0,
-              float(sol.value(kap)) if log_ratio_good is not None else 0.0]
-    return np.array(values), its
+    values = np.concatenate([[float(sol.value(eta))],
+                             np.atleast_1d(np.asarray(sol.value(mu), dtype=float))])
+    return values, its

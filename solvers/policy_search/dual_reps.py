@@ -1,41 +1,44 @@
-"""Dual REPS: bad rollouts as a repulsive KL constraint, good ones as an attractor.
+"""Dual REPS: clusters of bad rollouts as repulsive KL constraints, good ones as attractor.
 
-What is implemented (math.md's self-consistent form; derived there and re-derived here,
-not checked against the T-RO 2017 paper). Over weights p on the N rollouts drawn from
-the current search distribution q (base ``q_i = 1/N`` or importance weights):
+What is implemented (math.md's self-consistent form, derived there and re-derived here,
+generalised to several bad clusters; not checked against the T-RO 2017 paper). Over
+weights p on the N rollouts drawn from the current search distribution q (base
+``q_i = 1/N`` or normalised importance weights):
 
     max_p  sum_i p_i R_i
-    s.t.   KL(p || q)       <= epsilon        (multiplier eta    >= 0)
-           KL(pi || p_bad)  >= xi             (multiplier lambda >= 0)
-           KL(pi || p_good) <= epsilon_good   (multiplier kappa  >= 0, optional)
+    s.t.   KL(p || q)         <= epsilon       (multiplier eta       >= 0)
+           KL(pi || p_bad,k)  >= xi_k          (multiplier lambda_k  >= 0), k = 1..K
+           KL(pi || p_good)   <= epsilon_good  (multiplier kappa     >= 0, optional)
 
-where ``p_bad`` / ``p_good`` are Gaussians fitted to the worst / best rollouts
-(:func:`dual_reps_log_ratios`) and the KLs of pi to them are the sample estimates
+where ``p_bad,k`` are Gaussians fitted to K clusters of the worst rollouts and
+``p_good`` to the best (:func:`dual_reps_log_ratios`); the KLs of pi to them are the
+sample estimates
 
     KL(pi || p_x) ~ KL(p || q) + sum_i p_i l_x,i,     l_x,i = log q(theta_i) - log p_x(theta_i).
 
-The Lagrangian gives ``p_i ~ q_i exp(B_i / c)`` with ``B = R + lambda l_bad -
-kappa l_good`` and ``c = eta - lambda + kappa > 0``, and the dual (convex in the
-multipliers: a supremum of affine functions)
+The Lagrangian gives ``p_i ~ q_i exp(B_i / c)`` with
+``B = R + sum_k lambda_k l_bad,k - kappa l_good`` and ``c = eta - sum_k lambda_k + kappa
+> 0``, and the dual (convex in the multipliers: a supremum of affine functions)
 
-    g = eta epsilon - lambda xi + kappa epsilon_good + c log sum_i q_i exp(B_i / c),
-    dg/deta    = epsilon - KL(p || q)
-    dg/dlambda = KL(p || q) + sum p l_bad - xi        = KL(pi || p_bad) - xi
-    dg/dkappa  = epsilon_good - KL(p || q) - sum p l_good = epsilon_good - KL(pi || p_good)
-    Hessian    = Cov_p(Z) / c,  Z_i = [-u_i, l_bad,i + u_i, -l_good,i - u_i], u = B / c.
+    g = eta epsilon - sum_k lambda_k xi_k + kappa epsilon_good + c log sum_i q_i exp(B_i / c),
+    dg/deta      = epsilon - KL(p || q)
+    dg/dlambda_k = KL(p || q) + sum p l_bad,k - xi_k      = KL(pi || p_bad,k) - xi_k
+    dg/dkappa    = epsilon_good - KL(p || q) - sum p l_good = epsilon_good - KL(pi || p_good)
+    Hessian      = Cov_p(Z) / c,  Z_i = [-u_i, l_bad,k,i + u_i, -l_good,i - u_i], u = B / c.
 
-The repulsive constraint is not convex in p, so strong duality is not guaranteed; but a
-KKT point of the bound-constrained dual (eta > 0, lambda, kappa >= 0, c > 0) is primal
+The repulsive constraints are not convex in p, so strong duality is not guaranteed; but
+a KKT point of the bound-constrained dual (eta > 0, lambda, kappa >= 0, c > 0) is primal
 feasible with complementary slackness, hence optimal (Lagrangian sufficiency). The
-solver enumerates the four active sets of (lambda, kappa), runs damped Newton on the
-free multipliers of each, and returns the first that satisfies the KKT conditions (the
-plain REPS solution first). If none does (xi cannot be reached within epsilon, the
-dual runs to c -> 0) it raises :class:`~promplan.errors.NoSolutionFound`.
+solver first tries lambda = kappa = 0 (episodic REPS, whose robust solver also covers
+the greedy and flat cases), then enumerates the active sets of the other multipliers by
+size, runs damped Newton on the free ones and returns the first KKT point. If none
+exists (xi unreachable within epsilon: the dual runs to c -> 0) it raises
+:class:`~promplan.errors.NoSolutionFound`.
 """
 
 from __future__ import annotations
 
-from itertools import product
+from itertools import combinations
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -53,10 +56,9 @@ from promplan.solvers.policy_search._common import (
     sample_kl,
 )
 from promplan.solvers.policy_search.reps import solve_reps
-from promplan.validation import FloatArray, as_array, check_choice, check_range, freeze
+from promplan.validation import FloatArray, as_array, check_choice, check_int, check_range, freeze
 
-__all__ = ["DualRepsResult", "dual_reps_dual", "dual_reps_log_ratios", "gaussian_logpdf",
-           "solve_dual_reps"]
+__all__ = ["DualRepsResult", "dual_reps_dual", "dual_reps_log_ratios", "solve_dual_reps"]
 
 
 class DualRepsResult(NamedTuple):
@@ -64,22 +66,25 @@ class DualRepsResult(NamedTuple):
 
     Attributes
     ----------
-    eta, lam, kappa : float
-        Multipliers of the KL-to-q, KL-to-bad and KL-to-good constraints
-        [units of return].
+    eta : float
+        Multiplier of KL(p||q) <= epsilon [units of return].
+    lam : float
+        Total repulsion ``sum_k lambda_k`` (= lambda for one bad cluster).
+    kappa : float
+        Multiplier of the attractor [units of return].
     weights : (N,) array
         Normalised weights p_i.
     sample_kl : float
         ``KL(p || q)`` [nats] (<= epsilon).
     kl_bad : float
-        Sample estimate of ``KL(pi || p_bad)`` [nats] (>= xi); nan without p_bad.
+        ``min_k`` of the sample estimates of ``KL(pi || p_bad,k)`` [nats]; nan without.
     kl_good : float
         Sample estimate of ``KL(pi || p_good)`` [nats] (<= epsilon_good); nan without.
     dual_value : float
-    gradient : (3,) array
-        ``(dg/deta, dg/dlambda, dg/dkappa)`` at the solution.
+    gradient : (K + 2,) array
+        ``(dg/deta, dg/dlambda_1..K, dg/dkappa)`` at the solution (0 for absent terms).
     active : tuple of str
-        Which multipliers are free (> 0 allowed): subset of ("lambda", "kappa").
+        The multipliers allowed > 0: "lambda" (or "lambda[k]" for K > 1), "kappa".
     iterations : int
         Newton iterations over all tried active sets.
     status : str
@@ -87,6 +92,10 @@ class DualRepsResult(NamedTuple):
         lambda = kappa = 0 solves it (``"optimal"``, ``"greedy"``, ``"returns_equal"``).
     solver : str
     effective_sample_size : float
+    lams : (K,) array
+        lambda_k per bad cluster.
+    kl_bads : (K,) array
+        Sample estimates of ``KL(pi || p_bad,k)`` [nats].
     """
 
     eta: float
@@ -103,17 +112,53 @@ class DualRepsResult(NamedTuple):
     status: str
     solver: str
     effective_sample_size: float
+    lams: FloatArray
+    kl_bads: FloatArray
+
+
+def _kmeans(x: FloatArray, k: int, iters: int = 50) -> np.ndarray:
+    """Deterministic Lloyd k-means (farthest-point start); labels ``(n,)``."""
+    centres = [x[0]]
+    for _ in range(1, k):
+        d2 = np.min([np.sum((x - c) ** 2, axis=1) for c in centres], axis=0)
+        centres.append(x[int(np.argmax(d2))])
+    c = np.array(centres)
+    labels = np.zeros(len(x), dtype=int)
+    for _ in range(iters):
+        new = np.argmin(np.sum((x[:, None, :] - c[None]) ** 2, axis=2), axis=1)
+        if np.array_equal(new, labels) and _ > 0:
+            break
+        labels = new
+        c = np.array([x[labels == j].mean(axis=0) if np.any(labels == j) else c[j]
+                      for j in range(k)])
+    return labels
+
+
+def _merge_small(x: FloatArray, labels: np.ndarray) -> list[np.ndarray]:
+    """Index groups of the clusters, a cluster of fewer than 2 points merged into the
+    nearest remaining centre (so there may be fewer clusters than asked for)."""
+    groups = [np.flatnonzero(labels == j) for j in np.unique(labels)]
+    while len(groups) > 1 and min(len(g) for g in groups) < 2:
+        small = groups.pop(int(np.argmin([len(g) for g in groups])))
+        centres = np.array([x[g].mean(axis=0) for g in groups])
+        for i in small:
+            j = int(np.argmin(np.sum((centres - x[i]) ** 2, axis=1)))
+            groups[j] = np.append(groups[j], i)
+    return groups
 
 
 def dual_reps_log_ratios(
     params: Any, returns: Any, mean: Any, cov: Any, *, bad_fraction: float = 0.2,
-    good_fraction: float | None = None, prior_strength: float | None = None,
+    good_fraction: float | None = None, n_clusters: int = 1,
+    prior_strength: float | None = None,
 ) -> tuple[FloatArray, FloatArray | None]:
     """Log-ratios ``l = log q(theta_i) - log p_x(theta_i)`` to fitted bad/good Gaussians.
 
-    ``p_bad`` (``p_good``) is the Gaussian of the ``bad_fraction`` worst
-    (``good_fraction`` best) rollouts: their mean, and their scatter shrunk towards the
-    sampling covariance with ``m0 = prior_strength`` pseudo-observations (default M),
+    The ``bad_fraction`` worst rollouts are split into ``n_clusters`` clusters by
+    k-means in parameter space (deterministic farthest-point start); each cluster
+    (and the ``good_fraction`` best rollouts) gives a Gaussian: its mean, and its
+    scatter shrunk towards the sampling covariance with ``m0 = prior_strength``
+    pseudo-observations (default M),
     ``Sigma_x = (sum_k (theta_k - m)(theta_k - m)^T + m0 Sigma_q) / (k - 1 + m0)``
     (a conjugate-prior estimate). Without it, a few rollouts in many dimensions give a
     singular Gaussian whose log-ratios are huge and the dual is ill-conditioned.
@@ -125,22 +170,27 @@ def dual_reps_log_ratios(
     mean, cov : (M,), (M, M) arrays
         The search distribution q the rollouts were drawn from.
     bad_fraction, good_fraction : float in (0, 1)
-        Fractions of rollouts forming each cluster (at least 2 rollouts).
+        Fractions of rollouts forming the bad set and the good cluster.
+    n_clusters : int
+        K >= 1 bad clusters asked for; a k-means cluster of a single rollout is merged
+        into the nearest other one, so fewer rows may come back.
     prior_strength : float, optional
         m0 >= 0 pseudo-observations of the covariance shrinkage (default M).
 
     Returns
     -------
-    (l_bad (N,), l_good (N,) or None)
+    (l_bad, l_good)
+        ``l_bad`` is ``(N,)`` for ``n_clusters=1``, ``(K', N)`` (K' <= K clusters)
+        otherwise; ``l_good`` is ``(N,)`` or None.
     """
     sizes: dict[str, int] = {}
     theta = as_array("params", params, ("N", "M"), sizes=sizes)
     r = check_returns("returns", returns, theta.shape[0])
     mu = as_array("mean", mean, ("M",), sizes=sizes)
     sig = as_array("cov", cov, ("M", "M"), sizes=sizes)
+    k_clusters = check_int("n_clusters", n_clusters, 1)
     log_q = gaussian_logpdf(theta, mu, sig)
     order = np.argsort(r)
-
     m0 = float(theta.shape[1]) if prior_strength is None else check_range(
         "prior_strength", prior_strength, 0.0, None)
 
@@ -150,47 +200,71 @@ def dual_reps_log_ratios(
         s = floor_covariance((c.T @ c + m0 * sig) / (len(idx) - 1 + m0))
         return log_q - gaussian_logpdf(theta, sel.mean(axis=0), s)
 
-    def count(name: str, frac: float) -> int:
+    def count(name: str, frac: float, least: int) -> int:
         frac = check_range(name, frac, 0.0, 1.0, low_open=True, high_open=True)
         k = round(frac * theta.shape[0])
-        if k < 2:
-            raise InvalidInputError(name, "a fraction selecting at least 2 rollouts",
+        if k < least:
+            raise InvalidInputError(name, f"a fraction selecting at least {least} rollouts",
                                     f"{frac} of {theta.shape[0]}")
         return k
 
-    l_bad = ratio(order[:count("bad_fraction", bad_fraction)])
+    bad = order[:count("bad_fraction", bad_fraction, 2 * k_clusters)]
+    if k_clusters == 1:
+        l_bad = ratio(bad)
+    else:
+        groups = _merge_small(theta[bad], _kmeans(theta[bad], k_clusters))
+        l_bad = np.stack([ratio(bad[g]) for g in groups])
     l_good = None
     if good_fraction is not None:
-        l_good = ratio(order[-count("good_fraction", good_fraction):])
+        l_good = ratio(order[-count("good_fraction", good_fraction, 2):])
     return l_bad, l_good
 
 
-def _terms(y: FloatArray, r: FloatArray, lb_: FloatArray, lg: FloatArray, lbase: FloatArray,
-           eps: float, xi: float, eg: float
+class _Problem(NamedTuple):
+    """Standardised Dual REPS problem: J constraints besides KL(p||q) <= epsilon.
+
+    ``ell (J, N)`` log-ratios, ``sign (J,)`` +1 for a repulsive (bad) constraint and -1
+    for the attractive one, ``bound (J,)`` xi_k or epsilon_good.
+    """
+
+    r: FloatArray
+    ell: FloatArray
+    sign: FloatArray
+    bound: FloatArray
+    log_base: FloatArray
+    eps: float
+
+
+def _terms(y: FloatArray, pr: _Problem
            ) -> tuple[float, FloatArray, FloatArray, FloatArray, float]:
-    """Dual value, gradient (3,), Hessian (3, 3), weights, KL(p||q) at y = (eta, lam, kap)."""
-    eta, lam, kap = y
-    c = eta - lam + kap
-    b = r + lam * lb_ - kap * lg
+    """Dual value, gradient (1+J,), Hessian, weights, KL(p||q) at y = (eta, mu_1..J)."""
+    eta, mult = y[0], y[1:]
+    sm = pr.sign * mult
+    c = eta - float(np.sum(sm))
+    b = pr.r + sm @ pr.ell
     u = b / c
-    log_z, p = log_normalise(lbase + u)
+    log_z, p = log_normalise(pr.log_base + u)
     klq = float(p @ u) - log_z
-    g = eta * eps - lam * xi + kap * eg + c * log_z
-    grad = np.array([eps - klq, klq + float(p @ lb_) - xi, eg - klq - float(p @ lg)])
-    zmat = np.stack([-u, lb_ + u, -lg - u], axis=1)
+    g = eta * pr.eps - float(sm @ pr.bound) + c * log_z
+    grad = np.concatenate([[pr.eps - klq], pr.sign * (klq + pr.ell @ p - pr.bound)])
+    zmat = np.vstack([-u, pr.sign[:, None] * (pr.ell + u)]).T
     cen = zmat - p @ zmat
     return g, grad, (cen * p[:, None]).T @ cen / c, p, klq
 
 
-def _newton_free(y0: FloatArray, free: np.ndarray, args: tuple[Any, ...], tol: float,
+def _newton_free(y0: FloatArray, free: np.ndarray, pr: _Problem, tol: float,
                  max_iter: int) -> tuple[FloatArray, int, bool]:
     """Damped Newton on the free multipliers, keeping eta > 0 and c > 0.
 
-    The free lambda/kappa may go negative on the way (the dual is defined there as
-    long as c > 0); the caller rejects a stationary point with a negative multiplier.
+    The free multipliers may go negative on the way (the dual is defined there as long
+    as c > 0); the caller rejects a stationary point with a negative multiplier.
     """
     y = y0.copy()
-    g, grad, hess, _, _ = _terms(y, *args)
+    g, grad, hess, _, _ = _terms(y, pr)
+
+    def c_of(v: FloatArray) -> float:
+        return float(v[0] - pr.sign @ v[1:])
+
     for it in range(1, max_iter + 1):
         gf = grad[free]
         if np.max(np.abs(gf)) <= tol:
@@ -202,11 +276,10 @@ def _newton_free(y0: FloatArray, free: np.ndarray, args: tuple[Any, ...], tol: f
             step_f = -gf
         if gf @ step_f >= 0:
             step_f = -gf
-        step = np.zeros(3)
+        step = np.zeros_like(y)
         step[free] = step_f
         t = 1.0
-        dc = step[0] - step[1] + step[2]
-        c = y[0] - y[1] + y[2]
+        dc, c = c_of(step), c_of(y)
         if c + dc <= 0:
             t = min(t, 0.9 * c / -dc)
         if y[0] + step[0] <= 0:
@@ -214,34 +287,51 @@ def _newton_free(y0: FloatArray, free: np.ndarray, args: tuple[Any, ...], tol: f
         tiny = -float(gf @ step_f) < 1e-13 * max(1.0, abs(g))   # below round-off of g
         while True:
             y_new = y + t * step
-            if y_new[0] - y_new[1] + y_new[2] <= 1e-12 * max(1.0, abs(y_new[0])):
+            if c_of(y_new) <= 1e-12 * max(1.0, abs(y_new[0])):
                 return y, it, False            # ran into c -> 0: no KKT point here
-            g_new, grad_new, hess_new, _, _ = _terms(y_new, *args)
+            g_new, grad_new, hess_new, _, _ = _terms(y_new, pr)
             if tiny or g_new <= g + 1e-4 * t * float(gf @ step_f):
                 break
             if t < 1e-14:                  # round-off floor: accept a near-stationary point
                 return y, it, bool(np.max(np.abs(gf)) <= np.sqrt(tol))
             t *= 0.5
         y, g, grad, hess = y_new, g_new, grad_new, hess_new
-        if y[0] - y[1] + y[2] < 1e-10 or y[0] < 1e-10:
+        if c_of(y) < 1e-10 or y[0] < 1e-10:
             return y, it, False
     return y, max_iter, False
 
 
+def _as_rows(name: str, value: Any, n: int) -> FloatArray:
+    arr = as_array(name, value)
+    if arr.ndim == 1:
+        arr = arr[None, :]
+    return as_array(name, arr, (None, n))
+
+
 def dual_reps_dual(
-    multipliers: Any, returns: Any, log_ratio_bad: Any, epsilon: float, xi: float,
+    multipliers: Any, returns: Any, log_ratio_bad: Any, epsilon: float, xi: Any,
     log_ratio_good: Any = None, epsilon_good: float = 0.0, importance_weights: Any = None,
 ) -> tuple[float, FloatArray, FloatArray]:
-    """Dual REPS dual value, gradient (3,) and Hessian (3, 3) at (eta, lambda, kappa)."""
+    """Dual REPS dual value, gradient and Hessian at ``(eta, lambda_1..K, kappa)``.
+
+    Unstandardised; ``log_ratio_bad`` ``(N,)`` or ``(K, N)``, ``xi`` scalar or ``(K,)``,
+    multipliers ``(K + 2,)`` (kappa last, ignored without ``log_ratio_good``); gradient
+    and Hessian have the same ``K + 2`` layout.
+    """
     r = check_returns("returns", returns)
     n = r.shape[0]
-    y = as_array("multipliers", multipliers, (3,))
-    lb_ = as_array("log_ratio_bad", log_ratio_bad, (n,))
+    lb_ = _as_rows("log_ratio_bad", log_ratio_bad, n)
+    k = lb_.shape[0]
+    y = as_array("multipliers", multipliers, (k + 2,), copy=True)
+    if log_ratio_good is None:
+        y[k + 1] = 0.0
     lg = np.zeros(n) if log_ratio_good is None else as_array("log_ratio_good",
                                                                 log_ratio_good, (n,))
-    lbase = check_log_base(importance_weights, n)
-    g, grad, hess, _, _ = _terms(y, r, lb_, lg, lbase, float(epsilon), float(xi),
-                                 float(epsilon_good))
+    xis = np.broadcast_to(np.asarray(xi, dtype=float), (k,))
+    pr = _Problem(r, np.vstack([lb_, lg]), np.r_[np.ones(k), -1.0],
+                  np.r_[xis, float(epsilon_good)], check_log_base(importance_weights, n),
+                  float(epsilon))
+    g, grad, hess, _, _ = _terms(y, pr)
     return g, grad, hess
 
 
@@ -249,7 +339,7 @@ def solve_dual_reps(
     returns: Any,
     epsilon: float,
     log_ratio_bad: Any,
-    xi: float,
+    xi: Any,
     *,
     log_ratio_good: Any = None,
     epsilon_good: float | None = None,
@@ -265,11 +355,11 @@ def solve_dual_reps(
     returns : (N,) array
     epsilon : float
         Bound on KL(p || q) > 0 [nats].
-    log_ratio_bad : (N,) array or None
-        ``log q(theta_i) - log p_bad(theta_i)`` (:func:`dual_reps_log_ratios`); None
-        drops the repulsive constraint.
-    xi : float
-        Lower bound on KL(pi || p_bad) >= 0 [nats].
+    log_ratio_bad : (N,) or (K, N) array, or None
+        ``log q(theta_i) - log p_bad,k(theta_i)`` (:func:`dual_reps_log_ratios`); None
+        drops the repulsive constraints.
+    xi : float or (K,) array
+        Lower bounds on KL(pi || p_bad,k) >= 0 [nats].
     log_ratio_good : (N,) array, optional
         ``log q - log p_good`` for the attractive constraint.
     epsilon_good : float, optional
@@ -293,69 +383,74 @@ def solve_dual_reps(
     r = check_returns("returns", returns)
     n = r.shape[0]
     eps = check_epsilon("epsilon", epsilon)
-    xi = check_range("xi", xi, 0.0, None)
     solver = check_choice("solver", solver, ("numeric", "casadi"))
-    have_bad = log_ratio_bad is not None
+    lb_ = np.zeros((0, n)) if log_ratio_bad is None else _as_rows("log_ratio_bad",
+                                                                   log_ratio_bad, n)
+    k = lb_.shape[0]
+    xis = np.array([check_range(f"xi[{j}]", v, 0.0, None)
+                    for j, v in enumerate(np.broadcast_to(np.asarray(xi, dtype=float), (k,)))])
     have_good = log_ratio_good is not None
-    lb_ = as_array("log_ratio_bad", log_ratio_bad, (n,)) if have_bad else np.zeros(n)
-    lg = as_array("log_ratio_good", log_ratio_good, (n,)) if have_good else np.zeros(n)
     if have_good:
+        lg = as_array("log_ratio_good", log_ratio_good, (n,))
         if epsilon_good is None:
             raise InvalidInputError("epsilon_good", "a bound > 0 with log_ratio_good", "None")
         eg = check_epsilon("epsilon_good", epsilon_good)
-    else:
-        eg = 0.0
     lbase = check_log_base(importance_weights, n)
     used = np.isfinite(lbase)
     if int(used.sum()) < 2:
         raise InvalidInputError("returns", "at least 2 rollouts with positive weight",
                                 f"{int(used.sum())}")
     scale = return_scale(r, lbase) or 1.0
-    rs = (r[used] - np.max(r[used])) / scale
-    args = (rs, lb_[used], lg[used], lbase[used], eps, xi, eg)
-    problem = {"epsilon": eps, "xi": xi, "epsilon_good": eg}
-    bounds = (have_bad, have_good, xi, eg, tol)
-    # active set {} (lambda = kappa = 0) is episodic REPS: its robust solver also covers
-    # the greedy and flat cases (eta = 0 / inf)
+    r_max = float(np.max(r[used]))
+    ell = np.vstack([lb_, lg[None, :]]) if have_good else lb_
+    sign = np.r_[np.ones(k), -1.0] if have_good else np.ones(k)
+    bound = np.r_[xis, eg] if have_good else xis
+    pr = _Problem((r[used] - r_max) / scale, ell[:, used], sign, bound, lbase[used], eps)
+    names = ["lambda"] if k == 1 else [f"lambda[{j}]" for j in range(k)]
+    names += ["kappa"] if have_good else []
+    problem = {"epsilon": eps, "xi": xis.tolist(), "epsilon_good": eg if have_good else None}
+
+    def feasible(p: FloatArray, klq: float, tol_kl: float) -> bool:
+        kl_x = klq + pr.ell @ p
+        return bool(np.all(pr.sign * (kl_x - pr.bound) >= -tol_kl))
+
+    # all multipliers 0 is episodic REPS: its robust solver covers greedy and flat cases
     reps = solve_reps(r[used], eps, importance_weights=np.exp(lbase[used]), solver=solver)
     p_reps = np.array(reps.weights)
-    if _feasible(p_reps, reps.sample_kl, lb_[used], lg[used], bounds):
-        return _result(n, used, p_reps, (reps.eta, 0.0, 0.0), (), reps.iterations,
-                       reps.status, solver, lb_, lg, lbase, have_bad, have_good, eps, xi, eg,
-                       float(np.max(r[used])), scale, args)
-    y0 = np.array([1.0 / np.sqrt(2.0 * eps), 0.0, 0.0])
+    if feasible(p_reps, reps.sample_kl, 1e-8):
+        e_r = float(p_reps @ r[used])
+        g = e_r + reps.eta * (eps - reps.sample_kl) if np.isfinite(reps.eta) else e_r
+        return _result(n, used, p_reps, reps.eta, np.zeros(len(sign)), (), reps.iterations,
+                       reps.status, solver, pr, lbase, k, have_good, g)
     total = reps.iterations
     found: tuple[FloatArray, tuple[str, ...]] | None = None
     if solver == "casadi":
         from promplan.solvers.policy_search.casadi_duals import casadi_dual_reps_dual
 
         try:
-            y, its = casadi_dual_reps_dual(rs, lb_[used] if have_bad else None,
-                                           lg[used] if have_good else None, lbase[used],
-                                           eps, xi, eg)
+            y, its = casadi_dual_reps_dual(pr.r, pr.ell, pr.sign, pr.bound, pr.log_base, eps)
         except NoSolutionFound as exc:
             raise NoSolutionFound(problem, exc.result, str(exc)) from exc
         total += its
-        act = tuple(nm for nm, v in (("lambda", y[1]), ("kappa", y[2])) if v > 1e-9)
-        _, _, _, p_c, klq_c = _terms(y, *args)
-        if _feasible(p_c, klq_c, lb_[used], lg[used], bounds, tol_kl=1e-6):
-            found = (y, act)
+        _, _, _, p_c, klq_c = _terms(y, pr)
+        if feasible(p_c, klq_c, 1e-6):
+            found = (y, tuple(nm for nm, v in zip(names, y[1:], strict=True) if v > 1e-9))
     else:
-        for lam_free, kap_free in product((False, True), repeat=2):
-            if (not lam_free and not kap_free) or (lam_free and not have_bad) or (
-                    kap_free and not have_good):
-                continue
-            free = np.array([True, lam_free, kap_free])
-            y, its, ok = _newton_free(y0, free, args, tol, max_iter)
-            total += its
-            if not ok or y[1] < -tol or y[2] < -tol:   # free multipliers must be >= 0
-                continue
-            _, grad, _, _, _ = _terms(y, *args)
-            kkt = ((not have_bad or lam_free or grad[1] >= -tol)
-                   and (not have_good or kap_free or grad[2] >= -tol))
-            if kkt:
-                act = tuple(nm for nm, f in (("lambda", lam_free), ("kappa", kap_free)) if f)
-                found = (y, act)
+        y0 = np.r_[1.0 / np.sqrt(2.0 * eps), np.zeros(len(sign))]
+        for size in range(1, len(sign) + 1):
+            for subset in combinations(range(len(sign)), size):
+                free = np.zeros(len(sign) + 1, dtype=bool)
+                free[0] = True
+                free[1 + np.array(subset)] = True
+                y, its, ok = _newton_free(y0, free, pr, tol, max_iter)
+                total += its
+                if not ok or np.any(y[1:] < -tol):      # free multipliers must be >= 0
+                    continue
+                _, grad, _, _, _ = _terms(y, pr)
+                if np.all(grad[1:][~free[1:]] >= -tol):  # inactive constraints hold
+                    found = (y, tuple(names[j] for j in subset))
+                    break
+            if found is not None:
                 break
     if found is None:
         raise NoSolutionFound(
@@ -363,42 +458,30 @@ def solve_dual_reps(
             "Dual REPS: no KKT point; KL(pi||p_bad) >= xi (and KL(pi||p_good) <= "
             "epsilon_good) cannot hold within KL(p||q) <= epsilon on these rollouts")
     y, act = found
-    _, _, _, p_used, _ = _terms(y, *args)
-    return _result(n, used, p_used, (y[0] * scale, y[1] * scale, y[2] * scale), act, total,
-                   "optimal", solver, lb_, lg, lbase, have_bad, have_good, eps, xi, eg,
-                   float(np.max(r[used])), scale, args, y)
+    g_std, _, _, p_used, _ = _terms(y, pr)
+    return _result(n, used, p_used, y[0] * scale, y[1:] * scale, act, total, "optimal",
+                   solver, pr, lbase, k, have_good, g_std * scale + r_max)
 
 
-def _feasible(p: FloatArray, klq: float, lb_: FloatArray, lg: FloatArray,
-              bounds: tuple[bool, bool, float, float, float], tol_kl: float = 1e-8) -> bool:
-    """Primal feasibility of weights p (on the used samples) for the two KL bounds."""
-    have_bad, have_good, xi, eg, _ = bounds
-    ok_bad = not have_bad or klq + float(p @ lb_) >= xi - tol_kl
-    ok_good = not have_good or klq + float(p @ lg) <= eg + tol_kl
-    return bool(ok_bad and ok_good)
-
-
-def _result(n: int, used: np.ndarray, p_used: FloatArray, mult: tuple[float, float, float],
-            act: tuple[str, ...], its: int, status: str, solver: str, lb_: FloatArray,
-            lg: FloatArray, lbase: FloatArray, have_bad: bool, have_good: bool, eps: float,
-            xi: float, eg: float, r_max: float, scale: float, args: tuple[Any, ...],
-            y_std: FloatArray | None = None) -> DualRepsResult:
+def _result(n: int, used: np.ndarray, p_used: FloatArray, eta: float, mult: FloatArray,
+            act: tuple[str, ...], its: int, status: str, solver: str, pr: _Problem,
+            lbase: FloatArray, k: int, have_good: bool, g: float) -> DualRepsResult:
     p = np.zeros(n)
     p[used] = p_used
-    freeze(p)
     klq = sample_kl(p, lbase)
-    klb = klq + float(p_used @ lb_[used]) if have_bad else float("nan")
-    klg = klq + float(p_used @ lg[used]) if have_good else float("nan")
-    if y_std is not None:
-        g = _terms(y_std, *args)[0] * scale + r_max
-    else:   # lambda = kappa = 0: g = E_p[R] + eta (eps - KL), the REPS dual (and primal) value
-        e_r = float(p_used @ (args[0] * scale + r_max))
-        g = e_r + mult[0] * (eps - klq) if np.isfinite(mult[0]) else e_r
-    grad = np.array([eps - klq, klb - xi if have_bad else 0.0, eg - klg if have_good else 0.0])
-    freeze(grad)
+    kl_x = klq + pr.ell @ p_used
+    kl_bads = np.array(kl_x[:k])
+    lams = np.array(mult[:k])
+    grad = np.zeros(k + 2)
+    grad[0] = pr.eps - klq
+    grad[1:k + 1] = kl_bads - pr.bound[:k]
+    if have_good:
+        grad[k + 1] = pr.bound[k] - kl_x[k]
+    freeze(p, grad, lams, kl_bads)
     return DualRepsResult(
-        eta=float(mult[0]), lam=float(mult[1]), kappa=float(mult[2]), weights=p,
-        sample_kl=klq, kl_bad=klb, kl_good=klg, dual_value=float(g), gradient=grad,
-        active=act, iterations=its, status=status, solver=solver,
-        effective_sample_size=effective_sample_size(p),
+        eta=float(eta), lam=float(np.sum(lams)), kappa=float(mult[k]) if have_good else 0.0,
+        weights=p, sample_kl=klq, kl_bad=float(np.min(kl_bads)) if k else float("nan"),
+        kl_good=float(kl_x[k]) if have_good else float("nan"), dual_value=float(g),
+        gradient=grad, active=act, iterations=its, status=status, solver=solver,
+        effective_sample_size=effective_sample_size(p), lams=lams, kl_bads=kl_bads,
     )

@@ -136,8 +136,11 @@ class PolicySearchOptimizer:
     h : float
         PI2 temperature.
     xi, bad_fraction, good_fraction, epsilon_good : float
-        Dual REPS: KL(pi||p_bad) >= xi over the ``bad_fraction`` worst rollouts and
-        (if ``good_fraction``) KL(pi||p_good) <= epsilon_good over the best.
+        Dual REPS: KL(pi||p_bad,k) >= xi for ``n_clusters`` k-means clusters of the
+        ``bad_fraction`` worst rollouts and (if ``good_fraction``)
+        KL(pi||p_good) <= epsilon_good over the best.
+    n_clusters : int
+        Number of bad clusters of Dual REPS.
     reuse : int
         Number of batches pooled with importance weights (1: no reuse).
     projection : (W, M) array, optional
@@ -164,6 +167,7 @@ class PolicySearchOptimizer:
         bad_fraction: float = 0.2,
         good_fraction: float | None = None,
         epsilon_good: float | None = None,
+        n_clusters: int = 1,
         reuse: int = 1,
         projection: Any = None,
         offset: Any = None,
@@ -187,6 +191,7 @@ class PolicySearchOptimizer:
         self.bad_fraction = bad_fraction
         self.good_fraction = good_fraction
         self.epsilon_good = epsilon_good
+        self.n_clusters = check_int("n_clusters", n_clusters, 1)
         self.reuse = check_int("reuse", reuse, 1)
         self.projection = None if projection is None else as_array(
             "projection", projection, (None, m), copy=True)
@@ -313,7 +318,7 @@ class PolicySearchOptimizer:
         if self.method == "dual_reps":
             l_bad, l_good = dual_reps_log_ratios(
                 theta, r, mean, cov, bad_fraction=self.bad_fraction,
-                good_fraction=self.good_fraction)
+                good_fraction=self.good_fraction, n_clusters=self.n_clusters)
             try:
                 d = solve_dual_reps(r, self.epsilon, l_bad, self.xi, log_ratio_good=l_good,
                                     epsilon_good=self.epsilon_good, importance_weights=iw)

@@ -375,3 +375,30 @@ def test_contextual_and_dual_weights_invariant_to_affine_returns(shift: float,
     d = solve_dual_reps(scale * rd + shift, 0.5, l_bad, xi)
     np.testing.assert_allclose(d.weights, c.weights, atol=1e-7)
     assert d.lam == pytest.approx(scale * c.lam, rel=1e-6)
+
+
+def test_dual_reps_several_bad_clusters_kkt_and_casadi() -> None:
+    rng = np.random.default_rng(4)
+    mu, cov = np.zeros(2), np.eye(2)
+    theta = rng.multivariate_normal(mu, cov, size=120)
+    r = np.exp(-np.sum((theta - [1.5, 0.5]) ** 2, axis=1)) - 0.3 * np.abs(theta[:, 1])
+    l_bad, l_good = dual_reps_log_ratios(theta, r, mu, cov, bad_fraction=0.4, n_clusters=3,
+                                         good_fraction=0.2)
+    assert l_bad.shape == (3, 120) and l_good is not None
+    free = solve_dual_reps(r, 0.5, l_bad, 0.0)
+    xi = free.kl_bads + np.array([0.15, -1.0, 0.1])       # two repulsions active, one not
+    res = solve_dual_reps(r, 0.5, l_bad, xi)
+    assert set(res.active) == {"lambda[0]", "lambda[2]"}
+    assert res.sample_kl == pytest.approx(0.5, abs=1e-7)
+    assert np.all(res.kl_bads >= xi - 1e-7)
+    np.testing.assert_allclose(res.lams * (res.kl_bads - xi), 0.0, atol=1e-6)
+    assert res.lams[1] == 0.0 and res.lam == pytest.approx(res.lams.sum())
+    y = np.r_[res.eta, res.lams, 0.0]
+    g, grad, _ = dual_reps_dual(y, r, l_bad, 0.5, xi)
+    assert g == pytest.approx(res.dual_value, rel=1e-9)
+    assert abs(grad[0]) < 1e-7 and abs(grad[1]) < 1e-7 and abs(grad[3]) < 1e-7
+    c = solve_dual_reps(r, 0.5, l_bad, xi, solver="casadi")
+    np.testing.assert_allclose(c.lams, res.lams, atol=1e-6 * max(1.0, res.eta))
+    np.testing.assert_allclose(c.weights, res.weights, atol=1e-6)
+    with pytest.raises(InvalidInputError, match="bad_fraction"):     # < 2 per cluster
+        dual_reps_log_ratios(theta, r, mu, cov, bad_fraction=0.05, n_clusters=4)
