@@ -33,6 +33,7 @@ from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.gaussian import condition_gaussian
 from promplan.solvers.linalg import cholesky, floor_covariance, symmetrize
 from promplan.solvers.promp import ProMP, fit_promp
+from promplan.solvers.records import check_record
 from promplan.validation import FloatArray, as_array, check_range, describe, freeze
 
 __all__ = ["FORMAT", "ContextualFitResult", "ContextualProMP", "fit_contextual_promp"]
@@ -137,15 +138,8 @@ class ContextualProMP:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ContextualProMP:
         """Inverse of :meth:`to_dict`."""
-        if not isinstance(data, dict):
-            raise InvalidInputError("data", "a dict (ContextualProMP.to_dict form)",
-                                    describe(data))
-        if data.get("type", FORMAT) != FORMAT:
-            raise InvalidInputError("data.type", repr(FORMAT), repr(data.get("type")))
-        missing = [k for k in ("promp", "context_mean", "context_cov", "cross_cov")
-                   if k not in data]
-        if missing:
-            raise InvalidInputError("data", f"keys {missing}", repr(sorted(data)))
+        check_record(data, FORMAT, ("promp", "context_mean", "context_cov", "cross_cov"),
+                     "ContextualProMP")
         return cls(ProMP.from_dict(data["promp"]), data["context_mean"], data["context_cov"],
                    data["cross_cov"])
 

@@ -50,6 +50,7 @@ import scipy.signal as sps
 
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
+from promplan.solvers.records import check_record
 from promplan.validation import (
     FloatArray,
     as_array,
@@ -371,13 +372,7 @@ class DMP:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DMP:
         """Inverse of :meth:`to_dict`."""
-        if not isinstance(data, dict):
-            raise InvalidInputError("data", "a dict (DMP.to_dict form)", describe(data))
-        if data.get("type", FORMAT) != FORMAT:
-            raise InvalidInputError("data.type", repr(FORMAT), repr(data.get("type")))
-        missing = [k for k in ("basis", "n_dofs", "weights", "y0", "goal") if k not in data]
-        if missing:
-            raise InvalidInputError("data", f"keys {missing}", repr(sorted(data)))
+        check_record(data, FORMAT, ("basis", "n_dofs", "weights", "y0", "goal"), "DMP")
         return cls(data["n_dofs"], GaussianBasis.from_dict(data["basis"]), data["weights"],
                    data["y0"], data["goal"], data.get("alpha_z", 25.0),
                    data.get("beta_z", 6.25), data.get("alpha_x", ALPHA_X),

@@ -29,6 +29,7 @@ from promplan.solvers.basis import GaussianBasis, block_basis
 from promplan.solvers.gaussian import condition_gaussian
 from promplan.solvers.linalg import cholesky
 from promplan.solvers.promp.observation import Observation, stack_observations
+from promplan.solvers.records import check_record
 from promplan.validation import FloatArray, as_array, check_int, check_range, describe, freeze
 
 __all__ = ["FORMAT", "ConditionResult", "ProMP"]
@@ -383,13 +384,7 @@ class ProMP:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ProMP:
         """Inverse of :meth:`to_dict` (validates everything)."""
-        if not isinstance(data, dict):
-            raise InvalidInputError("data", "a dict (ProMP.to_dict form)", describe(data))
-        if data.get("type", FORMAT) != FORMAT:
-            raise InvalidInputError("data.type", repr(FORMAT), repr(data.get("type")))
-        missing = [k for k in ("basis", "n_dofs", "mean", "cov", "noise_cov") if k not in data]
-        if missing:
-            raise InvalidInputError("data", f"keys {missing}", repr(sorted(data)))
+        check_record(data, FORMAT, ("basis", "n_dofs", "mean", "cov", "noise_cov"), "ProMP")
         basis = GaussianBasis.from_dict(data["basis"])
         return cls(basis, data["n_dofs"], data["mean"], data["cov"], data["noise_cov"],
                    data.get("projection"), data.get("offset"), data.get("duration", 1.0))
