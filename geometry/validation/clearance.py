@@ -7,8 +7,8 @@ answer with a few calls per pair:
 
 1. every geom is enclosed in a *swept sphere*, a segment plus a radius (a capsule or a
    cylinder: its axis and radius; a sphere: its centre and radius; anything else: its
-   centre and bounding radius ``geom_rbound``; a box: its longest axis, and its
-   bounding sphere too); an infinite plane stays a plane;
+   centre and bounding radius ``geom_rbound``; a box: its longest axis, its bounding
+   sphere and the separation along its three axes); an infinite plane stays a plane;
 2. for all steps and pairs at once (numpy), the signed distance of the enclosing
    shapes is a lower bound ``LB[k, p]`` of the true signed distance (distances of
    supersets are smaller; a translation separating the supersets separates the shapes,
@@ -121,6 +121,25 @@ def _segments(xpos: FloatArray, xmat: FloatArray, axis: IntArray, half: FloatArr
     return xpos - offset, xpos + offset
 
 
+def _box_slab_bound(p: FloatArray, q: FloatArray, centre: FloatArray, xmat: FloatArray,
+                    half: FloatArray) -> FloatArray:
+    """Largest signed separation of segments ``[p, q]`` (K, B, 3) from boxes along their axes.
+
+    For convex sets, the signed distance is at least the signed separation of their
+    projections on any unit axis (a penetration is undone by moving that far along it),
+    so the maximum over the three box axes is a lower bound, exact for a segment end
+    facing a face.
+    """
+    R = xmat.reshape(-1, 3, 3)  # row-major: columns are the box axes in world
+    local_p = np.einsum("bij,kbi->kbj", R, p - centre)
+    local_q = np.einsum("bij,kbi->kbj", R, q - centre)
+    low = np.minimum(local_p, local_q)
+    high = np.maximum(local_p, local_q)
+    separation = np.maximum(low - half, -half - high)
+    out: FloatArray = separation.max(axis=-1)
+    return out
+
+
 def _local_index(geoms: IntArray, ids: IntArray) -> IntArray:
     """Position of each geom id of ``ids`` in the sorted ``geoms``."""
     index: IntArray = np.searchsorted(geoms, ids)
@@ -163,11 +182,13 @@ def lower_bounds(m: Any, pairs: IntArray, geoms: IntArray, xpos: FloatArray,
     pb, qb = _segments(static_xpos[b], static_xmat[b], axis_b, half_b)  # (P, 3)
     bound = segment_distance(pa, qa, pb[None], qb[None]) - radius_a - radius_b
     box = np.flatnonzero(m.geom_type[b] == mujoco.mjtGeom.mjGEOM_BOX)
-    if len(box):  # a box is also inside its bounding sphere: keep the larger bound
-        centre = static_xpos[b[box]][None]
-        sphere = (segment_distance(pa[:, box], qa[:, box], centre, centre)
-                  - radius_a[box] - m.geom_rbound[b[box]])
-        bound[:, box] = np.maximum(bound[:, box], sphere)
+    if len(box):  # also: separation along the box axes, and the bounding sphere
+        pa_box, qa_box, centre = pa[:, box], qa[:, box], static_xpos[b[box]]
+        slab = _box_slab_bound(pa_box, qa_box, centre, static_xmat[b[box]],
+                               m.geom_size[b[box]])
+        sphere = segment_distance(pa_box, qa_box, centre[None], centre[None]) - m.geom_rbound[
+            b[box]]
+        bound[:, box] = np.maximum(bound[:, box], np.maximum(slab, sphere) - radius_a[box])
     plane = m.geom_type[b] == mujoco.mjtGeom.mjGEOM_PLANE
     if np.any(plane):
         normal = static_xmat[b][:, [2, 5, 8]]
