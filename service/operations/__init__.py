@@ -46,6 +46,7 @@ MODULES: tuple[str, ...] = (
     "info",
     "gaussian",
     "promp",
+    "reduction",
     "policy_search",
     "collision",
     "validation",
@@ -63,6 +64,7 @@ class Limits:
     max_queue: int = 64
     workers: int = 1
     default_deadline_ms: float = 60_000.0
+    max_deadline_ms: float = 600_000.0
 
 
 @dataclass(frozen=True)

@@ -66,6 +66,18 @@ class TaskViaPointModel(Model):
     frame: str | None = None
 
 
+class RobotClearanceModel(Model):
+    """Clearance of every robot link from every obstacle of the request's ``scene``:
+    signed distance >= ``d_safe`` [m] on ``linspace(0, 1, steps)`` (choose it denser than
+    the execution steps), by sequential QPs on the linearised distances (pairs closer
+    than ``d_safe + activation`` [m] enter each QP); ``backend`` "coal" or "fcl"."""
+
+    d_safe: float = Field(default=0.02, ge=0)
+    steps: int = Field(default=200, ge=2, le=10_000)
+    activation: float = Field(default=0.1, ge=0)
+    backend: Literal["coal", "fcl"] = "coal"
+
+
 class ConstrainedRequest(Model):
     """Prior ``promp`` plus constraints; ``robot`` (a shipped name) for task via-points and
     ``robot_limits``; ``alpha`` the chance level; ``steps`` the limit phase grid."""
@@ -78,6 +90,8 @@ class ConstrainedRequest(Model):
     limits: LimitsModel | None = None
     walls: list[WallModel] = Field(default_factory=list, max_length=1_000)
     point_clearance: PointClearanceModel | None = None
+    scene: dict[str, Any] | None = None
+    clearance: RobotClearanceModel | None = None
     alpha: float | None = Field(default=None, gt=0, lt=1)
     steps: int = Field(default=100, ge=2, le=10_000)
     covariance: Literal["keep", "scale"] = "keep"
@@ -134,6 +148,19 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None
         pc = request.point_clearance
         clearance.append(PointClearance(prior, pc.centers, pc.radii, phase_grid(request.steps),
                                         pc.d_safe, dofs=pc.dofs))
+    if request.clearance is not None:
+        from promplan.service.errors import InvalidRequest
+        from promplan.service.operations.world import scene_from_params
+        from promplan.solvers.constrained.robot_clearance import RobotClearance
+
+        if robot is None:
+            raise InvalidRequest("clearance needs a robot", field="params.robot")
+        if request.scene is None:
+            raise InvalidRequest("clearance needs a scene", field="params.scene")
+        rc = request.clearance
+        clearance.append(RobotClearance(prior, robot, scene_from_params(request.scene),
+                                        phase_grid(rc.steps), rc.d_safe,
+                                        activation=rc.activation, backend=rc.backend))
     via: list[Any] = [o.to_observation() for o in request.via_points]
     via += [TaskViaPoint(t.phase, t.position, t.frame) for t in request.task_via_points]
     return condition_constrained(
