@@ -50,8 +50,17 @@ def test_segment_distance_parallel_and_broadcast() -> None:
     assert np.allclose(segment_distance(p1, q1, p2, q2), [1.0, np.sqrt(2.0)])
 
 
-def _at(p: list[float]) -> np.ndarray:
+def _at(p: list[float], axis_angle: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        ) -> np.ndarray:
+    """Pose at ``p`` rotated by the rotation vector ``axis_angle`` (Rodrigues)."""
+    w = np.asarray(axis_angle, dtype=float)
+    angle = float(np.linalg.norm(w))
+    K = np.zeros((3, 3))
+    if angle > 0:
+        x, y, z = w / angle
+        K = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
     T = np.eye(4)
+    T[:3, :3] = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
     T[:3, 3] = p
     return T
 
@@ -65,9 +74,13 @@ SCENE = Scene((
 ))
 
 
-@pytest.fixture(scope="module")
-def recorded() -> tuple[object, object]:
-    sim = build_simulation_model(load_robot("arm7"), SCENE)
+# A table the arm's first links pass through (penetrations) and the rest move above.
+TABLE = Scene((Obstacle.box("table", [0.4, 0.6, 0.02], _at([0.3, 0.0, 0.3])),
+               Obstacle.box("tilted", [0.1, 0.2, 0.05], _at([0.5, 0.3, 0.9], (0.5, 0.5, 0.2)))))
+
+
+def _record(scene: Scene) -> tuple[object, object]:
+    sim = build_simulation_model(load_robot("arm7"), scene)
     s = np.linspace(0.0, 1.0, 41)[:, None]
     qa = np.array([0.0, 0.3, 0.0, -1.5, 0.0, 1.2, 0.0])
     qb = np.array([1.0, -0.3, 0.5, -1.0, 0.5, 0.6, 1.0])
@@ -76,8 +89,18 @@ def recorded() -> tuple[object, object]:
     return sim, simulate_tracking(sim, ref)
 
 
-def test_branch_and_bound_equals_brute_force(recorded) -> None:
-    sim, trace = recorded
+@pytest.fixture(scope="module")
+def recorded() -> tuple[object, object]:
+    return _record(SCENE)
+
+
+@pytest.fixture(scope="module", params=["primitives", "boxes"])
+def any_recorded(request) -> tuple[object, object]:
+    return _record(SCENE if request.param == "primitives" else TABLE)
+
+
+def test_branch_and_bound_equals_brute_force(any_recorded) -> None:
+    sim, trace = any_recorded
     m = sim.model
     cap = 2.0
     minima = compute_pair_minima(m, sim.distance_pairs, sim.monitored_geoms, trace.geom_xpos,
@@ -94,7 +117,9 @@ def test_branch_and_bound_equals_brute_force(recorded) -> None:
     tol = RESOLUTION + 2 * m.opt.ccd_tolerance
     assert np.allclose(minima.distance, brute.min(axis=0), rtol=0.0, atol=tol)
     assert np.array_equal(brute[minima.step, np.arange(len(minima.step))], minima.distance)
-    assert minima.evaluations < brute.size / 5  # the bound prunes most steps
+    # The bound prunes most steps (a link stuck through the table, a penetration whose
+    # depth the bound cannot see, is evaluated at every step).
+    assert minima.evaluations < brute.size / 3
     bounds = lower_bounds(m, sim.distance_pairs, sim.monitored_geoms, trace.geom_xpos,
                           trace.geom_xmat, *static_poses(m))
     # Valid bounds, up to the accuracy of MuJoCo's convex (GJK) distances.
