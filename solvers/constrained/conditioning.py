@@ -44,7 +44,14 @@ from promplan.solvers.constrained.viapoints import (
     via_point_blocks,
 )
 from promplan.solvers.linalg import cholesky
-from promplan.validation import FloatArray, as_array, check_int, check_range, describe
+from promplan.validation import (
+    FloatArray,
+    as_array,
+    check_choice,
+    check_int,
+    check_range,
+    describe,
+)
 
 __all__ = ["condition_constrained", "kappa_from_alpha", "phase_grid"]
 
@@ -111,6 +118,8 @@ def condition_constrained(
     robot: Any = None,
     options: SQPOptions | None = None,
     warm_start: WarmStart | None = None,
+    covariance: str = "keep",
+    scale_steps: int = 8,
 ) -> ConstrainedResult:
     """Most likely ProMP under via-points, limits, walls and clearance (math.md QP).
 
@@ -140,6 +149,14 @@ def condition_constrained(
     options : SQPOptions
     warm_start : WarmStart, optional
         ``result.warm_start`` of a similar earlier request (same limits and steps).
+    covariance : {"keep", "scale"}
+        "keep" returns the conditioned Sigma'. "scale" (only matters with an alpha):
+        when the chance constraints cannot be met with Sigma', shrink it to
+        ``s^2 Sigma'`` with the largest s in (0, 1) found by ``scale_steps``
+        bisection steps for which they can (Frank et al. also shrink the covariance);
+        ``result.cov_scale`` reports s.
+    scale_steps : int
+        Bisection steps for ``covariance="scale"``.
 
     Returns
     -------
@@ -157,6 +174,8 @@ def condition_constrained(
     if not isinstance(promp, ProMP):
         raise InvalidInputError("promp", "a ProMP", describe(promp))
     kappa = kappa_from_alpha(alpha)
+    check_choice("covariance", covariance, ("keep", "scale"))
+    scale_steps = check_int("scale_steps", scale_steps, low=1, high=30)
     phase = phase_grid(steps)
     joint_vps, task_vps = _split_via_points(promp, via_points)
     if task_vps and robot is None:
@@ -182,12 +201,35 @@ def condition_constrained(
     if lims is not None:
         blocks += limit_blocks(promp, lims, phase)
     blocks += wall_blocks(promp, tuple(walls), phase)
-    problem = ConstrainedProblem(np.array(mean), factor, tuple(blocks), nls, kappa)
+    mean = np.array(mean)
     t1 = time.perf_counter()
+    problem = ConstrainedProblem(mean, factor, tuple(blocks), nls, kappa)
     out = solve_constrained_problem(problem, options=options, warm_start=warm_start)
-    new = cond if out.status == "infeasible" else cond.with_params(out.v, cond.cov)
+    scale = 1.0
+    iterations, qp_solves = out.iterations, out.qp_solves
+    if covariance == "scale" and kappa > 0 and out.status != "solved":
+        # Largest s in (0, 1) for which the tightening kappa s sigma can be met; the
+        # mean's objective is unchanged by s (a constant factor), only the tightening.
+        lo, hi, best = 0.0, 1.0, None
+        for _ in range(scale_steps):
+            s = 0.5 * (lo + hi)
+            trial = solve_constrained_problem(
+                ConstrainedProblem(mean, factor, tuple(blocks), nls, kappa * s),
+                options=options, warm_start=out.warm_start if best is None else best.warm_start)
+            iterations += trial.iterations
+            qp_solves += trial.qp_solves
+            if trial.status == "solved":
+                lo, best = s, trial
+            else:
+                hi = s
+        if best is not None:
+            out, scale = best, lo
+    if out.status == "infeasible":
+        new = cond
+    else:
+        new = cond.with_params(out.v, cond.cov * scale**2 if scale != 1.0 else cond.cov)
     t2 = time.perf_counter()
-    return ConstrainedResult(out.status, new, out.iterations, out.qp_solves, out.residuals,
-                             Timings(t1 - t0, out.solve_time, t2 - t0), out.conflicts,
+    return ConstrainedResult(out.status, new, iterations, qp_solves, out.residuals,
+                             Timings(t1 - t0, t2 - t1, t2 - t0), out.conflicts,
                              float(out.z @ out.z) if out.status != "infeasible" else 0.0,
-                             out.warm_start, out.message)
+                             out.warm_start, out.message, scale)

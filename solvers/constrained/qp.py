@@ -40,7 +40,9 @@ class QPOptions(NamedTuple):
     Attributes
     ----------
     solver : str
-        qpsolvers backend ("osqp" default; "clarabel" also installed).
+        "ldp" (default: dense least-distance programming by NNLS, exact, the fastest
+        measured here) or a qpsolvers backend ("osqp", "clarabel"; warm-started
+        with the previous iterate, sparse matrices).
     tolerance : float
         Allowed violation of a row after normalisation, in the row's units.
     eps : float
@@ -54,7 +56,7 @@ class QPOptions(NamedTuple):
         OSQP iteration limit per solve.
     """
 
-    solver: str = "osqp"
+    solver: str = "ldp"
     tolerance: float = 1e-7
     eps: float = 1e-9
     margin: float = 0.5
@@ -124,11 +126,13 @@ def _solve_subproblem(qp: WhitenedQP, rows: np.ndarray, z0: FloatArray,
                       box: tuple[FloatArray, FloatArray] | None,
                       options: QPOptions) -> tuple[str, FloatArray, str]:
     """Solve the QP restricted to ``rows`` with qpsolvers; returns (status, z, message)."""
-    from qpsolvers import Problem, solve_problem
-
     n = z0.shape[0]
     C, lo, hi = qp.C[rows], qp.lo[rows], qp.hi[rows]
     eq = lo == hi
+    if options.solver == "ldp":
+        return _solve_ldp(C, lo, hi, box, n)
+    from qpsolvers import Problem, solve_problem
+
     up = ~eq & np.isfinite(hi)
     dn = ~eq & np.isfinite(lo)
     G = np.vstack([C[up], -C[dn]])
@@ -164,6 +168,42 @@ def _solve_subproblem(qp: WhitenedQP, rows: np.ndarray, z0: FloatArray,
         if viol <= 100 * options.tolerance:
             return "solved", np.asarray(x, dtype=float), text
     return "solver_failed", z0, text or "no solution"
+
+
+def _solve_ldp(C: FloatArray, lo: FloatArray, hi: FloatArray,
+               box: tuple[FloatArray, FloatArray] | None, n: int) -> tuple[str, FloatArray, str]:
+    """Least-distance programming by NNLS (Lawson and Hanson, ch. 23), exact and dense.
+
+    ``min |z| s.t. G z >= g`` is solved by ``u = argmin_{u >= 0} |E u - f|`` with
+    ``E = [G^T; g^T]``, ``f = e_{n+1}``; the residual ``r = E u - f`` gives
+    ``z = -r[:n] / r[n]``, and ``r = 0`` means infeasible (then u is a Farkas
+    certificate).
+    """
+    from scipy.optimize import nnls
+
+    up = np.isfinite(hi)
+    dn = np.isfinite(lo)
+    G = [-C[up], C[dn]]
+    g = [-hi[up], lo[dn]]
+    if box is not None:
+        eye = np.eye(n)
+        G += [eye, -eye]
+        g += [box[0], -box[1]]
+    Gm = np.vstack(G)
+    gv = np.concatenate(g)
+    if Gm.shape[0] == 0:
+        return "solved", np.zeros(n), ""
+    E = np.vstack([Gm.T, gv[None, :]])
+    f = np.zeros(n + 1)
+    f[n] = 1.0
+    try:
+        u, rnorm = nnls(E, f, maxiter=50 * E.shape[1])
+    except RuntimeError as exc:
+        return "solver_failed", np.zeros(n), f"NNLS: {exc}"
+    r = E @ u - f
+    if rnorm <= 1e-10 or r[n] >= -1e-12:
+        return "infeasible", np.zeros(n), "primal infeasible (LDP residual 0)"
+    return "solved", -r[:n] / r[n], ""
 
 
 def _polish(qp: WhitenedQP, z: FloatArray, active: np.ndarray,
@@ -245,7 +285,7 @@ def solve_whitened_qp(
             status, msg = "solved", ""
         else:
             status, z_new, msg = _solve_subproblem(qp, rows, z, box, options)
-            if status != "solved" and options.solver != "clarabel":
+            if status == "solver_failed" and options.solver != "clarabel":
                 fallback = options._replace(solver="clarabel")
                 status2, z2, msg2 = _solve_subproblem(qp, rows, z, box, fallback)
                 if status2 == "solved" or status == "solver_failed":

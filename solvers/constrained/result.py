@@ -121,6 +121,8 @@ class ConstrainedResult(NamedTuple):
     warm_start : WarmStart | None
         Pass as ``warm_start=`` to a similar request.
     message : str
+    cov_scale : float
+        s with covariance ``s^2 Sigma'`` (1 unless ``covariance="scale"`` shrank it).
     """
 
     status: str
@@ -133,6 +135,7 @@ class ConstrainedResult(NamedTuple):
     objective: float
     warm_start: WarmStart | None
     message: str = ""
+    cov_scale: float = 1.0
 
     @property
     def ok(self) -> bool:
