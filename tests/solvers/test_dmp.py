@@ -4,6 +4,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from promplan import InvalidInputError
 from promplan.solvers.dmp import DMP, expm2
@@ -187,3 +189,25 @@ def test_bad_input_is_rejected() -> None:
     for fn, field in cases:
         with pytest.raises(InvalidInputError, match=field):
             fn()
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(1, 4), st.floats(0.5, 3.0), st.integers(80, 300), st.integers(0, 2**31))
+def test_fit_and_rollout_reproduce_random_rest_to_rest_demos(d: int, tau: float, n: int,
+                                                             seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, tau, n)
+    u = t / tau
+    mj = 10 * u**3 - 15 * u**4 + 6 * u**5
+    start, goal = rng.uniform(-1, 1, d), rng.uniform(-1, 1, d)
+    bump = rng.uniform(-0.5, 0.5, d)
+    y = start + np.outer(mj, goal - start) + np.outer(np.sin(np.pi * u) ** 2, bump)
+    dmp = DMP.fit(y, t, 30)
+    r = dmp.rollout(n_steps=n)
+    scale = 1.0 + np.abs(y).max()
+    assert np.abs(r.y - y).max() < 3e-3 * scale
+    # a new start and goal: it converges to the goal with the regularised ratio rule
+    g2 = rng.uniform(-1, 1, d)
+    r2 = dmp.rollout(n_steps=3 * n, dt=1.5 * tau / (n - 1), goal=g2, y0=start)
+    np.testing.assert_allclose(r2.y[-1], g2, atol=1e-3 * scale)
+    assert np.isfinite(r2.ydd).all()
