@@ -63,8 +63,11 @@ class ConditionResult(NamedTuple):
 
 def _owned(name: str, value: Any, shape: tuple[Any, ...]) -> FloatArray:
     """Validated read-only array; frozen float64 inputs are shared, anything else copied."""
-    shared = (isinstance(value, np.ndarray) and value.dtype == np.float64
-              and not value.flags.writeable)
+    shared = isinstance(value, np.ndarray) and value.dtype == np.float64
+    base: Any = value
+    while shared and isinstance(base, np.ndarray):  # the whole view chain is read-only
+        shared = not base.flags.writeable
+        base = base.base
     arr = as_array(name, value, shape, copy=not shared)
     freeze(arr)
     return arr
