@@ -165,3 +165,21 @@ def test_rank_deficient_prior_conditioning_hits_or_reports() -> None:
     m = res.promp.mean_trajectory([0.5])[0, 0]
     np.testing.assert_allclose(miss, [1.0 - m, 2.0 - m], atol=1e-12)
     np.testing.assert_allclose(m, 1.5, atol=1e-3)  # the compromise between the two
+
+
+def test_information_form_e_step_equals_covariance_form() -> None:
+    from promplan.solvers.promp.fit import _e_step
+
+    rng = np.random.default_rng(7)
+    basis, mu, cov, demos = planted_demos(rng, 3, [6, 9], n_dofs=2, n_basis=4, noise=0.05)
+    noise = random_spd(rng, 2, 0.01)
+    st = demo_statistics(demos, basis)
+    means, posts, _ = _e_step(st, mu, cov, noise)
+    for j, y in enumerate(demos):
+        g = basis(np.linspace(0, 1, y.shape[0]))
+        psi = np.einsum("ab,tf->tabf", np.eye(2), g).reshape(-1, 8)
+        gamma = psi @ cov @ psi.T + np.kron(np.eye(y.shape[0]), noise)
+        gain = cov @ psi.T @ np.linalg.inv(gamma)
+        np.testing.assert_allclose(means[j], mu + gain @ (y.ravel() - psi @ mu), atol=1e-9)
+        group = next(i for i, m in enumerate(st.members) if j in m)
+        np.testing.assert_allclose(posts[group], cov - gain @ psi @ cov, atol=1e-9)
