@@ -344,7 +344,6 @@ def fit_promp(
     duration = check_range("duration", duration, low=0.0, low_open=True)
     st = demo_statistics(demos, basis, phases, weights)
     d = st.gty.shape[2]
-    nw = d * basis.n_basis
 
     def floor(c: FloatArray) -> FloatArray:
         return floor_covariance(c, cov_floor, absolute=max(cov_floor_abs, 1e-300))
@@ -352,7 +351,7 @@ def fit_promp(
     w, mu, cov, noise = _fit_ridge(st, ridge, noise_floor)
     if method == "ridge":
         cov = floor(cov)
-        promp = ProMP._trusted(basis, d, mu, cov, freeze_copy(noise), None, None, duration)
+        promp = ProMP._trusted(basis, d, mu, cov, _freeze_copy(noise), None, None, duration)
         return FitResult(promp, w, (log_likelihood(st, mu, cov, noise),), 0, True)
 
     cov = floor(cov)
@@ -387,15 +386,14 @@ def fit_promp(
         cov = symmetrize(cov_new)
         noise = _floor_noise(scatter / float(st.weights @ st.n_steps), noise_floor)
     else:
-        history.append(log_likelihood(st, mu, cov, noise))
+        w, _, ll = _e_step(st, mu, cov, noise)  # posteriors under the returned params
+        history.append(ll)
     cov = floor(cov)
-    if nw != cov.shape[0]:  # pragma: no cover - internal invariant
-        raise AssertionError("weight dimension mismatch")
-    promp = ProMP._trusted(basis, d, mu, cov, freeze_copy(noise), None, None, duration)
+    promp = ProMP._trusted(basis, d, mu, cov, _freeze_copy(noise), None, None, duration)
     return FitResult(promp, w, tuple(history), n_iter, converged)
 
 
-def freeze_copy(a: FloatArray) -> FloatArray:
+def _freeze_copy(a: FloatArray) -> FloatArray:
     """A read-only copy of ``a``."""
     out = np.array(a, dtype=float)
     out.setflags(write=False)
