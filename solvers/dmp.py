@@ -118,6 +118,8 @@ class DMP:
         Relative regulariser e / span of the "ratio" rule.
     max_goal_scale : float
         Clip of the scale factor.
+    n_steps : int
+        Default number of roll-out samples (the demonstration's, set by :meth:`fit`).
     """
 
     n_dofs: int
@@ -133,6 +135,7 @@ class DMP:
     span: FloatArray | None = None
     amplitude_eps: float = 0.1
     max_goal_scale: float = 5.0
+    n_steps: int = 100
 
     def __post_init__(self) -> None:
         if not isinstance(self.basis, GaussianBasis):
@@ -157,6 +160,7 @@ class DMP:
             "amplitude_eps": check_range("amplitude_eps", self.amplitude_eps, low=0.0),
             "max_goal_scale": check_range("max_goal_scale", self.max_goal_scale, low=0.0,
                                           low_open=True),
+            "n_steps": check_int("n_steps", self.n_steps, low=2),
         }
         for name, value in values.items():
             object.__setattr__(self, name, value)
@@ -281,7 +285,7 @@ class DMP:
         phase, f, tau = _forcing_targets(tt, yy, az, bz, ax)
         span = yy.max(axis=0) - yy.min(axis=0)
         proto = cls(d, basis, np.zeros(d * basis.n_basis), yy[0], yy[-1], az, bz, ax, tau,
-                    goal_scaling, span, amplitude_eps, max_goal_scale)
+                    goal_scaling, span, amplitude_eps, max_goal_scale, yy.shape[0])
         a = proto._features(phase)
         gram = a.T @ a
         gram += (ridge * max(float(np.trace(gram)) / gram.shape[0], 1e-300)) * np.eye(len(gram))
@@ -292,7 +296,7 @@ class DMP:
         """A copy with new forcing weights (d N_f,) (DoF-major)."""
         return DMP(self.n_dofs, self.basis, w, self.y0, self.goal, self.alpha_z, self.beta_z,
                    self.alpha_x, self.tau, self.goal_scaling, self.span, self.amplitude_eps,
-                   self.max_goal_scale)
+                   self.max_goal_scale, self.n_steps)
 
     # ------------------------------------------------------------------ roll-out
     def rollout(self, *, n_steps: int | None = None, dt: float | None = None,
@@ -304,7 +308,8 @@ class DMP:
         ----------
         n_steps : int, optional
             Number of samples (>= 2), t = 0, dt, ..., (n_steps - 1) dt. Default
-            ``round(tau / dt) + 1`` if dt is given, else 100.
+            ``round(tau / dt) + 1`` if dt is given, else :attr:`n_steps` (the
+            demonstration's sample count after :meth:`fit`).
         dt : float, optional
             Step [s]; default ``tau / (n_steps - 1)``.
         y0, goal : (d,) array_like, optional
@@ -327,7 +332,7 @@ class DMP:
         if dt is not None:
             dt = check_range("dt", dt, low=0.0, low_open=True)
         if n_steps is None:
-            n_steps = round(tau_r / dt) + 1 if dt is not None else 100
+            n_steps = round(tau_r / dt) + 1 if dt is not None else self.n_steps
         n = check_int("n_steps", n_steps, low=2)
         h = tau_r / (n - 1) if dt is None else dt
         y_start = self.y0 if y0 is None else as_array("y0", y0, (d,))
@@ -359,7 +364,7 @@ class DMP:
     # ------------------------------------------------------------- serialisation
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-safe dict: type, version, basis, n_dofs, weights, y0, goal, gains,
-        tau, goal_scaling, span, amplitude_eps, max_goal_scale."""
+        tau, goal_scaling, span, amplitude_eps, max_goal_scale, n_steps."""
         return {
             "type": FORMAT, "version": 1, "basis": self.basis.to_dict(),
             "n_dofs": self.n_dofs, "weights": self.weights.tolist(), "y0": self.y0.tolist(),
@@ -367,6 +372,7 @@ class DMP:
             "alpha_x": self.alpha_x, "tau": self.tau, "goal_scaling": self.goal_scaling,
             "span": None if self.span is None else self.span.tolist(),
             "amplitude_eps": self.amplitude_eps, "max_goal_scale": self.max_goal_scale,
+            "n_steps": self.n_steps,
         }
 
     @classmethod
@@ -377,7 +383,8 @@ class DMP:
                    data["y0"], data["goal"], data.get("alpha_z", 25.0),
                    data.get("beta_z", 6.25), data.get("alpha_x", ALPHA_X),
                    data.get("tau", 1.0), data.get("goal_scaling", "ratio"), data.get("span"),
-                   data.get("amplitude_eps", 0.1), data.get("max_goal_scale", 5.0))
+                   data.get("amplitude_eps", 0.1), data.get("max_goal_scale", 5.0),
+                   data.get("n_steps", 100))
 
 
 # ---------------------------------------------------------------------- helpers

@@ -211,3 +211,12 @@ def test_fit_and_rollout_reproduce_random_rest_to_rest_demos(d: int, tau: float,
     r2 = dmp.rollout(n_steps=3 * n, dt=1.5 * tau / (n - 1), goal=g2, y0=start)
     np.testing.assert_allclose(r2.y[-1], g2, atol=1e-3 * scale)
     assert np.isfinite(r2.ydd).all()
+
+
+def test_default_rollout_uses_the_demo_sampling() -> None:
+    t, y = rest_to_rest(137, tau=2.0)
+    dmp = DMP.fit(y, t, 25)
+    r = dmp.rollout()
+    assert dmp.n_steps == 137 and r.y.shape == (137, 2)
+    np.testing.assert_allclose(r.t, t, atol=1e-12)
+    assert DMP.from_dict(dmp.to_dict()).n_steps == 137
