@@ -38,7 +38,7 @@ __all__ = ["FORMAT", "ConditionResult", "ProMP"]
 FORMAT = "promplan.promp"
 _VERSION = 1
 #: Phases processed at once by the covariance contractions (bounds temporary memory).
-_CHUNK = 1024
+_CHUNK = 256
 
 
 class ConditionResult(NamedTuple):
