@@ -261,3 +261,10 @@ def test_bad_construction_is_rejected() -> None:
     # with_params validates too
     with pytest.raises(PromplanError, match="cov"):
         ProMP(**good).with_params(np.zeros(8), np.eye(9))
+
+
+def test_long_trajectories_are_chunked_consistently() -> None:
+    p = random_promp(np.random.default_rng(14), n_dofs=2, n_basis=5)
+    x = np.linspace(0, 1, 700)
+    idx = [0, 255, 256, 511, 699]
+    np.testing.assert_allclose(p.cov_trajectory(x)[idx], p.cov_trajectory(x[idx]), atol=1e-12)
