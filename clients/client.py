@@ -61,6 +61,7 @@ if TYPE_CHECKING:
         FitPrompReply,
         TrajectoryReply,
     )
+    from promplan.service.operations.reduction import ReducedFitReply
     from promplan.service.operations.validation import ValidateReply
 
 
@@ -195,6 +196,7 @@ class Client:
         replies = self.session.get(
             self._key(operation, server), payload=payload,
             encoding=BINARY_ENCODING if self.format == "binary" else JSON_ENCODING,
+            attachment=f"{timeout * 1e3:.3f}".encode(),  # the server's hang guard
             timeout=timeout)
         for reply in replies:
             if reply.ok is not None:
@@ -326,6 +328,16 @@ class Client:
                          **fields: Any) -> TrajectoryReply:
         """``promp_trajectory``: mean, std and samples of a ProMP."""
         return self._op("promp_trajectory", request, fields)
+
+    def fit_reduced_promp(self, request: BaseModel | None = None, /,
+                          **fields: Any) -> ReducedFitReply:
+        """``fit_reduced_promp``: fit a latent (parameter-space) ProMP."""
+        return self._op("fit_reduced_promp", request, fields)
+
+    def fit_joint_space_promp(self, request: BaseModel | None = None, /,
+                              **fields: Any) -> ReducedFitReply:
+        """``fit_joint_space_promp``: fit a joint-space (synergy) ProMP."""
+        return self._op("fit_joint_space_promp", request, fields)
 
     def reps(self, request: BaseModel | None = None, /,
              **fields: Any) -> RepsReply:

@@ -23,6 +23,7 @@ import struct
 from typing import Any, Literal
 
 import numpy as np
+from pydantic import BaseModel
 
 from promplan.service.errors import InvalidRequest
 
@@ -64,13 +65,15 @@ def format_from_encoding(encoding: str | None) -> Format:
 def _to_jsonable(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
+    if isinstance(value, BaseModel):  # schema objects nested in a plain dict
+        return value.model_dump(mode="python")
     if isinstance(value, (np.floating, np.integer, np.bool_)):
         return value.item()
     raise TypeError(f"cannot encode {type(value).__name__} as JSON")
 
 
 def encode_json(message: Any) -> bytes:
-    """Encode a message (dicts, lists, numbers, strings, numpy arrays) as JSON bytes."""
+    """Encode a message (dicts, lists, numbers, strings, numpy arrays, schema models)."""
     return json.dumps(message, default=_to_jsonable, allow_nan=False,
                       separators=(",", ":")).encode()
 
@@ -120,6 +123,8 @@ def encode_binary(message: Any) -> bytes:
             return {k: strip(v) for k, v in value.items()}
         if isinstance(value, (list, tuple)):
             return [strip(v) for v in value]
+        if isinstance(value, BaseModel):
+            return strip(value.model_dump(mode="python"))
         return value
 
     doc = strip(message)

@@ -10,7 +10,7 @@ reply with a documented code (:mod:`promplan.service.errors`).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 from pydantic import ValidationError
@@ -154,7 +154,6 @@ def serve_request(
     received_at: float | None = None,
     server_id: str = "",
     limits: Limits | None = None,
-    on_deadline: Callable[[float], None] | None = None,
 ) -> Reply:
     """Serve one encoded request; never raises.
 
@@ -172,9 +171,6 @@ def serve_request(
         Echoed in the reply.
     limits : Limits, optional
         The server's limits (size, default deadline).
-    on_deadline : callable, optional
-        Called with the request's absolute deadline (``time.time()`` [s]) once known:
-        the worker pool uses it to stop a worker that overruns it.
     """
     limits = limits or Limits()
     received_at = time.time() if received_at is None else received_at
@@ -182,12 +178,10 @@ def serve_request(
     try:
         envelope, rid = _decode_envelope(payload, fmt, limits)
         op = get_operation(operation)
-        budget = envelope.deadline_ms if envelope.deadline_ms is not None else (
-            limits.default_deadline_ms)
+        budget = min(envelope.deadline_ms if envelope.deadline_ms is not None else
+                     limits.default_deadline_ms, limits.max_deadline_ms)
         context = Context(deadline=received_at + budget / 1e3, server_id=server_id,
                           limits=limits)
-        if on_deadline is not None:
-            on_deadline(context.deadline or 0.0)
         result = run_operation(op, envelope, context)
         message = _envelope(rid, operation, server_id)
         message["result"] = result

@@ -22,6 +22,8 @@ another part of the process owns.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import sys
 import threading
 import time
@@ -93,11 +95,7 @@ class Server:
         n_workers = default_workers() if workers is None else int(workers)
         if n_workers < 1:
             raise InvalidRequest(f"workers must be >= 1, got {n_workers}", field="workers")
-        base = limits or Limits()
-        self.limits = Limits(max_request_bytes=base.max_request_bytes,
-                             max_array_elements=base.max_array_elements,
-                             max_queue=base.max_queue, workers=n_workers,
-                             default_deadline_ms=base.default_deadline_ms)
+        self.limits = dataclasses.replace(limits or Limits(), workers=n_workers)
         self.session = session
         self.server_id = str(session.zid())
         self.owns_session = owns_session
@@ -173,7 +171,8 @@ class Server:
             respond(serve_request(operation, payload, fmt, received_at=received_at,
                                   server_id=self.server_id, limits=self.limits))
             return
-        elif not self.pool.submit(Job(operation, payload, fmt, received_at, respond)):
+        elif not self.pool.submit(Job(operation, payload, fmt, received_at, respond,
+                                      guard=self._guard(query, received_at))):
             self.refused += 1
             error = Overloaded(f"admission queue full ({self.limits.max_queue} requests); "
                                "retry later or on another server")
@@ -183,6 +182,16 @@ class Server:
         err = service_error_from(error)
         err.request_id = peek_request_id(payload, fmt) if len(payload) < 65536 else None
         respond(encode_error(err, operation, self.server_id, fmt))
+
+    def _guard(self, query: Any, received_at: float) -> float:
+        """When to stop a worker serving ``query``: its deadline if the client sent it in
+        the attachment (``deadline_ms`` as text), else the largest deadline allowed."""
+        budget = self.limits.max_deadline_ms
+        attachment = query.attachment
+        if attachment is not None:
+            with contextlib.suppress(ValueError, UnicodeDecodeError):
+                budget = min(max(float(attachment.to_bytes().decode()), 0.0), budget)
+        return received_at + budget / 1e3
 
     def close(self) -> None:
         """Stop serving: undeclare, drain admitted work, stop workers, join threads."""

@@ -57,10 +57,6 @@ def main(argv: list[str]) -> int:
     limits = Limits(**json.loads(argv[1]))
     registry()
     write_frame(out, ("ready", os.getpid()))
-
-    def publish(deadline: float) -> None:
-        write_frame(out, ("deadline", deadline))
-
     fd = sys.stdin.fileno()
     while True:
         try:
@@ -71,7 +67,7 @@ def main(argv: list[str]) -> int:
             return 0
         operation, payload, fmt, received_at = message
         reply = serve_request(operation, payload, fmt, received_at=received_at,
-                              server_id=server_id, limits=limits, on_deadline=publish)
+                              server_id=server_id, limits=limits)
         try:
             write_frame(out, ("reply", *reply))
         except (BrokenPipeError, OSError):

@@ -3,24 +3,27 @@
 Each worker is a separate Python process (Pinocchio and numpy hold the GIL) started with
 ``python -m promplan.service.worker_main`` (never forked from the Zenoh-threaded server,
 and independent of the caller's ``__main__``), talking over its stdin/stdout pipes in
-frames (:mod:`promplan.service.worker_main`). A slot thread in the server feeds each
-worker one request at a time from a bounded admission queue. Because a worker holds at
-most one request, a worker that dies is known to have died on exactly that request: it
-is answered with an ``internal`` error and the worker is replaced. A worker that overruns
-its request's deadline (plus :data:`DEADLINE_GRACE`) is killed and replaced, and the
-request answered with ``deadline_exceeded``: no input can hang a query.
+frames (:mod:`promplan.service.worker_main`). A worker holds at most one request: an
+admitted request is written straight to an idle worker's pipe by the thread that admitted
+it (no thread hand-off on the way in), or waits in the bounded admission queue. One slot
+thread per worker waits for its replies, answers the query and feeds the worker the next
+queued request. A worker that dies is known to have died on exactly its request: that
+request is answered with an ``internal`` error and the worker is replaced. A worker that
+overruns its request's guard deadline (plus :data:`DEADLINE_GRACE`) is killed and
+replaced, and the request answered with ``deadline_exceeded``: no input can hang a query.
 
 Protocol (pickled tuples): server -> worker ``(operation, payload, fmt, received_at)``
-or ``None`` (exit); worker -> server ``("ready", pid)`` once, then per request
-``("deadline", t)`` (once the deadline is known) and ``("reply", ok, payload, encoding)``.
+or ``None`` (exit); worker -> server ``("ready", pid)`` once, then ``("reply", ok,
+payload, encoding)`` per request.
 """
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import dataclasses
 import json
 import os
-import queue
 import select
 import subprocess
 import sys
@@ -44,6 +47,8 @@ __all__ = ["DEADLINE_GRACE", "Job", "WorkerPool", "default_workers"]
 DEADLINE_GRACE = 1.0
 #: Seconds a new worker may take to import and report ready.
 START_TIMEOUT = 60.0
+#: Seconds between a slot thread's checks of its guard deadline and of shutdown.
+_POLL = 0.25
 
 
 @dataclass
@@ -55,6 +60,8 @@ class Job:
     fmt: Format
     received_at: float
     respond: Callable[[Reply], None]
+    guard: float = float("inf")
+    """``time.time()`` [s] after which the worker serving this job is stopped."""
 
 
 def default_workers() -> int:
@@ -74,13 +81,15 @@ class _WorkerDied(Exception):
 
 
 class _Slot:
-    """A worker process and the server thread that feeds it."""
+    """A worker process and the server thread that collects its replies."""
 
     def __init__(self, pool: WorkerPool, index: int) -> None:
         self.pool = pool
         self.index = index
         self.process: subprocess.Popen[bytes] | None = None
+        self.current: Job | None = None
         self.last_start = 0.0
+        self.ready = False
         self.launch()
         self.thread = threading.Thread(target=self.run, name=f"promplan-slot-{index}",
                                        daemon=True)
@@ -105,20 +114,27 @@ class _Slot:
             raise _WorkerDied(f"unexpected first frame {message!r}")
         self.ready = True
 
-    def receive(self, until: float | None) -> Any:
+    def receive(self, until: float) -> Any:
         """Next frame from the worker; None on timeout; _WorkerDied on EOF."""
         process = self.process
         if process is None or process.stdout is None:
             raise _WorkerDied("no process")
         fd = process.stdout.fileno()
-        timeout = None if until is None else max(until - time.monotonic(), 0.0)
-        readable, _, _ = select.select([fd], [], [], timeout)
+        readable, _, _ = select.select([fd], [], [], max(until - time.monotonic(), 0.0))
         if not readable:
             return None
         try:
             return read_frame(fd)
         except (EOFError, OSError) as exc:
             raise _WorkerDied(str(exc)) from exc
+
+    def send(self, job: Job) -> None:
+        """Write ``job`` to the worker (a dead pipe is noticed by the slot thread)."""
+        process = self.process
+        if process is None or process.stdin is None:
+            return
+        with contextlib.suppress(BrokenPipeError, OSError, ValueError):
+            write_frame(process.stdin, (job.operation, job.payload, job.fmt, job.received_at))
 
     def stop(self, kill: bool) -> None:
         process, self.process = self.process, None
@@ -129,7 +145,7 @@ class _Slot:
                 write_frame(process.stdin, None)
                 process.stdin.close()
                 process.wait(5.0)
-            except (BrokenPipeError, OSError, subprocess.TimeoutExpired):
+            except (BrokenPipeError, OSError, ValueError, subprocess.TimeoutExpired):
                 pass
         if process.poll() is None:
             process.kill()
@@ -146,50 +162,45 @@ class _Slot:
         if time.monotonic() - self.last_start < 1.0:
             time.sleep(0.5)  # a worker dying at start-up must not spin
         self.launch()
+        try:
+            self.wait_ready()
+        except _WorkerDied as exc:
+            self.pool.log(f"worker {self.index} failed to start: {exc}")
 
     # -- serving ----------------------------------------------------------------------
 
     def run(self) -> None:
         while True:
-            job = self.pool.queue.get()
-            if job is None:
+            if self.current is None and self.pool.closing:
                 self.stop(kill=False)
                 return
-            reply = self.serve(job)
             try:
-                job.respond(reply)
-            except Exception as exc:
-                self.pool.log(f"reply to {job.operation} failed: {exc}")
-
-    def serve(self, job: Job) -> Reply:
-        try:
-            self.wait_ready()
-            process = self.process
-            if process is None or process.stdin is None:
-                raise _WorkerDied("no process")
-            try:
-                write_frame(process.stdin, (job.operation, job.payload, job.fmt,
-                                            job.received_at))
-            except (BrokenPipeError, OSError) as exc:
-                raise _WorkerDied(str(exc)) from exc
-            kill_at: float | None = None
-            while True:
-                message = self.receive(kill_at)
-                if message is None:  # overran the deadline: stop it
+                message = self.receive(time.monotonic() + _POLL)
+            except _WorkerDied as exc:
+                job, pid = self.current, (self.process.pid if self.process else None)
+                self.replace(f"died: {exc}")
+                if job is not None:
+                    self.finish(job, self.error(job, InternalError(
+                        f"worker {pid} died while serving this request; it was replaced, "
+                        "retry")))
+                continue
+            job = self.current
+            if message is None:
+                if job is not None and time.time() > job.guard + DEADLINE_GRACE:
                     self.replace("deadline overrun")
-                    return self.error(job, DeadlineExceeded(
-                        "the request overran its deadline; its worker was stopped"))
-                if message[0] == "deadline":
-                    left = float(message[1]) - time.time()
-                    kill_at = time.monotonic() + max(left, 0.0) + DEADLINE_GRACE
-                elif message[0] == "reply":
-                    _, ok, payload, encoding = message
-                    return Reply(ok, payload, encoding)
-        except _WorkerDied as exc:
-            pid = self.process.pid if self.process is not None else None
-            self.replace(f"died: {exc}")
-            return self.error(job, InternalError(
-                f"worker {pid} died while serving this request; it was replaced, retry"))
+                    self.finish(job, self.error(job, DeadlineExceeded(
+                        "the request overran its deadline; its worker was stopped")))
+                continue
+            if message[0] == "reply" and job is not None:
+                _, ok, payload, encoding = message
+                self.finish(job, Reply(ok, payload, encoding))
+
+    def finish(self, job: Job, reply: Reply) -> None:
+        try:
+            job.respond(reply)
+        except Exception as exc:
+            self.pool.log(f"reply to {job.operation} failed: {exc}")
+        self.pool.release(self)
 
     def error(self, job: Job, error: InternalError | DeadlineExceeded) -> Reply:
         error.request_id = peek_request_id(job.payload, job.fmt)
@@ -206,7 +217,7 @@ class WorkerPool:
     server_id : str
         Echoed in replies.
     limits : Limits
-        ``max_queue`` bounds the admission queue; the rest goes to the workers.
+        ``max_queue`` bounds the requests waiting for a worker; the rest goes to them.
     log : callable, optional
         Receives one-line events (worker replaced).
     """
@@ -216,9 +227,10 @@ class WorkerPool:
         self.server_id = server_id
         self.limits = limits
         self.log = log or (lambda _msg: None)
-        self.queue: queue.Queue[Job | None] = queue.Queue(maxsize=max(limits.max_queue, 1))
         self.closing = False
         self.restarts = 0
+        self._lock = threading.Lock()
+        self._waiting: collections.deque[Job] = collections.deque()
         self.slots = [_Slot(self, i) for i in range(max(n_workers, 1))]
         try:
             for slot in self.slots:
@@ -227,18 +239,41 @@ class WorkerPool:
             for slot in self.slots:
                 slot.stop(kill=True)
             raise InternalError(f"a worker process failed to start: {exc}") from exc
+        self._idle = list(reversed(self.slots))
         for slot in self.slots:
             slot.thread.start()
 
     def submit(self, job: Job) -> bool:
         """Admit ``job`` (True) or refuse it because the queue is full (False)."""
-        if self.closing:
-            return False
-        try:
-            self.queue.put_nowait(job)
-        except queue.Full:
-            return False
+        with self._lock:
+            if self.closing:
+                return False
+            if not self._idle:
+                if len(self._waiting) >= max(self.limits.max_queue, 1):
+                    return False
+                self._waiting.append(job)
+                return True
+            slot = self._idle.pop()
+            slot.current = job
+        slot.send(job)
         return True
+
+    def release(self, slot: _Slot) -> None:
+        """``slot`` finished its job: give it the next waiting one, or mark it idle."""
+        with self._lock:
+            if self._waiting:
+                job = self._waiting.popleft()
+                slot.current = job
+            else:
+                slot.current = None
+                self._idle.append(slot)
+                return
+        slot.send(job)
+
+    @property
+    def queued(self) -> int:
+        """Requests admitted and waiting for a worker."""
+        return len(self._waiting)
 
     @property
     def pids(self) -> list[int]:
@@ -247,10 +282,14 @@ class WorkerPool:
 
     def close(self) -> None:
         """Serve what was admitted, then stop every worker and join every thread."""
-        if self.closing:
-            return
-        self.closing = True
-        for _ in self.slots:
-            self.queue.put(None)
+        with self._lock:
+            if self.closing:
+                return
+            self.closing = True
+        while True:
+            with self._lock:
+                if not self._waiting:
+                    break
+            time.sleep(0.01)
         for slot in self.slots:
             slot.thread.join()

@@ -22,13 +22,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Route until interrupted."""
-    from promplan.clients.commands.serve import wait_for_signal
+    from promplan.clients.commands.serve import StopSignal
     from promplan.service.router import open_router
 
+    stop = StopSignal()
     session = open_router(args.config, listen=args.listen, connect=args.connect)
     try:
         print(f"promplan router {session.zid()} ready", file=sys.stderr, flush=True)
-        wait_for_signal()
+        stop.wait()
     finally:
         session.close()
     return 0

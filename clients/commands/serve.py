@@ -30,17 +30,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="largest accepted request payload")
 
 
-def wait_for_signal() -> None:
-    """Block until SIGINT or SIGTERM."""
-    stop = threading.Event()
-    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
-        while not stop.wait(0.5):
+class StopSignal:
+    """Catches SIGTERM from construction on (so a stop right after start-up is clean)."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.previous = signal.signal(signal.SIGTERM, lambda *_: self.event.set())
+
+    def wait(self) -> None:
+        """Block until SIGINT or SIGTERM, then restore the previous SIGTERM handler."""
+        try:
+            while not self.event.wait(0.5):
+                pass
+        except KeyboardInterrupt:
             pass
-    except KeyboardInterrupt:
-        pass
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+        finally:
+            signal.signal(signal.SIGTERM, self.previous)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     from promplan.service.operations import Limits
     from promplan.service.server import serve
 
+    stop = StopSignal()
     limits = Limits(max_queue=args.max_queue, max_request_bytes=args.max_request_bytes)
     conf = server_config(args.config, mode=args.mode, listen=args.listen,
                          connect=args.connect)
@@ -57,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
         ops = ", ".join(sorted(server.operations))
         print(f"promplan server {server.server_id} ready: {server.limits.workers} workers, "
               f"operations: {ops}", file=sys.stderr, flush=True)
-        wait_for_signal()
+        stop.wait()
     finally:
         server.close()
         print("promplan server stopped", file=sys.stderr, flush=True)

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import functools
 import importlib
 
 from promplan import __version__
 from promplan.service.codec import BINARY_ENCODING, JSON_ENCODING
-from promplan.service.operations import Context, Operation, registry, unavailable
+from promplan.service.operations import Context, Limits, Operation, registry, unavailable
 from promplan.service.schemas import SCHEMA_VERSION, SUPPORTED_VERSIONS, Model
 
 __all__ = ["InfoReply", "InfoRequest", "OperationInfo", "info"]
@@ -41,28 +42,33 @@ class InfoReply(Model):
     limits: dict[str, float]
 
 
-def _robots() -> list[str]:
+@functools.lru_cache(maxsize=1)
+def _robots() -> tuple[str, ...]:
     try:
         robot = importlib.import_module("promplan.geometry.robot")
     except ImportError:
-        return []
+        return ()
     available = getattr(robot, "available_robots", None)
-    return sorted(available()) if callable(available) else []
+    return tuple(sorted(available())) if callable(available) else ()
 
 
 def info(request: InfoRequest, context: Context) -> InfoReply:
     """Describe the serving server (or the embedded library when called in-process)."""
     del request
+    return _describe(context.server_id, context.limits)
+
+
+@functools.lru_cache(maxsize=16)
+def _describe(server_id: str, limits: Limits) -> InfoReply:
     ops = registry()
-    limits = context.limits
     return InfoReply(
         version=__version__,
         schema_versions=sorted(SUPPORTED_VERSIONS | {SCHEMA_VERSION}),
-        server=context.server_id,
+        server=server_id,
         operations=[OperationInfo(name=o.name, summary=o.summary, idempotent=o.idempotent)
                     for o in ops.values()],
         unavailable=dict(unavailable()),
-        robots=_robots(),
+        robots=list(_robots()),
         encodings=[JSON_ENCODING, BINARY_ENCODING],
         limits={
             "max_request_bytes": limits.max_request_bytes,
@@ -70,6 +76,7 @@ def info(request: InfoRequest, context: Context) -> InfoReply:
             "max_queue": limits.max_queue,
             "workers": limits.workers,
             "default_deadline_ms": limits.default_deadline_ms,
+            "max_deadline_ms": limits.max_deadline_ms,
         },
     )
 

@@ -16,6 +16,12 @@ def _promp_model() -> dict[str, Any]:
     return call("fit_promp", {"demos": demos, "n_basis": 6}).promp.model_dump(mode="json")
 
 
+def _demos() -> list[list[list[float]]]:
+    t = np.linspace(0, 1, 30)
+    return [np.stack([np.sin(2 * t + 0.1 * k), np.sin(2 * t + 0.1 * k) + 0.01 * t * k], 1
+                     ).tolist() for k in range(6)]
+
+
 def examples() -> dict[str, dict[str, Any]]:
     promp = _promp_model()
     t = np.linspace(0, 1, 30)
@@ -28,6 +34,10 @@ def examples() -> dict[str, dict[str, Any]]:
         "condition_promp": {"promp": promp, "observations": [
             {"phase": 1.0, "value": [0.3, 0.2]}], "n_steps": 10},
         "promp_trajectory": {"promp": promp, "n_steps": 20, "n_samples": 2},
+        "fit_reduced_promp": {"demos": _demos(), "n_latent": 3, "n_basis": 5,
+                              "max_iter": 20},
+        "fit_joint_space_promp": {"demos": _demos(), "n_latent": 1, "n_basis": 5,
+                                  "max_iter": 20},
         "reps": {"returns": np.linspace(-1, 1, 20).tolist(), "epsilon": 0.5},
         "contextual_reps": {"returns": np.sin(np.arange(20.0)).tolist(),
                             "contexts": np.cos(np.arange(40.0)).reshape(20, 2).tolist(),

@@ -1,0 +1,147 @@
+"""Service overhead: round trips vs in-process calls, worker throughput, encodings.
+
+Run: ``PYTHONPATH=. python -m benchmarks service`` (``--quick``: fewer requests).
+Servers run as separate processes (``promplan serve``) on a free loopback port.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import promplan
+from benchmarks.common import median_time, print_table
+
+_ROOT = str(Path(promplan.__file__).resolve().parent.parent)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _start_server(workers: int) -> tuple[subprocess.Popen[str], str]:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [_ROOT, *filter(None, [os.environ.get("PYTHONPATH")])]))
+    proc = subprocess.Popen([sys.executable, "-m", "promplan", "serve", "--workers",
+                             str(workers), "--listen", endpoint, "--max-queue", "256"],
+                            stderr=subprocess.PIPE, text=True, env=env)
+    assert proc.stderr is not None
+    for line in proc.stderr:
+        if "ready" in line:
+            break
+    return proc, endpoint
+
+
+def _stop(proc: subprocess.Popen[str]) -> None:
+    proc.terminate()
+    proc.wait(30)
+
+
+def _small_promp() -> Any:
+    from promplan.solvers.promp import fit_promp
+
+    t = np.linspace(0, 1, 50)
+    demos = [np.stack([np.sin(2 * t + 0.1 * k), np.cos(t) + 0.05 * k], 1) for k in range(8)]
+    return fit_promp(demos, 5).promp
+
+
+def _round_trips(quick: bool) -> None:
+    from promplan.clients.client import Client
+    from promplan.service.operations import call
+    from promplan.service.operations.promp import model_from_promp
+    from promplan.solvers.promp import Observation
+
+    promp = _small_promp()
+    obs = [Observation(1.0, np.array([0.3, 0.2]))]
+    wire = model_from_promp(promp)
+    params: dict[str, Any] = {"promp": wire, "observations": [{"phase": 1.0, "value": [0.3, 0.2]}]}
+    number = 50 if quick else 200
+    proc, endpoint = _start_server(1)
+    rows = []
+    try:
+        for encoding in ("json", "binary"):
+            with Client(connect=[endpoint], encoding=encoding) as c:  # type: ignore[arg-type]
+                c.servers(wait=5)
+                info_lib = median_time(lambda: call("info", {}), number=number)
+                info_srv = median_time(lambda c=c: c.info(), number=number)  # type: ignore[misc]
+                cond_lib = median_time(lambda: promp.condition(obs), number=number)
+                cond_reg = median_time(lambda: call("condition_promp", params), number=number)
+                cond_srv = median_time(lambda c=c: c.condition_promp(**params),  # type: ignore[misc]
+                                       number=number)
+            rows.append([f"info ({encoding})", info_lib * 1e3, info_srv * 1e3,
+                         (info_srv - info_lib) * 1e3])
+            rows.append([f"condition_promp 2 DoF x 5 basis ({encoding})", cond_lib * 1e3,
+                         cond_srv * 1e3, (cond_srv - cond_lib) * 1e3])
+            rows.append([f"  in-process via the registry (validation, {encoding})",
+                         cond_reg * 1e3, cond_srv * 1e3, (cond_srv - cond_reg) * 1e3])
+    finally:
+        _stop(proc)
+    print_table("Round trip through the service (1 worker, peer-to-peer, loopback) vs "
+                "in-process, median ms",
+                ["call", "in-process [ms]", "service [ms]", "added [ms]"], rows)
+
+
+def _throughput(quick: bool) -> None:
+    from promplan.clients.client import Client
+
+    n = 200 if quick else 1000
+    params: dict[str, Any] = {"mean": np.zeros(14), "cov": np.eye(14), "H": np.eye(14)[:7],
+              "y": np.ones(7)}
+    rows = []
+    for workers in (1, 2, 4):
+        proc, endpoint = _start_server(workers)
+        try:
+            with Client(connect=[endpoint], encoding="binary") as c:
+                c.servers(wait=5)
+                for _ in range(20):
+                    c.condition_gaussian(**params)
+                t0 = time.perf_counter()
+                with ThreadPoolExecutor(max_workers=16) as pool:
+                    results = list(pool.map(lambda _i: c.condition_gaussian(**params),
+                                            range(n)))
+                elapsed = time.perf_counter() - t0
+            assert len(results) == n
+            rows.append([workers, n, elapsed, n / elapsed])
+        finally:
+            _stop(proc)
+    print_table(f"Throughput: {n} conditioning requests (condition_gaussian 14-d), "
+                "16 client threads, binary encoding",
+                ["workers", "requests", "wall [s]", "requests/s"], rows)
+
+
+def _encodings() -> None:
+    from promplan.service.codec import decode_binary, decode_json, encode_binary, encode_json
+
+    Q = np.random.default_rng(0).normal(size=(1000, 7))
+    message = {"schema": 1, "id": "x", "result": {"Q": Q}}
+    rows = []
+    for name, enc, dec in (("JSON", encode_json, decode_json),
+                           ("binary", encode_binary, decode_binary)):
+        payload = enc(message)
+        t_enc = median_time(lambda enc=enc: enc(message), number=20)  # type: ignore[misc]
+        t_dec = median_time(lambda dec=dec, p=payload: dec(p), number=20)  # type: ignore[misc]
+        rows.append([name, len(payload), t_enc * 1e3, t_dec * 1e3])
+    print_table("Encoding a 1000x7 float64 trajectory",
+                ["encoding", "bytes", "encode [ms]", "decode [ms]"], rows)
+
+
+def main(quick: bool = False) -> None:
+    """Print the service benchmark tables."""
+    _encodings()
+    _round_trips(quick)
+    _throughput(quick)
+
+
+if __name__ == "__main__":
+    main(quick="--quick" in sys.argv)
