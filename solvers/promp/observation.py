@@ -228,16 +228,27 @@ def stack_observations(
             )
         sizes.append(o.size)
     m = int(sum(sizes))
+    # basis rows g^{(r)}(x) / T^r, one evaluation per derivative order
+    orders = [o.derivative for o in obs]
+    if min(orders) == max(orders):  # the common case: one basis evaluation
+        r = orders[0]
+        rows = basis(np.array([o.phase for o in obs]), r, check=False)
+        if r:
+            rows = rows / duration**r
+    else:
+        rows = np.empty((len(obs), nf))
+        for r in set(orders):
+            idx = [i for i, o in enumerate(orders) if o == r]
+            rows[idx] = basis(np.array([obs[i].phase for i in idx]), r,
+                              check=False) / duration**r
     H = np.zeros((m, n_dofs * nf))
     y = np.empty(m)
     noise = np.zeros((m, m))
     slices = []
     row = 0
-    for o, k in zip(obs, sizes, strict=True):
-        g = basis(np.array([o.phase]), o.derivative, check=False)[0]
-        if o.derivative:
-            g = g / duration**o.derivative
+    for i, (o, k) in enumerate(zip(obs, sizes, strict=True)):
         dofs = range(n_dofs) if o.dofs is None else o.dofs
+        g = rows[i]
         for r, j in enumerate(dofs):
             H[row + r, j * nf:(j + 1) * nf] = g
         y[row:row + k] = o.value
