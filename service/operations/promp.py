@@ -91,7 +91,9 @@ class ObservationModel(Model):
 
 class FitPrompRequest(Model):
     """Demonstrations ``demos`` (each (n_j, d)), ``n_basis`` per DoF, ``method``
-    "ridge" or "em", optional per-demo ``weights (N,)`` and ``duration`` [s]."""
+    "ridge" or "em", optional per-demo ``weights (N,)`` and ``duration`` [s];
+    ``cov_floor`` is the relative eigenvalue floor of the weight covariance (raise it,
+    e.g. to 1e-4, when few demonstrations must be conditioned on many constraints)."""
 
     demos: list[Matrix] = Field(min_length=1, max_length=100_000)
     n_basis: int = Field(default=20, ge=1, le=1_000)
@@ -99,6 +101,7 @@ class FitPrompRequest(Model):
     weights: Vector | None = None
     duration: float = Field(default=1.0, gt=0)
     max_iter: int = Field(default=100, ge=1, le=10_000)
+    cov_floor: float = Field(default=1e-6, gt=0, lt=1)
 
 
 class FitPrompReply(Model):
@@ -115,7 +118,7 @@ def fit(request: FitPrompRequest, context: Context) -> FitPrompReply:
     context.check_deadline("fit_promp")
     result = fit_promp(list(request.demos), request.n_basis, method=request.method,
                        weights=request.weights, duration=request.duration,
-                       max_iter=request.max_iter)
+                       max_iter=request.max_iter, cov_floor=request.cov_floor)
     return FitPrompReply(promp=model_from_promp(result.promp),
                          log_likelihood=[float(v) for v in result.log_likelihood],
                          n_iter=int(result.n_iter), converged=bool(result.converged))
