@@ -16,7 +16,7 @@ about 2e-3 m, see architecture.md).
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -26,6 +26,9 @@ from promplan.geometry.collision.pairs import PairTable
 from promplan.geometry.collision.results import DistanceArrays
 from promplan.geometry.scene import Scene
 from promplan.validation import FloatArray, check_choice
+
+if TYPE_CHECKING:
+    from promplan.geometry.robot import Robot
 
 __all__ = ["CollisionBackend", "available_backends", "make_backend", "register_backend"]
 
@@ -44,7 +47,7 @@ class CollisionBackend(ABC):
 
     name: ClassVar[str] = ""
 
-    def __init__(self, robot: Any, scene: Scene, pairs: PairTable) -> None:
+    def __init__(self, robot: Robot, scene: Scene, pairs: PairTable) -> None:
         if int(robot.model.nq) != int(robot.model.nv):
             raise ModelError(
                 f"robot {robot.name!r} has nq={robot.model.nq} != nv={robot.model.nv}; the "
@@ -83,7 +86,7 @@ def available_backends() -> tuple[str, ...]:
     return tuple(_REGISTRY)
 
 
-def make_backend(name: str, robot: Any, scene: Scene, pairs: PairTable) -> CollisionBackend:
+def make_backend(name: str, robot: Robot, scene: Scene, pairs: PairTable) -> CollisionBackend:
     """Build backend ``name`` (InvalidInputError listing the valid names if unknown)."""
     check_choice("backend", name, available_backends())
     return _REGISTRY[name](robot, scene, pairs)

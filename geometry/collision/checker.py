@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -37,6 +37,9 @@ from promplan.geometry.collision.swept import (
 )
 from promplan.geometry.scene import Scene
 from promplan.validation import FloatArray, as_array, check_choice, freeze
+
+if TYPE_CHECKING:
+    from promplan.geometry.robot import Robot
 
 __all__ = [
     "CollisionChecker",
@@ -69,7 +72,7 @@ class CollisionChecker:
     one process per worker). Results are immutable and safe to share.
     """
 
-    def __init__(self, robot: Any, scene: Scene, *, backend: str = "coal",
+    def __init__(self, robot: Robot, scene: Scene, *, backend: str = "coal",
                  self_collision: bool = False) -> None:
         if not hasattr(robot, "collision_model") or not hasattr(robot, "model"):
             raise InvalidInputError("robot", "a promplan.geometry.robot.Robot",
@@ -202,7 +205,7 @@ class CollisionChecker:
         return DistanceJacobians(dist, jac, cols, self.pairs)
 
 
-def get_checker(robot: Any, scene: Scene, *, backend: str = "coal",
+def get_checker(robot: Robot, scene: Scene, *, backend: str = "coal",
                 self_collision: bool = False) -> CollisionChecker:
     """A cached :class:`CollisionChecker` (the last few robot/scene/backend combinations,
     per thread)."""
@@ -222,7 +225,7 @@ def get_checker(robot: Any, scene: Scene, *, backend: str = "coal",
     return checker
 
 
-def check_trajectory(robot: Any, scene: Scene, Q: Any, *, backend: str = "coal",
+def check_trajectory(robot: Robot, scene: Scene, Q: Any, *, backend: str = "coal",
                      distances: bool = True, witnesses: bool = True,
                      swept_resolution: Any = None,
                      self_collision: bool = False) -> TrajectoryCollisionReport:
@@ -235,7 +238,7 @@ def check_trajectory(robot: Any, scene: Scene, Q: Any, *, backend: str = "coal",
         Q, distances=distances, witnesses=witnesses, swept_resolution=swept_resolution)
 
 
-def trajectory_in_collision(robot: Any, scene: Scene, Q: Any, *, backend: str = "coal",
+def trajectory_in_collision(robot: Robot, scene: Scene, Q: Any, *, backend: str = "coal",
                             swept_resolution: Any = None,
                             self_collision: bool = False) -> bool:
     """Yes/no fast path: does ``Q (N, n)`` collide (see :meth:`CollisionChecker.in_collision`)."""
@@ -243,7 +246,7 @@ def trajectory_in_collision(robot: Any, scene: Scene, Q: Any, *, backend: str = 
                        ).in_collision(Q, swept_resolution=swept_resolution)
 
 
-def distance_jacobians(robot: Any, scene: Scene, Q: Any, *, backend: str = "coal",
+def distance_jacobians(robot: Robot, scene: Scene, Q: Any, *, backend: str = "coal",
                        select: str = "closest",
                        self_collision: bool = False) -> DistanceJacobians:
     """Distances and their joint Jacobians (see :meth:`CollisionChecker.distance_jacobians`)."""

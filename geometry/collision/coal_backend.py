@@ -15,7 +15,7 @@ report a wrong minimum, coal PR #885).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -32,13 +32,16 @@ from promplan.geometry.collision.shapes import coal_geometry
 from promplan.geometry.scene import Scene
 from promplan.validation import FloatArray
 
+if TYPE_CHECKING:
+    from promplan.geometry.robot import Robot
+
 __all__ = ["CoalBackend", "build_geometry_model"]
 
 N_THREADS = 1
 """Threads for the batched yes/no query (the machines here share 2 cores)."""
 
 
-def build_geometry_model(robot: Any, scene: Scene, pairs: PairTable) -> Any:
+def build_geometry_model(robot: Robot, scene: Scene, pairs: PairTable) -> Any:
     """One ``pinocchio.GeometryModel``: robot geometries, then obstacles, then the pairs."""
     import pinocchio as pin
 
@@ -62,7 +65,7 @@ class CoalBackend(CollisionBackend):
     broadphase: bool = True
     """Cull pairs with coal's AABB tree in the yes/no path (never used for distances)."""
 
-    def __init__(self, robot: Any, scene: Scene, pairs: PairTable) -> None:
+    def __init__(self, robot: Robot, scene: Scene, pairs: PairTable) -> None:
         super().__init__(robot, scene, pairs)
         import pinocchio as pin
 

@@ -12,7 +12,7 @@ crashes on distance queries with half-spaces, so those raise
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -25,6 +25,9 @@ from promplan.geometry.collision.shapes import fcl_geometry, fcl_geometry_from_c
 from promplan.geometry.scene import Scene
 from promplan.validation import FloatArray
 
+if TYPE_CHECKING:
+    from promplan.geometry.robot import Robot
+
 __all__ = ["FclBackend"]
 
 
@@ -34,7 +37,7 @@ class FclBackend(CollisionBackend):
 
     name = "fcl"
 
-    def __init__(self, robot: Any, scene: Scene, pairs: PairTable) -> None:
+    def __init__(self, robot: Robot, scene: Scene, pairs: PairTable) -> None:
         super().__init__(robot, scene, pairs)
         import fcl
         import pinocchio as pin

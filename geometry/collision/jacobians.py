@@ -22,7 +22,7 @@ distance returned here as the constant.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -31,6 +31,9 @@ from promplan.errors import InvalidInputError
 from promplan.geometry.collision.pairs import PairTable
 from promplan.geometry.collision.results import DistanceArrays
 from promplan.validation import FloatArray
+
+if TYPE_CHECKING:
+    from promplan.geometry.robot import Robot
 
 __all__ = ["SELECTIONS", "point_distance_gradients", "select_pairs"]
 
@@ -55,7 +58,7 @@ def select_pairs(distance: FloatArray, pairs: PairTable, select: str) -> npt.NDA
     return cols
 
 
-def _joint_jacobians(robot: Any, Q: FloatArray, joints: npt.NDArray[np.int64],
+def _joint_jacobians(robot: Robot, Q: FloatArray, joints: npt.NDArray[np.int64],
                      ) -> tuple[FloatArray, FloatArray]:
     """(N, njoints, 6, n) LOCAL_WORLD_ALIGNED joint Jacobians and (N, njoints, 3) origins.
 
@@ -78,7 +81,7 @@ def _joint_jacobians(robot: Any, Q: FloatArray, joints: npt.NDArray[np.int64],
     return J, origin
 
 
-def point_distance_gradients(robot: Any, Q: FloatArray, pairs: PairTable,
+def point_distance_gradients(robot: Robot, Q: FloatArray, pairs: PairTable,
                              arrays: DistanceArrays, columns: npt.NDArray[np.int64],
                              ) -> FloatArray:
     """``d distance / dq (N, K, n)`` for the pair columns ``columns (N, K)``.

@@ -15,13 +15,16 @@ pairs of two fixed geometries.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from promplan.geometry.scene import Scene
 from promplan.validation import freeze
+
+if TYPE_CHECKING:
+    from promplan.geometry.robot import Robot
 
 __all__ = ["PairTable", "build_pairs"]
 
@@ -62,7 +65,7 @@ class PairTable:
         raise KeyError(f"pair ({first!r}, {second!r}) is not checked")
 
 
-def build_pairs(robot: Any, scene: Scene, *, self_collision: bool) -> PairTable:
+def build_pairs(robot: Robot, scene: Scene, *, self_collision: bool) -> PairTable:
     """Pairs for ``robot`` (a :class:`promplan.geometry.robot.Robot`) against ``scene``."""
     objs = list(robot.collision_model.geometryObjects)
     G = len(objs)

@@ -29,7 +29,7 @@ tolerance).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -39,6 +39,9 @@ from promplan.geometry.collision.backend import CollisionBackend
 from promplan.geometry.collision.results import SweptReport
 from promplan.geometry.collision.shapes import geometry_extent
 from promplan.validation import FloatArray, check_range, freeze
+
+if TYPE_CHECKING:
+    from promplan.geometry.robot import Robot
 
 __all__ = [
     "MAX_SWEPT_SAMPLES",
@@ -117,7 +120,7 @@ class SweptResolution:
         return cls(max_joint_step=check_range("swept_resolution", value, 0.0, low_open=True))
 
 
-def motion_bound_matrix(robot: Any) -> FloatArray:
+def motion_bound_matrix(robot: Robot) -> FloatArray:
     """Lever arms ``R (G, n)`` [m per rad or m per m] of every robot geometry.
 
     The displacement of any point of geometry g when the joints change by dq is at most
