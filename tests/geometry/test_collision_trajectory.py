@@ -109,8 +109,11 @@ def test_self_collision_pairs_and_distances(bimanual) -> None:
             (a0, a1, ra), (b0, b1, rb) = segs[a], segs[b]
             assert rep.distance[i, k] == pytest.approx(segment_segment(a0, a1, b0, b1) - ra - rb,
                                                        abs=1e-8)
-    fcl = CollisionChecker(bimanual, Scene(), backend="fcl", self_collision=True).check(Q)
+    fcl_checker = CollisionChecker(bimanual, Scene(), backend="fcl", self_collision=True)
+    fcl = fcl_checker.check(Q)
     assert np.abs(fcl.distance - rep.distance).max() < 2e-3
+    clear = np.abs(rep.distance).min(axis=1) > 2e-3
+    assert np.array_equal(fcl_checker.waypoint_collisions(Q)[clear], rep.in_collision[clear])
     assert rep.in_collision.any()  # random bimanual configurations do self-collide
     # the yes/no path (broadphase-culled or plain pair loop) agrees with the pair flags
     for broadphase in (True, False):
