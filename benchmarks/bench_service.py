@@ -29,12 +29,14 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _start_server(workers: int) -> tuple[subprocess.Popen[str], str]:
+def _start_server(workers: int, inline_bytes: int = 65_536
+                  ) -> tuple[subprocess.Popen[str], str]:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [_ROOT, *filter(None, [os.environ.get("PYTHONPATH")])]))
     proc = subprocess.Popen([sys.executable, "-m", "promplan", "serve", "--workers",
-                             str(workers), "--listen", endpoint, "--max-queue", "256"],
+                             str(workers), "--listen", endpoint, "--max-queue", "256",
+                             "--inline-bytes", str(inline_bytes)],
                             stderr=subprocess.PIPE, text=True, env=env)
     assert proc.stderr is not None
     for line in proc.stderr:
@@ -64,31 +66,31 @@ def _round_trips(quick: bool) -> None:
 
     promp = _small_promp()
     obs = [Observation(1.0, np.array([0.3, 0.2]))]
-    wire = model_from_promp(promp)
-    params: dict[str, Any] = {"promp": wire, "observations": [{"phase": 1.0, "value": [0.3, 0.2]}]}
+    params: dict[str, Any] = {"promp": model_from_promp(promp),
+                              "observations": [{"phase": 1.0, "value": [0.3, 0.2]}]}
     number = 50 if quick else 200
-    proc, endpoint = _start_server(1)
+    info_lib = median_time(lambda: call("info", {}), number=number)
+    cond_lib = median_time(lambda: promp.condition(obs), number=number)
     rows = []
-    try:
-        for encoding in ("json", "binary"):
-            with Client(connect=[endpoint], encoding=encoding) as c:  # type: ignore[arg-type]
-                c.servers(wait=5)
-                info_lib = median_time(lambda: call("info", {}), number=number)
-                info_srv = median_time(lambda c=c: c.info(), number=number)  # type: ignore[misc]
-                cond_lib = median_time(lambda: promp.condition(obs), number=number)
-                cond_reg = median_time(lambda: call("condition_promp", params), number=number)
-                cond_srv = median_time(lambda c=c: c.condition_promp(**params),  # type: ignore[misc]
-                                       number=number)
-            rows.append([f"info ({encoding})", info_lib * 1e3, info_srv * 1e3,
-                         (info_srv - info_lib) * 1e3])
-            rows.append([f"condition_promp 2 DoF x 5 basis ({encoding})", cond_lib * 1e3,
-                         cond_srv * 1e3, (cond_srv - cond_lib) * 1e3])
-            rows.append([f"  in-process via the registry (validation, {encoding})",
-                         cond_reg * 1e3, cond_srv * 1e3, (cond_srv - cond_reg) * 1e3])
-    finally:
-        _stop(proc)
-    print_table("Round trip through the service (1 worker, peer-to-peer, loopback) vs "
-                "in-process, median ms",
+    for path, inline_bytes in (("dispatch thread", 65_536), ("worker process", 0)):
+        proc, endpoint = _start_server(1, inline_bytes)
+        try:
+            for encoding in ("json", "binary"):
+                with Client(connect=[endpoint], encoding=encoding) as c:  # type: ignore[arg-type]
+                    c.servers(wait=5)
+                    info_srv = median_time(c.info, number=number)
+                    cond_srv = median_time(lambda c=c: c.condition_promp(**params),
+                                           number=number)
+                if path == "dispatch thread":
+                    rows.append([f"info ({encoding})", info_lib * 1e3, info_srv * 1e3,
+                                 (info_srv - info_lib) * 1e3])
+                rows.append([f"condition_promp, 2 DoF x 5 basis, 1 via-point ({encoding}, "
+                             f"{path})", cond_lib * 1e3, cond_srv * 1e3,
+                             (cond_srv - cond_lib) * 1e3])
+        finally:
+            _stop(proc)
+    print_table("Round trip through the service (client and server processes, peer-to-peer "
+                "on loopback) vs the same call in-process, median",
                 ["call", "in-process [ms]", "service [ms]", "added [ms]"], rows)
 
 
@@ -96,11 +98,11 @@ def _throughput(quick: bool) -> None:
     from promplan.clients.client import Client
 
     n = 200 if quick else 1000
-    params: dict[str, Any] = {"mean": np.zeros(14), "cov": np.eye(14), "H": np.eye(14)[:7],
-              "y": np.ones(7)}
+    params: dict[str, Any] = {"mean": np.zeros(14), "cov": np.eye(14),
+                              "H": np.eye(14)[:7], "y": np.ones(7)}
     rows = []
-    for workers in (1, 2, 4):
-        proc, endpoint = _start_server(workers)
+    for workers, inline_bytes in ((1, 0), (2, 0), (4, 0), (1, 65_536)):
+        proc, endpoint = _start_server(workers, inline_bytes)
         try:
             with Client(connect=[endpoint], encoding="binary") as c:
                 c.servers(wait=5)
@@ -112,12 +114,13 @@ def _throughput(quick: bool) -> None:
                                             range(n)))
                 elapsed = time.perf_counter() - t0
             assert len(results) == n
-            rows.append([workers, n, elapsed, n / elapsed])
+            where = "dispatch threads" if inline_bytes else f"{workers} worker processes"
+            rows.append([where, n, elapsed, n / elapsed])
         finally:
             _stop(proc)
     print_table(f"Throughput: {n} conditioning requests (condition_gaussian 14-d), "
                 "16 client threads, binary encoding",
-                ["workers", "requests", "wall [s]", "requests/s"], rows)
+                ["served by", "requests", "wall [s]", "requests/s"], rows)
 
 
 def _encodings() -> None:

@@ -11,10 +11,12 @@ A server declares, on its session:
   starting with ``@`` is never matched by wildcards), for clients that pick servers.
 - the liveliness token ``promplan/v1/servers/<server-id>``: discovery.
 
-Queries arrive through FIFO channels read by intake threads (a callback queryable would
-serialise). Inline operations (``info``) are answered right there; the others are
-admitted into a bounded queue (full: an immediate ``overloaded`` error) and served by
-the worker process pool (:mod:`promplan.service.workers`). Every query is finalised.
+Queries arrive through FIFO channels read by dispatch threads (a callback queryable
+would serialise). Inline operations (``info``) and small requests of light operations
+(conditioning, policy-search duals: at most ``Limits.inline_bytes``) are answered right
+there, saving a process hop; the others are admitted into a bounded queue (full: an
+immediate ``overloaded`` error) and served by the worker process pool
+(:mod:`promplan.service.workers`). Every query is finalised.
 
 Use :func:`serve` to open a session and serve, :func:`attach` to serve on a session
 another part of the process owns.
@@ -59,6 +61,8 @@ __all__ = [
 KEY_PREFIX = "promplan/v1"
 #: Liveliness key expression of the servers (one token ``promplan/v1/servers/<id>`` each).
 SERVERS_KEY = f"{KEY_PREFIX}/servers"
+#: Dispatch threads per queryable (they admit queries and serve inline operations).
+INTAKE_THREADS = 2
 #: An empty query payload stands for this request (no params, current schema).
 EMPTY_REQUEST = b'{"schema":1}'
 
@@ -111,10 +115,10 @@ class Server:
             queryable = session.declare_queryable(
                 key, zenoh.handlers.FifoChannel(1024), complete=True)
             self._declared.append(queryable)
-            thread = threading.Thread(target=self._intake, args=(queryable.handler,),
-                                      name=f"promplan-intake-{len(self._threads)}",
-                                      daemon=True)
-            self._threads.append(thread)
+            for _ in range(INTAKE_THREADS):
+                self._threads.append(threading.Thread(
+                    target=self._intake, args=(queryable.handler,),
+                    name=f"promplan-intake-{len(self._threads)}", daemon=True))
         self.token = session.liveliness().declare_token(f"{SERVERS_KEY}/{self.server_id}")
         for thread in self._threads:
             thread.start()
@@ -165,8 +169,9 @@ class Server:
         elif len(payload) > self.limits.max_request_bytes:
             error = InvalidRequest(f"request of {len(payload)} bytes exceeds the limit "
                                    f"{self.limits.max_request_bytes}", field="payload")
-        elif op is None or op.inline:
-            # inline operations, and unknown ones (answered with the valid list)
+        elif op is None or op.inline or (op.light and
+                                         len(payload) <= self.limits.inline_bytes):
+            # inline and small light operations, and unknown ones (the valid list)
             self.served += 1
             respond(serve_request(operation, payload, fmt, received_at=received_at,
                                   server_id=self.server_id, limits=self.limits))

@@ -28,6 +28,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="admission queue bound; beyond it requests get 'overloaded'")
     parser.add_argument("--max-request-bytes", type=int, default=16 * 1024 * 1024,
                         help="largest accepted request payload")
+    parser.add_argument("--inline-bytes", type=int, default=65_536,
+                        help="light operations (conditioning, REPS/PI2) up to this request "
+                        "size run on the dispatch threads; 0: every request to a worker")
 
 
 class StopSignal:
@@ -55,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
     from promplan.service.server import serve
 
     stop = StopSignal()
-    limits = Limits(max_queue=args.max_queue, max_request_bytes=args.max_request_bytes)
+    limits = Limits(max_queue=args.max_queue, max_request_bytes=args.max_request_bytes,
+                    inline_bytes=args.inline_bytes)
     conf = server_config(args.config, mode=args.mode, listen=args.listen,
                          connect=args.connect)
     server = serve(conf, workers=args.workers, limits=limits)

@@ -65,6 +65,7 @@ class Limits:
     workers: int = 1
     default_deadline_ms: float = 60_000.0
     max_deadline_ms: float = 600_000.0
+    inline_bytes: int = 65_536
 
 
 @dataclass(frozen=True)
@@ -114,7 +115,11 @@ class Operation:
     idempotent : bool
         Safe to retry on another server (all pure computations are).
     inline : bool
-        Cheap and solver-free: served on the server's dispatch thread, not a worker.
+        Cheap and solver-free: always served on the server's dispatch threads.
+    light : bool
+        Bounded-cost numpy work (conditioning, the policy-search duals): served on the
+        dispatch threads when the request is at most ``Limits.inline_bytes`` long,
+        saving the hop to a worker process; larger requests go to the workers.
     """
 
     name: str
@@ -124,6 +129,7 @@ class Operation:
     func: Callable[[Any, Context], BaseModel]
     idempotent: bool = True
     inline: bool = False
+    light: bool = False
 
 
 _REGISTRY: dict[str, Operation] = {}

@@ -54,5 +54,5 @@ def condition(request: ConditionGaussianRequest, context: Context) -> ConditionG
 OPERATIONS = (
     Operation("condition_gaussian",
               "condition N(mean, cov) on y = H x + e (posterior mean, cov, residual)",
-              ConditionGaussianRequest, ConditionGaussianReply, condition),
+              ConditionGaussianRequest, ConditionGaussianReply, condition, light=True),
 )

@@ -77,6 +77,7 @@ def _describe(server_id: str, limits: Limits) -> InfoReply:
             "workers": limits.workers,
             "default_deadline_ms": limits.default_deadline_ms,
             "max_deadline_ms": limits.max_deadline_ms,
+            "inline_bytes": limits.inline_bytes,
         },
     )
 

@@ -164,10 +164,10 @@ def pi2(request: Pi2Request, context: Context) -> Pi2Reply:
 
 OPERATIONS = (
     Operation("reps", "episodic REPS dual: returns -> weights, eta, KL",
-              RepsRequest, RepsReply, reps),
+              RepsRequest, RepsReply, reps, light=True),
     Operation("contextual_reps", "contextual REPS dual: returns, contexts -> weights, eta, KL",
-              ContextualRepsRequest, ContextualRepsReply, contextual_reps),
+              ContextualRepsRequest, ContextualRepsReply, contextual_reps, light=True),
     Operation("dual_reps", "Dual REPS: REPS that also keeps away from a bad distribution",
-              DualRepsRequest, DualRepsReply, dual_reps),
-    Operation("pi2", "PI2 weights: costs -> weights, KL", Pi2Request, Pi2Reply, pi2),
+              DualRepsRequest, DualRepsReply, dual_reps, light=True),
+    Operation("pi2", "PI2 weights: costs -> weights, KL", Pi2Request, Pi2Reply, pi2, light=True),
 )

@@ -163,3 +163,17 @@ def test_plan_reaches_the_goal_within_limits() -> None:
     np.testing.assert_allclose(reply.Q[-1], [0.2] * 7, atol=1e-6)
     assert reply.Q.shape == (20, 7) and set(reply.timings_ms) == {"fit", "condition",
                                                                    "collision"}
+
+
+def test_shipped_example_configs_are_valid_zenoh_configs() -> None:
+    from pathlib import Path
+
+    import promplan.service
+    from promplan.service.config import load_config
+
+    folder = Path(promplan.service.__file__).parent / "configs"
+    files = sorted(folder.glob("*.json5"))
+    assert {f.name for f in files} == {"router.json5", "server.json5", "client.json5"}
+    for f in files:
+        conf = load_config(f)
+        assert json.loads(conf.get_json("mode")) in ("router", "client")
