@@ -199,7 +199,7 @@ OPERATIONS = (
     Operation("fit_promp", "fit a ProMP to demonstrations (ridge or EM)",
               FitPrompRequest, FitPrompReply, fit),
     Operation("condition_promp", "condition a ProMP on via-points (exact or noisy)",
-              ConditionPrompRequest, ConditionPrompReply, condition),
+              ConditionPrompRequest, ConditionPrompReply, condition, light=True),
     Operation("promp_trajectory", "mean, std and samples of a ProMP's trajectories",
-              TrajectoryRequest, TrajectoryReply, trajectory),
+              TrajectoryRequest, TrajectoryReply, trajectory, light=True),
 )
