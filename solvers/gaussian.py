@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from promplan.solvers.linalg import cholesky, symmetrize
+from promplan.solvers.linalg import cholesky
 from promplan.validation import FloatArray
 
 __all__ = ["GaussianPosterior", "condition_gaussian"]
@@ -72,13 +72,15 @@ def condition_gaussian(
     Inputs are trusted (validated by the caller at the public boundary). Cost
     O(n^2 m + m^3).
     """
-    sh = cov @ H.T  # (n, m) = Sigma H^T
-    s = H @ sh + noise_cov
+    hs = H @ cov  # (m, n) = H Sigma
+    s = hs @ H.T + noise_cov
     chol = cholesky(s, max_tries=12)
     innovation = y - H @ mean
-    # K = Sigma H^T S^-1  ->  K^T = S^-1 H Sigma
-    kt = chol.solve(sh.T)  # (m, n)
-    new_mean = mean + kt.T @ innovation
-    new_cov = symmetrize(cov - sh @ kt)
+    # Whitened form: with S = L L^T and W = L^-1 H Sigma,
+    # mu' = mu + W^T L^-1 (y - H mu) and Sigma' = Sigma - W^T W (numpy forms W^T W with
+    # a symmetric rank-k update, so Sigma' stays exactly symmetric).
+    w = chol.solve_lower(hs)
+    new_mean = mean + w.T @ chol.solve_lower(innovation)
+    new_cov = cov - w.T @ w
     residual = y - H @ new_mean
     return GaussianPosterior(new_mean, new_cov, residual, chol.jitter)
