@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= out/demo
 
-.PHONY: venv install install-dev demo test lint typecheck pytest bench clean
+.PHONY: venv install install-dev demo test lint typecheck pytest bench peers clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -36,9 +36,20 @@ typecheck:
 pytest:
 	$(BIN)/pytest -q
 
+## Benchmark tables; peers (movement_primitives, mushroom-rl) run from their own venvs
+## made by `make peers` (mushroom-rl pins an old numpy), their columns skipped if absent.
+PEERS ?= .peers
 bench: venv
 	$(BIN)/python -m pip install --quiet ".[dev,bench]"
+	PROMPLAN_MP_PYTHON=$(abspath $(PEERS))/mp/bin/python \
+	PROMPLAN_MUSHROOM_PYTHON=$(abspath $(PEERS))/mushroom/bin/python \
 	$(BIN)/python -m benchmarks
+
+peers:
+	$(PYTHON) -m venv $(PEERS)/mp
+	$(PEERS)/mp/bin/python -m pip install --quiet movement-primitives==0.9.1 pytransform3d
+	$(PYTHON) -m venv $(PEERS)/mushroom
+	$(PEERS)/mushroom/bin/python -m pip install --quiet mushroom-rl
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info out
