@@ -189,6 +189,11 @@ def condition_constrained(
             raise InvalidInputError(f"clearance[{i}]", "a NonlinearConstraint (PointClearance, "
                                     "RobotClearance)", describe(nl))
 
+    # Limits also hold at the via-point phases (an exact via-point outside a limit is then
+    # an infeasibility, not a plan that violates between two grid steps).
+    extra = [vp.phase for vp in joint_vps] + [vp.phase for vp in task_vps]
+    if extra:
+        phase = np.union1d(phase, np.asarray(extra, dtype=float))
     cond = promp.condition(joint_vps).promp if joint_vps else promp
     mean, cov = cond.mean, cond.cov
     if task_vps:

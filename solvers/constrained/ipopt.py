@@ -63,7 +63,7 @@ def _ipopt(nlp: dict[str, Any], x0: FloatArray, lbg: FloatArray, ubg: FloatArray
            max_iter: int, tol: float, lbfgs: bool = False) -> tuple[str, FloatArray, int]:
     import casadi as ca
 
-    opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False,
+    opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "expand": True,
                             "ipopt.max_iter": max_iter, "ipopt.tol": tol, "ipopt.sb": "yes"}
     if lbfgs:
         opts["ipopt.hessian_approximation"] = "limited-memory"
@@ -90,8 +90,8 @@ def _linear_rows(problem: ConstrainedProblem) -> tuple[FloatArray, FloatArray, F
     return A, lo, hi, ch
 
 
-def solve_ipopt(problem: ConstrainedProblem, *, max_iter: int = 500,
-                tol: float = 1e-10) -> IpoptResult:
+def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
+                max_iter: int = 500, tol: float = 1e-10) -> IpoptResult:
     """Solve the SQP's problem (fixed covariance) with IPOPT.
 
     Parameters
@@ -99,6 +99,9 @@ def solve_ipopt(problem: ConstrainedProblem, *, max_iter: int = 500,
     problem : ConstrainedProblem
         Linear blocks plus :class:`PointClearance` nonlinear constraints (others are
         not expressible here and raise SolverError).
+    z0 : (M,) array, optional
+        Whitened start point (default 0, the conditioned mean).
+    max_iter, tol : IPOPT settings.
     """
     import casadi as ca
 
@@ -133,20 +136,13 @@ def solve_ipopt(problem: ConstrainedProblem, *, max_iter: int = 500,
                 lbg.append(np.array([nl.d_safe]))
                 ubg.append(np.array([np.inf]))
     nlp = {"x": z, "f": ca.sumsqr(z), "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
-    status, zs, iters = _ipopt(nlp, np.zeros(M), np.concatenate(lbg) if lbg else np.zeros(0),
+    status, zs, iters = _ipopt(nlp, np.zeros(M) if z0 is None else np.asarray(z0, float), np.concatenate(lbg) if lbg else np.zeros(0),
                                np.concatenate(ubg) if ubg else np.zeros(0), max_iter, tol)
     return IpoptResult(status, mu + L @ zs, zs, iters, time.perf_counter() - t0)
 
 
 def _tril(M: int) -> tuple[np.ndarray, np.ndarray]:
     return np.tril_indices(M)
-
-
-def _columns_to_blocks(cols: Any, p: int, M: int, n: int) -> Any:
-    """(p M, n) columns of column-major (p, M) matrices -> (p, M n) horizontal blocks."""
-    import casadi as ca
-
-    return ca.horzcat(*[ca.reshape(cols[:, j], p, M) for j in range(n)])
 
 
 def solve_frank(
@@ -192,47 +188,48 @@ def solve_frank(
     rows, cols = _tril(M)
     mu = ca.MX.sym("mu", M)
     lv = ca.MX.sym("l", rows.size)
-    sel = np.zeros((M * M, rows.size))
-    sel[cols * M + rows, np.arange(rows.size)] = 1.0  # column-major vec(L) = sel @ lv
-    Lm = ca.reshape(ca.mtimes(ca.DM(sel), lv), M, M)
+    # vec(L) (column-major) from the lower-triangular entries, through an SX function.
+    l_in = ca.SX.sym("l_in", rows.size)
+    l_mat = ca.SX.zeros(M, M)
+    for i, (r, c) in enumerate(zip(rows, cols, strict=True)):
+        l_mat[int(r), int(c)] = l_in[i]
+    Lm = ca.Function("tril", [l_in], [l_mat])(lv)
     dm = ca.mtimes(ca.DM(L0inv), mu - ca.DM(prior_mean))
     B = ca.mtimes(ca.DM(L0inv), Lm)
     logdet = 2 * ca.sum1(ca.log(ca.fabs(ca.diag(Lm)) + 1e-300))
     kl = 0.5 * (ca.sumsqr(B) + ca.sumsqr(dm) - M + 2 * float(np.sum(np.log(np.diag(L0))))
                 - logdet)
     g, lbg, ubg = [], [], []
+    mu_s = ca.SX.sym("mu_s", M)
+    l_s = ca.SX.sym("l_s", M, M)
+    a_s = ca.SX.sym("a_s", M)
+    f_lin = ca.Function("lin", [mu_s, l_s, a_s], [
+        ca.dot(a_s, mu_s) + kappa * ca.sqrt(ca.sumsqr(ca.mtimes(l_s.T, a_s)) + 1e-16)])
     for A, b in linear:
-        for i in range(A.shape[0]):
-            a = ca.DM(A[i])
-            s = ca.sqrt(ca.sumsqr(ca.mtimes(Lm.T, a)) + 1e-16)
-            g.append(ca.dot(a, mu) + kappa * s)
-            lbg.append(-np.inf)
-            ubg.append(float(b[i]))
+        g.append(ca.vec(f_lin.map(A.shape[0])(mu, Lm, ca.DM(A.T))))
+        lbg.extend([-np.inf] * A.shape[0])
+        ubg.extend(np.asarray(b, float).tolist())
     for H, y in equalities:
         g.append(ca.mtimes(ca.DM(H), mu))
         lbg.extend(np.asarray(y, float).tolist())
         ubg.extend(np.asarray(y, float).tolist())
     # Unscented transform in parameter space: 2M sigma points, weights 1/(2M); one
-    # CasADi function per (step, obstacle) mapped over all of them.
-    mu_s = ca.SX.sym("mu_s", M)
-    l_s = ca.SX.sym("l_s", M, M)
+    # CasADi function per (step, obstacle), mapped over all of them.
     for nl in clearance:
         n_steps, p, _ = nl._H.shape
-        h_s = ca.SX.sym("h_s", p, M)
+        h_s = ca.SX.sym("h_s", p * M)
         c_s = ca.SX.sym("c_s", p)
         sig = ca.horzcat(mu_s + np.sqrt(M) * l_s, mu_s - np.sqrt(M) * l_s)  # (M, 2M)
-        ys = ca.mtimes(h_s, sig) + ca.repmat(c_s, 1, 2 * M)
+        ys = ca.mtimes(ca.reshape(h_s, p, M), sig) + ca.repmat(c_s, 1, 2 * M)
         d = ca.sqrt(ca.sum1(ys ** 2) + 1e-12)
         m_h = ca.sum2(d) / (2 * M)
         v_h = ca.sum2((d - m_h) ** 2) / (2 * M)
         f_ut = ca.Function("ut", [mu_s, l_s, h_s, c_s], [m_h - kappa * ca.sqrt(v_h + 1e-16)])
         K = nl.radii.size
-        # Columns: (step t, obstacle k) -> H_t flattened column-major, c_t - centre_k.
+        # Column (t, k): vec(H_t) column-major and c_t - centre_k.
         Hs = np.repeat(nl._H.transpose(0, 2, 1).reshape(n_steps, p * M), K, axis=0).T
         cs = (nl._c[:, None, :] - nl.centers[None, :, :]).reshape(n_steps * K, p).T
-        fm = f_ut.map(n_steps * K)
-        Hsym = ca.reshape(ca.DM(Hs), p * M, n_steps * K)
-        vals = fm(mu, Lm, _columns_to_blocks(Hsym, p, M, n_steps * K), ca.DM(cs))
+        vals = f_ut.map(n_steps * K)(mu, Lm, ca.DM(Hs), ca.DM(cs))
         g.append(ca.vec(vals) - np.tile(nl.radii, n_steps))
         lbg.extend([nl.d_safe] * (n_steps * K))
         ubg.extend([np.inf] * (n_steps * K))

@@ -20,7 +20,7 @@ import numpy as np
 
 from promplan.errors import InvalidInputError
 from promplan.solvers.constrained.problem import ConstraintBlock
-from promplan.validation import FloatArray, as_array, check_range
+from promplan.validation import FloatArray, as_array, check_range, describe
 
 __all__ = ["JointLimits", "Wall", "limit_blocks", "wall_blocks"]
 
@@ -28,8 +28,11 @@ __all__ = ["JointLimits", "Wall", "limit_blocks", "wall_blocks"]
 def _vector(name: str, value: Any, n: int) -> FloatArray | None:
     if value is None:
         return None
-    arr = as_array(name, np.broadcast_to(np.asarray(value, dtype=float), (n,)), (n,),
-                   finite=False, copy=True)
+    try:
+        raw = np.broadcast_to(np.asarray(value, dtype=float), (n,))
+    except (ValueError, TypeError) as exc:
+        raise InvalidInputError(name, f"a scalar or shape ({n},)", describe(value)) from exc
+    arr = as_array(name, raw, (n,), finite=False, copy=True)
     if np.isnan(arr).any():
         raise InvalidInputError(name, "numbers or +-inf", "NaN entries")
     return arr
