@@ -83,6 +83,22 @@ def _defaults(conf: zenoh.Config) -> zenoh.Config:
     return conf
 
 
+def _local_peer(path: str | Path | None, *, mode: str | None, listen: Sequence[str] | None,
+                connect: Sequence[str] | None, role: str) -> zenoh.Config:
+    """The file plus overrides, or the embedded default: a peer, multicast scouting off,
+    listening on (server) or connecting to (client) :data:`DEFAULT_ENDPOINT`."""
+    if path is None:
+        conf = _defaults(zenoh.Config())
+        _insert(conf, "mode", "peer")
+        if role == "server" and listen is None and connect is None:
+            listen = [DEFAULT_ENDPOINT]
+        if role == "client" and connect is None:
+            connect = [DEFAULT_ENDPOINT]
+    else:
+        conf = load_config(path)
+    return _apply(conf, mode=mode, listen=listen, connect=connect)
+
+
 def server_config(path: str | Path | None = None, *, mode: str | None = None,
                   listen: Sequence[str] | None = None,
                   connect: Sequence[str] | None = None) -> zenoh.Config:
@@ -91,14 +107,7 @@ def server_config(path: str | Path | None = None, *, mode: str | None = None,
     The embedded default is a peer listening on :data:`DEFAULT_ENDPOINT`, multicast
     scouting off.
     """
-    if path is None:
-        conf = _defaults(zenoh.Config())
-        _insert(conf, "mode", "peer")
-        if listen is None and connect is None:
-            listen = [DEFAULT_ENDPOINT]
-    else:
-        conf = load_config(path)
-    return _apply(conf, mode=mode, listen=listen, connect=connect)
+    return _local_peer(path, mode=mode, listen=listen, connect=connect, role="server")
 
 
 def client_config(path: str | Path | None = None, *, mode: str | None = None,
@@ -109,14 +118,7 @@ def client_config(path: str | Path | None = None, *, mode: str | None = None,
     The embedded default is a peer connecting to :data:`DEFAULT_ENDPOINT`, multicast
     scouting off.
     """
-    if path is None:
-        conf = _defaults(zenoh.Config())
-        _insert(conf, "mode", "peer")
-        if connect is None:
-            connect = [DEFAULT_ENDPOINT]
-    else:
-        conf = load_config(path)
-    return _apply(conf, mode=mode, listen=listen, connect=connect)
+    return _local_peer(path, mode=mode, listen=listen, connect=connect, role="client")
 
 
 def router_config(path: str | Path | None = None, *, listen: Sequence[str] | None = None,
