@@ -1,0 +1,91 @@
+"""Admission control (bounded queue -> immediate overloaded) and the worker hang guard."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import promplan_zenoh_helpers as zh
+import pytest
+
+from promplan.clients.client import Client
+from promplan.service.codec import BINARY_ENCODING, decode, encode
+from promplan.service.config import server_config
+from promplan.service.errors import Overloaded, ServiceError
+from promplan.service.operations import Limits
+from promplan.service.server import Server, serve
+
+DEMOS = np.random.default_rng(0).normal(size=(60, 100, 7))
+
+
+@pytest.fixture(scope="module")
+def small_server() -> Iterator[tuple[Server, str]]:
+    ep = zh.endpoint(zh.free_port())
+    server = serve(server_config(listen=[ep]), workers=1,
+                   limits=Limits(max_queue=1, inline_bytes=0), log=lambda _m: None)
+    yield server, ep
+    server.close()
+
+
+def test_full_queue_answers_overloaded_at_once_and_recovers(
+        small_server: tuple[Server, str]) -> None:
+    _, ep = small_server
+    outcomes: list[object] = []
+    lock = threading.Lock()
+    with Client(connect=[ep], retries=0, timeout=60, encoding="binary") as c:
+        assert c.servers(wait=5)
+
+        def slow() -> None:
+            t0 = time.monotonic()
+            try:
+                c.fit_promp(demos=list(DEMOS), n_basis=20, method="em", max_iter=8)
+                result: object = "ok"
+            except ServiceError as exc:
+                result = exc
+            with lock:
+                outcomes.append((result, time.monotonic() - t0))
+
+        threads = [threading.Thread(target=slow) for _ in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        done = [o for o, _ in outcomes if o == "ok"]  # type: ignore[misc]
+        refused = [(o, dt) for o, dt in outcomes if isinstance(o, Overloaded)]  # type: ignore[misc]
+        assert len(done) + len(refused) == 8
+        assert 1 <= len(done) <= 3 and len(refused) >= 5
+        slowest_ok = max(dt for o, dt in outcomes if o == "ok")  # type: ignore[misc]
+        assert all(dt < slowest_ok for _, dt in refused)  # refused without waiting
+        assert c.info().limits["max_queue"] == 1
+        post = c.condition_gaussian(mean=[0.0], cov=[[1.0]], H=[[1.0]], y=[1.0])
+        assert post.mean[0] == pytest.approx(1.0)
+
+
+def test_worker_overrunning_its_deadline_is_stopped_and_replaced(
+        small_server: tuple[Server, str]) -> None:
+    server, ep = small_server
+    before = server.worker_pids
+    request = encode({"schema": 1, "id": "slow", "deadline_ms": 400, "params": {
+        "demos": list(DEMOS), "n_basis": 20, "method": "em", "max_iter": 2000}}, "binary")
+    session = zh.raw_session([ep])
+    try:
+        assert zh.wait_for(lambda: len(list(session.get("promplan/v1/info", timeout=2))) == 1)
+        t0 = time.monotonic()
+        # ~70 s of EM; the guard (the deadline in the attachment + 1 s) stops it
+        replies = list(session.get("promplan/v1/fit_promp", payload=request,
+                                   encoding=BINARY_ENCODING, attachment=b"400",
+                                   timeout=20))
+        elapsed = time.monotonic() - t0
+    finally:
+        session.close()
+    assert len(replies) == 1 and replies[0].err is not None
+    doc = decode(replies[0].err.payload.to_bytes(), "binary")
+    assert doc["error"]["code"] == "deadline_exceeded" and doc["id"] == "slow"
+    assert 1.3 < elapsed < 10
+    assert zh.wait_for(lambda: server.worker_pids != before and bool(server.worker_pids), 15)
+    assert not any(zh.pid_alive(p) for p in before)
+    with Client(connect=[ep], timeout=30) as c:
+        assert c.condition_gaussian(mean=[0.0], cov=[[1.0]], H=[[1.0]],
+                                    y=[2.0]).mean[0] == pytest.approx(2.0)
