@@ -5,8 +5,9 @@ alpha=...)`` does math.md's "Constrained conditioning (the QP)":
 
 1. condition on the via-points (exact and noisy joint-space observations, then
    task-space points, linearised and iterated): mu', Sigma';
-2. factor Sigma' (Cholesky with the least jitter; a rank-deficient Sigma' is
-   regularised by that jitter) and build the rows: via-point equalities, joint
+2. factor Sigma' (its symmetric square root on the directions with variance: the
+   directions an exact via-point conditioned away are dropped, so the mean cannot move
+   along them) and build the rows: via-point equalities, joint
    position / velocity / acceleration limits and walls at every step of the phase
    grid, clearance (nonlinear, re-linearised by the SQP);
 3. with an ``alpha``, tighten every limit and clearance row by ``kappa sigma``
@@ -34,7 +35,11 @@ from scipy.stats import norm
 
 from promplan.errors import InvalidInputError
 from promplan.solvers.constrained.limits import JointLimits, Wall, limit_blocks, wall_blocks
-from promplan.solvers.constrained.problem import ConstrainedProblem, NonlinearConstraint
+from promplan.solvers.constrained.problem import (
+    ConstrainedProblem,
+    NonlinearConstraint,
+    whitening_factor,
+)
 from promplan.solvers.constrained.result import ConstrainedResult, Timings, WarmStart
 from promplan.solvers.constrained.sqp import SQPOptions, solve_constrained_problem
 from promplan.solvers.constrained.viapoints import (
@@ -43,7 +48,6 @@ from promplan.solvers.constrained.viapoints import (
     condition_task_via_points,
     via_point_blocks,
 )
-from promplan.solvers.linalg import cholesky
 from promplan.validation import (
     FloatArray,
     as_array,
@@ -201,7 +205,7 @@ def condition_constrained(
         mean, cov, _ = condition_task_via_points(mean, cov, task)
         cond = promp.with_params(mean, cov)
         nls = (*nls, task)
-    factor = cholesky(cov, max_tries=14).L
+    factor = whitening_factor(cov)
     blocks = [*via_point_blocks(promp, joint_vps)]
     if lims is not None:
         blocks += limit_blocks(promp, lims, phase)

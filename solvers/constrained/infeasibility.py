@@ -45,6 +45,18 @@ def find_conflicting_rows(qp: WhitenedQP, rows: np.ndarray | None = None,
     """
     m, n = qp.C.shape
     cand = np.ones(m, bool) if rows is None else rows.copy()
+    # Rows the distribution cannot move (no variance left) and that are violated are a
+    # conflict on their own (with whatever conditioned their variance away).
+    fixed = cand & (qp.scale == 0)
+    bad_hi = fixed & (qp.hi < -tolerance)
+    bad_lo = fixed & (qp.lo > tolerance)
+    if bad_hi.any() or bad_lo.any():
+        eq = qp.lo == qp.hi
+        out_fixed = [(int(r), "equal" if eq[r] else "upper", float(-qp.hi[r]))
+                     for r in np.flatnonzero(bad_hi)]
+        out_fixed += [(int(r), "equal" if eq[r] else "lower", float(qp.lo[r]))
+                      for r in np.flatnonzero(bad_lo & ~bad_hi)]
+        return out_fixed
     idx = np.flatnonzero(cand)
     C, lo, hi = qp.C[idx], qp.lo[idx], qp.hi[idx]
     # Relax every row by the tolerance so round-off is not reported as a conflict.
@@ -62,7 +74,7 @@ def find_conflicting_rows(qp: WhitenedQP, rows: np.ndarray | None = None,
     if res.status != 0 or res.x is None:
         return []
     y = res.x
-    keep = y > 1e-9 * max(float(y.max()), 1e-300)
+    keep = y > 1e-6 * max(float(y.max()), 1e-300)
     out: list[tuple[int, str, float]] = []
     eq = lo == hi
     for j in np.flatnonzero(keep):

@@ -33,6 +33,8 @@ from promplan.solvers.constrained.clearance import PointClearance
 from promplan.solvers.constrained.problem import ConstrainedProblem
 from promplan.validation import FloatArray
 
+_EXPAND = False
+
 __all__ = ["FrankResult", "IpoptResult", "solve_frank", "solve_ipopt"]
 
 
@@ -63,7 +65,7 @@ def _ipopt(nlp: dict[str, Any], x0: FloatArray, lbg: FloatArray, ubg: FloatArray
            max_iter: int, tol: float, lbfgs: bool = False) -> tuple[str, FloatArray, int]:
     import casadi as ca
 
-    opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "expand": True,
+    opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "expand": _EXPAND,
                             "ipopt.max_iter": max_iter, "ipopt.tol": tol, "ipopt.sb": "yes"}
     if lbfgs:
         opts["ipopt.hessian_approximation"] = "limited-memory"
@@ -106,14 +108,18 @@ def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
     import casadi as ca
 
     t0 = time.perf_counter()
-    M = problem.n_params
+    M = problem.n_whitened
     L, mu, kappa = problem.factor, problem.mean, problem.kappa
     z = ca.SX.sym("z", M)
     v = mu + ca.mtimes(ca.DM(L), z)
     A, lo, hi, ch = _linear_rows(problem)
     g, lbg, ubg = [], [], []
     if A.shape[0]:
-        sig = np.sqrt(np.einsum("ij,ij->i", A @ L, A @ L)) * kappa * ch
+        norms = np.sqrt(np.einsum("ij,ij->i", A @ L, A @ L))
+        # Rows z cannot move (exact via-points) hold already; IPOPT needs independent rows.
+        movable = norms > 1e-6 * norms.max(initial=0.0)
+        A, lo, hi, ch, norms = A[movable], lo[movable], hi[movable], ch[movable], norms[movable]
+        sig = norms * kappa * ch
         g.append(ca.mtimes(ca.DM(A), v))
         lbg.append(np.where(np.isfinite(lo), lo + sig, -np.inf))
         ubg.append(np.where(np.isfinite(hi), hi - sig, np.inf))
@@ -136,7 +142,8 @@ def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
                 lbg.append(np.array([nl.d_safe]))
                 ubg.append(np.array([np.inf]))
     nlp = {"x": z, "f": ca.sumsqr(z), "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
-    status, zs, iters = _ipopt(nlp, np.zeros(M) if z0 is None else np.asarray(z0, float), np.concatenate(lbg) if lbg else np.zeros(0),
+    x0 = np.zeros(M) if z0 is None else np.asarray(z0, float)
+    status, zs, iters = _ipopt(nlp, x0, np.concatenate(lbg) if lbg else np.zeros(0),
                                np.concatenate(ubg) if ubg else np.zeros(0), max_iter, tol)
     return IpoptResult(status, mu + L @ zs, zs, iters, time.perf_counter() - t0)
 

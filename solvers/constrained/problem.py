@@ -21,7 +21,6 @@ from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
 import numpy as np
-import scipy.linalg as sla
 
 from promplan.validation import FloatArray, freeze
 
@@ -31,7 +30,24 @@ __all__ = [
     "Linearization",
     "NonlinearConstraint",
     "row_label",
+    "whitening_factor",
 ]
+
+
+def whitening_factor(cov: FloatArray, rel_tol: float = 1e-12) -> FloatArray:
+    """Square root ``L (M, r)`` of a PSD covariance with ``L L^T = cov``, dropping the
+    directions whose variance is below ``rel_tol`` times the largest.
+
+    Exact conditioning (via-points) leaves directions of zero variance; a Cholesky with
+    jitter would keep them at sqrt(jitter), and the whitened QP would then amplify
+    round-off along them. Here they are removed: the mean cannot move along a direction
+    of zero variance (the KL objective is infinite there), and a constraint that needs
+    it becomes a "fixed" row checked as it stands.
+    """
+    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    top = float(vals[-1]) if vals.size else 0.0
+    keep = vals > rel_tol * max(top, 1e-300)
+    return np.asarray(vecs[:, keep] * np.sqrt(vals[keep]))
 
 
 class ConstraintBlock(NamedTuple):
@@ -136,9 +152,10 @@ class ConstrainedProblem:
     ----------
     mean : (M,) array
         mu' (the prior conditioned on via-points and context).
-    factor : (M, M) array
-        L with ``L L^T = Sigma'`` (lower Cholesky factor of the possibly floored
-        conditioned covariance); the whitening map is ``v = mean + L z``.
+    factor : (M, r) array
+        L with ``L L^T = Sigma'`` (:func:`whitening_factor`: the symmetric square root
+        on the r directions with non-zero variance); the whitening map is
+        ``v = mean + L z``, z of size r.
     blocks : tuple of ConstraintBlock
         Linear constraints (limits, joint-space via-points, walls).
     nonlinear : tuple of NonlinearConstraint
@@ -161,11 +178,16 @@ class ConstrainedProblem:
         """Number of parameters M."""
         return int(self.mean.shape[0])
 
+    @property
+    def n_whitened(self) -> int:
+        """Number r of whitened variables (directions with variance)."""
+        return int(self.factor.shape[1])
+
     def params_from_whitened(self, z: FloatArray) -> FloatArray:
         """``v = mean + L z``."""
         return self.mean + self.factor @ z
 
     def whitened_from_params(self, v: FloatArray) -> FloatArray:
-        """``z = L^{-1} (v - mean)`` (triangular solve)."""
-        return np.asarray(sla.solve_triangular(self.factor, v - self.mean, lower=True,
-                                               check_finite=False))
+        """``z = L^+ (v - mean)`` (least squares; exact when v - mean is in range(L))."""
+        z, *_ = np.linalg.lstsq(self.factor, v - self.mean, rcond=None)
+        return np.asarray(z)

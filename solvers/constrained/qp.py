@@ -83,11 +83,15 @@ class WhitenedQP(NamedTuple):
 
     @staticmethod
     def from_rows(C: FloatArray, lo: FloatArray, hi: FloatArray) -> WhitenedQP:
-        """Normalise rows ``lo <= C z <= hi`` (zero rows are kept with scale 0)."""
+        """Normalise rows ``lo <= C z <= hi`` (rows the distribution cannot move are kept
+        with scale 0 and checked as they stand)."""
         norms = np.sqrt(np.einsum("ij,ij->i", C, C))
-        big = norms > 1e-12 * max(1.0, float(norms.max(initial=0.0)))
+        # A row whose standard deviation is a millionth of the largest one is "fixed":
+        # the distribution cannot move it (e.g. a limit at an exact via-point).
+        big = norms > 1e-6 * float(norms.max(initial=0.0))
         s = np.where(big, norms, 1.0)
-        return WhitenedQP(C / s[:, None], lo / s, hi / s, np.where(big, norms, 0.0))
+        Cn = np.where(big[:, None], C / s[:, None], 0.0)
+        return WhitenedQP(Cn, lo / s, hi / s, np.where(big, norms, 0.0))
 
     def violation(self, z: FloatArray) -> FloatArray:
         """Per-row violation ``max(lo - C z, C z - hi, 0)`` in the rows' original units."""

@@ -82,7 +82,7 @@ def whiten_blocks(mean: FloatArray, L: FloatArray, blocks: Sequence[ConstraintBl
     Returns the normalised :class:`WhitenedQP` ``lo <= C z <= hi`` with ``C = A L``.
     """
     if not blocks:
-        n = mean.shape[0]
+        n = L.shape[1]
         return WhitenedQP(np.zeros((0, n)), np.zeros(0), np.zeros(0), np.zeros(0))
     A = np.vstack([b.A for b in blocks])
     lo = np.concatenate([b.lower for b in blocks])
@@ -189,7 +189,7 @@ def solve_constrained_problem(
     """
     options = options or SQPOptions()
     t0 = time.perf_counter()
-    n = problem.n_params
+    n = problem.n_whitened
     L = problem.factor
     linear = whiten_blocks(problem.mean, L, problem.blocks, problem.kappa)
     m_lin = linear.C.shape[0]
@@ -263,8 +263,12 @@ def solve_constrained_problem(
             obj = float(z @ z)
             if best is None or obj <= best[0]:
                 best = (obj, z.copy())
-        if (np.linalg.norm(z - z_prev) <= options.step_tolerance * (1 + np.linalg.norm(z_prev))
-                and _violation(res_z) <= tol):
+        small_step = (np.linalg.norm(z - z_prev)
+                      <= options.step_tolerance * (1 + np.linalg.norm(z_prev)))
+        # Rows of tiny variance (an exactly conditioned task via-point) leave round-off
+        # steps that do not change the objective: stop on a stalled objective as well.
+        stalled = abs(float(z @ z - z_prev @ z_prev)) <= 1e-9 * (1 + float(z_prev @ z_prev))
+        if (small_step or stalled) and _violation(res_z) <= tol:
             status = "solved"
             break
     else:

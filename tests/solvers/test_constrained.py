@@ -24,9 +24,9 @@ from promplan.solvers.constrained import (
 from promplan.solvers.constrained.evaluation import estimate_violation_rate
 from promplan.solvers.constrained.ipopt import solve_ipopt
 from promplan.solvers.constrained.limits import wall_blocks
+from promplan.solvers.constrained.problem import whitening_factor
 from promplan.solvers.constrained.scenarios import frank_2d, reaching_demos
 from promplan.solvers.constrained.viapoints import via_point_blocks
-from promplan.solvers.linalg import cholesky
 from promplan.solvers.promp import Observation, ProMP, fit_promp
 
 STEPS = 60
@@ -158,7 +158,7 @@ def _problem_2d(s: tuple, alpha: float | None) -> tuple[ConstrainedProblem, Poin
     cl = PointClearance(s.promp, s.centers, s.radii, phase, d_safe=0.05, chance=False)
     cond = s.promp.condition(s.via_points).promp
     blocks = (*via_point_blocks(s.promp, s.via_points), *wall_blocks(s.promp, s.walls, phase))
-    prob = ConstrainedProblem(np.array(cond.mean), cholesky(cond.cov, max_tries=14).L, blocks,
+    prob = ConstrainedProblem(np.array(cond.mean), whitening_factor(cond.cov), blocks,
                               (cl,), kappa_from_alpha(alpha))
     return prob, cl
 
