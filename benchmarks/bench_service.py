@@ -12,8 +12,9 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -75,11 +76,12 @@ def _round_trips(quick: bool) -> None:
     for path, inline_bytes in (("dispatch thread", 65_536), ("worker process", 0)):
         proc, endpoint = _start_server(1, inline_bytes)
         try:
-            for encoding in ("json", "binary"):
-                with Client(connect=[endpoint], encoding=encoding) as c:  # type: ignore[arg-type]
+            encodings: tuple[Literal["json", "binary"], ...] = ("json", "binary")
+            for encoding in encodings:
+                with Client(connect=[endpoint], encoding=encoding) as c:
                     c.servers(wait=5)
                     info_srv = median_time(c.info, number=number)
-                    cond_srv = median_time(lambda c=c: c.condition_promp(**params),
+                    cond_srv = median_time(partial(c.condition_promp, **params),
                                            number=number)
                 if path == "dispatch thread":
                     rows.append([f"info ({encoding})", info_lib * 1e3, info_srv * 1e3,

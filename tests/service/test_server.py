@@ -20,7 +20,9 @@ from promplan.service.operations import registry
 @pytest.fixture(scope="module")
 def server() -> Iterator[tuple[zh.Proc, str]]:
     port = zh.free_port()
-    proc = zh.start_server(listen=[zh.endpoint(port)], workers=2)
+    # every request through the worker processes (the inline path: test_batch_and_cli)
+    proc = zh.start_server(listen=[zh.endpoint(port)], workers=2,
+                           extra=["--inline-bytes", "0"])
     yield proc, zh.endpoint(port)
     assert proc.stop() == 0
 
