@@ -121,7 +121,10 @@ class Client:
         if session is None:
             conf = config if isinstance(config, zenoh.Config) else client_config(
                 config, connect=connect, mode=mode)
-            session = zenoh.open(conf)
+            try:
+                session = zenoh.open(conf)
+            except zenoh.ZError as exc:
+                raise ClientError(f"cannot open the Zenoh session: {exc}") from exc
             self._owns_session = True
         else:
             self._owns_session = False

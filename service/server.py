@@ -35,6 +35,7 @@ from typing import Any
 
 import zenoh
 
+from promplan.errors import InvalidInputError
 from promplan.service.codec import format_from_encoding
 from promplan.service.config import server_config
 from promplan.service.dispatch import (
@@ -242,7 +243,11 @@ def serve(config: zenoh.Config | str | Path | None = None, *, workers: int | Non
     """Open a session (``config``: a zenoh.Config, a JSON5 file, or None for the
     embedded default) and serve on it; :meth:`Server.close` closes the session too."""
     conf = config if isinstance(config, zenoh.Config) else server_config(config)
-    session = zenoh.open(conf)
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:  # e.g. the listen endpoint is taken
+        raise InvalidInputError("config", "a Zenoh configuration this process can open",
+                                str(exc)) from exc
     try:
         return Server(session, workers=workers, limits=limits, owns_session=True, log=log)
     except Exception:

@@ -53,3 +53,19 @@ def test_bad_configs_name_the_problem(tmp_path: Path) -> None:
         load_config(bad)
     with pytest.raises(InvalidInputError, match="mode"):
         server_config(mode="satellite")
+
+
+def test_taken_listen_endpoint_is_a_clear_error() -> None:
+    import socket
+
+    from promplan.clients.client import Client, ClientError
+    from promplan.service.server import serve
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(InvalidInputError, match="config"):
+            serve(server_config(listen=[f"tcp/127.0.0.1:{port}"]), workers=1)
+    with pytest.raises(ClientError, match="Zenoh session"):
+        Client(client_config(mode="client", connect=["tcp/127.0.0.1:1"]))
