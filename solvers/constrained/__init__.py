@@ -13,6 +13,8 @@ from promplan.solvers.constrained.conditioning import (
     kappa_from_alpha,
     phase_grid,
 )
+from promplan.solvers.constrained.contextual import condition_contextual_constrained
+from promplan.solvers.constrained.evaluation import ViolationReport, estimate_violation_rate
 from promplan.solvers.constrained.limits import JointLimits, Wall
 from promplan.solvers.constrained.problem import (
     ConstrainedProblem,
@@ -47,9 +49,12 @@ __all__ = [
     "SQPOptions",
     "TaskViaPoint",
     "Timings",
+    "ViolationReport",
     "Wall",
     "WarmStart",
     "condition_constrained",
+    "condition_contextual_constrained",
+    "estimate_violation_rate",
     "kappa_from_alpha",
     "phase_grid",
     "solve_constrained_problem",

@@ -33,7 +33,7 @@ from promplan.solvers.constrained.clearance import PointClearance
 from promplan.solvers.constrained.problem import ConstrainedProblem
 from promplan.validation import FloatArray
 
-_EXPAND = False
+_EXPAND = True
 
 __all__ = ["FrankResult", "IpoptResult", "solve_frank", "solve_ipopt"]
 
@@ -51,7 +51,8 @@ class IpoptResult(NamedTuple):
 
 class FrankResult(NamedTuple):
     """Outcome of :func:`solve_frank`: status, mean (M,), covariance (M, M), KL to the
-    prior [nats], IPOPT iterations, wall time [s]."""
+    prior [nats], IPOPT iterations, solve time [s] and the CasADi symbolic build time [s]
+    (graph expansion and derivatives, paid once per problem structure)."""
 
     status: str
     mean: FloatArray
@@ -59,10 +60,12 @@ class FrankResult(NamedTuple):
     kl: float
     iterations: int
     time: float
+    build_time: float = 0.0
 
 
 def _ipopt(nlp: dict[str, Any], x0: FloatArray, lbg: FloatArray, ubg: FloatArray,
-           max_iter: int, tol: float, lbfgs: bool = False) -> tuple[str, FloatArray, int]:
+           max_iter: int, tol: float, lbfgs: bool = False,
+           timing: list[float] | None = None) -> tuple[str, FloatArray, int]:
     import casadi as ca
 
     opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "expand": _EXPAND,
@@ -70,8 +73,12 @@ def _ipopt(nlp: dict[str, Any], x0: FloatArray, lbg: FloatArray, ubg: FloatArray
     if lbfgs:
         opts["ipopt.hessian_approximation"] = "limited-memory"
     try:
+        t0 = time.perf_counter()
         solver = ca.nlpsol("solver", "ipopt", nlp, opts)
+        t1 = time.perf_counter()
         sol = solver(x0=x0, lbg=lbg, ubg=ubg)
+        if timing is not None:
+            timing[:] = [t1 - t0, time.perf_counter() - t1]
     except RuntimeError as exc:
         raise SolverError(f"IPOPT failed: {exc}") from exc
     stats = solver.stats()
@@ -243,11 +250,13 @@ def solve_frank(
     x = ca.vertcat(mu, lv)
     nlp = {"x": x, "f": kl, "g": ca.vertcat(*g)}
     x0 = np.concatenate([prior_mean, L0[rows, cols]])
+    timing = [0.0, 0.0]
     status, xs, iters = _ipopt(nlp, x0, np.asarray(lbg, float), np.asarray(ubg, float),
-                               max_iter, tol, lbfgs=True)
+                               max_iter, tol, lbfgs=True, timing=timing)
     mean = xs[:M]
     Ls = np.zeros((M, M))
     Ls[rows, cols] = xs[M:]
     cov = Ls @ Ls.T
+    total = time.perf_counter() - t0
     return FrankResult(status, mean, cov, gaussian_kl(mean, cov, prior_mean, prior_cov),
-                       iters, time.perf_counter() - t0)
+                       iters, timing[1], total - timing[1])

@@ -332,3 +332,36 @@ def test_bad_input(arm_promp: ProMP) -> None:
         PointClearance(arm_promp, np.zeros((1, 7)), [-1.0], np.linspace(0, 1, 5))
     with pytest.raises(InvalidInputError, match="walls"):
         condition_constrained(arm_promp, walls=[Wall(np.ones(3), 1.0)])
+
+
+def test_contextual_then_constrained_in_one_call() -> None:
+    from promplan.solvers.constrained import condition_contextual_constrained
+    from promplan.solvers.constrained.scenarios import point_demos
+    from promplan.solvers.contextual_promp import fit_contextual_promp
+
+    rng = np.random.default_rng(5)
+    demos = point_demos(n_demos=40, n_steps=51, seed=5)
+    goals = rng.uniform(-0.5, 0.5, 40)
+    t = np.linspace(0, 1, 51)
+    demos[:, :, 1] += goals[:, None] * t[None, :]  # the context: the final y
+    model = fit_contextual_promp(demos, goals, 10).model
+    phase = np.linspace(0, 1, 51)
+    goal = 0.3
+    cond = model.condition_context(np.array([goal]))
+    center = cond.mean_trajectory([0.5])[0]
+    cl = PointClearance(model.promp, center[None], [0.3], phase, d_safe=0.05)
+    r = condition_contextual_constrained(model, [goal], clearance=cl, steps=51,
+                                         walls=[Wall(np.array([0.0, 1.0]), 1.0)])
+    assert r.status == "solved"
+    y = r.promp.mean_trajectory(phase)
+    assert abs(y[-1, 1] - goal) < 0.05  # the context moved the end point
+    assert np.linalg.norm(y - center, axis=1).min() - 0.3 >= 0.05 - 1e-6
+    # A callable builds the clearance per context (an obstacle pose in the context).
+    r2 = condition_contextual_constrained(
+        model, [goal], clearance=lambda p, s: PointClearance(p, center[None], [0.3], phase),
+        steps=51)
+    assert r2.status == "solved"
+    with pytest.raises(InvalidInputError, match="context"):
+        condition_contextual_constrained(model, [np.nan])
+    with pytest.raises(InvalidInputError, match="model"):
+        condition_contextual_constrained(cond, [goal])
