@@ -49,6 +49,31 @@ def test_raw_client_through_router_gets_exactly_one_reply(
         session.close()
 
 
+def test_two_peer_servers_one_raw_reply_each_query() -> None:
+    ports = [zh.free_port(), zh.free_port()]
+    servers = [zh.start_server(listen=[zh.endpoint(p)], workers=1,
+                               extra=["--inline-bytes", "0"]) for p in ports]
+    session = zh.raw_session([zh.endpoint(p) for p in ports])
+    try:
+        assert zh.wait_for(lambda: len(list(session.liveliness().get(
+            "promplan/v1/servers/*", timeout=2))) == 2)
+        body = json.dumps({"schema": 1, "params": {"mean": [0.0], "cov": [[1.0]],
+                                                   "H": [[1.0]], "y": [1.0]}}).encode()
+        for _ in range(10):
+            replies = list(session.get("promplan/v1/condition_gaussian", payload=body,
+                                       consolidation=zenoh.ConsolidationMode.NONE,
+                                       timeout=5))
+            assert len(replies) == 1 and replies[0].ok is not None
+        # asking for every queryable explicitly is the only way to reach both
+        every = list(session.get("promplan/v1/info", target=zenoh.QueryTarget.ALL,
+                                 consolidation=zenoh.ConsolidationMode.NONE, timeout=5))
+        assert len(every) == 2
+    finally:
+        session.close()
+        for s in servers:
+            assert s.stop() == 0
+
+
 def test_client_discovers_both_and_spreads_load(cluster: tuple[str, list[zh.Proc]]) -> None:
     router, servers = cluster
     with Client(connect=[router], mode="client", timeout=20) as c:
