@@ -139,7 +139,7 @@ def run_demo(
                                                      encoding="binary") as client:
         info: Any = client.request("info", {})
         report["service"] = {"endpoint": endpoint, "version": info.version,
-                             "operations": list(info.operations)}
+                             "operations": [op.name for op in info.operations]}
         lap("server")
         log(f"      server on {endpoint}: {len(info.operations)} operations")
         report.update(_fit(client, demos, task, n_latent, log))
