@@ -18,7 +18,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Print one info JSON object per discovered server (or the local one)."""
+    """Print a JSON list with one info object per discovered server (``--local``: one
+    object describing this installation)."""
     from promplan.service.operations import call
 
     if args.local:
@@ -29,7 +30,6 @@ def run(args: argparse.Namespace) -> int:
     with client_from_args(args) as client:
         servers = client.servers(wait=min(args.timeout, 2.0))
         targets: list[str | None] = list(servers) if servers else [None]
-        for server in targets:
-            reply = client.info(server=server)
-            print(json.dumps(reply.model_dump(mode="json"), indent=2))
+        replies = [client.info(server=server).model_dump(mode="json") for server in targets]
+    print(json.dumps(replies, indent=2))
     return 0

@@ -83,7 +83,10 @@ def test_call_info_and_batch_commands(endpoint: str, tmp_path: Path) -> None:
     bad = _cli("call", "no_such_op", "--connect", endpoint)
     assert bad.returncode == 1 and json.loads(bad.stdout)["error"]["code"] == "invalid_request"
     info = _cli("info", "--connect", endpoint)
-    assert info.returncode == 0 and json.loads(info.stdout)["version"]
+    assert info.returncode == 0 and json.loads(info.stdout)[0]["version"]
+    local = _cli("info", "--local")
+    assert local.returncode == 0 and "condition_gaussian" in {
+        o["name"] for o in json.loads(local.stdout)["operations"]}
     requests, results = tmp_path / "in.jsonl", tmp_path / "out.jsonl"
     _write_requests(requests, 12)
     batch = _cli("batch", str(requests), "-o", str(results), "--connect", endpoint,
