@@ -5,7 +5,9 @@
    violation rates from sampled paths, runtime; promplan's QP/SQP (kept and scaled
    covariance) against the CasADi reimplementation of Frank et al.'s objective (mean +
    Cholesky factor, unscented chance constraints, 500 L-BFGS iterations in IPOPT; their
-   own code cannot run here). The CasADi symbolic build is timed separately.
+   own code cannot run here), for the 1-obstacle setup (20 to 60 s per setup; the 2- and
+   3-obstacle figures measured once are in docs/constrained.md). The CasADi symbolic
+   build is timed separately.
 2. Workload C1 (the arm7, 100 steps, 20 basis per joint, joint position and velocity
    limits, a new goal, 1 to 3 spheres on the prior mean path): time per constrained
    conditioning, cold and warm-started, and the QP backends.
@@ -56,6 +58,8 @@ def _frank_rows(quick: bool) -> list[list[Any]]:
             kl = gaussian_kl(r.promp.mean, r.promp.cov, prior.mean, prior.cov)
             rows.append([k, f"promplan SQP ({cov})", r.status, kl,
                          ev.families["clearance"][0], ev.path_rate, t * 1e3, ""])
+        if k > 1:  # the reimplementation costs 20-60 s per setup: 1 obstacle only
+            continue
         wb = wall_blocks(s.promp, s.walls, phase)[0]
         vb = via_point_blocks(s.promp, s.via_points)[0]
         fr = solve_frank(prior.mean, prior.cov, [cl], linear=[(wb.A, wb.upper)],
