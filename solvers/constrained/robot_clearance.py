@@ -85,7 +85,10 @@ class RobotClearance:
     def _rows(self, v: FloatArray) -> Linearization:
         """Every (phase, pair) row at v; Jacobians only where the distance is below
         ``d_safe + activation + chance_margin`` (zero elsewhere). Cached for the last v."""
-        if self._last is not None and np.array_equal(self._last[0], v):
+        # Same iterate up to round-off (a warm-started request re-evaluating its start):
+        # distances move by less than 1e-12 m, reuse them.
+        if (self._last is not None and self._last[0].shape == v.shape
+                and np.max(np.abs(self._last[0] - v), initial=0.0) <= 1e-13):
             return self._last[1]
         Q = self.joints(v)
         dist = np.array(self.checker.check(Q, witnesses=False).distance)  # (n, P)

@@ -52,7 +52,7 @@ class SQPOptions(NamedTuple):
     """
 
     max_iterations: int = 30
-    step_tolerance: float = 1e-5
+    step_tolerance: float = 1e-4
     feasibility_tolerance: float = 1e-6
     trust_radius: float = 3.0
     accept_violation: float = 1e-4
