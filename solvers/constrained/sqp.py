@@ -244,6 +244,12 @@ def solve_constrained_problem(
         step = sol.z - z
         if res_z is None:
             res_z = evaluate_residuals(problem, z, linear)
+        if (np.linalg.norm(step) <= options.step_tolerance * (1 + np.linalg.norm(z))
+                and _violation(res_z) <= tol):
+            # The QP at z returns z: a KKT point of the linearisation that already holds
+            # the true constraints (typical for a warm start); no new evaluation needed.
+            status = "solved"
+            break
         viol_old = _violation(res_z)
         tau = 1.0
         for _ in range(8):
