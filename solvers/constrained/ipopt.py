@@ -169,6 +169,7 @@ def solve_frank(
     alpha: float = 0.05,
     max_iter: int = 500,
     tol: float = 1e-8,
+    exact_hessian: bool = False,
 ) -> FrankResult:
     """Frank et al.'s KL objective over mean and Cholesky factor, solved by IPOPT.
 
@@ -184,6 +185,10 @@ def solve_frank(
     equalities : sequence of (H (m, M), y (m,))
         Via-points on the mean.
     alpha : float
+    max_iter, tol : IPOPT settings (500 iterations: Frank et al.'s L-BFGS budget).
+    exact_hessian : bool
+        IPOPT's exact Hessian instead of the limited-memory (L-BFGS) one (converges in
+        fewer iterations at a much higher symbolic set-up cost).
 
     Returns
     -------
@@ -252,7 +257,7 @@ def solve_frank(
     x0 = np.concatenate([prior_mean, L0[rows, cols]])
     timing = [0.0, 0.0]
     status, xs, iters = _ipopt(nlp, x0, np.asarray(lbg, float), np.asarray(ubg, float),
-                               max_iter, tol, lbfgs=True, timing=timing)
+                               max_iter, tol, lbfgs=not exact_hessian, timing=timing)
     mean = xs[:M]
     Ls = np.zeros((M, M))
     Ls[rows, cols] = xs[M:]
