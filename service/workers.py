@@ -70,7 +70,12 @@ def default_workers() -> int:
 
 
 def _child_env() -> dict[str, str]:
+    """Environment of a worker process: this package importable, and single-threaded
+    BLAS (parallelism comes from the worker processes; BLAS threads on top of them
+    oversubscribe the cores and make small factorisations 10-100x slower)."""
     env = dict(os.environ)
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(var, "1")
     root = str(Path(promplan.__file__).resolve().parent.parent)
     env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
     return env

@@ -4,7 +4,8 @@ Stages (each a service operation unless noted):
 
 1. demonstrations on the shipped 7-DoF arm (task-space reaches through CLIK; library);
 2. ``fit_promp`` (EM) and ``fit_reduced_promp`` (the latent-space ProMP of the seed);
-3. ``condition_constrained`` on the new end-effector goal, start and joint limits, then
+3. ``condition_constrained`` on the new goal (end-effector position turned into joint
+   space by CLIK), the start and the joint limits, then
    ``check_collision`` of that plan against a sphere placed on its path (it collides);
 4. ``condition_constrained`` again with the robot-obstacle clearance: the plan clears;
 5. REPS in the latent space: rollouts sampled from the plan's distribution, each
@@ -30,6 +31,7 @@ from pydantic import BaseModel
 
 from promplan.clients.client import Client
 from promplan.clients.demo.scenario import DemoTask, make_demonstrations, rollout_cost
+from promplan.geometry.clik import solve_clik
 from promplan.geometry.kinematics import frame_positions
 from promplan.geometry.robot import Robot, load_robot
 from promplan.service.config import server_config
@@ -253,10 +255,13 @@ def exploration_promp(plan: ProMP, n_latent: int, scale: float) -> ProMP:
 
 def _plan(client: Client, robot: Robot, prior: ProMP, q_start: FloatArray,
           task: DemoTask, log: Callable[[str], None]) -> dict[str, Any]:
+    # The new goal in joint space: CLIK from the prior's final configuration (the
+    # redundancy resolved near the demonstrations).
+    q_end = prior.mean_trajectory(np.array([1.0]))[0]
+    ik = solve_clik(robot, np.asarray(task.new_goal), q0=q_end)
     base_request: dict[str, Any] = {
         "promp": model_from_promp(prior),
-        "via_points": [{"phase": 0.0, "value": q_start}],
-        "task_via_points": [{"phase": 1.0, "position": list(task.new_goal)}],
+        "via_points": [{"phase": 0.0, "value": q_start}, {"phase": 1.0, "value": ik.q}],
         "robot": "arm7", "robot_limits": True, "steps": task.n_steps, "n_steps": task.n_steps,
     }
     first: Any = client.request("condition_constrained", base_request)
@@ -311,11 +316,14 @@ def _improve(client: Client, robot: Robot, promp: ProMP, scene: dict[str, Any],
 
     def evaluate(v: FloatArray) -> FloatArray:
         Q = _trajectory(promp, v, phase)
+        Qd = _trajectory(promp, v, phase, derivative=1)
         Qdd = _trajectory(promp, v, phase, derivative=2)
         ee = frame_positions(robot, Q[:, -1, :])
         dmin = np.stack([_min_distance(client, scene, q) for q in Q])
         start_error = np.sum((Q[:, 0, :] - q_start) ** 2, axis=1)
-        return rollout_cost(ee, goal, Qdd, dmin, task.d_safe, task.d_prefer, dt) + 1e3 * start_error
+        return rollout_cost(ee, goal, Qdd, dmin, task.d_safe, task.d_prefer, dt,
+                            q=Q, qd=Qd, q_min=robot.q_min, q_max=robot.q_max,
+                            v_max=robot.v_max) + 1e3 * start_error
 
     history: list[dict[str, Any]] = []
     for it in range(iterations + 1):

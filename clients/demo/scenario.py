@@ -79,6 +79,12 @@ def rollout_cost(
     d_safe: float,
     d_prefer: float,
     dt: float,
+    *,
+    q: FloatArray | None = None,
+    qd: FloatArray | None = None,
+    q_min: FloatArray | None = None,
+    q_max: FloatArray | None = None,
+    v_max: FloatArray | None = None,
 ) -> FloatArray:
     """Cost of a batch of rollouts (lower is better).
 
@@ -99,15 +105,24 @@ def rollout_cost(
     d_safe, d_prefer : float [m]
         Required and preferred clearance.
     dt : float [s]
+    q, qd : (n, n_steps, n_dofs) [rad], [rad/s], optional
+        Joint positions and velocities, penalised beyond ``q_min``/``q_max`` and
+        ``v_max`` (the policy search does not see the hard limits of the QP).
 
     Returns
     -------
     cost : (n,)
         ``1e4 |ee - goal|^2 + 1e-3 int |qdd|^2 dt + 1e3 int max(0, d_prefer - d)^2 dt
-        + 1e5 int max(0, d_safe - d)^2 dt``.
+        + 1e5 int max(0, d_safe - d)^2 dt`` + 1e5 int (limit excess)^2 dt.
     """
     goal_term = 1e4 * np.sum((ee_final - goal) ** 2, axis=1)
     effort = 1e-3 * np.sum(qdd**2, axis=(1, 2)) * dt
     margin = 1e3 * np.sum(np.maximum(0.0, d_prefer - min_distance) ** 2, axis=1) * dt
     unsafe = 1e5 * np.sum(np.maximum(0.0, d_safe - min_distance) ** 2, axis=1) * dt
-    return goal_term + effort + margin + unsafe
+    limits = np.zeros_like(goal_term)
+    if q is not None and q_min is not None and q_max is not None:
+        excess = np.maximum(0.0, q - q_max) + np.maximum(0.0, q_min - q)
+        limits += 1e5 * np.sum(excess**2, axis=(1, 2)) * dt
+    if qd is not None and v_max is not None:
+        limits += 1e5 * np.sum(np.maximum(0.0, np.abs(qd) - v_max) ** 2, axis=(1, 2)) * dt
+    return goal_term + effort + margin + unsafe + limits

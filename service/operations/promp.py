@@ -92,6 +92,7 @@ class ObservationModel(Model):
 class FitPrompRequest(Model):
     """Demonstrations ``demos`` (each (n_j, d)), ``n_basis`` per DoF, ``method``
     "ridge" or "em", optional per-demo ``weights (N,)`` and ``duration`` [s];
+    EM stops after ``max_iter`` iterations or a relative gain below ``tol`` (0: never);
     ``cov_floor`` is the relative eigenvalue floor of the weight covariance (raise it,
     e.g. to 1e-4, when few demonstrations must be conditioned on many constraints)."""
 
@@ -101,6 +102,7 @@ class FitPrompRequest(Model):
     weights: Vector | None = None
     duration: float = Field(default=1.0, gt=0)
     max_iter: int = Field(default=100, ge=1, le=10_000)
+    tol: float = Field(default=1e-7, ge=0, lt=1)
     cov_floor: float = Field(default=1e-6, gt=0, lt=1)
 
 
@@ -118,7 +120,8 @@ def fit(request: FitPrompRequest, context: Context) -> FitPrompReply:
     context.check_deadline("fit_promp")
     result = fit_promp(list(request.demos), request.n_basis, method=request.method,
                        weights=request.weights, duration=request.duration,
-                       max_iter=request.max_iter, cov_floor=request.cov_floor)
+                       max_iter=request.max_iter, tol=request.tol,
+                       cov_floor=request.cov_floor)
     return FitPrompReply(promp=model_from_promp(result.promp),
                          log_likelihood=[float(v) for v in result.log_likelihood],
                          n_iter=int(result.n_iter), converged=bool(result.converged))

@@ -260,6 +260,11 @@ def solve_constrained_problem(
             tau *= 0.5
         if tau < 1.0:
             radius = max(radius * 0.5, 1e-3)
+        elif box is not None and float(np.max(np.abs(step))) >= 0.99 * radius:
+            # A full step that the trust region cut short: the model is good, widen it
+            # (otherwise a far first iterate, e.g. from an unboxed fallback QP, takes
+            # many iterations of at most radius each to come back).
+            radius *= 2.0
         z_prev, z, res_z = z, cand, res_c
         if options.verbose:
             print(f"sqp {it}: |z|^2={z @ z:.6g} viol={_violation(res_z):.3g} tau={tau:.3g} "

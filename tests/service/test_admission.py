@@ -68,12 +68,14 @@ def test_worker_overrunning_its_deadline_is_stopped_and_replaced(
     server, ep = small_server
     before = server.worker_pids
     request = encode({"schema": 1, "id": "slow", "deadline_ms": 400, "params": {
-        "demos": list(DEMOS), "n_basis": 20, "method": "em", "max_iter": 2000}}, "binary")
+        "demos": list(DEMOS), "n_basis": 20, "method": "em", "max_iter": 10_000, "tol": 0.0}},
+        "binary")
     session = zh.raw_session([ep])
     try:
         assert zh.wait_for(lambda: len(list(session.get("promplan/v1/info", timeout=2))) == 1)
         t0 = time.monotonic()
-        # ~70 s of EM; the guard (the deadline in the attachment + 1 s) stops it
+        # 10,000 EM iterations (tol 0: no early stop), several seconds at least; the guard
+        # (the deadline in the attachment + 1 s) stops it
         replies = list(session.get("promplan/v1/fit_promp", payload=request,
                                    encoding=BINARY_ENCODING, attachment=b"400",
                                    timeout=20))
