@@ -71,7 +71,8 @@ def render_plan(robot: Robot, scene: dict[str, Any], Q: FloatArray, out: Path) -
 
     try:
         return list(render_frames(robot, Scene.from_dict(scene), Q, out, n_frames=3,
-                                  prefix="frame"))
+                                  width=480, height=360, azimuth=150.0, elevation=-20.0,
+                                  distance=1.6, lookat=[0.3, 0.0, 0.45], prefix="frame"))
     except RenderError as exc:
         print(f"      (no rendered frame: {exc})")
         return []
