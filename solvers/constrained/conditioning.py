@@ -40,8 +40,9 @@ from promplan.solvers.constrained.problem import (
     NonlinearConstraint,
     whitening_factor,
 )
+from promplan.solvers.constrained.refinement import solve_with_refinement
 from promplan.solvers.constrained.result import ConstrainedResult, Timings, WarmStart
-from promplan.solvers.constrained.sqp import SQPOptions, solve_constrained_problem
+from promplan.solvers.constrained.sqp import SQPOptions
 from promplan.solvers.constrained.viapoints import (
     TaskViaPoint,
     TaskViaPointConstraint,
@@ -213,7 +214,7 @@ def condition_constrained(
     mean = np.array(mean)
     t1 = time.perf_counter()
     problem = ConstrainedProblem(mean, factor, tuple(blocks), nls, kappa)
-    out = solve_constrained_problem(problem, options=options, warm_start=warm_start)
+    out = solve_with_refinement(problem, options=options, warm_start=warm_start)
     scale = 1.0
     iterations, qp_solves = out.iterations, out.qp_solves
     if covariance == "scale" and kappa > 0 and out.status != "solved":
@@ -222,7 +223,7 @@ def condition_constrained(
         lo, hi, best = 0.0, 1.0, None
         for _ in range(scale_steps):
             s = 0.5 * (lo + hi)
-            trial = solve_constrained_problem(
+            trial = solve_with_refinement(
                 ConstrainedProblem(mean, factor, tuple(blocks), nls, kappa * s),
                 options=options, warm_start=out.warm_start if best is None else best.warm_start)
             iterations += trial.iterations

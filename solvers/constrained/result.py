@@ -9,8 +9,9 @@ Statuses (the documented set, :data:`STATUSES`):
   a set of constraints that cannot hold together (from a Farkas certificate). The
   returned ``promp`` is the unconstrained conditioned ProMP, never a silently
   violating plan dressed as a solution.
-- ``"not_converged"``: the SQP hit its iteration limit; ``promp`` is the last iterate
-  and ``residuals`` say by how much it violates.
+- ``"not_converged"``: the SQP hit its iteration limit, or the clearance still dips
+  below ``d_safe`` between the grid phases after the refinement rounds; ``promp`` is
+  the last iterate and ``residuals`` say by how much it violates.
 - ``"solver_failed"``: the QP backend failed (message in ``message``).
 """
 
@@ -66,13 +67,25 @@ class Residuals(NamedTuple):
     clearance : float
         Largest violation of a (tightened) nonlinear inequality (clearance).
     min_clearance : float
-        Smallest true nonlinear constraint margin ``g(v) - lower`` (inf when none).
+        Smallest true nonlinear constraint margin ``g(v) - lower`` on the grid phases
+        (inf when none).
+    swept_clearance : float
+        Smallest ``distance - d_safe`` of the mean path sampled between (and at) the
+        clearance grid phases [m], untightened, at the resolution where ``swept_bound``
+        holds (constraints with ``check_between``, e.g. RobotClearance; inf when none).
+    swept_bound : float
+        Certified lower bound of the same anywhere on the path [m] (exact distances at
+        the samples and the motion bound in between); a "solved" result has
+        ``swept_bound >= -swept_tolerance``, and the true minimum lies in
+        ``[swept_bound, swept_clearance]``.
     """
 
     equality: float = 0.0
     inequality: float = 0.0
     clearance: float = 0.0
     min_clearance: float = float("inf")
+    swept_clearance: float = float("inf")
+    swept_bound: float = float("inf")
 
 
 class Timings(NamedTuple):

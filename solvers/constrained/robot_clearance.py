@@ -8,20 +8,25 @@ J_p,obstacle)`` at the witness points; the chain rule makes the clearance row
 
     d(q_t(v_k)) + (dd/dq) H_t (v - v_k) >= d_safe      (math.md, obstacle clearance).
 
-The rows are enforced on a phase grid (choose it denser than the execution steps so that
-the clearance also holds between steps); ``linearize`` keeps the pairs closer than
+The rows are enforced on a phase grid; ``linearize`` keeps the pairs closer than
 ``d_safe + activation`` and ``evaluate`` checks every pair at every phase.
+``check_between`` checks the path between the grid phases (exact distances at
+sub-phases and a certified Lipschitz bound, :mod:`~promplan.solvers.constrained.swept`)
+and ``with_phases`` adds phases to the grid where it dips below ``d_safe`` (the local
+refinement of :mod:`~promplan.solvers.constrained.refinement`).
 """
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import numpy as np
 
 from promplan.errors import InvalidInputError
 from promplan.solvers.constrained.problem import Linearization
-from promplan.validation import FloatArray, check_range
+from promplan.solvers.constrained.swept import SweptCheck, certify_between
+from promplan.validation import FloatArray, as_array, check_range
 
 __all__ = ["RobotClearance"]
 
@@ -49,6 +54,12 @@ class RobotClearance:
         Pairs farther than ``d_safe + activation + chance_margin`` [m] get no Jacobian
         (their chance tightening is taken as 0: keep the margin above kappa times the
         largest standard deviation of a link's motion).
+    swept_tolerance : float
+        Between grid phases the mean's clearance may dip at most this far below
+        ``d_safe`` [m] (``check_between``; > 0).
+    swept_step : float
+        Initial motion bound between the sub-phases sampled by ``check_between`` [m]
+        (segments are bisected near the obstacles until the bound is settled).
 
     Notes
     -----
@@ -60,7 +71,8 @@ class RobotClearance:
 
     def __init__(self, promp: Any, robot: Any, scene: Any, phase: Any, d_safe: float = 0.02,
                  *, activation: float = 0.1, backend: str = "coal",
-                 chance: bool = True, chance_margin: float = 0.3) -> None:
+                 chance: bool = True, chance_margin: float = 0.3,
+                 swept_tolerance: float = 1e-3, swept_step: float = 0.02) -> None:
         from promplan.geometry.collision import CollisionChecker
 
         if promp.n_dofs != robot.n_dofs:
@@ -76,6 +88,12 @@ class RobotClearance:
         self._c = promp.mean_trajectory(self.phase, 0) - self._H @ promp.mean
         self.pair_names = self.checker.pairs.names
         self.chance_margin = check_range("clearance.chance_margin", chance_margin, low=0.0)
+        self.swept_tolerance = check_range("clearance.swept_tolerance", swept_tolerance,
+                                           low=0.0, low_open=True)
+        self.swept_step = check_range("clearance.swept_step", swept_step, low=0.0,
+                                      low_open=True)
+        self._promp = promp
+        self._rate: FloatArray | None = None
         self._last: tuple[FloatArray, Linearization] | None = None
 
     def joints(self, v: FloatArray) -> FloatArray:
@@ -116,6 +134,68 @@ class RobotClearance:
     def evaluate(self, v: FloatArray) -> Linearization:
         """Every pair at every phase (the final, exhaustive check)."""
         return self._rows(v)
+
+    def with_phases(self, phases: Any) -> RobotClearance:
+        """The same clearance with ``phases`` added to its grid (shares the checker).
+
+        Parameters
+        ----------
+        phases : (k,) array
+            Phases in [0, 1]; those already on the grid are ignored.
+        """
+        x = as_array("phases", np.atleast_1d(phases), (None,))
+        if x.size and (x.min() < 0 or x.max() > 1):
+            raise InvalidInputError("phases", "phases in [0, 1]", repr(x))
+        x = np.setdiff1d(x, self.phase)
+        out = copy.copy(self)
+        if x.size:
+            d = self._promp.n_dofs
+            H = self._promp.design(x, 0).reshape(x.size, d, -1)
+            c = self._promp.mean_trajectory(x, 0) - H @ self._promp.mean
+            out.phase = np.concatenate([self.phase, x])
+            out._H = np.concatenate([self._H, H])
+            out._c = np.concatenate([self._c, c])
+        out._last = None
+        return out
+
+    def _weights(self, v: FloatArray) -> FloatArray:
+        """Basis weights ``(d, N_f)`` of parameters v (``Omega v + b`` for a reduced ProMP)."""
+        p = self._promp
+        w = v if p.projection is None else p.projection @ v
+        if p.offset is not None:
+            w = w + p.offset
+        out: FloatArray = np.reshape(w, (p.n_dofs, -1))
+        return out
+
+    def check_between(self, v: FloatArray) -> SweptCheck:
+        """Clearance of the mean path between the grid phases (:func:`certify_between`).
+
+        Exact signed distances at sub-phases with a certified Lipschitz lower bound in
+        between; phases where the distance falls below ``d_safe - swept_tolerance`` are
+        in ``violations``. The check is on the mean (no chance tightening).
+        """
+        if self._rate is None:
+            from promplan.geometry.collision.swept import motion_bound_matrix, pair_rate_matrix
+
+            pairs = self.checker.pairs
+            self._rate = pair_rate_matrix(motion_bound_matrix(self.checker.robot),
+                                          pairs.first, pairs.second, pairs.is_self,
+                                          pairs.n_robot_geoms)
+
+        def distances(Q: FloatArray) -> FloatArray:
+            return np.asarray(self.checker.check(Q, witnesses=False).distance)
+
+        W = self._weights(v)
+        basis = self._promp.basis  # phase derivatives: q(x) = g(x) W^T, q'' per unit phase^2
+
+        def positions(x: FloatArray) -> FloatArray:
+            return np.asarray(basis(x, 0, check=False) @ W.T)
+
+        def curvature(x: FloatArray) -> FloatArray:
+            return np.abs(basis(x, 2, check=False) @ W.T)
+
+        return certify_between(np.unique(self.phase), positions, curvature, distances,
+                               self._rate, self.d_safe, self.swept_tolerance, self.swept_step)
 
     def pair_name(self, item: int) -> str:
         """``"link/obstacle"`` name of a pair index (Conflict.item of a clearance row)."""

@@ -49,6 +49,12 @@ class SQPOptions(NamedTuple):
         grew (the second-order error of the linearisation near convergence; the next
         iterations remove it).
     qp : QPOptions
+    verbose : bool
+        Print one line per SQP iteration.
+    refinement_rounds : int
+        Re-solves with phases added to the clearance grid where the plan dips below
+        ``d_safe`` between grid phases
+        (:func:`~promplan.solvers.constrained.refinement.solve_with_refinement`).
     """
 
     max_iterations: int = 30
@@ -58,6 +64,7 @@ class SQPOptions(NamedTuple):
     accept_violation: float = 1e-4
     qp: QPOptions = QPOptions()
     verbose: bool = False
+    refinement_rounds: int = 4
 
 
 class SolveOutcome(NamedTuple):
