@@ -72,7 +72,7 @@ class RobotClearance:
     def __init__(self, promp: Any, robot: Any, scene: Any, phase: Any, d_safe: float = 0.02,
                  *, activation: float = 0.1, backend: str = "coal",
                  chance: bool = True, chance_margin: float = 0.3,
-                 swept_tolerance: float = 1e-3, swept_step: float = 0.02) -> None:
+                 swept_tolerance: float = 1e-3, swept_step: float = 0.05) -> None:
         from promplan.geometry.collision import CollisionChecker
 
         if promp.n_dofs != robot.n_dofs:
@@ -95,6 +95,7 @@ class RobotClearance:
         self._promp = promp
         self._rate: FloatArray | None = None
         self._last: tuple[FloatArray, Linearization] | None = None
+        self._last_check: tuple[FloatArray, SweptCheck] | None = None
 
     def joints(self, v: FloatArray) -> FloatArray:
         """Joint trajectory (n, d) on the clearance grid for parameters v."""
@@ -155,7 +156,7 @@ class RobotClearance:
             out.phase = np.concatenate([self.phase, x])
             out._H = np.concatenate([self._H, H])
             out._c = np.concatenate([self._c, c])
-        out._last = None
+        out._last = out._last_check = None
         return out
 
     def _weights(self, v: FloatArray) -> FloatArray:
@@ -172,8 +173,12 @@ class RobotClearance:
 
         Exact signed distances at sub-phases with a certified Lipschitz lower bound in
         between; phases where the distance falls below ``d_safe - swept_tolerance`` are
-        in ``violations``. The check is on the mean (no chance tightening).
+        in ``violations``. The check is on the mean (no chance tightening). Cached for
+        the last v.
         """
+        if (self._last_check is not None and self._last_check[0].shape == v.shape
+                and np.array_equal(self._last_check[0], v)):
+            return self._last_check[1]
         if self._rate is None:
             from promplan.geometry.collision.swept import motion_bound_matrix, pair_rate_matrix
 
@@ -194,8 +199,13 @@ class RobotClearance:
         def curvature(x: FloatArray) -> FloatArray:
             return np.abs(basis(x, 2, check=False) @ W.T)
 
-        return certify_between(np.unique(self.phase), positions, curvature, distances,
-                               self._rate, self.d_safe, self.swept_tolerance, self.swept_step)
+        grid, first = np.unique(self.phase, return_index=True)
+        known = self._rows(v).values.reshape(self.phase.size, -1)[first]  # cached at v
+        check = certify_between(grid, positions, curvature, distances, self._rate,
+                                self.d_safe, self.swept_tolerance, self.swept_step,
+                                grid_distances=known)
+        self._last_check = (v.copy(), check)
+        return check
 
     def pair_name(self, item: int) -> str:
         """``"link/obstacle"`` name of a pair index (Conflict.item of a clearance row)."""

@@ -6,7 +6,8 @@ through the basis) is checked here with exact distances and a motion bound:
 
 - the path is sampled at sub-phases so that no robot point moves more than ``step``
   between samples (the motion bound ``B = |q_{i+1} - q_i| R^T`` of the collision
-  module, :func:`promplan.geometry.collision.motion_bound_matrix`);
+  module, :func:`promplan.geometry.collision.motion_bound_matrix`); the grid phases
+  are samples too (their distances are known from the SQP's final evaluation);
 - on the chord between two samples, pair p's distance changes at most at rate
   ``B_p`` (per unit of the chord), so it is at least
   ``min(d_i, d_{i+1}, (d_i + d_{i+1} - B_p) / 2)`` (the two Lipschitz cones meet);
@@ -72,8 +73,8 @@ class SweptCheck(NamedTuple):
 
 
 def _subphases(grid: FloatArray, motion: FloatArray, step: float) -> FloatArray:
-    """Interior phases cutting interval k into ``max(2, ceil(motion_k / step))`` parts."""
-    m = np.maximum(2, np.ceil(motion / step - 1e-12)).astype(np.int64)
+    """Interior phases cutting interval k into ``max(1, ceil(motion_k / step))`` parts."""
+    m = np.maximum(1, np.ceil(motion / step - 1e-12)).astype(np.int64)
     seg = np.repeat(np.arange(grid.size - 1), m - 1)
     start = np.concatenate([[0], np.cumsum(m - 1)[:-1]])
     j = np.arange(seg.size) - np.repeat(start, m - 1) + 1
@@ -91,6 +92,7 @@ def certify_between(
     tolerance: float,
     step: float,
     max_depth: int = 12,
+    grid_distances: FloatArray | None = None,
 ) -> SweptCheck:
     """Check ``distances(positions(x)) >= lower - tolerance`` for x between grid phases.
 
@@ -114,6 +116,8 @@ def certify_between(
         Initial motion bound between samples [m].
     max_depth : int
         Bisection rounds.
+    grid_distances : (n, P) array, optional
+        ``distances(positions(grid))`` when already known.
 
     Returns
     -------
@@ -126,8 +130,10 @@ def certify_between(
     motion = (np.abs(np.diff(Qg, axis=0)) @ rate.T).max(axis=1)
     xs = _subphases(grid, motion, step)
     X = np.concatenate([grid, xs])
-    Q = np.concatenate([Qg, positions(xs)])
-    D = distances(Q)
+    Qs = positions(xs)
+    Dg = distances(Qg) if grid_distances is None else grid_distances
+    D = np.concatenate([Dg, distances(Qs)]) if xs.size else Dg
+    Q = np.concatenate([Qg, Qs])
     A = curvature(X)
     on_grid = np.concatenate([np.ones(n, bool), np.zeros(xs.size, bool)])
     floor = lower - tolerance

@@ -49,7 +49,13 @@ def test_obstacle_on_the_prior_mean_path_is_cleared(arm: ArmReaching, solved: tu
     assert rep.distance.min() >= D_SAFE - 1e-6
     dense = check_trajectory(arm.robot, arm.scene,
                              r.promp.mean_trajectory(np.linspace(0, 1, 8 * STEPS)))
-    assert dense.distance.min() >= D_SAFE - 2e-3  # between steps: smooth path
+    r_cl = solved[1]
+    # Between steps: checked and certified (swept_bound), refined where it dipped.
+    assert dense.distance.min() >= D_SAFE - r_cl.swept_tolerance
+    assert -r_cl.swept_tolerance <= r.residuals.swept_bound
+    assert r.residuals.swept_bound <= dense.distance.min() - D_SAFE + 1e-9
+    assert abs(r.residuals.swept_clearance - (dense.distance.min() - D_SAFE)) \
+        <= r_cl.swept_tolerance
     np.testing.assert_allclose(Q[-1], arm.goal.value, atol=1e-9)
     assert np.all(arm.robot.q_max + 1e-9 >= Q) and np.all(arm.robot.q_min - 1e-9 <= Q)
     assert np.all(np.abs(r.promp.mean_trajectory(phase, 1)) <= arm.robot.v_max + 1e-9)
