@@ -63,8 +63,9 @@ def _previous_phases(problem: ConstrainedProblem, warm_start: WarmStart | None
 def _describe(checks: dict[int, SweptCheck]) -> str:
     worst = min(checks.values(), key=lambda c: c.lower_bound)
     where = ", ".join(f"{x:.4g}" for x in worst.violations[:5])
-    return (f"clearance between grid phases {worst.lower_bound:+.3g} m from d_safe "
-            f"(tolerance {worst.tolerance:.3g} m)" + (f" near phases {where}" if where else ""))
+    return (f"clearance between grid phases falls to {worst.min_sampled:+.3g} m from d_safe "
+            f"(certified bound {worst.lower_bound:+.3g} m, tolerance {worst.tolerance:.3g} m)"
+            + (f" near phases {where}" if where else ""))
 
 
 def solve_with_refinement(

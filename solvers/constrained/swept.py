@@ -48,7 +48,8 @@ class SweptCheck(NamedTuple):
         Smallest sampled ``distance - lower`` [m] (an upper bound of the true minimum).
     violations : (k,) array
         One phase per grid interval whose sampled distance falls below
-        ``lower - tolerance`` (the interval's smallest sample), sorted; empty when none.
+        ``lower - tolerance``, or whose bound did not settle (the interval's smallest
+        sample), sorted; empty when none.
     n_samples : int
         Exact distance evaluations (configurations) used.
     certified : bool
@@ -93,6 +94,7 @@ def certify_between(
     step: float,
     max_depth: int = 12,
     grid_distances: FloatArray | None = None,
+    max_samples: int = 20_000,
 ) -> SweptCheck:
     """Check ``distances(positions(x)) >= lower - tolerance`` for x between grid phases.
 
@@ -118,6 +120,8 @@ def certify_between(
         Bisection rounds.
     grid_distances : (n, P) array, optional
         ``distances(positions(grid))`` when already known.
+    max_samples : int
+        Stop bisecting beyond this many samples.
 
     Returns
     -------
@@ -153,7 +157,7 @@ def certify_between(
         violated[interval[bad]] = True
         ends_ok = np.minimum(d_min[:-1], d_min[1:]) >= floor
         need = (seg_lb < floor) & ends_ok & ~violated[interval[:-1]]
-        if not need.any() or depth == max_depth:
+        if not need.any() or depth == max_depth or X.size + need.sum() > max_samples:
             break
         mid = 0.5 * (X[:-1] + X[1:])[need]
         Qm = positions(mid)
@@ -162,9 +166,14 @@ def certify_between(
         D = np.concatenate([D, distances(Qm)])
         A = np.concatenate([A, curvature(mid)])
         on_grid = np.concatenate([on_grid, np.zeros(mid.size, bool)])
+    # Intervals whose bound did not settle (within max_depth / max_samples) count as
+    # violated as well: their smallest interior sample is where the grid needs a phase.
+    unsettled = np.zeros(n - 1, bool)
+    unsettled[interval[:-1][need]] = True
     phases = []
-    for k in np.flatnonzero(violated):
-        idx = np.flatnonzero(bad & (interval == k))
-        phases.append(float(X[idx[np.argmin(d_min[idx])]]))
+    for k in np.flatnonzero(violated | unsettled):
+        idx = np.flatnonzero((bad if violated[k] else ~on_grid) & (interval == k))
+        if idx.size:
+            phases.append(float(X[idx[np.argmin(d_min[idx])]]))
     return SweptCheck(float(seg_lb.min()) - lower, float(d_min.min()) - lower,
                       np.array(sorted(phases)), int(X.size), not bool(need.any()), tolerance)

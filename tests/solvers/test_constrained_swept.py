@@ -80,6 +80,10 @@ def test_violation_found_between_grid_phases() -> None:
     ok = certify_between(grid, positions, curvature, distances, np.ones((1, 2)), 0.04,
                          1e-3, step=0.2)
     assert ok.ok and ok.violations.size == 0 and -1e-3 <= ok.lower_bound <= 0.01
+    # Without bisections the bound cannot settle: not ok, and a phase is proposed.
+    rough = certify_between(grid, positions, curvature, distances, np.ones((1, 2)), 0.04,
+                            1e-3, step=0.2, max_depth=0)
+    assert not rough.ok and not rough.certified and rough.violations.size >= 1
 
 
 # -- the arm: a coarse clearance grid ---------------------------------------------------
