@@ -186,3 +186,36 @@ def test_point_clearance_reports_no_swept_check() -> None:
     cl = PointClearance(s.promp, center[None], [0.4], phase, d_safe=0.05)
     r = condition_constrained(s.promp, via_points=s.via_points, clearance=cl, steps=s.steps)
     assert r.ok and r.residuals.swept_clearance == np.inf == r.residuals.swept_bound
+
+
+def _reduced(promp: object, r_dim: int = 20) -> object:
+    from promplan.solvers.promp import ProMP
+
+    vals, vecs = np.linalg.eigh(promp.weight_cov())  # type: ignore[attr-defined]
+    return ProMP(promp.basis, 7, np.zeros(r_dim), np.diag(vals[-r_dim:]),  # type: ignore[attr-defined]
+                 promp.noise_cov, projection=vecs[:, -r_dim:],  # type: ignore[attr-defined]
+                 offset=promp.weight_mean(), duration=promp.duration)  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("reduced", [False, True])
+def test_check_between_matches_dense_distances(arm: ArmReaching, coarse: tuple,
+                                               reduced: bool) -> None:
+    scene, _ = coarse
+    promp = _reduced(arm.promp) if reduced else arm.promp
+    cl = RobotClearance(promp, arm.robot, scene, COARSE, d_safe=D_SAFE)
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        v = promp.sample_params(1, rng)[0]
+        check = cl.check_between(v)
+        x = np.linspace(0, 1, 20001)
+        Q = promp.with_params(v, promp.cov).mean_trajectory(x)
+        true = check_trajectory(arm.robot, scene, Q, witnesses=False).distance.min() - D_SAFE
+        assert check.lower_bound <= true + 1e-9
+        assert true <= check.min_sampled + 1e-6
+        if check.violations.size == 0:
+            assert true >= -cl.swept_tolerance
+    if reduced:  # the refinement also works through Omega
+        r = condition_constrained(promp, via_points=[arm.goal], clearance=cl, steps=STEPS)
+        assert r.status == "solved", r.message
+        dense = _dense_distance(arm, scene, r)
+        assert dense.min() >= D_SAFE - cl.swept_tolerance
