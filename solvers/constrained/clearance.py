@@ -13,9 +13,11 @@ rows of :meth:`ProMP.design` already include it). Two implementations of the SQP
   a joint-space ProMP of a robot in a scene, with the collision module's signed
   distances, witness points and distance Jacobians.
 
-Rows are kept at every phase of a grid that should be denser than the steps the
-plan is executed at, so that the clearance also holds between steps (the basis makes
-the trajectory smooth; ``evaluate`` checks every row).
+Rows are kept at every phase of a grid (``evaluate`` checks every row). For
+:class:`PointClearance` choose the grid denser than the steps the plan is executed at
+(the basis makes the trajectory smooth); :class:`RobotClearance` also checks its path
+between the grid phases and refines the grid where it dips (``check_between``,
+:mod:`~promplan.solvers.constrained.refinement`).
 """
 
 from __future__ import annotations

@@ -56,7 +56,8 @@ class RobotClearance:
         largest standard deviation of a link's motion).
     swept_tolerance : float
         Between grid phases the mean's clearance may dip at most this far below
-        ``d_safe`` [m] (``check_between``; > 0).
+        ``d_safe`` [m] (``check_between``; > 0). The check trusts the backend's
+        distances: with ``backend="fcl"`` (GJK errors up to ~2e-3 m) use a larger one.
     swept_step : float
         Initial motion bound between the sub-phases sampled by ``check_between`` [m]
         (segments are bisected near the obstacles until the bound is settled).
