@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import math
 import struct
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel
@@ -31,6 +31,7 @@ __all__ = [
     "BINARY_DTYPES",
     "BINARY_ENCODING",
     "JSON_ENCODING",
+    "EncodedValue",
     "Format",
     "decode",
     "decode_binary",
@@ -38,6 +39,8 @@ __all__ = [
     "encode",
     "encode_binary",
     "encode_json",
+    "encode_message",
+    "encode_value",
     "format_from_encoding",
 ]
 
@@ -72,10 +75,13 @@ def _to_jsonable(value: Any) -> Any:
     raise TypeError(f"cannot encode {type(value).__name__} as JSON")
 
 
+#: One shared encoder (JSONEncoder is stateless between calls): compact, finite only.
+_JSON = json.JSONEncoder(default=_to_jsonable, allow_nan=False, separators=(",", ":"))
+
+
 def encode_json(message: Any) -> bytes:
     """Encode a message (dicts, lists, numbers, strings, numpy arrays, schema models)."""
-    return json.dumps(message, default=_to_jsonable, allow_nan=False,
-                      separators=(",", ":")).encode()
+    return _JSON.encode(message).encode()
 
 
 def _reject_constant(name: str) -> Any:
@@ -83,10 +89,23 @@ def _reject_constant(name: str) -> Any:
                          field="payload")
 
 
+#: One shared decoder refusing NaN/Infinity (what ``json.loads(..., parse_constant=)``
+#: would build on every call).
+_DECODER = json.JSONDecoder(parse_constant=_reject_constant)
+
+
 def decode_json(payload: bytes) -> Any:
     """Decode JSON bytes; malformed input raises :class:`InvalidRequest` (field ``payload``)."""
     try:
-        return json.loads(payload, parse_constant=_reject_constant)
+        if isinstance(payload, str):
+            if payload.startswith("\ufeff"):  # as json.loads
+                raise json.JSONDecodeError("Unexpected UTF-8 BOM (decode using utf-8-sig)",
+                                           payload, 0)
+            text = payload
+        else:
+            raw = bytes(payload)
+            text = raw.decode(json.detect_encoding(raw), "surrogatepass")
+        return _DECODER.decode(text)
     except InvalidRequest:
         raise
     except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
@@ -97,40 +116,84 @@ def _pad(n: int) -> int:
     return -n % 8
 
 
-def encode_binary(message: Any) -> bytes:
-    """Encode a message with every numpy array as a raw little-endian buffer."""
+class EncodedValue(NamedTuple):
+    """A value encoded once, to be spliced into messages (:func:`encode_message`).
+
+    ``doc`` is its JSON (in the binary format with each array replaced by
+    ``{"__nd__": i}``), ``specs`` and ``buffers`` the binary format's array specs (offsets
+    relative to the value's first buffer) and padded raw buffers (empty in JSON).
+    """
+
+    doc: bytes
+    specs: list[dict[str, Any]]
+    buffers: list[bytes]
+
+
+def _array_buffer(value: np.ndarray) -> tuple[str, bytes]:
+    arr = value
+    if arr.dtype.byteorder == ">" or (arr.dtype.byteorder == "=" and
+                                      np.little_endian is False):
+        arr = arr.astype(arr.dtype.newbyteorder("<"))
+    dtype = arr.dtype.str
+    if dtype not in BINARY_DTYPES:
+        arr = arr.astype(np.float64)
+        dtype = "<f8"
+    return dtype, np.ascontiguousarray(arr).tobytes()
+
+
+def _encode_stripped(value: Any) -> EncodedValue:
+    """JSON of ``value`` with its arrays cut out as raw buffers (the binary ``doc``).
+
+    The JSON encoder calls the hook for every array (and schema model, numpy scalar) in
+    document order, which is the order of the buffers.
+    """
     buffers: list[bytes] = []
     specs: list[dict[str, Any]] = []
     offset = 0
 
-    def strip(value: Any) -> Any:
+    def hook(obj: Any) -> Any:
         nonlocal offset
-        if isinstance(value, np.ndarray):
-            arr = value
-            if arr.dtype.byteorder == ">" or (arr.dtype.byteorder == "=" and
-                                              np.little_endian is False):
-                arr = arr.astype(arr.dtype.newbyteorder("<"))
-            dtype = arr.dtype.str
-            if dtype not in BINARY_DTYPES:
-                arr = arr.astype(np.float64)
-                dtype = "<f8"
-            raw = np.ascontiguousarray(arr).tobytes()
-            specs.append({"dtype": dtype, "shape": list(arr.shape), "offset": offset})
+        if isinstance(obj, np.ndarray):
+            dtype, raw = _array_buffer(obj)
+            specs.append({"dtype": dtype, "shape": list(obj.shape), "offset": offset})
             buffers.append(raw + b"\0" * _pad(len(raw)))
             offset += len(raw) + _pad(len(raw))
             return {_MARK: len(specs) - 1}
-        if isinstance(value, dict):
-            return {k: strip(v) for k, v in value.items()}
-        if isinstance(value, (list, tuple)):
-            return [strip(v) for v in value]
-        if isinstance(value, BaseModel):
-            return strip(value.model_dump(mode="python"))
-        return value
+        return _to_jsonable(obj)
 
-    doc = strip(message)
-    header = encode_json({"doc": doc, "arrays": specs})
+    encoder = json.JSONEncoder(default=hook, allow_nan=False, separators=(",", ":"))
+    return EncodedValue(encoder.encode(value).encode(), specs, buffers)
+
+
+def encode_value(value: Any, fmt: Format) -> EncodedValue:
+    """Encode ``value`` once for splicing into messages of format ``fmt``."""
+    if fmt == "binary":
+        return _encode_stripped(value)
+    return EncodedValue(encode_json(value), [], [])
+
+
+def _pack_binary(doc: bytes, specs: list[dict[str, Any]], buffers: list[bytes]) -> bytes:
+    header = b'{"doc":' + doc + b',"arrays":' + encode_json(specs) + b"}"
     head = _MAGIC + struct.pack("<I", len(header)) + header
     return b"".join([head, b"\0" * _pad(len(head)), *buffers])
+
+
+def encode_message(head: dict[str, Any], key: str, value: EncodedValue, fmt: Format) -> bytes:
+    """Encode ``{**head, key: value}`` with ``value`` pre-encoded (:func:`encode_value`).
+
+    ``head`` (non-empty) must hold no arrays. The bytes are those :func:`encode` gives
+    for the whole message.
+    """
+    doc = encode_json(head)[:-1] + b"," + encode_json(key) + b":" + value.doc + b"}"
+    if fmt == "binary":
+        return _pack_binary(doc, value.specs, value.buffers)
+    return doc
+
+
+def encode_binary(message: Any) -> bytes:
+    """Encode a message with every numpy array as a raw little-endian buffer."""
+    stripped = _encode_stripped(message)
+    return _pack_binary(stripped.doc, stripped.specs, stripped.buffers)
 
 
 def decode_binary(payload: bytes) -> Any:

@@ -9,11 +9,12 @@ reply with a documented code (:mod:`promplan.service.errors`).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from promplan.errors import (
     ConvergenceError,
@@ -23,7 +24,16 @@ from promplan.errors import (
     SceneError,
     SolverError,
 )
-from promplan.service.codec import BINARY_ENCODING, JSON_ENCODING, Format, decode, encode
+from promplan.service.codec import (
+    BINARY_ENCODING,
+    JSON_ENCODING,
+    EncodedValue,
+    Format,
+    decode,
+    encode,
+    encode_message,
+    encode_value,
+)
 from promplan.service.errors import (
     InternalError,
     InvalidRequest,
@@ -129,6 +139,9 @@ def _decode_envelope(payload: bytes, fmt: Format, limits: Limits) -> tuple[Reque
         raise UnsupportedVersion(f"schema version {version!r} is not supported; supported: "
                                  f"{sorted(SUPPORTED_VERSIONS)}", field="schema",
                                  request_id=rid)
+    fast = _fast_envelope(doc)
+    if fast is not None:
+        return fast, rid
     try:
         envelope = RequestEnvelope.model_validate(doc)
     except ValidationError as exc:
@@ -138,12 +151,69 @@ def _decode_envelope(payload: bytes, fmt: Format, limits: Limits) -> tuple[Reque
     return envelope, rid
 
 
+_ENVELOPE_KEYS = frozenset({"schema", "id", "deadline_ms", "params"})
+
+
+def _fast_envelope(doc: dict[str, Any]) -> RequestEnvelope | None:
+    """The envelope of a plainly valid request without running pydantic (None: let
+    :class:`RequestEnvelope` validate, and report, the rest). Accepts exactly what the
+    model accepts on this path: known keys, ``id`` a short str or null, ``deadline_ms``
+    a finite positive number or null, ``params`` an object."""
+    if not _ENVELOPE_KEYS.issuperset(doc):
+        return None
+    rid = doc.get("id")
+    if rid is not None and not (type(rid) is str and len(rid) <= 200):
+        return None
+    deadline = doc.get("deadline_ms")
+    if deadline is not None and not (type(deadline) in (float, int) and
+                                     0 < deadline < 1e300 and math.isfinite(deadline)):
+        return None
+    params = doc.get("params", {})
+    if type(params) is not dict or not all(type(k) is str for k in params):
+        return None
+    return RequestEnvelope.model_construct(
+        schema_=doc["schema"], id=rid,
+        deadline_ms=None if deadline is None else float(deadline), params=params)
+
+
 def run_operation(op: Operation, envelope: RequestEnvelope, context: Context) -> dict[str, Any]:
     """Validate ``envelope.params`` for ``op``, run it, return the reply as a plain dict."""
     context.check_deadline("start")
     request = op.request.model_validate(envelope.params)
     reply = op.func(request, context)
     return reply.model_dump(mode="python")
+
+
+#: Encoded results of ``constant`` operations by (operation, server id, limits, format).
+_CONSTANT: dict[tuple[str, str, Limits, Format], EncodedValue] = {}
+
+
+def _constant_result(op: Operation, request: BaseModel, context: Context,
+                     fmt: Format) -> EncodedValue:
+    """The encoded result of a ``constant`` operation: computed once per server and
+    format (it depends on nothing else)."""
+    key = (op.name, context.server_id, context.limits, fmt)
+    cached = _CONSTANT.get(key)
+    if cached is None:
+        cached = encode_value(op.func(request, context), fmt)
+        if len(_CONSTANT) >= 64:
+            _CONSTANT.clear()
+        _CONSTANT[key] = cached
+    return cached
+
+
+def _run_encoded(op: Operation, envelope: RequestEnvelope, context: Context,
+                 fmt: Format) -> EncodedValue:
+    """:func:`run_operation`, the result encoded in ``fmt`` (reused for constant ones)."""
+    context.check_deadline("start")
+    request = op.request.model_validate(envelope.params)
+    if op.constant:
+        return _constant_result(op, request, context, fmt)
+    reply = op.func(request, context)
+    try:
+        return encode_value(reply, fmt)
+    except (TypeError, ValueError) as exc:
+        raise InternalError(f"result could not be encoded: {exc}") from exc
 
 
 def serve_request(
@@ -182,13 +252,9 @@ def serve_request(
                      limits.default_deadline_ms, limits.max_deadline_ms)
         context = Context(deadline=received_at + budget / 1e3, server_id=server_id,
                           limits=limits)
-        result = run_operation(op, envelope, context)
-        message = _envelope(rid, operation, server_id)
-        message["result"] = result
-        try:
-            return Reply(True, encode(message, fmt), _encoding(fmt))
-        except (TypeError, ValueError) as exc:
-            raise InternalError(f"result could not be encoded: {exc}") from exc
+        result = _run_encoded(op, envelope, context, fmt)
+        head = _envelope(rid, operation, server_id)
+        return Reply(True, encode_message(head, "result", result, fmt), _encoding(fmt))
     except Exception as exc:
         error = service_error_from(exc)
         if error.request_id is None:

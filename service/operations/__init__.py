@@ -120,6 +120,9 @@ class Operation:
         Bounded-cost numpy work (conditioning, the policy-search duals): served on the
         dispatch threads when the request is at most ``Limits.inline_bytes`` long,
         saving the hop to a worker process; larger requests go to the workers.
+    constant : bool
+        The reply depends only on the server (its id and limits), never on the request
+        (``info``): the server encodes it once per format and reuses the bytes.
     """
 
     name: str
@@ -130,6 +133,7 @@ class Operation:
     idempotent: bool = True
     inline: bool = False
     light: bool = False
+    constant: bool = False
 
 
 _REGISTRY: dict[str, Operation] = {}
@@ -170,12 +174,14 @@ def unavailable() -> Mapping[str, str]:
 
 def get_operation(name: str) -> Operation:
     """The operation ``name``; unknown names raise :class:`InvalidRequest` listing valid ones."""
-    ops = registry()
-    if name not in ops:
+    _load()
+    op = _REGISTRY.get(name)
+    if op is None:
         raise InvalidRequest(
-            f"unknown operation {name!r}; valid: {', '.join(sorted(ops))}", field="operation"
+            f"unknown operation {name!r}; valid: {', '.join(sorted(_REGISTRY))}",
+            field="operation"
         )
-    return ops[name]
+    return op
 
 
 def call(name: str, params: BaseModel | Mapping[str, Any],

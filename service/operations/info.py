@@ -84,5 +84,5 @@ def _describe(server_id: str, limits: Limits) -> InfoReply:
 
 OPERATIONS = (
     Operation("info", "version, operations, robots and limits of this server",
-              InfoRequest, InfoReply, info, inline=True),
+              InfoRequest, InfoReply, info, inline=True, constant=True),
 )
