@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import socket
+import statistics
 import subprocess
 import sys
 import time
@@ -51,6 +52,21 @@ def _stop(proc: subprocess.Popen[str]) -> None:
     proc.wait(30)
 
 
+def _call_times(fn: Any, n: int, warmup: int = 50) -> tuple[float, float]:
+    """Median and mean [s] of ``n`` (>= 7) individually timed calls of ``fn()`` after
+    ``warmup`` untimed ones. The median is the per-request median the target is set on
+    (a median of batch means would fold every batch's scheduling tail into each sample);
+    the mean shows the tail."""
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(max(n, 7)):
+        t0 = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - t0)
+    return statistics.median(samples), statistics.fmean(samples)
+
+
 def _small_promp() -> Any:
     from promplan.solvers.promp import fit_promp
 
@@ -69,9 +85,9 @@ def _round_trips(quick: bool) -> None:
     obs = [Observation(1.0, np.array([0.3, 0.2]))]
     params: dict[str, Any] = {"promp": model_from_promp(promp),
                               "observations": [{"phase": 1.0, "value": [0.3, 0.2]}]}
-    number = 50 if quick else 200
-    info_lib = median_time(lambda: call("info", {}), number=number)
-    cond_lib = median_time(lambda: promp.condition(obs), number=number)
+    number = 300 if quick else 1500
+    info_lib = _call_times(lambda: call("info", {}), number)[0]
+    cond_lib = _call_times(lambda: promp.condition(obs), number)[0]
     rows = []
     for path, inline_bytes in (("dispatch thread", 65_536), ("worker process", 0)):
         proc, endpoint = _start_server(1, inline_bytes)
@@ -80,20 +96,21 @@ def _round_trips(quick: bool) -> None:
             for encoding in encodings:
                 with Client(connect=[endpoint], encoding=encoding) as c:
                     c.servers(wait=5)
-                    info_srv = median_time(c.info, number=number)
-                    cond_srv = median_time(partial(c.condition_promp, **params),
-                                           number=number)
+                    info_srv, info_mean = _call_times(c.info, number)
+                    cond_srv, cond_mean = _call_times(partial(c.condition_promp, **params),
+                                                      number)
                 if path == "dispatch thread":
                     rows.append([f"info ({encoding})", info_lib * 1e3, info_srv * 1e3,
-                                 (info_srv - info_lib) * 1e3])
+                                 (info_srv - info_lib) * 1e3, info_mean * 1e3])
                 rows.append([f"condition_promp, 2 DoF x 5 basis, 1 via-point ({encoding}, "
                              f"{path})", cond_lib * 1e3, cond_srv * 1e3,
-                             (cond_srv - cond_lib) * 1e3])
+                             (cond_srv - cond_lib) * 1e3, cond_mean * 1e3])
         finally:
             _stop(proc)
     print_table("Round trip through the service (client and server processes, peer-to-peer "
-                "on loopback) vs the same call in-process, median",
-                ["call", "in-process [ms]", "service [ms]", "added [ms]"], rows)
+                "on loopback) vs the same call in-process, median of single calls",
+                ["call", "in-process [ms]", "service [ms]", "added [ms]", "service mean [ms]"],
+                rows)
 
 
 def _throughput(quick: bool) -> None:

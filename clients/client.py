@@ -46,6 +46,10 @@ __all__ = [
 
 R = TypeVar("R", bound=BaseModel)
 
+#: Zenoh encodings of the request formats, parsed once.
+_ENCODINGS: dict[str, zenoh.Encoding] = {
+    "json": zenoh.Encoding(JSON_ENCODING), "binary": zenoh.Encoding(BINARY_ENCODING)}
+
 if TYPE_CHECKING:
     from promplan.service.operations.collision import CollisionReply
     from promplan.service.operations.constrained import ConstrainedReply
@@ -196,11 +200,12 @@ class Client:
 
     def _once(self, operation: str, payload: bytes, server: str | None,
               timeout: float) -> dict[str, Any]:
+        # No consolidation: one complete queryable answers, and its reply is handed over
+        # as it arrives instead of when the query is finalised.
         replies = self.session.get(
-            self._key(operation, server), payload=payload,
-            encoding=BINARY_ENCODING if self.format == "binary" else JSON_ENCODING,
+            self._key(operation, server), payload=payload, encoding=_ENCODINGS[self.format],
             attachment=f"{timeout * 1e3:.3f}".encode(),  # the server's hang guard
-            timeout=timeout)
+            timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE)
         for reply in replies:
             if reply.ok is not None:
                 doc = decode(reply.ok.payload.to_bytes(), self.format)

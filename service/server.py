@@ -36,7 +36,7 @@ from typing import Any
 import zenoh
 
 from promplan.errors import InvalidInputError
-from promplan.service.codec import format_from_encoding
+from promplan.service.codec import BINARY_ENCODING, JSON_ENCODING, format_from_encoding
 from promplan.service.config import server_config
 from promplan.service.dispatch import (
     Reply,
@@ -66,6 +66,16 @@ SERVERS_KEY = f"{KEY_PREFIX}/servers"
 INTAKE_THREADS = 2
 #: An empty query payload stands for this request (no params, current schema).
 EMPTY_REQUEST = b'{"schema":1}'
+
+
+#: Reply encodings, parsed once (a str passed to ``query.reply`` is parsed on every call).
+_ENCODINGS: dict[str, zenoh.Encoding] = {e: zenoh.Encoding(e)
+                                         for e in (JSON_ENCODING, BINARY_ENCODING)}
+
+
+def _zenoh_encoding(encoding: str) -> zenoh.Encoding:
+    cached = _ENCODINGS.get(encoding)
+    return cached if cached is not None else zenoh.Encoding(encoding)
 
 
 def private_prefix(server_id: str) -> str:
@@ -155,10 +165,11 @@ class Server:
 
         def respond(reply: Reply) -> None:
             try:
+                zenc = _zenoh_encoding(reply.encoding)
                 if reply.ok:
-                    query.reply(query.key_expr, reply.payload, encoding=reply.encoding)
+                    query.reply(query.key_expr, reply.payload, encoding=zenc)
                 else:
-                    query.reply_err(reply.payload, encoding=reply.encoding)
+                    query.reply_err(reply.payload, encoding=zenc)
             finally:
                 query.drop()
 
