@@ -75,16 +75,19 @@ def _validator(ndim: int | None) -> Any:
     def to_array(value: Any) -> FloatArray:
         if isinstance(value, (str, bytes, dict)) or value is None:
             raise ValueError(f"expected a numeric array, got {type(value).__name__}")
-        try:
-            arr = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError, OverflowError) as exc:
-            raise ValueError("expected a numeric array (nested lists of numbers)") from exc
+        if type(value) is np.ndarray and value.dtype == np.float64:
+            arr = value  # what asarray would return, without its call overhead
+        else:
+            try:
+                arr = np.asarray(value, dtype=np.float64)
+            except (TypeError, ValueError, OverflowError) as exc:
+                raise ValueError("expected a numeric array (nested lists of numbers)") from exc
         if ndim is not None and arr.ndim != ndim:
             raise ValueError(f"expected a {ndim}-d array, got shape {arr.shape}")
         if arr.size > MAX_ARRAY_ELEMENTS:
             raise ValueError(f"array of {arr.size} elements exceeds the limit "
                              f"{MAX_ARRAY_ELEMENTS}")
-        if not np.all(np.isfinite(arr)):
+        if not np.isfinite(arr).all():
             raise ValueError("expected finite values, got NaN or inf")
         if arr is value and arr.flags.writeable:
             arr = arr.copy()  # never alias (and freeze) the caller's array

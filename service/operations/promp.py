@@ -56,7 +56,11 @@ class ProMPModel(Model):
 
 def promp_from_model(m: ProMPModel) -> ProMP:
     """The library ProMP of a wire model (validated by ``ProMP.from_dict``)."""
-    data: dict[str, Any] = m.model_dump(mode="python")
+    basis = m.basis
+    data: dict[str, Any] = {  # model_dump(mode="python") without its per-field calls
+        "basis": {"n_basis": basis.n_basis, "centers": basis.centers, "width": basis.width},
+        "n_dofs": m.n_dofs, "mean": m.mean, "cov": m.cov, "noise_cov": m.noise_cov,
+        "projection": m.projection, "offset": m.offset, "duration": m.duration}
     return ProMP.from_dict(data)
 
 
