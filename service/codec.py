@@ -213,18 +213,26 @@ def decode_binary(payload: bytes) -> Any:
         arrays.append(_array_from_spec(view, start, spec, i))
 
     def restore(value: Any, depth: int) -> Any:
-        if depth > _MAX_DEPTH:
-            raise InvalidRequest("message nested too deeply", field="payload")
-        if isinstance(value, dict):
-            if set(value) == {_MARK}:
+        # In place (the decoded header is ours), descending into containers only; a
+        # non-empty container at the depth limit is refused (its children would exceed it).
+        if type(value) is dict:
+            if len(value) == 1 and _MARK in value:
                 idx = value[_MARK]
                 if not isinstance(idx, int) or not 0 <= idx < len(arrays):
                     raise InvalidRequest(f"array reference {idx!r} out of range",
                                          field="payload")
                 return arrays[idx]
-            return {k: restore(v, depth + 1) for k, v in value.items()}
-        if isinstance(value, list):
-            return [restore(v, depth + 1) for v in value]
+            if value and depth >= _MAX_DEPTH:
+                raise InvalidRequest("message nested too deeply", field="payload")
+            for k, v in value.items():
+                if type(v) is dict or type(v) is list:
+                    value[k] = restore(v, depth + 1)
+        elif type(value) is list:
+            if value and depth >= _MAX_DEPTH:
+                raise InvalidRequest("message nested too deeply", field="payload")
+            for i, v in enumerate(value):
+                if type(v) is dict or type(v) is list:
+                    value[i] = restore(v, depth + 1)
         return value
 
     return restore(header.get("doc"), 0)
