@@ -200,12 +200,10 @@ class Client:
 
     def _once(self, operation: str, payload: bytes, server: str | None,
               timeout: float) -> dict[str, Any]:
-        # No consolidation: one complete queryable answers, and its reply is handed over
-        # as it arrives instead of when the query is finalised.
         replies = self.session.get(
             self._key(operation, server), payload=payload, encoding=_ENCODINGS[self.format],
             attachment=f"{timeout * 1e3:.3f}".encode(),  # the server's hang guard
-            timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE)
+            timeout=timeout)
         for reply in replies:
             if reply.ok is not None:
                 doc = decode(reply.ok.payload.to_bytes(), self.format)
