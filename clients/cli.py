@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 from types import ModuleType
@@ -60,7 +61,15 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, ModuleType]]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``promplan`` console script."""
+    """Entry point of the ``promplan`` console script.
+
+    The command line's processes (server, workers, demo, batch) parallelise by processes
+    and threads of their own, so BLAS runs single-threaded in them unless the caller
+    says otherwise (BLAS threads on top oversubscribe the cores: a server request cost
+    twice the CPU with them). Set before numpy is first imported.
+    """
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     parser, loaded = build_parser()
     args = parser.parse_args(argv)
     if not args.command:

@@ -40,7 +40,10 @@ def test_full_queue_answers_overloaded_at_once_and_recovers(
         def slow() -> None:
             t0 = time.monotonic()
             try:
-                c.fit_promp(demos=list(DEMOS), n_basis=20, method="em", max_iter=8)
+                # 400 EM iterations without early stop: ~1 s of work per accepted
+                # request, so a refusal (no work) is orders of magnitude faster.
+                c.fit_promp(demos=list(DEMOS), n_basis=20, method="em", max_iter=400,
+                            tol=0.0)
                 result: object = "ok"
             except ServiceError as exc:
                 result = exc
