@@ -18,6 +18,13 @@ setting of Frank et al.'s 2D experiments):
   linear constraints (walls) use the exact Gaussian quantile; via-points are
   equalities of the mean. Their code (L-BFGS inside an augmented-Lagrangian loop) is
   not available here, so IPOPT with exact derivatives solves the same objective.
+
+:func:`solve_ipopt` also accepts a :class:`RobotClearance` whose scene holds only
+spheres: the arm's forward kinematics (revolute joints of the Pinocchio model) and the
+capsule-to-sphere signed distance ``|p_seg(q) - c| - r_link - r_sphere`` (closest point
+of the link's segment) are written in CasADi and enforced exactly at the clearance's
+phases, ``d(H_t v + c_t) >= d_safe`` (math.md, obstacle clearance: the constraint the
+SQP linearises).
 """
 
 from __future__ import annotations
@@ -28,9 +35,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from promplan.errors import SolverError
+from promplan.errors import InvalidInputError, SolverError
 from promplan.solvers.constrained.clearance import PointClearance
 from promplan.solvers.constrained.problem import ConstrainedProblem
+from promplan.solvers.constrained.robot_clearance import RobotClearance
 from promplan.validation import FloatArray
 
 _EXPAND = True
@@ -65,10 +73,11 @@ class FrankResult(NamedTuple):
 
 def _ipopt(nlp: dict[str, Any], x0: FloatArray, lbg: FloatArray, ubg: FloatArray,
            max_iter: int, tol: float, lbfgs: bool = False,
-           timing: list[float] | None = None) -> tuple[str, FloatArray, int]:
+           timing: list[float] | None = None, expand: bool = _EXPAND
+           ) -> tuple[str, FloatArray, int]:
     import casadi as ca
 
-    opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "expand": _EXPAND,
+    opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "expand": expand,
                             "ipopt.max_iter": max_iter, "ipopt.tol": tol, "ipopt.sb": "yes"}
     if lbfgs:
         opts["ipopt.hessian_approximation"] = "limited-memory"
@@ -106,8 +115,9 @@ def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
     Parameters
     ----------
     problem : ConstrainedProblem
-        Linear blocks plus :class:`PointClearance` nonlinear constraints (others are
-        not expressible here and raise SolverError).
+        Linear blocks plus :class:`PointClearance` and :class:`RobotClearance` (capsule
+        links, sphere obstacles only) nonlinear constraints; others raise
+        InvalidInputError.
     z0 : (M,) array, optional
         Whitened start point (default 0, the conditioned mean).
     max_iter, tol : IPOPT settings.
@@ -117,7 +127,11 @@ def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
     t0 = time.perf_counter()
     M = problem.n_whitened
     L, mu, kappa = problem.factor, problem.mean, problem.kappa
-    z = ca.SX.sym("z", M)
+    # The arm's clearance is one kinematics function mapped over the phases: an MX graph
+    # keeps it (and its derivatives) a single function instead of expanding every phase
+    # (~0.1 s instead of ~4 s of symbolic set-up for 40 phases).
+    robot = any(isinstance(nl, RobotClearance) for nl in problem.nonlinear)
+    z = (ca.MX if robot else ca.SX).sym("z", M)
     v = mu + ca.mtimes(ca.DM(L), z)
     A, lo, hi, ch = _linear_rows(problem)
     g, lbg, ubg = [], [], []
@@ -131,8 +145,15 @@ def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
         lbg.append(np.where(np.isfinite(lo), lo + sig, -np.inf))
         ubg.append(np.where(np.isfinite(hi), hi - sig, np.inf))
     for nl in problem.nonlinear:
+        if isinstance(nl, RobotClearance):
+            g_r, lb_r = _robot_clearance(nl, v, L, kappa)
+            g.append(g_r)
+            lbg.append(lb_r)
+            ubg.append(np.full(lb_r.size, np.inf))
+            continue
         if not isinstance(nl, PointClearance):
-            raise SolverError(f"solve_ipopt handles PointClearance only, got {type(nl)}")
+            raise InvalidInputError("problem.nonlinear", "PointClearance or RobotClearance "
+                                    "(sphere obstacles) constraints", type(nl).__name__)
         n_steps = nl._H.shape[0]
         for t in range(n_steps):
             Ht = ca.DM(nl._H[t])
@@ -151,8 +172,109 @@ def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
     nlp = {"x": z, "f": ca.sumsqr(z), "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
     x0 = np.zeros(M) if z0 is None else np.asarray(z0, float)
     status, zs, iters = _ipopt(nlp, x0, np.concatenate(lbg) if lbg else np.zeros(0),
-                               np.concatenate(ubg) if ubg else np.zeros(0), max_iter, tol)
+                               np.concatenate(ubg) if ubg else np.zeros(0), max_iter, tol,
+                               expand=_EXPAND and not robot)
     return IpoptResult(status, mu + L @ zs, zs, iters, time.perf_counter() - t0)
+
+
+_AXES = {"RX": (1.0, 0.0, 0.0), "RY": (0.0, 1.0, 0.0), "RZ": (0.0, 0.0, 1.0)}
+
+
+def _joint_axis(joint: Any, index: int) -> tuple[float, ...]:
+    """Unit axis of a revolute joint of a Pinocchio model (RX/RY/RZ or unaligned)."""
+    short = joint.shortname()
+    kind = short.removeprefix("JointModel")
+    if kind in _AXES:
+        return _AXES[kind]
+    if kind == "RevoluteUnaligned":
+        a = np.asarray(joint.axis, float)
+        return tuple(float(x) for x in a / np.linalg.norm(a))
+    raise InvalidInputError(f"robot.model.joints[{index}]", "a revolute joint (RX, RY, RZ, "
+                            "RevoluteUnaligned) for the IPOPT robot clearance", short)
+
+
+def _rotation(axis: tuple[float, ...], angle: Any) -> Any:
+    """Rodrigues rotation (3, 3) about a unit axis by a symbolic angle [rad]."""
+    import casadi as ca
+
+    x, y, zz = axis
+    K = ca.DM([[0.0, -zz, y], [zz, 0.0, -x], [-y, x, 0.0]])
+    return ca.DM.eye(3) + ca.sin(angle) * K + (1 - ca.cos(angle)) * ca.mtimes(K, K)
+
+
+def _capsule_sphere_function(clearance: RobotClearance, kappa: float = 0.0,
+                             n_whitened: int = 0) -> Any:
+    """CasADi function ``(q (d,), B (d r,)) -> distances (P,)`` [m] of the clearance's
+    pairs, tightened by ``kappa |(dd/dq) B|`` (``B = H_t L`` column-major; with
+    ``kappa = 0`` B is ignored).
+
+    Forward kinematics ``oMi = oMi[parent] jointPlacement_i R(axis_i, q_i)`` of the
+    Pinocchio model; a capsule (radius r, half length h along its local z) placed by
+    ``oMi[parentJoint] placement``, against a sphere (centre c, radius R):
+    ``d = |a + s (b - a) - c| - r - R``, ``s = clip((c - a).(b - a) / |b - a|^2, 0, 1)``.
+    """
+    import casadi as ca
+
+    checker = clearance.checker
+    robot, scene, pairs = checker.robot, checker.scene, checker.pairs
+    shapes = sorted({o.shape for o in scene.obstacles})
+    if shapes != ["sphere"] or np.any(pairs.is_self):
+        raise InvalidInputError("clearance", "a RobotClearance whose scene has only sphere "
+                                "obstacles and no self-collision pairs (supported: capsule "
+                                "links vs spheres)", f"obstacle shapes {shapes}, "
+                                f"{int(np.sum(pairs.is_self))} self pairs")
+    model = robot.model
+    q = ca.SX.sym("q", model.nq)
+    rot: list[Any] = [ca.DM.eye(3)]
+    pos: list[Any] = [ca.DM.zeros(3)]
+    for i in range(1, model.njoints):
+        parent, X = model.parents[i], model.jointPlacements[i]
+        R = ca.mtimes(rot[parent], ca.DM(X.rotation))
+        pos.append(pos[parent] + ca.mtimes(rot[parent], ca.DM(X.translation)))
+        rot.append(ca.mtimes(R, _rotation(_joint_axis(model.joints[i], i),
+                                          q[model.idx_qs[i]])))
+    geoms = robot.collision_model.geometryObjects
+    out = []
+    for first, second in zip(pairs.first, pairs.second, strict=True):
+        geom = geoms[int(first)]
+        if type(geom.geometry).__name__ != "Capsule":
+            raise InvalidInputError(f"robot.collision_model[{geom.name}]", "a Capsule link "
+                                    "for the IPOPT robot clearance",
+                                    type(geom.geometry).__name__)
+        obstacle = scene.obstacles[int(second) - pairs.n_robot_geoms]
+        j = geom.parentJoint
+        centre = ca.mtimes(rot[j], ca.DM(geom.placement.translation)) + pos[j]
+        half = ca.mtimes(ca.mtimes(rot[j], ca.DM(geom.placement.rotation)),
+                         ca.DM([0.0, 0.0, float(geom.geometry.halfLength)]))
+        a, ab = centre - half, 2 * half
+        c = ca.DM(np.asarray(obstacle.pose)[:3, 3])
+        s = ca.fmin(ca.fmax(ca.dot(c - a, ab) / ca.sumsqr(ab), 0.0), 1.0)
+        out.append(ca.sqrt(ca.sumsqr(a + s * ab - c) + 1e-12)
+                   - float(geom.geometry.radius) - float(obstacle.radius or 0.0))
+    dist = ca.vertcat(*out)
+    B = ca.SX.sym("B", model.nq * n_whitened)
+    if kappa > 0:
+        JB = ca.mtimes(ca.jacobian(dist, q), ca.reshape(B, model.nq, -1))
+        dist = dist - kappa * ca.sqrt(ca.sum2(JB * JB) + 1e-16)
+    return ca.Function("capsule_sphere", [q, B], [dist])
+
+
+def _robot_clearance(clearance: RobotClearance, v: Any, L: FloatArray,
+                     kappa: float) -> tuple[Any, FloatArray]:
+    """Clearance rows ``d(H_t v + c_t) - kappa |(dd/dq) H_t L| >= d_safe`` (n P,), bounds.
+
+    The tightening is the linearised standard deviation of the distance under
+    ``Sigma' = L L^T`` (what the SQP tightens by at its solution)."""
+    import casadi as ca
+
+    kappa = kappa if clearance.chance else 0.0
+    f = _capsule_sphere_function(clearance, kappa, L.shape[1])
+    n, d, M = clearance._H.shape
+    q_all = ca.mtimes(ca.DM(clearance._H.reshape(n * d, M)), v) + ca.DM(clearance._c.ravel())
+    # B_t = H_t L column-major, one column per phase: (d r, n).
+    HL = np.einsum("tdm,mr->trd", clearance._H, L).reshape(n, -1).T
+    dist = ca.vec(f.map(n)(ca.reshape(q_all, d, n), ca.DM(HL)))  # (P n,), phase-major
+    return dist, np.full(dist.shape[0], clearance.d_safe)
 
 
 def _tril(M: int) -> tuple[np.ndarray, np.ndarray]:
