@@ -17,12 +17,12 @@ Accepted dtypes: :data:`BINARY_DTYPES`.
 
 from __future__ import annotations
 
-import json
 import math
 import struct
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
+import orjson
 from pydantic import BaseModel
 
 from promplan.service.errors import InvalidRequest
@@ -65,50 +65,75 @@ def format_from_encoding(encoding: str | None) -> Format:
     return "json"
 
 
+def _check_finite(value: np.ndarray) -> None:
+    if value.dtype.kind in "fc" and not np.isfinite(value).all():
+        raise ValueError("cannot encode an array holding NaN or inf (values must be finite)")
+
+
 def _to_jsonable(value: Any) -> Any:
     if isinstance(value, np.ndarray):
+        _check_finite(value)
         return value.tolist()
     if isinstance(value, BaseModel):  # schema objects nested in a plain dict
         return value.model_dump(mode="python")
     if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return value.item()
+        item = value.item()
+        if isinstance(item, float) and not math.isfinite(item):
+            raise ValueError(f"cannot encode {item!r} (values must be finite)")
+        return item
     raise TypeError(f"cannot encode {type(value).__name__} as JSON")
 
 
-#: One shared encoder (JSONEncoder is stateless between calls): compact, finite only.
-_JSON = json.JSONEncoder(default=_to_jsonable, allow_nan=False, separators=(",", ":"))
+def _non_finite_float(message: Any) -> float | None:
+    """The first non-finite Python float in ``message`` (dicts, lists, tuples, models;
+    arrays are checked where they are encoded), else None."""
+    stack = [message]
+    while stack:
+        value = stack.pop()
+        if type(value) is float:
+            if not math.isfinite(value):
+                return value
+        elif isinstance(value, dict):
+            stack.extend(value.values())
+        elif isinstance(value, (list, tuple)):
+            stack.extend(value)
+        elif isinstance(value, BaseModel):
+            stack.extend(value.__dict__.values())
+    return None
+
+
+def _dumps(message: Any, default: Any) -> bytes:
+    """orjson's compact UTF-8 JSON; ``default`` handles arrays, models and numpy scalars.
+
+    orjson writes a non-finite float as ``null``: when the output holds a ``null``, the
+    message is searched for one, which raises ``ValueError`` (JSON has no NaN or inf).
+    """
+    try:
+        out = orjson.dumps(message, default=default)
+    except orjson.JSONEncodeError as exc:  # a TypeError; keep the hook's own error
+        cause = exc.__cause__
+        if isinstance(cause, (TypeError, ValueError)):
+            raise cause from None
+        raise TypeError(str(exc)) from exc
+    if b"null" in out:
+        bad = _non_finite_float(message)
+        if bad is not None:
+            raise ValueError(f"cannot encode {bad!r} (values must be finite)")
+    return out
 
 
 def encode_json(message: Any) -> bytes:
-    """Encode a message (dicts, lists, numbers, strings, numpy arrays, schema models)."""
-    return _JSON.encode(message).encode()
-
-
-def _reject_constant(name: str) -> Any:
-    raise InvalidRequest(f"JSON constant {name} is not allowed (values must be finite)",
-                         field="payload")
-
-
-#: One shared decoder refusing NaN/Infinity (what ``json.loads(..., parse_constant=)``
-#: would build on every call).
-_DECODER = json.JSONDecoder(parse_constant=_reject_constant)
+    """Encode a message (dicts, lists, numbers, strings, numpy arrays, schema models)
+    as compact JSON; non-finite numbers raise ``ValueError``."""
+    return _dumps(message, _to_jsonable)
 
 
 def decode_json(payload: bytes) -> Any:
-    """Decode JSON bytes; malformed input raises :class:`InvalidRequest` (field ``payload``)."""
+    """Decode JSON bytes (UTF-8, strict: no NaN/Infinity, no BOM); malformed input raises
+    :class:`InvalidRequest` (field ``payload``)."""
     try:
-        if isinstance(payload, str):
-            if payload.startswith("\ufeff"):  # as json.loads
-                raise json.JSONDecodeError("Unexpected UTF-8 BOM (decode using utf-8-sig)",
-                                           payload, 0)
-            text = payload
-        else:
-            raw = bytes(payload)
-            text = raw.decode(json.detect_encoding(raw), "surrogatepass")
-        return _DECODER.decode(text)
-    except InvalidRequest:
-        raise
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        return orjson.loads(payload)
+    except orjson.JSONDecodeError as exc:
         raise InvalidRequest(f"malformed JSON: {exc}", field="payload") from exc
 
 
@@ -161,8 +186,7 @@ def _encode_stripped(value: Any) -> EncodedValue:
             return {_MARK: len(specs) - 1}
         return _to_jsonable(obj)
 
-    encoder = json.JSONEncoder(default=hook, allow_nan=False, separators=(",", ":"))
-    return EncodedValue(encoder.encode(value).encode(), specs, buffers)
+    return EncodedValue(_dumps(value, hook), specs, buffers)
 
 
 def encode_value(value: Any, fmt: Format) -> EncodedValue:
