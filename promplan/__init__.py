@@ -15,6 +15,7 @@ promplan.clients
 
 from promplan.errors import (
     ConvergenceError,
+    DeadlineReached,
     InvalidInputError,
     ModelError,
     NoSolutionFound,
@@ -28,6 +29,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "ConvergenceError",
+    "DeadlineReached",
     "InvalidInputError",
     "ModelError",
     "NoSolutionFound",

@@ -14,6 +14,7 @@ from typing import Any
 
 __all__ = [
     "ConvergenceError",
+    "DeadlineReached",
     "InvalidInputError",
     "ModelError",
     "NoSolutionFound",
@@ -76,6 +77,23 @@ class ConvergenceError(PromplanError):
         self.iterations = iterations
         self.residual = residual
         super().__init__(message)
+
+
+class DeadlineReached(PromplanError):
+    """A computation's time budget ran out and the work was abandoned.
+
+    Attributes
+    ----------
+    stage : str
+        Where the deadline was noticed (``"EM iteration 12"``).
+    late : float
+        How far past the deadline [s] it was noticed.
+    """
+
+    def __init__(self, stage: str, late: float) -> None:
+        self.stage = stage
+        self.late = late
+        super().__init__(f"deadline passed at {stage} ({late * 1e3:.1f} ms late)")
 
 
 class SolverError(PromplanError):

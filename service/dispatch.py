@@ -18,6 +18,7 @@ from pydantic import BaseModel, ValidationError
 
 from promplan.errors import (
     ConvergenceError,
+    DeadlineReached,
     InvalidInputError,
     ModelError,
     NoSolutionFound,
@@ -35,6 +36,7 @@ from promplan.service.codec import (
     encode_value,
 )
 from promplan.service.errors import (
+    DeadlineExceeded,
     InternalError,
     InvalidRequest,
     ServiceError,
@@ -84,6 +86,8 @@ def service_error_from(exc: BaseException, prefix: str = "params") -> ServiceErr
         return InvalidRequest(str(exc), field=f"{prefix}.scene.{exc.field}")
     if isinstance(exc, ModelError):
         return InvalidRequest(str(exc), field=prefix)
+    if isinstance(exc, DeadlineReached):
+        return DeadlineExceeded(str(exc))
     if isinstance(exc, (NoSolutionFound, ConvergenceError)):
         from promplan.service.errors import Infeasible
 

@@ -28,6 +28,7 @@ from typing import Any
 
 from pydantic import BaseModel
 
+from promplan.deadline import Deadline
 from promplan.service.errors import DeadlineExceeded, InvalidRequest
 
 __all__ = [
@@ -89,6 +90,11 @@ class Context:
     def remaining(self) -> float | None:
         """Seconds left before the deadline (None without one)."""
         return None if self.deadline is None else self.deadline - time.time()
+
+    @property
+    def solver_deadline(self) -> Deadline | None:
+        """The deadline as the library's solvers take it (``deadline=``; None: none)."""
+        return None if self.deadline is None else Deadline(self.deadline)
 
     def check_deadline(self, stage: str = "") -> None:
         """Raise :class:`DeadlineExceeded` if the deadline has passed."""
