@@ -10,6 +10,7 @@ strings (a named size that must agree across calls sharing a ``sizes`` dict).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -97,11 +98,10 @@ def as_array(
             describe(value),
         ) from exc
     if shape is not None:
-        expected = _shape_text(shape)
         if arr.ndim != len(shape):
-            raise InvalidInputError(name, f"shape {expected}", f"shape {arr.shape}")
+            raise InvalidInputError(name, f"shape {_shape_text(shape)}", f"shape {arr.shape}")
         for axis, (want, have) in enumerate(zip(shape, arr.shape, strict=True)):
-            if want is None:
+            if want is None or want == have:
                 continue
             if isinstance(want, str):
                 if sizes is None:
@@ -109,13 +109,14 @@ def as_array(
                 if want in sizes and sizes[want] != have:
                     raise InvalidInputError(
                         name,
-                        f"shape {expected} with {want}={sizes[want]} (axis {axis})",
+                        f"shape {_shape_text(shape)} with {want}={sizes[want]} (axis {axis})",
                         f"shape {arr.shape}",
                     )
                 sizes.setdefault(want, have)
-            elif want != have:
-                raise InvalidInputError(name, f"shape {expected}", f"shape {arr.shape}")
-    if finite and np.issubdtype(arr.dtype, np.floating) and not np.all(np.isfinite(arr)):
+            else:
+                raise InvalidInputError(name, f"shape {_shape_text(shape)}",
+                                        f"shape {arr.shape}")
+    if finite and arr.dtype.kind == "f" and not np.isfinite(arr).all():
         n_bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
         raise InvalidInputError(name, "finite values", f"{n_bad} NaN or inf entries")
     return arr
@@ -135,15 +136,16 @@ def check_range(
         x = float(value)
     except (TypeError, ValueError) as exc:
         raise InvalidInputError(name, "a real number", describe(value)) from exc
-    lo_b = "(" if low_open else "["
-    hi_b = ")" if high_open else "]"
-    interval = f"{lo_b}{'-inf' if low is None else low}, {'inf' if high is None else high}{hi_b}"
-    ok = np.isfinite(x)
+    ok = math.isfinite(x)
     if ok and low is not None:
         ok = x > low if low_open else x >= low
     if ok and high is not None:
         ok = x < high if high_open else x <= high
     if not ok:
+        lo_b = "(" if low_open else "["
+        hi_b = ")" if high_open else "]"
+        interval = (f"{lo_b}{'-inf' if low is None else low}, "
+                    f"{'inf' if high is None else high}{hi_b}")
         raise InvalidInputError(name, f"a finite number in {interval}", repr(value))
     return x
 

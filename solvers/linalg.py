@@ -10,6 +10,8 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg as sla
+from scipy.linalg.lapack import dpotrs as _potrs
+from scipy.linalg.lapack import dtrtrs as _trtrs
 
 from promplan.errors import SolverError
 from promplan.validation import FloatArray
@@ -35,10 +37,18 @@ class Cholesky(NamedTuple):
 
     def solve(self, b: FloatArray) -> FloatArray:
         """Solve ``(A + jitter I) x = b`` for x (b: (n,) or (n, k))."""
+        if self.L.size and b.size and b.dtype == np.float64:
+            x, info = _potrs(self.L, b, lower=1)  # LAPACK directly: no wrapper overhead
+            if info == 0:
+                return np.asarray(x)
         return sla.cho_solve((self.L, True), b, check_finite=False)
 
     def solve_lower(self, b: FloatArray) -> FloatArray:
         """Solve ``L x = b`` (whitening)."""
+        if self.L.size and b.size and b.dtype == np.float64:
+            x, info = _trtrs(self.L, b, lower=1)  # LAPACK directly: no wrapper overhead
+            if info == 0:
+                return np.asarray(x)
         return sla.solve_triangular(
             self.L, b, lower=True, check_finite=False
         )
