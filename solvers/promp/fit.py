@@ -40,6 +40,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import scipy.linalg as sla
 
+from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.linalg import cholesky, floor_covariance, symmetrize
@@ -288,6 +289,7 @@ def fit_promp(
     noise_floor: float = 1e-10,
     max_iter: int = 100,
     tol: float = 1e-7,
+    deadline: Deadline | None = None,
 ) -> FitResult:
     """Fit a full-weight ProMP to demonstrations.
 
@@ -319,6 +321,10 @@ def fit_promp(
         EM iteration limit.
     tol : float
         EM stops when L improves by less than ``tol * |L|``.
+    deadline : Deadline, optional
+        Wall-clock budget (:class:`promplan.deadline.Deadline`, absolute ``time.time()``
+        [s]); EM checks it before every iteration (one clock read each). Ridge is one
+        closed-form solve and does not check it. None (default): no budget.
 
     Returns
     -------
@@ -329,6 +335,8 @@ def fit_promp(
     InvalidInputError
         Zero demos, wrong shapes, NaN/inf, mismatched DoF counts, negative weights
         or regularisers, phases outside [0, 1], an unknown method.
+    DeadlineReached
+        EM with ``deadline`` passed before an iteration (stage ``"EM iteration k"``).
     """
     method = check_choice("method", method, ("ridge", "em"))
     if basis is None:
@@ -360,6 +368,7 @@ def fit_promp(
     dsum = float(st.weights.sum())
     n_iter = 0
     for n_iter in range(1, max_iter + 1):
+        check_deadline(deadline, f"EM iteration {n_iter}")
         means, posts, ll = _e_step(st, mu, cov, noise)
         history.append(ll)
         w = means

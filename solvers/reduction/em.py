@@ -15,6 +15,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.reduction.demos import DemoStats, compute_demo_stats
@@ -107,19 +108,23 @@ def check_latent_size(n_latent: int, limit: int, reason: str) -> int:
 
 
 def run_em(stats: DemoStats, model: LatentModel, omega_step: OmegaStep | None,
-           options: EMOptions) -> EMTrace:
+           options: EMOptions, deadline: Deadline | None = None) -> EMTrace:
     """Iterate the weighted EM from ``model`` (see the module docstring).
 
     Parameters
     ----------
     omega_step : callable or None
         ``(stats, posterior moments) -> Omega (d N_f, M)``; None keeps Omega fixed.
+    deadline : Deadline, optional
+        Checked before every E-step (stage ``"EM iteration k"``, k = 1 for the E-step of
+        the initial parameters); raises :class:`~promplan.errors.DeadlineReached`.
     """
     w = stats.weights
     trace: list[float] = []
     converged = False
     n_iter = 0
     while True:
+        check_deadline(deadline, f"EM iteration {n_iter + 1}")
         es = e_step(stats, model)
         ll = es.weighted_loglik(w)
         if not np.isfinite(ll):

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from promplan.deadline import Deadline
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.promp import ProMP
 from promplan.solvers.reduction.demos import DemoStats, ridge_weights
@@ -81,13 +82,14 @@ def fit_joint_space_promp(
     omega_init: Any = None,
     cov_floor: float = COV_FLOOR,
     noise_floor: float = NOISE_FLOOR,
+    deadline: Deadline | None = None,
 ) -> ReducedFit:
     """Fit a joint-space reduced ProMP ``y_t = Omega Phi_t^T v`` by the weighted EM.
 
     Parameters are those of
     :func:`~promplan.solvers.reduction.weighted_em.fit_reduced_promp`, except
     ``n_latent`` = r (1 <= r <= d, the number of synergies) and ``omega_init``
-    of shape (d, r).
+    of shape (d, r) (``deadline=`` included: checked before every EM iteration).
 
     Returns
     -------
@@ -101,6 +103,8 @@ def fit_joint_space_promp(
         Bad demos, weights or options.
     LatentSizeError
         ``n_latent`` outside [1, d].
+    DeadlineReached
+        ``deadline`` passed before an iteration (stage ``"EM iteration k"``).
     """
     b, stats, options = prepare_stats(demos, basis, weights, phases,
                                       EMOptions(max_iter, tol, cov_floor, noise_floor))
@@ -114,7 +118,7 @@ def fit_joint_space_promp(
     def omega_step(s: DemoStats, mom: PosteriorMoments) -> FloatArray:
         return projection_from_joint(update_omega_joint(s, mom, r), nf)
 
-    result = run_em(stats, model, omega_step, options)
+    result = run_em(stats, model, omega_step, options, deadline)
     fitted = result.model
     joint = np.array(fitted.omega[::nf, ::nf])  # kron(Omega, I)[a N_f, b N_f] = Omega[a, b]
     freeze(joint)

@@ -177,7 +177,8 @@ def select_latent_size_em(
     n_folds : int
         Folds of the held-out criterion (2 <= n_folds <= N_d).
     **fit_kwargs
-        Passed to the fit (``basis``, ``tol``, ``max_iter``, ...).
+        Passed to the fit (``basis``, ``tol``, ``max_iter``, ``deadline``, ...; a
+        deadline is checked in every EM iteration of every fit).
 
     Returns
     -------

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from promplan.deadline import Deadline
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.linalg import floor_covariance
@@ -125,6 +126,7 @@ def fit_reduced_promp(
     update_omega: bool = True,
     cov_floor: float = COV_FLOOR,
     noise_floor: float = NOISE_FLOOR,
+    deadline: Deadline | None = None,
 ) -> ReducedFit:
     """Fit a parameter-space reduced ProMP by the weighted EM (math.md, ProMPs DR).
 
@@ -158,6 +160,9 @@ def fit_reduced_promp(
     cov_floor, noise_floor : float
         Relative floor of Sigma_v and Sigma_y, absolute floor of Sigma_y [units^2]
         (see :mod:`promplan.solvers.reduction.mstep`).
+    deadline : Deadline, optional
+        Wall-clock budget (:class:`promplan.deadline.Deadline`, absolute ``time.time()``
+        [s]), checked before every EM iteration (one clock read each); None: no budget.
 
     Returns
     -------
@@ -170,6 +175,8 @@ def fit_reduced_promp(
         Bad demos (shape, NaN), weights (negative, all zero) or options.
     LatentSizeError
         ``n_latent`` outside [1, d N_f].
+    DeadlineReached
+        ``deadline`` passed before an iteration (stage ``"EM iteration k"``).
     """
     b, stats, options = prepare_stats(demos, basis, weights, phases,
                                       EMOptions(max_iter, tol, cov_floor, noise_floor))
@@ -187,7 +194,8 @@ def fit_reduced_promp(
     def omega_step(s: DemoStats, mom: PosteriorMoments) -> FloatArray:
         return update_omega_parameter(s, mom, gram_pinv)
 
-    result = run_em(stats, model, omega_step if update_omega else None, options)
+    result = run_em(stats, model, omega_step if update_omega else None, options,
+                    deadline)
     fitted = result.model
     omega = np.array(fitted.omega)
     promp = ProMP(b, stats.n_dofs, fitted.mean, fitted.cov, fitted.noise_cov,
