@@ -10,6 +10,7 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg as sla
+from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotrs as _potrs
 from scipy.linalg.lapack import dtrtrs as _trtrs
 
@@ -79,14 +80,20 @@ def cholesky(a: FloatArray, *, max_tries: int = 8, base_jitter: float = 1e-12) -
     n = a.shape[0]
     if n == 0:
         return Cholesky(np.zeros((0, 0)), 0.0)
+    L, info = _potrf(a, lower=1, clean=1)  # LAPACK directly: no wrapper overhead
+    if info == 0:
+        return Cholesky(np.asarray(L), 0.0)
+    if info < 0 or not np.isfinite(a).all():
+        raise SolverError(f"Cholesky factorisation of a matrix of size {n} failed "
+                          f"(LAPACK info {info}; finite: {bool(np.isfinite(a).all())})")
     scale = float(np.mean(np.abs(np.diag(a)))) or 1.0
     jitter = 0.0
-    for k in range(max_tries + 1):
-        try:
-            L = np.linalg.cholesky(a + jitter * np.eye(n)) if jitter else np.linalg.cholesky(a)
-            return Cholesky(L, jitter)
-        except np.linalg.LinAlgError:
-            jitter = base_jitter * scale * (100.0**k)
+    eye = np.eye(n)
+    for k in range(max_tries):
+        jitter = base_jitter * scale * (100.0**k)
+        L, info = _potrf(a + jitter * eye, lower=1, clean=1)
+        if info == 0:
+            return Cholesky(np.asarray(L), jitter)
     raise SolverError(f"matrix of size {n} is not positive definite (jitter up to {jitter:.3g})")
 
 
