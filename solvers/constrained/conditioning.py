@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import norm
 
+from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
 from promplan.solvers.constrained.limits import JointLimits, Wall, limit_blocks, wall_blocks
 from promplan.solvers.constrained.problem import (
@@ -125,6 +126,7 @@ def condition_constrained(
     warm_start: WarmStart | None = None,
     covariance: str = "keep",
     scale_steps: int = 8,
+    deadline: Deadline | None = None,
 ) -> ConstrainedResult:
     """Most likely ProMP under via-points, limits, walls and clearance (math.md QP).
 
@@ -162,6 +164,11 @@ def condition_constrained(
         ``result.cov_scale`` reports s.
     scale_steps : int
         Bisection steps for ``covariance="scale"``.
+    deadline : Deadline, optional
+        Wall-clock budget (:class:`promplan.deadline.Deadline`, absolute ``time.time()``
+        [s]), checked in every task via-point iteration, every SQP iteration, before
+        every clearance refinement round and every ``covariance="scale"`` bisection
+        step (one clock read each). None (default): no budget.
 
     Returns
     -------
@@ -172,6 +179,10 @@ def condition_constrained(
     ------
     InvalidInputError
         NaN via-point, unknown DoF, alpha outside (0, 1), malformed limits.
+    DeadlineReached
+        ``deadline`` passed; ``stage`` says where (``"SQP iteration 3"``, ``"clearance
+        refinement round 1"``, ``"covariance scale step 2"``, ``"task via-point
+        iteration 4"``).
     """
     t0 = time.perf_counter()
     from promplan.solvers.promp import ProMP
@@ -203,7 +214,7 @@ def condition_constrained(
     mean, cov = cond.mean, cond.cov
     if task_vps:
         task = TaskViaPointConstraint(promp, robot, task_vps)
-        mean, cov, _ = condition_task_via_points(mean, cov, task)
+        mean, cov, _ = condition_task_via_points(mean, cov, task, deadline=deadline)
         cond = promp.with_params(mean, cov)
         nls = (*nls, task)
     factor = whitening_factor(cov)
@@ -214,18 +225,21 @@ def condition_constrained(
     mean = np.array(mean)
     t1 = time.perf_counter()
     problem = ConstrainedProblem(mean, factor, tuple(blocks), nls, kappa)
-    out = solve_with_refinement(problem, options=options, warm_start=warm_start)
+    out = solve_with_refinement(problem, options=options, warm_start=warm_start,
+                                deadline=deadline)
     scale = 1.0
     iterations, qp_solves = out.iterations, out.qp_solves
     if covariance == "scale" and kappa > 0 and out.status != "solved":
         # Largest s in (0, 1) for which the tightening kappa s sigma can be met; the
         # mean's objective is unchanged by s (a constant factor), only the tightening.
         lo, hi, best = 0.0, 1.0, None
-        for _ in range(scale_steps):
+        for step in range(1, scale_steps + 1):
+            check_deadline(deadline, f"covariance scale step {step}")
             s = 0.5 * (lo + hi)
             trial = solve_with_refinement(
                 ConstrainedProblem(mean, factor, tuple(blocks), nls, kappa * s),
-                options=options, warm_start=out.warm_start if best is None else best.warm_start)
+                options=options, warm_start=out.warm_start if best is None else best.warm_start,
+                deadline=deadline)
             iterations += trial.iterations
             qp_solves += trial.qp_solves
             if trial.status == "solved":

@@ -43,7 +43,8 @@ def condition_contextual_constrained(
         Built on ``model.promp`` (same basis), or per context by the callable.
     **kwargs
         Every other argument of :func:`condition_constrained` (via_points, limits,
-        walls, alpha, steps, robot, options, warm_start, covariance).
+        walls, alpha, steps, robot, options, warm_start, covariance, deadline: a
+        :class:`~promplan.deadline.Deadline` checked in the solver's iterations).
 
     Returns
     -------

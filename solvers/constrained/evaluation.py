@@ -18,6 +18,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
 from promplan.solvers.constrained.clearance import PointClearance
 from promplan.solvers.constrained.limits import JointLimits, Wall
@@ -71,6 +72,7 @@ def estimate_violation_rate(
     n_samples: int = 10_000,
     rng: np.random.Generator | None = None,
     chunk: int = 2000,
+    deadline: Deadline | None = None,
 ) -> ViolationReport:
     """Sample ``n_samples`` paths of ``promp`` and measure constraint violations.
 
@@ -88,6 +90,9 @@ def estimate_violation_rate(
         Default ``default_rng(0)`` (reproducible).
     chunk : int
         Samples per batch (memory bound).
+    deadline : Deadline, optional
+        Wall-clock budget (:class:`promplan.deadline.Deadline`), checked before every
+        batch (stage ``"violation sampling sample i"``); None: no budget.
 
     Returns
     -------
@@ -111,6 +116,7 @@ def estimate_violation_rate(
 
     done = 0
     while done < n:
+        check_deadline(deadline, f"violation sampling sample {done}")
         s = min(chunk, n - done)
         v = promp.sample_params(s, rng)
         if lims is not None:

@@ -35,13 +35,16 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from promplan.errors import InvalidInputError, SolverError
+from promplan.deadline import Deadline, check_deadline
+from promplan.errors import DeadlineReached, InvalidInputError, SolverError
 from promplan.solvers.constrained.clearance import PointClearance
 from promplan.solvers.constrained.problem import ConstrainedProblem
 from promplan.solvers.constrained.robot_clearance import RobotClearance
 from promplan.validation import FloatArray
 
 _EXPAND = True
+#: IPOPT's return statuses for a time limit (``max_wall_time`` / ``max_cpu_time``).
+_TIME_LIMIT = ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
 
 __all__ = ["FrankResult", "IpoptResult", "solve_frank", "solve_ipopt"]
 
@@ -73,26 +76,36 @@ class FrankResult(NamedTuple):
 
 def _ipopt(nlp: dict[str, Any], x0: FloatArray, lbg: FloatArray, ubg: FloatArray,
            max_iter: int, tol: float, lbfgs: bool = False,
-           timing: list[float] | None = None, expand: bool = _EXPAND
-           ) -> tuple[str, FloatArray, int]:
+           timing: list[float] | None = None, expand: bool = _EXPAND,
+           deadline: Deadline | None = None) -> tuple[str, FloatArray, int]:
+    """Build and run IPOPT; with a ``deadline``, IPOPT's ``max_wall_time`` is the time
+    left [s] when the solver is built, and a time-limit exit raises DeadlineReached."""
     import casadi as ca
 
     opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "expand": expand,
                             "ipopt.max_iter": max_iter, "ipopt.tol": tol, "ipopt.sb": "yes"}
     if lbfgs:
         opts["ipopt.hessian_approximation"] = "limited-memory"
+    if deadline is not None:
+        check_deadline(deadline, "IPOPT set-up")
+        opts["ipopt.max_wall_time"] = max(deadline.remaining(), 1e-6)
     try:
         t0 = time.perf_counter()
         solver = ca.nlpsol("solver", "ipopt", nlp, opts)
         t1 = time.perf_counter()
+        check_deadline(deadline, "IPOPT set-up")
         sol = solver(x0=x0, lbg=lbg, ubg=ubg)
         if timing is not None:
             timing[:] = [t1 - t0, time.perf_counter() - t1]
     except RuntimeError as exc:
         raise SolverError(f"IPOPT failed: {exc}") from exc
     stats = solver.stats()
+    iterations = int(stats.get("iter_count", 0))
     status = "solved" if stats.get("success") else str(stats.get("return_status"))
-    return status, np.asarray(sol["x"]).ravel(), int(stats.get("iter_count", 0))
+    if deadline is not None and status in _TIME_LIMIT:
+        raise DeadlineReached(f"IPOPT iteration {iterations} ({status})",
+                              max(-deadline.remaining(), 0.0))
+    return status, np.asarray(sol["x"]).ravel(), iterations
 
 
 def _linear_rows(problem: ConstrainedProblem) -> tuple[FloatArray, FloatArray, FloatArray,
@@ -109,7 +122,8 @@ def _linear_rows(problem: ConstrainedProblem) -> tuple[FloatArray, FloatArray, F
 
 
 def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
-                max_iter: int = 500, tol: float = 1e-10) -> IpoptResult:
+                max_iter: int = 500, tol: float = 1e-10,
+                deadline: Deadline | None = None) -> IpoptResult:
     """Solve the SQP's problem (fixed covariance) with IPOPT.
 
     Parameters
@@ -121,9 +135,16 @@ def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
     z0 : (M,) array, optional
         Whitened start point (default 0, the conditioned mean).
     max_iter, tol : IPOPT settings.
+    deadline : Deadline, optional
+        Wall-clock budget (:class:`promplan.deadline.Deadline`): checked before and
+        after the symbolic set-up; IPOPT's ``max_wall_time`` is set to the time left
+        [s], and its time-limit exit raises
+        :class:`~promplan.errors.DeadlineReached` (stage ``"IPOPT iteration k"``).
+        None: no budget.
     """
     import casadi as ca
 
+    check_deadline(deadline, "IPOPT problem build")
     t0 = time.perf_counter()
     M = problem.n_whitened
     L, mu, kappa = problem.factor, problem.mean, problem.kappa
@@ -173,7 +194,7 @@ def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
     x0 = np.zeros(M) if z0 is None else np.asarray(z0, float)
     status, zs, iters = _ipopt(nlp, x0, np.concatenate(lbg) if lbg else np.zeros(0),
                                np.concatenate(ubg) if ubg else np.zeros(0), max_iter, tol,
-                               expand=_EXPAND and not robot)
+                               expand=_EXPAND and not robot, deadline=deadline)
     return IpoptResult(status, mu + L @ zs, zs, iters, time.perf_counter() - t0)
 
 
@@ -292,6 +313,7 @@ def solve_frank(
     max_iter: int = 500,
     tol: float = 1e-8,
     exact_hessian: bool = False,
+    deadline: Deadline | None = None,
 ) -> FrankResult:
     """Frank et al.'s KL objective over mean and Cholesky factor, solved by IPOPT.
 
@@ -311,16 +333,24 @@ def solve_frank(
     exact_hessian : bool
         IPOPT's exact Hessian instead of the limited-memory (L-BFGS) one (converges in
         fewer iterations at a much higher symbolic set-up cost).
+    deadline : Deadline, optional
+        As for :func:`solve_ipopt` (IPOPT's ``max_wall_time`` from the time left).
 
     Returns
     -------
     FrankResult
+
+    Raises
+    ------
+    DeadlineReached
+        ``deadline`` passed during the set-up or IPOPT's time limit was hit.
     """
     import casadi as ca
     from scipy.stats import norm
 
     from promplan.solvers.linalg import cholesky, gaussian_kl
 
+    check_deadline(deadline, "IPOPT problem build")
     t0 = time.perf_counter()
     M = prior_mean.shape[0]
     kappa = float(norm.ppf(1 - alpha))
@@ -379,7 +409,8 @@ def solve_frank(
     x0 = np.concatenate([prior_mean, L0[rows, cols]])
     timing = [0.0, 0.0]
     status, xs, iters = _ipopt(nlp, x0, np.asarray(lbg, float), np.asarray(ubg, float),
-                               max_iter, tol, lbfgs=not exact_hessian, timing=timing)
+                               max_iter, tol, lbfgs=not exact_hessian, timing=timing,
+                               deadline=deadline)
     mean = xs[:M]
     Ls = np.zeros((M, M))
     Ls[rows, cols] = xs[M:]

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from promplan.deadline import Deadline, check_deadline
 from promplan.solvers.constrained.problem import ConstrainedProblem, NonlinearConstraint
 from promplan.solvers.constrained.result import WarmStart
 from promplan.solvers.constrained.sqp import SolveOutcome, SQPOptions, solve_constrained_problem
@@ -73,6 +74,7 @@ def solve_with_refinement(
     *,
     options: SQPOptions | None = None,
     warm_start: WarmStart | None = None,
+    deadline: Deadline | None = None,
 ) -> SolveOutcome:
     """:func:`solve_constrained_problem`, then verify and refine between grid phases.
 
@@ -83,6 +85,10 @@ def solve_with_refinement(
         ``refinement_rounds`` bounds the re-solves.
     warm_start : WarmStart, optional
         May carry refined phases of an earlier, similar request.
+    deadline : Deadline, optional
+        Checked in every SQP iteration of every solve and before every refinement
+        round (stage ``"clearance refinement round k"``); raises
+        :class:`~promplan.errors.DeadlineReached`. None: no budget.
 
     Returns
     -------
@@ -95,11 +101,13 @@ def solve_with_refinement(
     """
     options = options or SQPOptions()
     if not any(_checkable(nl) for nl in problem.nonlinear):
-        return solve_constrained_problem(problem, options=options, warm_start=warm_start)
+        return solve_constrained_problem(problem, options=options, warm_start=warm_start,
+                                         deadline=deadline)
     added = _previous_phases(problem, warm_start)
     if added:
         problem = _with_phases(problem, added)
-    out = solve_constrained_problem(problem, options=options, warm_start=warm_start)
+    out = solve_constrained_problem(problem, options=options, warm_start=warm_start,
+                                    deadline=deadline)
     iterations, qp_solves, solve_time = out.iterations, out.qp_solves, out.solve_time
     swept = bound = float("inf")
     status, message = out.status, out.message
@@ -123,8 +131,10 @@ def solve_with_refinement(
             break
         for i, x in bad.items():
             added[i] = np.union1d(added.get(i, np.zeros(0)), x)
+        check_deadline(deadline, f"clearance refinement round {round_ + 1}")
         problem = _with_phases(problem, bad)
-        out = solve_constrained_problem(problem, options=options, warm_start=out.warm_start)
+        out = solve_constrained_problem(problem, options=options, warm_start=out.warm_start,
+                                        deadline=deadline)
         iterations += out.iterations
         qp_solves += out.qp_solves
         solve_time += out.solve_time

@@ -21,6 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from promplan.deadline import Deadline, check_deadline
 from promplan.solvers.constrained.infeasibility import conflicts_from_rows, find_conflicting_rows
 from promplan.solvers.constrained.problem import ConstrainedProblem, ConstraintBlock
 from promplan.solvers.constrained.qp import QPOptions, WhitenedQP, solve_whitened_qp
@@ -178,6 +179,7 @@ def solve_constrained_problem(
     *,
     options: SQPOptions | None = None,
     warm_start: WarmStart | None = None,
+    deadline: Deadline | None = None,
 ) -> SolveOutcome:
     """Solve a :class:`ConstrainedProblem` (QP if purely linear, SQP otherwise).
 
@@ -187,12 +189,21 @@ def solve_constrained_problem(
     options : SQPOptions
     warm_start : WarmStart, optional
         From a previous result with the same linear constraint layout.
+    deadline : Deadline, optional
+        Wall-clock budget (:class:`promplan.deadline.Deadline`, absolute ``time.time()``
+        [s]), checked before every SQP iteration (each one QP with its cutting-plane
+        rounds); None: no budget.
 
     Returns
     -------
     SolveOutcome
         ``status`` in {"solved", "infeasible", "not_converged", "solver_failed"}; on
         infeasibility ``conflicts`` names the constraints (grouped rows).
+
+    Raises
+    ------
+    DeadlineReached
+        ``deadline`` passed before an iteration (stage ``"SQP iteration k"``).
     """
     options = options or SQPOptions()
     t0 = time.perf_counter()
@@ -218,6 +229,7 @@ def solve_constrained_problem(
     conflicts: tuple[Conflict, ...] = ()
     it = 0
     for it in range(1, options.max_iterations + 1):
+        check_deadline(deadline, f"SQP iteration {it}")
         v = problem.params_from_whitened(z)
         nl_blocks = _nonlinear_blocks(problem, v, evaluate=False) if has_nl else []
         nl_qp = whiten_blocks(problem.mean, L, nl_blocks, problem.kappa)

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
 from promplan.solvers.constrained.problem import ConstraintBlock, Linearization
 from promplan.solvers.gaussian import condition_gaussian
@@ -130,12 +131,15 @@ class TaskViaPointConstraint:
 def condition_task_via_points(mean: FloatArray, cov: FloatArray,
                               constraint: TaskViaPointConstraint, *,
                               iterations: int = 20, tolerance: float = 1e-9,
+                              deadline: Deadline | None = None,
                               ) -> tuple[FloatArray, FloatArray, float]:
     """Condition N(mean, cov) on the task-space via-points, linearised and iterated.
 
     Each iteration conditions the *prior* on ``J (v - v_k) = p* - p(v_k)`` (the
     linearisation at the current posterior mean v_k), which converges to the mode of
     the posterior on the nonlinear constraint when the Gauss-Newton steps converge.
+    ``deadline`` (optional :class:`~promplan.deadline.Deadline`) is checked before every
+    iteration (stage ``"task via-point iteration k"``).
 
     Returns
     -------
@@ -147,7 +151,8 @@ def condition_task_via_points(mean: FloatArray, cov: FloatArray,
     v = mean.copy()
     post_mean, post_cov = mean, cov
     resid = np.inf
-    for _ in range(iterations):
+    for k in range(1, iterations + 1):
+        check_deadline(deadline, f"task via-point iteration {k}")
         lin = constraint.linearize(v)
         resid = float(np.abs(lin.values - lin.lower).max())
         if resid <= tolerance:
