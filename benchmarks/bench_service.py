@@ -21,6 +21,7 @@ import numpy as np
 
 import promplan
 from benchmarks.common import median_time, print_table
+from benchmarks.zenoh_floor import small_promp
 
 _ROOT = str(Path(promplan.__file__).resolve().parent.parent)
 
@@ -31,11 +32,20 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _server_env() -> dict[str, str]:
+    """Environment of a server process: this checkout importable, single-threaded BLAS
+    (as ``promplan serve`` sets for itself)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [_ROOT, *filter(None, [os.environ.get("PYTHONPATH")])]))
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(var, "1")
+    return env
+
+
 def _start_server(workers: int, inline_bytes: int = 65_536
                   ) -> tuple[subprocess.Popen[str], str]:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [_ROOT, *filter(None, [os.environ.get("PYTHONPATH")])]))
+    env = _server_env()
     proc = subprocess.Popen([sys.executable, "-m", "promplan", "serve", "--workers",
                              str(workers), "--listen", endpoint, "--max-queue", "256",
                              "--inline-bytes", str(inline_bytes)],
@@ -67,12 +77,44 @@ def _call_times(fn: Any, n: int, warmup: int = 50) -> tuple[float, float]:
     return statistics.median(samples), statistics.fmean(samples)
 
 
-def _small_promp() -> Any:
-    from promplan.solvers.promp import fit_promp
+def _floor_round_trips(number: int, cond_lib: float) -> list[list[Any]]:
+    """Rows of the zenoh-python reference servers (:mod:`benchmarks.zenoh_floor`)."""
+    import zenoh
 
-    t = np.linspace(0, 1, 50)
-    demos = [np.stack([np.sin(2 * t + 0.1 * k), np.cos(t) + 0.05 * k], 1) for k in range(8)]
-    return fit_promp(demos, 5).promp
+    from promplan.service.config import client_config
+
+    rows = []
+    for mode, label, in_process in (
+            ("echo", "zenoh-python floor: a queryable replying 1.5 kB, no work", 0.0),
+            ("condition", "zenoh-python + ProMP.condition, no promplan envelope or "
+             "validation (json)", cond_lib)):
+        endpoint = f"tcp/127.0.0.1:{_free_port()}"
+        proc = subprocess.Popen([sys.executable, "-m", "benchmarks.zenoh_floor", endpoint,
+                                 mode], stdin=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, env=_server_env())
+        try:
+            assert proc.stderr is not None
+            for line in proc.stderr:
+                if "ready" in line:
+                    break
+            with zenoh.open(client_config(None, connect=[endpoint])) as session:
+                payload = b'{"phase":1.0,"value":[0.3,0.2]}'
+
+                def once(session: Any = session, payload: bytes = payload) -> None:
+                    for reply in session.get("floor/x", payload=payload, timeout=10):
+                        if reply.ok is None:
+                            raise RuntimeError("reference server error")
+                        reply.ok.payload.to_bytes()
+
+                time.sleep(0.3)  # the connection is up
+                median, mean = _call_times(once, number)
+            rows.append([label, in_process * 1e3, median * 1e3,
+                         (median - in_process) * 1e3, mean * 1e3])
+        finally:
+            assert proc.stdin is not None
+            proc.stdin.close()
+            proc.wait(30)
+    return rows
 
 
 def _round_trips(quick: bool) -> None:
@@ -81,14 +123,14 @@ def _round_trips(quick: bool) -> None:
     from promplan.service.operations.promp import model_from_promp
     from promplan.solvers.promp import Observation
 
-    promp = _small_promp()
+    promp = small_promp()
     obs = [Observation(1.0, np.array([0.3, 0.2]))]
     params: dict[str, Any] = {"promp": model_from_promp(promp),
                               "observations": [{"phase": 1.0, "value": [0.3, 0.2]}]}
     number = 300 if quick else 1500
     info_lib = _call_times(lambda: call("info", {}), number)[0]
     cond_lib = _call_times(lambda: promp.condition(obs), number)[0]
-    rows = []
+    rows = _floor_round_trips(number, cond_lib)
     for path, inline_bytes in (("dispatch thread", 65_536), ("worker process", 0)):
         proc, endpoint = _start_server(1, inline_bytes)
         try:
