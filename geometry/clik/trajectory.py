@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from promplan.deadline import Deadline, check_deadline
 from promplan.geometry.clik.results import IKResult, TrajectoryIKResult
 from promplan.geometry.clik.solver import CLIKOptions, CLIKSolver
 from promplan.geometry.robot import Robot
@@ -33,6 +34,7 @@ def solve_clik_trajectory(
     frame: str | Sequence[str] | None = None,
     options: CLIKOptions | None = None,
     dt: float | None = None,
+    deadline: Deadline | None = None,
 ) -> TrajectoryIKResult:
     """Joint trajectory tracking a task-space trajectory of ``frame``.
 
@@ -50,11 +52,19 @@ def solve_clik_trajectory(
     options : CLIKOptions, optional
     dt : float > 0 [s], optional
         Sampling period; bounds each joint step by ``v_max dt``.
+    deadline : Deadline, optional
+        Wall-clock budget (:class:`promplan.deadline.Deadline`, absolute ``time.time()``
+        [s]), checked before every waypoint's solve; None: no budget.
 
     Returns
     -------
     TrajectoryIKResult
         One row per waypoint.
+
+    Raises
+    ------
+    DeadlineReached
+        ``deadline`` passed before a waypoint (stage ``"CLIK waypoint k"``).
     """
     solver = CLIKSolver(robot, frame, options)
     k_frames = len(solver.frames)
@@ -74,6 +84,7 @@ def solve_clik_trajectory(
     q = solver.start_configuration(q0)
     results: list[IKResult] = []
     for k, (p, R) in enumerate(targets):
+        check_deadline(deadline, f"CLIK waypoint {k}")
         lo, hi = robot.q_min, robot.q_max
         if dt is not None and k > 0:
             lo = np.maximum(lo, q - robot.v_max * dt)

@@ -15,8 +15,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from promplan.deadline import Deadline
 from promplan.errors import InvalidInputError
 from promplan.geometry.collision.backend import CollisionBackend, make_backend
+from promplan.geometry.collision.batching import (
+    chunks,
+    join_arrays,
+    join_distances,
+    map_chunks,
+)
 from promplan.geometry.collision.jacobians import (
     SELECTIONS,
     point_distance_gradients,
@@ -109,20 +116,29 @@ class CollisionChecker:
 
     # -- queries ------------------------------------------------------------------
 
-    def waypoint_collisions(self, Q: Any) -> npt.NDArray[np.bool_]:
-        """(N,) True where any checked pair collides at waypoint ``Q[i]`` (Q: (N, n) [rad])."""
-        out = self.backend.waypoint_collisions(self._configurations(Q))
+    def waypoint_collisions(self, Q: Any, *, deadline: Deadline | None = None
+                            ) -> npt.NDArray[np.bool_]:
+        """(N,) True where any checked pair collides at waypoint ``Q[i]`` (Q: (N, n) [rad]).
+
+        ``deadline`` (optional :class:`~promplan.deadline.Deadline`) is checked before
+        every chunk of :data:`~promplan.geometry.collision.batching.CHUNK` waypoints.
+        """
+        out = join_arrays(map_chunks(self.backend.waypoint_collisions,
+                                     self._configurations(Q), deadline, "collision check"))
         freeze(out)
         return out
 
-    def in_collision(self, Q: Any, *, swept_resolution: Any = None) -> bool:
+    def in_collision(self, Q: Any, *, swept_resolution: Any = None,
+                     deadline: Deadline | None = None) -> bool:
         """Yes/no: does the trajectory ``Q (N, n)`` collide (at or between waypoints)?
 
         ``swept_resolution``: None (waypoints only), a max joint step [rad], or a
         :class:`SweptResolution` (joint step, Cartesian step or conservative advancement).
+        ``deadline``: see :meth:`check`.
         """
         Qc = self._configurations(Q)
-        if self.backend.any_collision(Qc):
+        if any(self.backend.any_collision(part)
+               for part in chunks(Qc, deadline, "collision check")):
             return True
         if swept_resolution is None:
             return False
@@ -130,13 +146,16 @@ class CollisionChecker:
         bound = self._motion_bound(res)
         if res.mode == "conservative" and bound is not None:
             _, first, _ = advance_conservatively(self.backend, Qc, res.step, bound,
-                                                 stop_at_first=True)
+                                                 stop_at_first=True, deadline=deadline)
             return bool(np.any(~np.isnan(first)))
         Qs, _, _, _ = interior_configurations(Qc, res, bound)
-        return bool(len(Qs)) and self.backend.any_collision(Qs)
+        return bool(len(Qs)) and any(
+            self.backend.any_collision(part)
+            for part in chunks(Qs, deadline, "swept collision check"))
 
     def check(self, Q: Any, *, distances: bool = True, witnesses: bool = True,
-              swept_resolution: Any = None) -> TrajectoryCollisionReport:
+              swept_resolution: Any = None,
+              deadline: Deadline | None = None) -> TrajectoryCollisionReport:
         """Flags (and signed distances, witness points, normals) of every pair per waypoint.
 
         Parameters
@@ -150,23 +169,41 @@ class CollisionChecker:
             With distances: also witness points and normals.
         swept_resolution : None | float | SweptResolution
             Check between waypoints too (a float is a max joint step [rad]).
+        deadline : Deadline, optional
+            Wall-clock budget (:class:`promplan.deadline.Deadline`, absolute
+            ``time.time()`` [s]): the waypoints (and swept interior configurations) go to
+            the backend in chunks of
+            :data:`~promplan.geometry.collision.batching.CHUNK`, the deadline checked
+            before each (stage ``"collision check waypoint i"``, ``"swept collision check
+            waypoint i"``, ``"conservative advancement step k"``). None: one batch, no
+            budget. Results are identical either way.
 
         Returns
         -------
         TrajectoryCollisionReport
+
+        Raises
+        ------
+        DeadlineReached
+            ``deadline`` passed before a chunk.
         """
         Qc = self._configurations(Q)
+        stage = "collision check"
         if distances:
-            arrays = self.backend.distances(Qc, witnesses=witnesses)
+            arrays = join_distances(map_chunks(
+                lambda part: self.backend.distances(part, witnesses=witnesses), Qc,
+                deadline, stage))
             pair_collision = arrays.distance <= 0.0
             fields = arrays
         else:
-            pair_collision = self.backend.pair_collisions(Qc)
+            pair_collision = join_arrays(map_chunks(self.backend.pair_collisions, Qc,
+                                                    deadline, stage))
             fields = None
         swept: SweptReport | None = None
         if swept_resolution is not None:
             res = SweptResolution.coerce(swept_resolution)
-            swept = check_swept(self.backend, Qc, res, pair_collision, self._motion_bound(res))
+            swept = check_swept(self.backend, Qc, res, pair_collision, self._motion_bound(res),
+                                deadline=deadline)
         in_collision: npt.NDArray[np.bool_] = np.any(pair_collision, axis=1)
         out = TrajectoryCollisionReport(
             backend=self.backend.name, pairs=self.pairs, in_collision=in_collision,
@@ -179,7 +216,8 @@ class CollisionChecker:
                              out.point_robot, out.point_other, out.normal) if a is not None))
         return out
 
-    def distance_jacobians(self, Q: Any, *, select: str = "closest") -> DistanceJacobians:
+    def distance_jacobians(self, Q: Any, *, select: str = "closest",
+                           deadline: Deadline | None = None) -> DistanceJacobians:
         """Signed distances and ``d distance / dq`` of selected pairs at every waypoint.
 
         Parameters
@@ -188,6 +226,8 @@ class CollisionChecker:
         select : str
             ``"closest"`` (K = 1 pair per waypoint), ``"per_geometry"`` (the closest pair
             of each moving robot geometry) or ``"all"`` (K = P).
+        deadline : Deadline, optional
+            Checked before every chunk of waypoints (see :meth:`check`).
 
         Returns
         -------
@@ -197,10 +237,18 @@ class CollisionChecker:
         """
         check_choice("select", select, SELECTIONS)
         Qc = self._configurations(Q)
-        arrays = self.backend.distances(Qc, witnesses=True)
-        cols = select_pairs(arrays.distance, self.pairs, select)
-        jac = point_distance_gradients(self.robot, Qc, self.pairs, arrays, cols)
-        dist = np.take_along_axis(arrays.distance, cols, axis=1)
+
+        def one(part: FloatArray) -> DistanceJacobians:
+            arrays = self.backend.distances(part, witnesses=True)
+            cols = select_pairs(arrays.distance, self.pairs, select)
+            jac = point_distance_gradients(self.robot, part, self.pairs, arrays, cols)
+            return DistanceJacobians(np.take_along_axis(arrays.distance, cols, axis=1), jac,
+                                     cols, self.pairs)
+
+        parts = map_chunks(one, Qc, deadline, "distance Jacobians")
+        dist = join_arrays([p.distance for p in parts])
+        jac = join_arrays([p.jacobian for p in parts])
+        cols = join_arrays([p.pair_index for p in parts])
         freeze(dist, jac, cols)
         return DistanceJacobians(dist, jac, cols, self.pairs)
 
@@ -227,28 +275,29 @@ def get_checker(robot: Robot, scene: Scene, *, backend: str = "coal",
 
 def check_trajectory(robot: Robot, scene: Scene, Q: Any, *, backend: str = "coal",
                      distances: bool = True, witnesses: bool = True,
-                     swept_resolution: Any = None,
-                     self_collision: bool = False) -> TrajectoryCollisionReport:
+                     swept_resolution: Any = None, self_collision: bool = False,
+                     deadline: Deadline | None = None) -> TrajectoryCollisionReport:
     """Collision flags, signed distances, witness points and normals along ``Q (N, n)``.
 
-    See :meth:`CollisionChecker.check`; the checker is cached per (robot, scene, backend,
-    self_collision).
+    See :meth:`CollisionChecker.check` (``deadline``: checked per chunk of waypoints);
+    the checker is cached per (robot, scene, backend, self_collision).
     """
     return get_checker(robot, scene, backend=backend, self_collision=self_collision).check(
-        Q, distances=distances, witnesses=witnesses, swept_resolution=swept_resolution)
+        Q, distances=distances, witnesses=witnesses, swept_resolution=swept_resolution,
+        deadline=deadline)
 
 
 def trajectory_in_collision(robot: Robot, scene: Scene, Q: Any, *, backend: str = "coal",
-                            swept_resolution: Any = None,
-                            self_collision: bool = False) -> bool:
+                            swept_resolution: Any = None, self_collision: bool = False,
+                            deadline: Deadline | None = None) -> bool:
     """Yes/no fast path: does ``Q (N, n)`` collide (see :meth:`CollisionChecker.in_collision`)."""
     return get_checker(robot, scene, backend=backend, self_collision=self_collision
-                       ).in_collision(Q, swept_resolution=swept_resolution)
+                       ).in_collision(Q, swept_resolution=swept_resolution, deadline=deadline)
 
 
 def distance_jacobians(robot: Robot, scene: Scene, Q: Any, *, backend: str = "coal",
-                       select: str = "closest",
-                       self_collision: bool = False) -> DistanceJacobians:
+                       select: str = "closest", self_collision: bool = False,
+                       deadline: Deadline | None = None) -> DistanceJacobians:
     """Distances and their joint Jacobians (see :meth:`CollisionChecker.distance_jacobians`)."""
     return get_checker(robot, scene, backend=backend, self_collision=self_collision
-                       ).distance_jacobians(Q, select=select)
+                       ).distance_jacobians(Q, select=select, deadline=deadline)

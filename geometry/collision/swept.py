@@ -34,8 +34,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError, ModelError
 from promplan.geometry.collision.backend import CollisionBackend
+from promplan.geometry.collision.batching import join_arrays, map_chunks
 from promplan.geometry.collision.results import SweptReport
 from promplan.geometry.collision.shapes import geometry_extent
 from promplan.validation import FloatArray, check_range, freeze
@@ -208,23 +210,27 @@ def interior_configurations(
 
 
 def check_swept(backend: CollisionBackend, Q: FloatArray, resolution: SweptResolution,
-                waypoint_pairs: npt.NDArray[np.bool_], bound: FloatArray | None,
-                ) -> SweptReport:
+                waypoint_pairs: npt.NDArray[np.bool_], bound: FloatArray | None, *,
+                deadline: Deadline | None = None) -> SweptReport:
     """Swept check of every segment of ``Q (N, n)``.
 
     ``waypoint_pairs (N, P)`` are the pair flags at the waypoints (the segment endpoints).
-    Fixed subdivision: interior configurations are checked in one batched yes/no call,
-    then per pair only where something collides. Conservative mode: see the module text.
+    Fixed subdivision: interior configurations are checked in one batched yes/no call
+    (in chunks with a ``deadline`` check before each, when one is given), then per pair
+    only where something collides. Conservative mode: see the module text.
     """
     N, P = waypoint_pairs.shape
     n_seg = max(N - 1, 0)
     if resolution.mode == "conservative":
         if bound is None:
             raise InvalidInputError("bound", "motion_bound_matrix(robot)", "None")
-        n, first, pair = advance_conservatively(backend, Q, resolution.step, bound)
+        n, first, pair = advance_conservatively(backend, Q, resolution.step, bound,
+                                                deadline=deadline)
     else:
         Qs, seg, s, n = interior_configurations(Q, resolution, bound)
-        hit = backend.waypoint_collisions(Qs) if len(Qs) else np.zeros(0, dtype=bool)
+        hit = join_arrays(map_chunks(backend.waypoint_collisions, Qs, deadline,
+                                     "swept collision check")) if len(Qs) \
+            else np.zeros(0, dtype=bool)
         pair = np.zeros((n_seg, P), dtype=bool)
         first = np.full(n_seg, np.nan)
         if np.any(hit):
@@ -260,12 +266,15 @@ def pair_rate_matrix(bound: FloatArray, first: npt.NDArray[np.int64],
 def advance_conservatively(
     backend: CollisionBackend, Q: FloatArray, tolerance: float, bound: FloatArray, *,
     stop_at_first: bool = False, max_iterations: int = 100_000,
+    deadline: Deadline | None = None,
 ) -> tuple[npt.NDArray[np.int64], FloatArray, npt.NDArray[np.bool_]]:
     """Conservative advancement along every segment of ``Q (N, n)`` (interiors only).
 
     All segments advance together, one batched distance call per iteration. A pair that
     comes within ``tolerance`` is recorded and leaves the step computation, so the others
     keep advancing (per-pair flags over the whole segment) unless ``stop_at_first``.
+    ``deadline`` (optional :class:`~promplan.deadline.Deadline`) is checked before every
+    batched call (stage ``"conservative advancement step k"``).
 
     Returns
     -------
@@ -287,9 +296,10 @@ def advance_conservatively(
     s = np.zeros(n_seg)
     pending = rate > 0  # pairs whose status on the segment is still open
     active = np.flatnonzero(pending.any(axis=1))
-    for _ in range(max_iterations):
+    for it in range(1, max_iterations + 1):
         if active.size == 0:
             break
+        check_deadline(deadline, f"conservative advancement step {it}")
         d = backend.distances(Q[active] + s[active, None] * dQ[active],
                               witnesses=False).distance
         steps[active] += 1

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from promplan.deadline import Deadline
 from promplan.geometry.validation.clearance import compute_pair_minima
 from promplan.geometry.validation.report import (
     ContactSummary,
@@ -161,20 +162,21 @@ def summarize_contacts(sim: SimulationModel, trace: SimulationTrace, tolerance: 
 
 
 def summarize_clearances(sim: SimulationModel, trace: SimulationTrace,
-                         contacts: Sequence[ContactSummary], threshold: float, cap: float
-                         ) -> tuple[PairClearance, ...]:
+                         contacts: Sequence[ContactSummary], threshold: float, cap: float,
+                         deadline: Deadline | None = None) -> tuple[PairClearance, ...]:
     """Minimum signed distance per (link, obstacle) over all samples.
 
     A pair's minimum is the exact per-sample minimum of ``mj_geomDistance`` over its geom
     pairs (several geoms of a link folded together; :func:`.clearance.compute_pair_minima`),
     and at most minus its deepest contact penetration. Empty when no geom poses were
-    recorded.
+    recorded. ``deadline`` (optional) is checked before every pair.
     """
     if trace.geom_xpos.shape[0] == 0 or len(sim.distance_pairs) == 0:
         return ()
     valid = int(np.all(np.isfinite(trace.q), axis=1).sum())
     minima = compute_pair_minima(sim.model, sim.distance_pairs, sim.monitored_geoms,
-                                 trace.geom_xpos[:valid], trace.geom_xmat[:valid], cap)
+                                 trace.geom_xpos[:valid], trace.geom_xmat[:valid], cap,
+                                 deadline)
     best: dict[tuple[str, str], tuple[float, float]] = {}
     for key, value, k in zip(sim.pair_names(sim.distance_pairs), minima.distance.tolist(),
                              minima.step.tolist(), strict=True):

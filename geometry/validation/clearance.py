@@ -34,6 +34,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from promplan.deadline import Deadline, check_deadline
 from promplan.validation import FloatArray
 
 __all__ = ["RESOLUTION", "PairMinima", "compute_pair_minima", "lower_bounds",
@@ -218,7 +219,8 @@ class PairMinima(NamedTuple):
 
 
 def compute_pair_minima(m: Any, pairs: IntArray, geoms: IntArray, xpos: FloatArray,
-                        xmat: FloatArray, cap: float) -> PairMinima:
+                        xmat: FloatArray, cap: float,
+                        deadline: Deadline | None = None) -> PairMinima:
     """Per-pair minimum of ``mj_geomDistance`` over recorded steps (branch and bound).
 
     Parameters
@@ -232,6 +234,8 @@ def compute_pair_minima(m: Any, pairs: IntArray, geoms: IntArray, xpos: FloatArr
         Their world poses recorded per step.
     cap : float [m]
         ``distmax``: distances are exact below it.
+    deadline : Deadline, optional
+        Checked before every pair (stage ``"clearance pair p of P"``).
     """
     P = len(pairs)
     K = xpos.shape[0]
@@ -248,6 +252,7 @@ def compute_pair_minima(m: Any, pairs: IntArray, geoms: IntArray, xpos: FloatArr
     local = _local_index(geoms, pairs[:, 0]).tolist()
     evaluations = 0
     for p, (ga, gb) in enumerate(pairs.tolist()):
+        check_deadline(deadline, f"clearance pair {p + 1} of {P}")
         lb = bound[:, p]
         order = np.argsort(lb, kind="stable")
         step[p] = order[0]

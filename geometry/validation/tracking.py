@@ -28,14 +28,18 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from promplan.deadline import Deadline
 from promplan.errors import InvalidInputError, ModelError
 from promplan.geometry.validation.reference import Reference
 from promplan.geometry.validation.scene_model import SimulationModel
 from promplan.validation import FloatArray, freeze
 
-__all__ = ["SimulationTrace", "simulate_tracking"]
+__all__ = ["CHECK_EVERY", "SimulationTrace", "simulate_tracking"]
 
 IntArray = npt.NDArray[np.int64]
+
+CHECK_EVERY = 250
+"""Simulation steps between two deadline checks (a few ms of simulation for an arm)."""
 
 
 class SimulationTrace(NamedTuple):
@@ -145,6 +149,7 @@ def simulate_tracking(
     frequency: float = 30.0,
     damping_ratio: float = 1.0,
     record_poses: bool = True,
+    deadline: Deadline | None = None,
 ) -> SimulationTrace:
     """Run the controller of ``sim`` on ``ref`` from the reference's initial state.
 
@@ -161,11 +166,20 @@ def simulate_tracking(
         Damping ratio ``zeta`` of the computed-torque error dynamics.
     record_poses : bool
         Record the monitored geoms' world poses per sample (needed for the clearance).
+    deadline : Deadline, optional
+        Wall-clock budget (:class:`promplan.deadline.Deadline`), checked every
+        :data:`CHECK_EVERY` simulation steps (stage ``"simulation step k"``); None: none.
 
     Returns
     -------
     SimulationTrace
-        Deterministic: the same inputs give bit-identical arrays.
+        Deterministic: the same inputs give bit-identical arrays (with or without a
+        deadline that does not pass).
+
+    Raises
+    ------
+    DeadlineReached
+        ``deadline`` passed during the simulation.
     """
     _check_layout(sim)
     m = sim.model
@@ -205,6 +219,8 @@ def simulate_tracking(
     gravcomp = np.zeros((K + 1, n))
     diverged = -1
     for k in range(K + 1):
+        if deadline is not None and k % CHECK_EVERY == 0:
+            deadline.check(f"simulation step {k}")
         mujoco.mj_step1(m, d)  # kinematics, collisions, M, bias, passive at state k
         rec.q[k] = qpos
         rec.qd[k] = qvel

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
 from promplan.geometry.robot import Robot
 from promplan.geometry.scene import Scene
@@ -87,6 +88,7 @@ def validate_trajectory(
     velocity_tolerance: float = 1e-2,
     contact_tolerance: float = 0.0,
     keep_trace: bool = True,
+    deadline: Deadline | None = None,
 ) -> ValidationReport:
     """Simulate the plan ``Q`` on ``robot`` among ``scene``'s obstacles and report.
 
@@ -132,6 +134,11 @@ def validate_trajectory(
         Contacts shallower than this [m] are ignored (0: any penetration counts).
     keep_trace : bool
         Attach the per-step :class:`SimulationTrace` to the report (for plots, renders).
+    deadline : Deadline, optional
+        Wall-clock budget (:class:`promplan.deadline.Deadline`, absolute ``time.time()``
+        [s]): checked before the model is built, every
+        :data:`~promplan.geometry.validation.tracking.CHECK_EVERY` (250) simulation
+        steps and before each link-obstacle pair's clearance search. None: no budget.
 
     Returns
     -------
@@ -147,6 +154,9 @@ def validate_trajectory(
         A malformed obstacle.
     SolverError
         MuJoCo failed to compile the model.
+    DeadlineReached
+        ``deadline`` passed; ``stage`` is ``"MuJoCo model build"``, ``"simulation step
+        k"`` or ``"clearance pair p of P"``.
     """
     robot = _check_robot(robot)
     controller = check_choice("controller", controller, CONTROLLERS)
@@ -180,18 +190,19 @@ def validate_trajectory(
 
     if isinstance(scene, Mapping):
         scene = Scene.from_dict(scene)
+    check_deadline(deadline, "MuJoCo model build")
     sim = build_simulation_model(robot, scene, controller=controller, sim_dt=sim_dt,
                                  q0=Q_arr[0], servo_frequency=frequency,
                                  servo_damping_ratio=damping_ratio)
     ref = resample_reference(t_arr, Q_arr, sim_dt, Qd=Qd_arr, Qdd=Qdd_arr)
     trace = simulate_tracking(sim, ref, frequency=frequency, damping_ratio=damping_ratio,
-                              record_poses=bool(distances))
+                              record_poses=bool(distances), deadline=deadline)
     return _build_report(
         robot, sim, trace, t_arr, Q_arr, Qd_arr, distance_cap=distance_cap,
         clearance_threshold=clearance_threshold, require_clearance=bool(require_clearance),
         tracking_tolerance=tracking_tolerance, position_tolerance=position_tolerance,
         velocity_tolerance=velocity_tolerance, contact_tolerance=contact_tolerance,
-        keep_trace=bool(keep_trace),
+        keep_trace=bool(keep_trace), deadline=deadline,
     )
 
 
@@ -200,7 +211,7 @@ def _build_report(robot: Robot, sim: SimulationModel, trace: SimulationTrace,
                   distance_cap: float, clearance_threshold: float, require_clearance: bool,
                   tracking_tolerance: float, position_tolerance: float,
                   velocity_tolerance: float, contact_tolerance: float,
-                  keep_trace: bool) -> ValidationReport:
+                  keep_trace: bool, deadline: Deadline | None = None) -> ValidationReport:
     names = tuple(robot.joint_names)
     q_min, q_max = np.asarray(robot.q_min, float), np.asarray(robot.q_max, float)
     v_max, tau_max = np.asarray(robot.v_max, float), np.asarray(robot.tau_max, float)
@@ -232,7 +243,8 @@ def _build_report(robot: Robot, sim: SimulationModel, trace: SimulationTrace,
     ]
     tracking = compute_tracking_error(t, trace.q, trace.q_ref)
     contacts, self_contacts = summarize_contacts(sim, trace, contact_tolerance)
-    clearances = summarize_clearances(sim, trace, contacts, clearance_threshold, distance_cap)
+    clearances = summarize_clearances(sim, trace, contacts, clearance_threshold, distance_cap,
+                                      deadline)
     near = tuple((c.link, c.obstacle) for c in clearances if c.near_miss)
     depths = [c.max_penetration for c in (*contacts, *self_contacts)]
     notes = tuple(f"mesh obstacle {name!r} is not convex: MuJoCo collides its convex hull"

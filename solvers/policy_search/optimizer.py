@@ -31,6 +31,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from promplan.deadline import Deadline, check_deadline
 from promplan.errors import ConvergenceError, NoSolutionFound
 from promplan.solvers.policy_search._common import check_returns
 from promplan.solvers.policy_search.dual_reps import dual_reps_log_ratios, solve_dual_reps
@@ -303,10 +304,17 @@ class PolicySearchOptimizer:
         self._history.append(rec)
         return rec
 
-    def run(self, objective: Callable[[FloatArray], Any], n_iterations: int
-            ) -> tuple[UpdateRecord, ...]:
-        """``n_iterations`` of ask / evaluate / tell; ``objective`` maps (n, M) to (n,)."""
-        for _ in range(check_int("n_iterations", n_iterations, 0)):
+    def run(self, objective: Callable[[FloatArray], Any], n_iterations: int, *,
+            deadline: Deadline | None = None) -> tuple[UpdateRecord, ...]:
+        """``n_iterations`` of ask / evaluate / tell; ``objective`` maps (n, M) to (n,).
+
+        ``deadline`` (optional :class:`~promplan.deadline.Deadline`) is checked before
+        every iteration (stage ``"policy search iteration k"``); when it raises
+        :class:`~promplan.errors.DeadlineReached`, the optimizer keeps the updates told
+        so far (``history``, ``mean``, ``cov``).
+        """
+        for it in range(1, check_int("n_iterations", n_iterations, 0) + 1):
+            check_deadline(deadline, f"policy search iteration {it}")
             theta = self.ask()
             self.tell(theta, objective(theta))
         return self.history
