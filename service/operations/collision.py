@@ -51,7 +51,8 @@ def check_collision(request: CollisionRequest, context: Context) -> CollisionRep
     report = check_trajectory(robot, scene, Q, backend=request.backend,
                               distances=request.distances, witnesses=False,
                               swept_resolution=request.swept_resolution,
-                              self_collision=request.self_collision)
+                              self_collision=request.self_collision,
+                              deadline=context.solver_deadline)
     names = [tuple(p) for p in report.pair_names]
     hits = np.flatnonzero(report.in_collision)
     colliding = np.flatnonzero(np.any(report.pair_collision, axis=0))

@@ -13,6 +13,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
+from promplan.deadline import Deadline
 from promplan.service.errors import Infeasible
 from promplan.service.operations import Context, Operation
 from promplan.service.operations.promp import ObservationModel, ProMPModel, model_from_promp
@@ -128,9 +129,10 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def constrained_from_request(request: ConstrainedRequest, robot: Any = None
-                             ) -> ConstrainedResult:
-    """Run ``condition_constrained`` for a request (``robot``: a loaded Robot or None)."""
+def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
+                             deadline: Deadline | None = None) -> ConstrainedResult:
+    """Run ``condition_constrained`` for a request (``robot``: a loaded Robot or None;
+    ``deadline``: checked in the solver's iterations, see ``condition_constrained``)."""
     prior = _promp(request.promp)
     limits = None
     if request.robot_limits:
@@ -167,7 +169,7 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None
         prior, via_points=via, limits=limits,
         walls=[Wall(w.normal, w.offset, w.name) for w in request.walls],
         clearance=clearance, alpha=request.alpha, steps=request.steps, robot=robot,
-        covariance=request.covariance)
+        covariance=request.covariance, deadline=deadline)
 
 
 def reply_from_result(result: ConstrainedResult, n_steps: int) -> ConstrainedReply:
@@ -200,7 +202,8 @@ def constrained(request: ConstrainedRequest, context: Context) -> ConstrainedRep
 
         robot = robot_by_name(request.robot)
     context.check_deadline("condition_constrained")
-    return reply_from_result(constrained_from_request(request, robot), request.n_steps)
+    return reply_from_result(constrained_from_request(request, robot, context.solver_deadline),
+                             request.n_steps)
 
 
 OPERATIONS = (

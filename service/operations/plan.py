@@ -2,8 +2,11 @@
 
 demonstrations (or a ProMP) -> fit -> constrained conditioning on the goal/via-points
 under the robot's joint limits (chance-constrained with ``alpha``) -> the mean joint
-trajectory -> collision check in the scene -> optional MuJoCo validation. The deadline
-is checked between stages; ``timings_ms`` says where the time went.
+trajectory -> collision check in the scene -> optional MuJoCo validation. The request's
+deadline is checked between stages and, through the shared :class:`Context`, passed
+into every stage's solver as ``deadline=context.solver_deadline`` (EM iterations, SQP
+iterations and refinement rounds, collision chunks, simulation steps), so a late plan
+stops inside the stage that runs out of time. ``timings_ms`` says where the time went.
 """
 
 from __future__ import annotations
@@ -63,7 +66,8 @@ class PlanReply(Model):
 
 
 def plan(request: PlanRequest, context: Context) -> PlanReply:
-    """Run the pipeline (each stage is the corresponding operation)."""
+    """Run the pipeline (each stage is the corresponding operation, called with this
+    ``context``: each passes ``context.solver_deadline`` into its library call)."""
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
 

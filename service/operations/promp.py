@@ -125,7 +125,7 @@ def fit(request: FitPrompRequest, context: Context) -> FitPrompReply:
     result = fit_promp(list(request.demos), request.n_basis, method=request.method,
                        weights=request.weights, duration=request.duration,
                        max_iter=request.max_iter, tol=request.tol,
-                       cov_floor=request.cov_floor)
+                       cov_floor=request.cov_floor, deadline=context.solver_deadline)
     return FitPrompReply(promp=model_from_promp(result.promp),
                          log_likelihood=[float(v) for v in result.log_likelihood],
                          n_iter=int(result.n_iter), converged=bool(result.converged))

@@ -57,7 +57,8 @@ def fit_parameter_space(request: ReducedFitRequest, context: Context) -> Reduced
     context.check_deadline("fit_reduced_promp")
     result = fit_reduced_promp(list(request.demos), request.n_latent, basis=request.n_basis,
                                weights=request.weights, duration=request.duration,
-                               max_iter=request.max_iter, tol=request.tol)
+                               max_iter=request.max_iter, tol=request.tol,
+                               deadline=context.solver_deadline)
     return _reply(result, "parameter")
 
 
@@ -67,7 +68,7 @@ def fit_joint_space(request: ReducedFitRequest, context: Context) -> ReducedFitR
     result = fit_joint_space_promp(list(request.demos), request.n_latent,
                                    basis=request.n_basis, weights=request.weights,
                                    duration=request.duration, max_iter=request.max_iter,
-                                   tol=request.tol)
+                                   tol=request.tol, deadline=context.solver_deadline)
     return _reply(result, "joint")
 
 

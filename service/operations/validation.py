@@ -49,7 +49,7 @@ def validate(request: ValidateRequest, context: Context) -> ValidateReply:
                                  clearance_threshold=request.clearance_threshold,
                                  require_clearance=request.require_clearance,
                                  tracking_tolerance=request.tracking_tolerance,
-                                 keep_trace=False)
+                                 keep_trace=False, deadline=context.solver_deadline)
     return ValidateReply(success=bool(report.success), reasons=list(report.reasons),
                          report=report.to_dict())
 
