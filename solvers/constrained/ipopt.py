@@ -43,8 +43,9 @@ from promplan.solvers.constrained.robot_clearance import RobotClearance
 from promplan.validation import FloatArray
 
 _EXPAND = True
-#: IPOPT's return statuses for a time limit (``max_wall_time`` / ``max_cpu_time``).
-_TIME_LIMIT = ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
+#: IPOPT's return statuses for a time limit (``max_wall_time`` / ``max_cpu_time``, or the
+#: deadline callback's stop).
+_TIME_LIMIT = ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded", "User_Requested_Stop")
 
 __all__ = ["FrankResult", "IpoptResult", "solve_frank", "solve_ipopt"]
 
@@ -74,12 +75,52 @@ class FrankResult(NamedTuple):
     build_time: float = 0.0
 
 
+def _deadline_callback(deadline: Deadline, n_x: int, n_g: int) -> Any:
+    """A CasADi ``iteration_callback`` that stops IPOPT once ``deadline`` has passed.
+
+    IPOPT's ``max_wall_time`` counts from the start of the solve, after the symbolic
+    set-up, so it alone would overrun the deadline by the set-up time; this callback
+    (one clock read per iteration) stops at the first iteration past the deadline.
+    """
+    import casadi as ca
+
+    sizes = {"x": n_x, "f": 1, "g": n_g, "lam_x": n_x, "lam_g": n_g, "lam_p": 0}
+
+    class _Stop(ca.Callback):
+        def __init__(self) -> None:
+            ca.Callback.__init__(self)
+            self.construct("deadline", {})
+
+        def get_n_in(self) -> int:
+            return int(ca.nlpsol_n_out())
+
+        def get_n_out(self) -> int:
+            return 1
+
+        def get_name_in(self, i: int) -> str:
+            return str(ca.nlpsol_out(i))
+
+        def get_name_out(self, i: int) -> str:
+            return "stop"
+
+        def get_sparsity_in(self, i: int) -> Any:
+            return ca.Sparsity.dense(sizes[str(ca.nlpsol_out(i))], 1)
+
+        def eval(self, arg: Any) -> list[int]:
+            return [int(deadline.expired())]
+
+    return _Stop()
+
+
 def _ipopt(nlp: dict[str, Any], x0: FloatArray, lbg: FloatArray, ubg: FloatArray,
            max_iter: int, tol: float, lbfgs: bool = False,
            timing: list[float] | None = None, expand: bool = _EXPAND,
            deadline: Deadline | None = None) -> tuple[str, FloatArray, int]:
-    """Build and run IPOPT; with a ``deadline``, IPOPT's ``max_wall_time`` is the time
-    left [s] when the solver is built, and a time-limit exit raises DeadlineReached."""
+    """Build and run IPOPT.
+
+    With a ``deadline``: IPOPT's ``max_wall_time`` is the time left [s] when the solver
+    is built, an iteration callback stops it at the first iteration past the deadline
+    (the set-up time counts too), and either exit raises DeadlineReached."""
     import casadi as ca
 
     opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "expand": expand,
@@ -89,6 +130,8 @@ def _ipopt(nlp: dict[str, Any], x0: FloatArray, lbg: FloatArray, ubg: FloatArray
     if deadline is not None:
         check_deadline(deadline, "IPOPT set-up")
         opts["ipopt.max_wall_time"] = max(deadline.remaining(), 1e-6)
+        opts["iteration_callback"] = _deadline_callback(
+            deadline, int(nlp["x"].numel()), int(nlp["g"].numel()))
     try:
         t0 = time.perf_counter()
         solver = ca.nlpsol("solver", "ipopt", nlp, opts)
@@ -102,9 +145,9 @@ def _ipopt(nlp: dict[str, Any], x0: FloatArray, lbg: FloatArray, ubg: FloatArray
     stats = solver.stats()
     iterations = int(stats.get("iter_count", 0))
     status = "solved" if stats.get("success") else str(stats.get("return_status"))
-    if deadline is not None and status in _TIME_LIMIT:
+    if deadline is not None and status in _TIME_LIMIT and deadline.expired():
         raise DeadlineReached(f"IPOPT iteration {iterations} ({status})",
-                              max(-deadline.remaining(), 0.0))
+                              -deadline.remaining())
     return status, np.asarray(sol["x"]).ravel(), iterations
 
 
@@ -138,9 +181,9 @@ def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
     deadline : Deadline, optional
         Wall-clock budget (:class:`promplan.deadline.Deadline`): checked before and
         after the symbolic set-up; IPOPT's ``max_wall_time`` is set to the time left
-        [s], and its time-limit exit raises
-        :class:`~promplan.errors.DeadlineReached` (stage ``"IPOPT iteration k"``).
-        None: no budget.
+        [s] and an iteration callback stops IPOPT at the first iteration past the
+        deadline; either exit raises :class:`~promplan.errors.DeadlineReached` (stage
+        ``"IPOPT iteration k (<IPOPT status>)"``). None: no budget.
     """
     import casadi as ca
 
@@ -334,7 +377,8 @@ def solve_frank(
         IPOPT's exact Hessian instead of the limited-memory (L-BFGS) one (converges in
         fewer iterations at a much higher symbolic set-up cost).
     deadline : Deadline, optional
-        As for :func:`solve_ipopt` (IPOPT's ``max_wall_time`` from the time left).
+        As for :func:`solve_ipopt` (IPOPT's ``max_wall_time`` from the time left, and
+        a per-iteration deadline callback).
 
     Returns
     -------
