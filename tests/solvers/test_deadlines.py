@@ -204,10 +204,10 @@ def arm() -> Any:
 
 
 def test_sqp_deadline_stops_a_long_solve_mid_run(arm: Any) -> None:
-    # The arm's clearance at alpha 0.05 does not settle: 300 iterations of ~20 ms (about
-    # 6 s) without a deadline.
+    # The arm's clearance at alpha 0.05 does not settle: 600 iterations of 7 to 20 ms
+    # (several seconds) without a deadline.
     cl = RobotClearance(arm.promp, arm.robot, arm.scene, np.linspace(0, 1, 40), d_safe=0.02)
-    opts = SQPOptions(max_iterations=300)
+    opts = SQPOptions(max_iterations=600)
     kw: dict[str, Any] = {"via_points": [arm.goal], "limits": JointLimits.from_robot(arm.robot),
                           "clearance": cl, "steps": arm.steps, "alpha": 0.05, "options": opts}
     with pytest.raises(DeadlineReached) as info:
