@@ -4,7 +4,9 @@ The backends answer a whole batch ``Q (N, n)`` in one C++ loop, which cannot be
 interrupted. With a :class:`~promplan.deadline.Deadline`, the checker splits ``Q`` into
 chunks of :data:`CHUNK` waypoints and checks the deadline before each (one clock read
 per chunk); without one, the backend gets the whole batch as before. Waypoints are
-independent, so the joined results are identical to a single call.
+independent, so the joined flags and distances equal a single call's (coal's witness
+points and normals depend at round-off on the previous query, GJK's warm start, split or
+not).
 """
 
 from __future__ import annotations

@@ -176,7 +176,8 @@ class CollisionChecker:
             :data:`~promplan.geometry.collision.batching.CHUNK`, the deadline checked
             before each (stage ``"collision check waypoint i"``, ``"swept collision check
             waypoint i"``, ``"conservative advancement step k"``). None: one batch, no
-            budget. Results are identical either way.
+            budget. Flags and distances are identical either way (coal's witness points
+            and normals depend at round-off on the query before, split or not).
 
         Returns
         -------

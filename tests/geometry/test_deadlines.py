@@ -10,10 +10,8 @@ to no deadline (chunked backend calls join to the single-call arrays).
 
 from __future__ import annotations
 
-import math
 import re
 import time
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -36,25 +34,12 @@ from promplan.geometry.scene import Obstacle, Scene, pose_from_position_quaterni
 from promplan.geometry.validation import validate_trajectory
 from promplan.geometry.validation.tracking import CHECK_EVERY
 
+from ..deadline_helpers import ExpiresAtStage
+
 PASSED = -1.0
 GENEROUS = 3600.0
 QA = np.array([0.0, 0.3, 0.0, -1.5, 0.0, 1.2, 0.0])
 QB = np.array([1.0, -0.3, 0.5, -1.0, 0.5, 0.6, 1.0])
-
-
-@dataclass(frozen=True)
-class ExpiresAtStage(Deadline):
-    """A deadline whose clock ticks in stages: it passes at the first check whose stage
-    starts with ``stage``; ``seen`` records the stages checked."""
-
-    at: float = math.inf
-    stage: str = ""
-    seen: list[str] = field(default_factory=list)
-
-    def check(self, stage: str) -> None:
-        self.seen.append(stage)
-        if stage.startswith(self.stage):
-            raise DeadlineReached(stage, 0.0)
 
 
 def _number(exc: DeadlineReached, prefix: str) -> int:
@@ -169,9 +154,13 @@ def test_chunked_checks_are_identical_to_one_batch(arm: Any, scene: Scene) -> No
         timed = check_trajectory(arm, scene, Q, backend=backend, swept_resolution=swept,
                                  deadline=clock)
         assert plain.in_collision.any() and not plain.in_collision.all()
-        for name in ("in_collision", "pair_collision", "distance", "point_robot",
-                     "point_other", "normal"):
+        for name in ("in_collision", "pair_collision", "distance"):
             assert np.array_equal(getattr(plain, name), getattr(timed, name)), name
+        # coal's witness points and normals depend at round-off on the query before
+        # (GJK warm start), whether the batch is split or not: equal to 1e-15
+        for name in ("point_robot", "point_other", "normal"):
+            np.testing.assert_allclose(getattr(plain, name), getattr(timed, name), rtol=0,
+                                       atol=1e-14, err_msg=name)
         assert plain.swept is not None and timed.swept is not None
         assert np.array_equal(plain.swept.pair_collision, timed.swept.pair_collision)
         assert np.array_equal(plain.swept.first_contact, timed.swept.first_contact,
@@ -189,8 +178,9 @@ def test_chunked_checks_are_identical_to_one_batch(arm: Any, scene: Scene) -> No
     jac = distance_jacobians(arm, scene, Q, select="per_geometry")
     jac_timed = distance_jacobians(arm, scene, Q, select="per_geometry",
                                    deadline=Deadline.after(GENEROUS))
-    for a, b in zip(jac[:3], jac_timed[:3], strict=True):
-        assert np.array_equal(a, b)
+    assert np.array_equal(jac.distance, jac_timed.distance)
+    assert np.array_equal(jac.pair_index, jac_timed.pair_index)
+    np.testing.assert_allclose(jac.jacobian, jac_timed.jacobian, rtol=0, atol=1e-14)
 
 
 def test_conservative_advancement_checks_every_step(arm: Any, scene: Scene) -> None:

@@ -12,10 +12,8 @@ deadline whose clock ticks in stages (:class:`ExpiresAtStage`).
 
 from __future__ import annotations
 
-import math
 import re
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -47,24 +45,10 @@ from promplan.solvers.reduction import (
     select_latent_size_em,
 )
 
+from ..deadline_helpers import ExpiresAtStage
+
 PASSED = -1.0  # seconds: a deadline one second ago
 GENEROUS = 3600.0
-
-
-@dataclass(frozen=True)
-class ExpiresAtStage(Deadline):
-    """A deadline on a clock that ticks in stages: it passes at the first check whose
-    stage starts with ``stage`` (the wall clock plays no part); ``seen`` records every
-    stage checked."""
-
-    at: float = math.inf
-    stage: str = ""
-    seen: list[str] = field(default_factory=list)
-
-    def check(self, stage: str) -> None:
-        self.seen.append(stage)
-        if stage.startswith(self.stage):
-            raise DeadlineReached(stage, 0.0)
 
 
 def _stage_number(exc: DeadlineReached, prefix: str) -> int:
