@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import promplan_zenoh_helpers as zh
@@ -66,31 +67,54 @@ def test_full_queue_answers_overloaded_at_once_and_recovers(
         assert post.mean[0] == pytest.approx(1.0)
 
 
+def _slow_fit(session: Any, deadline_ms: float, guard_ms: float) -> tuple[list[Any], float]:
+    """A raw get of 10,000 EM iterations (tol 0: no early stop, several seconds of work)
+    with ``deadline_ms`` in the request and ``guard_ms`` in the attachment."""
+    request = encode({"schema": 1, "id": "slow", "deadline_ms": deadline_ms, "params": {
+        "demos": list(DEMOS), "n_basis": 20, "method": "em", "max_iter": 10_000, "tol": 0.0}},
+        "binary")
+    assert zh.wait_for(lambda: len(list(session.get("promplan/v1/info", timeout=2))) == 1)
+    t0 = time.monotonic()
+    replies = list(session.get("promplan/v1/fit_promp", payload=request,
+                               encoding=BINARY_ENCODING,
+                               attachment=f"{guard_ms}".encode(), timeout=20))
+    return replies, time.monotonic() - t0
+
+
 def test_worker_overrunning_its_deadline_is_stopped_and_replaced(
         small_server: tuple[Server, str]) -> None:
     server, ep = small_server
     before = server.worker_pids
-    request = encode({"schema": 1, "id": "slow", "deadline_ms": 400, "params": {
-        "demos": list(DEMOS), "n_basis": 20, "method": "em", "max_iter": 10_000, "tol": 0.0}},
-        "binary")
     session = zh.raw_session([ep])
     try:
-        assert zh.wait_for(lambda: len(list(session.get("promplan/v1/info", timeout=2))) == 1)
-        t0 = time.monotonic()
-        # 10,000 EM iterations (tol 0: no early stop), several seconds at least; the guard
-        # (the deadline in the attachment + 1 s) stops it
-        replies = list(session.get("promplan/v1/fit_promp", payload=request,
-                                   encoding=BINARY_ENCODING, attachment=b"400",
-                                   timeout=20))
-        elapsed = time.monotonic() - t0
+        # the request's own budget is a minute, so the EM loop does not stop itself; the
+        # guard (the client's 400 ms in the attachment + 1 s) stops the worker
+        replies, elapsed = _slow_fit(session, 60_000, 400)
     finally:
         session.close()
     assert len(replies) == 1 and replies[0].err is not None
     doc = decode(replies[0].err.payload.to_bytes(), "binary")
     assert doc["error"]["code"] == "deadline_exceeded" and doc["id"] == "slow"
+    assert "worker was stopped" in doc["error"]["message"]
     assert 1.3 < elapsed < 10
     assert zh.wait_for(lambda: server.worker_pids != before and bool(server.worker_pids), 15)
     assert not any(zh.pid_alive(p) for p in before)
     with Client(connect=[ep], timeout=30) as c:
         assert c.condition_gaussian(mean=[0.0], cov=[[1.0]], H=[[1.0]],
                                     y=[2.0]).mean[0] == pytest.approx(2.0)
+
+
+def test_deadline_reaches_the_em_loop_in_the_worker(small_server: tuple[Server, str]) -> None:
+    server, ep = small_server
+    before = server.worker_pids
+    session = zh.raw_session([ep])
+    try:
+        replies, elapsed = _slow_fit(session, 400, 400)
+    finally:
+        session.close()
+    assert len(replies) == 1 and replies[0].err is not None
+    doc = decode(replies[0].err.payload.to_bytes(), "binary")
+    assert doc["error"]["code"] == "deadline_exceeded" and doc["id"] == "slow"
+    assert "EM iteration" in doc["error"]["message"]
+    assert elapsed < 1.3  # stopped by the solver itself, before the guard would act
+    assert server.worker_pids == before  # and the worker was kept
