@@ -11,12 +11,15 @@ A server declares, on its session:
   starting with ``@`` is never matched by wildcards), for clients that pick servers.
 - the liveliness token ``promplan/v1/servers/<server-id>``: discovery.
 
-Queries arrive through FIFO channels read by dispatch threads (a callback queryable
-would serialise). Inline operations (``info``) and small requests of light operations
-(conditioning, policy-search duals: at most ``Limits.inline_bytes``) are answered right
-there, saving a process hop; the others are admitted into a bounded queue (full: an
-immediate ``overloaded`` error) and served by the worker process pool
-(:mod:`promplan.service.workers`). Every query is finalised.
+Queries arrive on a callback that only admits them (it runs on Zenoh's thread, so it
+does no work): while fewer than ``Limits.max_queue`` queries wait for a dispatch thread,
+a query is queued for them; otherwise it gets an immediate ``overloaded``
+error (Zenoh's own handler channels would block the session's network thread when full
+instead). Dispatch threads answer inline operations (``info``) and small requests of
+light operations (conditioning, policy-search duals: at most ``Limits.inline_bytes``)
+right there, saving a process hop; the others are admitted into the bounded queue of the
+worker process pool (:mod:`promplan.service.workers`; full: an immediate ``overloaded``
+error). Every query is finalised.
 
 Use :func:`serve` to open a session and serve, :func:`attach` to serve on a session
 another part of the process owns.
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import queue
 import sys
 import threading
 import time
@@ -62,8 +66,8 @@ __all__ = [
 KEY_PREFIX = "promplan/v1"
 #: Liveliness key expression of the servers (one token ``promplan/v1/servers/<id>`` each).
 SERVERS_KEY = f"{KEY_PREFIX}/servers"
-#: Dispatch threads per queryable (they admit queries and serve inline operations).
-INTAKE_THREADS = 2
+#: Dispatch threads (they serve inline operations and hand the rest to the workers).
+INTAKE_THREADS = 4
 #: An empty query payload stands for this request (no params, current schema).
 EMPTY_REQUEST = b'{"schema":1}'
 
@@ -76,6 +80,18 @@ _ENCODINGS: dict[str, zenoh.Encoding] = {e: zenoh.Encoding(e)
 def _zenoh_encoding(encoding: str) -> zenoh.Encoding:
     cached = _ENCODINGS.get(encoding)
     return cached if cached is not None else zenoh.Encoding(encoding)
+
+
+def _respond(query: Any, reply: Reply) -> None:
+    """Send ``reply`` for ``query`` (a result or an error reply) and finalise the query."""
+    try:
+        zenc = _zenoh_encoding(reply.encoding)
+        if reply.ok:
+            query.reply(query.key_expr, reply.payload, encoding=zenc)
+        else:
+            query.reply_err(reply.payload, encoding=zenc)
+    finally:
+        query.drop()
 
 
 def private_prefix(server_id: str) -> str:
@@ -121,38 +137,71 @@ class Server:
         self.refused = 0
         self._closed = False
         self._declared: list[Any] = []
-        self._threads: list[threading.Thread] = []
-        for key in (f"{KEY_PREFIX}/*", f"{private_prefix(self.server_id)}/*"):
-            queryable = session.declare_queryable(
-                key, zenoh.handlers.FifoChannel(1024), complete=True)
-            self._declared.append(queryable)
-            for _ in range(INTAKE_THREADS):
-                self._threads.append(threading.Thread(
-                    target=self._intake, args=(queryable.handler,),
-                    name=f"promplan-intake-{len(self._threads)}", daemon=True))
-        self.token = session.liveliness().declare_token(f"{SERVERS_KEY}/{self.server_id}")
+        self._backlog: queue.SimpleQueue[tuple[Any, float] | None] = queue.SimpleQueue()
+        self._pending = 0  # queries in the backlog or being dispatched
+        self._pending_lock = threading.Lock()
+        self._threads = [threading.Thread(target=self._intake, name=f"promplan-intake-{i}",
+                                          daemon=True) for i in range(INTAKE_THREADS)]
         for thread in self._threads:
             thread.start()
+        for key in (f"{KEY_PREFIX}/*", f"{private_prefix(self.server_id)}/*"):
+            self._declared.append(session.declare_queryable(key, self._on_query,
+                                                            complete=True))
+        self.token = session.liveliness().declare_token(f"{SERVERS_KEY}/{self.server_id}")
 
     @property
     def worker_pids(self) -> list[int]:
         """Process ids of the current worker processes."""
         return self.pool.pids
 
-    def _intake(self, handler: Any) -> None:
+    def _on_query(self, query: Any) -> None:
+        """Zenoh's callback: queue the query, or refuse it at once if the backlog is full."""
+        received_at = time.time()
+        with self._pending_lock:  # waiting (not yet on a dispatch thread) <= max_queue
+            full = self._pending >= max(self.limits.max_queue, 1) + INTAKE_THREADS
+            if not full:
+                self._pending += 1
+        if not full:
+            self._backlog.put((query, received_at))
+            return
+        self.refused += 1
+        try:
+            self._refuse(query, Overloaded(
+                f"intake backlog full ({self.limits.max_queue} queries); retry later or on "
+                "another server"))
+        except Exception as exc:  # never raise into Zenoh
+            self.log(f"refusing a query on {query.key_expr} failed: {exc}")
+            query.drop()
+
+    def _intake(self) -> None:
         while True:
-            try:
-                query = handler.recv()
-            except zenoh.ZError:  # channel closed: the queryable was undeclared
+            item = self._backlog.get()
+            if item is None:  # close(): no more queries
                 return
+            query, received_at = item
             try:
-                self._admit(query)
+                self._admit(query, received_at)
             except Exception as exc:  # never let one query kill the intake thread
                 self.log(f"query on {query.key_expr} failed: {exc}")
                 query.drop()
+            finally:
+                with self._pending_lock:
+                    self._pending -= 1
 
-    def _admit(self, query: Any) -> None:
-        received_at = time.time()
+    def _refuse(self, query: Any, error: Exception) -> None:
+        """Answer ``query`` with the error reply of ``error`` (its request id echoed)."""
+        operation = str(query.key_expr).rsplit("/", 1)[-1]
+        encoding = query.encoding
+        fmt = format_from_encoding(str(encoding) if encoding is not None else None)
+        payload_z = query.payload
+        payload = payload_z.to_bytes() if payload_z is not None else b""
+        if not payload:
+            payload, fmt = EMPTY_REQUEST, "json"
+        err = service_error_from(error)
+        err.request_id = peek_request_id(payload, fmt) if len(payload) < 65536 else None
+        _respond(query, encode_error(err, operation, self.server_id, fmt))
+
+    def _admit(self, query: Any, received_at: float) -> None:
         key = str(query.key_expr)
         operation = key.rsplit("/", 1)[-1]
         encoding = query.encoding
@@ -164,14 +213,7 @@ class Server:
             fmt = "json"
 
         def respond(reply: Reply) -> None:
-            try:
-                zenc = _zenoh_encoding(reply.encoding)
-                if reply.ok:
-                    query.reply(query.key_expr, reply.payload, encoding=zenc)
-                else:
-                    query.reply_err(reply.payload, encoding=zenc)
-            finally:
-                query.drop()
+            _respond(query, reply)
 
         error: Exception | None = None
         op = self.operations.get(operation)
@@ -224,8 +266,18 @@ class Server:
                 queryable.undeclare()
             except Exception as exc:
                 self.log(f"queryable undeclare: {exc}")
+        for _ in self._threads:  # after the queued queries: no callback runs any more
+            self._backlog.put(None)
         for thread in self._threads:
             thread.join()
+        while True:  # a callback that raced the undeclare: refuse, never leave it hanging
+            try:
+                item = self._backlog.get_nowait()
+            except queue.Empty:
+                break
+            if item is not None:
+                with contextlib.suppress(Exception):
+                    self._refuse(item[0], Overloaded("the server is shutting down"))
         self.pool.close()
         if self.owns_session:
             self.session.close()

@@ -118,3 +118,42 @@ def test_deadline_reaches_the_em_loop_in_the_worker(small_server: tuple[Server, 
     assert "EM iteration" in doc["error"]["message"]
     assert elapsed < 1.3  # stopped by the solver itself, before the guard would act
     assert server.worker_pids == before  # and the worker was kept
+
+
+def test_flood_of_light_requests_is_refused_at_once_beyond_the_backlog() -> None:
+    """Light requests served on the dispatch threads are admission-controlled too: a
+    burst beyond ``max_queue`` waiting queries gets immediate ``overloaded`` errors,
+    every query gets exactly one answer, and the server keeps serving."""
+    ep = zh.endpoint(zh.free_port())
+    server = serve(server_config(listen=[ep]), workers=1, limits=Limits(max_queue=2),
+                   log=lambda _m: None)
+    rng = np.random.default_rng(1)
+    # a REPS dual on 2000 returns: light (served inline) but not instantaneous
+    request = encode({"schema": 1, "params": {"returns": rng.normal(size=2000),
+                                              "epsilon": 0.5}}, "json")
+    session = zh.raw_session([ep])
+    try:
+        assert zh.wait_for(lambda: len(list(session.get("promplan/v1/info", timeout=2))) == 1)
+        # 200 queries sent without waiting for any answer (get returns at once)
+        handlers = [session.get("promplan/v1/reps", payload=request, timeout=30)
+                    for _ in range(200)]
+        codes = []
+        for handler in handlers:
+            replies = list(handler)
+            assert len(replies) == 1
+            if replies[0].ok is not None:
+                doc = decode(replies[0].ok.payload.to_bytes(), "json")
+                assert abs(doc["result"]["sample_kl"] - 0.5) < 1e-6
+                codes.append("ok")
+            else:
+                doc = decode(replies[0].err.payload.to_bytes(), "json")
+                codes.append(doc["error"]["code"])
+        assert set(codes) <= {"ok", "overloaded"}
+        assert codes.count("ok") >= 1 and codes.count("overloaded") >= 1
+        assert server.refused >= codes.count("overloaded")
+        # and it still serves
+        replies = list(session.get("promplan/v1/reps", payload=request, timeout=30))
+        assert len(replies) == 1 and replies[0].ok is not None
+    finally:
+        session.close()
+        server.close()
