@@ -38,12 +38,15 @@ class BasisModel(Model):
 
 
 class ProMPModel(Model):
-    """A ProMP on the wire (``ProMP.to_dict`` with arrays).
+    """A ProMP on the wire: ``ProMP.to_dict`` (which can be sent as it is) with arrays.
 
     Shapes: ``mean (M,)``, ``cov (M, M)``, ``noise_cov (d, d)``, ``projection
     (d N_f, M)`` or null, ``offset (d N_f,)`` or null; ``duration`` [s].
     """
 
+    type: Literal["promplan.promp"] = Field(
+        default="promplan.promp", description="record tag of ProMP.to_dict (optional)")
+    version: Literal[1] = Field(default=1, description="record version (optional)")
     basis: BasisModel
     n_dofs: int = Field(ge=1, le=1_000)
     mean: Vector

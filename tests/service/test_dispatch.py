@@ -177,3 +177,27 @@ def test_shipped_example_configs_are_valid_zenoh_configs() -> None:
     for f in files:
         conf = load_config(f)
         assert json.loads(conf.get_json("mode")) in ("router", "client")
+
+
+def test_a_promp_to_dict_record_is_a_wire_promp_and_replies_load_back() -> None:
+    from promplan.solvers.promp import ProMP, fit_promp
+
+    t = np.linspace(0, 1, 40)
+    demos = [np.stack([np.sin(3 * t + 0.1 * k), t * k / 5], 1) for k in range(6)]
+    prior = fit_promp(demos, 6).promp
+    params = {"promp": prior.to_dict(), "observations": [{"phase": 1.0, "value": [0.2, 0.4]}]}
+    doc = _serve("condition_promp", {"schema": 1, "params": params})
+    posterior = ProMP.from_dict(doc["result"]["promp"])  # the reply is a to_dict record
+    assert np.allclose(posterior.mean_trajectory(np.array([1.0])), [[0.2, 0.4]], atol=1e-8)
+    expected = prior.condition([_observation(1.0, [0.2, 0.4])]).promp
+    assert np.allclose(posterior.mean, expected.mean) and np.allclose(posterior.cov,
+                                                                       expected.cov)
+    bad = {**params, "promp": {**prior.to_dict(), "type": "promplan.dmp"}}
+    err = _serve("condition_promp", {"schema": 1, "params": bad})["error"]
+    assert err["code"] == "invalid_request" and err["field"] == "params.promp.type"
+
+
+def _observation(phase: float, value: list[float]) -> object:
+    from promplan.solvers.promp import Observation
+
+    return Observation(phase, np.asarray(value))
