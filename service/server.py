@@ -19,7 +19,10 @@ instead). Dispatch threads answer inline operations (``info``) and small request
 light operations (conditioning, policy-search duals: at most ``Limits.inline_bytes``)
 right there, saving a process hop; the others are admitted into the bounded queue of the
 worker process pool (:mod:`promplan.service.workers`; full: an immediate ``overloaded``
-error). Every query is finalised.
+error). When nothing else is waiting, ``info`` and light requests of at most
+:data:`TINY_BYTES` are answered on the callback thread itself (saving a thread wake-up,
+~0.1-0.2 ms a round trip here; such requests cost well under a millisecond). Every query
+is finalised.
 
 Use :func:`serve` to open a session and serve, :func:`attach` to serve on a session
 another part of the process owns.
@@ -68,6 +71,8 @@ KEY_PREFIX = "promplan/v1"
 SERVERS_KEY = f"{KEY_PREFIX}/servers"
 #: Dispatch threads (they serve inline operations and hand the rest to the workers).
 INTAKE_THREADS = 4
+#: Light requests up to this size are served on Zenoh's callback thread when idle.
+TINY_BYTES = 4096
 #: An empty query payload stands for this request (no params, current schema).
 EMPTY_REQUEST = b'{"schema":1}'
 
@@ -162,6 +167,16 @@ class Server:
             if not full:
                 self._pending += 1
         if not full:
+            if self._pending == 1 and self._tiny(query):
+                try:  # nothing else waits: answer on this thread, saving a thread wake-up
+                    self._admit(query, received_at)
+                except Exception as exc:
+                    self.log(f"query on {query.key_expr} failed: {exc}")
+                    query.drop()
+                finally:
+                    with self._pending_lock:
+                        self._pending -= 1
+                return
             self._backlog.put((query, received_at))
             return
         self.refused += 1
@@ -172,6 +187,13 @@ class Server:
         except Exception as exc:  # never raise into Zenoh
             self.log(f"refusing a query on {query.key_expr} failed: {exc}")
             query.drop()
+
+    def _tiny(self, query: Any) -> bool:
+        op = self.operations.get(str(query.key_expr).rsplit("/", 1)[-1])
+        if op is None or not (op.inline or op.light):
+            return False
+        payload = query.payload
+        return op.inline or (payload is not None and len(payload) <= TINY_BYTES)
 
     def _intake(self) -> None:
         while True:
