@@ -24,8 +24,10 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 import orjson
 from pydantic import BaseModel
+from pydantic_core import PydanticSerializationError
 
 from promplan.service.errors import InvalidRequest
+from promplan.service.schemas import Model
 
 __all__ = [
     "BINARY_DTYPES",
@@ -86,7 +88,8 @@ def _to_jsonable(value: Any) -> Any:
 
 def _non_finite_float(message: Any) -> float | None:
     """The first non-finite Python float in ``message`` (dicts, lists, tuples, models;
-    arrays are checked where they are encoded), else None."""
+    arrays are checked where they are encoded, or, as typed fields of a schema
+    :class:`Model`, when it was validated), else None."""
     stack = [message]
     while stack:
         value = stack.pop()
@@ -97,7 +100,7 @@ def _non_finite_float(message: Any) -> float | None:
             stack.extend(value.values())
         elif isinstance(value, (list, tuple)):
             stack.extend(value)
-        elif isinstance(value, BaseModel):
+        elif isinstance(value, BaseModel):  # ``Any`` fields are not validated finite
             stack.extend(value.__dict__.values())
     return None
 
@@ -122,10 +125,23 @@ def _dumps(message: Any, default: Any) -> bytes:
     return out
 
 
+def _to_json_fragment(value: Any) -> Any:
+    """``default`` of JSON messages: a schema :class:`Model` is serialised by pydantic's
+    own JSON serializer in one call (its typed floats and arrays were checked finite when
+    it was validated; a non-finite float in an ``Any`` field comes out as ``null`` and is
+    caught by :func:`_dumps`); anything else as :func:`_to_jsonable`."""
+    if isinstance(value, Model):
+        try:
+            return orjson.Fragment(value.model_dump_json())
+        except PydanticSerializationError:  # e.g. numpy values inside an ``Any`` field
+            pass
+    return _to_jsonable(value)
+
+
 def encode_json(message: Any) -> bytes:
     """Encode a message (dicts, lists, numbers, strings, numpy arrays, schema models)
     as compact JSON; non-finite numbers raise ``ValueError``."""
-    return _dumps(message, _to_jsonable)
+    return _dumps(message, _to_json_fragment)
 
 
 def decode_json(payload: bytes) -> Any:

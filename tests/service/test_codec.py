@@ -93,3 +93,21 @@ def test_format_from_encoding() -> None:
     assert format_from_encoding(BINARY_ENCODING) == "binary"
     assert format_from_encoding("application/json") == "json"
     assert format_from_encoding(None) == "json"
+
+
+def test_non_finite_float_inside_a_model_any_field_cannot_be_encoded() -> None:
+    from typing import Any
+
+    from promplan.service.schemas import Model
+
+    class Report(Model):
+        report: dict[str, Any]
+
+    assert decode_json(encode_json(Report(report={"x": 1.5}))) == {"report": {"x": 1.5}}
+    with pytest.raises(ValueError):
+        encode_json({"result": Report(report={"min_distance": float("inf")})})
+    arrays = Report(report={"q": np.array([1.0, np.nan])})  # numpy inside Any
+    with pytest.raises(ValueError):
+        encode_json(arrays)
+    assert decode_json(encode_json(Report(report={"q": np.array([1.0, 2.0])}))) == {
+        "report": {"q": [1.0, 2.0]}}
