@@ -31,6 +31,7 @@ from pydantic import BaseModel
 from promplan.errors import PromplanError
 from promplan.service.codec import BINARY_ENCODING, JSON_ENCODING, Format, decode, encode
 from promplan.service.errors import ServiceError, error_from_code
+from promplan.service.lifecycle import close_before_exit
 from promplan.service.operations import get_operation, registry
 from promplan.service.schemas import SCHEMA_VERSION
 from promplan.service.server import KEY_PREFIX, SERVERS_KEY, private_prefix
@@ -142,9 +143,10 @@ class Client:
         self._outstanding: dict[str, int] = {}
         self._counter = itertools.count()
         self._prefix = uuid.uuid4().hex[:8]
+        self._closed = False
         self._subscriber = session.liveliness().declare_subscriber(
             f"{SERVERS_KEY}/*", self._on_token, history=True)
-        self._closed = False
+        close_before_exit(self)  # its callback thread would block the interpreter's exit
 
     # -- discovery --------------------------------------------------------------------
 
@@ -266,6 +268,8 @@ class Client:
             except (ServiceError, ClientError) as exc:
                 if not getattr(exc, "retryable", False) or attempt == attempts - 1:
                     raise
+                if isinstance(exc, NoResponder) and chosen is None:
+                    raise  # discovery already waited and found no server: do not retry
                 last = exc
                 if chosen is not None:
                     tried.add(chosen)

@@ -53,6 +53,7 @@ from promplan.service.dispatch import (
     service_error_from,
 )
 from promplan.service.errors import InvalidRequest, Overloaded
+from promplan.service.lifecycle import close_before_exit
 from promplan.service.operations import Limits, registry
 from promplan.service.workers import Job, WorkerPool, default_workers
 
@@ -153,6 +154,7 @@ class Server:
             self._declared.append(session.declare_queryable(key, self._on_query,
                                                             complete=True))
         self.token = session.liveliness().declare_token(f"{SERVERS_KEY}/{self.server_id}")
+        close_before_exit(self)  # the callback thread would block the interpreter's exit
 
     @property
     def worker_pids(self) -> list[int]:
