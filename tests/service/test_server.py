@@ -174,3 +174,18 @@ def test_no_server_is_a_clear_no_responder() -> None:
     with Client(connect=[zh.endpoint(port)], timeout=2, discovery_timeout=0.2,
                 retries=0) as c, pytest.raises(NoResponder, match="no reply"):
         c.info()
+
+
+def test_no_server_fails_after_one_discovery_wait_despite_retries() -> None:
+    class Counting(Client):
+        choices = 0
+
+        def _choose(self, exclude: set[str]) -> str | None:
+            Counting.choices += 1
+            return super()._choose(exclude)
+
+    port = zh.free_port()
+    with Counting(connect=[zh.endpoint(port)], timeout=30, discovery_timeout=0.3,
+                  retries=3) as c, pytest.raises(NoResponder, match="no reply"):
+        c.info()
+    assert Counting.choices == 1  # one discovery wait, not one per attempt
