@@ -60,8 +60,9 @@ class BatchSummary:
 
     def lines(self) -> list[str]:
         """A readable summary."""
+        resume = " (rerun to resume)" if self.pending else ""
         out = [f"{self.total} requests: {self.skipped} already done, {self.ok} ok, "
-               f"{self.failed} failed, {self.pending} not finished (rerun to resume)"]
+               f"{self.failed} failed, {self.pending} not finished{resume}"]
         if self.errors:
             out.append("errors: " + ", ".join(f"{k} {v}" for k, v in sorted(self.errors.items())))
         if self.servers:
