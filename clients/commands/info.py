@@ -29,6 +29,7 @@ def run(args: argparse.Namespace) -> int:
 
     with client_from_args(args) as client:
         servers = client.servers(wait=min(args.timeout, 2.0))
+        client.discovery_timeout = 0.0  # waited just now: do not wait again per request
         targets: list[str | None] = list(servers) if servers else [None]
         replies = [client.info(server=server).model_dump(mode="json") for server in targets]
     print(json.dumps(replies, indent=2))
