@@ -43,7 +43,12 @@ from typing import Any
 import zenoh
 
 from promplan.errors import InvalidInputError
-from promplan.service.codec import BINARY_ENCODING, JSON_ENCODING, format_from_encoding
+from promplan.service.codec import (
+    BINARY_ENCODING,
+    JSON_ENCODING,
+    Format,
+    format_from_encoding,
+)
 from promplan.service.config import server_config
 from promplan.service.dispatch import (
     Reply,
@@ -86,6 +91,19 @@ _ENCODINGS: dict[str, zenoh.Encoding] = {e: zenoh.Encoding(e)
 def _zenoh_encoding(encoding: str) -> zenoh.Encoding:
     cached = _ENCODINGS.get(encoding)
     return cached if cached is not None else zenoh.Encoding(encoding)
+
+
+def _read_query(query: Any) -> tuple[str, str, Format, bytes]:
+    """Key, operation (its last chunk), format and payload of a query (an empty payload
+    stands for :data:`EMPTY_REQUEST`)."""
+    key = str(query.key_expr)
+    encoding = query.encoding
+    fmt = format_from_encoding(str(encoding) if encoding is not None else None)
+    payload_z = query.payload
+    payload = payload_z.to_bytes() if payload_z is not None else b""
+    if not payload:
+        payload, fmt = EMPTY_REQUEST, "json"
+    return key, key.rsplit("/", 1)[-1], fmt, payload
 
 
 def _respond(query: Any, reply: Reply) -> None:
@@ -214,27 +232,13 @@ class Server:
 
     def _refuse(self, query: Any, error: Exception) -> None:
         """Answer ``query`` with the error reply of ``error`` (its request id echoed)."""
-        operation = str(query.key_expr).rsplit("/", 1)[-1]
-        encoding = query.encoding
-        fmt = format_from_encoding(str(encoding) if encoding is not None else None)
-        payload_z = query.payload
-        payload = payload_z.to_bytes() if payload_z is not None else b""
-        if not payload:
-            payload, fmt = EMPTY_REQUEST, "json"
+        _, operation, fmt, payload = _read_query(query)
         err = service_error_from(error)
         err.request_id = peek_request_id(payload, fmt) if len(payload) < 65536 else None
         _respond(query, encode_error(err, operation, self.server_id, fmt))
 
     def _admit(self, query: Any, received_at: float) -> None:
-        key = str(query.key_expr)
-        operation = key.rsplit("/", 1)[-1]
-        encoding = query.encoding
-        fmt = format_from_encoding(str(encoding) if encoding is not None else None)
-        payload_z = query.payload
-        payload = payload_z.to_bytes() if payload_z is not None else b""
-        if not payload:
-            payload = EMPTY_REQUEST
-            fmt = "json"
+        key, operation, fmt, payload = _read_query(query)
 
         def respond(reply: Reply) -> None:
             _respond(query, reply)
