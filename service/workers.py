@@ -95,6 +95,8 @@ class _Slot:
         self.current: Job | None = None
         self.last_start = 0.0
         self.ready = False
+        self._send_lock = threading.Lock()
+        self._unsent: Job | None = None  # given while the worker was being replaced
         self.launch()
         self.thread = threading.Thread(target=self.run, name=f"promplan-slot-{index}",
                                        daemon=True)
@@ -104,7 +106,8 @@ class _Slot:
     def launch(self) -> None:
         """Start the worker process (it reports ready asynchronously)."""
         self.last_start = time.monotonic()
-        self.ready = False
+        with self._send_lock:
+            self.ready = False
         self.process = subprocess.Popen(
             [sys.executable, "-m", "promplan.service.worker_main", self.pool.server_id,
              json.dumps(dataclasses.asdict(self.pool.limits))],
@@ -117,7 +120,8 @@ class _Slot:
         message = self.receive(time.monotonic() + START_TIMEOUT)
         if not (isinstance(message, tuple) and message[0] == "ready"):
             raise _WorkerDied(f"unexpected first frame {message!r}")
-        self.ready = True
+        with self._send_lock:
+            self.ready = True
 
     def receive(self, until: float) -> Any:
         """Next frame from the worker; None on timeout; _WorkerDied on EOF."""
@@ -134,15 +138,28 @@ class _Slot:
             raise _WorkerDied(str(exc)) from exc
 
     def send(self, job: Job) -> None:
-        """Write ``job`` to the worker (a dead pipe is noticed by the slot thread)."""
-        process = self.process
-        if process is None or process.stdin is None:
-            return
-        with contextlib.suppress(BrokenPipeError, OSError, ValueError):
-            write_frame(process.stdin, (job.operation, job.payload, job.fmt, job.received_at))
+        """Write ``job`` to the worker (a dead pipe is noticed by the slot thread). While
+        the worker is being replaced the job is kept and sent once the new one is ready
+        (:meth:`take_unsent`), never dropped."""
+        with self._send_lock:
+            process = self.process
+            if process is None or process.stdin is None or not self.ready:
+                self._unsent = job
+                return
+            with contextlib.suppress(BrokenPipeError, OSError, ValueError):
+                write_frame(process.stdin, (job.operation, job.payload, job.fmt,
+                                            job.received_at))
+
+    def take_unsent(self) -> Job | None:
+        """The job given while the worker was being replaced (and forget it)."""
+        with self._send_lock:
+            job, self._unsent = self._unsent, None
+        return job
 
     def stop(self, kill: bool) -> None:
-        process, self.process = self.process, None
+        with self._send_lock:
+            process, self.process = self.process, None
+            self.ready = False
         if process is None:
             return
         if not kill and process.stdin is not None:
@@ -184,21 +201,30 @@ class _Slot:
             except _WorkerDied as exc:
                 job, pid = self.current, (self.process.pid if self.process else None)
                 self.replace(f"died: {exc}")
-                if job is not None:
+                unsent = self.take_unsent()
+                if job is not None and job is not unsent:  # the dead worker had it
                     self.finish(job, self.error(job, InternalError(
                         f"worker {pid} died while serving this request; it was replaced, "
                         "retry")))
+                self.resend(unsent)
                 continue
             job = self.current
             if message is None:
                 if job is not None and time.time() > job.guard + DEADLINE_GRACE:
                     self.replace("deadline overrun")
+                    unsent = self.take_unsent()
                     self.finish(job, self.error(job, DeadlineExceeded(
                         "the request overran its deadline; its worker was stopped")))
+                    self.resend(unsent if unsent is not job else None)
                 continue
             if message[0] == "reply" and job is not None:
                 _, ok, payload, encoding = message
                 self.finish(job, Reply(ok, payload, encoding))
+
+    def resend(self, job: Job | None) -> None:
+        """Send ``job`` (given during a replacement) if it is still this slot's job."""
+        if job is not None and job is self.current:
+            self.send(job)
 
     def finish(self, job: Job, reply: Reply) -> None:
         try:

@@ -126,7 +126,8 @@ def test_worker_killed_during_batch_every_result_exactly_once(
     killer.join()
     assert killed.is_set()
     ids = [json.loads(line)["id"] for line in results.read_text().splitlines()]
-    assert sorted(ids) == sorted(f"r{i}" for i in range(n)) and len(ids) == len(set(ids))
+    assert sorted(ids) == sorted(f"r{i}" for i in range(n)) and len(ids) == len(set(ids)), (
+        summary.lines())
     assert summary.ok == n and summary.pending == 0 and summary.failed == 0
     assert all(json.loads(line)["ok"] for line in results.read_text().splitlines())
     assert zh.wait_for(lambda: len(zh.children(servers[0].popen.pid)) == 1)
