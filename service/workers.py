@@ -222,9 +222,15 @@ class _Slot:
                 self.finish(job, Reply(ok, payload, encoding))
 
     def resend(self, job: Job | None) -> None:
-        """Send ``job`` (given during a replacement) if it is still this slot's job."""
-        if job is not None and job is self.current:
+        """Send ``job`` (given during a replacement) if it is still this slot's job; if no
+        new worker could be started, answer it with an ``internal`` error instead."""
+        if job is None or job is not self.current:
+            return
+        if self.ready:
             self.send(job)
+        else:
+            self.finish(job, self.error(job, InternalError(
+                "no worker process could be started for this request; retry")))
 
     def finish(self, job: Job, reply: Reply) -> None:
         try:
