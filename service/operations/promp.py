@@ -6,6 +6,9 @@ fields, so the binary encoding carries mean and covariance as raw buffers.
 
 from __future__ import annotations
 
+import collections
+import hashlib
+import threading
 from typing import Any, Literal
 
 import numpy as np
@@ -57,14 +60,50 @@ class ProMPModel(Model):
     duration: float = Field(default=1.0, gt=0)
 
 
+#: Library ProMPs built from wire models, by content digest (most recent last).
+_BUILT: collections.OrderedDict[bytes, ProMP] = collections.OrderedDict()
+_BUILT_LOCK = threading.Lock()
+#: How many built ProMPs are kept (a service conditions the same priors again and again).
+BUILT_CACHE_SIZE = 32
+
+
+def _digest(m: ProMPModel) -> bytes:
+    """Digest of everything a wire ProMP holds (equal digests: equal ProMPs)."""
+    h = hashlib.blake2b(digest_size=20)
+    b = m.basis
+    h.update(repr((b.n_basis, b.width, m.n_dofs, m.duration, m.mean.shape, m.cov.shape,
+                   m.noise_cov.shape, None if m.projection is None else m.projection.shape,
+                   None if m.offset is None else m.offset.shape)).encode())
+    for arr in (b.centers, m.mean, m.cov, m.noise_cov, m.projection, m.offset):
+        if arr is not None:
+            h.update(np.ascontiguousarray(arr).data)
+    return h.digest()
+
+
 def promp_from_model(m: ProMPModel) -> ProMP:
-    """The library ProMP of a wire model (validated by ``ProMP.from_dict``)."""
+    """The library ProMP of a wire model (validated by ``ProMP.from_dict``).
+
+    ProMPs are immutable, so the last :data:`BUILT_CACHE_SIZE` built ones are kept by
+    content digest and shared: conditioning one prior on many goals rebuilds and
+    re-validates it once (the request's schema validation still runs every time).
+    """
+    key = _digest(m)
+    with _BUILT_LOCK:
+        built = _BUILT.get(key)
+        if built is not None:
+            _BUILT.move_to_end(key)
+            return built
     basis = m.basis
     data: dict[str, Any] = {  # model_dump(mode="python") without its per-field calls
         "basis": {"n_basis": basis.n_basis, "centers": basis.centers, "width": basis.width},
         "n_dofs": m.n_dofs, "mean": m.mean, "cov": m.cov, "noise_cov": m.noise_cov,
         "projection": m.projection, "offset": m.offset, "duration": m.duration}
-    return ProMP.from_dict(data)
+    built = ProMP.from_dict(data)
+    with _BUILT_LOCK:
+        _BUILT[key] = built
+        while len(_BUILT) > BUILT_CACHE_SIZE:
+            _BUILT.popitem(last=False)
+    return built
 
 
 def model_from_promp(p: ProMP) -> ProMPModel:

@@ -201,3 +201,24 @@ def _observation(phase: float, value: list[float]) -> object:
     from promplan.solvers.promp import Observation
 
     return Observation(phase, np.asarray(value))
+
+
+def test_built_priors_are_shared_by_content_and_bounded() -> None:
+    from promplan.service.operations import promp as ops
+    from promplan.solvers.promp import fit_promp
+
+    t = np.linspace(0, 1, 30)
+    prior = fit_promp([np.stack([np.sin(t + 0.1 * k), t], 1) for k in range(5)], 5).promp
+    wire = ops.model_from_promp(prior).model_dump(mode="json")
+    a = ops.promp_from_model(ops.ProMPModel.model_validate(wire))
+    b = ops.promp_from_model(ops.ProMPModel.model_validate(wire))  # a new, equal request
+    assert a is b  # built once
+    moved = {**wire, "mean": [v + 1e-9 for v in wire["mean"]]}
+    c = ops.promp_from_model(ops.ProMPModel.model_validate(moved))
+    assert c is not a and not np.array_equal(c.mean, a.mean)
+    assert np.allclose(a.mean, prior.mean, rtol=0, atol=0) and np.array_equal(a.cov, prior.cov)
+    for k in range(ops.BUILT_CACHE_SIZE + 5):  # bounded: the oldest are dropped
+        ops.promp_from_model(ops.ProMPModel.model_validate(
+            {**wire, "duration": 1.0 + k}))
+    assert len(ops._BUILT) == ops.BUILT_CACHE_SIZE
+    assert ops.promp_from_model(ops.ProMPModel.model_validate(wire)) is not a  # rebuilt
