@@ -243,9 +243,12 @@ def decode_binary(payload: bytes) -> Any:
     (n_header,) = struct.unpack_from("<I", payload, 4)
     if 8 + n_header > len(payload):
         raise InvalidRequest("binary header runs past the payload", field="payload")
-    header = decode_json(payload[8:8 + n_header])
+    raw_header = payload[8:8 + n_header]
+    header = decode_json(raw_header)
     if not isinstance(header, dict) or not isinstance(header.get("arrays"), list):
         raise InvalidRequest("binary header must hold 'doc' and 'arrays'", field="payload")
+    if not header["arrays"] and _MARK.encode() not in raw_header:
+        return header.get("doc")  # no arrays and no references: plain JSON
     start = 8 + n_header + _pad(8 + n_header)
     view = memoryview(payload)
     arrays: list[np.ndarray] = []
