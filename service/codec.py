@@ -76,7 +76,9 @@ def _to_jsonable(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         _check_finite(value)
         return value.tolist()
-    if isinstance(value, BaseModel):  # schema objects nested in a plain dict
+    if isinstance(value, Model):  # its fields as they are (arrays stay arrays)
+        return value.__dict__
+    if isinstance(value, BaseModel):  # other models nested in a plain dict
         return value.model_dump(mode="python")
     if isinstance(value, (np.floating, np.integer, np.bool_)):
         item = value.item()
