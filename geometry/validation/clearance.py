@@ -47,6 +47,10 @@ RESOLUTION = 1e-6
 
 _EPS = 1e-12  # relative parallelism test
 _POINT = 1e-300  # squared length below which a segment is a point
+# A segment shorter than this fraction of the problem's scale is a point (its squared
+# length relative to a + e + |p1 - p2|^2): a segment of 1e-69 m beside one of 1 m would
+# otherwise pass for a segment and wreck the parallelism test.
+_REL_POINT = 1e-24
 
 
 def segment_distance(p1: FloatArray, q1: FloatArray, p2: FloatArray, q2: FloatArray
@@ -70,8 +74,9 @@ def segment_distance(p1: FloatArray, q1: FloatArray, p2: FloatArray, q2: FloatAr
     f = np.einsum("...k,...k->...", d2, r)
     c = np.einsum("...k,...k->...", d1, r)
     b = np.einsum("...k,...k->...", d1, d2)
-    a_point = a <= _POINT
-    e_point = e <= _POINT
+    scale2 = a + e + np.einsum("...k,...k->...", r, r)
+    a_point = (a <= _POINT) | (a <= _REL_POINT * scale2)
+    e_point = (e <= _POINT) | (e <= _REL_POINT * scale2)
     safe_a = np.where(a_point, 1.0, a)
     safe_e = np.where(e_point, 1.0, e)
     denom = a * e - b * b

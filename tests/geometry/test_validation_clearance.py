@@ -5,7 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from promplan.geometry.robot import load_robot
@@ -26,6 +26,11 @@ points = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3)
 
 @settings(max_examples=60, deadline=None)
 @given(p1=points, q1=points, p2=points, q2=points, degenerate=st.integers(0, 3))
+# a segment of 2e-69 m touching a 1 m one (found by hypothesis in CI)
+@example(p1=[0.0, 0.0, 1.0], q1=[0.0, 0.0, 0.0], p2=[0.0, 0.0, 0.0],
+         q2=[0.0, 2.342150986868969e-69, 0.0], degenerate=0)
+@example(p1=[0.0, 2.3e-69, 0.0], q1=[0.0, 0.0, 0.0], p2=[0.0, 0.0, 1.0],
+         q2=[0.0, 0.0, 0.0], degenerate=0)
 def test_segment_distance_matches_dense_sampling(p1, q1, p2, q2, degenerate) -> None:
     p1, q1, p2, q2 = (np.array(v) for v in (p1, q1, p2, q2))
     if degenerate & 1:
