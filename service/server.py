@@ -11,8 +11,8 @@ A server declares, on its session:
   starting with ``@`` is never matched by wildcards), for clients that pick servers.
 - the liveliness token ``promplan/v1/servers/<server-id>``: discovery.
 
-Queries arrive on a callback that only admits them (it runs on Zenoh's thread, so it
-does no work): while fewer than ``Limits.max_queue`` queries wait for a dispatch thread,
+Queries arrive on a callback that admits them (it runs on Zenoh's thread, so it does
+little work): while fewer than ``Limits.max_queue`` queries wait for a dispatch thread,
 a query is queued for them; otherwise it gets an immediate ``overloaded``
 error (Zenoh's own handler channels would block the session's network thread when full
 instead). Dispatch threads answer inline operations (``info``) and small requests of
@@ -187,7 +187,7 @@ class Server:
             if not full:
                 self._pending += 1
         if not full:
-            if self._pending == 1 and self._tiny(query):
+            if self._pending == 1 and self._tiny(query):  # (a stale read only costs a hop)
                 try:  # nothing else waits: answer on this thread, saving a thread wake-up
                     self._admit(query, received_at)
                 except Exception as exc:
@@ -209,6 +209,7 @@ class Server:
             query.drop()
 
     def _tiny(self, query: Any) -> bool:
+        """``info``, or a light request of at most :data:`TINY_BYTES` (bounded, sub-ms)."""
         op = self.operations.get(str(query.key_expr).rsplit("/", 1)[-1])
         if op is None or not (op.inline or op.light):
             return False
