@@ -33,7 +33,7 @@ from promplan.service.codec import BINARY_ENCODING, JSON_ENCODING, Format, decod
 from promplan.service.errors import ServiceError, error_from_code
 from promplan.service.lifecycle import close_before_exit
 from promplan.service.operations import get_operation, registry
-from promplan.service.schemas import SCHEMA_VERSION
+from promplan.service.schemas import SCHEMA_VERSION, Model
 from promplan.service.server import KEY_PREFIX, SERVERS_KEY, private_prefix
 
 __all__ = [
@@ -245,8 +245,13 @@ class Client:
         if self._closed:
             raise ClientError("the client is closed")
         budget = self.timeout if timeout is None else float(timeout)
-        body = params.model_dump(mode="python") if isinstance(params, BaseModel) else dict(
-            params)
+        body: Any  # a schema model is encoded as it is (the codec reads its fields)
+        if isinstance(params, Model):
+            body = params
+        elif isinstance(params, BaseModel):
+            body = params.model_dump(mode="python")
+        else:
+            body = dict(params)
         rid = request_id or f"{self._prefix}-{next(self._counter)}"
         try:
             idempotent = get_operation(operation).idempotent

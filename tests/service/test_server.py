@@ -88,6 +88,26 @@ def test_typed_results_and_info(client: Client) -> None:
     np.testing.assert_allclose(post.mean, [3.0, 0.0])
 
 
+@pytest.mark.parametrize("encoding", ["json", "binary"])
+def test_a_request_model_is_sent_as_it_is(server: tuple[zh.Proc, str], encoding: str) -> None:
+    from promplan.service.operations.promp import ConditionPrompRequest, model_from_promp
+    from promplan.solvers.promp import Observation, fit_promp
+
+    t = np.linspace(0, 1, 40)
+    prior = fit_promp([np.stack([np.sin(2 * t + 0.1 * k), t], 1) for k in range(6)],
+                      6).promp
+    request = ConditionPrompRequest(promp=model_from_promp(prior), observations=[
+        {"phase": 0.5, "value": [0.4, 0.5]}], n_steps=11)
+    with Client(connect=[server[1]], timeout=20, encoding=encoding) as c:
+        assert c.servers(wait=10)
+        reply = c.condition_promp(request)
+    want = prior.condition([Observation(0.5, np.array([0.4, 0.5]))]).promp
+    np.testing.assert_allclose(reply.promp.mean, want.mean, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(reply.promp.cov, want.cov, rtol=1e-12, atol=1e-12)
+    assert reply.mean is not None and reply.mean.shape == (11, 2)
+    np.testing.assert_allclose(reply.mean[5], [0.4, 0.5], atol=1e-8)
+
+
 @pytest.mark.parametrize(("key", "payload", "code"), [
     ("promplan/v1/condition_gaussian", b"{malformed", "invalid_request"),
     ("promplan/v1/condition_gaussian", b'{"schema": 1, "params": {"mean": "x"}}',
