@@ -25,7 +25,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=None,
                         help="worker processes (default: the core count)")
     parser.add_argument("--max-queue", type=int, default=64,
-                        help="admission queue bound; beyond it requests get 'overloaded'")
+                        help="requests that may wait, both for a dispatch thread and "
+                        "for a worker process; beyond it requests get 'overloaded'")
     parser.add_argument("--max-request-bytes", type=int, default=16 * 1024 * 1024,
                         help="largest accepted request payload")
     parser.add_argument("--inline-bytes", type=int, default=65_536,
