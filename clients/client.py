@@ -54,6 +54,7 @@ _ENCODINGS: dict[str, zenoh.Encoding] = {
 if TYPE_CHECKING:
     from promplan.service.operations.collision import CollisionReply
     from promplan.service.operations.constrained import ConstrainedReply
+    from promplan.service.operations.contextual import ContextualFitReply
     from promplan.service.operations.plan import PlanReply
     from promplan.service.operations.policy_search import (
         ContextualRepsReply,
@@ -343,6 +344,16 @@ class Client:
                          **fields: Any) -> TrajectoryReply:
         """``promp_trajectory``: mean, std and samples of a ProMP."""
         return self._op("promp_trajectory", request, fields)
+
+    def fit_contextual_promp(self, request: BaseModel | None = None, /,
+                             **fields: Any) -> ContextualFitReply:
+        """``fit_contextual_promp``: fit p(w, s) to demonstrations paired with contexts."""
+        return self._op("fit_contextual_promp", request, fields)
+
+    def condition_contextual_promp(self, request: BaseModel | None = None, /,
+                                   **fields: Any) -> ConditionPrompReply:
+        """``condition_contextual_promp``: the ProMP of a new context (+ via-points)."""
+        return self._op("condition_contextual_promp", request, fields)
 
     def fit_reduced_promp(self, request: BaseModel | None = None, /,
                           **fields: Any) -> ReducedFitReply:

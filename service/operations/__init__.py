@@ -47,6 +47,7 @@ MODULES: tuple[str, ...] = (
     "info",
     "gaussian",
     "promp",
+    "contextual",
     "reduction",
     "policy_search",
     "collision",

@@ -16,6 +16,15 @@ def _promp_model() -> dict[str, Any]:
     return call("fit_promp", {"demos": demos, "n_basis": 6}).promp.model_dump(mode="json")
 
 
+def _contextual_model() -> dict[str, Any]:
+    from promplan.service.operations import call
+
+    reply = call("fit_contextual_promp", {"demos": _demos(),
+                                          "contexts": [0.1 * k for k in range(6)],
+                                          "n_basis": 5})
+    return reply.model.model_dump(mode="json")  # type: ignore[attr-defined]
+
+
 def _demos() -> list[list[list[float]]]:
     t = np.linspace(0, 1, 30)
     return [np.stack([np.sin(2 * t + 0.1 * k), np.sin(2 * t + 0.1 * k) + 0.01 * t * k], 1
@@ -34,6 +43,11 @@ def examples() -> dict[str, dict[str, Any]]:
         "condition_promp": {"promp": promp, "observations": [
             {"phase": 1.0, "value": [0.3, 0.2]}], "n_steps": 10},
         "promp_trajectory": {"promp": promp, "n_steps": 20, "n_samples": 2},
+        "fit_contextual_promp": {"demos": _demos(), "contexts": [0.1 * k for k in range(6)],
+                                 "n_basis": 5},
+        "condition_contextual_promp": {"model": _contextual_model(), "context": [0.25],
+                                       "observations": [{"phase": 1.0, "value": [0.3, 0.2]}],
+                                       "n_steps": 10},
         "fit_reduced_promp": {"demos": _demos(), "n_latent": 3, "n_basis": 5,
                               "max_iter": 20},
         "fit_joint_space_promp": {"demos": _demos(), "n_latent": 1, "n_basis": 5,

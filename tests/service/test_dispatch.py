@@ -222,3 +222,35 @@ def test_built_priors_are_shared_by_content_and_bounded() -> None:
             {**wire, "duration": 1.0 + k}))
     assert len(ops._BUILT) == ops.BUILT_CACHE_SIZE
     assert ops.promp_from_model(ops.ProMPModel.model_validate(wire)) is not a  # rebuilt
+
+
+def test_contextual_fit_and_condition_match_the_library() -> None:
+    from promplan.solvers.contextual_promp import ContextualProMP, fit_contextual_promp
+    from promplan.solvers.promp import Observation
+
+    t = np.linspace(0, 1, 40)
+    goals = np.linspace(-0.5, 0.5, 8)
+    demos = [np.stack([g * t + 0.02 * np.sin(3 * t + k), t], 1) for k, g in enumerate(goals)]
+    fitted = _serve("fit_contextual_promp", {"schema": 1, "params": {
+        "demos": demos, "contexts": goals, "n_basis": 6}})["result"]
+    ref = fit_contextual_promp(demos, goals, 6).model
+    model = ContextualProMP.from_dict(fitted["model"])  # the reply is a to_dict record
+    np.testing.assert_allclose(model.promp.mean, ref.promp.mean, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(model.cross_cov, ref.cross_cov, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(fitted["gain"], ref.gain(), rtol=1e-10, atol=1e-12)
+    for fmt in ("json", "binary"):
+        doc = _serve("condition_contextual_promp", {"schema": 1, "params": {
+            "model": ref.to_dict(), "context": [0.3], "n_steps": 5,
+            "observations": [{"phase": 0.5, "value": [0.2], "dofs": [1]}]}}, fmt)
+        got = doc["result"]
+        want = ref.condition_context([0.3]).condition(
+            [Observation(0.5, np.array([0.2]), (1,))])
+        np.testing.assert_allclose(np.asarray(got["promp"]["mean"]), want.promp.mean,
+                                   rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(got["mean"])[-1, 0],
+                                   want.promp.mean_trajectory(np.array([1.0]))[0, 0],
+                                   rtol=1e-9, atol=1e-10)
+        assert abs(float(np.asarray(got["mean"])[-1, 0]) - 0.3) < 0.05  # the context's goal
+    err = _serve("condition_contextual_promp", {"schema": 1, "params": {
+        "model": ref.to_dict(), "context": [0.3, 0.1]}})["error"]
+    assert err["code"] == "invalid_request" and "context" in err["field"]
