@@ -75,7 +75,7 @@ def test_validation_passed_deadline_raises_before_the_build(arm: Any, scene: Sce
 
 
 def test_validation_deadline_stops_a_long_simulation(arm: Any) -> None:
-    # 200 s at 1 kHz: 200,000 steps (2 to 5 s of simulation), stopped 0.1 s into it.
+    # 200 s at 1 kHz: 200,000 steps (2 to 5 s of simulation), stopped 0.02 s into it.
     n_steps = 200_000
     kw: dict[str, Any] = {"distances": False, "keep_trace": False}
     t0 = time.perf_counter()
@@ -85,7 +85,7 @@ def test_validation_deadline_stops_a_long_simulation(arm: Any) -> None:
     setup = time.perf_counter() - t0
     with pytest.raises(DeadlineReached) as info:
         validate_trajectory(arm, None, _min_jerk(), n_steps * 0.001, **kw,
-                            deadline=Deadline.after(setup + 0.1))
+                            deadline=Deadline.after(setup + 0.02))
     k = _number(info.value, "simulation step")
     assert k % CHECK_EVERY == 0 and k < n_steps // 5
 

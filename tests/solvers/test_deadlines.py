@@ -195,7 +195,7 @@ def test_sqp_deadline_stops_a_long_solve_mid_run(arm: Any) -> None:
     kw: dict[str, Any] = {"via_points": [arm.goal], "limits": JointLimits.from_robot(arm.robot),
                           "clearance": cl, "steps": arm.steps, "alpha": 0.05, "options": opts}
     with pytest.raises(DeadlineReached) as info:
-        condition_constrained(arm.promp, **kw, deadline=Deadline.after(0.1))
+        condition_constrained(arm.promp, **kw, deadline=Deadline.after(0.04))
     k = _stage_number(info.value, "SQP iteration")
     assert 1 <= k < opts.max_iterations // 20
     few = condition_constrained(arm.promp, **{**kw, "options": SQPOptions(max_iterations=k + 2)})
