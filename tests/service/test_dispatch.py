@@ -254,3 +254,10 @@ def test_contextual_fit_and_condition_match_the_library() -> None:
     err = _serve("condition_contextual_promp", {"schema": 1, "params": {
         "model": ref.to_dict(), "context": [0.3, 0.1]}})["error"]
     assert err["code"] == "invalid_request" and "context" in err["field"]
+
+
+def test_the_client_has_one_method_per_operation() -> None:
+    from promplan.clients.client import Client
+
+    missing = [op for op in registry() if not callable(getattr(Client, op, None))]
+    assert not missing, f"add a Client method for {missing}"
