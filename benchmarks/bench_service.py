@@ -50,11 +50,16 @@ def _start_server(workers: int, inline_bytes: int = 65_536
                              str(workers), "--listen", endpoint, "--max-queue", "256",
                              "--inline-bytes", str(inline_bytes)],
                             stderr=subprocess.PIPE, text=True, env=env)
+    _wait_ready(proc)
+    return proc, endpoint
+
+
+def _wait_ready(proc: subprocess.Popen[str]) -> None:
+    """Block until the server process printed its "ready" line on stderr."""
     assert proc.stderr is not None
     for line in proc.stderr:
         if "ready" in line:
             break
-    return proc, endpoint
 
 
 def _stop(proc: subprocess.Popen[str]) -> None:
@@ -93,10 +98,7 @@ def _floor_round_trips(number: int, cond_lib: float) -> list[list[Any]]:
                                  mode], stdin=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, env=_server_env())
         try:
-            assert proc.stderr is not None
-            for line in proc.stderr:
-                if "ready" in line:
-                    break
+            _wait_ready(proc)
             with zenoh.open(client_config(None, connect=[endpoint])) as session:
                 payload = b'{"phase":1.0,"value":[0.3,0.2]}'
 

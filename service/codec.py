@@ -57,6 +57,7 @@ Format = Literal["json", "binary"]
 
 _MAGIC = b"PPB1"
 _MARK = "__nd__"
+_MARK_BYTES = _MARK.encode()
 _MAX_DEPTH = 64
 
 
@@ -249,7 +250,7 @@ def decode_binary(payload: bytes) -> Any:
     header = decode_json(raw_header)
     if not isinstance(header, dict) or not isinstance(header.get("arrays"), list):
         raise InvalidRequest("binary header must hold 'doc' and 'arrays'", field="payload")
-    if not header["arrays"] and _MARK.encode() not in raw_header:
+    if not header["arrays"] and _MARK_BYTES not in raw_header:
         return header.get("doc")  # no arrays and no references: plain JSON
     start = 8 + n_header + _pad(8 + n_header)
     view = memoryview(payload)

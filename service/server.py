@@ -188,14 +188,7 @@ class Server:
                 self._pending += 1
         if not full:
             if self._pending == 1 and self._tiny(query):  # (a stale read only costs a hop)
-                try:  # nothing else waits: answer on this thread, saving a thread wake-up
-                    self._admit(query, received_at)
-                except Exception as exc:
-                    self.log(f"query on {query.key_expr} failed: {exc}")
-                    query.drop()
-                finally:
-                    with self._pending_lock:
-                        self._pending -= 1
+                self._dispatch(query, received_at)  # nothing else waits: answer right here
                 return
             self._backlog.put((query, received_at))
             return
@@ -221,15 +214,18 @@ class Server:
             item = self._backlog.get()
             if item is None:  # close(): no more queries
                 return
-            query, received_at = item
-            try:
-                self._admit(query, received_at)
-            except Exception as exc:  # never let one query kill the intake thread
-                self.log(f"query on {query.key_expr} failed: {exc}")
-                query.drop()
-            finally:
-                with self._pending_lock:
-                    self._pending -= 1
+            self._dispatch(*item)
+
+    def _dispatch(self, query: Any, received_at: float) -> None:
+        """Admit one counted query; never raises (a failure is logged, the query dropped)."""
+        try:
+            self._admit(query, received_at)
+        except Exception as exc:  # never let one query kill a dispatch or Zenoh thread
+            self.log(f"query on {query.key_expr} failed: {exc}")
+            query.drop()
+        finally:
+            with self._pending_lock:
+                self._pending -= 1
 
     def _refuse(self, query: Any, error: Exception) -> None:
         """Answer ``query`` with the error reply of ``error`` (its request id echoed)."""

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from typing import Literal
 
-import numpy as np
 from pydantic import Field
 
 from promplan.service.operations import Context, Operation
@@ -21,6 +20,7 @@ from promplan.service.operations.promp import (
     ConditionPrompReply,
     ObservationModel,
     ProMPModel,
+    condition_reply,
     model_from_promp,
     promp_from_model,
 )
@@ -116,18 +116,10 @@ def condition(request: ConditionContextualRequest,
     model = contextual_from_model(request.model)
     context.check_deadline("condition_contextual_promp")
     promp = model.condition_context(request.context)
-    residuals: list[np.ndarray] = []
-    jitter = 0.0
-    if request.observations:
-        result = promp.condition([o.to_observation() for o in request.observations])
-        promp, residuals, jitter = result.promp, list(result.residuals), result.jitter
-    mean = std = None
-    if request.n_steps:
-        phase = np.linspace(0.0, 1.0, request.n_steps)
-        mean = promp.mean_trajectory(phase)
-        std = promp.std_trajectory(phase)
-    return ConditionPrompReply(promp=model_from_promp(promp), residuals=residuals,
-                               jitter=float(jitter), mean=mean, std=std)
+    if not request.observations:
+        return condition_reply(promp, [], 0.0, request.n_steps)
+    result = promp.condition([o.to_observation() for o in request.observations])
+    return condition_reply(result.promp, result.residuals, result.jitter, request.n_steps)
 
 
 OPERATIONS = (

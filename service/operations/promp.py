@@ -9,6 +9,7 @@ from __future__ import annotations
 import collections
 import hashlib
 import threading
+from collections.abc import Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -27,6 +28,7 @@ __all__ = [
     "ProMPModel",
     "TrajectoryReply",
     "TrajectoryRequest",
+    "condition_reply",
     "model_from_promp",
     "promp_from_model",
 ]
@@ -192,20 +194,26 @@ class ConditionPrompReply(Model):
     std: Matrix | None = None
 
 
+def condition_reply(promp: ProMP, residuals: Sequence[np.ndarray], jitter: float,
+                    n_steps: int) -> ConditionPrompReply:
+    """The reply of a conditioning: the posterior, its residuals and jitter, and with
+    ``n_steps`` > 0 its mean and std (n_steps, d) on ``linspace(0, 1, n_steps)``."""
+    mean = std = None
+    if n_steps:
+        phase = np.linspace(0.0, 1.0, n_steps)
+        mean = promp.mean_trajectory(phase)
+        std = promp.std_trajectory(phase)
+    return ConditionPrompReply(promp=model_from_promp(promp), residuals=list(residuals),
+                               jitter=float(jitter), mean=mean, std=std)
+
+
 def condition(request: ConditionPrompRequest, context: Context) -> ConditionPrompReply:
     """Exact or noisy conditioning of a ProMP (math.md ProMP conditioning)."""
     promp = promp_from_model(request.promp)
     observations = [o.to_observation() for o in request.observations]
     context.check_deadline("condition_promp")
     result = promp.condition(observations)
-    mean = std = None
-    if request.n_steps:
-        phase = np.linspace(0.0, 1.0, request.n_steps)
-        mean = result.promp.mean_trajectory(phase)
-        std = result.promp.std_trajectory(phase)
-    return ConditionPrompReply(promp=model_from_promp(result.promp),
-                               residuals=list(result.residuals), jitter=float(result.jitter),
-                               mean=mean, std=std)
+    return condition_reply(result.promp, result.residuals, result.jitter, request.n_steps)
 
 
 class TrajectoryRequest(Model):

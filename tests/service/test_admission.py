@@ -67,34 +67,37 @@ def test_full_queue_answers_overloaded_at_once_and_recovers(
         assert post.mean[0] == pytest.approx(1.0)
 
 
-def _slow_fit(session: Any, deadline_ms: float, guard_ms: float) -> tuple[list[Any], float]:
+def _slow_fit_error(ep: str, deadline_ms: float, guard_ms: float
+                    ) -> tuple[dict[str, Any], float]:
     """A raw get of 10,000 EM iterations (tol 0: no early stop, several seconds of work)
-    with ``deadline_ms`` in the request and ``guard_ms`` in the attachment."""
+    with ``deadline_ms`` in the request and ``guard_ms`` in the attachment: the one
+    ``deadline_exceeded`` error reply it gets, and the elapsed time [s]."""
     request = encode({"schema": 1, "id": "slow", "deadline_ms": deadline_ms, "params": {
         "demos": list(DEMOS), "n_basis": 20, "method": "em", "max_iter": 10_000, "tol": 0.0}},
         "binary")
-    assert zh.wait_for(lambda: len(list(session.get("promplan/v1/info", timeout=2))) == 1)
-    t0 = time.monotonic()
-    replies = list(session.get("promplan/v1/fit_promp", payload=request,
-                               encoding=BINARY_ENCODING,
-                               attachment=f"{guard_ms}".encode(), timeout=20))
-    return replies, time.monotonic() - t0
+    session = zh.raw_session([ep])
+    try:
+        assert zh.wait_for(lambda: len(list(session.get("promplan/v1/info", timeout=2))) == 1)
+        t0 = time.monotonic()
+        replies = list(session.get("promplan/v1/fit_promp", payload=request,
+                                   encoding=BINARY_ENCODING,
+                                   attachment=f"{guard_ms}".encode(), timeout=20))
+        elapsed = time.monotonic() - t0
+    finally:
+        session.close()
+    assert len(replies) == 1 and replies[0].err is not None
+    doc = decode(replies[0].err.payload.to_bytes(), "binary")
+    assert doc["error"]["code"] == "deadline_exceeded" and doc["id"] == "slow"
+    return doc, elapsed
 
 
 def test_worker_overrunning_its_deadline_is_stopped_and_replaced(
         small_server: tuple[Server, str]) -> None:
     server, ep = small_server
     before = server.worker_pids
-    session = zh.raw_session([ep])
-    try:
-        # the request's own budget is a minute, so the EM loop does not stop itself; the
-        # guard (the client's 400 ms in the attachment + 1 s) stops the worker
-        replies, elapsed = _slow_fit(session, 60_000, 400)
-    finally:
-        session.close()
-    assert len(replies) == 1 and replies[0].err is not None
-    doc = decode(replies[0].err.payload.to_bytes(), "binary")
-    assert doc["error"]["code"] == "deadline_exceeded" and doc["id"] == "slow"
+    # the request's own budget is a minute, so the EM loop does not stop itself; the
+    # guard (the client's 400 ms in the attachment + 1 s) stops the worker
+    doc, elapsed = _slow_fit_error(ep, 60_000, 400)
     assert "worker was stopped" in doc["error"]["message"]
     assert 1.3 < elapsed < 10
     assert zh.wait_for(lambda: server.worker_pids != before and bool(server.worker_pids), 15)
@@ -107,14 +110,7 @@ def test_worker_overrunning_its_deadline_is_stopped_and_replaced(
 def test_deadline_reaches_the_em_loop_in_the_worker(small_server: tuple[Server, str]) -> None:
     server, ep = small_server
     before = server.worker_pids
-    session = zh.raw_session([ep])
-    try:
-        replies, elapsed = _slow_fit(session, 400, 400)
-    finally:
-        session.close()
-    assert len(replies) == 1 and replies[0].err is not None
-    doc = decode(replies[0].err.payload.to_bytes(), "binary")
-    assert doc["error"]["code"] == "deadline_exceeded" and doc["id"] == "slow"
+    doc, elapsed = _slow_fit_error(ep, 400, 400)
     assert "EM iteration" in doc["error"]["message"]
     assert elapsed < 1.3  # stopped by the solver itself, before the guard would act
     assert server.worker_pids == before  # and the worker was kept
