@@ -89,10 +89,11 @@ def _to_jsonable(value: Any) -> Any:
     raise TypeError(f"cannot encode {type(value).__name__} as JSON")
 
 
-def _non_finite_float(message: Any) -> float | None:
+def _non_finite_float(message: Any, into_models: bool = True) -> float | None:
     """The first non-finite Python float in ``message`` (dicts, lists, tuples, models;
-    arrays are checked where they are encoded, or, as typed fields of a schema
-    :class:`Model`, when it was validated), else None."""
+    arrays are checked where they are encoded). Schema :class:`Model` instances are
+    skipped unless ``into_models`` (the JSON encoder checks each one where it
+    serialises it, :func:`_to_json_fragment`)."""
     stack = [message]
     while stack:
         value = stack.pop()
@@ -103,16 +104,37 @@ def _non_finite_float(message: Any) -> float | None:
             stack.extend(value.values())
         elif isinstance(value, (list, tuple)):
             stack.extend(value)
-        elif isinstance(value, BaseModel):  # ``Any`` fields are not validated finite
+        elif isinstance(value, BaseModel) and (into_models or not isinstance(value, Model)):
+            stack.extend(value.__dict__.values())  # ``Any`` fields are not validated finite
+    return None
+
+
+def _non_finite_in_model(model: BaseModel) -> float | None:
+    """The first non-finite value in ``model``'s fields, arrays included (else None)."""
+    stack: list[Any] = [model]
+    while stack:
+        value = stack.pop()
+        if isinstance(value, np.ndarray):
+            if value.dtype.kind in "fc" and not np.isfinite(value).all():
+                return float(value[~np.isfinite(value)].flat[0].real)
+        elif type(value) is float or isinstance(value, np.floating):
+            if not math.isfinite(value):
+                return float(value)
+        elif isinstance(value, dict):
+            stack.extend(value.values())
+        elif isinstance(value, (list, tuple)):
+            stack.extend(value)
+        elif isinstance(value, BaseModel):
             stack.extend(value.__dict__.values())
     return None
 
 
-def _dumps(message: Any, default: Any) -> bytes:
+def _dumps(message: Any, default: Any, into_models: bool) -> bytes:
     """orjson's compact UTF-8 JSON; ``default`` handles arrays, models and numpy scalars.
 
     orjson writes a non-finite float as ``null``: when the output holds a ``null``, the
-    message is searched for one, which raises ``ValueError`` (JSON has no NaN or inf).
+    message is searched for one (:func:`_non_finite_float`), which raises ``ValueError``
+    (JSON has no NaN or inf).
     """
     try:
         out = orjson.dumps(message, default=default)
@@ -122,29 +144,53 @@ def _dumps(message: Any, default: Any) -> bytes:
             raise cause from None
         raise TypeError(str(exc)) from exc
     if b"null" in out:
-        bad = _non_finite_float(message)
+        bad = _non_finite_float(message, into_models)
         if bad is not None:
             raise ValueError(f"cannot encode {bad!r} (values must be finite)")
     return out
 
 
+def _check_model_finite(model: BaseModel) -> None:
+    bad = _non_finite_in_model(model)
+    if bad is not None:
+        raise ValueError(f"cannot encode {bad!r} in a {type(model).__name__} (values must "
+                         "be finite)")
+
+
+def _model_json(model: Model) -> bytes | None:
+    """pydantic's JSON of a schema model, None if it cannot serialise it (e.g. numpy values
+    in an ``Any`` field). Non-finite floats (typed, in arrays or in ``Any`` fields) come
+    out as ``NaN``/``Infinity``: only when such a token appears is the model searched,
+    and a non-finite value raises ``ValueError``."""
+    try:
+        text: bytes = type(model).__pydantic_serializer__.to_json(model)
+    except PydanticSerializationError:
+        return None
+    if b"NaN" in text or b"Infinity" in text:  # (or only text inside a string field)
+        _check_model_finite(model)
+    return text
+
+
 def _to_json_fragment(value: Any) -> Any:
     """``default`` of JSON messages: a schema :class:`Model` is serialised by pydantic's
-    own JSON serializer in one call (its typed floats and arrays were checked finite when
-    it was validated; a non-finite float in an ``Any`` field comes out as ``null`` and is
-    caught by :func:`_dumps`); anything else as :func:`_to_jsonable`."""
+    own JSON serializer in one call (:func:`_model_json`); anything else as
+    :func:`_to_jsonable`."""
     if isinstance(value, Model):
-        try:
-            return orjson.Fragment(value.model_dump_json())
-        except PydanticSerializationError:  # e.g. numpy values inside an ``Any`` field
-            pass
+        text = _model_json(value)
+        if text is not None:
+            return orjson.Fragment(text)
+        _check_model_finite(value)  # its floats are not searched later
     return _to_jsonable(value)
 
 
 def encode_json(message: Any) -> bytes:
     """Encode a message (dicts, lists, numbers, strings, numpy arrays, schema models)
     as compact JSON; non-finite numbers raise ``ValueError``."""
-    return _dumps(message, _to_json_fragment)
+    if isinstance(message, Model):
+        text = _model_json(message)
+        if text is not None:
+            return text
+    return _dumps(message, _to_json_fragment, into_models=False)
 
 
 def decode_json(payload: bytes) -> Any:
@@ -185,8 +231,9 @@ def _array_buffer(value: np.ndarray) -> tuple[str, bytes]:
     return dtype, np.ascontiguousarray(arr).tobytes()
 
 
-def _encode_stripped(value: Any) -> EncodedValue:
-    """JSON of ``value`` with its arrays cut out as raw buffers (the binary ``doc``).
+def _encode_stripped(value: Any, finite: bool) -> EncodedValue:
+    """JSON of ``value`` with its arrays cut out as raw buffers (the binary ``doc``);
+    with ``finite``, a float array holding NaN or inf raises ``ValueError``.
 
     The JSON encoder calls the hook for every array (and schema model, numpy scalar) in
     document order, which is the order of the buffers.
@@ -198,6 +245,8 @@ def _encode_stripped(value: Any) -> EncodedValue:
     def hook(obj: Any) -> Any:
         nonlocal offset
         if isinstance(obj, np.ndarray):
+            if finite:
+                _check_finite(obj)
             dtype, raw = _array_buffer(obj)
             specs.append({"dtype": dtype, "shape": list(obj.shape), "offset": offset})
             buffers.append(raw + b"\0" * _pad(len(raw)))
@@ -205,13 +254,14 @@ def _encode_stripped(value: Any) -> EncodedValue:
             return {_MARK: len(specs) - 1}
         return _to_jsonable(obj)
 
-    return EncodedValue(_dumps(value, hook), specs, buffers)
+    return EncodedValue(_dumps(value, hook, into_models=True), specs, buffers)
 
 
 def encode_value(value: Any, fmt: Format) -> EncodedValue:
-    """Encode ``value`` once for splicing into messages of format ``fmt``."""
+    """Encode ``value`` (a result) once for splicing into messages of format ``fmt``; a
+    non-finite value raises ``ValueError`` in both formats."""
     if fmt == "binary":
-        return _encode_stripped(value)
+        return _encode_stripped(value, finite=True)
     return EncodedValue(encode_json(value), [], [])
 
 
@@ -234,8 +284,9 @@ def encode_message(head: dict[str, Any], key: str, value: EncodedValue, fmt: For
 
 
 def encode_binary(message: Any) -> bytes:
-    """Encode a message with every numpy array as a raw little-endian buffer."""
-    stripped = _encode_stripped(message)
+    """Encode a message with every numpy array as a raw little-endian buffer (arrays may
+    hold NaN or inf: the receiver validates them; Python floats must be finite)."""
+    stripped = _encode_stripped(message, finite=False)
     return _pack_binary(stripped.doc, stripped.specs, stripped.buffers)
 
 

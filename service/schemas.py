@@ -64,10 +64,16 @@ MAX_ARRAY_ELEMENTS = 4_000_000
 
 
 class Model(BaseModel):
-    """Base of every schema: immutable, no unknown fields, no NaN/inf, arrays allowed."""
+    """Base of every schema: immutable, no unknown fields, no NaN/inf, arrays allowed.
+
+    Its JSON serialisation writes a non-finite float as ``NaN``/``Infinity`` (not JSON),
+    which the codec looks for and refuses (:mod:`promplan.service.codec`), so a model
+    built without validation (``model_construct`` of library results) cannot send one.
+    """
 
     model_config = ConfigDict(
-        frozen=True, extra="forbid", allow_inf_nan=False, arbitrary_types_allowed=True
+        frozen=True, extra="forbid", allow_inf_nan=False, arbitrary_types_allowed=True,
+        ser_json_inf_nan="constants",
     )
 
 

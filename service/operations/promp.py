@@ -18,6 +18,7 @@ from pydantic import Field
 from promplan.service.operations import Context, Operation
 from promplan.service.schemas import Array3, Matrix, Model, Vector
 from promplan.solvers.promp import Observation, ProMP, fit_promp
+from promplan.validation import freeze
 
 __all__ = [
     "ConditionPrompReply",
@@ -109,12 +110,17 @@ def promp_from_model(m: ProMPModel) -> ProMP:
 
 
 def model_from_promp(p: ProMP) -> ProMPModel:
-    """The wire model of a library ProMP."""
-    return ProMPModel(
-        basis=BasisModel(n_basis=p.basis.n_basis, centers=p.basis.center_values,
-                         width=float(p.basis.widths[0])),
-        n_dofs=p.n_dofs, mean=p.mean, cov=p.cov, noise_cov=p.noise_cov,
-        projection=p.projection, offset=p.offset, duration=p.duration)
+    """The wire model of a library ProMP.
+
+    Built without re-validation: a ProMP's arrays are read-only float64 of the shapes
+    the model declares (the codec still refuses a non-finite value when it is sent).
+    """
+    basis = BasisModel.model_construct(n_basis=int(p.basis.n_basis),
+                                       centers=p.basis.center_values,
+                                       width=float(p.basis.widths[0]))
+    return ProMPModel.model_construct(
+        basis=basis, n_dofs=int(p.n_dofs), mean=p.mean, cov=p.cov, noise_cov=p.noise_cov,
+        projection=p.projection, offset=p.offset, duration=float(p.duration))
 
 
 class ObservationModel(Model):
@@ -197,14 +203,20 @@ class ConditionPrompReply(Model):
 def condition_reply(promp: ProMP, residuals: Sequence[np.ndarray], jitter: float,
                     n_steps: int) -> ConditionPrompReply:
     """The reply of a conditioning: the posterior, its residuals and jitter, and with
-    ``n_steps`` > 0 its mean and std (n_steps, d) on ``linspace(0, 1, n_steps)``."""
+    ``n_steps`` > 0 its mean and std (n_steps, d) on ``linspace(0, 1, n_steps)``.
+
+    Built without re-validation from the library's results (read-only float64 arrays).
+    """
     mean = std = None
     if n_steps:
         phase = np.linspace(0.0, 1.0, n_steps)
         mean = promp.mean_trajectory(phase)
         std = promp.std_trajectory(phase)
-    return ConditionPrompReply(promp=model_from_promp(promp), residuals=list(residuals),
-                               jitter=float(jitter), mean=mean, std=std)
+    rows = [np.asarray(r, dtype=np.float64) for r in residuals]
+    freeze(*rows, *(a for a in (mean, std) if a is not None))
+    return ConditionPrompReply.model_construct(
+        promp=model_from_promp(promp), residuals=rows, jitter=float(jitter), mean=mean,
+        std=std)
 
 
 def condition(request: ConditionPrompRequest, context: Context) -> ConditionPrompReply:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,13 +13,18 @@ from hypothesis.extra import numpy as hnp
 
 from promplan.service.codec import (
     BINARY_ENCODING,
+    Format,
+    decode,
     decode_binary,
     decode_json,
     encode_binary,
     encode_json,
+    encode_message,
+    encode_value,
     format_from_encoding,
 )
 from promplan.service.errors import InvalidRequest
+from promplan.service.schemas import Matrix, Model, Vector
 
 _shapes = hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=5)
 arrays = st.one_of(
@@ -96,10 +102,6 @@ def test_format_from_encoding() -> None:
 
 
 def test_non_finite_float_inside_a_model_any_field_cannot_be_encoded() -> None:
-    from typing import Any
-
-    from promplan.service.schemas import Model
-
     class Report(Model):
         report: dict[str, Any]
 
@@ -111,3 +113,44 @@ def test_non_finite_float_inside_a_model_any_field_cannot_be_encoded() -> None:
         encode_json(arrays)
     assert decode_json(encode_json(Report(report={"q": np.array([1.0, 2.0])}))) == {
         "report": {"q": [1.0, 2.0]}}
+
+
+class _Result(Model):
+    label: str
+    value: float
+    rows: list[Vector]
+    m: Matrix | None = None
+
+
+@pytest.mark.parametrize("bad", [
+    {"value": float("nan")},
+    {"value": float("-inf")},
+    {"rows": [np.array([1.0]), np.array([2.0, np.inf])]},
+    {"m": np.array([[0.0, np.nan]])},
+])
+@pytest.mark.parametrize("fmt", ["json", "binary"])
+def test_unvalidated_result_model_with_a_non_finite_value_is_refused(
+        bad: dict[str, Any], fmt: Format) -> None:
+    """Results built by ``model_construct`` (library outputs, not re-validated) cannot
+    carry NaN or inf out, alone or nested in a message, in either format."""
+    fields: dict[str, Any] = {"label": "ok", "value": 1.0, "rows": [np.array([1.0])], **bad}
+    result = _Result.model_construct(**fields)
+    with pytest.raises(ValueError, match="finite"):
+        encode_value(result, fmt)
+    with pytest.raises(ValueError, match="finite"):
+        encode_value({"result": [result]}, fmt)
+
+
+@pytest.mark.parametrize("fmt", ["json", "binary"])
+def test_nan_text_in_a_string_field_is_not_a_non_finite_value(fmt: Format) -> None:
+    result = _Result(label="NaN or -Infinity", value=2.0, rows=[np.array([1.0, 2.0])])
+    encoded = encode_value(result, fmt)
+    doc = decode(encode_message({"schema": 1}, "result", encoded, fmt), fmt)["result"]
+    assert doc["label"] == "NaN or -Infinity" and doc["value"] == 2.0
+    np.testing.assert_array_equal(doc["rows"][0], [1.0, 2.0])
+    assert doc["m"] is None
+
+
+def test_request_arrays_may_carry_nan_in_binary_for_the_server_to_refuse() -> None:
+    out = decode_binary(encode_binary({"y": np.array([np.nan, 1.0])}))
+    assert np.isnan(out["y"][0]) and out["y"][1] == 1.0
