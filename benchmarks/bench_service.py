@@ -120,19 +120,25 @@ def _floor_round_trips(number: int, cond_lib: float) -> list[list[Any]]:
 
 
 def _round_trips(quick: bool) -> None:
+    """Round trips of ``info`` and a small ``condition_promp``, against two in-process
+    baselines: the same operation called in-process (``operations.call``: what a process
+    embedding promplan runs, request validation and typed reply included) and the bare
+    library call (``ProMP.condition`` on a fresh observation)."""
     from promplan.clients.client import Client
     from promplan.service.operations import call
     from promplan.service.operations.promp import model_from_promp
     from promplan.solvers.promp import Observation
 
     promp = small_promp()
-    obs = [Observation(1.0, np.array([0.3, 0.2]))]
     params: dict[str, Any] = {"promp": model_from_promp(promp),
                               "observations": [{"phase": 1.0, "value": [0.3, 0.2]}]}
     number = 300 if quick else 1500
-    info_lib = _call_times(lambda: call("info", {}), number)[0]
-    cond_lib = _call_times(lambda: promp.condition(obs), number)[0]
-    rows = _floor_round_trips(number, cond_lib)
+    info_op = _call_times(lambda: call("info", {}), number)[0]
+    cond_lib = _call_times(lambda: promp.condition([Observation(1.0, np.array([0.3, 0.2]))]),
+                           number)[0]
+    cond_op = _call_times(lambda: call("condition_promp", params), number)[0]
+    rows = [[label, lib, "", srv, "", added, mean]  # (already in ms)
+            for label, lib, srv, added, mean in _floor_round_trips(number, cond_lib)]
     for path, inline_bytes in (("dispatch thread", 65_536), ("worker process", 0)):
         proc, endpoint = _start_server(1, inline_bytes)
         try:
@@ -144,16 +150,18 @@ def _round_trips(quick: bool) -> None:
                     cond_srv, cond_mean = _call_times(partial(c.condition_promp, **params),
                                                       number)
                 if path == "dispatch thread":
-                    rows.append([f"info ({encoding})", info_lib * 1e3, info_srv * 1e3,
-                                 (info_srv - info_lib) * 1e3, info_mean * 1e3])
+                    rows.append([f"info ({encoding})", "", info_op * 1e3, info_srv * 1e3,
+                                 (info_srv - info_op) * 1e3, "", info_mean * 1e3])
                 rows.append([f"condition_promp, 2 DoF x 5 basis, 1 via-point ({encoding}, "
-                             f"{path})", cond_lib * 1e3, cond_srv * 1e3,
-                             (cond_srv - cond_lib) * 1e3, cond_mean * 1e3])
+                             f"{path})", cond_lib * 1e3, cond_op * 1e3, cond_srv * 1e3,
+                             (cond_srv - cond_op) * 1e3, (cond_srv - cond_lib) * 1e3,
+                             cond_mean * 1e3])
         finally:
             _stop(proc)
     print_table("Round trip through the service (client and server processes, peer-to-peer "
-                "on loopback) vs the same call in-process, median of single calls",
-                ["call", "in-process [ms]", "service [ms]", "added [ms]", "service mean [ms]"],
+                "on loopback) vs in-process, median of single calls",
+                ["call", "library call [ms]", "operation in-process [ms]", "service [ms]",
+                 "added vs operation [ms]", "added vs library [ms]", "service mean [ms]"],
                 rows)
 
 
