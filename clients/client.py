@@ -78,7 +78,8 @@ class ClientError(PromplanError):
 
 
 class NoResponder(ClientError):
-    """No reply at all: no server, an access-control denial, or a server that vanished."""
+    """No reply at all: no server, an access-control denial, a refused TLS handshake or
+    login (user/password), or a server that vanished."""
 
 
 class Timeout(ClientError):
@@ -233,7 +234,8 @@ class Client:
                                   server=doc.get("server"))
         where = f"server {server}" if server else "any server"
         raise NoResponder(f"{operation}: no reply from {where} (no server running, an "
-                          "access-control denial, or the server went away)")
+                          "access-control denial, a refused TLS handshake or login, or the "
+                          "server went away)")
 
     def request_raw(self, operation: str, params: BaseModel | Mapping[str, Any], *,
                     timeout: float | None = None, request_id: str | None = None,
