@@ -227,9 +227,8 @@ class _WhitenedFamily:
     """
 
     def __init__(self, centred: FloatArray, p: FloatArray, delta: FloatArray,
-                 l0: FloatArray) -> None:
-        # whitened scaled samples X = sqrt(p / Z) C L0^-T: S' = X^T X (one solve, N RHS)
-        z = 1.0 - float(p @ p)
+                 l0: FloatArray, z: float) -> None:
+        # whitened scaled samples X = sqrt(p / z) C L0^-T: S' = X^T X (one solve, N RHS)
         x = sla.solve_triangular(l0, (centred * np.sqrt(p / z)[:, None]).T, lower=True,
                                  check_finite=False)
         vals, vecs = np.linalg.eigh(x @ x.T)
@@ -280,16 +279,22 @@ def kl_bounded_update(
         mu(nu)    = (m + nu mu0) / (1 + nu)
         Sigma(nu) = [S + nu Sigma0 + nu / (1 + nu) (m - mu0)(m - mu0)^T] / (1 + nu)
 
-    (m, S the weighted mean and unbiased weighted covariance), and ``nu`` is found by
-    Brent's method in ``log nu`` so that the chosen Gaussian KL equals epsilon. With
-    ``divergence="reverse"`` the held KL is ``KL(old || new)`` and the result is the
-    exact KL-constrained weighted ML; with ``"forward"`` (default) it is
-    ``KL(new || old)``, the direction REPS bounds on the samples, held exactly along
-    the same family (the forward-KL-constrained optimum has no closed form; this is
-    its closed-form surrogate, not the exact maximiser). If the plain weighted-ML step
-    is already within epsilon it is returned (``nu = 0``). Works with fewer samples
-    than dimensions (``nu > 0`` keeps Sigma positive definite). Cost: one
-    eigendecomposition of an (M, M) matrix and O(M) per root-finding step.
+    (m the weighted mean, S a weighted covariance), and ``nu`` is found by Brent's
+    method in ``log nu`` so that the chosen Gaussian KL equals epsilon.
+
+    - ``divergence="reverse"``: the held KL is ``KL(old || new)`` and S the weighted
+      scatter ``sum_i p_i (theta_i - m)(theta_i - m)^T`` (normaliser ``sum d``): the
+      result is the exact maximiser of the objective above (the problem mushroom-rl's
+      ConstrainedREPS solves); with the bound inactive it is the biased weighted ML.
+    - ``"forward"`` (default): the held KL is ``KL(new || old)``, the direction REPS
+      bounds on the samples, and S the unbiased weighted covariance of
+      :func:`weighted_ml_update` (math.md's normaliser Z), so an inactive bound gives
+      exactly that update. The forward-KL-constrained optimum has no closed form: this
+      is its closed-form surrogate along the family, with the KL held exactly.
+
+    If the unconstrained step (``nu = 0``) is already within epsilon it is returned.
+    Works with fewer samples than dimensions (``nu > 0`` keeps Sigma positive definite).
+    Cost: one eigendecomposition of an (M, M) matrix and O(M) per root-finding step.
 
     Parameters
     ----------
@@ -317,8 +322,11 @@ def kl_bounded_update(
     eps = check_epsilon("epsilon", epsilon)
     direction = check_choice("divergence", divergence, DIVERGENCES)
     m, s = _weighted_moments(theta, p)
+    z = 1.0 - float(p @ p)  # S = scatter / z
+    if direction == "reverse":  # the exact maximiser uses the plain weighted scatter
+        s, z = s * z, 1.0
     delta = m - mu0
-    fam = _WhitenedFamily(theta - m, p, delta, cholesky(s0).L)
+    fam = _WhitenedFamily(theta - m, p, delta, cholesky(s0).L, z)
     nu = 0.0
     if not fam.kl(0.0, direction) <= eps:   # also true for an infinite (singular) KL
         hi = 1.0

@@ -88,29 +88,57 @@ def test_kl_bounded_update_holds_gaussian_kl_at_epsilon(divergence: str, d: int,
 
 
 def test_kl_bounded_reverse_is_the_constrained_maximiser() -> None:
-    """No feasible nearby Gaussian (KL(old||new) <= eps) has a higher weighted likelihood."""
+    """No feasible nearby Gaussian (KL(old||new) <= eps) has a higher weighted likelihood
+    ``sum_i p_i log N(theta_i | mu, Sigma)``."""
     theta, r, mean, cov = _problem(3, 40, 5)
     p = solve_reps(r, 1.0).weights
+    p = p / p.sum()
     up = kl_bounded_update(theta, p, mean, cov, 0.2, divergence="reverse")
     mw = p @ theta
-    s_unb = (theta - mw).T @ np.diag(p) @ (theta - mw) / (1.0 - p @ p)
+    scatter = (theta - mw).T @ np.diag(p) @ (theta - mw)
 
     def objective(mu: np.ndarray, s: np.ndarray) -> float:
         si = np.linalg.inv(s)
-        return float(-0.5 * (np.trace(si @ s_unb) + (mu - mw) @ si @ (mu - mw)
+        return float(-0.5 * (np.trace(si @ scatter) + (mu - mw) @ si @ (mu - mw)
                              + np.linalg.slogdet(s)[1]))
 
     rng = np.random.default_rng(0)
     best = objective(up.mean, up.cov)
     checked = 0
-    for _ in range(200):
+    for _ in range(400):
         dm = 2e-3 * rng.normal(size=3)
         dc = 2e-3 * rng.normal(size=(3, 3))
         m2, c2 = up.mean + dm, up.cov + dc + dc.T
         if np.linalg.eigvalsh(c2).min() > 0 and gaussian_kl(mean, cov, m2, c2) <= 0.2:
             checked += 1
-            assert objective(m2, c2) <= best + 1e-10
+            assert objective(m2, c2) <= best + 1e-12
     assert checked > 20
+
+
+def test_kl_bounded_reverse_matches_the_stationarity_conditions_solved_independently() -> None:
+    """The maximiser of sum p log N - nu KL(old||new) is mu = (m + nu mu0)/(1 + nu),
+    Sigma = (D + nu Sigma0 + nu/(1+nu) dd^T)/(1 + nu) with D the weighted scatter; nu
+    from a dense root-find of KL(old||new) = eps (brentq on nu, inverses allowed here)."""
+    from scipy.optimize import brentq
+
+    theta, r, mean, cov = _problem(6, 30, 11)
+    p = solve_reps(r, 0.8).weights
+    p = p / p.sum()
+    m = p @ theta
+    scatter = (theta - m).T @ np.diag(p) @ (theta - m)
+    delta = m - mean
+
+    def family(nu: float) -> tuple[np.ndarray, np.ndarray]:
+        return ((m + nu * mean) / (1 + nu),
+                (scatter + nu * cov + nu / (1 + nu) * np.outer(delta, delta)) / (1 + nu))
+
+    nu = brentq(lambda nu: gaussian_kl(mean, cov, *family(nu)) - 0.3, 1e-9, 1e9, xtol=1e-14)
+    want_mean, want_cov = family(nu)
+    up = kl_bounded_update(theta, p, mean, cov, 0.3, divergence="reverse")
+    assert up.nu == pytest.approx(nu, rel=1e-7)
+    np.testing.assert_allclose(up.mean, want_mean, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(up.cov, want_cov, rtol=1e-8, atol=1e-10)
+    assert up.kl_reverse == pytest.approx(0.3, rel=1e-8)
 
 
 def test_kl_bounded_returns_ml_when_within_bound() -> None:
