@@ -65,14 +65,32 @@ def return_scale(returns: FloatArray, log_base: FloatArray) -> float:
     """Scale used to standardise returns: their spread over the samples in use (> 0).
 
     The weights are invariant to it (eta scales with it); it only conditions the
-    solver. 0.0 when every used return is equal.
+    solver. 0.0 when every used return is equal. Computed on the returns divided by
+    their largest magnitude, so it neither overflows (squares of 1e160) nor underflows.
     """
     used = returns[np.isfinite(log_base)]
-    spread = float(np.max(used) - np.min(used))
+    c = float(np.max(np.abs(used)))
+    if c == 0.0:
+        return 0.0
+    u = used / c
+    spread = float(np.max(u) - np.min(u))
     if spread <= 0.0:
         return 0.0
-    std = float(np.std(used))
-    return std if std > 1e-12 * spread else spread
+    std = float(np.std(u))
+    return c * (std if std > 1e-12 * spread else spread)
+
+
+def scaled_difference(values: FloatArray, ref: float, scale: float) -> FloatArray:
+    """``(values - ref) / scale`` (N,), also when the difference itself overflows
+    (values and ref near the float range's ends, e.g. costs of +-1e308)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        diff = values - ref
+    if np.all(np.isfinite(diff)):
+        out: FloatArray = diff / scale
+        return out
+    c = max(float(np.max(np.abs(values))), abs(ref))
+    out = (values / c - ref / c) / (scale / c)
+    return out
 
 
 def log_normalise(logits: FloatArray) -> tuple[float, FloatArray]:

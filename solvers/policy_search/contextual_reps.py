@@ -43,6 +43,7 @@ from promplan.solvers.policy_search._common import (
     log_normalise,
     return_scale,
     sample_kl,
+    scaled_difference,
     softmax_from_log,
 )
 from promplan.validation import FloatArray, as_array, check_choice, freeze
@@ -273,7 +274,7 @@ def solve_contextual_reps(
         status = "single_rollout" if int(used.sum()) == 1 else "returns_equal"
         return _result(np.inf, np.zeros(k), p, phi, lb, eps, float(np.max(r[used])), 0.0,
                        0, status, solver, phi_bar)
-    r_std = (r[used] - np.max(r[used])) / scale
+    r_std = scaled_difference(r[used], float(np.max(r[used])), scale)
     z, tmap, _ = _whiten(phi[used], lb[used])
     if solver == "casadi":
         from promplan.solvers.policy_search.casadi_duals import casadi_contextual_dual

@@ -54,6 +54,7 @@ from promplan.solvers.policy_search._common import (
     log_normalise,
     return_scale,
     sample_kl,
+    scaled_difference,
 )
 from promplan.solvers.policy_search.reps import solve_reps
 from promplan.validation import FloatArray, as_array, check_choice, check_int, check_range, freeze
@@ -405,7 +406,8 @@ def solve_dual_reps(
     ell = np.vstack([lb_, lg[None, :]]) if have_good else lb_
     sign = np.r_[np.ones(k), -1.0] if have_good else np.ones(k)
     bound = np.r_[xis, eg] if have_good else xis
-    pr = _Problem((r[used] - r_max) / scale, ell[:, used], sign, bound, lbase[used], eps)
+    pr = _Problem(scaled_difference(r[used], r_max, scale), ell[:, used], sign, bound,
+                  lbase[used], eps)
     names = ["lambda"] if k == 1 else [f"lambda[{j}]" for j in range(k)]
     names += ["kappa"] if have_good else []
     problem = {"epsilon": eps, "xi": xis.tolist(), "epsilon_good": eg if have_good else None}

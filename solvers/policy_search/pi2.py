@@ -56,8 +56,10 @@ def pi2_weights(costs: Any, h: float = 10.0) -> Pi2Result:
     """
     s = check_returns("costs", costs)
     h = check_range("h", h, 0.0, None, low_open=True)
-    spread = float(np.max(s) - np.min(s))
-    logits = -h * (s - np.min(s)) / spread if spread > 0 else np.zeros_like(s)
+    c = float(np.max(np.abs(s)))
+    u = s / c if c > 0 else s  # (overflow-free for costs up to the float max)
+    spread = float(np.max(u) - np.min(u))
+    logits = -h * (u - np.min(u)) / spread if spread > 0 else np.zeros_like(s)
     e = np.exp(logits)
     p = e / e.sum()
     freeze(p)

@@ -42,6 +42,7 @@ from promplan.solvers.policy_search._common import (
     log_normalise,
     return_scale,
     sample_kl,
+    scaled_difference,
     softmax_from_log,
 )
 from promplan.validation import FloatArray, check_choice, freeze
@@ -205,7 +206,7 @@ def solve_reps(
         p = softmax_from_log(lb)
         return _result(np.inf, p, eps, lb, float(np.max(r[used])), 0, status, solver)
     r_max = float(np.max(r[used]))
-    a = (r - r_max) / scale
+    a = scaled_difference(r, r_max, scale)
     a[~used] = 0.0
     best = used & (a == 0.0)
     log_q_best = float(np.log(np.sum(np.exp(lb[best]))))
@@ -236,9 +237,9 @@ def _result(
 ) -> RepsResult:
     kl = sample_kl(p, lb)
     if returns is not None and 0.0 < eta < np.inf:
-        a = returns - r_max
         used = np.isfinite(lb)
-        g = eta * eps + r_max + eta * log_normalise(lb[used] + a[used] / eta)[0]
+        a = scaled_difference(returns[used], r_max, eta)
+        g = eta * eps + r_max + eta * log_normalise(lb[used] + a)[0]
     else:
         g = r_max  # the primal optimum E_p[R] of the closed-form cases
     p = np.asarray(p, dtype=float)

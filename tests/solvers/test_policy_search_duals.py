@@ -402,3 +402,30 @@ def test_dual_reps_several_bad_clusters_kkt_and_casadi() -> None:
     np.testing.assert_allclose(c.weights, res.weights, atol=1e-6)
     with pytest.raises(InvalidInputError, match="bad_fraction"):     # < 2 per cluster
         dual_reps_log_ratios(theta, r, mu, cov, bad_fraction=0.05, n_clusters=4)
+
+
+@pytest.mark.parametrize("scale", [1e-300, 1e-150, 1e150, 1e160, 1e300])
+def test_weights_are_scale_invariant_up_to_the_float_range(scale: float) -> None:
+    """Returns near the float range's ends (squares overflow, differences overflow)
+    give the weights of unit-scale returns, never a silent greedy/uniform answer."""
+    r = _returns(20, 4)
+    r = r / np.abs(r).max()
+    a = solve_reps(r, 0.5)
+    b = solve_reps(r * scale, 0.5)
+    assert b.status == a.status == "optimal"
+    np.testing.assert_allclose(b.weights, a.weights, rtol=1e-9, atol=1e-12)
+    assert b.eta == pytest.approx(a.eta * scale, rel=1e-9)
+    assert b.sample_kl == pytest.approx(0.5, abs=1e-9)
+    rc, s = _contextual(40, 2)
+    rc = rc / np.abs(rc).max()
+    c, d = solve_contextual_reps(rc, s, 0.5), solve_contextual_reps(rc * scale, s, 0.5)
+    np.testing.assert_allclose(d.weights, c.weights, rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(pi2_weights(r * scale).weights, pi2_weights(r).weights,
+                               rtol=1e-12)
+
+
+def test_pi2_costs_at_both_ends_of_the_float_range() -> None:
+    w = pi2_weights([1e308, 0.0, -1e308]).weights
+    np.testing.assert_allclose(w, pi2_weights([1.0, 0.0, -1.0]).weights, rtol=1e-12)
+    s = solve_reps(np.array([1e308, 0.0, -1e308, 5e307]), 0.5)
+    assert np.all(np.isfinite(s.weights)) and s.sample_kl == pytest.approx(0.5, abs=1e-9)
