@@ -1,9 +1,20 @@
 """The ``promplan`` command line.
 
 Subcommands live in :mod:`promplan.clients.commands`, one module each (``HELP``,
-``configure(parser)``, ``run(args) -> int``). They are imported lazily, so that
-``promplan --help`` stays fast and a subcommand's heavy imports (Zenoh, MuJoCo) are
-paid only when it runs.
+``configure(parser)``, ``run(args) -> int``, optionally ``check_args(args) -> str |
+None`` for checks across options). They are imported lazily, so that ``promplan --help``
+stays fast and a subcommand's heavy imports (Zenoh, MuJoCo) are paid only when it runs.
+
+Exit codes common to every subcommand (each command's ``--help`` lists its own):
+
+* 0: success;
+* 1: the work failed (an error reply, no server answered, a failed run);
+* 2: a usage or input error: a bad option value, a missing, unreadable or malformed
+  input file, an invalid configuration or an endpoint that cannot be opened;
+* 130: interrupted (Ctrl-C); 141: the standard output was closed early (broken pipe,
+  e.g. ``promplan call ... | head -c 10``).
+
+Failures print one line ``promplan <command>: error: ...`` on stderr, never a traceback.
 """
 
 from __future__ import annotations
@@ -11,11 +22,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 from collections.abc import Sequence
 from types import ModuleType
 
 from promplan import PromplanError, __version__
+from promplan.errors import InvalidInputError
 
 __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 
@@ -40,8 +53,16 @@ def _load(module: str) -> ModuleType | None:
         raise
 
 
+#: Exit codes (see the module docstring).
+EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED, EXIT_BROKEN_PIPE = 1, 2, 130, 141
+
+
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, ModuleType]]:
-    """Build the argument parser with every available subcommand."""
+    """Build the argument parser with every available subcommand.
+
+    Returns the parser and, per subcommand name, its module; each module's subparser is
+    set as its ``parser`` default (``args.parser``), for errors found after parsing.
+    """
     parser = argparse.ArgumentParser(
         prog="promplan",
         description="promplan: movement-primitive planning service (ProMP/DMP, REPS, "
@@ -56,6 +77,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, ModuleType]]:
             continue
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
         module.configure(p)
+        p.set_defaults(parser=p)
         loaded[name] = module
     return parser, loaded
 
@@ -74,15 +96,46 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not args.command:
         parser.print_help()
-        return 2
+        return EXIT_USAGE
+    module = loaded[args.command]
+    check = getattr(module, "check_args", None)
+    problem = check(args) if check is not None else None
+    if problem:
+        args.parser.error(problem)  # usage and the message on stderr, exit 2
+    return _run(module, args)
+
+
+def _readable(exc: Exception) -> str:
+    """An error's text on one line, without the Rust source locations Zenoh's errors
+    carry (``... (os error 98) at /root/.cargo/.../tcp.rs:61.``)."""
+    return " ".join(re.sub(r" at \S+?\.rs:\d+\.?", "", str(exc)).split())
+
+
+def _run(module: ModuleType, args: argparse.Namespace) -> int:
+    """Run a parsed subcommand; every expected failure is one stderr line and a code."""
+    name = f"promplan {args.command}"
     try:
-        return int(loaded[args.command].run(args))
+        code = int(module.run(args))
+        sys.stdout.flush()  # a closed pipe fails here, not in the interpreter's exit
+        return code
+    except BrokenPipeError:
+        # stdout's reader went away: no more output, and none at the interpreter's exit
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        print(f"{name}: error: the standard output was closed before the output was "
+              "written (broken pipe)", file=sys.stderr)
+        return EXIT_BROKEN_PIPE
     except PromplanError as exc:
-        print(f"promplan {args.command}: error: {exc}", file=sys.stderr)
-        return 1
+        print(f"{name}: error: {_readable(exc)}", file=sys.stderr)
+        return EXIT_USAGE if isinstance(exc, InvalidInputError) else EXIT_FAILED
+    except OSError as exc:
+        if exc.filename is None:
+            raise  # not a file this command was given: a bug, keep its traceback
+        print(f"{name}: error: cannot open {exc.filename}: {exc.strerror}",
+              file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt:
-        print(f"promplan {args.command}: interrupted", file=sys.stderr)
-        return 130
+        print(f"{name}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -8,7 +8,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from promplan.clients.commands.arguments import check_client_arguments
+from promplan.errors import InvalidInputError
+
 HELP = "send one request to the service and print the reply (JSON)"
+
+check_args = check_client_arguments
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -23,17 +28,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_client_arguments(parser)
 
 
-def read_params(source: str | None) -> dict[str, Any]:
-    """Params from a JSON file or stdin; a full envelope's ``params`` is unwrapped."""
+def read_request(source: str | None) -> dict[str, Any]:
+    """The JSON object of a request file (``"-"``: stdin; None: ``{}``).
+
+    Raises OSError when the file cannot be read and :class:`InvalidInputError` (naming
+    the file) when it is not one JSON object.
+    """
     if source is None:
         return {}
-    text = sys.stdin.read() if source == "-" else Path(source).read_text()
-    data = json.loads(text)
-    if isinstance(data, dict) and "params" in data and "schema" in data:
-        data = data["params"]
+    name = "request (stdin)" if source == "-" else f"request file {source}"
+    text = sys.stdin.read() if source == "-" else Path(source).read_text(encoding="utf-8")
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InvalidInputError(name, "one JSON object", f"invalid JSON: {exc}") from exc
     if not isinstance(data, dict):
-        raise SystemExit(f"promplan call: the request must be a JSON object, got "
-                         f"{type(data).__name__}")
+        raise InvalidInputError(name, "one JSON object", type(data).__name__)
     return data
 
 
@@ -43,17 +53,19 @@ def run(args: argparse.Namespace) -> int:
     from promplan.service.codec import encode_json
     from promplan.service.errors import ServiceError
 
-    params = read_params(args.request)
+    params = read_request(args.request)
+    if "params" in params and "schema" in params:
+        params = params["params"]
     with client_from_args(args) as client:
         try:
             doc = client.request_raw(args.operation, params, server=args.server)
         except ServiceError as exc:
             print(encode_json({"id": exc.request_id, "server": exc.server,
                                "error": exc.to_dict()}).decode())
-            print(f"promplan call: {exc}", file=sys.stderr)
+            print(f"promplan call: error: {exc}", file=sys.stderr)
             return 1
         except ClientError as exc:
-            print(f"promplan call: {exc}", file=sys.stderr)
+            print(f"promplan call: error: {exc}", file=sys.stderr)
             return 1
     print(encode_json(doc).decode())
     return 0

@@ -5,7 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 
+from promplan.clients.commands.arguments import check_client_arguments
+
 HELP = "show the servers' version, operations, robots and limits (--local: no Zenoh)"
+
+check_args = check_client_arguments
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

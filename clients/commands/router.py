@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from promplan.errors import InvalidInputError
+
 HELP = "run a Zenoh router so servers and clients on several machines meet"
 
 
@@ -21,12 +23,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Route until interrupted."""
+    """Route until interrupted; a configuration or endpoint that cannot be opened (a
+    taken listen port) is an :class:`InvalidInputError` (exit 2), as for ``serve``."""
+    import zenoh
+
     from promplan.clients.commands.serve import StopSignal
     from promplan.service.router import open_router
 
     stop = StopSignal()
-    session = open_router(args.config, listen=args.listen, connect=args.connect)
+    try:
+        session = open_router(args.config, listen=args.listen, connect=args.connect)
+    except zenoh.ZError as exc:  # e.g. the listen endpoint is taken
+        raise InvalidInputError("config", "a Zenoh router configuration this process can "
+                                "open", str(exc)) from exc
     try:
         print(f"promplan router {session.zid()} ready", file=sys.stderr, flush=True)
         stop.wait()

@@ -7,6 +7,8 @@ import signal
 import sys
 import threading
 
+from promplan.clients.commands.arguments import int_at_least, positive_float
+
 HELP = "run a promplan server (Zenoh queryables on promplan/v1/<operation>)"
 
 
@@ -22,16 +24,34 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="listen endpoint (repeatable), e.g. tcp/127.0.0.1:17447")
     parser.add_argument("--connect", action="append", metavar="ENDPOINT",
                         help="connect endpoint (repeatable), e.g. a router tcp/10.0.0.1:7447")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="worker processes (default: the core count)")
-    parser.add_argument("--max-queue", type=int, default=64,
+    parser.add_argument("--workers", type=int_at_least(1), default=None,
+                        help="worker processes, >= 1 (default: the core count)")
+    parser.add_argument("--max-queue", type=int_at_least(1), default=64,
                         help="requests that may wait, both for a dispatch thread and "
-                        "for a worker process; beyond it requests get 'overloaded'")
-    parser.add_argument("--max-request-bytes", type=int, default=16 * 1024 * 1024,
-                        help="largest accepted request payload")
-    parser.add_argument("--inline-bytes", type=int, default=65_536,
+                        "for a worker process, >= 1; beyond it requests get 'overloaded' "
+                        "(default 64)")
+    parser.add_argument("--max-request-bytes", type=int_at_least(1),
+                        default=16 * 1024 * 1024,
+                        help="largest accepted request payload in bytes, >= 1 "
+                        "(default 16 MiB)")
+    parser.add_argument("--inline-bytes", type=int_at_least(0), default=65_536,
                         help="light operations (conditioning, REPS/PI2) up to this request "
-                        "size run on the dispatch threads; 0: every request to a worker")
+                        "size run on the dispatch threads, >= 0; 0: every request to a "
+                        "worker (default 65536)")
+    parser.add_argument("--default-deadline-ms", type=positive_float, default=60_000.0,
+                        help="deadline of a request that sends none [ms], > 0 (default "
+                        "60000)")
+    parser.add_argument("--max-deadline-ms", type=positive_float, default=600_000.0,
+                        help="longest deadline granted [ms], > 0 and >= "
+                        "--default-deadline-ms (default 600000)")
+
+
+def check_args(args: argparse.Namespace) -> str | None:
+    """The deadlines' order (each option's range is checked by its type)."""
+    if args.default_deadline_ms > args.max_deadline_ms:
+        return (f"argument --default-deadline-ms: expected at most --max-deadline-ms "
+                f"({args.max_deadline_ms:g}), got {args.default_deadline_ms:g}")
+    return None
 
 
 class StopSignal:
@@ -60,7 +80,9 @@ def run(args: argparse.Namespace) -> int:
 
     stop = StopSignal()
     limits = Limits(max_queue=args.max_queue, max_request_bytes=args.max_request_bytes,
-                    inline_bytes=args.inline_bytes)
+                    inline_bytes=args.inline_bytes,
+                    default_deadline_ms=args.default_deadline_ms,
+                    max_deadline_ms=args.max_deadline_ms)
     conf = server_config(args.config, mode=args.mode, listen=args.listen,
                          connect=args.connect)
     server = serve(conf, workers=args.workers, limits=limits)
