@@ -99,6 +99,34 @@ def test_call_info_and_batch_commands(endpoint: str, tmp_path: Path) -> None:
     assert len(results.read_text().splitlines()) == 12
 
 
+def test_call_sends_a_whole_envelope_as_it_is(endpoint: str, tmp_path: Path) -> None:
+    params = {"mean": [0.0, 0.0], "cov": [[1.0, 0.2], [0.2, 1.0]], "H": [[1.0, 0.0]],
+              "y": [1.0]}
+    request = tmp_path / "envelope.json"
+
+    def call(envelope: dict[str, object], *extra: str) -> subprocess.CompletedProcess[str]:
+        request.write_text(json.dumps(envelope))
+        return _cli("call", "condition_gaussian", str(request), "--connect", endpoint, *extra)
+
+    done = call({"schema": 1, "id": "mine", "deadline_ms": 20_000, "params": params})
+    assert done.returncode == 0, done.stderr
+    reply = json.loads(done.stdout)
+    assert reply["id"] == "mine" and reply["result"]["mean"] == pytest.approx([1.0, 0.2])
+    for extra in ((), ("--binary",)):  # the server judges the schema: not rewritten to 1
+        v2 = call({"schema": 2, "id": "v2", "params": params}, *extra)
+        assert v2.returncode == 1 and "Traceback" not in v2.stderr
+        error = json.loads(v2.stdout)
+        assert error["id"] == "v2" and error["error"]["code"] == "unsupported_version"
+        assert error["error"]["field"] == "schema"
+    late = call({"schema": 1, "id": "neg", "deadline_ms": -5, "params": params})
+    assert late.returncode == 1
+    error = json.loads(late.stdout)
+    assert error["id"] == "neg" and error["error"]["field"] == "deadline_ms"
+    no_schema = call({"id": "e", "params": params})  # an envelope, so no schema added
+    assert no_schema.returncode == 1
+    assert json.loads(no_schema.stdout)["error"]["field"] == "schema"
+
+
 def test_attach_serves_on_a_session_the_caller_owns() -> None:
     ep = zh.endpoint(zh.free_port())
     conf = zenoh.Config()
