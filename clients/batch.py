@@ -14,6 +14,11 @@ caused: ``invalid_request``, ``unsupported_version``, ``infeasible``,
 retries (no responder, timeout, ``overloaded``, ``internal``) is not, so rerunning the
 same command resumes: ids already in the output are skipped, a torn last line from a
 crash is cut off, and nothing is lost or duplicated.
+
+The :class:`BatchSummary` describes the results file after the run, not only what the
+run did: ``complete`` (every request has a final answer) and ``failures`` (final error
+answers, from this run and from earlier ones) are the same on a rerun over a finished
+file as at the end of the run that finished it.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import json
 import os
 import threading
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, as_completed, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +37,14 @@ from promplan.clients.client import Client, ClientError
 from promplan.errors import InvalidInputError
 from promplan.service.errors import ServiceError
 
-__all__ = ["BatchRequest", "BatchSummary", "finished_ids", "read_requests", "run_batch"]
+__all__ = [
+    "BatchRequest",
+    "BatchSummary",
+    "finished_ids",
+    "finished_records",
+    "read_requests",
+    "run_batch",
+]
 
 _TRANSIENT = frozenset({"overloaded", "internal"})
 
@@ -48,20 +60,46 @@ class BatchRequest:
 
 @dataclass
 class BatchSummary:
-    """What a batch run did."""
+    """What a batch run did, and the state of the results file after it.
+
+    Attributes
+    ----------
+    total : int
+        Requests in the requests file.
+    skipped : int
+        Requests already answered in the results file before this run.
+    failed_before : int
+        Of the skipped, those whose answer is a final error.
+    ok, failed : int
+        Results and final errors written by this run.
+    pending : int
+        Requests left without a final answer (transient failures): rerun to resume.
+    """
 
     total: int = 0
     skipped: int = 0
     ok: int = 0
     failed: int = 0
     pending: int = 0
+    failed_before: int = 0
     errors: Counter[str] = field(default_factory=Counter)
     servers: Counter[str] = field(default_factory=Counter)
+
+    @property
+    def complete(self) -> bool:
+        """Every request of the file has a final answer (a result or a final error)."""
+        return self.pending == 0
+
+    @property
+    def failures(self) -> int:
+        """Final error answers in the results file (this run's and earlier runs')."""
+        return self.failed + self.failed_before
 
     def lines(self) -> list[str]:
         """A readable summary."""
         resume = " (rerun to resume)" if self.pending else ""
-        out = [f"{self.total} requests: {self.skipped} already done, {self.ok} ok, "
+        before = f" ({self.failed_before} of them failed)" if self.failed_before else ""
+        out = [f"{self.total} requests: {self.skipped} already done{before}, {self.ok} ok, "
                f"{self.failed} failed, {self.pending} not finished{resume}"]
         if self.errors:
             out.append("errors: " + ", ".join(f"{k} {v}" for k, v in sorted(self.errors.items())))
@@ -98,26 +136,32 @@ def read_requests(path: str | Path) -> list[BatchRequest]:
     return requests
 
 
-def finished_ids(path: str | Path) -> set[str]:
-    """Ids already in a results file; a torn (unterminated) last line is cut off."""
+def finished_records(path: str | Path) -> dict[str, bool]:
+    """Id -> ``ok`` of every answer in a results file; a torn (unterminated) last line
+    is cut off (the file is truncated to its last complete line)."""
     p = Path(path)
     if not p.exists():
-        return set()
+        return {}
     data = p.read_bytes()
     if data and not data.endswith(b"\n"):
         cut = data.rfind(b"\n") + 1
         with open(p, "r+b") as f:
             f.truncate(cut)
         data = data[:cut]
-    ids: set[str] = set()
+    records: dict[str, bool] = {}
     for line in data.splitlines():
         try:
             doc = json.loads(line)
         except json.JSONDecodeError:
             continue
         if isinstance(doc, dict) and "id" in doc:
-            ids.add(str(doc["id"]))
-    return ids
+            records[str(doc["id"])] = doc.get("ok") is True
+    return records
+
+
+def finished_ids(path: str | Path) -> set[str]:
+    """Ids already in a results file (see :func:`finished_records`)."""
+    return set(finished_records(path))
 
 
 def _run_one(client: Client, request: BatchRequest) -> dict[str, Any]:
@@ -163,28 +207,44 @@ def _write(out: IO[str], lock: threading.Lock, record: dict[str, Any]) -> None:
         os.fsync(out.fileno())
 
 
-def run_batch(requests_path: str | Path, results_path: str | Path, client: Client, *,
-              concurrency: int = 8, progress: bool = True) -> BatchSummary:
+def run_batch(requests: str | Path | Sequence[BatchRequest], results_path: str | Path,
+              client: Client, *, concurrency: int = 8, progress: bool = True) -> BatchSummary:
     """Run every request not yet in ``results_path``; append each final answer.
 
     Parameters
     ----------
-    requests_path, results_path : path
-        JSONL in, JSONL out (appended; created if missing).
+    requests : path or sequence of BatchRequest
+        The JSONL requests file (read by :func:`read_requests`) or its parsed requests.
+    results_path : path
+        JSONL out (appended; created if missing).
     client : Client
         Connected client (its servers are discovered through liveliness).
     concurrency : int
         Requests in flight at once (over all servers).
     progress : bool
         Show a tqdm progress bar on stderr.
+
+    Returns
+    -------
+    BatchSummary
+        Counts of this run and the state of the results file after it.
+
+    Raises
+    ------
+    InvalidInputError
+        A malformed requests file or ``concurrency < 1``.
+    OSError
+        A requests or results file that cannot be read or written.
     """
     if concurrency < 1:
         raise InvalidInputError("concurrency", "an integer >= 1", repr(concurrency))
-    requests = read_requests(requests_path)
-    done = finished_ids(results_path)
+    if isinstance(requests, (str, Path)):
+        requests = read_requests(requests)
+    done = finished_records(results_path)
     summary = BatchSummary(total=len(requests))
     todo = [r for r in requests if r.id not in done]
     summary.skipped = len(requests) - len(todo)
+    summary.failed_before = sum(1 for r in requests if done.get(r.id) is False)
     lock = threading.Lock()
     bar = _progress(len(requests), summary.skipped, progress)
     try:

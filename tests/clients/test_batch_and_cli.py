@@ -55,6 +55,12 @@ def test_batch_writes_each_result_once_and_resumes(endpoint: str, tmp_path: Path
     by_id = {d["id"]: d for d in docs}
     assert by_id["q7"]["ok"] is False and by_id["q7"]["error"]["code"] == "invalid_request"
     assert by_id["q3"]["result"]["mean"] == pytest.approx([3.0])
+    assert first.complete and first.failures == 1
+    with Client(connect=[endpoint]) as c:  # over the finished file: the same state
+        third = run_batch(read_requests(requests), results, c, progress=False)
+    assert (third.skipped, third.failed_before, third.ok, third.failed) == (30, 1, 0, 0)
+    assert third.complete and third.failures == 1
+    assert "30 already done (1 of them failed)" in third.lines()[0]
 
 
 def test_read_requests_refuses_duplicates_and_garbage(tmp_path: Path) -> None:
@@ -97,6 +103,30 @@ def test_call_info_and_batch_commands(endpoint: str, tmp_path: Path) -> None:
                  "--no-progress")
     assert again.returncode == 0 and "12 already done" in again.stderr
     assert len(results.read_text().splitlines()) == 12
+
+
+def test_batch_exit_code_is_the_state_of_the_results_file(endpoint: str,
+                                                          tmp_path: Path) -> None:
+    """1: unfinished (rerun to resume); 3: finished with final errors, on the run that
+    finished and on every rerun; 0 (all results) is test_call_info_and_batch_commands."""
+    requests, results = tmp_path / "in.jsonl", tmp_path / "out.jsonl"
+    _write_requests(requests, 4, bad={2})
+    nobody = zh.endpoint(zh.free_port())
+    unfinished = _cli("batch", str(requests), "-o", str(results), "--connect", nobody,
+                      "--no-progress", "--timeout", "3")
+    assert unfinished.returncode == 1, unfinished.stderr
+    assert "4 not finished (rerun to resume)" in unfinished.stderr
+    assert results.read_text() == ""
+    for rerun in range(2):
+        done = _cli("batch", str(requests), "-o", str(results), "--connect", endpoint,
+                    "--no-progress")
+        assert done.returncode == 3, done.stderr
+        summary = ("4 already done (1 of them failed), 0 ok, 0 failed" if rerun else
+                   "0 already done, 3 ok, 1 failed, 0 not finished")
+        assert summary in done.stderr
+        codes = [json.loads(ln).get("error", {}).get("code")
+                 for ln in results.read_text().splitlines()]
+        assert sorted(codes, key=str) == sorted([None, None, None, "invalid_request"], key=str)
 
 
 def test_call_sends_a_whole_envelope_as_it_is(endpoint: str, tmp_path: Path) -> None:
