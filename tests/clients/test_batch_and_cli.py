@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -14,9 +15,10 @@ import zenoh
 
 from promplan.clients.batch import finished_ids, read_requests, run_batch
 from promplan.clients.client import Client
+from promplan.clients.commands.info import discover_servers
 from promplan.errors import InvalidInputError
 from promplan.service.config import server_config
-from promplan.service.server import Server, attach, serve
+from promplan.service.server import SERVERS_KEY, Server, attach, serve
 
 
 @pytest.fixture(scope="module")
@@ -155,6 +157,43 @@ def test_call_sends_a_whole_envelope_as_it_is(endpoint: str, tmp_path: Path) -> 
     no_schema = call({"id": "e", "params": params})  # an envelope, so no schema added
     assert no_schema.returncode == 1
     assert json.loads(no_schema.stdout)["error"]["field"] == "schema"
+
+
+def test_info_lists_every_server(endpoint: str) -> None:
+    other = zh.endpoint(zh.free_port())
+    second = serve(server_config(listen=[other]), workers=1, log=lambda _m: None)
+    try:
+        with Client(connect=[endpoint]) as c:
+            first = c.info().server
+        for _ in range(2):
+            info = _cli("info", "--connect", endpoint, "--connect", other)
+            assert info.returncode == 0, info.stderr
+            assert sorted(d["server"] for d in json.loads(info.stdout)) == sorted(
+                [first, second.server_id])
+    finally:
+        second.close()
+
+
+def test_discovery_settles_on_servers_announced_after_the_first(endpoint: str) -> None:
+    other = zh.endpoint(zh.free_port())
+    conf = zenoh.Config()
+    conf.insert_json5("listen/endpoints", json.dumps([other]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    late = zenoh.open(conf)  # a session that announces a server 0.15 s after the first
+    tokens = []
+    try:
+        with Client(connect=[endpoint, other]) as c:
+            assert len(c.servers(wait=5.0)) == 1  # the real server, before the late one
+            announce = threading.Timer(0.15, lambda: tokens.append(
+                late.liveliness().declare_token(f"{SERVERS_KEY}/late-server")))
+            announce.start()
+            found = discover_servers(c, wait=3.0, settle=0.5)
+            announce.join()
+            assert "late-server" in found and len(found) == 2, found
+    finally:
+        for token in tokens:
+            token.undeclare()
+        late.close()
 
 
 def test_attach_serves_on_a_session_the_caller_owns() -> None:

@@ -131,5 +131,5 @@ def test_error_reply_keeps_exit_1_and_prints_the_error(endpoint: str) -> None:
     assert done.returncode == 1 and "Traceback" not in done.stderr
     assert json.loads(done.stdout)["error"]["code"] == "invalid_request"
     assert done.stderr.startswith("promplan call: error: invalid_request")
-    nobody = _cli("call", "info", "--connect", zh.endpoint(zh.free_port()), "--timeout", "3")
+    nobody = _cli("call", "info", "--connect", zh.endpoint(zh.free_port()), "--timeout", "1")
     _one_error_line(nobody, "call", 1, "no reply")
