@@ -50,6 +50,7 @@ __all__ = [
     "encode_error",
     "field_path",
     "peek_request_id",
+    "serve_inline",
     "serve_request",
     "service_error_from",
 ]
@@ -206,18 +207,56 @@ def _constant_result(op: Operation, request: BaseModel, context: Context,
     return cached
 
 
+class _Offload(Exception):
+    """Raised on a dispatch thread: the request's cost needs a worker process."""
+
+
 def _run_encoded(op: Operation, envelope: RequestEnvelope, context: Context,
-                 fmt: Format) -> EncodedValue:
-    """:func:`run_operation`, the result encoded in ``fmt`` (reused for constant ones)."""
+                 fmt: Format, inline: bool = False) -> EncodedValue:
+    """:func:`run_operation`, the result encoded in ``fmt`` (reused for constant ones).
+
+    With ``inline`` (a dispatch thread), a request whose ``op.cost`` exceeds
+    ``Limits.inline_cost`` raises :class:`_Offload` before any work.
+    """
     context.check_deadline("start")
     request = op.request.model_validate(envelope.params)
     if op.constant:
         return _constant_result(op, request, context, fmt)
-    reply = op.func(request, context)
+    if inline and op.cost is not None and op.cost(request) > context.limits.inline_cost:
+        raise _Offload
+    try:
+        reply = op.func(request, context)
+    except ValidationError as exc:  # the operation's reply (never the request) failed
+        raise InternalError(f"{op.name} built an invalid reply: "
+                            f"{service_error_from(exc, prefix='result')}") from exc
     try:
         return encode_value(reply, fmt)
     except (TypeError, ValueError) as exc:
         raise InternalError(f"result could not be encoded: {exc}") from exc
+
+
+def _serve(operation: str, payload: bytes, fmt: Format, received_at: float | None,
+           server_id: str, limits: Limits | None, inline: bool) -> Reply | None:
+    limits = limits or Limits()
+    received_at = time.time() if received_at is None else received_at
+    rid: str | None = None
+    try:
+        envelope, rid = _decode_envelope(payload, fmt, limits)
+        op = get_operation(operation)
+        budget = min(envelope.deadline_ms if envelope.deadline_ms is not None else
+                     limits.default_deadline_ms, limits.max_deadline_ms)
+        context = Context(deadline=received_at + budget / 1e3, server_id=server_id,
+                          limits=limits)
+        result = _run_encoded(op, envelope, context, fmt, inline)
+        head = _envelope(rid, operation, server_id)
+        return Reply(True, encode_message(head, "result", result, fmt), _encoding(fmt))
+    except _Offload:
+        return None
+    except Exception as exc:
+        error = service_error_from(exc)
+        if error.request_id is None:
+            error.request_id = rid
+        return encode_error(error, operation, server_id, fmt)
 
 
 def serve_request(
@@ -246,21 +285,22 @@ def serve_request(
     limits : Limits, optional
         The server's limits (size, default deadline).
     """
-    limits = limits or Limits()
-    received_at = time.time() if received_at is None else received_at
-    rid: str | None = None
-    try:
-        envelope, rid = _decode_envelope(payload, fmt, limits)
-        op = get_operation(operation)
-        budget = min(envelope.deadline_ms if envelope.deadline_ms is not None else
-                     limits.default_deadline_ms, limits.max_deadline_ms)
-        context = Context(deadline=received_at + budget / 1e3, server_id=server_id,
-                          limits=limits)
-        result = _run_encoded(op, envelope, context, fmt)
-        head = _envelope(rid, operation, server_id)
-        return Reply(True, encode_message(head, "result", result, fmt), _encoding(fmt))
-    except Exception as exc:
-        error = service_error_from(exc)
-        if error.request_id is None:
-            error.request_id = rid
-        return encode_error(error, operation, server_id, fmt)
+    reply = _serve(operation, payload, fmt, received_at, server_id, limits, inline=False)
+    if reply is None:  # (never: only inline serving offloads)
+        raise RuntimeError("serve_request offloaded")
+    return reply
+
+
+def serve_inline(
+    operation: str,
+    payload: bytes,
+    fmt: Format,
+    *,
+    received_at: float | None = None,
+    server_id: str = "",
+    limits: Limits | None = None,
+) -> Reply | None:
+    """:func:`serve_request` on a dispatch thread: None (nothing done but decoding and
+    validation) when the request's cost (``Operation.cost``) exceeds
+    ``Limits.inline_cost``, so the caller hands it to a worker process."""
+    return _serve(operation, payload, fmt, received_at, server_id, limits, inline=True)

@@ -54,7 +54,7 @@ from promplan.service.dispatch import (
     Reply,
     encode_error,
     peek_request_id,
-    serve_request,
+    serve_inline,
     service_error_from,
 )
 from promplan.service.errors import InvalidRequest, Overloaded
@@ -248,21 +248,24 @@ class Server:
         elif len(payload) > self.limits.max_request_bytes:
             error = InvalidRequest(f"request of {len(payload)} bytes exceeds the limit "
                                    f"{self.limits.max_request_bytes}", field="payload")
-        elif op is None or op.inline or (op.light and
-                                         len(payload) <= self.limits.inline_bytes):
-            # inline and small light operations, and unknown ones (the valid list)
-            self.served += 1
-            respond(serve_request(operation, payload, fmt, received_at=received_at,
-                                  server_id=self.server_id, limits=self.limits))
-            return
-        elif not self.pool.submit(Job(operation, payload, fmt, received_at, respond,
-                                      guard=self._guard(query, received_at))):
+        else:
+            if op is None or op.inline or (op.light and
+                                           len(payload) <= self.limits.inline_bytes):
+                # inline and small light operations (unless their cost says otherwise),
+                # and unknown ones (the valid list)
+                reply = serve_inline(operation, payload, fmt, received_at=received_at,
+                                     server_id=self.server_id, limits=self.limits)
+                if reply is not None:
+                    self.served += 1
+                    respond(reply)
+                    return
+            if self.pool.submit(Job(operation, payload, fmt, received_at, respond,
+                                    guard=self._guard(query, received_at))):
+                self.served += 1
+                return
             self.refused += 1
             error = Overloaded(f"admission queue full ({self.limits.max_queue} requests); "
                                "retry later or on another server")
-        else:
-            self.served += 1
-            return
         err = service_error_from(error)
         err.request_id = peek_request_id(payload, fmt) if len(payload) < 65536 else None
         respond(encode_error(err, operation, self.server_id, fmt))

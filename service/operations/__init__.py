@@ -68,6 +68,24 @@ class Limits:
     default_deadline_ms: float = 60_000.0
     max_deadline_ms: float = 600_000.0
     inline_bytes: int = 65_536
+    inline_cost: float = 2e7
+
+    def __post_init__(self) -> None:
+        for name, low in (("max_request_bytes", 1), ("max_array_elements", 1),
+                          ("max_queue", 1), ("workers", 1), ("inline_bytes", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise InvalidRequest(f"limit {name} must be an int >= {low}, got {value!r}",
+                                     field=name)
+        for name in ("default_deadline_ms", "max_deadline_ms", "inline_cost"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value >= 0 and value == value):
+                raise InvalidRequest(f"limit {name} must be a number >= 0, got {value!r}",
+                                     field=name)
+        if not self.default_deadline_ms > 0 or not self.max_deadline_ms > 0:
+            raise InvalidRequest("limit deadlines must be > 0 ms, got default "
+                                 f"{self.default_deadline_ms!r}, max "
+                                 f"{self.max_deadline_ms!r}", field="default_deadline_ms")
 
 
 @dataclass(frozen=True)
@@ -130,6 +148,11 @@ class Operation:
     constant : bool
         The reply depends only on the server (its id and limits), never on the request
         (``info``): the server encodes it once per format and reuses the bytes.
+    cost : callable, optional
+        ``cost(request) -> float``: the work of a validated request of a ``light``
+        operation whose cost a small payload does not bound (``n_steps``, ``n_samples``),
+        in multiply-adds. Above ``Limits.inline_cost`` the request goes to a worker
+        process (deadline-guarded, replaceable) instead of a dispatch thread.
     """
 
     name: str
@@ -141,6 +164,7 @@ class Operation:
     inline: bool = False
     light: bool = False
     constant: bool = False
+    cost: Callable[[Any], float] | None = None
 
 
 _REGISTRY: dict[str, Operation] = {}

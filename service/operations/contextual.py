@@ -20,7 +20,9 @@ from promplan.service.operations.promp import (
     ConditionPrompReply,
     ObservationModel,
     ProMPModel,
+    check_output_size,
     condition_reply,
+    conditioning_cost,
     model_from_promp,
     promp_from_model,
 )
@@ -110,9 +112,18 @@ class ConditionContextualRequest(Model):
     n_steps: int = Field(default=0, ge=0, le=100_000)
 
 
+def _condition_cost(request: ConditionContextualRequest) -> float:
+    k = sum(int(o.value.shape[0]) for o in request.observations)
+    n_context = int(request.context.shape[0])
+    n_params = int(request.model.promp.mean.shape[0])
+    return conditioning_cost(request.model.promp, k + n_context, request.n_steps) + float(
+        n_context**3 + n_context * n_params**2)
+
+
 def condition(request: ConditionContextualRequest,
               context: Context) -> ConditionPrompReply:
     """p(v | s) of a contextual ProMP, then exact or noisy via-points (math.md)."""
+    check_output_size("n_steps", request.n_steps * request.model.promp.n_dofs)
     model = contextual_from_model(request.model)
     context.check_deadline("condition_contextual_promp")
     promp = model.condition_context(request.context)
@@ -128,5 +139,6 @@ OPERATIONS = (
               ContextualFitRequest, ContextualFitReply, fit),
     Operation("condition_contextual_promp",
               "the ProMP of a new context (then optional via-points)",
-              ConditionContextualRequest, ConditionPrompReply, condition, light=True),
+              ConditionContextualRequest, ConditionPrompReply, condition, light=True,
+              cost=_condition_cost),
 )

@@ -39,7 +39,7 @@ class InfoReply(Model):
     unavailable: dict[str, str]
     robots: list[str]
     encodings: list[str]
-    limits: dict[str, float]
+    limits: dict[str, int | float]
 
 
 @functools.lru_cache(maxsize=1)
@@ -78,6 +78,7 @@ def _describe(server_id: str, limits: Limits) -> InfoReply:
             "default_deadline_ms": limits.default_deadline_ms,
             "max_deadline_ms": limits.max_deadline_ms,
             "inline_bytes": limits.inline_bytes,
+            "inline_cost": limits.inline_cost,
         },
     )
 

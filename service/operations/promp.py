@@ -15,8 +15,9 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
+from promplan.service.errors import InvalidRequest
 from promplan.service.operations import Context, Operation
-from promplan.service.schemas import Array3, Matrix, Model, Vector
+from promplan.service.schemas import MAX_ARRAY_ELEMENTS, Array3, Matrix, Model, Vector
 from promplan.solvers.promp import Observation, ProMP, fit_promp
 from promplan.validation import freeze
 
@@ -29,7 +30,9 @@ __all__ = [
     "ProMPModel",
     "TrajectoryReply",
     "TrajectoryRequest",
+    "check_output_size",
     "condition_reply",
+    "conditioning_cost",
     "model_from_promp",
     "promp_from_model",
 ]
@@ -219,8 +222,31 @@ def condition_reply(promp: ProMP, residuals: Sequence[np.ndarray], jitter: float
         std=std)
 
 
+def conditioning_cost(m: ProMPModel, n_observed: int, n_steps: int) -> float:
+    """Multiply-adds of conditioning ``m`` on ``n_observed`` scalars and evaluating its
+    mean and std on ``n_steps`` phases: ``M^3 + k M^2 + n_steps d N_f M`` (the basis rows
+    times the projected covariance)."""
+    n_params = int(m.mean.shape[0])
+    n_weights = m.n_dofs * m.basis.n_basis
+    return float(n_params**3 + n_observed * n_params**2 + n_steps * n_weights * n_params)
+
+
+def check_output_size(field: str, n_elements: int) -> None:
+    """Refuse, before any work, a request whose reply array would exceed the limit."""
+    if n_elements > MAX_ARRAY_ELEMENTS:
+        raise InvalidRequest(f"the reply would hold {n_elements} elements in one array, "
+                             f"over the limit {MAX_ARRAY_ELEMENTS}: lower {field}",
+                             field=f"params.{field}")
+
+
+def _condition_cost(request: ConditionPrompRequest) -> float:
+    k = sum(int(o.value.shape[0]) for o in request.observations)
+    return conditioning_cost(request.promp, k, request.n_steps)
+
+
 def condition(request: ConditionPrompRequest, context: Context) -> ConditionPrompReply:
     """Exact or noisy conditioning of a ProMP (math.md ProMP conditioning)."""
+    check_output_size("n_steps", request.n_steps * request.promp.n_dofs)
     promp = promp_from_model(request.promp)
     observations = [o.to_observation() for o in request.observations]
     context.check_deadline("condition_promp")
@@ -240,6 +266,13 @@ class TrajectoryRequest(Model):
     include_noise: bool = True
 
 
+def _trajectory_cost(request: TrajectoryRequest) -> float:
+    m = request.promp
+    n_weights = m.n_dofs * m.basis.n_basis
+    return (conditioning_cost(m, 0, request.n_steps)
+            + request.n_samples * (request.n_steps * n_weights + m.mean.shape[0]))
+
+
 class TrajectoryReply(Model):
     """``phase (n,)``, ``mean (n, d)``, ``std (n, d)``, ``samples (n_samples, n, d)``."""
 
@@ -251,6 +284,9 @@ class TrajectoryReply(Model):
 
 def trajectory(request: TrajectoryRequest, context: Context) -> TrajectoryReply:
     """Trajectory distribution of a ProMP."""
+    d = request.promp.n_dofs
+    check_output_size("n_steps", request.n_steps * d)
+    check_output_size("n_samples", request.n_samples * request.n_steps * d)
     promp = promp_from_model(request.promp)
     phase = np.linspace(0.0, 1.0, request.n_steps)
     context.check_deadline("promp_trajectory")
@@ -268,7 +304,9 @@ OPERATIONS = (
     Operation("fit_promp", "fit a ProMP to demonstrations (ridge or EM)",
               FitPrompRequest, FitPrompReply, fit),
     Operation("condition_promp", "condition a ProMP on via-points (exact or noisy)",
-              ConditionPrompRequest, ConditionPrompReply, condition, light=True),
+              ConditionPrompRequest, ConditionPrompReply, condition, light=True,
+              cost=_condition_cost),
     Operation("promp_trajectory", "mean, std and samples of a ProMP's trajectories",
-              TrajectoryRequest, TrajectoryReply, trajectory, light=True),
+              TrajectoryRequest, TrajectoryReply, trajectory, light=True,
+              cost=_trajectory_cost),
 )

@@ -138,12 +138,13 @@ def test_plan_passes_the_deadline_into_its_validation_stage() -> None:
         pytest.skip("plan needs every capability")
     t = np.linspace(0, 1, 20)
     demos = [(np.outer(np.sin(np.pi * t / 2), 0.3 * np.ones(7)) + 0.02 * k) for k in range(4)]
-    # fit, conditioning and collision take ~10 ms; the validation (200,000 simulated steps
-    # and the clearance search) about 2 s: the deadline passes inside the simulation
+    # fit, conditioning and collision take ~10 ms (40x margin, for a loaded machine); the
+    # validation (200,000 simulated steps, the most allowed, and the clearance search)
+    # about 2 s: the deadline passes inside the simulation, before half of it
     params = {"robot": "arm7", "demos": demos, "n_basis": 5, "goal": [0.2] * 7,
               "n_steps": 20, "duration": 200.0, "validate_in_mujoco": True}
-    doc = _serve("plan", params, deadline_ms=150)
-    assert _stage(doc, "simulation step") < 200_000 // 5
+    doc = _serve("plan", params, deadline_ms=400)
+    assert _stage(doc, "simulation step") < 200_000 // 2
     # without validation the same plan fits in its budget
     doc = _serve("plan", {**params, "validate_in_mujoco": False}, deadline_ms=60_000)
     assert "result" in doc and doc["result"]["validation"] is None

@@ -7,11 +7,11 @@ import json
 from pathlib import Path
 from typing import Any
 
+import promplan_zenoh_helpers as zh
 import pytest
+from promplan_tls_helpers import make_pki
 
 from promplan.clients.client import Client, NoResponder
-from tests.service import zenoh_helpers as zh
-from tests.service.tls_helpers import make_pki
 
 _LOCAL = {"mode": "peer", "scouting": {"multicast": {"enabled": False}}}
 

@@ -1,0 +1,103 @@
+"""Light operations whose cost a small payload does not bound (``n_steps``,
+``n_samples``) are sized before any work: refused when the reply would exceed the array
+limit, sent to a worker process (deadline-guarded) when above ``Limits.inline_cost``."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import promplan_zenoh_helpers as zh
+import pytest
+
+from promplan.clients.client import Client, Timeout
+from promplan.service.codec import decode, encode
+from promplan.service.config import server_config
+from promplan.service.dispatch import serve_inline, serve_request
+from promplan.service.errors import InvalidRequest
+from promplan.service.operations import Limits, call
+from promplan.service.operations.promp import model_from_promp
+from promplan.service.server import Server, serve
+from promplan.solvers.promp import fit_promp
+
+
+def _promp(n_dofs: int = 7, n_basis: int = 20) -> Any:
+    rng = np.random.default_rng(0)
+    t = np.linspace(0.0, 1.0, 50)
+    demos = [np.stack([np.sin(2 * np.pi * (1 + 0.1 * k) * t + 0.1 * rng.normal())
+                       for k in range(n_dofs)], axis=1) for _ in range(10)]
+    return model_from_promp(fit_promp(demos, n_basis).promp)
+
+
+PROMP = _promp()
+
+
+def _payload(params: dict[str, Any]) -> bytes:
+    return encode({"schema": 1, "id": "q", "params": params}, "json")
+
+
+def test_a_reply_over_the_array_limit_is_refused_up_front_naming_the_request_field() -> None:
+    for params, field in (({"n_steps": 20_000, "n_samples": 10_000}, "params.n_samples"),
+                          ({"n_steps": 100_000, "n_samples": 6}, "params.n_samples")):
+        with pytest.raises(InvalidRequest) as info:
+            call("promp_trajectory", {"promp": PROMP, **params})
+        assert info.value.field == field
+        doc = decode(serve_request("promp_trajectory", _payload(
+            {"promp": PROMP, **params}), "json").payload, "json")
+        assert doc["error"]["code"] == "invalid_request" and doc["error"]["field"] == field
+        assert doc["id"] == "q"
+
+
+def test_costly_light_requests_are_left_to_workers_and_cheap_ones_served_inline() -> None:
+    cheap = _payload({"promp": PROMP, "n_steps": 50})
+    costly = _payload({"promp": PROMP, "n_steps": 100_000})
+    via = [{"phase": 1.0, "value": [0.1] * 7}]
+    reply = serve_inline("promp_trajectory", cheap, "json")
+    assert reply is not None and reply.ok
+    assert serve_inline("promp_trajectory", costly, "json") is None
+    assert serve_inline("condition_promp", _payload(
+        {"promp": PROMP, "observations": via, "n_steps": 100_000}), "json") is None
+    assert serve_inline("condition_promp", _payload(
+        {"promp": PROMP, "observations": via}), "json") is not None
+    lowered = Limits(inline_cost=1.0)  # the budget is the server's
+    assert serve_inline("promp_trajectory", cheap, "json", limits=lowered) is None
+    bad = serve_inline("promp_trajectory", _payload({"promp": PROMP, "n_steps": -1}), "json")
+    assert bad is not None and not bad.ok  # invalid requests are answered where they are
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[tuple[Server, str]]:
+    ep = zh.endpoint(zh.free_port())
+    srv = serve(server_config(listen=[ep]), workers=1, log=lambda _m: None)
+    yield srv, ep
+    srv.close()
+
+
+def test_a_costly_light_request_runs_in_a_worker_under_its_deadline(
+        server: tuple[Server, str]) -> None:
+    srv, ep = server
+    params = {"promp": PROMP, "n_steps": 20_000, "n_samples": 5}  # over inline_cost
+    with Client(connect=[ep], encoding="binary", retries=0) as client:
+        assert client.servers(wait=5)
+        got = client.promp_trajectory(**params, timeout=60)
+        want = call("promp_trajectory", params)
+        # (the worker's single-threaded BLAS sums in another order: 1e-12 differences)
+        np.testing.assert_allclose(got.std, want.std, rtol=1e-9, atol=1e-10)  # type: ignore[attr-defined]
+        np.testing.assert_allclose(got.samples, want.samples, rtol=1e-9, atol=1e-10)  # type: ignore[attr-defined]
+        before = srv.worker_pids
+        with pytest.raises(Timeout):  # ~4 s of work against 0.2 s (+ the 1 s grace)
+            client.promp_trajectory(promp=_promp(n_basis=60), n_steps=100_000, timeout=0.2)
+        # only a worker can be stopped at its deadline: it was, and it was replaced
+        assert zh.wait_for(lambda: srv.worker_pids and srv.worker_pids != before, 20)
+        assert client.info().server == srv.server_id
+
+
+@pytest.mark.parametrize("bad", [{"max_queue": -1}, {"max_request_bytes": 0},
+                                 {"workers": 0}, {"inline_bytes": -5},
+                                 {"default_deadline_ms": 0.0}, {"max_deadline_ms": -1.0},
+                                 {"inline_cost": float("nan")}, {"max_queue": 2.5}])
+def test_nonsensical_limits_are_refused_naming_the_limit(bad: dict[str, Any]) -> None:
+    name = next(iter(bad))
+    with pytest.raises(InvalidRequest, match=name.split("_")[0]):
+        Limits(**bad)
