@@ -1,14 +1,41 @@
-"""Which constraints conflict: a sparse Farkas certificate of an infeasible QP.
+"""Which constraints conflict: an irreducible Farkas certificate of an infeasible QP.
 
-The rows ``lo <= C z <= hi`` have no solution iff there are multipliers ``y >= 0`` on
-the one-sided rows ``G z <= h`` (``G = [C_up; -C_lo]``) with ``G^T y = 0`` and
-``h^T y < 0`` (Farkas' lemma). Minimising ``sum y`` subject to ``G^T y = 0``,
-``h^T y = -1`` (a linear program, HiGHS through scipy) gives a vertex, hence a
-small set of rows that are infeasible together; those rows (grouped by constraint
-block, side and DoF/pair) are the reported conflicts. This is the exact counterpart
-of the elastic (slack) QP often used for the purpose: the elastic QP says which
-rows to relax, the certificate says which rows fight each other, which is what a
-caller needs to change the request.
+The one-sided rows ``G u <= h`` have no solution iff there are multipliers ``y >= 0``
+with ``G^T y = 0`` and ``h^T y < 0`` (Farkas' lemma; an equality is its two sides).
+Minimising ``sum y`` subject to ``G^T y = 0``, ``h^T y = -1`` (a linear program, HiGHS
+dual simplex through scipy) gives a sparse certificate (a vertex: an irreducible
+infeasible subsystem, Gleeson and Ryan 1990). Its support is then checked and made
+irreducible against the same system with a box ``|u|_inf <= R`` added (``R`` = 1000
+times the distance of the farthest row from the mean, at least 1000): the rows kept
+have a certificate of the boxed system (no parameter vector within R satisfies them
+together), and a deletion filter drops every row without which the others still have
+one, so that dropping any reported row leaves a set that some parameter vector within
+R satisfies. The box makes "infeasible" robust to the simplex's feasibility tolerance
+(nearly parallel rows, e.g. velocity limits at neighbouring phases, admit certificates
+whose residual only that tolerance hides) and is what makes the set the rows that
+matter. The rows (grouped by constraint block, side and DoF/pair) are the conflicts.
+
+**Equalities conditioned away.** The QP is solved in whitened variables ``z`` of the
+conditioned covariance ``Sigma'``; an exact via-point was conditioned on, so its rows
+``H v = y*`` have no variance left (``H L = 0``) and, substituted out, could never
+carry a multiplier: a limit that fights a via-point would be reported alone, as if
+infeasible by itself. The certificate is therefore computed on the problem *before*
+that elimination: the variables are ``v - mu' = U a + Q b`` with ``U`` an orthonormal
+basis of ``range(L)`` and ``Q`` one of the directions the fixed equality rows vary
+along outside it (:func:`conditioned_directions`; for a full-rank prior ``[U, Q]``
+spans the whole parameter space), every row gets the columns ``[A U, A Q]``, and the
+equality rows (via-points) take part like any other row. The two problems have the
+same feasible set (the fixed equalities force ``Q b = 0``), and a certificate of the
+larger one restricted to its ``a`` columns is one of the QP, so nothing reported is
+spurious. Orthonormal coordinates also keep the LP well conditioned whatever the
+spread of Sigma''s eigenvalues (feasibility does not depend on the metric). If that
+system has no certificate (a fixed equality the mean itself does not meet, e.g. two
+exact via-points that contradict each other at one phase), the certificate of the
+whitened rows is used.
+
+This is the exact counterpart of the elastic (slack) QP often used for the purpose:
+the elastic QP says which rows to relax, the certificate says which rows fight each
+other, which is what a caller needs to change the request.
 """
 
 from __future__ import annotations
@@ -21,70 +48,184 @@ from scipy.optimize import linprog
 from promplan.solvers.constrained.problem import ConstraintBlock
 from promplan.solvers.constrained.qp import WhitenedQP
 from promplan.solvers.constrained.result import Conflict
+from promplan.validation import FloatArray
 
-__all__ = ["conflicts_from_rows", "find_conflicting_rows"]
+__all__ = ["conditioned_directions", "conflicts_from_rows", "find_conflicting_rows",
+           "find_conflicts", "range_basis"]
+
+
+def range_basis(factor: FloatArray, rel_tol: float = 1e-9) -> FloatArray:
+    """Orthonormal basis (M, r') of ``range(L)``: the directions the mean can move along.
+
+    Singular values of L below ``rel_tol`` times the largest count as zero.
+    """
+    U, s, _ = np.linalg.svd(factor, full_matrices=False)
+    return np.asarray(U[:, s > rel_tol * float(s.max(initial=0.0))])
+
+
+def conditioned_directions(equality_rows: FloatArray, basis: FloatArray,
+                           rel_tol: float = 1e-9) -> FloatArray:
+    """Directions of parameter space that exact equalities conditioned away.
+
+    Parameters
+    ----------
+    equality_rows : (k, M) array
+        Rows ``E`` of the equalities with no variance left (``E L ~ 0``).
+    basis : (M, r) array
+        Orthonormal basis U of ``range(L)`` (:func:`range_basis`).
+    rel_tol : float
+        Singular values below ``rel_tol`` times the largest count as zero.
+
+    Returns
+    -------
+    (M, q) array
+        Orthonormal basis of ``(I - U U^T) range(E^T)`` (q = 0 without such rows).
+    """
+    M = basis.shape[0]
+    if equality_rows.shape[0] == 0:
+        return np.zeros((M, 0))
+    P = equality_rows.T - basis @ (basis.T @ equality_rows.T)
+    Uq, sq, _ = np.linalg.svd(P, full_matrices=False)
+    top = float(sq.max(initial=0.0))
+    return np.asarray(Uq[:, sq > rel_tol * top] if top > 0 else np.zeros((M, 0)))
+
+
+def _one_sided(qp: WhitenedQP, idx: np.ndarray, coordinates: FloatArray | None,
+               tolerance: float) -> tuple[FloatArray, FloatArray, np.ndarray, np.ndarray]:
+    """Rows ``idx`` as normalised one-sided rows ``G u <= h``.
+
+    Returns G (k, n), h (k,), the row of each one-sided row and its side (+1 upper,
+    -1 lower). Every row is relaxed by ``tolerance`` (its units) so that round-off is
+    not reported as a conflict; a row that nothing can move (zero coefficients) is
+    kept as it stands and is a conflict on its own when violated.
+    """
+    s = np.where(qp.scale[idx] > 0, qp.scale[idx], 1.0)
+    # The whitened rows in their own units (0 when fixed), or the caller's coordinates.
+    X = qp.C[idx] * s[:, None] if coordinates is None else coordinates[idx]
+    lo, hi = qp.lo[idx] * s, qp.hi[idx] * s
+    norms = np.sqrt(np.einsum("ij,ij->i", X, X))
+    norms = np.where(norms > 0, norms, 1.0)
+    X = X / norms[:, None]
+    lo, hi, tol = lo / norms, hi / norms, tolerance / norms
+    up = np.flatnonzero(np.isfinite(hi))
+    dn = np.flatnonzero(np.isfinite(lo))
+    G = np.vstack([X[up], -X[dn]])
+    h = np.concatenate([hi[up] + tol[up], -lo[dn] + tol[dn]])
+    rows = np.concatenate([up, dn])
+    sides = np.concatenate([np.ones(up.size, int), -np.ones(dn.size, int)])
+    return G, h, rows, sides
+
+
+def _farkas_lp(G: FloatArray, h: FloatArray, radius: float | None,
+               presolve: bool = True) -> FloatArray | None:
+    """A certificate ``y >= 0`` for ``G u <= h`` (with ``|u|_inf <= radius``), or None.
+
+    Without a radius: ``min sum y  s.t.  G^T y = 0, h^T y = -1``. With one, the box
+    ``|u_i| <= radius`` joins the rows without being reported: ``min sum y  s.t.
+    |G^T y| <= t, h^T y + radius sum t = -1`` (Farkas for the system with the box: a
+    residual of ``G^T y`` costs ``radius`` times its size).
+    """
+    k, n = G.shape
+    if radius is None:  # the candidates (checked with the box afterwards): default tolerances
+        res = linprog(np.ones(k), A_eq=np.vstack([G.T, h[None, :]]),
+                      b_eq=np.concatenate([np.zeros(n), [-1.0]]), bounds=(0, None),
+                      method="highs-ds", options={"presolve": presolve})
+    else:
+        opts = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10,
+                "presolve": presolve}
+        eye = np.eye(n)
+        res = linprog(np.concatenate([np.ones(k), np.zeros(n)]),
+                      A_ub=np.block([[G.T, -eye], [-G.T, -eye]]), b_ub=np.zeros(2 * n),
+                      A_eq=np.concatenate([h, np.full(n, radius)])[None, :], b_eq=[-1.0],
+                      bounds=(0, None), method="highs-ds", options=opts)
+    if res.status == 2 and presolve:
+        # HiGHS' presolve can call a certificate system with nearly dependent rows
+        # infeasible where the simplex on the full system finds a solution.
+        return _farkas_lp(G, h, radius, presolve=False)
+    if res.status != 0 or res.x is None:
+        return None
+    return np.asarray(res.x[:k], dtype=float)
+
+
+def _irreducible_support(G: FloatArray, h: FloatArray, y: FloatArray, radius: float,
+                         max_filter: int = 64) -> tuple[np.ndarray, FloatArray]:
+    """Support of a certificate ``y``, made irreducible by a deletion filter.
+
+    The rows with multipliers above 1e-6 of the largest (the simplex leaves round-off
+    on others) are kept if they are a certificate of the system with the box of
+    ``radius`` (:func:`_farkas_lp`), else all rows with a multiplier. Then each row is
+    dropped in turn (smallest multiplier first) when the others still are one. Sets of
+    more than ``max_filter`` rows are returned unfiltered.
+
+    Returns
+    -------
+    support : (s,) int array
+        Indices into the rows of G.
+    weight : (s,) array
+        The multipliers on them.
+    """
+    S = np.flatnonzero(y > 1e-6 * float(y.max(initial=0.0)))
+    w = _farkas_lp(G[S], h[S], radius)
+    if w is None:
+        S = np.flatnonzero(y > 0)
+        w = _farkas_lp(G[S], h[S], radius)
+        if w is None:
+            return S, y[S]
+    if S.size > max_filter:
+        return S, w
+    for row in S[np.argsort(w)]:
+        trial = np.setdiff1d(S, [row])
+        wt = _farkas_lp(G[trial], h[trial], radius) if trial.size else None
+        if wt is not None:
+            S, w = trial, wt
+    return S, w
 
 
 def find_conflicting_rows(qp: WhitenedQP, rows: np.ndarray | None = None,
-                          tolerance: float = 1e-7) -> list[tuple[int, str, float]]:
-    """Rows of an infeasible QP that conflict, from a minimal Farkas certificate.
+                          tolerance: float = 1e-7, coordinates: FloatArray | None = None,
+                          ) -> list[tuple[int, str, float]]:
+    """Rows of an infeasible QP that conflict, from an irreducible Farkas certificate.
 
     Parameters
     ----------
     qp : WhitenedQP
+        ``lo <= C z <= hi`` (m rows).
     rows : (m,) bool array, optional
         Candidate rows (default: all).
     tolerance : float
-        Violation that counts (rows are feasible within it).
+        Violation that counts (rows are feasible within it), in the rows' units.
+    coordinates : (m, n) array, optional
+        The rows in other coordinates, in their own units (the bounds are the QP's,
+        ``lo * scale``, ``hi * scale``): :func:`find_conflicts` passes ``A [U, Q]``,
+        the rows on an orthonormal basis of ``range(L)`` and of the directions exact
+        equalities conditioned away. Default: the whitened rows ``C * scale``.
 
     Returns
     -------
     list of (row, side, weight)
-        ``side`` is "lower", "upper" or "equal"; weight = certificate multiplier.
-        Empty when no certificate exists (the rows are feasible).
+        ``side`` is "lower", "upper" or "equal" (row with ``lo == hi``); weight = the
+        certificate multiplier of the row's normalised one-sided form. The rows cannot
+        hold together (within ``tolerance``) at any point within the box ``R`` (module
+        docstring) and every proper subset can. Empty when no certificate exists (the
+        rows are feasible).
     """
-    m, n = qp.C.shape
+    m = qp.C.shape[0]
     cand = np.ones(m, bool) if rows is None else rows.copy()
-    # Rows the distribution cannot move (no variance left) and that are violated are a
-    # conflict on their own (with whatever conditioned their variance away).
-    fixed = cand & (qp.scale == 0)
-    bad_hi = fixed & (qp.hi < -tolerance)
-    bad_lo = fixed & (qp.lo > tolerance)
-    if bad_hi.any() or bad_lo.any():
-        eq = qp.lo == qp.hi
-        out_fixed = [(int(r), "equal" if eq[r] else "upper", float(-qp.hi[r]))
-                     for r in np.flatnonzero(bad_hi)]
-        out_fixed += [(int(r), "equal" if eq[r] else "lower", float(qp.lo[r]))
-                      for r in np.flatnonzero(bad_lo & ~bad_hi)]
-        return out_fixed
     idx = np.flatnonzero(cand)
-    C, lo, hi = qp.C[idx], qp.lo[idx], qp.hi[idx]
-    # Relax every row by the tolerance so round-off is not reported as a conflict.
-    tol = tolerance / np.where(qp.scale[idx] > 0, qp.scale[idx], 1.0)
-    up = np.flatnonzero(np.isfinite(hi))
-    dn = np.flatnonzero(np.isfinite(lo))
-    G = np.vstack([C[up], -C[dn]])
-    h = np.concatenate([hi[up] + tol[up], -lo[dn] + tol[dn]])
-    k = G.shape[0]
-    if k == 0:
+    G, h, which, sides = _one_sided(qp, idx, coordinates, tolerance)
+    if G.shape[0] == 0:
         return []
-    res = linprog(np.ones(k), A_eq=np.vstack([G.T, h[None, :]]),
-                  b_eq=np.concatenate([np.zeros(n), [-1.0]]), bounds=(0, None),
-                  method="highs")
-    if res.status != 0 or res.x is None:
+    y = _farkas_lp(G, h, None)
+    if y is None:
         return []
-    y = res.x
-    keep = y > 1e-6 * max(float(y.max()), 1e-300)
+    radius = 1e3 * max(1.0, float(np.abs(h).max()))
+    support, weight = _irreducible_support(G, h, y, radius)
+    eq = qp.lo[idx] == qp.hi[idx]
     out: list[tuple[int, str, float]] = []
-    eq = lo == hi
-    for j in np.flatnonzero(keep):
-        if j < up.size:
-            r = int(up[j])
-            side = "equal" if eq[r] else "upper"
-        else:
-            r = int(dn[j - up.size])
-            side = "equal" if eq[r] else "lower"
-        out.append((int(idx[r]), side, float(y[j])))
+    for j, wj in zip(support, weight, strict=True):
+        r = int(which[j])
+        side = "equal" if eq[r] else ("upper" if sides[j] > 0 else "lower")
+        out.append((int(idx[r]), side, float(wj)))
     return out
 
 
@@ -108,3 +249,55 @@ def conflicts_from_rows(rows: Sequence[tuple[int, str, float]],
         out.append(Conflict(blocks[bi].name, side, item, phases, max(w for _, w in items)))
     out.sort(key=lambda c: -c.weight)
     return tuple(out)
+
+
+def find_conflicts(qp: WhitenedQP, blocks: Sequence[ConstraintBlock], factor: FloatArray,
+                   tolerance: float = 1e-7) -> tuple[Conflict, ...]:
+    """The conflicting constraints of an infeasible QP, via-points included.
+
+    Parameters
+    ----------
+    qp : WhitenedQP
+        The whitened rows of ``blocks`` (:func:`~promplan.solvers.constrained.sqp.
+        whiten_blocks`, chance rows tightened), in the same order.
+    blocks : sequence of ConstraintBlock
+        The rows in parameter space (``A``), one block per constraint.
+    factor : (M, r) array
+        L with ``L L^T = Sigma'``.
+    tolerance : float
+        Violation that counts, in the rows' units.
+
+    Returns
+    -------
+    tuple of Conflict
+        An irreducible set (at the level of rows) of constraints that cannot hold
+        together, the equalities that conditioned their variance away included; empty
+        when the rows have no certificate (nearly feasible).
+    """
+    if not blocks:
+        return ()
+    A = np.vstack([b.A for b in blocks])
+    equal = np.flatnonzero(np.concatenate([b.lower == b.upper for b in blocks]))
+    # Equalities with no variance left: standard deviation below a millionth of |a| times
+    # the widest direction's (the cut of whitening_factor), whatever the other rows.
+    widest = float(np.sqrt(np.einsum("ij,ij->j", factor, factor)).max(initial=0.0))
+    sd = np.linalg.norm(A[equal] @ factor, axis=1)
+    pinned = equal[sd <= 1e-6 * widest * np.linalg.norm(A[equal], axis=1)]
+    fixed = qp.scale == 0
+    rows: list[tuple[int, str, float]] = []
+    if pinned.size:
+        U = range_basis(factor)
+        Q = conditioned_directions(A[pinned], U)
+        # The rows on an orthonormal basis of range(L) + range(Q) (well conditioned
+        # whatever the spread of Sigma''s eigenvalues; feasibility does not depend on
+        # the metric). A row the QP treats as fixed keeps no range(L) part, as there.
+        AU = A @ U
+        AU[fixed] = 0.0
+        AU[pinned] = 0.0  # H L = 0 up to round-off: conditioned away
+        X = np.hstack([AU, A @ Q])
+        # Round-off entries (a millionth of a millionth of the row) are exact zeros.
+        X[np.abs(X) <= 1e-12 * np.linalg.norm(A, axis=1)[:, None]] = 0.0
+        rows = find_conflicting_rows(qp, tolerance=tolerance, coordinates=X)
+    if not rows:
+        rows = find_conflicting_rows(qp, tolerance=tolerance)
+    return conflicts_from_rows(rows, blocks)

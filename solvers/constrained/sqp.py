@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 
 from promplan.deadline import Deadline, check_deadline
-from promplan.solvers.constrained.infeasibility import conflicts_from_rows, find_conflicting_rows
+from promplan.solvers.constrained.infeasibility import find_conflicts
 from promplan.solvers.constrained.problem import ConstrainedProblem, ConstraintBlock
 from promplan.solvers.constrained.qp import QPOptions, WhitenedQP, solve_whitened_qp
 from promplan.solvers.constrained.result import Conflict, Residuals, WarmStart
@@ -143,33 +143,6 @@ def evaluate_residuals(problem: ConstrainedProblem, z: FloatArray,
     return Residuals(equality, inequality, clearance, min_clear)
 
 
-def _pinning_conflicts(rows: Sequence[tuple[int, str, float]], qp: WhitenedQP,
-                       blocks: Sequence[ConstraintBlock],
-                       found: tuple[Conflict, ...]) -> tuple[Conflict, ...]:
-    """Equality blocks that pinned a conflicting row.
-
-    A row with no variance left (``scale == 0``, e.g. a limit at an exact via-point's
-    phase) conflicts with the equality that conditioned its variance away; that equality
-    is no longer a row the certificate can see, so name the equality blocks at the same
-    phase."""
-    fixed_phases = set()
-    starts = np.cumsum([0] + [b.n_rows for b in blocks])
-    for row, _, _ in rows:
-        if qp.scale[row] == 0:
-            bi = int(np.searchsorted(starts, row, side="right") - 1)
-            fixed_phases.add(float(blocks[bi].phase[row - int(starts[bi])]))
-    named = {(c.name, c.item) for c in found}
-    out = []
-    for b in blocks:
-        if b.n_rows == 0 or not np.all(b.lower == b.upper):
-            continue
-        for r in range(b.n_rows):
-            if float(b.phase[r]) in fixed_phases and (b.name, int(b.item[r])) not in named:
-                named.add((b.name, int(b.item[r])))
-                out.append(Conflict(b.name, "equal", int(b.item[r]), (float(b.phase[r]),), 0.0))
-    return tuple(out)
-
-
 def _violation(res: Residuals) -> float:
     return max(res.equality, res.inequality, res.clearance)
 
@@ -244,11 +217,9 @@ def solve_constrained_problem(
         if sol.status != "solved":
             # Infeasible for sure only with a Farkas certificate (solvers also stop on
             # "insufficient progress" for nearly infeasible problems).
-            rows = find_conflicting_rows(qp, tolerance=tol)
-            if rows:
-                all_blocks = [*problem.blocks, *nl_blocks]
-                conflicts = conflicts_from_rows(rows, all_blocks)
-                conflicts += _pinning_conflicts(rows, qp, all_blocks, conflicts)
+            # The equalities conditioned away (exact via-points) take part in it.
+            conflicts = find_conflicts(qp, [*problem.blocks, *nl_blocks], L, tolerance=tol)
+            if conflicts:
                 status, message = "infeasible", sol.message or "constraints conflict"
                 if has_nl:
                     message += " (at the linearisation of the nonlinear constraints)"
