@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 from pydantic import BaseModel, ValidationError
@@ -236,7 +236,8 @@ def _run_encoded(op: Operation, envelope: RequestEnvelope, context: Context,
 
 
 def _serve(operation: str, payload: bytes, fmt: Format, received_at: float | None,
-           server_id: str, limits: Limits | None, inline: bool) -> Reply | None:
+           server_id: str, limits: Limits | None, inline: bool,
+           on_deadline: Callable[[float], None] | None = None) -> Reply | None:
     limits = limits or Limits()
     received_at = time.time() if received_at is None else received_at
     rid: str | None = None
@@ -247,6 +248,8 @@ def _serve(operation: str, payload: bytes, fmt: Format, received_at: float | Non
                      limits.default_deadline_ms, limits.max_deadline_ms)
         context = Context(deadline=received_at + budget / 1e3, server_id=server_id,
                           limits=limits)
+        if on_deadline is not None:
+            on_deadline(received_at + budget / 1e3)
         result = _run_encoded(op, envelope, context, fmt, inline)
         head = _envelope(rid, operation, server_id)
         return Reply(True, encode_message(head, "result", result, fmt), _encoding(fmt))
@@ -267,6 +270,7 @@ def serve_request(
     received_at: float | None = None,
     server_id: str = "",
     limits: Limits | None = None,
+    on_deadline: Callable[[float], None] | None = None,
 ) -> Reply:
     """Serve one encoded request; never raises.
 
@@ -284,8 +288,12 @@ def serve_request(
         Echoed in the reply.
     limits : Limits, optional
         The server's limits (size, default deadline).
+    on_deadline : callable, optional
+        Called with the request's absolute deadline (``time.time()`` [s]) once its
+        envelope is decoded, before any work (a worker reports it to its server's guard).
     """
-    reply = _serve(operation, payload, fmt, received_at, server_id, limits, inline=False)
+    reply = _serve(operation, payload, fmt, received_at, server_id, limits, inline=False,
+                   on_deadline=on_deadline)
     if reply is None:  # (never: only inline serving offloads)
         raise RuntimeError("serve_request offloaded")
     return reply

@@ -66,9 +66,10 @@ def main(argv: list[str]) -> int:
         if message is None:
             return 0
         operation, payload, fmt, received_at = message
-        reply = serve_request(operation, payload, fmt, received_at=received_at,
-                              server_id=server_id, limits=limits)
         try:
+            reply = serve_request(operation, payload, fmt, received_at=received_at,
+                                  server_id=server_id, limits=limits,
+                                  on_deadline=lambda at: write_frame(out, ("deadline", at)))
             write_frame(out, ("reply", *reply))
         except (BrokenPipeError, OSError):
             return 0

@@ -13,8 +13,10 @@ overruns its request's guard deadline (plus :data:`DEADLINE_GRACE`) is killed an
 replaced, and the request answered with ``deadline_exceeded``: no input can hang a query.
 
 Protocol (pickled tuples): server -> worker ``(operation, payload, fmt, received_at)``
-or ``None`` (exit); worker -> server ``("ready", pid)`` once, then ``("reply", ok,
-payload, encoding)`` per request.
+or ``None`` (exit); worker -> server ``("ready", pid)`` once, then per request
+``("deadline", at)`` (the request's own absolute deadline, once its envelope is decoded:
+the guard uses the earlier of it and the client's attachment, so a raw Zenoh client's
+``deadline_ms`` is enforced too) and ``("reply", ok, payload, encoding)``.
 """
 
 from __future__ import annotations
@@ -217,7 +219,10 @@ class _Slot:
                         "the request overran its deadline; its worker was stopped")))
                     self.resend(unsent if unsent is not job else None)
                 continue
-            if message[0] == "reply" and job is not None:
+            if message[0] == "deadline" and job is not None:
+                # the request's own deadline (a raw Zenoh client sends no attachment)
+                job.guard = min(job.guard, float(message[1]))
+            elif message[0] == "reply" and job is not None:
                 _, ok, payload, encoding = message
                 self.finish(job, Reply(ok, payload, encoding))
 

@@ -92,6 +92,8 @@ class ContextualFitReply(Model):
 
 def fit(request: ContextualFitRequest, context: Context) -> ContextualFitReply:
     """Fit p(v, s) by per-demo ridge and weighted ML (math.md, contextual ProMP)."""
+    n_weights = request.n_basis * int(request.demos[0].shape[1])
+    check_output_size("n_basis", n_weights * n_weights)  # the (d N_f)^2 covariance
     context.check_deadline("fit_contextual_promp")
     result = fit_contextual_promp(list(request.demos), request.contexts, request.n_basis,
                                   weights=request.weights, duration=request.duration,

@@ -174,6 +174,8 @@ class FitPrompReply(Model):
 
 def fit(request: FitPrompRequest, context: Context) -> FitPrompReply:
     """Fit a full-weight ProMP (ridge or EM, math.md ProMP fitting)."""
+    n_weights = request.n_basis * int(request.demos[0].shape[1])
+    check_output_size("n_basis", n_weights * n_weights)  # the (d N_f)^2 covariance
     context.check_deadline("fit_promp")
     result = fit_promp(list(request.demos), request.n_basis, method=request.method,
                        weights=request.weights, duration=request.duration,

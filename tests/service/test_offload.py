@@ -101,3 +101,39 @@ def test_nonsensical_limits_are_refused_naming_the_limit(bad: dict[str, Any]) ->
     name = next(iter(bad))
     with pytest.raises(InvalidRequest, match=name.split("_")[0]):
         Limits(**bad)
+
+
+def test_a_raw_clients_deadline_stops_a_worker_whose_step_ignores_it(
+        server: tuple[Server, str]) -> None:
+    """A raw Zenoh get sends no attachment: the worker reports the request's own
+    ``deadline_ms`` to the server's guard, which stops the uninterruptible step (a 2000-
+    weight ridge fit, ~4 s) and answers deadline_exceeded instead of a late result."""
+    srv, ep = server
+    rng = np.random.default_rng(0)
+    demos = [rng.standard_normal((50, 20)).round(3).tolist() for _ in range(3)]
+    request = {"schema": 1, "id": "late", "deadline_ms": 300,
+               "params": {"demos": demos, "n_basis": 100, "method": "ridge"}}
+    with zh.raw_session([ep]) as session:
+        warm = {"schema": 1, "params": {"demos": demos[:1], "n_basis": 5}}
+        # a worker replaced by an earlier test is up once it has served this
+        warmed = list(session.get("promplan/v1/fit_promp", payload=encode(warm, "json"),
+                                  timeout=60))
+        assert len(warmed) == 1 and warmed[0].ok is not None
+        before = srv.worker_pids
+        replies = list(session.get("promplan/v1/fit_promp",
+                                   payload=encode(request, "json"), timeout=60))
+    assert len(replies) == 1 and replies[0].err is not None
+    doc = decode(replies[0].err.payload.to_bytes(), "json")
+    assert doc["error"]["code"] == "deadline_exceeded" and doc["id"] == "late"
+    assert zh.wait_for(lambda: srv.worker_pids and srv.worker_pids != before, 20)
+
+
+def test_a_fit_whose_covariance_would_exceed_the_array_limit_is_refused_up_front() -> None:
+    demos = [np.zeros((30, 30)).tolist()]
+    for op in ("fit_promp", "fit_contextual_promp"):
+        params: dict[str, Any] = {"demos": demos, "n_basis": 100}
+        if op == "fit_contextual_promp":
+            params["contexts"] = [0.0]
+        doc = decode(serve_request(op, _payload(params), "json").payload, "json")
+        assert doc["error"]["code"] == "invalid_request", doc
+        assert doc["error"]["field"] == "params.n_basis"
