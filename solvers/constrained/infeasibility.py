@@ -116,32 +116,31 @@ def _one_sided(qp: WhitenedQP, idx: np.ndarray, coordinates: FloatArray | None,
     return G, h, rows, sides
 
 
-def _farkas_lp(G: FloatArray, h: FloatArray, radius: float | None,
-               presolve: bool = True) -> FloatArray | None:
+def _farkas_lp(G: FloatArray, h: FloatArray, radius: float | None) -> FloatArray | None:
     """A certificate ``y >= 0`` for ``G u <= h`` (with ``|u|_inf <= radius``), or None.
 
     Without a radius: ``min sum y  s.t.  G^T y = 0, h^T y = -1``. With one, the box
     ``|u_i| <= radius`` joins the rows without being reported: ``min sum y  s.t.
     |G^T y| <= t, h^T y + radius sum t = -1`` (Farkas for the system with the box: a
     residual of ``G^T y`` costs ``radius`` times its size).
+
+    HiGHS' dual simplex runs without presolve: on these dense, nearly dependent
+    systems its presolve was slower (5x on 2500 rows) and once called a system with a
+    certificate infeasible.
     """
     k, n = G.shape
     if radius is None:  # the candidates (checked with the box afterwards): default tolerances
         res = linprog(np.ones(k), A_eq=np.vstack([G.T, h[None, :]]),
                       b_eq=np.concatenate([np.zeros(n), [-1.0]]), bounds=(0, None),
-                      method="highs-ds", options={"presolve": presolve})
+                      method="highs-ds", options={"presolve": False})
     else:
         opts = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10,
-                "presolve": presolve}
+                "presolve": False}
         eye = np.eye(n)
         res = linprog(np.concatenate([np.ones(k), np.zeros(n)]),
                       A_ub=np.block([[G.T, -eye], [-G.T, -eye]]), b_ub=np.zeros(2 * n),
                       A_eq=np.concatenate([h, np.full(n, radius)])[None, :], b_eq=[-1.0],
                       bounds=(0, None), method="highs-ds", options=opts)
-    if res.status == 2 and presolve:
-        # HiGHS' presolve can call a certificate system with nearly dependent rows
-        # infeasible where the simplex on the full system finds a solution.
-        return _farkas_lp(G, h, radius, presolve=False)
     if res.status != 0 or res.x is None:
         return None
     return np.asarray(res.x[:k], dtype=float)
@@ -252,7 +251,8 @@ def conflicts_from_rows(rows: Sequence[tuple[int, str, float]],
 
 
 def find_conflicts(qp: WhitenedQP, blocks: Sequence[ConstraintBlock], factor: FloatArray,
-                   tolerance: float = 1e-7) -> tuple[Conflict, ...]:
+                   tolerance: float = 1e-7, candidates: np.ndarray | None = None,
+                   ) -> tuple[Conflict, ...]:
     """The conflicting constraints of an infeasible QP, via-points included.
 
     Parameters
@@ -266,6 +266,10 @@ def find_conflicts(qp: WhitenedQP, blocks: Sequence[ConstraintBlock], factor: Fl
         L with ``L L^T = Sigma'``.
     tolerance : float
         Violation that counts, in the rows' units.
+    candidates : (m,) bool array, optional
+        Rows to look among first (the QP's final working set, which was infeasible
+        on its own; fixed rows and equalities are added): a far smaller LP. All rows
+        are tried when they have no certificate.
 
     Returns
     -------
@@ -284,7 +288,7 @@ def find_conflicts(qp: WhitenedQP, blocks: Sequence[ConstraintBlock], factor: Fl
     sd = np.linalg.norm(A[equal] @ factor, axis=1)
     pinned = equal[sd <= 1e-6 * widest * np.linalg.norm(A[equal], axis=1)]
     fixed = qp.scale == 0
-    rows: list[tuple[int, str, float]] = []
+    coordinates: list[FloatArray | None] = [None]
     if pinned.size:
         U = range_basis(factor)
         Q = conditioned_directions(A[pinned], U)
@@ -297,7 +301,15 @@ def find_conflicts(qp: WhitenedQP, blocks: Sequence[ConstraintBlock], factor: Fl
         X = np.hstack([AU, A @ Q])
         # Round-off entries (a millionth of a millionth of the row) are exact zeros.
         X[np.abs(X) <= 1e-12 * np.linalg.norm(A, axis=1)[:, None]] = 0.0
-        rows = find_conflicting_rows(qp, tolerance=tolerance, coordinates=X)
-    if not rows:
-        rows = find_conflicting_rows(qp, tolerance=tolerance)
-    return conflicts_from_rows(rows, blocks)
+        coordinates.insert(0, X)
+    subsets: list[np.ndarray | None] = [None]
+    if candidates is not None and candidates.shape == fixed.shape:
+        first = candidates | fixed
+        first[equal] = True
+        subsets.insert(0, first)
+    for X in coordinates:
+        for subset in subsets:
+            rows = find_conflicting_rows(qp, subset, tolerance, X)
+            if rows:
+                return conflicts_from_rows(rows, blocks)
+    return ()

@@ -218,7 +218,8 @@ def solve_constrained_problem(
             # Infeasible for sure only with a Farkas certificate (solvers also stop on
             # "insufficient progress" for nearly infeasible problems).
             # The equalities conditioned away (exact via-points) take part in it.
-            conflicts = find_conflicts(qp, [*problem.blocks, *nl_blocks], L, tolerance=tol)
+            conflicts = find_conflicts(qp, [*problem.blocks, *nl_blocks], L, tolerance=tol,
+                                       candidates=sol.working)
             if conflicts:
                 status, message = "infeasible", sol.message or "constraints conflict"
                 if has_nl:
