@@ -59,6 +59,7 @@ _MAGIC = b"PPB1"
 _MARK = "__nd__"
 _MARK_BYTES = _MARK.encode()
 _MAX_DEPTH = 64
+_MAX_NDIM = 32
 
 
 def format_from_encoding(encoding: str | None) -> Format:
@@ -343,16 +344,21 @@ def _array_from_spec(view: memoryview, start: int, spec: Any, i: int) -> np.ndar
     if dtype not in BINARY_DTYPES:
         raise InvalidRequest(f"dtype must be one of {sorted(BINARY_DTYPES)}, got {dtype!r}",
                              field=field)
-    if (not isinstance(shape, list) or not all(isinstance(s, int) and s >= 0 for s in shape)
+    if (not isinstance(shape, list) or len(shape) > _MAX_NDIM
+            or not all(isinstance(s, int) and 0 <= s < 2**48 for s in shape)
             or not isinstance(offset, int) or offset < 0):
-        raise InvalidRequest("shape must be a list of sizes >= 0 and offset an int >= 0",
-                             field=field)
+        raise InvalidRequest(f"shape must be a list of at most {_MAX_NDIM} sizes in "
+                             "[0, 2^48) and offset an int >= 0", field=field)
     dt = np.dtype(dtype)
     nbytes = math.prod(shape) * dt.itemsize
     begin = start + offset
     if begin + nbytes > len(view):
         raise InvalidRequest(f"array of {nbytes} bytes runs past the payload", field=field)
-    arr = np.frombuffer(view[begin:begin + nbytes], dtype=dt).reshape(shape)
+    try:
+        arr = np.frombuffer(view[begin:begin + nbytes], dtype=dt).reshape(shape)
+    except ValueError as exc:  # e.g. an empty array whose other sizes overflow numpy
+        raise InvalidRequest(f"array of shape {shape} cannot be built: {exc}",
+                             field=field) from exc
     return arr
 
 

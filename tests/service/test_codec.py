@@ -154,3 +154,13 @@ def test_nan_text_in_a_string_field_is_not_a_non_finite_value(fmt: Format) -> No
 def test_request_arrays_may_carry_nan_in_binary_for_the_server_to_refuse() -> None:
     out = decode_binary(encode_binary({"y": np.array([np.nan, 1.0])}))
     assert np.isnan(out["y"][0]) and out["y"][1] == 1.0
+
+
+@pytest.mark.parametrize("shape", [[0, 2**63], [0, 2**40, 2**40], [1] * 40, [-1], [2.5]])
+def test_binary_array_specs_numpy_cannot_build_are_invalid_request(shape: list[Any]) -> None:
+    header = encode_json({"doc": {"__nd__": 0},
+                          "arrays": [{"dtype": "<f8", "shape": shape, "offset": 0}]})
+    head = b"PPB1" + struct.pack("<I", len(header)) + header
+    with pytest.raises(InvalidRequest) as info:
+        decode_binary(head + b"\0" * (-len(head) % 8) + b"\0" * 8)
+    assert info.value.field == "payload.arrays[0]"
