@@ -25,11 +25,21 @@ EM (estimating Sigma_y): information-form E-step
 marginal log-likelihood ``L = sum_j d_j log N(Y^j | Psi mu, Psi Sigma Psi^T + R)``
 by Woodbury and the determinant lemma; it never decreases.
 
-Regularisation floor (documented, applied once at the end of every fit): the
-returned weight covariance has its eigenvalues lifted to
-``max(cov_floor * trace(Sigma) / (d N_f), cov_floor_abs)``, so a rank-deficient
-prior (fewer demos than weights) stays positive definite and exact conditioning
-can hit any value; ``noise_cov`` is lifted to ``max(1e-9 trace / d, noise_floor)``.
+Floors, all relative to the data's scale so that fitting ``c Y`` gives the fit of
+``Y`` with means times c and covariances times c^2 (same iterations). The scale is
+the weighted mean square per DoF ``s = sum_j d_j tr(Y_j^T Y_j) / (d sum_j d_j n_j)``
+[units^2] (:func:`data_scale`; ``s = 1`` for all-zero demos, the only absolute
+guard). The returned weight covariance has its eigenvalues lifted (once, at the end
+of every fit) to ``max(cov_floor * trace(Sigma) / (d N_f), cov_floor_abs * s)``, so a
+rank-deficient prior (fewer demos than weights) stays positive definite and exact
+conditioning can hit any value; ``noise_cov`` is lifted (every iteration) to
+``max(1e-9 trace(Sigma_y) / d, noise_floor * s)``.
+
+EM stopping rule: stop when ``L_k - L_{k-1} < tol * n_obs`` with
+``n_obs = d sum_j d_j n_j`` the weighted number of observed values, i.e. when the
+mean log-likelihood per observed value improves by less than ``tol`` nats. Scaling
+the data adds a constant to L and scaling the weights multiplies L and n_obs alike,
+so the rule (and the iteration count) is invariant to both.
 """
 
 from __future__ import annotations
@@ -44,10 +54,18 @@ from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.linalg import cholesky, floor_covariance, symmetrize
+from promplan.solvers.promp.floors import floor_cov, weighted_mean_square
 from promplan.solvers.promp.model import ProMP
 from promplan.validation import FloatArray, as_array, check_choice, check_int, check_range
 
-__all__ = ["DemoStatistics", "FitResult", "demo_statistics", "fit_promp", "log_likelihood"]
+__all__ = [
+    "DemoStatistics",
+    "FitResult",
+    "data_scale",
+    "demo_statistics",
+    "fit_promp",
+    "log_likelihood",
+]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -251,11 +269,20 @@ def _e_step(st: DemoStatistics, mean: FloatArray, cov: FloatArray, noise_cov: Fl
     return means, posts, total
 
 
-def _floor_noise(noise: FloatArray, noise_floor: float) -> FloatArray:
-    return floor_covariance(noise, 1e-9, absolute=noise_floor)
+def data_scale(st: DemoStatistics) -> float:
+    """The data's weighted mean square per DoF [units^2], the reference of every floor.
+
+    ``s = sum_j d_j tr(Y_j^T Y_j) / (d sum_j d_j n_j)``; 1.0 when it is zero (all-zero
+    demos), so that the floors still give a positive-definite model.
+    """
+    return weighted_mean_square(st.weights, st.yty, st.n_steps)
 
 
-def _fit_ridge(st: DemoStatistics, ridge: float, noise_floor: float,
+def _floor_noise(noise: FloatArray, level: float) -> FloatArray:
+    return floor_covariance(noise, 1e-9, absolute=level)
+
+
+def _fit_ridge(st: DemoStatistics, ridge: float, noise_level: float,
                ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     n, nf, d = st.gty.shape
     w = np.empty((n, d * nf))
@@ -270,7 +297,7 @@ def _fit_ridge(st: DemoStatistics, ridge: float, noise_floor: float,
         rr = _residual_scatter(st, idx, gtg, wmat)
         scatter += np.einsum("j,jab->ab", st.weights[idx], rr)
     mu, cov = _weighted_moments(w, st.weights)
-    noise = _floor_noise(scatter / float(st.weights @ st.n_steps), noise_floor)
+    noise = _floor_noise(scatter / float(st.weights @ st.n_steps), noise_level)
     return w, mu, cov, noise
 
 
@@ -313,14 +340,18 @@ def fit_promp(
     ridge : float
         lambda of the per-demo ridge regression (>= 0).
     cov_floor, cov_floor_abs : float
-        Relative / absolute eigenvalue floor of the returned weight covariance
-        (module docstring).
+        Eigenvalue floor of the returned weight covariance relative to its mean
+        eigenvalue / to the data's mean square per DoF :func:`data_scale` (module
+        docstring); the second keeps a zero covariance (one demo, identical demos)
+        positive definite.
     noise_floor : float
-        Absolute eigenvalue floor of Sigma_y [DoF units^2].
+        Eigenvalue floor of Sigma_y relative to the data's mean square per DoF
+        (> 0; the default 1e-10 is a noise std of 1e-5 of the data's RMS).
     max_iter : int
         EM iteration limit.
     tol : float
-        EM stops when L improves by less than ``tol * |L|``.
+        EM stops when L improves by less than ``tol * d sum_j d_j n_j``: the mean
+        log-likelihood per observed value by less than ``tol`` nats (module docstring).
     deadline : Deadline, optional
         Wall-clock budget (:class:`promplan.deadline.Deadline`, absolute ``time.time()``
         [s]); EM checks it before every iteration (one clock read each). Ridge is one
@@ -352,11 +383,13 @@ def fit_promp(
     duration = check_range("duration", duration, low=0.0, low_open=True)
     st = demo_statistics(demos, basis, phases, weights)
     d = st.gty.shape[2]
+    scale = data_scale(st)
+    noise_level = noise_floor * scale
 
     def floor(c: FloatArray) -> FloatArray:
-        return floor_covariance(c, cov_floor, absolute=max(cov_floor_abs, 1e-300))
+        return floor_covariance(c, cov_floor, absolute=max(cov_floor_abs * scale, 1e-300))
 
-    w, mu, cov, noise = _fit_ridge(st, ridge, noise_floor)
+    w, mu, cov, noise = _fit_ridge(st, ridge, noise_level)
     if method == "ridge":
         cov = floor(cov)
         promp = ProMP._trusted(basis, d, mu, cov, _freeze_copy(noise), None, None, duration)
@@ -366,13 +399,14 @@ def fit_promp(
     history: list[float] = []
     converged = False
     dsum = float(st.weights.sum())
+    n_obs = d * float(st.weights @ st.n_steps)  # weighted number of observed values
     n_iter = 0
     for n_iter in range(1, max_iter + 1):
         check_deadline(deadline, f"EM iteration {n_iter}")
         means, posts, ll = _e_step(st, mu, cov, noise)
         history.append(ll)
         w = means
-        if len(history) > 1 and history[-1] - history[-2] < tol * abs(history[-2]):
+        if len(history) > 1 and history[-1] - history[-2] < tol * n_obs:
             converged = True
             n_iter -= 1
             break
@@ -390,10 +424,11 @@ def fit_promp(
             scatter += np.einsum("j,jab->ab", st.weights[idx], rr)
             scatter += spread_t * dg
         mu = mu_new
-        # spread + posterior covariances: PD by construction (the E-step's Cholesky
-        # adds the least jitter should round-off say otherwise)
-        cov = symmetrize(cov_new)
-        noise = _floor_noise(scatter / float(st.weights @ st.n_steps), noise_floor)
+        # spread + posterior covariances: PD by construction; the data-relative floor
+        # stops the endless shrinking towards 0 of a degenerate spread (one demo,
+        # identical demos), where L would creep up for ever
+        cov = floor_cov(cov_new, 0.0, cov_floor_abs * scale)
+        noise = _floor_noise(scatter / float(st.weights @ st.n_steps), noise_level)
     else:
         w, _, ll = _e_step(st, mu, cov, noise)  # posteriors under the returned params
         history.append(ll)

@@ -22,9 +22,16 @@ import numpy as np
 
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
+from promplan.solvers.promp.floors import weighted_mean_square
 from promplan.validation import FloatArray, as_array, describe
 
-__all__ = ["DemoStats", "compute_demo_stats", "ridge_weights", "validate_weights"]
+__all__ = [
+    "DemoStats",
+    "compute_demo_stats",
+    "data_scale",
+    "ridge_weights",
+    "validate_weights",
+]
 
 
 class DemoStats(NamedTuple):
@@ -76,6 +83,17 @@ class DemoStats(NamedTuple):
     def n_demos(self) -> int:
         """Number of demonstrations N_d."""
         return int(self.weights.shape[0])
+
+
+def data_scale(stats: DemoStats) -> float:
+    """The data's weighted mean square per DoF [units^2], the reference of every floor.
+
+    ``s = sum_j d_j tr(Q_j) / (d sum_j d_j n_j)``; 1.0 when it is zero (all-zero
+    demos: the only absolute guard, so that the floors still give a positive-definite
+    model). Scaling the data by c scales s by c^2; scaling the weights leaves it
+    (:func:`promplan.solvers.promp.floors.weighted_mean_square`).
+    """
+    return weighted_mean_square(stats.weights, stats.Q, stats.lengths)
 
 
 def validate_weights(weights: Any, n_demos: int) -> FloatArray:

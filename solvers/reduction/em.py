@@ -2,10 +2,17 @@
 
 One iteration: E-step (posteriors and L(theta_k)), then the M-step blocks
 (mu_v, Sigma_v) -> Omega -> Sigma_y (math.md, ProMPs DR). The loop stops when the
-relative change of the weighted marginal log-likelihood,
-``|L_k - L_{k-1}| / max(|L_{k-1}|, 1)``, falls to ``tol``, or after ``max_iter``
-M-steps. The returned trace holds L(theta_0), ..., L(theta_K) [nats]: the last
-entry belongs to the returned parameters.
+change of the weighted marginal log-likelihood per weighted observed value,
+``|L_k - L_{k-1}| / n_obs`` with ``n_obs = d sum_j d_j n_j``, falls to ``tol``
+[nats], or after ``max_iter`` M-steps. Scaling every weight scales L and n_obs alike
+and scaling the data adds a constant to L, so the rule (and the iteration count)
+depends on neither: only the weights' ratios and the data's shape matter. The
+returned trace holds L(theta_0), ..., L(theta_K) [nats]: the last entry belongs to
+the returned parameters.
+
+The floors of Sigma_v and Sigma_y are relative to the data's mean square per DoF
+(:func:`~promplan.solvers.reduction.demos.data_scale`, see
+:mod:`promplan.solvers.reduction.mstep`).
 """
 
 from __future__ import annotations
@@ -18,13 +25,12 @@ import numpy as np
 from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
-from promplan.solvers.reduction.demos import DemoStats, compute_demo_stats
+from promplan.solvers.reduction.demos import DemoStats, compute_demo_stats, data_scale
 from promplan.solvers.reduction.errors import LatentSizeError
 from promplan.solvers.reduction.estep import LatentModel, e_step
 from promplan.solvers.reduction.mstep import (
     COV_FLOOR,
     NOISE_FLOOR,
-    NOISE_REL_FLOOR,
     PosteriorMoments,
     posterior_moments,
     update_latent_gaussian,
@@ -36,7 +42,6 @@ __all__ = [
     "EMOptions",
     "EMTrace",
     "check_latent_size",
-    "data_noise_floor",
     "make_basis",
     "prepare_stats",
     "run_em",
@@ -46,7 +51,11 @@ OmegaStep = Callable[[DemoStats, PosteriorMoments], FloatArray]
 
 
 class EMOptions(NamedTuple):
-    """Stopping rule and floors of the EM (validated by :meth:`checked`)."""
+    """Stopping rule and floors of the EM (validated by :meth:`checked`).
+
+    ``tol`` is in nats per weighted observed value (module docstring); ``cov_floor``
+    and ``noise_floor`` are relative (:mod:`promplan.solvers.reduction.mstep`).
+    """
 
     max_iter: int = 500
     tol: float = 1e-7
@@ -83,20 +92,10 @@ def make_basis(basis: GaussianBasis | int) -> GaussianBasis:
 
 def prepare_stats(demos: Any, basis: GaussianBasis | int, weights: Any, phases: Any,
                   options: EMOptions) -> tuple[GaussianBasis, DemoStats, EMOptions]:
-    """Validate the inputs of a fit, compute the sufficient statistics once and set the
-    data-relative noise floor (:func:`data_noise_floor`) in the checked options."""
+    """Validate the inputs of a fit and compute the sufficient statistics once."""
     b = make_basis(basis)
     stats = compute_demo_stats(demos, b, weights=weights, phases=phases)
-    checked = options.checked()
-    return b, stats, checked._replace(noise_floor=data_noise_floor(stats, checked.noise_floor))
-
-
-def data_noise_floor(stats: DemoStats, absolute: float) -> float:
-    """Absolute eigenvalue floor of Sigma_y: ``max(absolute, NOISE_REL_FLOOR * ms)``,
-    ``ms = sum_j d_j tr(Q_j) / (d sum_j d_j n_j)`` the data's mean square [units^2]."""
-    ms = float(np.trace(np.tensordot(stats.weights, stats.Q, axes=1)))
-    ms /= stats.n_dofs * float(stats.weights @ stats.lengths)
-    return max(absolute, NOISE_REL_FLOOR * ms)
+    return b, stats, options.checked()
 
 
 def check_latent_size(n_latent: int, limit: int, reason: str) -> int:
@@ -120,6 +119,8 @@ def run_em(stats: DemoStats, model: LatentModel, omega_step: OmegaStep | None,
         the initial parameters); raises :class:`~promplan.errors.DeadlineReached`.
     """
     w = stats.weights
+    scale = data_scale(stats)
+    n_obs = stats.n_dofs * float(w @ stats.lengths)  # weighted number of observed values
     trace: list[float] = []
     converged = False
     n_iter = 0
@@ -130,18 +131,19 @@ def run_em(stats: DemoStats, model: LatentModel, omega_step: OmegaStep | None,
         if not np.isfinite(ll):
             raise InvalidInputError("demos", "data with a finite likelihood under the model",
                                     f"L = {ll} at iteration {n_iter}")
-        if trace and abs(ll - trace[-1]) <= options.tol * max(abs(trace[-1]), 1.0):
+        if trace and abs(ll - trace[-1]) <= options.tol * n_obs:
             trace.append(ll)
             converged = True
             break
         trace.append(ll)
         if n_iter >= options.max_iter:
             break
-        mean, cov = update_latent_gaussian(stats, es, options.cov_floor)
+        mean, cov = update_latent_gaussian(stats, es, options.cov_floor,
+                                           options.cov_floor * scale)
         mom = posterior_moments(stats, es)
         omega = model.omega if omega_step is None else omega_step(stats, mom)
         noise = update_noise(stats, mom, omega, floor=options.cov_floor,
-                             absolute=options.noise_floor)
+                             absolute=options.noise_floor * scale)
         model = LatentModel(omega, mean, cov, noise)
         n_iter += 1
     out = np.array(trace)

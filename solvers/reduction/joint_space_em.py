@@ -35,7 +35,11 @@ from promplan.solvers.reduction.mstep import (
     update_omega_joint,
 )
 from promplan.solvers.reduction.results import ReducedFit
-from promplan.solvers.reduction.weighted_em import initial_noise, weighted_moments
+from promplan.solvers.reduction.weighted_em import (
+    initial_noise,
+    leading_eigenvectors,
+    weighted_moments,
+)
 from promplan.validation import FloatArray, as_array, check_range, freeze
 
 __all__ = ["fit_joint_space_promp", "initial_joint_model", "projection_from_joint"]
@@ -54,9 +58,8 @@ def initial_joint_model(stats: DemoStats, n_latent: int, *, ridge: float = 1e-6,
     wj = ridge_weights(stats, ridge)  # (N_d, d, N_f)
     if omega is None:
         sw = stats.weights
-        second = np.einsum("j,jaf,jbf->ab", sw, wj, wj) / sw.sum()
-        _, vecs = np.linalg.eigh(second)
-        omega = vecs[:, ::-1][:, :n_latent].copy()
+        omega = leading_eigenvectors(np.einsum("j,jaf,jbf->ab", sw, wj, wj) / sw.sum(),
+                                     n_latent)
         v = np.matmul(omega.T, wj)
     else:
         v = np.linalg.lstsq(omega, wj.transpose(1, 0, 2).reshape(d, -1), rcond=None)[0]

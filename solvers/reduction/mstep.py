@@ -16,13 +16,18 @@ conditional-maximisation EM whose marginal likelihood cannot decrease:
 - ``Sigma_y = sum_j d_j [E_j(Omega mu_j) + sum_t Phi_t^T Omega Sigma_post Omega^T Phi_t]
   / sum_j d_j n_j`` (A.11 corrected; ``sum_j d_j n_j = D N_t`` for equal lengths).
 
-The floors: ``Sigma_v`` and ``Sigma_y`` are symmetrised and their eigenvalues
-lifted to ``max(absolute, floor * trace / n)`` (:func:`promplan.solvers.linalg.floor_covariance`),
-``floor = 1e-10``; for Sigma_y the absolute level is
-``max(noise_floor, 1e-8 * mean_j,t |y_t|^2 / d)`` (noise std at least 1e-4 of the data's
-RMS; below that the residual scatter computed from sufficient statistics is round-off).
-The floors are inactive on data with a noise above that level; when active they may
-lower L by round-off-sized amounts.
+The floors are relative to the data's scale, the weighted mean square per DoF
+``s = sum_j d_j tr(Q_j) / (d sum_j d_j n_j)`` [units^2]
+(:func:`promplan.solvers.reduction.demos.data_scale`, 1 for all-zero data), so that
+fitting ``c Y`` gives the fit of ``Y`` with means times c and covariances times c^2:
+``Sigma_v`` and ``Sigma_y`` are symmetrised and their eigenvalues lifted to
+``max(absolute, floor * trace / n)`` (:func:`promplan.solvers.promp.floors.floor_cov`),
+``floor = cov_floor = 1e-10``; the absolute level is ``cov_floor * s`` for Sigma_v
+(in latent units, which are data units for unit-norm columns of Omega as from the
+PCA start) and ``noise_floor * s`` for Sigma_y (``noise_floor = 1e-8``: a noise std of
+at least 1e-4 of the data's RMS; below that the residual scatter computed from
+sufficient statistics is round-off). The floors are inactive on data whose noise std
+is above that level; when active they may lower L by round-off-sized amounts.
 """
 
 from __future__ import annotations
@@ -31,7 +36,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from promplan.solvers.linalg import cholesky, floor_covariance
+from promplan.solvers.linalg import cholesky
+from promplan.solvers.promp.floors import floor_cov
 from promplan.solvers.reduction.demos import DemoStats
 from promplan.solvers.reduction.estep import EStep
 from promplan.validation import FloatArray
@@ -39,7 +45,6 @@ from promplan.validation import FloatArray
 __all__ = [
     "COV_FLOOR",
     "NOISE_FLOOR",
-    "NOISE_REL_FLOOR",
     "PosteriorMoments",
     "floor_cov",
     "kron_trace",
@@ -50,38 +55,28 @@ __all__ = [
     "update_omega_parameter",
 ]
 
-#: Relative eigenvalue floor of Sigma_v and Sigma_y (times trace / n).
+#: Eigenvalue floor of Sigma_v and Sigma_y relative to their mean eigenvalue (trace / n),
+#: and of Sigma_v relative to the data's mean square per DoF.
 COV_FLOOR = 1e-10
-#: Absolute eigenvalue floor of Sigma_y [DoF units^2].
-NOISE_FLOOR = 1e-12
-#: Floor of Sigma_y relative to the data's mean square per DoF (noise std >= 1e-4 RMS):
-#: below it the residual scatter, computed from sufficient statistics, is round-off.
-NOISE_REL_FLOOR = 1e-8
+#: Eigenvalue floor of Sigma_y relative to the data's mean square per DoF (noise std
+#: >= 1e-4 RMS): below it the residual scatter, computed from sufficient statistics,
+#: is round-off.
+NOISE_FLOOR = 1e-8
 
 
-def floor_cov(cov: FloatArray, floor: float = COV_FLOOR, absolute: float = 0.0) -> FloatArray:
-    """:func:`~promplan.solvers.linalg.floor_covariance`, skipping the eigendecomposition
-    when a Cholesky factorisation shows that no eigenvalue is below the floor."""
-    cov = 0.5 * (cov + cov.T)
-    n = cov.shape[0]
-    level = max(absolute, floor * float(np.trace(cov)) / n)
-    try:
-        np.linalg.cholesky(cov - level * np.eye(n))
-    except np.linalg.LinAlgError:
-        return floor_covariance(cov, floor, absolute=absolute)
-    return cov
+def update_latent_gaussian(stats: DemoStats, es: EStep, floor: float = COV_FLOOR,
+                           absolute: float = 0.0) -> tuple[FloatArray, FloatArray]:
+    """A.8 and A.9: weighted mean and covariance of the posteriors, shapes (M,), (M, M).
 
-
-def update_latent_gaussian(stats: DemoStats, es: EStep,
-                           floor: float = COV_FLOOR) -> tuple[FloatArray, FloatArray]:
-    """A.8 and A.9: weighted mean and covariance of the posteriors, shapes (M,), (M, M)."""
+    The covariance's eigenvalues are lifted to ``max(absolute, floor * trace / M)``.
+    """
     w = stats.weights
     total = float(w.sum())
     mean = (w @ es.post_mean) / total
     dev = es.post_mean - mean
     cov = np.tensordot(stats.group_weights, es.post_cov, axes=1)
     cov += (w[:, None] * dev).T @ dev
-    return mean, floor_cov(cov / total, floor)
+    return mean, floor_cov(cov / total, floor, absolute)
 
 
 class PosteriorMoments(NamedTuple):
@@ -173,7 +168,7 @@ def update_omega_joint(stats: DemoStats, mom: PosteriorMoments, n_latent: int) -
 
 
 def update_noise(stats: DemoStats, mom: PosteriorMoments, omega: FloatArray, *,
-                 floor: float = COV_FLOOR, absolute: float = NOISE_FLOOR) -> FloatArray:
+                 floor: float = COV_FLOOR, absolute: float = 0.0) -> FloatArray:
     """A.11 corrected: Sigma_y from the residuals to ``Omega mu_j`` plus the posterior spread.
 
     ``sum_j d_j sum_t E[(y_t - Phi_t^T Omega v)(...)^T] = sum_j d_j Q_j - X - X^T

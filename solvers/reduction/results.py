@@ -26,7 +26,8 @@ class ReducedFit(NamedTuple):
     n_iter : int
         Number of M-steps taken.
     converged : bool
-        Whether the relative change of L fell to ``tol`` before ``max_iter``.
+        Whether the change of L per weighted observed value fell to ``tol`` [nats]
+        before ``max_iter``.
     latents : (N_d, M) array
         Posterior means E[v | Y^j] of every demo under ``promp`` (M = M_f, or r N_f).
     """

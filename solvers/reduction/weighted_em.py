@@ -9,8 +9,11 @@ Initialisation (math.md): per-demo ridge weights w_j, Omega = the M_f leading
 eigenvectors of their weighted *uncentred* second moment ``sum_j d_j w_j w_j^T / D``
 (so the mean weight lies in the span; the model has no offset), ``v_j = Omega^T w_j``,
 mu_v and Sigma_v their weighted mean and covariance (eigenvalues lifted to 1e-3 of
-their mean so that EM can move every direction), Sigma_y the residual covariance
-of ``Phi^T Omega v_j``.
+their mean so that EM can move every direction, and to at least ``COV_FLOOR s``),
+Sigma_y the residual covariance of ``Phi^T Omega v_j`` (eigenvalues lifted to
+``max(1e-6 trace / d, noise_floor s)``); ``s`` is the data's mean square per DoF
+(:func:`~promplan.solvers.reduction.demos.data_scale`), so the start, like the EM,
+is scale-equivariant.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.linalg import floor_covariance
 from promplan.solvers.promp import ProMP
-from promplan.solvers.reduction.demos import DemoStats, ridge_weights
+from promplan.solvers.reduction.demos import DemoStats, data_scale, ridge_weights
 from promplan.solvers.reduction.em import EMOptions, check_latent_size, prepare_stats, run_em
 from promplan.solvers.reduction.estep import LatentModel, weighted_scatter
 from promplan.solvers.reduction.mstep import (
@@ -42,6 +45,7 @@ __all__ = [
     "fit_reduced_promp",
     "initial_model",
     "initial_noise",
+    "leading_eigenvectors",
     "model_from_promp",
     "weighted_moments",
 ]
@@ -50,19 +54,38 @@ __all__ = [
 INIT_COV_FLOOR = 1e-3
 
 
+def leading_eigenvectors(second: FloatArray, n: int) -> FloatArray:
+    """The n leading eigenvectors (columns) of a symmetric PSD matrix, signs fixed.
+
+    Each column's entry of largest magnitude is made positive, so that the PCA start
+    (and the fit) does not depend on LAPACK's arbitrary signs: scaling the data or
+    the weights gives the same Omega.
+    """
+    _, vecs = np.linalg.eigh(second)
+    top = vecs[:, ::-1][:, :n]
+    pivot = top[np.argmax(np.abs(top), axis=0), np.arange(n)]
+    return np.asarray(top * np.where(pivot < 0.0, -1.0, 1.0))
+
+
 def weighted_moments(stats: DemoStats, v: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Weighted mean (M,) and covariance (M, M) of latents v (N_d, M), the covariance's
+    eigenvalues lifted to ``max(INIT_COV_FLOOR trace / M, COV_FLOOR s)`` (module docstring)."""
     w = stats.weights
     mean = w @ v / w.sum()
     dev = v - mean
     cov = (w[:, None] * dev).T @ dev / w.sum()
-    return mean, floor_covariance(cov, INIT_COV_FLOOR)
+    return mean, floor_covariance(cov, INIT_COV_FLOOR, absolute=COV_FLOOR * data_scale(stats))
 
 
 def initial_noise(stats: DemoStats, w_fit: FloatArray, noise_floor: float) -> FloatArray:
-    """Residual covariance of the weights ``w_fit`` (N_d, d, N_f) to the data, (d, d)."""
+    """Residual covariance of the weights ``w_fit`` (N_d, d, N_f) to the data, (d, d).
+
+    Eigenvalues lifted to ``max(1e-6 trace / d, noise_floor s)`` (``noise_floor``
+    relative to the data's mean square per DoF s).
+    """
     total = weighted_scatter(stats, w_fit, stats.weights)
     return floor_covariance(total / float(stats.weights @ stats.lengths), 1e-6,
-                            absolute=max(noise_floor, 1e-12))
+                            absolute=max(noise_floor * data_scale(stats), 1e-300))
 
 
 def initial_model(stats: DemoStats, n_latent: int, *, ridge: float = 1e-6,
@@ -80,9 +103,7 @@ def initial_model(stats: DemoStats, n_latent: int, *, ridge: float = 1e-6,
     v: FloatArray
     if omega is None:
         sw = stats.weights
-        second = (sw[:, None] * wj).T @ wj / sw.sum()
-        _, vecs = np.linalg.eigh(second)
-        omega = vecs[:, ::-1][:, :n_latent].copy()
+        omega = leading_eigenvectors((sw[:, None] * wj).T @ wj / sw.sum(), n_latent)
         v = wj @ omega
     else:
         v = np.linalg.lstsq(omega, wj.T, rcond=None)[0].T
@@ -145,7 +166,9 @@ def fit_reduced_promp(
     duration : float
         Movement duration T [s] stored in the ProMP.
     max_iter, tol : int, float
-        At most ``max_iter`` M-steps; stop when ``|dL| / max(|L|, 1) <= tol``.
+        At most ``max_iter`` M-steps; stop when ``|dL| <= tol * d sum_j d_j n_j``, a
+        change of the log-likelihood per weighted observed value of at most ``tol``
+        nats (invariant to scaling the weights or the data).
     ridge : float
         Ridge of the per-demo weight fits used by the initialisation.
     omega_init : (d N_f, M_f) array, optional
@@ -158,7 +181,9 @@ def fit_reduced_promp(
     update_omega : bool
         False keeps Omega fixed (with ``omega_init = I`` this is the full-space ProMP EM).
     cov_floor, noise_floor : float
-        Relative floor of Sigma_v and Sigma_y, absolute floor of Sigma_y [units^2]
+        Eigenvalue floors: ``cov_floor`` of Sigma_v and Sigma_y relative to their mean
+        eigenvalue (and of Sigma_v relative to the data's mean square per DoF),
+        ``noise_floor`` of Sigma_y relative to the data's mean square per DoF
         (see :mod:`promplan.solvers.reduction.mstep`).
     deadline : Deadline, optional
         Wall-clock budget (:class:`promplan.deadline.Deadline`, absolute ``time.time()``
