@@ -25,6 +25,7 @@ from promplan.service.operations.promp import (
     conditioning_cost,
     model_from_promp,
     promp_from_model,
+    under_field,
 )
 from promplan.service.schemas import Matrix, Model, Vector
 from promplan.solvers.contextual_promp import ContextualProMP, fit_contextual_promp
@@ -55,10 +56,12 @@ class ContextualProMPModel(Model):
     cross_cov: Matrix
 
 
-def contextual_from_model(m: ContextualProMPModel) -> ContextualProMP:
-    """The library contextual ProMP of a wire model (validated by its constructor)."""
-    return ContextualProMP(promp_from_model(m.promp), m.context_mean, m.context_cov,
-                           m.cross_cov)
+def contextual_from_model(m: ContextualProMPModel, field: str = "model") -> ContextualProMP:
+    """The library contextual ProMP of a wire model (validated by its constructor; its
+    errors name the argument under ``field``)."""
+    promp = promp_from_model(m.promp, field=f"{field}.promp")
+    with under_field(field):
+        return ContextualProMP(promp, m.context_mean, m.context_cov, m.cross_cov)
 
 
 def model_from_contextual(c: ContextualProMP) -> ContextualProMPModel:

@@ -85,6 +85,10 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         lap("fit")
     elif promp is None or request.demos is not None:
         raise InvalidRequest("give exactly one of demos and promp", field="params.demos")
+    for name, value in (("start", request.start), ("goal", request.goal)):
+        if value is not None and value.shape[0] != promp.n_dofs:
+            raise InvalidRequest(f"{name} must hold one value per DoF ({promp.n_dofs}), "
+                                 f"got {value.shape[0]}", field=f"params.{name}")
     via = list(request.via_points)
     if request.start is not None:
         via.append(ObservationModel(phase=0.0, value=request.start))

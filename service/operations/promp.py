@@ -7,14 +7,16 @@ fields, so the binary encoding carries mean and covariance as raw buffers.
 from __future__ import annotations
 
 import collections
+import contextlib
 import hashlib
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
 
+from promplan.errors import InvalidInputError
 from promplan.service.errors import InvalidRequest
 from promplan.service.operations import Context, Operation
 from promplan.service.schemas import MAX_ARRAY_ELEMENTS, Array3, Matrix, Model, Vector
@@ -35,6 +37,7 @@ __all__ = [
     "conditioning_cost",
     "model_from_promp",
     "promp_from_model",
+    "under_field",
 ]
 
 
@@ -86,8 +89,9 @@ def _digest(m: ProMPModel) -> bytes:
     return h.digest()
 
 
-def promp_from_model(m: ProMPModel) -> ProMP:
-    """The library ProMP of a wire model (validated by ``ProMP.from_dict``).
+def promp_from_model(m: ProMPModel, field: str = "promp") -> ProMP:
+    """The library ProMP of a wire model (validated by ``ProMP.from_dict``); its
+    validation errors name the argument under ``field`` (``promp.cov``).
 
     ProMPs are immutable, so the last :data:`BUILT_CACHE_SIZE` built ones are kept by
     content digest and shared: conditioning one prior on many goals rebuilds and
@@ -104,12 +108,23 @@ def promp_from_model(m: ProMPModel) -> ProMP:
         "basis": {"n_basis": basis.n_basis, "centers": basis.centers, "width": basis.width},
         "n_dofs": m.n_dofs, "mean": m.mean, "cov": m.cov, "noise_cov": m.noise_cov,
         "projection": m.projection, "offset": m.offset, "duration": m.duration}
-    built = ProMP.from_dict(data)
+    with under_field(field):
+        built = ProMP.from_dict(data)
     with _BUILT_LOCK:
         _BUILT[key] = built
         while len(_BUILT) > BUILT_CACHE_SIZE:
             _BUILT.popitem(last=False)
     return built
+
+
+@contextlib.contextmanager
+def under_field(field: str) -> Iterator[None]:
+    """Re-raise a library ``InvalidInputError`` with its argument under ``field``
+    (``mean`` -> ``promp.mean``), so the wire error names the request's field path."""
+    try:
+        yield
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"{field}.{exc.argument}", exc.expected, exc.got) from exc
 
 
 def model_from_promp(p: ProMP) -> ProMPModel:

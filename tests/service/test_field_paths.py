@@ -1,0 +1,57 @@
+"""Errors found inside nested wire models name the request's field path (the library
+argument under the field it came in), over the wire-level serving path."""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import promplan_op_examples
+import pytest
+
+from promplan.service.codec import decode, encode
+from promplan.service.dispatch import serve_request
+
+
+def _error(op: str, params: dict[str, Any]) -> dict[str, Any]:
+    reply = serve_request(op, encode({"schema": 1, "id": "f", "params": params}, "json"),
+                          "json")
+    doc = decode(reply.payload, "json")
+    assert not reply.ok and doc["id"] == "f", doc
+    return dict(doc["error"])
+
+
+@pytest.fixture(scope="module")
+def examples() -> dict[str, dict[str, Any]]:
+    return promplan_op_examples.examples()
+
+
+def test_a_bad_prior_names_params_promp(examples: dict[str, dict[str, Any]]) -> None:
+    params = copy.deepcopy(examples["condition_promp"])
+    params["promp"]["cov"][0][1] += 1.0  # not symmetric
+    error = _error("condition_promp", params)
+    assert error["code"] == "invalid_request" and error["field"] == "params.promp.cov"
+    params = copy.deepcopy(examples["condition_promp"])
+    params["promp"]["noise_cov"] = [[1.0]]  # (d, d) expected
+    assert _error("condition_promp", params)["field"] == "params.promp.noise_cov"
+
+
+def test_a_bad_contextual_model_names_params_model(
+        examples: dict[str, dict[str, Any]]) -> None:
+    params = copy.deepcopy(examples["condition_contextual_promp"])
+    params["model"]["context_cov"] = [[1.0, 0.0], [0.0, 1.0]]  # c = 1 in context_mean
+    error = _error("condition_contextual_promp", params)
+    assert error["field"] == "params.model.context_cov", error
+    params = copy.deepcopy(examples["condition_contextual_promp"])
+    params["model"]["promp"]["cov"][0][1] += 1.0
+    assert _error("condition_contextual_promp", params)["field"] == (
+        "params.model.promp.cov")
+
+
+def test_a_plan_goal_of_the_wrong_size_names_params_goal(
+        examples: dict[str, dict[str, Any]]) -> None:
+    params = {**examples["plan"]}
+    n_dofs = len(params.get("goal") or params.get("start") or [0.0] * 7)
+    for name in ("goal", "start"):
+        error = _error("plan", {**params, name: [0.1] * (n_dofs - 1)})
+        assert error["code"] == "invalid_request" and error["field"] == f"params.{name}"
