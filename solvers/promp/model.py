@@ -298,7 +298,7 @@ class ProMP:
 
     # ---------------------------------------------------------------------- sampling
     def sample_params(self, n_samples: int, rng: np.random.Generator) -> FloatArray:
-        """Draw parameter vectors v ~ N(mean, cov), shape (n_samples, M)."""
+        """Draw parameter vectors v ~ N(mean, cov), shape (n_samples, M) (n_samples >= 0)."""
         n = check_int("n_samples", n_samples, low=0)
         if not isinstance(rng, np.random.Generator):
             raise InvalidInputError("rng", "a numpy.random.Generator", describe(rng))
@@ -312,6 +312,7 @@ class ProMP:
         Parameters
         ----------
         n_samples : int
+            >= 0 (0 gives an empty (0, n, d) array, like :meth:`sample_params`).
         phase : (n,) array_like
             Phases in [0, 1].
         rng : numpy.random.Generator
@@ -325,7 +326,9 @@ class ProMP:
         if self.offset is not None:
             w = w + self.offset
         # y[s, k, i] = sum_f g[k, f] W_s[i, f] (one BLAS contraction, output (S, n, d))
-        y = np.einsum("kf,sif->ski", g, w.reshape(v.shape[0], self.n_dofs, -1), optimize=True)
+        # explicit N_f (not -1): n_samples = 0 gives an empty (0, n, d) array
+        wmat = w.reshape(v.shape[0], self.n_dofs, self.basis.n_basis)
+        y = np.einsum("kf,sif->ski", g, wmat, optimize=True)
         if include_noise and derivative == 0:
             y = y + rng.standard_normal(y.shape) @ self._noise_factor().T
         out: FloatArray = y

@@ -115,6 +115,25 @@ def test_sample_moments_converge_to_model() -> None:
     np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("reduced", [False, True])
+@pytest.mark.parametrize("n_phases", [0, 1, 4])
+@pytest.mark.parametrize("derivative", [0, 1])
+@pytest.mark.parametrize("include_noise", [False, True])
+def test_zero_samples_and_zero_phases_give_empty_arrays(reduced: bool, n_phases: int,
+                                                        derivative: int,
+                                                        include_noise: bool) -> None:
+    p = random_promp(np.random.default_rng(9), n_dofs=2, n_basis=5,
+                     n_params=3 if reduced else None)
+    x = np.linspace(0.0, 1.0, n_phases)
+    kw = {"derivative": derivative, "include_noise": include_noise}
+    out = p.sample(0, x, np.random.default_rng(0), **kw)
+    assert out.shape == (0, n_phases, 2) and out.dtype == np.float64
+    assert p.sample_params(0, np.random.default_rng(0)).shape == (0, p.n_params)
+    assert p.sample(3, x, np.random.default_rng(0), **kw).shape == (3, n_phases, 2)
+    with pytest.raises(InvalidInputError, match="n_samples"):
+        p.sample(-1, x, np.random.default_rng(0))
+
+
 def test_projected_promp_equals_equivalent_full_gaussian() -> None:
     rng = np.random.default_rng(9)
     red = random_promp(rng, n_dofs=3, n_basis=6, n_params=7, duration=2.0)
