@@ -28,6 +28,15 @@ KIND = st.sampled_from(["parameter", "joint"])
 TOL = {"parameter": 1e-6, "joint": 1e-4}
 
 
+def qa_demos() -> list[np.ndarray]:
+    """The QA scripts' data: 6 noisy 2-DoF demos of 50 steps (RMS about 0.5)."""
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 1, 50)
+    return [np.stack([(1 + 0.1 * rng.standard_normal()) * np.sin(np.pi * t),
+                      t**2 * (1 + 0.1 * rng.standard_normal())], 1)
+            + 0.01 * rng.standard_normal((50, 2)) for _ in range(6)]
+
+
 def fit(kind: str, demos: list[np.ndarray], **kwargs) -> ReducedFit:
     kwargs.setdefault("tol", TOL[kind])
     kwargs.setdefault("max_iter", 80)
@@ -81,11 +90,7 @@ def test_warm_start_from_a_scaled_promp_is_the_scaled_fit() -> None:
 def test_qa_small_units_keep_the_relative_noise(c: float) -> None:
     # the QA's case: at 1e-6 the absolute noise floor gave a noise std equal to the
     # signal's (noise std / c = 1 instead of 0.01)
-    rng = np.random.default_rng(0)
-    t = np.linspace(0, 1, 50)
-    demos = [np.stack([(1 + 0.1 * rng.standard_normal()) * np.sin(np.pi * t),
-                       t**2 * (1 + 0.1 * rng.standard_normal())], 1)
-             + 0.01 * rng.standard_normal((50, 2)) for _ in range(6)]
+    demos = qa_demos()
     a = fit_reduced_promp(demos, 2, basis=8)
     b = fit_reduced_promp([c * y for y in demos], 2, basis=8)
     assert a.converged
@@ -110,11 +115,7 @@ def test_scaled_weights_stop_at_the_same_iteration(exponent: int, mantissa: floa
 
 def test_qa_tiny_weights_run_the_same_em() -> None:
     # the QA's case: weights of 1e-12 stopped after 1 iteration (mean moved 8.3e-4)
-    rng = np.random.default_rng(0)
-    t = np.linspace(0, 1, 50)
-    demos = [np.stack([(1 + 0.1 * rng.standard_normal()) * np.sin(np.pi * t),
-                       t**2 * (1 + 0.1 * rng.standard_normal())], 1)
-             + 0.01 * rng.standard_normal((50, 2)) for _ in range(6)]
+    demos = qa_demos()
     ref = fit_reduced_promp(demos, 2, basis=8, weights=np.ones(6))
     assert ref.converged and ref.n_iter > 1
     for c in (1e-12, 1e-6, 1e-3, 1e6, 1e12):
