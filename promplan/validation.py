@@ -23,6 +23,7 @@ __all__ = [
     "FloatArray",
     "as_array",
     "check_choice",
+    "check_covariance",
     "check_int",
     "check_range",
     "describe",
@@ -173,3 +174,29 @@ def freeze(*arrays: npt.NDArray[Any]) -> None:
     """Make arrays read-only (results and shared model arrays are immutable)."""
     for a in arrays:
         a.setflags(write=False)
+
+
+def check_covariance(name: str, value: npt.NDArray[np.float64], rtol: float = 1e-9) -> None:
+    """Raise :class:`InvalidInputError` unless ``value (n, n)`` is a covariance: symmetric
+    (to ``1e-8`` of its largest entry) and positive semi-definite (a Cholesky factor of
+    ``value + rtol * (trace / n) I`` exists; O(n^3 / 3), cheaper than an eigendecomposition).
+    """
+    if value.ndim != 2 or value.shape[0] != value.shape[1]:
+        raise InvalidInputError(name, "a square matrix", f"shape {value.shape}")
+    n = value.shape[0]
+    if n == 0:
+        return
+    scale = float(np.abs(value).max())
+    if float(np.abs(value - value.T).max()) > 1e-8 * (scale + 1e-300):
+        raise InvalidInputError(name, "a symmetric matrix", "an asymmetric matrix")
+    diag = np.diag(value)
+    if float(diag.min()) < 0.0:
+        raise InvalidInputError(name, "a positive semi-definite covariance",
+                                f"a negative variance {float(diag.min()):.3g}")
+    shifted = value + (rtol * max(float(diag.sum()) / n, 1e-300)) * np.eye(n)
+    try:
+        np.linalg.cholesky(shifted)
+    except np.linalg.LinAlgError:
+        low = float(np.linalg.eigvalsh(value)[0])  # (only to report it)
+        raise InvalidInputError(name, "a positive semi-definite covariance",
+                                f"an indefinite matrix (eigenvalue {low:.3g})") from None

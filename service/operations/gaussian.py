@@ -8,7 +8,7 @@ import numpy as np
 from promplan.service.operations import Context, Operation
 from promplan.service.schemas import Matrix, Model, Vector
 from promplan.solvers.gaussian import condition_gaussian
-from promplan.validation import as_array
+from promplan.validation import as_array, check_covariance
 
 __all__ = ["ConditionGaussianReply", "ConditionGaussianRequest", "condition"]
 
@@ -45,6 +45,8 @@ def condition(request: ConditionGaussianRequest, context: Context) -> ConditionG
     y = as_array("y", request.y, ("m",), sizes=sizes)
     noise = (np.zeros((sizes["m"], sizes["m"])) if request.noise_cov is None
              else as_array("noise_cov", request.noise_cov, ("m", "m"), sizes=sizes))
+    check_covariance("cov", cov)
+    check_covariance("noise_cov", noise)
     context.check_deadline("condition_gaussian")
     post = condition_gaussian(mean, cov, H, y, noise)
     return ConditionGaussianReply(mean=post.mean, cov=post.cov, residual=post.residual,

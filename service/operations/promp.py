@@ -21,7 +21,7 @@ from promplan.service.errors import InvalidRequest
 from promplan.service.operations import Context, Operation
 from promplan.service.schemas import MAX_ARRAY_ELEMENTS, Array3, Matrix, Model, Vector
 from promplan.solvers.promp import Observation, ProMP, fit_promp
-from promplan.validation import freeze
+from promplan.validation import check_covariance, freeze
 
 __all__ = [
     "ConditionPrompReply",
@@ -110,6 +110,8 @@ def promp_from_model(m: ProMPModel, field: str = "promp") -> ProMP:
         "projection": m.projection, "offset": m.offset, "duration": m.duration}
     with under_field(field):
         built = ProMP.from_dict(data)
+        check_covariance("cov", built.cov)  # (once per distinct prior: it is cached)
+        check_covariance("noise_cov", built.noise_cov)
     with _BUILT_LOCK:
         _BUILT[key] = built
         while len(_BUILT) > BUILT_CACHE_SIZE:

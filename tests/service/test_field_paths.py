@@ -55,3 +55,36 @@ def test_a_plan_goal_of_the_wrong_size_names_params_goal(
     for name in ("goal", "start"):
         error = _error("plan", {**params, name: [0.1] * (n_dofs - 1)})
         assert error["code"] == "invalid_request" and error["field"] == f"params.{name}"
+
+
+@pytest.mark.parametrize(("cov", "expected"), [
+    ([[1.0, 3.0], [3.0, 1.0]], "positive semi-definite"),
+    ([[1.0, 0.5], [0.0, 1.0]], "symmetric"),
+    ([[-4.0, 0.0], [0.0, 1.0]], "negative variance"),
+])
+def test_a_covariance_that_is_not_one_is_refused(cov: list[list[float]],
+                                                 expected: str) -> None:
+    params = {"mean": [0.0, 0.0], "cov": cov, "H": [[1.0, 0.0]], "y": [0.5]}
+    error = _error("condition_gaussian", params)
+    assert error["code"] == "invalid_request" and error["field"] == "params.cov"
+    assert expected in error["message"]
+    error = _error("condition_gaussian", {**params, "cov": [[1.0, 0.0], [0.0, 1.0]],
+                                          "noise_cov": [[-1.0]]})
+    assert error["field"] == "params.noise_cov"
+
+
+def test_an_indefinite_prior_is_refused(examples: dict[str, dict[str, Any]]) -> None:
+    import numpy as np
+
+    params = copy.deepcopy(examples["condition_promp"])
+    cov = np.asarray(params["promp"]["cov"])
+    vals, vecs = np.linalg.eigh(cov)
+    vals[0] = -0.5 * vals[-1]  # symmetric, non-negative diagonal, indefinite
+    bad = vecs @ np.diag(vals) @ vecs.T
+    bad = 0.5 * (bad + bad.T)
+    if np.diag(bad).min() < 0:
+        bad += np.diag(np.full(len(bad), -np.diag(bad).min()))  # still indefinite
+    params["promp"]["cov"] = bad.tolist()
+    assert np.linalg.eigvalsh(bad)[0] < 0
+    error = _error("condition_promp", params)
+    assert error["field"] == "params.promp.cov" and "semi-definite" in error["message"]
