@@ -176,7 +176,7 @@ def freeze(*arrays: npt.NDArray[Any]) -> None:
         a.setflags(write=False)
 
 
-def check_covariance(name: str, value: npt.NDArray[np.float64], rtol: float = 1e-9) -> None:
+def check_covariance(name: str, value: FloatArray, rtol: float = 1e-9) -> None:
     """Raise :class:`InvalidInputError` unless ``value (n, n)`` is a covariance: symmetric
     (to ``1e-8`` of its largest entry) and positive semi-definite (a Cholesky factor of
     ``value + rtol * (trace / n) I`` exists; O(n^3 / 3), cheaper than an eigendecomposition).

@@ -33,6 +33,7 @@ from promplan.service.errors import DeadlineExceeded, InvalidRequest
 
 __all__ = [
     "MODULES",
+    "MODULE_OF",
     "Context",
     "Limits",
     "Operation",
@@ -172,22 +173,54 @@ _UNAVAILABLE: dict[str, str] = {}
 _LOADED = False
 
 
+#: The module of each operation, so one operation is found without importing every
+#: capability (MuJoCo, Pinocchio): a client's first request, a light server path.
+#: A test checks it against the registry.
+MODULE_OF: Mapping[str, str] = {
+    "info": "info", "condition_gaussian": "gaussian", "fit_promp": "promp",
+    "condition_promp": "promp", "promp_trajectory": "promp",
+    "fit_contextual_promp": "contextual", "condition_contextual_promp": "contextual",
+    "fit_reduced_promp": "reduction", "fit_joint_space_promp": "reduction",
+    "reps": "policy_search", "contextual_reps": "policy_search",
+    "dual_reps": "policy_search", "pi2": "policy_search", "check_collision": "collision",
+    "validate": "validation", "condition_constrained": "constrained", "plan": "plan",
+}
+_IMPORTED: set[str] = set()
+_BY_MODULE: dict[str, tuple[str, ...]] = {}
+
+
+def _import(module: str) -> None:
+    """Register the operations of capability ``module`` (once; a missing library marks
+    it unavailable)."""
+    if module in _IMPORTED:
+        return
+    qualified = f"{__name__}.{module}"
+    try:
+        mod = importlib.import_module(qualified)
+    except ImportError as exc:  # the capability's library has not landed
+        missing = getattr(exc, "name", None) or ""
+        if missing == qualified or missing.startswith("promplan.") or not missing:
+            _UNAVAILABLE[module] = f"{type(exc).__name__}: {exc}"
+            _IMPORTED.add(module)
+            return
+        raise
+    ops = tuple(getattr(mod, "OPERATIONS", ()))
+    for op in ops:
+        _REGISTRY[op.name] = op
+    _BY_MODULE[module] = tuple(op.name for op in ops)
+    _IMPORTED.add(module)
+
+
 def _load() -> None:
     global _LOADED
     if _LOADED:
         return
     for module in MODULES:
-        qualified = f"{__name__}.{module}"
-        try:
-            mod = importlib.import_module(qualified)
-        except ImportError as exc:  # the capability's library has not landed
-            missing = getattr(exc, "name", None) or ""
-            if missing == qualified or missing.startswith("promplan.") or not missing:
-                _UNAVAILABLE[module] = f"{type(exc).__name__}: {exc}"
-                continue
-            raise
-        for op in getattr(mod, "OPERATIONS", ()):
-            _REGISTRY[op.name] = op
+        _import(module)
+    # the registry lists operations in MODULES order, whatever was imported first
+    ordered = {name: _REGISTRY[name] for m in MODULES for name in _BY_MODULE.get(m, ())}
+    _REGISTRY.clear()
+    _REGISTRY.update(ordered)
     _LOADED = True
 
 
@@ -204,9 +237,16 @@ def unavailable() -> Mapping[str, str]:
 
 
 def get_operation(name: str) -> Operation:
-    """The operation ``name``; unknown names raise :class:`InvalidRequest` listing valid ones."""
-    _load()
+    """The operation ``name``; unknown names raise :class:`InvalidRequest` listing valid ones.
+
+    Imports only the operation's own capability module (:data:`MODULE_OF`)."""
     op = _REGISTRY.get(name)
+    if op is None and name in MODULE_OF:
+        _import(MODULE_OF[name])
+        op = _REGISTRY.get(name)
+    if op is None:
+        _load()
+        op = _REGISTRY.get(name)
     if op is None:
         raise InvalidRequest(
             f"unknown operation {name!r}; valid: {', '.join(sorted(_REGISTRY))}",

@@ -261,3 +261,16 @@ def test_the_client_has_one_method_per_operation() -> None:
 
     missing = [op for op in registry() if not callable(getattr(Client, op, None))]
     assert not missing, f"add a Client method for {missing}"
+
+
+def test_module_of_names_every_operations_module_in_registry_order() -> None:
+    """get_operation imports one capability by MODULE_OF: it must match the registry."""
+    import importlib
+
+    from promplan.service.operations import MODULE_OF
+
+    ops = registry()
+    assert list(ops) == list(MODULE_OF)
+    for name, module in MODULE_OF.items():
+        mod = importlib.import_module(f"promplan.service.operations.{module}")
+        assert name in [op.name for op in mod.OPERATIONS], (name, module)
