@@ -57,11 +57,13 @@ __all__ = [
 
 
 class Reply(NamedTuple):
-    """An encoded reply: ``ok`` (result) or not (error reply), payload and Zenoh encoding."""
+    """An encoded reply: ``ok`` (result) or not (error reply), payload and Zenoh encoding;
+    ``error`` is ``"<code>: <message>"`` of an error reply (for the server's log)."""
 
     ok: bool
     payload: bytes
     encoding: str
+    error: str | None = None
 
 
 def field_path(loc: Sequence[int | str], prefix: str = "params") -> str:
@@ -112,7 +114,7 @@ def encode_error(error: ServiceError, operation: str, server_id: str,
     """The error reply of ``error`` (its ``request_id`` echoed)."""
     message = _envelope(error.request_id, operation, server_id)
     message["error"] = error.to_dict()
-    return Reply(False, encode(message, fmt), _encoding(fmt))
+    return Reply(False, encode(message, fmt), _encoding(fmt), str(error))
 
 
 def peek_request_id(payload: bytes, fmt: Format) -> str | None:
@@ -121,8 +123,13 @@ def peek_request_id(payload: bytes, fmt: Format) -> str | None:
         doc = decode(payload, fmt)
     except Exception:
         return None
-    rid = doc.get("id") if isinstance(doc, dict) else None
-    return rid if isinstance(rid, str) else None
+    return _echoable_id(doc.get("id")) if isinstance(doc, dict) else None
+
+
+def _echoable_id(rid: Any) -> str | None:
+    """A request id to echo: a string of at most :data:`MAX_ID_LENGTH` characters (the
+    envelope refuses longer ones; an error reply never echoes 100 kB back)."""
+    return rid if isinstance(rid, str) and len(rid) <= MAX_ID_LENGTH else None
 
 
 def _decode_envelope(payload: bytes, fmt: Format, limits: Limits) -> tuple[RequestEnvelope,
@@ -134,7 +141,7 @@ def _decode_envelope(payload: bytes, fmt: Format, limits: Limits) -> tuple[Reque
     if not isinstance(doc, dict):
         raise InvalidRequest(f"request must be an object, got {type(doc).__name__}",
                              field="payload")
-    rid = doc.get("id") if isinstance(doc.get("id"), str) else None
+    rid = _echoable_id(doc.get("id"))
     version = doc.get("schema")
     if version is None:
         raise InvalidRequest(f"missing schema version (send \"schema\": {SCHEMA_VERSION})",
@@ -156,6 +163,9 @@ def _decode_envelope(payload: bytes, fmt: Format, limits: Limits) -> tuple[Reque
     return envelope, rid
 
 
+#: Longest request id accepted (and echoed).
+MAX_ID_LENGTH = 200
+
 _ENVELOPE_KEYS = frozenset({"schema", "id", "deadline_ms", "params"})
 
 
@@ -167,7 +177,7 @@ def _fast_envelope(doc: dict[str, Any]) -> RequestEnvelope | None:
     if not _ENVELOPE_KEYS.issuperset(doc):
         return None
     rid = doc.get("id")
-    if rid is not None and not (type(rid) is str and len(rid) <= 200):
+    if rid is not None and not (type(rid) is str and len(rid) <= MAX_ID_LENGTH):
         return None
     deadline = doc.get("deadline_ms")
     if deadline is not None and not (type(deadline) in (float, int) and

@@ -47,6 +47,7 @@ from promplan.service.codec import (
     BINARY_ENCODING,
     JSON_ENCODING,
     Format,
+    encode_binary,
     format_from_encoding,
 )
 from promplan.service.config import server_config
@@ -81,6 +82,8 @@ INTAKE_THREADS = 4
 TINY_BYTES = 4096
 #: An empty query payload stands for this request (no params, current schema).
 EMPTY_REQUEST = b'{"schema":1}'
+#: The same in the binary encoding (the reply uses the query's encoding).
+EMPTY_BINARY_REQUEST = encode_binary({"schema": 1})
 
 
 #: Reply encodings, parsed once (a str passed to ``query.reply`` is parsed on every call).
@@ -102,7 +105,7 @@ def _read_query(query: Any) -> tuple[str, str, Format, bytes]:
     payload_z = query.payload
     payload = payload_z.to_bytes() if payload_z is not None else b""
     if not payload:
-        payload, fmt = EMPTY_REQUEST, "json"
+        payload = EMPTY_REQUEST if fmt == "json" else EMPTY_BINARY_REQUEST
     return key, key.rsplit("/", 1)[-1], fmt, payload
 
 
@@ -238,6 +241,8 @@ class Server:
         key, operation, fmt, payload = _read_query(query)
 
         def respond(reply: Reply) -> None:
+            if reply.error is not None and reply.error.startswith("internal"):
+                self.log(f"{operation} request failed: {reply.error}")  # a bug, or a crash
             _respond(query, reply)
 
         error: Exception | None = None

@@ -16,7 +16,8 @@ Protocol (pickled tuples): server -> worker ``(operation, payload, fmt, received
 or ``None`` (exit); worker -> server ``("ready", pid)`` once, then per request
 ``("deadline", at)`` (the request's own absolute deadline, once its envelope is decoded:
 the guard uses the earlier of it and the client's attachment, so a raw Zenoh client's
-``deadline_ms`` is enforced too) and ``("reply", ok, payload, encoding)``.
+``deadline_ms`` is enforced too) and ``("reply", ok, payload, encoding, error)`` (a
+:class:`~promplan.service.dispatch.Reply`).
 """
 
 from __future__ import annotations
@@ -223,8 +224,7 @@ class _Slot:
                 # the request's own deadline (a raw Zenoh client sends no attachment)
                 job.guard = min(job.guard, float(message[1]))
             elif message[0] == "reply" and job is not None:
-                _, ok, payload, encoding = message
-                self.finish(job, Reply(ok, payload, encoding))
+                self.finish(job, Reply(*message[1:]))
 
     def resend(self, job: Job | None) -> None:
         """Send ``job`` (given during a replacement) if it is still this slot's job; if no

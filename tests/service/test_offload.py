@@ -137,3 +137,33 @@ def test_a_fit_whose_covariance_would_exceed_the_array_limit_is_refused_up_front
         doc = decode(serve_request(op, _payload(params), "json").payload, "json")
         assert doc["error"]["code"] == "invalid_request", doc
         assert doc["error"]["field"] == "params.n_basis"
+
+
+def test_an_internal_error_is_answered_and_logged_by_the_server() -> None:
+    import os
+    import signal
+    import threading
+
+    logged: list[str] = []
+    ep = zh.endpoint(zh.free_port())
+    srv = serve(server_config(listen=[ep]), workers=1, log=logged.append)
+    demos = np.random.default_rng(0).normal(size=(60, 100, 7))
+    request = {"schema": 1, "id": "dies", "params": {
+        "demos": demos.tolist(), "n_basis": 20, "method": "em", "max_iter": 2000,
+        "tol": 0.0}}
+    replies: list[Any] = []
+    try:
+        with zh.raw_session([ep]) as session:
+            victim = srv.worker_pids[0]
+            getter = threading.Thread(target=lambda: replies.extend(session.get(
+                "promplan/v1/fit_promp", payload=encode(request, "json"), timeout=60)))
+            getter.start()
+            assert zh.wait_for(lambda: srv.pool.slots[0].current is not None, 20)
+            os.kill(victim, signal.SIGKILL)
+            getter.join(60)
+        assert len(replies) == 1 and replies[0].err is not None
+        doc = decode(replies[0].err.payload.to_bytes(), "json")
+        assert doc["error"]["code"] == "internal" and doc["id"] == "dies"
+        assert any("fit_promp request failed: internal" in line for line in logged), logged
+    finally:
+        srv.close()

@@ -59,6 +59,26 @@ def test_raw_zenoh_get_without_payload_gets_exactly_one_info(raw: zenoh.Session)
     assert {o["name"] for o in doc["result"]["operations"]} == set(registry())
 
 
+def test_an_empty_binary_query_gets_a_binary_reply(raw: zenoh.Session) -> None:
+    from promplan.service.codec import BINARY_ENCODING, decode_binary
+
+    replies = list(raw.get("promplan/v1/info", encoding=zenoh.Encoding(BINARY_ENCODING),
+                           timeout=10))
+    assert len(replies) == 1 and replies[0].ok is not None
+    assert str(replies[0].ok.encoding).startswith(BINARY_ENCODING)
+    doc = decode_binary(replies[0].ok.payload.to_bytes())
+    assert doc["schema"] == 1 and doc["result"]["server"]
+
+
+def test_a_request_id_over_200_characters_is_refused_and_not_echoed(
+        raw: zenoh.Session) -> None:
+    request = {"schema": 1, "id": "x" * 100_000, "params": {}}
+    replies = _raw_get(raw, "promplan/v1/info", json.dumps(request).encode())
+    assert len(replies) == 1
+    ok, doc = replies[0]
+    assert not ok and doc["error"]["field"] == "id" and doc["id"] is None
+
+
 def test_raw_json_conditioning_request(raw: zenoh.Session) -> None:
     body = {"schema": 1, "id": "raw-1", "params": {
         "mean": [0.0], "cov": [[4.0]], "H": [[1.0]], "y": [2.0], "noise_cov": [[4.0]]}}
