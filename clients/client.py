@@ -289,6 +289,28 @@ class Client:
             raise last
         raise Timeout(f"{operation}: time budget of {budget:.3g} s spent")
 
+    def send_envelope(self, operation: str, envelope: Mapping[str, Any], *,
+                      timeout: float | None = None,
+                      server: str | None = None) -> dict[str, Any]:
+        """Send a whole request envelope once, exactly as it is, and return the reply
+        envelope (``result`` a plain dict).
+
+        Its schema version, id and deadline are the server's to judge (an unsupported
+        schema comes back as ``unsupported_version``); nothing is retried. The server is
+        ``server`` or the one with the fewest of this client's requests outstanding.
+        Raises :class:`NoResponder`, :class:`Timeout` or a :class:`ServiceError`
+        subclass, as :meth:`request_raw`.
+        """
+        if self._closed:
+            raise ClientError("the client is closed")
+        budget = self.timeout if timeout is None else float(timeout)
+        chosen = server if server is not None else self._choose(set())
+        try:
+            return self._once(operation, encode(dict(envelope), self.format), chosen, budget)
+        finally:
+            if server is None:
+                self._release(chosen)
+
     def request(self, operation: str, params: BaseModel | Mapping[str, Any] | None = None,
                 *, timeout: float | None = None, request_id: str | None = None,
                 server: str | None = None) -> BaseModel:

@@ -14,17 +14,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import random
 import sys
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from promplan.clients.commands.arguments import check_client_arguments
 from promplan.errors import InvalidInputError
-
-if TYPE_CHECKING:
-    from promplan.clients.client import Client
 
 HELP = "send one request to the service and print the reply (JSON)"
 
@@ -93,63 +89,6 @@ def _wait_for(envelope: Mapping[str, Any], default: float) -> float:
     return default
 
 
-def send_envelope(client: Client, operation: str, envelope: Mapping[str, Any], *,
-                  server: str | None = None) -> dict[str, Any]:
-    """Send a whole request envelope once, unchanged, and return the reply envelope.
-
-    The server is ``server``, else one of the discovered servers with the fewest of the
-    client's requests outstanding (on its worker-private key, as :class:`Client` does),
-    else the public key. Raises what :meth:`Client.request_raw` raises: a
-    :class:`~promplan.service.errors.ServiceError` subclass for an error reply,
-    :class:`Timeout` or :class:`NoResponder`.
-    """
-    import zenoh
-
-    from promplan.clients.client import ClientError, NoResponder, Timeout
-    from promplan.service.codec import BINARY_ENCODING, JSON_ENCODING, decode, encode
-    from promplan.service.errors import ServiceError, error_from_code
-    from promplan.service.server import KEY_PREFIX, private_prefix
-
-    if server is None:
-        alive = client.servers(wait=client.discovery_timeout)
-        load = client.outstanding()
-        least = min((load.get(s, 0) for s in alive), default=0)
-        server = random.choice([s for s in alive if load.get(s, 0) == least] or [None])
-    prefix = KEY_PREFIX if server is None else private_prefix(server)
-    key = f"{prefix}/{operation}"
-    wait = _wait_for(envelope, client.timeout)
-    encoding = BINARY_ENCODING if client.format == "binary" else JSON_ENCODING
-    replies = client.session.get(key, payload=encode(dict(envelope), client.format),
-                                 encoding=zenoh.Encoding(encoding),
-                                 attachment=f"{wait * 1e3:.3f}".encode(), timeout=wait)
-    for reply in replies:
-        if reply.ok is not None:
-            doc = decode(reply.ok.payload.to_bytes(), client.format)
-            if isinstance(doc, dict) and "result" in doc:
-                return doc
-            raise ClientError(f"malformed reply from {server}: {str(doc)[:200]}")
-        raw = reply.err.payload.to_bytes() if reply.err is not None else b""
-        try:
-            doc = decode(raw, client.format)
-        except ServiceError:
-            doc = None
-        if isinstance(doc, dict) and isinstance(doc.get("error"), dict):
-            err = doc["error"]
-            raise error_from_code(str(err.get("code")), str(err.get("message")),
-                                  field=err.get("field"), request_id=doc.get("id"),
-                                  server=doc.get("server"))
-        text = raw.decode(errors="replace")
-        if text.strip().lower() == "timeout":
-            raise Timeout(f"{operation}: no reply within {wait:.3g} s "
-                          f"(server {server or 'any'})")
-        raise ClientError(f"{operation}: error reply without a promplan error body: "
-                          f"{text[:200]}")
-    where = f"server {server}" if server else "any server"
-    raise NoResponder(f"{operation}: no reply from {where} (no server running, an "
-                      "access-control denial, a refused TLS handshake or login, or the "
-                      "server went away)")
-
-
 def run(args: argparse.Namespace) -> int:
     """Send the request; print the reply envelope; exit 1 on an error reply."""
     from promplan.clients.client import ClientError, client_from_args
@@ -160,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
     with client_from_args(args) as client:
         try:
             if is_envelope(data):
-                doc = send_envelope(client, args.operation, data, server=args.server)
+                doc = client.send_envelope(args.operation, data, server=args.server,
+                                           timeout=_wait_for(data, client.timeout))
             else:
                 doc = client.request_raw(args.operation, data, server=args.server)
         except ServiceError as exc:
