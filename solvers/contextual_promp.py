@@ -16,7 +16,8 @@ Fit (:func:`fit_contextual_promp`): per-demo ridge weights w_j (as
 of ``[w_j; s_j]``, regularised so that a rank-deficient sample (fewer demos than
 weights + contexts) stays usable: the weight block is eigenvalue-floored like
 ``fit_promp`` (``cov_floor``), and ``context_reg * trace(S_ss)/c * I`` (plus
-``context_reg_abs * I``) is added to the context block (a ridge on the regression
+``context_reg_abs * m_s * I``, m_s the contexts' weighted mean square, a guard for
+all-equal contexts) is added to the context block (a ridge on the regression
 of w on s). Adding PSD blocks to the diagonal keeps the joint PSD.
 """
 
@@ -186,7 +187,8 @@ def fit_contextual_promp(
     n_basis, weights, phases, basis, duration, ridge, cov_floor, cov_floor_abs
         As for :func:`~promplan.solvers.promp.fit_promp` (weights are the d_j).
     context_reg, context_reg_abs : float
-        Relative / absolute ridge added to S_ss (module docstring).
+        Ridges added to S_ss, relative to ``trace(S_ss) / c`` and to the contexts' mean
+        square (module docstring): the fit of scaled contexts is the scaled fit.
 
     Returns
     -------
@@ -218,9 +220,11 @@ def fit_contextual_promp(
     cw = w - fit.promp.mean
     s_ss = symmetrize((cs * dj[:, None]).T @ cs / total)
     c = s.shape[1]
-    level = context_reg * float(np.trace(s_ss)) / c + context_reg_abs
-    s_ss = s_ss + max(level, 1e-300) * np.eye(c)
-    s_ss = floor_covariance(s_ss, absolute=context_reg_abs)
+    # the contexts' weighted mean square: the scale of the guard (1 for all-zero contexts)
+    scale = float(dj @ np.sum(s * s, axis=1)) / (total * c) or 1.0
+    level = context_reg * float(np.trace(s_ss)) / c + context_reg_abs * scale
+    s_ss = s_ss + max(level, 1e-300 * scale) * np.eye(c)
+    s_ss = floor_covariance(s_ss, absolute=context_reg_abs * scale)
     s_ws = (cw * dj[:, None]).T @ cs / total
     model = ContextualProMP(fit.promp, mu_s, s_ss, s_ws)
     return ContextualFitResult(model, w, s)

@@ -108,3 +108,21 @@ def test_bad_contextual_input_is_rejected() -> None:
         ContextualProMP(m.promp, [0.0], [[1.0]], np.zeros((9, 1)))
     with pytest.raises(InvalidInputError, match="data"):
         ContextualProMP.from_dict({"promp": {}})
+
+
+@pytest.mark.parametrize(("a", "c"), [(1.0, 1e-8), (1.0, 1e8), (1e-6, 1e-6), (1e5, 1.0)])
+def test_the_fit_of_scaled_demos_and_contexts_is_the_scaled_fit(a: float, c: float) -> None:
+    """Demos scaled by ``a`` and contexts by ``c``: means scale by a (weights) and c
+    (contexts), covariances by a^2, c^2 and a c, the gain by a / c (no absolute floor)."""
+    rng = np.random.default_rng(3)
+    basis, _, _, s, demos, _ = linear_context_demos(rng, n=8)  # fewer demos than weights
+    ref = fit_contextual_promp(demos, s, basis=basis).model
+    got = fit_contextual_promp(a * demos, c * s, basis=basis).model
+    np.testing.assert_allclose(got.context_mean, c * ref.context_mean, rtol=1e-9)
+    np.testing.assert_allclose(got.context_cov, c * c * ref.context_cov, rtol=1e-8)
+    np.testing.assert_allclose(got.cross_cov, a * c * ref.cross_cov, rtol=1e-7,
+                               atol=1e-9 * a * c * np.abs(ref.cross_cov).max())
+    np.testing.assert_allclose(got.gain(), (a / c) * ref.gain(), rtol=1e-6,
+                               atol=1e-8 * (a / c) * np.abs(ref.gain()).max())
+    np.testing.assert_allclose(got.promp.mean, a * ref.promp.mean, rtol=1e-8,
+                               atol=1e-10 * a * np.abs(ref.promp.mean).max())
