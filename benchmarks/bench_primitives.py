@@ -134,7 +134,7 @@ def _ours(t: np.ndarray, y: np.ndarray, quick: bool) -> dict[str, tuple[float, s
     out: dict[str, tuple[float, str]] = {}
     em = fit_promp(y, 20, method="em")
     out["em"] = (median_time(lambda: fit_promp(y, 20, method="em"), repeat=7),
-                 f"{em.n_iter} iterations to rel. tol 1e-7")
+                 f"{em.n_iter} iterations to tol 1e-7 nats per observed value")
     em50 = fit_promp(y, 20, method="em", tol=0.0, max_iter=50)
     out["em50"] = (median_time(lambda: fit_promp(y, 20, method="em", tol=0.0, max_iter=50),
                                repeat=3 if quick else 7), f"{em50.n_iter} iterations")
