@@ -6,7 +6,6 @@ import json
 import subprocess
 import sys
 import threading
-from collections.abc import Iterator
 from pathlib import Path
 
 import promplan_zenoh_helpers as zh
@@ -19,14 +18,6 @@ from promplan.clients.commands.info import discover_servers
 from promplan.errors import InvalidInputError
 from promplan.service.config import server_config
 from promplan.service.server import SERVERS_KEY, Server, attach, serve
-
-
-@pytest.fixture(scope="module")
-def endpoint() -> Iterator[str]:
-    ep = zh.endpoint(zh.free_port())
-    server = serve(server_config(listen=[ep]), workers=1, log=lambda _m: None)
-    yield ep
-    server.close()
 
 
 def _write_requests(path: Path, n: int, bad: set[int] = frozenset()) -> None:  # type: ignore[assignment]

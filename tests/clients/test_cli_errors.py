@@ -7,22 +7,10 @@ import json
 import socket
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import promplan_zenoh_helpers as zh
 import pytest
-
-from promplan.service.config import server_config
-from promplan.service.server import serve
-
-
-@pytest.fixture(scope="module")
-def endpoint() -> Iterator[str]:
-    ep = zh.endpoint(zh.free_port())
-    server = serve(server_config(listen=[ep]), workers=1, log=lambda _m: None)
-    yield ep
-    server.close()
 
 
 def _cli(*args: str, stdin: str = "") -> subprocess.CompletedProcess[str]:
