@@ -50,6 +50,8 @@ from promplan.solvers.constrained.qp import WhitenedQP
 from promplan.solvers.constrained.result import Conflict
 from promplan.validation import FloatArray
 
+BOX_FACTOR = 100.0
+
 __all__ = ["conditioned_directions", "conflicts_from_rows", "find_conflicting_rows",
            "find_conflicts", "range_basis"]
 
@@ -117,30 +119,29 @@ def _one_sided(qp: WhitenedQP, idx: np.ndarray, coordinates: FloatArray | None,
 
 
 def _farkas_lp(G: FloatArray, h: FloatArray, radius: float | None) -> FloatArray | None:
-    """A certificate ``y >= 0`` for ``G u <= h`` (with ``|u|_inf <= radius``), or None.
+    """A certificate ``y >= 0`` for ``G u <= h`` (and ``|u|_inf <= radius``), or None.
 
-    Without a radius: ``min sum y  s.t.  G^T y = 0, h^T y = -1``. With one, the box
-    ``|u_i| <= radius`` joins the rows without being reported: ``min sum y  s.t.
-    |G^T y| <= t, h^T y + radius sum t = -1`` (Farkas for the system with the box: a
-    residual of ``G^T y`` costs ``radius`` times its size).
-
-    HiGHS' dual simplex runs without presolve: on these dense, nearly dependent
-    systems its presolve was slower (5x on 2500 rows) and once called a system with a
-    certificate infeasible.
+    Without a radius: ``min sum y  s.t.  G^T y = 0, h^T y = -1``. With one, Farkas for
+    the system with the box, whose rows are not reported: ``min sum y  s.t.
+    |G^T y| <= t, h^T y + radius sum t = -1, y, t >= 0`` (a residual of ``G^T y`` costs
+    ``radius`` times its size, so that no tolerance of the simplex hides one). HiGHS'
+    dual simplex runs without presolve: on these dense, nearly dependent systems its
+    presolve was 5x slower (2500 rows) and once called a system with a certificate
+    infeasible.
     """
     k, n = G.shape
-    if radius is None:  # the candidates (checked with the box afterwards): default tolerances
+    options: dict[str, bool | float] = {"presolve": False}
+    if radius is None:
         res = linprog(np.ones(k), A_eq=np.vstack([G.T, h[None, :]]),
                       b_eq=np.concatenate([np.zeros(n), [-1.0]]), bounds=(0, None),
-                      method="highs-ds", options={"presolve": False})
+                      method="highs-ds", options=options)
     else:
-        opts = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10,
-                "presolve": False}
         eye = np.eye(n)
+        options |= {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
         res = linprog(np.concatenate([np.ones(k), np.zeros(n)]),
                       A_ub=np.block([[G.T, -eye], [-G.T, -eye]]), b_ub=np.zeros(2 * n),
                       A_eq=np.concatenate([h, np.full(n, radius)])[None, :], b_eq=[-1.0],
-                      bounds=(0, None), method="highs-ds", options=opts)
+                      bounds=(0, None), method="highs-ds", options=options)
     if res.status != 0 or res.x is None:
         return None
     return np.asarray(res.x[:k], dtype=float)
@@ -182,7 +183,7 @@ def _irreducible_support(G: FloatArray, h: FloatArray, y: FloatArray, radius: fl
 
 def find_conflicting_rows(qp: WhitenedQP, rows: np.ndarray | None = None,
                           tolerance: float = 1e-7, coordinates: FloatArray | None = None,
-                          ) -> list[tuple[int, str, float]]:
+                          radius: float = BOX_FACTOR) -> list[tuple[int, str, float]]:
     """Rows of an infeasible QP that conflict, from an irreducible Farkas certificate.
 
     Parameters
@@ -214,10 +215,14 @@ def find_conflicting_rows(qp: WhitenedQP, rows: np.ndarray | None = None,
     G, h, which, sides = _one_sided(qp, idx, coordinates, tolerance)
     if G.shape[0] == 0:
         return []
-    y = _farkas_lp(G, h, None)
+    # The boxed LP picks the rows (the plain one, 3x faster, picks rows that only an
+    # exact certificate needs, e.g. against plans with weights of 1e4 that the QP does
+    # not find either); the plain one is the fallback for a set infeasible only far out.
+    y = _farkas_lp(G, h, radius)
+    if y is None:
+        y = _farkas_lp(G, h, None)
     if y is None:
         return []
-    radius = 1e3 * max(1.0, float(np.abs(h).max()))
     support, weight = _irreducible_support(G, h, y, radius)
     eq = qp.lo[idx] == qp.hi[idx]
     out: list[tuple[int, str, float]] = []
@@ -252,7 +257,7 @@ def conflicts_from_rows(rows: Sequence[tuple[int, str, float]],
 
 def find_conflicts(qp: WhitenedQP, blocks: Sequence[ConstraintBlock], factor: FloatArray,
                    tolerance: float = 1e-7, candidates: np.ndarray | None = None,
-                   ) -> tuple[Conflict, ...]:
+                   scale: float = 1.0) -> tuple[Conflict, ...]:
     """The conflicting constraints of an infeasible QP, via-points included.
 
     Parameters
@@ -270,6 +275,9 @@ def find_conflicts(qp: WhitenedQP, blocks: Sequence[ConstraintBlock], factor: Fl
         Rows to look among first (the QP's final working set, which was infeasible
         on its own; fixed rows and equalities are added): a far smaller LP. All rows
         are tried when they have no certificate.
+    scale : float
+        Size of the parameters (``max |mu'|``): the box has radius
+        ``BOX_FACTOR * max(1, scale)``.
 
     Returns
     -------
@@ -281,13 +289,11 @@ def find_conflicts(qp: WhitenedQP, blocks: Sequence[ConstraintBlock], factor: Fl
     if not blocks:
         return ()
     A = np.vstack([b.A for b in blocks])
-    equal = np.flatnonzero(np.concatenate([b.lower == b.upper for b in blocks]))
-    # Equalities with no variance left: standard deviation below a millionth of |a| times
-    # the widest direction's (the cut of whitening_factor), whatever the other rows.
-    widest = float(np.sqrt(np.einsum("ij,ij->j", factor, factor)).max(initial=0.0))
-    sd = np.linalg.norm(A[equal] @ factor, axis=1)
-    pinned = equal[sd <= 1e-6 * widest * np.linalg.norm(A[equal], axis=1)]
+    equal = np.concatenate([b.lower == b.upper for b in blocks])
     fixed = qp.scale == 0
+    # Equalities with no variance left (fixed rows of the QP): conditioned away.
+    pinned = np.flatnonzero(equal & fixed)
+    radius = BOX_FACTOR * max(1.0, float(scale))
     coordinates: list[FloatArray | None] = [None]
     if pinned.size:
         U = range_basis(factor)
@@ -307,9 +313,9 @@ def find_conflicts(qp: WhitenedQP, blocks: Sequence[ConstraintBlock], factor: Fl
         first = candidates | fixed
         first[equal] = True
         subsets.insert(0, first)
-    for X in coordinates:
+    for coords in coordinates:
         for subset in subsets:
-            rows = find_conflicting_rows(qp, subset, tolerance, X)
+            rows = find_conflicting_rows(qp, subset, tolerance, coords, radius)
             if rows:
                 return conflicts_from_rows(rows, blocks)
     return ()

@@ -82,13 +82,23 @@ class WhitenedQP(NamedTuple):
     scale: FloatArray
 
     @staticmethod
-    def from_rows(C: FloatArray, lo: FloatArray, hi: FloatArray) -> WhitenedQP:
+    def from_rows(C: FloatArray, lo: FloatArray, hi: FloatArray,
+                  reference: FloatArray | None = None) -> WhitenedQP:
         """Normalise rows ``lo <= C z <= hi`` (rows the distribution cannot move are kept
-        with scale 0 and checked as they stand)."""
+        with scale 0 and checked as they stand).
+
+        A row whose norm (its standard deviation, for ``C = A L``) is a millionth of
+        the largest one is "fixed": the distribution cannot move it (e.g. a limit at an
+        exact via-point). So is a row below ``1e-9`` times its ``reference`` (m,)
+        (:func:`~promplan.solvers.constrained.sqp.whiten_blocks` passes ``|a|`` times the
+        widest direction's standard deviation): the round-off of a row that exact
+        conditioning removed, e.g. the via-point itself, whatever the other rows of the
+        call (rows of a block of via-points alone would otherwise be normalised noise).
+        """
         norms = np.sqrt(np.einsum("ij,ij->i", C, C))
-        # A row whose standard deviation is a millionth of the largest one is "fixed":
-        # the distribution cannot move it (e.g. a limit at an exact via-point).
         big = norms > 1e-6 * float(norms.max(initial=0.0))
+        if reference is not None:
+            big &= norms > 1e-9 * reference
         s = np.where(big, norms, 1.0)
         Cn = np.where(big[:, None], C / s[:, None], 0.0)
         return WhitenedQP(Cn, lo / s, hi / s, np.where(big, norms, 0.0))

@@ -104,7 +104,10 @@ def whiten_blocks(mean: FloatArray, L: FloatArray, blocks: Sequence[ConstraintBl
         t = kappa * np.sqrt(np.einsum("ij,ij->i", C, C)) * chance
         lo = np.where(np.isfinite(lo), lo + t, lo)
         hi = np.where(np.isfinite(hi), hi - t, hi)
-    return WhitenedQP.from_rows(C, lo, hi)
+    # Rows' standard deviations against |a| times the widest direction's (for
+    # whitening_factor's L, the largest column norm is sqrt of the largest eigenvalue).
+    widest = float(np.sqrt(np.einsum("ij,ij->j", L, L)).max(initial=0.0))
+    return WhitenedQP.from_rows(C, lo, hi, np.sqrt(np.einsum("ij,ij->i", A, A)) * widest)
 
 
 def _nonlinear_blocks(problem: ConstrainedProblem, v: FloatArray,
@@ -219,7 +222,8 @@ def solve_constrained_problem(
             # "insufficient progress" for nearly infeasible problems).
             # The equalities conditioned away (exact via-points) take part in it.
             conflicts = find_conflicts(qp, [*problem.blocks, *nl_blocks], L, tolerance=tol,
-                                       candidates=sol.working)
+                                       candidates=sol.working,
+                                       scale=float(np.abs(problem.mean).max(initial=0.0)))
             if conflicts:
                 status, message = "infeasible", sol.message or "constraints conflict"
                 if has_nl:
