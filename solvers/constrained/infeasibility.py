@@ -2,18 +2,21 @@
 
 The one-sided rows ``G u <= h`` have no solution iff there are multipliers ``y >= 0``
 with ``G^T y = 0`` and ``h^T y < 0`` (Farkas' lemma; an equality is its two sides).
-Minimising ``sum y`` subject to ``G^T y = 0``, ``h^T y = -1`` (a linear program, HiGHS
-dual simplex through scipy) gives a sparse certificate (a vertex: an irreducible
-infeasible subsystem, Gleeson and Ryan 1990). Its support is then checked and made
-irreducible against the same system with a box ``|u|_inf <= R`` added (``R`` = 1000
-times the distance of the farthest row from the mean, at least 1000): the rows kept
-have a certificate of the boxed system (no parameter vector within R satisfies them
-together), and a deletion filter drops every row without which the others still have
-one, so that dropping any reported row leaves a set that some parameter vector within
-R satisfies. The box makes "infeasible" robust to the simplex's feasibility tolerance
-(nearly parallel rows, e.g. velocity limits at neighbouring phases, admit certificates
-whose residual only that tolerance hides) and is what makes the set the rows that
-matter. The rows (grouped by constraint block, side and DoF/pair) are the conflicts.
+Minimising ``sum y`` subject to them (``h^T y = -1``; a linear program, HiGHS dual
+simplex through scipy) gives a sparse certificate: a vertex, whose support is an
+irreducible infeasible subsystem (Gleeson and Ryan, 1990). Here the system carries a
+box ``|u|_inf <= R`` around the conditioned mean whose rows are never reported,
+``R = BOX_FACTOR * max(1, max |mu'|)`` (100 times the size of the parameters): the LP
+is ``min sum y  s.t.  |G^T y| <= t, h^T y + R sum t = -1``, so a residual of
+``G^T y`` costs R times its size instead of hiding inside the simplex's feasibility
+tolerance. Nearly parallel rows (velocity limits at neighbouring phases) otherwise
+admit "certificates" that need many more rows, all against plans with weights of
+thousands, which the QP does not find either. A deletion filter over the support
+(rows with multipliers above 1e-6 of the largest) then drops every row without which
+the others still have a certificate: the reported rows cannot hold together at any
+parameter vector within R of the mean, and without any one of them they can. (Without
+a boxed certificate, the plain one is used: a set infeasible only far out.) The rows,
+grouped by constraint block, side and DoF/pair, are the conflicts.
 
 **Equalities conditioned away.** The QP is solved in whitened variables ``z`` of the
 conditioned covariance ``Sigma'``; an exact via-point was conditioned on, so its rows
@@ -51,6 +54,7 @@ from promplan.solvers.constrained.result import Conflict
 from promplan.validation import FloatArray
 
 BOX_FACTOR = 100.0
+"""Radius of the box of the certificates, in units of ``max(1, max |mu'|)``."""
 
 __all__ = ["conditioned_directions", "conflicts_from_rows", "find_conflicting_rows",
            "find_conflicts", "range_basis"]
@@ -199,15 +203,18 @@ def find_conflicting_rows(qp: WhitenedQP, rows: np.ndarray | None = None,
         ``lo * scale``, ``hi * scale``): :func:`find_conflicts` passes ``A [U, Q]``,
         the rows on an orthonormal basis of ``range(L)`` and of the directions exact
         equalities conditioned away. Default: the whitened rows ``C * scale``.
+    radius : float
+        Half-width R of the box ``|u|_inf <= R`` in those coordinates (module
+        docstring).
 
     Returns
     -------
     list of (row, side, weight)
         ``side`` is "lower", "upper" or "equal" (row with ``lo == hi``); weight = the
         certificate multiplier of the row's normalised one-sided form. The rows cannot
-        hold together (within ``tolerance``) at any point within the box ``R`` (module
-        docstring) and every proper subset can. Empty when no certificate exists (the
-        rows are feasible).
+        hold together (within ``tolerance``) at any point of the box and every proper
+        subset can (sets of more than 64 rows are not filtered). Empty when no
+        certificate exists (the rows are feasible).
     """
     m = qp.C.shape[0]
     cand = np.ones(m, bool) if rows is None else rows.copy()

@@ -17,7 +17,8 @@ optimum of the full problem. The final active set is then re-solved exactly
 which an ADMM solver alone does not give.
 
 An infeasible subproblem means the full problem is infeasible; the rows taking part
-are found by :func:`promplan.solvers.constrained.infeasibility.find_conflicting_rows`.
+are found by :func:`promplan.solvers.constrained.infeasibility.find_conflicts` (the
+exact via-points included).
 """
 
 from __future__ import annotations

@@ -6,7 +6,9 @@ Statuses (the documented set, :data:`STATUSES`):
   tightened by ``kappa sigma`` when an alpha was given), via-points are hit, the SQP
   converged.
 - ``"infeasible"``: no parameter vector satisfies the constraints; ``conflicts`` names
-  a set of constraints that cannot hold together (from a Farkas certificate). The
+  an irreducible set of constraints that cannot hold together, the exact via-points
+  they fight included (from a Farkas certificate: dropping any one of them leaves a
+  set that can hold; :mod:`~promplan.solvers.constrained.infeasibility`). The
   returned ``promp`` is the unconstrained conditioned ProMP, never a silently
   violating plan dressed as a solution.
 - ``"not_converged"``: the SQP hit its iteration limit, or the clearance still dips
@@ -32,11 +34,13 @@ class Conflict(NamedTuple):
     Attributes
     ----------
     name : str
-        Constraint family (``"position_limit"``, ``"via_point[0]"``, ``"clearance"``...).
+        Constraint family (``"position_limit"``, ``"via_point[0]"`` (i-th joint-space
+        via-point (Observation) of the request), ``"clearance"``...).
     side : str
-        ``"lower"``, ``"upper"`` or ``"equal"``.
+        ``"lower"``, ``"upper"`` or ``"equal"`` (via-points and other equalities).
     item : int
-        DoF (limits, via-points) or (link, obstacle) pair index (clearance).
+        DoF (limits, via-points: one record per DoF of a via-point taking part) or
+        (link, obstacle) pair index (clearance).
     phases : tuple of float
         Phases of the rows involved.
     weight : float
