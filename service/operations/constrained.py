@@ -178,7 +178,7 @@ def reply_from_result(result: ConstrainedResult, n_steps: int) -> ConstrainedRep
                                phases=[float(p) for p in c.phases], weight=float(c.weight))
                  for c in result.conflicts]
     if result.status == "infeasible":
-        names = ", ".join(f"{c.name}[{c.item}] {c.side}" for c in conflicts) or "unknown"
+        names = "; ".join(str(c) for c in result.conflicts) or "unknown"
         raise Infeasible(f"the constraints cannot hold together; conflicting: {names}. "
                          f"{result.message}".strip())
     mean = std = None

@@ -152,7 +152,9 @@ def test_infeasible_constraints_are_the_infeasible_code() -> None:
               "steps": 20}
     doc = _serve("condition_constrained", {"schema": 1, "params": params})
     assert doc["error"]["code"] == "infeasible"
-    assert "via_point" in doc["error"]["message"] and "limit" in doc["error"]["message"]
+    message = doc["error"]["message"]
+    assert "via_point" in message and "limit" in message
+    assert "phase 1" in message  # each conflicting row with where it acts
 
 
 def test_plan_reaches_the_goal_within_limits() -> None:
