@@ -14,9 +14,14 @@ each singular direction, ``J^# = V diag(g(sigma)) U^T``:
   Checked (tests/geometry/test_clik.py): sigma_hat(0) = sigma_0; sigma_hat >= sigma for
   sigma >= 0 whenever the denominator is positive (nu > -2 sqrt 2); sigma_hat - sigma -> 0
   as sigma grows (no distortion away from singularities); sigma_hat > 0 so the condition
-  number sigma_hat_max / sigma_hat_min stays bounded, and sigma_hat is increasing when
-  nu sigma_0 < 2 (true for the defaults sigma_0 = 0.005, nu = 10). The formula in math.md
-  is correct as stated.
+  number sigma_hat_max / sigma_hat_min stays bounded. sigma_hat is increasing (so
+  sigma_0 is the smallest effective singular value) iff
+  2 sigma_0 <= min over sigma >= 0 with 2 sigma + nu > 0 of (sigma^2 + nu sigma + 2)^2 /
+  (2 sigma + nu), the sign condition of d sigma_hat / d sigma = 1 - 2 sigma_0 (2 sigma +
+  nu) / (sigma^2 + nu sigma + 2)^2. For nu >= sqrt 2 the minimum is at sigma = 0 and the
+  condition is nu sigma_0 <= 2 (true for the defaults sigma_0 = 0.005, nu = 10); for
+  smaller nu it is at sigma* = (sqrt(24 - 3 nu^2) - 3 nu) / 6 (nu = 0, sigma_0 = 3:
+  sigma_hat dips to 2.91 < sigma_0). The formula in math.md is correct as stated.
 
 The *effective* singular values ``1 / g(sigma)`` define the condition number reported by
 :func:`compute_pseudoinverse`: ``sigma`` (pinv) and ``sigma + lambda^2 / sigma`` (dls) both
@@ -81,8 +86,9 @@ def filter_singular_values(sigma: FloatArray, sigma0: float = 0.005,
     sigma : (k,) >= 0
         Singular values.
     sigma0 : float > 0
-        Value at ``sigma = 0`` (the smallest effective singular value, in the Jacobian's
-        units, m/rad for a position task).
+        Value at ``sigma = 0``, in the Jacobian's units (m/rad for a position task): the
+        smallest effective singular value when the filter is increasing (module
+        docstring: ``nu sigma0 <= 2`` for ``nu >= sqrt 2``, as the defaults).
     nu : float > -2 sqrt(2)
         Shape parameter (larger: the filter fades faster away from 0).
     """

@@ -28,7 +28,12 @@ from promplan.validation import FloatArray
 if TYPE_CHECKING:
     from promplan.geometry.robot import Robot
 
-__all__ = ["FclBackend"]
+__all__ = ["SHALLOW", "FclBackend"]
+
+#: Penetration depth [m] below which the contact query's depth is kept (python-fcl's
+#: signed-distance EPA aborts the process at depths around 1e-9 m; measured: no abort
+#: from 2e-8 m on).
+SHALLOW = 1e-6
 
 
 @register_backend
@@ -59,6 +64,11 @@ class FclBackend(CollisionBackend):
         self._mesh_second = np.array(
             [j >= G and scene.obstacles[j - G].shape == "mesh"
              and not scene.obstacles[j - G].convex for j in pairs.second], dtype=bool)
+        # pairs whose penetration depth FCL's contact query gives exactly (a sphere
+        # obstacle), where its signed-distance EPA is slow or wrong deep inside
+        self._sphere_second = np.array(
+            [j >= G and scene.obstacles[j - G].shape == "sphere" for j in pairs.second],
+            dtype=bool)
         self._halfspace = [
             scene.obstacles[j - G].name for j in pairs.second
             if j >= G and scene.obstacles[j - G].shape == "halfspace"
@@ -110,6 +120,27 @@ class FclBackend(CollisionBackend):
         return bool(fcl.collide(self._objects[a], self._objects[b], fcl.CollisionRequest(),
                                 fcl.CollisionResult()))
 
+    def _penetration(self, a: int, b: int, res: Any
+                     ) -> tuple[float, FloatArray, FloatArray, FloatArray]:
+        """``(-depth, p_robot, p_other, normal)`` of a touching or penetrating pair from
+        FCL's contact (its normal ``n`` points from ``a`` to ``b``: the witnesses are
+        ``c +- n depth / 2`` around the contact point ``c``, the normal from the other
+        geometry to the robot ``-n``); a touching pair without a contact is 0 apart with
+        a NaN normal."""
+        fcl = self._fcl
+        out = fcl.CollisionResult()
+        fcl.collide(self._objects[a], self._objects[b],
+                    fcl.CollisionRequest(enable_contact=True, num_max_contacts=1), out)
+        if not out.contacts:
+            point = np.asarray(res.nearest_points[0], dtype=float)
+            return 0.0, point, point.copy(), np.full(3, np.nan)
+        c = out.contacts[0]
+        depth = max(float(c.penetration_depth), 0.0)
+        n = np.asarray(c.normal, dtype=float)
+        n = n / np.linalg.norm(n) if np.linalg.norm(n) > 0 else np.full(3, np.nan)
+        pos = np.asarray(c.pos, dtype=float)
+        return -depth, pos + 0.5 * depth * n, pos - 0.5 * depth * n, -n
+
     def pair_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N, P) flags, one ``fcl.collide`` per pair."""
         out = np.zeros((Q.shape[0], len(self.pairs)), dtype=bool)
@@ -131,24 +162,46 @@ class FclBackend(CollisionBackend):
         dist = np.empty((N, P))
         p1 = np.empty((N, P, 3))
         p2 = np.empty((N, P, 3))
-        req = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
+        # unsigned (GJK) distance first. For a penetrating pair, python-fcl's signed-
+        # distance EPA aborts the process (an uncaught C++ std::logic_error) on
+        # nanometre penetrations and takes seconds (or crashes) deep inside large
+        # spheres; its contact query is fast there, exact for spheres, but overstates
+        # other depths by up to 40%. So: the contact query first; its depth is kept for
+        # sphere obstacles and depths below SHALLOW, else the signed-distance EPA runs.
+        req = fcl.DistanceRequest(enable_nearest_points=True)
+        signed = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
+        swap = self._mesh_second
+        contact_normal = np.full((N, P, 3), np.nan)  # -n of the contact (other -> robot)
         for i, q in enumerate(Q):
             self._place(q)
             for k, (a, b) in enumerate(self._pair_list):
                 res = fcl.DistanceResult()
                 fcl.distance(self._objects[a], self._objects[b], req, res)
+                if res.min_distance > 0.0:
+                    dist[i, k] = res.min_distance
+                    p1[i, k], p2[i, k] = res.nearest_points
+                    if swap[k]:  # shape-vs-BVH points come back swapped (python-fcl 0.7)
+                        p1[i, k], p2[i, k] = p2[i, k].copy(), p1[i, k].copy()
+                    continue
+                dist[i, k], p1[i, k], p2[i, k], contact_normal[i, k] = self._penetration(
+                    a, b, res)
+                if self._sphere_second[k] or -dist[i, k] < SHALLOW:
+                    continue
+                res = fcl.DistanceResult()
+                fcl.distance(self._objects[a], self._objects[b], signed, res)
                 dist[i, k] = res.min_distance
                 p1[i, k], p2[i, k] = res.nearest_points
-        # shape-vs-BVH queries come back with the two points swapped (python-fcl 0.7)
-        swap = self._mesh_second
-        if np.any(swap):
-            p1[:, swap], p2[:, swap] = p2[:, swap].copy(), p1[:, swap].copy()
+                if swap[k]:
+                    p1[i, k], p2[i, k] = p2[i, k].copy(), p1[i, k].copy()
+                contact_normal[i, k] = np.nan  # from the witnesses below
         if not witnesses:
             return DistanceArrays(dist, None, None, None)
-        # normal from the other geometry to the robot: (p_robot - p_other) / d
+        # normal from the other geometry to the robot: (p_robot - p_other) / d when apart,
+        # minus the contact normal when touching or penetrating
         with np.errstate(divide="ignore", invalid="ignore"):
             gap = p1 - p2
             normal = gap / dist[..., None]
             norm = np.linalg.norm(normal, axis=-1, keepdims=True)
             normal = np.where(np.abs(norm - 1.0) < 1e-3, normal / norm, np.nan)
+        normal = np.where(np.isfinite(contact_normal), contact_normal, normal)
         return DistanceArrays(dist, p1, p2, normal)

@@ -45,13 +45,36 @@ def test_filter_claimed_properties(sigma0: float, nu: float) -> None:
     assert hat.min() >= min(sigma0, 1e-3 * sigma0 * 2 / (2 + abs(nu)))
 
 
+def _monotone_bound(nu: float) -> float:
+    """Largest sigma_0 with an increasing filter: min (s^2 + nu s + 2)^2 / (2 (2 s + nu))
+    over s >= 0, 2 s + nu > 0 (at s = 0 for nu >= sqrt 2, else at the root s*)."""
+    if nu >= np.sqrt(2.0):
+        return 2.0 / nu
+    s = (np.sqrt(24.0 - 3.0 * nu * nu) - 3.0 * nu) / 6.0
+    return float((s * s + nu * s + 2.0) ** 2 / (2.0 * (2.0 * s + nu)))
+
+
+@settings(max_examples=60, deadline=None)
+@given(nu=st.floats(-2.5, 12.0), ratio=st.floats(0.2, 5.0))
+def test_filter_is_increasing_exactly_below_its_bound(nu: float, ratio: float) -> None:
+    bound = _monotone_bound(nu)
+    sigma0 = ratio * bound
+    sigma = np.linspace(0.0, 20.0, 200_001)
+    rising = bool(np.all(np.diff(filter_singular_values(sigma, sigma0, nu)) >= -1e-15))
+    if abs(ratio - 1.0) > 0.02:  # (the grid cannot resolve the boundary itself)
+        assert rising == (ratio < 1.0), (nu, sigma0, bound)
+
+
 def test_filter_monotone_for_small_nu_sigma0() -> None:
     sigma = np.linspace(0, 5, 5001)
-    for sigma0, nu in [(0.005, 10.0), (0.05, 10.0), (0.1, 1.0), (0.5, 3.9)]:
-        assert nu * sigma0 < 2
+    for sigma0, nu in [(0.005, 10.0), (0.05, 10.0), (0.1, 1.5), (0.5, 3.9)]:
+        assert nu * sigma0 < 2 and nu >= np.sqrt(2)
         assert np.all(np.diff(filter_singular_values(sigma, sigma0, nu)) > 0)
-    # and it is not monotone when nu sigma_0 > 2 (a dip right after 0)
+    # not monotone when nu sigma_0 > 2 (a dip right after 0), nor for nu = 0, sigma_0 = 3
+    # although nu sigma_0 = 0 < 2 (the QA's counterexample: it dips to 2.91)
     assert np.any(np.diff(filter_singular_values(sigma, 0.5, 10.0)) < 0)
+    hat = filter_singular_values(sigma, 3.0, 0.0)
+    assert hat.min() < 2.92 and hat.min() < 3.0
 
 
 def test_pseudoinverses_match_their_definitions() -> None:

@@ -178,3 +178,51 @@ def test_mesh_obstacle_distances(arm, convex: bool) -> None:
         center = centers[int(ob[1:])]
         assert np.linalg.norm(fcl_rep.point_other[0, k] - center) == pytest.approx(0.08,
                                                                                    abs=FCL_TOL)
+
+
+_SHALLOW_BOX = """
+import numpy as np
+from promplan.geometry.collision import check_trajectory
+from promplan.geometry.robot import load_robot
+from promplan.geometry.scene import Obstacle, Scene
+arm = load_robot("arm7")
+for depth in (6e-10, 1e-9, 2e-9, 4e-9, 8e-9, 2e-8, 1e-7, 1e-5):
+    T = np.eye(4)
+    T[:3, 3] = [0.15 - depth, 0.0, 0.84]  # the link4 capsule (r 0.05) in a box face
+    scene = Scene((Obstacle.box("o", [0.1, 0.1, 0.05], T),))
+    coal = check_trajectory(arm, scene, np.zeros((1, 7))).min_distance[0]
+    fcl = check_trajectory(arm, scene, np.zeros((1, 7)), backend="fcl").min_distance[0]
+    print(depth, coal, fcl)
+"""
+
+
+def test_fcl_nanometre_penetrations_do_not_abort_the_process() -> None:
+    """python-fcl's signed-distance EPA throws an uncaught C++ exception (the process
+    aborts) on penetrations of about 1e-9 m: run in a child process, which must finish
+    with every depth agreeing with coal."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _SHALLOW_BOX], capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    rows = [[float(v) for v in line.split()] for line in out.stdout.splitlines()]
+    assert len(rows) == 8
+    for depth, coal, fcl in rows:
+        assert coal == pytest.approx(-depth, rel=0.05)
+        assert fcl <= 0.0 and abs(fcl - coal) < FCL_TOL
+
+
+@pytest.mark.parametrize("radius", [20.0, 100.0, 1e100])
+def test_fcl_deep_inside_a_large_sphere_is_exact(arm, radius: float) -> None:
+    """The whole arm inside a sphere centred at its base: the depth of each link is the
+    radius minus its farthest point's distance from the centre (coal agrees)."""
+    scene = Scene((Obstacle.sphere("ball", radius, np.eye(4)),))
+    q = np.zeros((1, 7))
+    coal = CollisionChecker(arm, scene, backend="coal").check(q)
+    fcl = CollisionChecker(arm, scene, backend="fcl").check(q)
+    np.testing.assert_allclose(fcl.distance, coal.distance, rtol=1e-9,
+                               atol=FCL_TOL * max(1.0, radius * 1e-12))
+    assert fcl.min_distance[0] <= -(radius - 2.0)  # (the arm reaches < 2 m)
+    assert np.all(np.isfinite(fcl.normal)) and np.allclose(
+        np.linalg.norm(fcl.normal, axis=-1), 1.0)
