@@ -21,6 +21,7 @@ pick it up.
 from __future__ import annotations
 
 import importlib
+import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -186,29 +187,31 @@ MODULE_OF: Mapping[str, str] = {
     "validate": "validation", "condition_constrained": "constrained", "plan": "plan",
 }
 _IMPORTED: set[str] = set()
+_IMPORT_LOCK = threading.RLock()
 _BY_MODULE: dict[str, tuple[str, ...]] = {}
 
 
 def _import(module: str) -> None:
     """Register the operations of capability ``module`` (once; a missing library marks
-    it unavailable)."""
-    if module in _IMPORTED:
-        return
-    qualified = f"{__name__}.{module}"
-    try:
-        mod = importlib.import_module(qualified)
-    except ImportError as exc:  # the capability's library has not landed
-        missing = getattr(exc, "name", None) or ""
-        if missing == qualified or missing.startswith("promplan.") or not missing:
-            _UNAVAILABLE[module] = f"{type(exc).__name__}: {exc}"
-            _IMPORTED.add(module)
+    it unavailable). Thread-safe: dispatch threads may look operations up at once."""
+    with _IMPORT_LOCK:
+        if module in _IMPORTED:
             return
-        raise
-    ops = tuple(getattr(mod, "OPERATIONS", ()))
-    for op in ops:
-        _REGISTRY[op.name] = op
-    _BY_MODULE[module] = tuple(op.name for op in ops)
-    _IMPORTED.add(module)
+        qualified = f"{__name__}.{module}"
+        try:
+            mod = importlib.import_module(qualified)
+        except ImportError as exc:  # the capability's library has not landed
+            missing = getattr(exc, "name", None) or ""
+            if missing == qualified or missing.startswith("promplan.") or not missing:
+                _UNAVAILABLE[module] = f"{type(exc).__name__}: {exc}"
+                _IMPORTED.add(module)
+                return
+            raise
+        ops = tuple(getattr(mod, "OPERATIONS", ()))
+        for op in ops:
+            _REGISTRY[op.name] = op
+        _BY_MODULE[module] = tuple(op.name for op in ops)
+        _IMPORTED.add(module)
 
 
 def _load() -> None:
@@ -217,17 +220,14 @@ def _load() -> None:
         return
     for module in MODULES:
         _import(module)
-    # the registry lists operations in MODULES order, whatever was imported first
-    ordered = {name: _REGISTRY[name] for m in MODULES for name in _BY_MODULE.get(m, ())}
-    _REGISTRY.clear()
-    _REGISTRY.update(ordered)
     _LOADED = True
 
 
 def registry() -> Mapping[str, Operation]:
-    """The registered operations by name (loads the capability modules once)."""
+    """The registered operations by name, in :data:`MODULES` order (loads the capability
+    modules once)."""
     _load()
-    return dict(_REGISTRY)
+    return {name: _REGISTRY[name] for m in MODULES for name in _BY_MODULE.get(m, ())}
 
 
 def unavailable() -> Mapping[str, str]:
