@@ -176,10 +176,17 @@ def freeze(*arrays: npt.NDArray[Any]) -> None:
         a.setflags(write=False)
 
 
-def check_covariance(name: str, value: FloatArray, rtol: float = 1e-9) -> None:
+def check_covariance(name: str, value: FloatArray, rtol: float = 1e-6,
+                     atol: float = 0.0) -> None:
     """Raise :class:`InvalidInputError` unless ``value (n, n)`` is a covariance: symmetric
-    (to ``1e-8`` of its largest entry) and positive semi-definite (a Cholesky factor of
-    ``value + rtol * (trace / n) I`` exists; O(n^3 / 3), cheaper than an eigendecomposition).
+    (to ``1e-8`` of its largest entry) and positive semi-definite up to round-off (no
+    variance below ``-(rtol * largest + atol)``, and a Cholesky factor of ``value +
+    (rtol * trace / n + atol) I`` exists; O(n^3 / 3), cheaper than an eigendecomposition).
+    ``atol`` [variance units] covers matrices that are round-off throughout (a posterior
+    whose every direction was observed exactly), whose own scale says nothing. Singular
+    covariances (a posterior after exact conditioning, with eigenvalues of -1e-18 from
+    round-off) pass; an indefinite matrix (an eigenvalue of the order of the others, with
+    the wrong sign) does not.
     """
     if value.ndim != 2 or value.shape[0] != value.shape[1]:
         raise InvalidInputError(name, "a square matrix", f"shape {value.shape}")
@@ -190,10 +197,10 @@ def check_covariance(name: str, value: FloatArray, rtol: float = 1e-9) -> None:
     if float(np.abs(value - value.T).max()) > 1e-8 * (scale + 1e-300):
         raise InvalidInputError(name, "a symmetric matrix", "an asymmetric matrix")
     diag = np.diag(value)
-    if float(diag.min()) < 0.0:
+    if float(diag.min()) < -(rtol * max(float(diag.max()), 0.0) + atol):
         raise InvalidInputError(name, "a positive semi-definite covariance",
                                 f"a negative variance {float(diag.min()):.3g}")
-    shifted = value + (rtol * max(float(diag.sum()) / n, 1e-300)) * np.eye(n)
+    shifted = value + (rtol * max(float(diag.sum()) / n, 1e-300) + atol) * np.eye(n)
     try:
         np.linalg.cholesky(shifted)
     except np.linalg.LinAlgError:

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
+
 from promplan.solvers.linalg import cholesky
 from promplan.validation import FloatArray
 
@@ -82,5 +84,8 @@ def condition_gaussian(
     w = chol.solve_lower(hs)
     new_mean = mean + w.T @ chol.solve_lower(innovation)
     new_cov = cov - w.T @ w
+    diag = np.diagonal(new_cov)
+    if diag.min(initial=0.0) < 0.0:  # round-off of an exactly observed direction
+        np.fill_diagonal(new_cov, np.maximum(diag, 0.0))
     residual = y - H @ new_mean
     return GaussianPosterior(new_mean, new_cov, residual, chol.jitter)

@@ -110,7 +110,11 @@ def promp_from_model(m: ProMPModel, field: str = "promp") -> ProMP:
         "projection": m.projection, "offset": m.offset, "duration": m.duration}
     with under_field(field):
         built = ProMP.from_dict(data)
-        check_covariance("cov", built.cov)  # (once per distinct prior: it is cached)
+        # once per distinct prior (it is cached); round-off is judged on the scale of the
+        # mean and the noise, which exact conditioning leaves (it zeroes the covariance)
+        atol = 1e-10 * (float(np.max(np.abs(built.mean), initial=0.0)) ** 2
+                        + float(np.max(np.abs(built.noise_cov), initial=0.0)))
+        check_covariance("cov", built.cov, atol=atol)
         check_covariance("noise_cov", built.noise_cov)
     with _BUILT_LOCK:
         _BUILT[key] = built

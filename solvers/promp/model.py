@@ -77,7 +77,7 @@ def _symmetric(name: str, a: FloatArray) -> None:
     scale = float(np.abs(a).max()) if a.size else 0.0
     if a.size and float(np.abs(a - a.T).max()) > 1e-8 * (scale + 1e-300):
         raise InvalidInputError(name, "a symmetric matrix", "an asymmetric matrix")
-    if a.size and float(np.diag(a).min()) < 0.0:
+    if a.size and float(np.diag(a).min()) < -1e-9 * scale:  # (round-off of a posterior)
         raise InvalidInputError(
             name, "a covariance (non-negative diagonal)", f"min diagonal {np.diag(a).min():.3g}"
         )

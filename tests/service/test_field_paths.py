@@ -88,3 +88,26 @@ def test_an_indefinite_prior_is_refused(examples: dict[str, dict[str, Any]]) -> 
     assert np.linalg.eigvalsh(bad)[0] < 0
     error = _error("condition_promp", params)
     assert error["field"] == "params.promp.cov" and "semi-definite" in error["message"]
+
+
+def test_singular_posteriors_from_the_service_are_accepted_back(
+        examples: dict[str, dict[str, Any]]) -> None:
+    """Exact conditioning leaves covariances singular up to round-off (eigenvalues of
+    -1e-18, diagonals of -1e-16): fed back into the service they are valid priors."""
+    import numpy as np
+
+    from promplan.service.operations import call
+
+    post = call("plan", examples["plan"]).conditioning.promp  # type: ignore[attr-defined]
+    assert np.trace(post.cov) < 1e-3  # (the goal and limits removed most of the variance)
+    again = call("condition_promp", {"promp": post, "observations": [
+        {"phase": 0.5, "value": list(post.mean[:0]) or [0.1] * 7}]})
+    assert np.all(np.isfinite(again.promp.cov))  # type: ignore[attr-defined]
+    obs = [{"phase": float(p), "value": [0.1, 0.2]} for p in np.linspace(0, 1, 6)]
+    six = call("condition_promp", {"promp": examples["condition_promp"]["promp"],
+                                   "observations": obs}).promp  # type: ignore[attr-defined]
+    for op, extra in (("condition_promp", {"observations": [
+            {"phase": 0.5, "value": [0.1, 0.2]}]}), ("promp_trajectory", {"n_steps": 10})):
+        reply = serve_request(op, encode({"schema": 1, "params": {"promp": six, **extra}},
+                                         "binary"), "binary")
+        assert reply.ok, decode(reply.payload, "binary")

@@ -287,3 +287,19 @@ def test_long_trajectories_are_chunked_consistently() -> None:
     x = np.linspace(0, 1, 700)
     idx = [0, 255, 256, 511, 699]
     np.testing.assert_allclose(p.cov_trajectory(x)[idx], p.cov_trajectory(x[idx]), atol=1e-12)
+
+
+def test_a_fully_observed_posterior_round_trips_and_has_no_negative_variance() -> None:
+    """Conditioning on as many exact scalars as weights leaves a covariance that is
+    round-off throughout: its variances are clipped at 0, so the record loads back."""
+    from promplan.solvers.promp import Observation, ProMP, fit_promp
+
+    t = np.linspace(0, 1, 30)
+    demos = [np.stack([np.sin(2 * t + 0.1 * k), np.cos(t) + 0.05 * k], axis=1)
+             for k in range(5)]
+    prior = fit_promp(demos, 6).promp
+    obs = [Observation(float(p), np.array([0.1, 0.2])) for p in np.linspace(0, 1, 6)]
+    post = prior.condition(obs).promp
+    assert np.diag(post.cov).min() >= 0.0
+    back = ProMP.from_dict(post.to_dict())
+    np.testing.assert_array_equal(back.cov, post.cov)
