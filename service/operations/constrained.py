@@ -16,7 +16,12 @@ from pydantic import Field
 from promplan.deadline import Deadline
 from promplan.service.errors import Infeasible
 from promplan.service.operations import Context, Operation
-from promplan.service.operations.promp import ObservationModel, ProMPModel, model_from_promp
+from promplan.service.operations.promp import (
+    ObservationModel,
+    ProMPModel,
+    check_output_size,
+    model_from_promp,
+)
 from promplan.service.operations.promp import promp_from_model as _promp
 from promplan.service.schemas import Matrix, Model, Vector
 from promplan.solvers.constrained import (
@@ -196,6 +201,7 @@ def reply_from_result(result: ConstrainedResult, n_steps: int) -> ConstrainedRep
 
 def constrained(request: ConstrainedRequest, context: Context) -> ConstrainedReply:
     """Constrained (chance-constrained, obstacle-aware) conditioning."""
+    check_output_size("n_steps", request.n_steps * request.promp.n_dofs)
     robot = None
     if request.robot is not None:
         from promplan.service.operations.world import robot_by_name

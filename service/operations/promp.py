@@ -24,6 +24,7 @@ from promplan.solvers.promp import Observation, ProMP, fit_promp
 from promplan.validation import check_covariance, freeze
 
 __all__ = [
+    "REPLY_ELEMENT_COST",
     "ConditionPrompReply",
     "ConditionPrompRequest",
     "FitPrompReply",
@@ -245,13 +246,20 @@ def condition_reply(promp: ProMP, residuals: Sequence[np.ndarray], jitter: float
         std=std)
 
 
+#: Multiply-adds one reply element is worth: encoding a float costs about 50-100 ns in
+#: JSON (orjson, hot), the time of ~250 multiply-adds at this machine's numpy speed.
+REPLY_ELEMENT_COST = 250.0
+
+
 def conditioning_cost(m: ProMPModel, n_observed: int, n_steps: int) -> float:
     """Multiply-adds of conditioning ``m`` on ``n_observed`` scalars and evaluating its
     mean and std on ``n_steps`` phases: ``M^3 + k M^2 + n_steps d N_f M`` (the basis rows
-    times the projected covariance)."""
+    times the projected covariance), plus the reply's ``M^2 + 2 n_steps d`` elements at
+    :data:`REPLY_ELEMENT_COST` each."""
     n_params = int(m.mean.shape[0])
     n_weights = m.n_dofs * m.basis.n_basis
-    return float(n_params**3 + n_observed * n_params**2 + n_steps * n_weights * n_params)
+    work = n_params**3 + n_observed * n_params**2 + n_steps * n_weights * n_params
+    return float(work + REPLY_ELEMENT_COST * (n_params**2 + 2 * n_steps * m.n_dofs))
 
 
 def check_output_size(field: str, n_elements: int) -> None:
@@ -290,10 +298,13 @@ class TrajectoryRequest(Model):
 
 
 def _trajectory_cost(request: TrajectoryRequest) -> float:
+    """Mean and std as :func:`conditioning_cost`, plus each sample: its draw and basis
+    product ``M^2 + n_steps d N_f`` and its ``n_steps d`` reply elements."""
     m = request.promp
     n_weights = m.n_dofs * m.basis.n_basis
-    return (conditioning_cost(m, 0, request.n_steps)
-            + request.n_samples * (request.n_steps * n_weights + m.mean.shape[0]))
+    per_sample = (m.mean.shape[0] ** 2 + request.n_steps * n_weights
+                  + REPLY_ELEMENT_COST * request.n_steps * m.n_dofs)
+    return conditioning_cost(m, 0, request.n_steps) + request.n_samples * per_sample
 
 
 class TrajectoryReply(Model):

@@ -167,3 +167,21 @@ def test_an_internal_error_is_answered_and_logged_by_the_server() -> None:
         assert any("fit_promp request failed: internal" in line for line in logged), logged
     finally:
         srv.close()
+
+
+def test_reply_encoding_counts_in_the_cost_of_a_light_request() -> None:
+    """800 samples of 2000 steps: little arithmetic but 3.2 million reply elements (over a
+    second of JSON encoding): sent to a worker, not answered on a dispatch thread."""
+    small = _promp(n_dofs=2, n_basis=5)
+    payload = _payload({"promp": small, "n_steps": 2000, "n_samples": 800})
+    assert serve_inline("promp_trajectory", payload, "json") is None
+    assert serve_inline("promp_trajectory", _payload(
+        {"promp": small, "n_steps": 100, "n_samples": 5}), "json") is not None
+
+
+def test_condition_constrained_sizes_its_trajectory_up_front() -> None:
+    wide = _promp(n_dofs=41, n_basis=3)
+    doc = decode(serve_request("condition_constrained", _payload(
+        {"promp": wide, "n_steps": 100_000}), "json").payload, "json")
+    assert doc["error"]["code"] == "invalid_request", doc
+    assert doc["error"]["field"] == "params.n_steps"
