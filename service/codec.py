@@ -341,12 +341,12 @@ def _array_from_spec(view: memoryview, start: int, spec: Any, i: int) -> np.ndar
     if not isinstance(spec, dict):
         raise InvalidRequest("array spec must be an object", field=field)
     dtype, shape, offset = spec.get("dtype"), spec.get("shape"), spec.get("offset")
-    if dtype not in BINARY_DTYPES:
+    if not isinstance(dtype, str) or dtype not in BINARY_DTYPES:
         raise InvalidRequest(f"dtype must be one of {sorted(BINARY_DTYPES)}, got {dtype!r}",
                              field=field)
     if (not isinstance(shape, list) or len(shape) > _MAX_NDIM
-            or not all(isinstance(s, int) and 0 <= s < 2**48 for s in shape)
-            or not isinstance(offset, int) or offset < 0):
+            or not all(type(s) is int and 0 <= s < 2**48 for s in shape)
+            or type(offset) is not int or offset < 0):
         raise InvalidRequest(f"shape must be a list of at most {_MAX_NDIM} sizes in "
                              "[0, 2^48) and offset an int >= 0", field=field)
     dt = np.dtype(dtype)

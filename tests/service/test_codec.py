@@ -156,10 +156,14 @@ def test_request_arrays_may_carry_nan_in_binary_for_the_server_to_refuse() -> No
     assert np.isnan(out["y"][0]) and out["y"][1] == 1.0
 
 
-@pytest.mark.parametrize("shape", [[0, 2**63], [0, 2**40, 2**40], [1] * 40, [-1], [2.5]])
-def test_binary_array_specs_numpy_cannot_build_are_invalid_request(shape: list[Any]) -> None:
+@pytest.mark.parametrize("spec", [
+    {"shape": [0, 2**63]}, {"shape": [0, 2**40, 2**40]}, {"shape": [1] * 40}, {"shape": [-1]},
+    {"shape": [2.5]}, {"shape": [True]}, {"dtype": ["<f8"]}, {"dtype": {"a": 1}},
+    {"offset": True}])
+def test_binary_array_specs_numpy_cannot_build_are_invalid_request(
+        spec: dict[str, Any]) -> None:
     header = encode_json({"doc": {"__nd__": 0},
-                          "arrays": [{"dtype": "<f8", "shape": shape, "offset": 0}]})
+                          "arrays": [{"dtype": "<f8", "shape": [1], "offset": 0, **spec}]})
     head = b"PPB1" + struct.pack("<I", len(header)) + header
     with pytest.raises(InvalidRequest) as info:
         decode_binary(head + b"\0" * (-len(head) % 8) + b"\0" * 8)
