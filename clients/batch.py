@@ -113,11 +113,16 @@ def read_requests(path: str | Path) -> list[BatchRequest]:
     """Parse the requests file (blank lines ignored); bad lines raise InvalidInputError."""
     requests: list[BatchRequest] = []
     seen: set[str] = set()
-    with open(path, encoding="utf-8") as f:
-        for n, line in enumerate(f, 1):
+    with open(path, "rb") as f:
+        for n, raw in enumerate(f, 1):
+            where = f"{path}:{n}"
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise InvalidInputError(where, "UTF-8 JSON text",
+                                        f"{exc.reason} at byte {exc.start}") from exc
             if not line.strip():
                 continue
-            where = f"{path}:{n}"
             try:
                 doc = json.loads(line)
             except json.JSONDecodeError as exc:
@@ -151,9 +156,9 @@ def finished_records(path: str | Path) -> dict[str, bool]:
     records: dict[str, bool] = {}
     for line in data.splitlines():
         try:
-            doc = json.loads(line)
-        except json.JSONDecodeError:
-            continue
+            doc = json.loads(line.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            continue  # not one of our records: its request is run again
         if isinstance(doc, dict) and "id" in doc:
             records[str(doc["id"])] = doc.get("ok") is True
     return records

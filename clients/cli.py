@@ -127,6 +127,10 @@ def _run(module: ModuleType, args: argparse.Namespace) -> int:
     except PromplanError as exc:
         print(f"{name}: error: {_readable(exc)}", file=sys.stderr)
         return EXIT_USAGE if isinstance(exc, InvalidInputError) else EXIT_FAILED
+    except UnicodeDecodeError as exc:  # a request or results file that is not UTF-8 text
+        print(f"{name}: error: an input file is not UTF-8 text ({exc.reason} at byte "
+              f"{exc.start})", file=sys.stderr)
+        return EXIT_USAGE
     except OSError as exc:
         if exc.filename is None:
             raise  # not a file this command was given: a bug, keep its traceback

@@ -64,7 +64,11 @@ def read_request(source: str | None) -> dict[str, Any]:
     if source is None:
         return {}
     name = "request (stdin)" if source == "-" else f"request file {source}"
-    text = sys.stdin.read() if source == "-" else Path(source).read_text(encoding="utf-8")
+    try:
+        text = sys.stdin.read() if source == "-" else Path(source).read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise InvalidInputError(name, "UTF-8 JSON text",
+                                f"{exc.reason} at byte {exc.start}") from exc
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:

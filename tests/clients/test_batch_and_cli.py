@@ -204,3 +204,10 @@ def test_attach_serves_on_a_session_the_caller_owns() -> None:
             c.info()
     finally:
         session.close()
+
+
+def test_a_results_line_that_is_not_utf8_is_not_a_record(tmp_path: Path) -> None:
+    results = tmp_path / "results.jsonl"
+    results.write_bytes(b'{"id": "a", "ok": true}\n\xff\xfe{"id": "b", "ok": true}\n'
+                        b'{"id": "c", "ok": false}\n')
+    assert finished_ids(results) == {"a", "c"}  # b's request runs again

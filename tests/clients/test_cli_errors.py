@@ -50,6 +50,12 @@ def test_unreadable_and_malformed_request_files_exit_2(tmp_path: Path) -> None:
     requests.write_text('{"operation": "info"}\n{oops\n')
     _one_error_line(_cli("batch", str(requests), "-o", str(tmp_path / "out.jsonl")),
                     "batch", 2, f"{requests}:2")
+    requests.write_bytes(b'{"operation": "info"}\n{"id": "\xff"}\n')
+    _one_error_line(_cli("batch", str(requests), "-o", str(tmp_path / "out.jsonl")),
+                    "batch", 2, f"{requests}:2", "UTF-8")
+    binary = tmp_path / "binary.json"
+    binary.write_bytes(b"\xff\xfe{}")
+    _one_error_line(_cli("call", "reps", str(binary)), "call", 2, str(binary), "UTF-8")
     requests.write_text('{"operation": "info"}\n')
     out = tmp_path / "no" / "such" / "dir" / "out.jsonl"
     _one_error_line(_cli("batch", str(requests), "-o", str(out)), "batch", 2, str(out))
