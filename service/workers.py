@@ -25,6 +25,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import dataclasses
+import functools
 import json
 import os
 import select
@@ -153,6 +154,11 @@ class _Slot:
                 write_frame(process.stdin, (job.operation, job.payload, job.fmt,
                                             job.received_at))
 
+    def peek_unsent(self) -> Job | None:
+        """The job given while the worker was being replaced, if any (kept)."""
+        with self._send_lock:
+            return self._unsent
+
     def take_unsent(self) -> Job | None:
         """The job given while the worker was being replaced (and forget it)."""
         with self._send_lock:
@@ -179,9 +185,13 @@ class _Slot:
             if stream is not None:
                 stream.close()
 
-    def replace(self, reason: str) -> None:
+    def replace(self, reason: str, answer: Callable[[], None] | None = None) -> None:
+        """Kill the worker, run ``answer`` (reply to its request: the client hears at
+        once, not after the new worker's start-up), then start a new worker."""
         exit_code = self.process.poll() if self.process is not None else None
         self.stop(kill=True)
+        if answer is not None:
+            answer()
         self.pool.restarts += 1
         self.pool.log(f"worker {self.index} replaced ({reason}, exit code {exit_code})")
         if time.monotonic() - self.last_start < 1.0:
@@ -203,22 +213,22 @@ class _Slot:
                 message = self.receive(time.monotonic() + _POLL)
             except _WorkerDied as exc:
                 job, pid = self.current, (self.process.pid if self.process else None)
-                self.replace(f"died: {exc}")
-                unsent = self.take_unsent()
-                if job is not None and job is not unsent:  # the dead worker had it
-                    self.finish(job, self.error(job, InternalError(
-                        f"worker {pid} died while serving this request; it was replaced, "
-                        "retry")))
-                self.resend(unsent)
+                if job is not None and job is not self.peek_unsent():  # the dead one had it
+                    self.replace(f"died: {exc}", functools.partial(
+                        self.finish, job, self.error(job, InternalError(
+                            f"worker {pid} died while serving this request; it was "
+                            "replaced, retry"))))
+                else:
+                    self.replace(f"died: {exc}")
+                self.resend(self.take_unsent())
                 continue
             job = self.current
             if message is None:
                 if job is not None and time.time() > job.guard + DEADLINE_GRACE:
-                    self.replace("deadline overrun")
-                    unsent = self.take_unsent()
-                    self.finish(job, self.error(job, DeadlineExceeded(
-                        "the request overran its deadline; its worker was stopped")))
-                    self.resend(unsent if unsent is not job else None)
+                    self.replace("deadline overrun", functools.partial(
+                        self.finish, job, self.error(job, DeadlineExceeded(
+                            "the request overran its deadline; its worker was stopped"))))
+                    self.resend(self.take_unsent())
                 continue
             if message[0] == "deadline" and job is not None:
                 # the request's own deadline (a raw Zenoh client sends no attachment)

@@ -122,9 +122,12 @@ def test_a_raw_clients_deadline_stops_a_worker_whose_step_ignores_it(
         before = srv.worker_pids
         replies = list(session.get("promplan/v1/fit_promp",
                                    payload=encode(request, "json"), timeout=60))
+        # answered as soon as the worker is stopped, not after its successor's start-up
+        answered_before_restart = not srv.pool.slots[0].ready
     assert len(replies) == 1 and replies[0].err is not None
     doc = decode(replies[0].err.payload.to_bytes(), "json")
     assert doc["error"]["code"] == "deadline_exceeded" and doc["id"] == "late"
+    assert answered_before_restart
     assert zh.wait_for(lambda: srv.worker_pids and srv.worker_pids != before, 20)
 
 
