@@ -89,6 +89,9 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         if value is not None and value.shape[0] != promp.n_dofs:
             raise InvalidRequest(f"{name} must hold one value per DoF ({promp.n_dofs}), "
                                  f"got {value.shape[0]}", field=f"params.{name}")
+    if request.task_goal is not None and request.task_goal.shape[0] != 3:
+        raise InvalidRequest("task_goal must be an end-effector position (3,) [m], got "
+                             f"{request.task_goal.shape[0]} values", field="params.task_goal")
     via = list(request.via_points)
     if request.start is not None:
         via.append(ObservationModel(phase=0.0, value=request.start))

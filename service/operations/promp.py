@@ -131,7 +131,13 @@ def under_field(field: str) -> Iterator[None]:
     try:
         yield
     except InvalidInputError as exc:
-        raise InvalidInputError(f"{field}.{exc.argument}", exc.expected, exc.got) from exc
+        where = "basis." if exc.argument in _BASIS_ARGUMENTS else ""
+        raise InvalidInputError(f"{field}.{where}{exc.argument}", exc.expected,
+                                exc.got) from exc
+
+
+#: Arguments of the basis record inside a wire ProMP (``promp.basis.centers``).
+_BASIS_ARGUMENTS = frozenset({"n_basis", "centers", "width", "widths"})
 
 
 def model_from_promp(p: ProMP) -> ProMPModel:

@@ -98,11 +98,12 @@ def _split_via_points(promp: Any, via_points: Any) -> tuple[list[Any], list[Task
     for i, vp in enumerate(via_points):
         if isinstance(vp, Observation):
             d = promp.n_dofs
-            if (vp.dofs is None and vp.size != d) or (vp.dofs is not None and max(vp.dofs) >= d):
-                raise InvalidInputError(f"via_points[{i}].dofs",
-                                        f"DoF indices in [0, {d - 1}] (values for all {d} "
-                                        "DoFs when dofs is None)",
-                                        repr(vp.dofs if vp.dofs is not None else vp.size))
+            if vp.dofs is None and vp.size != d:  # (as stack_observations names it)
+                raise InvalidInputError(f"via_points[{i}].value", f"shape ({d},) (all DoFs)",
+                                        f"shape ({vp.size},)")
+            if vp.dofs is not None and max(vp.dofs) >= d:
+                raise InvalidInputError(f"via_points[{i}].dofs", f"DoF indices in [0, {d - 1}]",
+                                        repr(vp.dofs))
             joint.append(vp)
         elif isinstance(vp, TaskViaPoint):
             task.append(vp)

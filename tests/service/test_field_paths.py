@@ -111,3 +111,15 @@ def test_singular_posteriors_from_the_service_are_accepted_back(
         reply = serve_request(op, encode({"schema": 1, "params": {"promp": six, **extra}},
                                          "binary"), "binary")
         assert reply.ok, decode(reply.payload, "binary")
+
+
+def test_more_nested_field_paths(examples: dict[str, dict[str, Any]]) -> None:
+    plan = examples["plan"]
+    assert _error("plan", {**plan, "task_goal": [0.3, 0.1]})["field"] == "params.task_goal"
+    params = copy.deepcopy(examples["condition_promp"])
+    params["promp"]["basis"]["n_basis"] = 7
+    assert _error("condition_promp", params)["field"].startswith("params.promp.basis.")
+    cc = examples["condition_constrained"]
+    error = _error("condition_constrained", {**cc, "via_points": [
+        {"phase": 1.0, "value": [0.3]}]})
+    assert error["field"] == "params.via_points[0].value", error

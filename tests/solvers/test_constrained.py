@@ -314,7 +314,7 @@ def test_bad_input(arm_promp: ProMP) -> None:
         condition_constrained(arm_promp, via_points=[Observation(0.5, [np.nan] * 7)])
     with pytest.raises(InvalidInputError, match="dofs"):
         condition_constrained(arm_promp, via_points=[Observation(0.5, [0.1], dofs=(9,))])
-    with pytest.raises(InvalidInputError, match="dofs"):
+    with pytest.raises(InvalidInputError, match=r"via_points\[0\]\.value.*all DoFs"):
         condition_constrained(arm_promp, via_points=[Observation(0.5, [0.1, 0.2])])
     with pytest.raises(InvalidInputError, match="covariance"):
         condition_constrained(arm_promp, covariance="shrink-it")
