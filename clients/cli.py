@@ -93,10 +93,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     parser, loaded = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
     if not args.command:
+        if extra:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
         parser.print_help()
         return EXIT_USAGE
+    if extra:  # named by the subcommand's own usage line (promplan call: error: ...)
+        args.parser.error(f"unrecognized arguments: {' '.join(extra)}")
     module = loaded[args.command]
     check = getattr(module, "check_args", None)
     problem = check(args) if check is not None else None

@@ -127,3 +127,10 @@ def test_error_reply_keeps_exit_1_and_prints_the_error(endpoint: str) -> None:
     assert done.stderr.startswith("promplan call: error: invalid_request")
     nobody = _cli("call", "info", "--connect", zh.endpoint(zh.free_port()), "--timeout", "1")
     _one_error_line(nobody, "call", 1, "no reply")
+
+
+def test_an_unknown_option_is_named_by_its_subcommand() -> None:
+    _one_error_line(_cli("call", "info", "--bogus"), "call", 2,
+                    "unrecognized arguments: --bogus")
+    _one_error_line(_cli("serve", "--workers", "1", "--frobnicate", "3"), "serve", 2,
+                    "--frobnicate")
