@@ -25,6 +25,7 @@ __all__ = [
     "check_choice",
     "check_covariance",
     "check_int",
+    "check_positive_definite",
     "check_range",
     "describe",
     "freeze",
@@ -207,3 +208,14 @@ def check_covariance(name: str, value: FloatArray, rtol: float = 1e-6,
         low = float(np.linalg.eigvalsh(value)[0])  # (only to report it)
         raise InvalidInputError(name, "a positive semi-definite covariance",
                                 f"an indefinite matrix (eigenvalue {low:.3g})") from None
+
+
+def check_positive_definite(name: str, value: FloatArray) -> None:
+    """:func:`check_covariance`, and a Cholesky factor of ``value`` itself exists (a
+    search distribution or prior that must be sampled from or factored as given)."""
+    check_covariance(name, value)
+    try:
+        np.linalg.cholesky(value)
+    except np.linalg.LinAlgError:
+        raise InvalidInputError(name, "a symmetric positive definite covariance",
+                                "a singular matrix (no Cholesky factor)") from None

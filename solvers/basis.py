@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from promplan.errors import InvalidInputError
-from promplan.validation import FloatArray, as_array, check_int, check_range, freeze
+from promplan.validation import FloatArray, as_array, check_int, check_range, describe, freeze
 
 __all__ = ["GaussianBasis", "block_basis"]
 
@@ -148,16 +148,17 @@ class GaussianBasis:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> GaussianBasis:
         """Inverse of :meth:`to_dict`."""
-        try:
-            return cls(
-                int(data["n_basis"]),
-                width=float(data["width"]),
-                centers=np.asarray(data["centers"], dtype=float),
-            )
-        except KeyError as exc:
-            raise InvalidInputError(
-                f"basis.{exc.args[0]}", "keys n_basis, centers, width", repr(sorted(data))
-            ) from exc
+        if not isinstance(data, dict):
+            raise InvalidInputError("basis", "a dict (GaussianBasis.to_dict form)",
+                                    describe(data))
+        missing = [k for k in ("n_basis", "centers", "width") if k not in data]
+        if missing:
+            raise InvalidInputError(f"basis.{missing[0]}", "keys n_basis, centers, width",
+                                    repr(sorted(data)))
+        n_basis = check_int("basis.n_basis", data["n_basis"], low=1)
+        width = check_range("basis.width", data["width"], low=0.0, low_open=True)
+        centers = as_array("basis.centers", data["centers"], (None,))
+        return cls(n_basis, width=width, centers=centers)
 
 
 def block_basis(g: FloatArray, n_dofs: int) -> FloatArray:

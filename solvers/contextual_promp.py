@@ -227,4 +227,6 @@ def fit_contextual_promp(
     s_ss = floor_covariance(s_ss, absolute=context_reg_abs * scale)
     s_ws = (cw * dj[:, None]).T @ cs / total
     model = ContextualProMP(fit.promp, mu_s, s_ss, s_ws)
-    return ContextualFitResult(model, w, s)
+    contexts = np.array(s, dtype=float)  # (never the caller's array)
+    freeze(contexts)
+    return ContextualFitResult(model, w, contexts)

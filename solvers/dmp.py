@@ -359,7 +359,10 @@ class DMP:
         y_out = e + g
         yd = z / tau_r
         ydd = (az * (-bz * e - z) + u) / tau_r**2
-        return DMPRollout(t, y_out, yd, ydd, self.phase_at(t, tau_r))
+        out = DMPRollout(np.array(t, dtype=float), y_out, yd, ydd,
+                         np.array(self.phase_at(t, tau_r), dtype=float))
+        freeze(*out)
+        return out
 
     # ------------------------------------------------------------- serialisation
     def to_dict(self) -> dict[str, Any]:

@@ -16,6 +16,10 @@ from promplan.validation import describe
 __all__ = ["check_record"]
 
 
+#: Record versions ``from_dict`` reads (a missing ``version`` is version 1).
+SUPPORTED_VERSIONS = frozenset({1})
+
+
 def check_record(data: Any, type_tag: str, required: Sequence[str], what: str) -> dict[str, Any]:
     """Check that ``data`` is a record of ``type_tag`` holding the ``required`` keys.
 
@@ -33,4 +37,8 @@ def check_record(data: Any, type_tag: str, required: Sequence[str], what: str) -
     missing = [k for k in required if k not in data]
     if missing:
         raise InvalidInputError("data", f"keys {missing}", repr(sorted(data)))
+    version = data.get("version", 1)
+    if isinstance(version, bool) or version not in SUPPORTED_VERSIONS:
+        raise InvalidInputError("data.version", f"a supported record version "
+                                f"{sorted(SUPPORTED_VERSIONS)}", repr(version))
     return data

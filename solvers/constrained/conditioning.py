@@ -197,7 +197,21 @@ def condition_constrained(
     joint_vps, task_vps = _split_via_points(promp, via_points)
     if task_vps and robot is None:
         raise InvalidInputError("robot", "a Robot for task-space via-points", "None")
+    if limits is not None and not isinstance(limits, JointLimits):
+        raise InvalidInputError("limits", "a JointLimits(position_min, position_max, "
+                                "velocity_max, acceleration_max)", describe(limits))
     lims = None if limits is None else limits.validated(promp.n_dofs)
+    if isinstance(walls, Wall):
+        walls = (walls,)
+    if not isinstance(walls, Sequence):
+        raise InvalidInputError("walls", "a sequence of Wall", describe(walls))
+    for i, wall in enumerate(walls):
+        if not isinstance(wall, Wall):
+            raise InvalidInputError(f"walls[{i}]", "a Wall(normal, offset, name)",
+                                    describe(wall))
+    if warm_start is not None and not isinstance(warm_start, WarmStart):
+        raise InvalidInputError("warm_start", "the WarmStart of an earlier result "
+                                "(result.warm_start) or None", describe(warm_start))
     nls: tuple[NonlinearConstraint, ...] = (
         (clearance,) if hasattr(clearance, "linearize")  # type: ignore[assignment]
         else tuple(clearance))

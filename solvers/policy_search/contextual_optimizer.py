@@ -41,7 +41,15 @@ from promplan.solvers.policy_search.updates import (
     fit_linear_gaussian_policy,
     gaussian_entropy,
 )
-from promplan.validation import FloatArray, as_array, check_choice, check_int, check_range, freeze
+from promplan.validation import (
+    FloatArray,
+    as_array,
+    check_choice,
+    check_int,
+    check_positive_definite,
+    check_range,
+    freeze,
+)
 
 __all__ = ["ContextualPolicySearchOptimizer", "ContextualUpdateRecord"]
 
@@ -122,6 +130,7 @@ class ContextualPolicySearchOptimizer:
         sizes: dict[str, int] = {}
         mu = as_array("mean", mean, ("M",), sizes=sizes)
         sig = as_array("cov", cov, ("M", "M"), sizes=sizes, copy=True)
+        check_positive_definite("cov", sig)
         self.n_contexts = check_int("n_contexts", n_contexts, 1)
         if callable(features):
             self._phi = features

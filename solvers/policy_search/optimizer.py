@@ -50,6 +50,7 @@ from promplan.validation import (
     as_array,
     check_choice,
     check_int,
+    check_positive_definite,
     check_range,
     freeze,
 )
@@ -178,6 +179,7 @@ class PolicySearchOptimizer:
         sizes: dict[str, int] = {}
         self._mean = as_array("mean", mean, ("M",), sizes=sizes, copy=True)
         self._cov = as_array("cov", cov, ("M", "M"), sizes=sizes, copy=True)
+        check_positive_definite("cov", self._cov)
         m = self._mean.shape[0]
         self.method = check_choice("method", method, METHODS)
         self.update = check_choice("update", update, UPDATES)

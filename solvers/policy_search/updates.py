@@ -28,7 +28,15 @@ from scipy.optimize import brentq
 from promplan.errors import InvalidInputError, NoSolutionFound
 from promplan.solvers.linalg import cholesky, floor_covariance, symmetrize
 from promplan.solvers.policy_search._common import check_epsilon, effective_sample_size
-from promplan.validation import FloatArray, as_array, check_choice, check_range, freeze
+from promplan.validation import (
+    FloatArray,
+    as_array,
+    check_choice,
+    check_positive_definite,
+    check_range,
+    describe,
+    freeze,
+)
 
 __all__ = [
     "GaussianUpdate",
@@ -126,6 +134,7 @@ def _weighted_moments(theta: FloatArray, p: FloatArray) -> tuple[FloatArray, Flo
 def _check_old(mean: Any, cov: Any, m: int) -> tuple[FloatArray, FloatArray]:
     mu0 = as_array("mean", mean, (m,))
     s0 = as_array("cov", cov, (m, m))
+    check_positive_definite("cov", s0)
     return mu0, s0
 
 
@@ -418,11 +427,15 @@ def latent_em_update(trajectories: Any, weights: Any, model: Any, **kwargs: Any)
     -------
     promplan.solvers.reduction.results.ReducedFit
     """
+    from promplan.solvers.promp import ProMP
     from promplan.solvers.reduction.weighted_em import fit_reduced_promp
 
     d = as_array("weights", weights, (None,))
-    if isinstance(model, (int, np.integer)):
+    if isinstance(model, (int, np.integer)) and not isinstance(model, bool):
         return fit_reduced_promp(trajectories, int(model), weights=d, **kwargs)
+    if not isinstance(model, ProMP):
+        raise InvalidInputError("model", "a reduced ProMP or the latent size (int)",
+                                describe(model))
     opts: dict[str, Any] = {"basis": model.basis, "duration": model.duration}
     if model.projection is not None:
         opts["omega_init"] = model.projection

@@ -56,7 +56,14 @@ from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.linalg import cholesky, floor_covariance, symmetrize
 from promplan.solvers.promp.floors import floor_cov, weighted_mean_square
 from promplan.solvers.promp.model import ProMP
-from promplan.validation import FloatArray, as_array, check_choice, check_int, check_range
+from promplan.validation import (
+    FloatArray,
+    as_array,
+    check_choice,
+    check_int,
+    check_range,
+    freeze,
+)
 
 __all__ = [
     "DemoStatistics",
@@ -393,6 +400,7 @@ def fit_promp(
     if method == "ridge":
         cov = floor(cov)
         promp = ProMP._trusted(basis, d, mu, cov, _freeze_copy(noise), None, None, duration)
+        freeze(w)
         return FitResult(promp, w, (log_likelihood(st, mu, cov, noise),), 0, True)
 
     cov = floor(cov)
@@ -434,6 +442,7 @@ def fit_promp(
         history.append(ll)
     cov = floor(cov)
     promp = ProMP._trusted(basis, d, mu, cov, _freeze_copy(noise), None, None, duration)
+    freeze(w)
     return FitResult(promp, w, tuple(history), n_iter, converged)
 
 

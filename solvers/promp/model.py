@@ -362,6 +362,7 @@ class ProMP:
         promp = ProMP._trusted(self.basis, self.n_dofs, post.mean, post.cov, self.noise_cov,
                                self.projection, self.offset, self.duration)
         residuals = tuple(post.residual[s].copy() for s in st.slices)
+        freeze(*residuals)
         return ConditionResult(promp, residuals, float(post.jitter))
 
     # ----------------------------------------------------------------- serialisation
