@@ -38,11 +38,19 @@ def scene_from_params(scene: Mapping[str, Any] | None) -> Scene:
     """The request's scene (None: empty); mesh obstacles must carry inline vertices/faces."""
     if scene is None:
         return Scene(())
-    for i, obstacle in enumerate(scene.get("obstacles", ()) or ()):
-        if isinstance(obstacle, Mapping) and obstacle.get("source") is not None:
-            raise SceneError(f"obstacles[{i}].source", "mesh files are not read by the "
-                             "service; send inline 'vertices' and 'faces'")
+    obstacles = scene.get("obstacles", ()) if isinstance(scene, Mapping) else ()
+    for i, obstacle in enumerate(obstacles if isinstance(obstacles, (list, tuple)) else ()):
+        if isinstance(obstacle, Mapping) and any(
+                obstacle.get(key) is not None for key in _FILE_KEYS):
+            key = next(k for k in _FILE_KEYS if obstacle.get(k) is not None)
+            raise SceneError(f"obstacles[{i}].{key}", "inline 'vertices' and 'faces': the "
+                             "service never reads files named by its clients (the scene "
+                             "format's 'file' is for local use)")
     return Scene.from_dict(dict(scene))
+
+
+#: Keys of the scene format that name a file on the reader's disk.
+_FILE_KEYS = ("file", "source")
 
 
 def trajectory_for(robot: Robot, Q: Any, name: str = "Q") -> FloatArray:

@@ -123,3 +123,27 @@ def test_more_nested_field_paths(examples: dict[str, dict[str, Any]]) -> None:
     error = _error("condition_constrained", {**cc, "via_points": [
         {"phase": 1.0, "value": [0.3]}]})
     assert error["field"] == "params.via_points[0].value", error
+
+
+def test_the_service_never_reads_mesh_files_named_by_a_client(tmp_path: Any) -> None:
+    """A scene obstacle naming a file (existing or not) is refused before any read, with
+    the same error whether or not the file exists (no probing of the server's disk)."""
+    import numpy as np
+    import trimesh
+
+    mesh = tmp_path / "part.stl"
+    trimesh.creation.box(extents=[0.1, 0.1, 0.1]).export(mesh)
+    messages = []
+    for path in (str(mesh), str(tmp_path / "missing.stl"), "part.stl"):
+        scene = {"obstacles": [{"name": "m", "shape": "mesh", "file": path,
+                                "pose": {"position": [0.4, 0.0, 0.4],
+                                         "quaternion": [1, 0, 0, 0]}}]}
+        for op, params in (("check_collision", {"robot": "arm7", "Q": np.zeros((2, 7)),
+                                                "scene": scene}),
+                           ("validate", {"robot": "arm7", "Q": np.zeros((10, 7)),
+                                         "duration": 0.2, "scene": scene})):
+            error = _error(op, params)
+            assert error["code"] == "invalid_request"
+            assert error["field"] == "params.scene.obstacles[0].file", error
+            messages.append(error["message"].replace(path, "<path>"))
+    assert len(set(messages)) == 1, messages
