@@ -326,6 +326,8 @@ class Obstacle:
         if not isinstance(self.convex, (bool, np.bool_)):
             raise SceneError("convex", f"expected True or False, got {self.convex!r}")
         put("convex", bool(self.convex))
+        if shape == "mesh" and self.convex:
+            _check_solid_hull(self.vertices)
 
     # -- constructors -------------------------------------------------------------
 
@@ -491,6 +493,18 @@ def _scale(where: str, scale: Any) -> FloatArray:
                          f"{scale!r}")
     out: FloatArray = np.broadcast_to(s_arr, (3,)).astype(float).copy()
     return out
+
+
+def _check_solid_hull(vertices: npt.NDArray[np.float64]) -> None:
+    """A convex obstacle's hull must enclose a volume: flat or collinear vertices (a
+    square, a triangle) have none, and the collision libraries crash or fail on them."""
+    V = np.asarray(vertices, dtype=float)
+    centred = V - V.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False) if len(V) else np.zeros(0)
+    if len(V) < 4 or sv.shape[0] < 3 or not sv[2] > 1e-9 * max(float(sv[0]), 1e-300):
+        raise SceneError("convex", f"convex: true needs vertices spanning three dimensions "
+                         f"(a hull with a volume), got {len(V)} vertices in a plane or on "
+                         "a line")
 
 
 def _mesh_from_file(where: str, scale_where: str, name: str, source: str, pose: Any,

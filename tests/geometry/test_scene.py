@@ -248,3 +248,28 @@ def test_direct_construction_is_validated() -> None:
     with pytest.raises(SceneError) as info:
         Obstacle("m", "mesh", vertices=[[0, 0, 0], [1, 0, 0]], faces=[[0, 1, 1]])
     assert info.value.field == "vertices"
+
+
+@pytest.mark.parametrize("vertices", [
+    [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]],   # a square: flat
+    [[0, 0, 0], [1, 0, 0], [0, 1, 0]],              # a triangle
+    [[0, 0, 0], [1, 1, 1], [2, 2, 2], [3, 3, 3]],   # collinear
+])
+def test_a_convex_mesh_without_volume_is_a_scene_error(vertices: list[list[float]]) -> None:
+    """coal segfaulted and qhull raised on such hulls: refused when the scene is built."""
+    from promplan.service.codec import decode, encode
+    from promplan.service.dispatch import serve_request
+
+    faces = [[0, 1, 2]] + ([[0, 2, 3]] if len(vertices) > 3 else [])
+    obstacle = {"name": "flat", "shape": "mesh", "vertices": vertices, "faces": faces,
+                "convex": True}
+    with pytest.raises(SceneError, match="three dimensions"):
+        Scene.from_dict({"obstacles": [obstacle]})
+    reply = serve_request("check_collision", encode({"schema": 1, "params": {
+        "robot": "arm7", "Q": np.zeros((2, 7)), "scene": {"obstacles": [obstacle]}}},
+        "binary"), "binary")
+    error = decode(reply.payload, "binary")["error"]
+    assert error["code"] == "invalid_request", error
+    assert error["field"] == "params.scene.obstacles[0].convex", error
+    flat = Scene.from_dict({"obstacles": [{**obstacle, "convex": False}]})  # a flat sheet
+    assert len(flat) == 1
