@@ -495,7 +495,7 @@ def _scale(where: str, scale: Any) -> FloatArray:
     return out
 
 
-def _check_solid_hull(vertices: npt.NDArray[np.float64]) -> None:
+def _check_solid_hull(vertices: Any) -> None:
     """A convex obstacle's hull must enclose a volume: flat or collinear vertices (a
     square, a triangle) have none, and the collision libraries crash or fail on them."""
     V = np.asarray(vertices, dtype=float)

@@ -217,7 +217,9 @@ def obstacles(draw: st.DrawFn, name: str) -> Obstacle:
     V = np.array(draw(st.lists(st.lists(st.floats(-1, 1), min_size=3, max_size=3),
                                min_size=3, max_size=8)))
     F = np.array([[0, 1, 2], [len(V) - 1, 0, 1]])
-    return Obstacle.mesh(name, V, F, pose, convex=draw(st.booleans()))
+    centred = V - V.mean(axis=0)
+    solid = len(V) >= 4 and np.linalg.svd(centred, compute_uv=False)[2] > 1e-6
+    return Obstacle.mesh(name, V, F, pose, convex=bool(solid and draw(st.booleans())))
 
 
 @settings(max_examples=40, deadline=None)
