@@ -249,6 +249,14 @@ def check_mjcf(path: Path, root: ET.Element) -> None:
                 "flatten the model into nested <body> elements"
             )
     worldbody = root.find("worldbody")
+    static = [] if worldbody is None else [g.get("name", "<unnamed>")
+                                            for g in worldbody.findall("geom")]
+    if static:
+        raise ModelError(
+            f"{path.name}: <geom> {static} directly under <worldbody> is static world "
+            "geometry: Pinocchio attaches it to the robot's base, so the collision checker "
+            "would never check it against the links while MuJoCo would; remove it from the "
+            "robot model and give it as scene obstacles (the validation gets the scene too)")
     bodies = [] if worldbody is None else worldbody.findall("body")
     if len(bodies) != 1:
         names = [b.get("name", "<unnamed>") for b in bodies]
@@ -332,12 +340,51 @@ def _load_mjcf(path: Path, root: ET.Element, name: str | None,
     _check_joints(model, path)
     joint_names = tuple(model.names[1:])
     limits = _mujoco_limits(mj, joint_names, path)
+    _check_placements_agree(model, mj, path, limits)
     sites = tuple(
         f.name for f in model.frames
         if f.type == pin.FrameType.OP_FRAME and f.name.endswith("ee")
     )
     return _make_robot(name or root.get("model") or path.stem, model, geom, path, path,
                        limits, end_effector, sites)
+
+
+def _check_placements_agree(model: Any, mj: Any, path: Path,
+                            limits: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+                            tol: float = 1e-6) -> None:
+    """Raise ModelError unless Pinocchio and MuJoCo place every named body at the same
+    world pose (at the reference configuration and at a second one inside the limits):
+    what Pinocchio's MJCF reader silently gets wrong (a pose on the root body, which it
+    ignores) would otherwise make the collision checker and the MuJoCo validation
+    disagree about the same trajectory."""
+    data = model.createData()
+    mjd = mujoco.MjData(mj)
+    lo, hi = limits[0], limits[1]
+    q_ref = np.array(mj.qpos0, dtype=float)
+    bounded = np.isfinite(lo) & np.isfinite(hi)
+    q_mid = q_ref + 0.3
+    q_mid[bounded] = 0.6 * lo[bounded] + 0.4 * hi[bounded]  # (inside the limits)
+    bodies = [(f.name, i) for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY]
+    for q in (q_ref, q_mid):
+        pin.forwardKinematics(model, data, q)
+        pin.updateFramePlacements(model, data)
+        mjd.qpos[:] = q
+        mujoco.mj_kinematics(mj, mjd)
+        for name, i in bodies:
+            b = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, name)
+            if b < 0:
+                continue
+            ours = data.oMf[i]
+            gap = float(np.linalg.norm(np.asarray(ours.translation) - mjd.xpos[b]))
+            turn = float(np.abs(np.asarray(ours.rotation) - mjd.xmat[b].reshape(3, 3)).max())
+            if gap > tol or turn > 1e-6:
+                raise ModelError(
+                    f"{path.name}: Pinocchio places body {name!r} at "
+                    f"{np.round(ours.translation, 6).tolist()} and MuJoCo at "
+                    f"{np.round(mjd.xpos[b], 6).tolist()} (rotations differ by {turn:.2g}); "
+                    "Pinocchio's MJCF reader ignores a pos/quat/euler on the root <body>: "
+                    "give the root body the identity pose and move the offset into its "
+                    "child bodies and geoms (or into the scene)")
 
 
 # --- URDF ----------------------------------------------------------------------------
