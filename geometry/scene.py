@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -514,8 +515,9 @@ def _mesh_from_file(where: str, scale_where: str, name: str, source: str, pose: 
         path = base_dir / path
     V, F = _load_mesh_file(where, path)
     s = _scale(scale_where, scale)
-    return Obstacle._make(name, "mesh", pose, vertices=V * s, faces=F, source=source, scale=s,
-                          convex=convex)
+    # the resolved path is kept, so to_dict / save round-trip from any folder
+    return Obstacle._make(name, "mesh", pose, vertices=V * s, faces=F,
+                          source=str(path.resolve()), scale=s, convex=convex)
 
 
 def _mesh_from_dict(where: str, name: str, d: Mapping[str, Any], pose: FloatArray,
@@ -655,8 +657,15 @@ class Scene:
         return cls(obstacles)
 
     def save(self, path: str | Path, *, inline_meshes: bool = False) -> None:
-        """Write the scene as JSON to ``path``."""
-        Path(path).write_text(json.dumps(self.to_dict(inline_meshes=inline_meshes), indent=1))
+        """Write the scene as JSON to ``path``; mesh files are referred to relative to
+        its folder (as :meth:`load` resolves them), so the pair round-trips anywhere."""
+        target = Path(path)
+        doc = self.to_dict(inline_meshes=inline_meshes)
+        folder = target.resolve().parent
+        for obstacle in doc["obstacles"]:
+            if "file" in obstacle:
+                obstacle["file"] = os.path.relpath(obstacle["file"], folder)
+        target.write_text(json.dumps(doc, indent=1))
 
     @classmethod
     def load(cls, path: str | Path) -> Scene:

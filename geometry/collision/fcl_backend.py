@@ -7,7 +7,8 @@ ever seen). The yes/no fast path culls obstacle pairs with FCL's dynamic AABB tr
 manager. Measured limits (architecture.md): GJK distance errors up to about 2e-3 m;
 penetration involving a mesh gives an inexact depth and no normal (NaN); python-fcl 0.7
 crashes on distance queries with half-spaces, so those raise
-:class:`~promplan.errors.SolverError` (collision flags with half-spaces work).
+:class:`~promplan.errors.InvalidInputError` on ``backend`` (a request error: the
+combination is unsupported; collision flags with half-spaces work).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from promplan.errors import SolverError
+from promplan.errors import InvalidInputError
 from promplan.geometry.collision.backend import CollisionBackend, register_backend
 from promplan.geometry.collision.pairs import PairTable
 from promplan.geometry.collision.results import DistanceArrays
@@ -152,11 +153,10 @@ class FclBackend(CollisionBackend):
     def distances(self, Q: FloatArray, *, witnesses: bool = True) -> DistanceArrays:
         """Signed distances (N, P), fresh ``DistanceResult`` per query."""
         if self._halfspace:
-            raise SolverError(
-                f"the 'fcl' backend cannot compute distances to half-space obstacles "
-                f"{sorted(set(self._halfspace))} (python-fcl 0.7 crashes on them); use "
-                "backend='coal' or a large box"
-            )
+            raise InvalidInputError(
+                "backend", "'coal' for distances to half-space obstacles (python-fcl 0.7 "
+                "crashes on them; its yes/no check works), or a large box in their place",
+                f"'fcl' with half-spaces {sorted(set(self._halfspace))}")
         fcl = self._fcl
         N, P = Q.shape[0], len(self.pairs)
         dist = np.empty((N, P))

@@ -82,9 +82,9 @@ def test_fast_path_and_flags_agree_with_distances(arm, backend: str) -> None:
 
 
 def test_halfspace_with_fcl_is_a_clear_error(arm) -> None:
-    from promplan.errors import SolverError
+    from promplan.errors import InvalidInputError
 
-    with pytest.raises(SolverError, match="half-space"):
+    with pytest.raises(InvalidInputError, match=r"backend.*half-space"):
         check_trajectory(arm, _scene(), arm.q_mid, backend="fcl")
     # yes/no with a half-space works on fcl and agrees with coal
     Q = arm.random_configurations(30, np.random.default_rng(2))

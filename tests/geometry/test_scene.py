@@ -275,3 +275,20 @@ def test_a_convex_mesh_without_volume_is_a_scene_error(vertices: list[list[float
     assert error["field"] == "params.scene.obstacles[0].convex", error
     flat = Scene.from_dict({"obstacles": [{**obstacle, "convex": False}]})  # a flat sheet
     assert len(flat) == 1
+
+
+def test_a_scene_with_mesh_files_round_trips_from_any_folder(tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch
+                                                             ) -> None:
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b" / "c").mkdir(parents=True)
+    trimesh.creation.icosphere(radius=0.2).export(tmp_path / "a" / "ball.stl")
+    (tmp_path / "a" / "scene.json").write_text(json.dumps({"obstacles": [
+        {"name": "m", "shape": "mesh", "file": "ball.stl"}]}))
+    scene = Scene.load(tmp_path / "a" / "scene.json")
+    scene.save(tmp_path / "b" / "c" / "copy.json")  # another folder
+    saved = json.loads((tmp_path / "b" / "c" / "copy.json").read_text())
+    assert saved["obstacles"][0]["file"] == str(Path("..") / ".." / "a" / "ball.stl")
+    assert Scene.load(tmp_path / "b" / "c" / "copy.json") == scene
+    monkeypatch.chdir(tmp_path / "b")  # to_dict / from_dict from another working dir
+    assert Scene.from_dict(scene.to_dict()) == scene
