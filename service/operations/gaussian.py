@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from promplan.service.operations import Context, Operation
+from promplan.service.operations.promp import REPLY_ELEMENT_COST
 from promplan.service.schemas import Matrix, Model, Vector
 from promplan.solvers.gaussian import condition_gaussian
 from promplan.validation import as_array, check_covariance
@@ -45,16 +46,33 @@ def condition(request: ConditionGaussianRequest, context: Context) -> ConditionG
     y = as_array("y", request.y, ("m",), sizes=sizes)
     noise = (np.zeros((sizes["m"], sizes["m"])) if request.noise_cov is None
              else as_array("noise_cov", request.noise_cov, ("m", "m"), sizes=sizes))
-    check_covariance("cov", cov)
-    check_covariance("noise_cov", noise)
     context.check_deadline("condition_gaussian")
+    # round-off is judged on the scale of the mean and of x = y / H too: a posterior
+    # whose every direction was observed exactly is round-off throughout
+    h_max = float(np.max(np.abs(H), initial=0.0))
+    y_max = float(np.max(np.abs(y), initial=0.0))
+    scale = float(np.max(np.abs(mean), initial=0.0)) ** 2 + (
+        (y_max / h_max) ** 2 if h_max > 0 else 0.0)
+    check_covariance("cov", cov, atol=1e-10 * scale)
+    check_covariance("noise_cov", noise)
     post = condition_gaussian(mean, cov, H, y, noise)
     return ConditionGaussianReply(mean=post.mean, cov=post.cov, residual=post.residual,
                                   jitter=float(post.jitter))
 
 
+def _cost(request: ConditionGaussianRequest) -> float:
+    """Multiply-adds: the covariance checks (``n^3 / 3 + m^3 / 3``), ``H Sigma`` and the
+    innovation ``S`` (``m n^2 + m^2 n``), its Cholesky and solves (``m^3 + m^2 n``), the
+    posterior (``m n^2``), and the reply's ``n^2 + n + m`` elements."""
+    n = int(request.mean.shape[0])
+    m = int(request.y.shape[0])
+    work = n**3 + 2 * m**3 + 2 * m * n * n + 2 * m * m * n
+    return float(work + REPLY_ELEMENT_COST * (n * n + n + m))
+
+
 OPERATIONS = (
     Operation("condition_gaussian",
               "condition N(mean, cov) on y = H x + e (posterior mean, cov, residual)",
-              ConditionGaussianRequest, ConditionGaussianReply, condition, light=True),
+              ConditionGaussianRequest, ConditionGaussianReply, condition, light=True,
+              cost=_cost),
 )

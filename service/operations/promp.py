@@ -258,13 +258,19 @@ REPLY_ELEMENT_COST = 250.0
 
 
 def conditioning_cost(m: ProMPModel, n_observed: int, n_steps: int) -> float:
-    """Multiply-adds of conditioning ``m`` on ``n_observed`` scalars and evaluating its
-    mean and std on ``n_steps`` phases: ``M^3 + k M^2 + n_steps d N_f M`` (the basis rows
-    times the projected covariance), plus the reply's ``M^2 + 2 n_steps d`` elements at
-    :data:`REPLY_ELEMENT_COST` each."""
+    """Multiply-adds of conditioning ``m`` on ``n_observed`` (k) scalars and evaluating
+    its mean and std on ``n_steps`` phases, ``W = d N_f`` weights and ``M`` parameters:
+
+    ``M^3 + k M W + k M^2 + k^3`` (projected rows, the gain, the innovation's Cholesky),
+    ``W^2 M`` for a projection's weight covariance ``Omega Sigma Omega^T``, and
+    ``n_steps W max(W, M)`` for the std (basis rows times the weight covariance), plus
+    the reply's ``M^2 + 2 n_steps d`` elements at :data:`REPLY_ELEMENT_COST` each."""
     n_params = int(m.mean.shape[0])
     n_weights = m.n_dofs * m.basis.n_basis
-    work = n_params**3 + n_observed * n_params**2 + n_steps * n_weights * n_params
+    k = n_observed
+    work = (n_params**3 + k * n_params * n_weights + k * n_params**2 + k**3
+            + (n_weights**2 * n_params if m.projection is not None else 0)
+            + n_steps * n_weights * max(n_weights, n_params))
     return float(work + REPLY_ELEMENT_COST * (n_params**2 + 2 * n_steps * m.n_dofs))
 
 

@@ -188,3 +188,38 @@ def test_condition_constrained_sizes_its_trajectory_up_front() -> None:
         {"promp": wide, "n_steps": 100_000}), "json").payload, "json")
     assert doc["error"]["code"] == "invalid_request", doc
     assert doc["error"]["field"] == "params.n_steps"
+
+
+def test_light_requests_whose_work_hides_in_a_small_payload_go_to_workers() -> None:
+    """QA round 3: 4000 exact scalar observations of a 1-d prior (32 kB: an m^3 solve),
+    a projected ProMP of 4000 basis functions (its (d N_f)^2 weight covariance) and 1000
+    observations of a 1-basis ProMP (k^3) all leave the dispatch threads."""
+    m = 4000
+    gauss = _payload({"mean": [0.0], "cov": [[1.0]], "H": [[1.0]] * m, "y": [0.0] * m})
+    assert len(gauss) < 65_536 and serve_inline("condition_gaussian", gauss, "json") is None
+    small = _payload({"mean": [0.0, 0.0], "cov": [[1.0, 0.0], [0.0, 1.0]],
+                      "H": [[1.0, 0.0]], "y": [1.0]})
+    assert serve_inline("condition_gaussian", small, "json") is not None
+    wide = {"basis": {"n_basis": 4000, "centers": [0.0] * 4000, "width": 0.01},
+            "n_dofs": 1, "mean": [0.0], "cov": [[1.0]], "noise_cov": [[1e-4]],
+            "projection": [[1.0]] * 4000}
+    projected = _payload({"promp": wide, "n_steps": 100})
+    assert len(projected) < 65_536
+    assert serve_inline("promp_trajectory", projected, "json") is None
+    one = {"basis": {"n_basis": 1, "centers": [0.5], "width": 0.5}, "n_dofs": 1,
+           "mean": [0.0], "cov": [[1.0]], "noise_cov": [[1e-4]]}
+    many = _payload({"promp": one, "observations": [
+        {"phase": i / 999, "value": [0.0], "noise": 1e-2} for i in range(1000)]})
+    assert len(many) < 65_536 and serve_inline("condition_promp", many, "json") is None
+
+
+def test_condition_gaussian_accepts_its_own_fully_observed_posterior() -> None:
+    rng = np.random.default_rng(0)
+    mean, cov = rng.normal(size=6), np.eye(6)
+    for _ in range(8):  # 6 exact observations observe every direction, then 2 more
+        row = rng.normal(size=(1, 6))
+        reply = serve_request("condition_gaussian", _payload(
+            {"mean": mean, "cov": cov, "H": row, "y": [float(rng.normal())]}), "json")
+        doc = decode(reply.payload, "json")
+        assert reply.ok, doc
+        mean, cov = np.asarray(doc["result"]["mean"]), np.asarray(doc["result"]["cov"])
