@@ -85,8 +85,9 @@ def service_error_from(exc: BaseException, prefix: str = "params") -> ServiceErr
         return InvalidRequest(f"{first['msg']}{more}", field=field_path(first["loc"], prefix))
     if isinstance(exc, InvalidInputError):
         return InvalidRequest(str(exc), field=f"{prefix}.{exc.argument}")
-    if isinstance(exc, SceneError):
-        return InvalidRequest(str(exc), field=f"{prefix}.scene.{exc.field}")
+    if isinstance(exc, SceneError):  # (a field already rooted at the scene keeps its root)
+        root = "" if exc.field.startswith("scene.") else "scene."
+        return InvalidRequest(str(exc), field=f"{prefix}.{root}{exc.field}")
     if isinstance(exc, ModelError):
         return InvalidRequest(str(exc), field=prefix)
     if isinstance(exc, DeadlineReached):

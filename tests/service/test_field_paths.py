@@ -147,3 +147,14 @@ def test_the_service_never_reads_mesh_files_named_by_a_client(tmp_path: Any) -> 
             assert error["field"] == "params.scene.obstacles[0].file", error
             messages.append(error["message"].replace(path, "<path>"))
     assert len(set(messages)) == 1, messages
+
+
+def test_a_validation_scene_error_names_the_field_once() -> None:
+    import numpy as np
+
+    flat = {"name": "sheet", "shape": "mesh", "vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0]],
+            "faces": [[0, 1, 2]], "pose": {"position": [0.5, 0.0, 0.3]}}
+    error = _error("validate", {"robot": "arm7", "Q": np.zeros((10, 7)), "duration": 0.2,
+                                "scene": {"obstacles": [flat]}})
+    assert error["field"].startswith("params.scene.obstacles[0]"), error
+    assert "scene.scene" not in error["field"]
