@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
+import sys
+from collections.abc import Callable
+from typing import Any
 
 import zenoh
 
@@ -29,3 +33,21 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
     conf.insert_json5("connect/endpoints", json.dumps(args.connect or [DEFAULT_ENDPOINT]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     return conf
+
+
+def run(name: str, body: Callable[[], Any], failed: Callable[[Any], bool] = lambda _r: False
+        ) -> int:
+    """Run an example's ``main`` from the shell: a failure is one line on stderr and exit
+    code 1 (2 for a bad option or configuration), never a traceback."""
+    from promplan.errors import PromplanError
+
+    try:
+        result = body()
+    except (zenoh.ZError, OSError, ValueError) as exc:
+        text = re.sub(r" at \S+?\.rs:\d+\.?", "", str(exc))  # (Zenoh's Rust locations)
+        print(f"{name}: error: {' '.join(text.split())}", file=sys.stderr)
+        return 2
+    except PromplanError as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return 1
+    return 1 if failed(result) else 0

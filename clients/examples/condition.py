@@ -33,9 +33,11 @@ def main(config: zenoh.Config, goal: float = 0.4, n_basis: int = 8,
 
 
 if __name__ == "__main__":
-    from promplan.clients.examples._args import config_from_args, parser
+    import sys
+
+    from promplan.clients.examples._args import config_from_args, parser, run
 
     p = parser("fit a ProMP and condition it on a new goal through the service")
     p.add_argument("--goal", type=float, default=0.4)
     args = p.parse_args()
-    main(config_from_args(args), args.goal)
+    sys.exit(run("condition", lambda: main(config_from_args(args), args.goal)))

@@ -30,16 +30,22 @@ def main(config: zenoh.Config, workers: int = 1) -> list[str]:
     return operations
 
 
-if __name__ == "__main__":
+def _config(mode: str, listen: list[str], path: str | None) -> zenoh.Config:
     import json
 
-    from promplan.clients.examples._args import parser
+    conf = zenoh.Config() if not path else zenoh.Config.from_file(path)
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+if __name__ == "__main__":
+    import sys
+
+    from promplan.clients.examples._args import parser, run
 
     p = parser("attach promplan to a session this process owns")
     p.add_argument("--listen", action="append", metavar="ENDPOINT", default=[])
     args = p.parse_args()
-    conf = zenoh.Config() if not args.config else zenoh.Config.from_file(args.config)
-    conf.insert_json5("mode", json.dumps(args.mode))
-    conf.insert_json5("listen/endpoints", json.dumps(args.listen))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    main(conf)
+    sys.exit(run("embedded", lambda: main(_config(args.mode, args.listen, args.config))))

@@ -40,12 +40,16 @@ def main(config: zenoh.Config, operation: str = "info", request: dict[str, Any] 
 
 
 if __name__ == "__main__":
-    from promplan.clients.examples._args import config_from_args, parser
+    import sys
+
+    from promplan.clients.examples._args import config_from_args, parser, run
 
     p = parser("a plain Zenoh get on a promplan operation key")
     p.add_argument("operation", nargs="?", default="info")
     p.add_argument("--request", help="the request envelope as JSON (default: empty payload)")
     p.add_argument("--timeout", type=float, default=10.0)
     args = p.parse_args()
-    main(config_from_args(args), args.operation,
-         None if args.request is None else json.loads(args.request), args.timeout)
+    sys.exit(run("raw_get", lambda: main(
+        config_from_args(args), args.operation,
+        None if args.request is None else json.loads(args.request), args.timeout),
+        failed=lambda replies: not replies or not all(ok for ok, _ in replies)))

@@ -49,3 +49,16 @@ def test_the_examples_run_from_the_shell(endpoint: str) -> None:
                            "--connect", endpoint, "info"], capture_output=True, text=True,
                           env=zh.env(), timeout=60)
     assert done.returncode == 0 and "result from promplan/v1/info" in done.stdout, done.stderr
+
+
+@pytest.mark.parametrize(("args", "code"), [
+    (["raw_get", "info", "--connect", "tcp/127.0.0.1:1", "--timeout", "1"], 1),
+    (["raw_get", "--connect", "bogus"], 2),
+    (["raw_get", "--config", "/nonexistent.json5"], 2),
+])
+def test_an_example_that_fails_says_so_in_one_line(args: list[str], code: int) -> None:
+    done = subprocess.run([sys.executable, "-m", f"promplan.clients.examples.{args[0]}",
+                           *args[1:]], capture_output=True, text=True, env=zh.env(),
+                          timeout=60)
+    assert done.returncode == code, (done.returncode, done.stderr)
+    assert "Traceback" not in done.stderr and ".rs:" not in done.stderr
