@@ -155,6 +155,11 @@ def _pose_from_pq(p: FloatArray, q: FloatArray, where: str) -> FloatArray:
     return T
 
 
+#: Largest size or distance from the origin [m] a scene may hold (1000 km): beyond it the
+#: collision libraries' squared distances lose all precision or overflow to NaN.
+MAX_EXTENT = 1e6
+
+
 def _check_pose(where: str, value: Any) -> FloatArray:
     T = _array(where, value, (4, 4))
     R = T[:3, :3]
@@ -162,6 +167,9 @@ def _check_pose(where: str, value: Any) -> FloatArray:
         raise SceneError(where, f"last row must be [0, 0, 0, 1], got {T[3].tolist()}")
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
         raise SceneError(where, "the rotation block must be orthonormal with determinant +1")
+    if float(np.abs(T[:3, 3]).max()) > MAX_EXTENT:
+        raise SceneError(where, f"position beyond {MAX_EXTENT:g} m of the origin "
+                         f"({T[:3, 3].tolist()}): the distance computations overflow there")
     return T
 
 
@@ -193,6 +201,8 @@ def _positive(where: str, value: Any) -> float:
     x = float(value)
     if not (math.isfinite(x) and x > 0.0):
         raise SceneError(where, f"expected a finite number > 0 [m], got {value!r}")
+    if x > MAX_EXTENT:
+        raise SceneError(where, f"expected a size of at most {MAX_EXTENT:g} m, got {value!r}")
     return x
 
 
@@ -219,6 +229,9 @@ def _mesh_arrays(where: str, vertices: Any, faces: Any) -> tuple[FloatArray, npt
     if not np.all(np.isfinite(F_float)) or np.any(F_float != np.round(F_float)):
         raise SceneError(fkey, "expected integer vertex indices")
     F = F_float.astype(np.int64)
+    if V.size and float(np.abs(V).max()) > MAX_EXTENT:
+        raise SceneError(vkey, f"vertices beyond {MAX_EXTENT:g} m of the mesh origin: the "
+                         "distance computations overflow there")
     if V.shape[0] < 3:
         raise SceneError(vkey, f"expected at least 3 vertices, got {V.shape[0]}")
     if F.min() < 0 or F.max() >= V.shape[0]:

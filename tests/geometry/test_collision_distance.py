@@ -213,7 +213,7 @@ def test_fcl_nanometre_penetrations_do_not_abort_the_process() -> None:
         assert fcl <= 0.0 and abs(fcl - coal) < FCL_TOL
 
 
-@pytest.mark.parametrize("radius", [20.0, 100.0, 1e100])
+@pytest.mark.parametrize("radius", [20.0, 100.0, 1e5])
 def test_fcl_deep_inside_a_large_sphere_is_exact(arm, radius: float) -> None:
     """The whole arm inside a sphere centred at its base: the depth of each link is the
     radius minus its farthest point's distance from the centre (coal agrees)."""
@@ -221,8 +221,7 @@ def test_fcl_deep_inside_a_large_sphere_is_exact(arm, radius: float) -> None:
     q = np.zeros((1, 7))
     coal = CollisionChecker(arm, scene, backend="coal").check(q)
     fcl = CollisionChecker(arm, scene, backend="fcl").check(q)
-    np.testing.assert_allclose(fcl.distance, coal.distance, rtol=1e-9,
-                               atol=FCL_TOL * max(1.0, radius * 1e-12))
+    np.testing.assert_allclose(fcl.distance, coal.distance, rtol=1e-9, atol=FCL_TOL)
     assert fcl.min_distance[0] <= -(radius - 2.0)  # (the arm reaches < 2 m)
     assert np.all(np.isfinite(fcl.normal)) and np.allclose(
         np.linalg.norm(fcl.normal, axis=-1), 1.0)

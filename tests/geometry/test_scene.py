@@ -292,3 +292,16 @@ def test_a_scene_with_mesh_files_round_trips_from_any_folder(tmp_path: Path,
     assert Scene.load(tmp_path / "b" / "c" / "copy.json") == scene
     monkeypatch.chdir(tmp_path / "b")  # to_dict / from_dict from another working dir
     assert Scene.from_dict(scene.to_dict()) == scene
+
+
+@pytest.mark.parametrize("obstacle", [
+    {"name": "big", "shape": "capsule", "radius": 1e200, "length": 1e300},
+    {"name": "far", "shape": "sphere", "radius": 0.1, "pose": {"position": [1e300] * 3}},
+    {"name": "mesh", "shape": "mesh", "vertices": [[1e300, 0, 0], [0, 1, 0], [0, 0, 1]],
+     "faces": [[0, 1, 2]]},
+])
+def test_scenes_beyond_a_thousand_kilometres_are_refused(obstacle: dict) -> None:
+    """QA: such sizes made the distances NaN (an internal error over the wire) or gave
+    -1.8e308 for a triangle nowhere near the robot."""
+    with pytest.raises(SceneError, match="1e\\+06"):
+        Scene.from_dict({"obstacles": [obstacle]})
