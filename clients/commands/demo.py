@@ -6,6 +6,8 @@ import argparse
 import os
 from pathlib import Path
 
+from promplan.clients.commands.arguments import int_at_least
+
 HELP = ("the end-to-end demo: an in-process server and a client that fits, reduces, "
         "conditions around an obstacle, improves by REPS and validates in MuJoCo")
 
@@ -14,9 +16,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     """Add the demo's arguments."""
     parser.add_argument("--out", type=Path, default=Path("promplan-demo"),
                         help="output folder for report.json and the PNGs")
-    parser.add_argument("--iterations", type=int, default=8, help="REPS updates")
-    parser.add_argument("--rollouts", type=int, default=24, help="rollouts per update")
-    parser.add_argument("--workers", type=int, default=2, help="server worker processes")
+    parser.add_argument("--iterations", type=int_at_least(1), default=8,
+                        help="REPS updates (default 8)")
+    parser.add_argument("--rollouts", type=int_at_least(2), default=24,
+                        help="rollouts per update, >= 2 (default 24)")
+    parser.add_argument("--workers", type=int_at_least(1), default=2,
+                        help="server worker processes (default 2)")
     parser.add_argument("--no-render", action="store_true", help="skip the MuJoCo frames")
 
 

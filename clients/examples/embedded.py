@@ -30,13 +30,19 @@ def main(config: zenoh.Config, workers: int = 1) -> list[str]:
     return operations
 
 
-def _config(mode: str, listen: list[str], path: str | None) -> zenoh.Config:
+def _config(mode: str, listen: list[str], connect: list[str] | None,
+            path: str | None) -> zenoh.Config:
+    """``--config`` as it is (options override only what they name), or a peer."""
     import json
 
     conf = zenoh.Config() if not path else zenoh.Config.from_file(path)
-    conf.insert_json5("mode", json.dumps(mode))
-    conf.insert_json5("listen/endpoints", json.dumps(listen))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    if not path:
+        conf.insert_json5("mode", json.dumps(mode))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
     return conf
 
 
@@ -48,4 +54,5 @@ if __name__ == "__main__":
     p = parser("attach promplan to a session this process owns")
     p.add_argument("--listen", action="append", metavar="ENDPOINT", default=[])
     args = p.parse_args()
-    sys.exit(run("embedded", lambda: main(_config(args.mode, args.listen, args.config))))
+    sys.exit(run("embedded", lambda: main(_config(args.mode, args.listen, args.connect,
+                                                  args.config))))

@@ -134,3 +134,11 @@ def test_an_unknown_option_is_named_by_its_subcommand() -> None:
                     "unrecognized arguments: --bogus")
     _one_error_line(_cli("serve", "--workers", "1", "--frobnicate", "3"), "serve", 2,
                     "--frobnicate")
+
+
+def test_demo_refuses_out_of_range_options_before_any_work(tmp_path: Path) -> None:
+    for option, value in (("--rollouts", "0"), ("--rollouts", "1"), ("--iterations", "-1"),
+                          ("--workers", "0")):
+        _one_error_line(_cli("demo", "--out", str(tmp_path / "x"), option, value), "demo", 2,
+                        option)
+        assert not (tmp_path / "x").exists()
