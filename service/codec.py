@@ -90,43 +90,28 @@ def _to_jsonable(value: Any) -> Any:
     raise TypeError(f"cannot encode {type(value).__name__} as JSON")
 
 
-def _non_finite_float(message: Any, into_models: bool = True) -> float | None:
-    """The first non-finite Python float in ``message`` (dicts, lists, tuples, models;
-    arrays are checked where they are encoded). Schema :class:`Model` instances are
-    skipped unless ``into_models`` (the JSON encoder checks each one where it
-    serialises it, :func:`_to_json_fragment`)."""
+def _non_finite_float(message: Any, into_models: bool = True,
+                      arrays: bool = False) -> float | None:
+    """The first non-finite float in ``message`` (dicts, lists, tuples, models), else None.
+
+    Schema :class:`Model` instances are skipped unless ``into_models`` (the JSON encoder
+    checks each one where it serialises it, :func:`_to_json_fragment`); numpy arrays and
+    scalars only with ``arrays`` (elsewhere they are checked where they are encoded)."""
     stack = [message]
     while stack:
         value = stack.pop()
-        if type(value) is float:
+        if type(value) is float or (arrays and isinstance(value, np.floating)):
             if not math.isfinite(value):
-                return value
+                return float(value)
+        elif arrays and isinstance(value, np.ndarray):
+            if value.dtype.kind in "fc" and not np.isfinite(value).all():
+                return float(value[~np.isfinite(value)].flat[0].real)
         elif isinstance(value, dict):
             stack.extend(value.values())
         elif isinstance(value, (list, tuple)):
             stack.extend(value)
         elif isinstance(value, BaseModel) and (into_models or not isinstance(value, Model)):
             stack.extend(value.__dict__.values())  # ``Any`` fields are not validated finite
-    return None
-
-
-def _non_finite_in_model(model: BaseModel) -> float | None:
-    """The first non-finite value in ``model``'s fields, arrays included (else None)."""
-    stack: list[Any] = [model]
-    while stack:
-        value = stack.pop()
-        if isinstance(value, np.ndarray):
-            if value.dtype.kind in "fc" and not np.isfinite(value).all():
-                return float(value[~np.isfinite(value)].flat[0].real)
-        elif type(value) is float or isinstance(value, np.floating):
-            if not math.isfinite(value):
-                return float(value)
-        elif isinstance(value, dict):
-            stack.extend(value.values())
-        elif isinstance(value, (list, tuple)):
-            stack.extend(value)
-        elif isinstance(value, BaseModel):
-            stack.extend(value.__dict__.values())
     return None
 
 
@@ -152,7 +137,7 @@ def _dumps(message: Any, default: Any, into_models: bool) -> bytes:
 
 
 def _check_model_finite(model: BaseModel) -> None:
-    bad = _non_finite_in_model(model)
+    bad = _non_finite_float(model, arrays=True)
     if bad is not None:
         raise ValueError(f"cannot encode {bad!r} in a {type(model).__name__} (values must "
                          "be finite)")
