@@ -157,7 +157,7 @@ class GaussianBasis:
                                     repr(sorted(data)))
         n_basis = check_int("basis.n_basis", data["n_basis"], low=1)
         width = check_range("basis.width", data["width"], low=0.0, low_open=True)
-        centers = as_array("basis.centers", data["centers"], (None,))
+        centers = as_array("basis.centers", data["centers"], (n_basis,))  # (one per basis)
         return cls(n_basis, width=width, centers=centers)
 
 

@@ -131,13 +131,7 @@ def under_field(field: str) -> Iterator[None]:
     try:
         yield
     except InvalidInputError as exc:
-        where = "basis." if exc.argument in _BASIS_ARGUMENTS else ""
-        raise InvalidInputError(f"{field}.{where}{exc.argument}", exc.expected,
-                                exc.got) from exc
-
-
-#: Arguments of the basis record inside a wire ProMP (``promp.basis.centers``).
-_BASIS_ARGUMENTS = frozenset({"n_basis", "centers", "width", "widths"})
+        raise InvalidInputError(f"{field}.{exc.argument}", exc.expected, exc.got) from exc
 
 
 def model_from_promp(p: ProMP) -> ProMPModel:
