@@ -20,6 +20,7 @@ from promplan.service.operations.promp import (
     ConditionPrompReply,
     ObservationModel,
     ProMPModel,
+    check_fit_size,
     check_output_size,
     condition_reply,
     conditioning_cost,
@@ -95,8 +96,7 @@ class ContextualFitReply(Model):
 
 def fit(request: ContextualFitRequest, context: Context) -> ContextualFitReply:
     """Fit p(v, s) by per-demo ridge and weighted ML (math.md, contextual ProMP)."""
-    n_weights = request.n_basis * int(request.demos[0].shape[1])
-    check_output_size("n_basis", n_weights * n_weights)  # the (d N_f)^2 covariance
+    check_fit_size(request.demos, request.n_basis)
     context.check_deadline("fit_contextual_promp")
     result = fit_contextual_promp(list(request.demos), request.contexts, request.n_basis,
                                   weights=request.weights, duration=request.duration,

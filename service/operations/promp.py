@@ -33,6 +33,7 @@ __all__ = [
     "ProMPModel",
     "TrajectoryReply",
     "TrajectoryRequest",
+    "check_fit_size",
     "check_output_size",
     "condition_reply",
     "conditioning_cost",
@@ -196,8 +197,7 @@ class FitPrompReply(Model):
 
 def fit(request: FitPrompRequest, context: Context) -> FitPrompReply:
     """Fit a full-weight ProMP (ridge or EM, math.md ProMP fitting)."""
-    n_weights = request.n_basis * int(request.demos[0].shape[1])
-    check_output_size("n_basis", n_weights * n_weights)  # the (d N_f)^2 covariance
+    check_fit_size(request.demos, request.n_basis)
     context.check_deadline("fit_promp")
     result = fit_promp(list(request.demos), request.n_basis, method=request.method,
                        weights=request.weights, duration=request.duration,
@@ -274,6 +274,12 @@ def check_output_size(field: str, n_elements: int) -> None:
         raise InvalidRequest(f"the reply would hold {n_elements} elements in one array, "
                              f"over the limit {MAX_ARRAY_ELEMENTS}: lower {field}",
                              field=f"params.{field}")
+
+
+def check_fit_size(demos: Sequence[np.ndarray], n_basis: int) -> None:
+    """Refuse a fit whose (d N_f)^2 weight covariance would exceed the array limit."""
+    n_weights = n_basis * int(demos[0].shape[1])
+    check_output_size("n_basis", n_weights * n_weights)
 
 
 def _condition_cost(request: ConditionPrompRequest) -> float:
