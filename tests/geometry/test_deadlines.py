@@ -78,11 +78,13 @@ def test_validation_deadline_stops_a_long_simulation(arm: Any) -> None:
     # 200 s at 1 kHz: 200,000 steps (2 to 5 s of simulation), stopped 0.02 s into it.
     n_steps = 200_000
     kw: dict[str, Any] = {"distances": False, "keep_trace": False}
-    t0 = time.perf_counter()
-    with pytest.raises(DeadlineReached, match="at simulation step 0 "):  # the set-up's cost
-        validate_trajectory(arm, None, _min_jerk(), n_steps * 0.001, **kw,
-                            deadline=ExpiresAtStage(stage="simulation step 0"))
-    setup = time.perf_counter() - t0
+    setup = 0.0
+    for _ in range(2):  # the set-up's cost, warm (the first call also pays one-off costs)
+        t0 = time.perf_counter()
+        with pytest.raises(DeadlineReached, match="at simulation step 0 "):
+            validate_trajectory(arm, None, _min_jerk(), n_steps * 0.001, **kw,
+                                deadline=ExpiresAtStage(stage="simulation step 0"))
+        setup = time.perf_counter() - t0
     with pytest.raises(DeadlineReached) as info:
         validate_trajectory(arm, None, _min_jerk(), n_steps * 0.001, **kw,
                             deadline=Deadline.after(setup + 0.02))
