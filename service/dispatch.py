@@ -43,7 +43,12 @@ from promplan.service.errors import (
     UnsupportedVersion,
 )
 from promplan.service.operations import Context, Limits, Operation, get_operation
-from promplan.service.schemas import SCHEMA_VERSION, SUPPORTED_VERSIONS, RequestEnvelope
+from promplan.service.schemas import (
+    SCHEMA_VERSION,
+    SUPPORTED_VERSIONS,
+    RequestEnvelope,
+    construct,
+)
 
 __all__ = [
     "Reply",
@@ -187,8 +192,8 @@ def _fast_envelope(doc: dict[str, Any]) -> RequestEnvelope | None:
     params = doc.get("params", {})
     if type(params) is not dict or not all(type(k) is str for k in params):
         return None
-    return RequestEnvelope.model_construct(
-        schema_=doc["schema"], id=rid,
+    return construct(
+        RequestEnvelope, schema_=doc["schema"], id=rid,
         deadline_ms=None if deadline is None else float(deadline), params=params)
 
 

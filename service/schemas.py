@@ -27,7 +27,7 @@ refused) and use the array types :data:`Vector`, :data:`Matrix`, :data:`Array3` 
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 
 import numpy as np
 from pydantic import (
@@ -53,6 +53,7 @@ __all__ = [
     "RequestEnvelope",
     "Vector",
     "array_type",
+    "construct",
 ]
 
 #: Schema version written into every message.
@@ -75,6 +76,32 @@ class Model(BaseModel):
         frozen=True, extra="forbid", allow_inf_nan=False, arbitrary_types_allowed=True,
         ser_json_inf_nan="constants",
     )
+
+
+_ModelT = TypeVar("_ModelT", bound=BaseModel)
+_set_attribute = object.__setattr__
+
+
+def construct(cls: type[_ModelT], **values: Any) -> _ModelT:
+    """A ``cls`` from trusted, already valid field values, without validation.
+
+    What ``cls.model_construct(**values)`` builds for a model without aliases used,
+    extras or private attributes (the service's reply models), in a quarter of its time
+    (it looks up no aliases): every field must be given by its name (a missing one is a
+    ``TypeError``, never a silent default). For library results only; the codec still
+    refuses a non-finite value when the model is sent.
+    """
+    names = cls.__pydantic_fields__.keys()
+    if values.keys() != names:
+        missing = sorted(set(names) - values.keys())
+        unknown = sorted(values.keys() - set(names))
+        raise TypeError(f"construct({cls.__name__}): missing {missing}, unknown {unknown}")
+    model = cls.__new__(cls)
+    _set_attribute(model, "__dict__", values)
+    _set_attribute(model, "__pydantic_fields_set__", set(values))
+    _set_attribute(model, "__pydantic_extra__", None)
+    _set_attribute(model, "__pydantic_private__", None)
+    return model
 
 
 def _validator(ndim: int | None) -> Any:

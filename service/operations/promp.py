@@ -19,7 +19,14 @@ from pydantic import Field
 from promplan.errors import InvalidInputError
 from promplan.service.errors import InvalidRequest
 from promplan.service.operations import Context, Operation
-from promplan.service.schemas import MAX_ARRAY_ELEMENTS, Array3, Matrix, Model, Vector
+from promplan.service.schemas import (
+    MAX_ARRAY_ELEMENTS,
+    Array3,
+    Matrix,
+    Model,
+    Vector,
+    construct,
+)
 from promplan.solvers.promp import Observation, ProMP, fit_promp
 from promplan.validation import check_covariance, freeze
 
@@ -141,12 +148,12 @@ def model_from_promp(p: ProMP) -> ProMPModel:
     Built without re-validation: a ProMP's arrays are read-only float64 of the shapes
     the model declares (the codec still refuses a non-finite value when it is sent).
     """
-    basis = BasisModel.model_construct(n_basis=int(p.basis.n_basis),
-                                       centers=p.basis.center_values,
-                                       width=float(p.basis.widths[0]))
-    return ProMPModel.model_construct(
-        basis=basis, n_dofs=int(p.n_dofs), mean=p.mean, cov=p.cov, noise_cov=p.noise_cov,
-        projection=p.projection, offset=p.offset, duration=float(p.duration))
+    basis = construct(BasisModel, n_basis=int(p.basis.n_basis),
+                      centers=p.basis.center_values, width=float(p.basis.widths[0]))
+    return construct(
+        ProMPModel, type="promplan.promp", version=1, basis=basis, n_dofs=int(p.n_dofs),
+        mean=p.mean, cov=p.cov, noise_cov=p.noise_cov, projection=p.projection,
+        offset=p.offset, duration=float(p.duration))
 
 
 class ObservationModel(Model):
@@ -241,9 +248,8 @@ def condition_reply(promp: ProMP, residuals: Sequence[np.ndarray], jitter: float
         std = promp.std_trajectory(phase)
     rows = [np.asarray(r, dtype=np.float64) for r in residuals]
     freeze(*rows, *(a for a in (mean, std) if a is not None))
-    return ConditionPrompReply.model_construct(
-        promp=model_from_promp(promp), residuals=rows, jitter=float(jitter), mean=mean,
-        std=std)
+    return construct(ConditionPrompReply, promp=model_from_promp(promp), residuals=rows,
+                     jitter=float(jitter), mean=mean, std=std)
 
 
 #: Multiply-adds one reply element is worth: encoding a float costs about 50-100 ns in

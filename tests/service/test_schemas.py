@@ -1,0 +1,40 @@
+"""Schemas: ``construct`` builds what pydantic's ``model_construct`` builds, strictly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from promplan.service.operations.promp import ProMPModel, model_from_promp
+from promplan.service.schemas import RequestEnvelope, construct
+from promplan.solvers.basis import GaussianBasis
+from promplan.solvers.promp import ProMP
+
+
+def _promp() -> ProMP:
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(6, 6))
+    return ProMP(GaussianBasis(3), 2, rng.normal(size=6), a @ a.T + np.eye(6),
+                 0.01 * np.eye(2))
+
+
+def test_construct_equals_model_construct_and_validated_model() -> None:
+    wire = model_from_promp(_promp())  # built with construct
+    again = ProMPModel.model_construct(**dict(wire))
+    validated = ProMPModel.model_validate(wire.model_dump(mode="json"))
+    assert wire.model_fields_set == again.model_fields_set == set(ProMPModel.model_fields)
+    assert wire.model_dump_json() == again.model_dump_json() == validated.model_dump_json()
+    assert wire == again
+    with pytest.raises(Exception, match="frozen"):
+        wire.n_dofs = 3  # type: ignore[misc]
+
+
+def test_construct_refuses_missing_and_unknown_fields_naming_them() -> None:
+    with pytest.raises(TypeError, match=r"missing \['deadline_ms', 'params'\]"):
+        construct(RequestEnvelope, schema_=1, id=None)
+    with pytest.raises(TypeError, match=r"unknown \['bogus'\]"):
+        construct(RequestEnvelope, schema_=1, id=None, deadline_ms=None, params={},
+                  bogus=1)
+    env = construct(RequestEnvelope, schema_=1, id="r", deadline_ms=None, params={"a": 1})
+    assert env.model_dump(by_alias=True) == {"schema": 1, "id": "r", "deadline_ms": None,
+                                             "params": {"a": 1}}
