@@ -2,6 +2,13 @@
 
 Run: ``PYTHONPATH=. python -m benchmarks service`` (``--quick``: fewer requests).
 Servers run as separate processes (``promplan serve``) on a free loopback port.
+
+The round trips are measured twice: with the scheduler's default placement, and (on a
+machine with 2 or more CPUs) with the client pinned to one CPU and the server to another,
+as latency benchmarks usually run, so the two processes never wait for each other's CPU.
+A first table gives the machine's own wake-up cost (a loopback TCP ping-pong between two
+threads, and on a KVM guest its ``haltpoll`` idle polling): every round trip pays it
+several times.
 """
 
 from __future__ import annotations
@@ -11,6 +18,7 @@ import socket
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
@@ -42,14 +50,22 @@ def _server_env() -> dict[str, str]:
     return env
 
 
-def _start_server(workers: int, inline_bytes: int = 65_536
+def _pin_to(cpu: int | None) -> Any:
+    """A ``preexec_fn`` pinning the child (and every thread it starts) to ``cpu``."""
+    if cpu is None:
+        return None
+    return lambda: os.sched_setaffinity(0, {cpu})
+
+
+def _start_server(workers: int, inline_bytes: int = 65_536, cpu: int | None = None
                   ) -> tuple[subprocess.Popen[str], str]:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     env = _server_env()
     proc = subprocess.Popen([sys.executable, "-m", "promplan", "serve", "--workers",
                              str(workers), "--listen", endpoint, "--max-queue", "256",
                              "--inline-bytes", str(inline_bytes)],
-                            stderr=subprocess.PIPE, text=True, env=env)
+                            stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=_pin_to(cpu))
     _wait_ready(proc)
     return proc, endpoint
 
@@ -82,7 +98,8 @@ def _call_times(fn: Any, n: int, warmup: int = 50) -> tuple[float, float]:
     return statistics.median(samples), statistics.fmean(samples)
 
 
-def _floor_round_trips(number: int, cond_lib: float) -> list[list[Any]]:
+def _floor_round_trips(number: int, cond_lib: float, cpu: int | None = None
+                       ) -> list[list[Any]]:
     """Rows of the zenoh-python reference servers (:mod:`benchmarks.zenoh_floor`)."""
     import zenoh
 
@@ -96,7 +113,7 @@ def _floor_round_trips(number: int, cond_lib: float) -> list[list[Any]]:
         endpoint = f"tcp/127.0.0.1:{_free_port()}"
         proc = subprocess.Popen([sys.executable, "-m", "benchmarks.zenoh_floor", endpoint,
                                  mode], stdin=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True, env=_server_env())
+                                text=True, env=_server_env(), preexec_fn=_pin_to(cpu))
         try:
             _wait_ready(proc)
             with zenoh.open(client_config(None, connect=[endpoint])) as session:
@@ -119,11 +136,12 @@ def _floor_round_trips(number: int, cond_lib: float) -> list[list[Any]]:
     return rows
 
 
-def _round_trips(quick: bool) -> None:
+def _round_trips(quick: bool, server_cpu: int | None = None) -> None:
     """Round trips of ``info`` and a small ``condition_promp``, against two in-process
     baselines: the same operation called in-process (``operations.call``: what a process
     embedding promplan runs, request validation and typed reply included) and the bare
-    library call (``ProMP.condition`` on a fresh observation)."""
+    library call (``ProMP.condition`` on a fresh observation). Servers run on
+    ``server_cpu`` when given (the caller pins this process elsewhere)."""
     from promplan.clients.client import Client
     from promplan.service.operations import call
     from promplan.service.operations.promp import model_from_promp
@@ -138,9 +156,10 @@ def _round_trips(quick: bool) -> None:
                            number)[0]
     cond_op = _call_times(lambda: call("condition_promp", params), number)[0]
     rows = [[label, lib, "", srv, "", added, mean]  # (already in ms)
-            for label, lib, srv, added, mean in _floor_round_trips(number, cond_lib)]
+            for label, lib, srv, added, mean in _floor_round_trips(number, cond_lib,
+                                                                   server_cpu)]
     for path, inline_bytes in (("dispatch thread", 65_536), ("worker process", 0)):
-        proc, endpoint = _start_server(1, inline_bytes)
+        proc, endpoint = _start_server(1, inline_bytes, server_cpu)
         try:
             encodings: tuple[Literal["json", "binary"], ...] = ("json", "binary")
             for encoding in encodings:
@@ -158,8 +177,10 @@ def _round_trips(quick: bool) -> None:
                              cond_mean * 1e3])
         finally:
             _stop(proc)
+    placement = ("default CPU placement" if server_cpu is None else
+                 f"client pinned to CPU {_CLIENT_CPU}, server to CPU {server_cpu}")
     print_table("Round trip through the service (client and server processes, peer-to-peer "
-                "on loopback) vs in-process, median of single calls",
+                f"on loopback, {placement}) vs in-process, median of single calls",
                 ["call", "library call [ms]", "operation in-process [ms]", "service [ms]",
                  "added vs operation [ms]", "added vs library [ms]", "service mean [ms]"],
                 rows)
@@ -210,12 +231,79 @@ def _encodings() -> None:
                 ["encoding", "bytes", "encode [ms]", "decode [ms]"], rows)
 
 
+#: CPUs of the pinned round trips (when the machine has both).
+_CLIENT_CPU, _SERVER_CPU = 0, 1
+
+
+def _thread_ping_pong(n: int = 2000) -> float:
+    """Median round trip [s] of 100 bytes over loopback TCP between two threads."""
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+
+        def echo() -> None:
+            conn, _ = listener.accept()
+            with conn:
+                while data := conn.recv(100):
+                    conn.sendall(data)
+
+        thread = threading.Thread(target=echo, daemon=True)
+        thread.start()
+        with socket.create_connection(listener.getsockname()) as conn:
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            samples = []
+            for _ in range(n):
+                t0 = time.perf_counter()
+                conn.sendall(b"x" * 100)
+                conn.recv(100)
+                samples.append(time.perf_counter() - t0)
+        thread.join(5)
+    return statistics.median(samples)
+
+
+def _read_sys(path: str) -> str:
+    try:
+        return Path(path).read_text().strip()
+    except OSError:
+        return "n/a"
+
+
+def _machine() -> None:
+    """The machine's wake-up cost: what every message of a round trip pays."""
+    rows: list[list[Any]] = [
+        ["loopback TCP ping-pong between two threads [ms]", _thread_ping_pong() * 1e3],
+        ["cpuidle driver", _read_sys("/sys/devices/system/cpu/cpuidle/current_driver")],
+        ["KVM guest halt polling, guest_halt_poll_ns (0: every idle wait halts the vCPU)",
+         _read_sys("/sys/module/haltpoll/parameters/guest_halt_poll_ns")],
+        ["CPUs", len(os.sched_getaffinity(0))],
+    ]
+    print_table("This machine's wake-up cost", ["quantity", "value"], rows)
+
+
+def _pinned_round_trips(quick: bool) -> None:
+    """The round trips again, client and servers on separate CPUs (a child process
+    pinned to :data:`_CLIENT_CPU` from its start, so every thread it spawns is too)."""
+    if not {_CLIENT_CPU, _SERVER_CPU} <= os.sched_getaffinity(0):
+        print(f"\n(pinned round trips skipped: CPUs {_CLIENT_CPU} and {_SERVER_CPU} are "
+              "not both available)")
+        return
+    args = [sys.executable, "-m", "benchmarks.bench_service", "--pinned-round-trips"]
+    sys.stdout.flush()  # the child's table comes after ours
+    subprocess.run([*args, *(["--quick"] if quick else [])], check=True,
+                   env=_server_env(), preexec_fn=_pin_to(_CLIENT_CPU))
+
+
 def main(quick: bool = False) -> None:
     """Print the service benchmark tables."""
     _encodings()
+    _machine()
     _round_trips(quick)
+    _pinned_round_trips(quick)
     _throughput(quick)
 
 
 if __name__ == "__main__":
-    main(quick="--quick" in sys.argv)
+    if "--pinned-round-trips" in sys.argv:
+        _round_trips("--quick" in sys.argv, server_cpu=_SERVER_CPU)
+    else:
+        main(quick="--quick" in sys.argv)
