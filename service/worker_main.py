@@ -47,7 +47,12 @@ def read_frame(fd: int) -> Any:
 
 def main(argv: list[str]) -> int:
     """Serve request frames until EOF or a ``None`` frame."""
+    # The server owns its workers: a Ctrl-C or a SIGTERM sent to the whole process group
+    # (a terminal, a service manager) stops the server, which drains and stops them; were
+    # they to die first, it would replace them on its way out. They exit on their pipe's
+    # EOF when the server goes, however it goes.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     out = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)  # stray prints must not corrupt the frame stream
     from promplan.service.dispatch import serve_request

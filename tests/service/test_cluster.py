@@ -186,3 +186,29 @@ def test_shutdown_leaves_no_process_behind() -> None:
     assert server.stop() == 0
     assert zh.wait_for(lambda: not any(zh.pid_alive(p) for p in workers), 10)
     assert any("stopped" in line for line in server.lines)
+
+
+def test_sigterm_to_the_process_group_stops_server_and_workers_cleanly() -> None:
+    """A service manager or a terminal signals the whole group: the server drains and
+    stops its workers (they ignore the signal), none is replaced on the way out."""
+    port = zh.free_port()
+    server = zh.start_server(listen=[zh.endpoint(port)], workers=2, new_session=True)
+    workers = zh.children(server.popen.pid)
+    assert len(workers) == 2
+    os.killpg(server.popen.pid, signal.SIGTERM)
+    assert server.popen.wait(20) == 0
+    assert zh.wait_for(lambda: not any(zh.pid_alive(p) for p in workers), 10)
+    server.stop()
+    assert any("stopped" in line for line in server.lines)
+    assert not [line for line in server.lines if "replaced" in line], server.lines
+
+
+def test_workers_exit_when_their_server_is_killed() -> None:
+    port = zh.free_port()
+    server = zh.start_server(listen=[zh.endpoint(port)], workers=2)
+    workers = zh.children(server.popen.pid)
+    assert len(workers) == 2
+    server.popen.kill()  # no shutdown at all: the workers see their pipe close
+    server.popen.wait(10)
+    assert zh.wait_for(lambda: not any(zh.pid_alive(p) for p in workers), 10)
+    server.stop()

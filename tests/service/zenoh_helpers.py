@@ -39,10 +39,11 @@ def env() -> dict[str, str]:
 class Proc:
     """A promplan subprocess whose stderr is collected; ready when a line says so."""
 
-    def __init__(self, args: Sequence[str], ready: str = "ready", timeout: float = 60) -> None:
+    def __init__(self, args: Sequence[str], ready: str = "ready", timeout: float = 60,
+                 new_session: bool = False) -> None:
         self.popen = subprocess.Popen([sys.executable, "-m", "promplan", *args],
                                       stderr=subprocess.PIPE, stdout=subprocess.PIPE,
-                                      env=env(), text=True)
+                                      env=env(), text=True, start_new_session=new_session)
         self.lines: list[str] = []
         self._ready = threading.Event()
         self._ready_text = ready
@@ -80,13 +81,14 @@ class Proc:
 
 
 def start_server(*, listen: Sequence[str] = (), connect: Sequence[str] = (),
-                 workers: int = 2, extra: Sequence[str] = ()) -> Proc:
+                 workers: int = 2, extra: Sequence[str] = (),
+                 new_session: bool = False) -> Proc:
     args = ["serve", "--workers", str(workers)]
     for ep in listen:
         args += ["--listen", ep]
     for ep in connect:
         args += ["--connect", ep]
-    return Proc([*args, *extra])
+    return Proc([*args, *extra], new_session=new_session)
 
 
 def start_router(port: int, config: Path | None = None) -> Proc:
