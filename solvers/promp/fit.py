@@ -87,8 +87,11 @@ class FitResult(NamedTuple):
     demo_weights : (N, d N_f) array
         Per-demo weight estimates (ridge: w_j; EM: posterior means mu_j).
     log_likelihood : tuple of float
-        EM: the objective L before each update and after the last one (nats);
-        ridge: L of the returned model (one entry).
+        EM: the objective L before each update, the last entry the L of the
+        returned model (after its covariance floor, which can lower it a little:
+        13.5 of 15,312 nats for 30 demos of 2 DoFs x 50 steps and 10 basis
+        functions; ``cov_floor=0`` leaves it unchanged) (nats); ridge: L of the
+        returned model (one entry).
     n_iter : int
         EM iterations run (0 for ridge).
     converged : bool
@@ -438,9 +441,11 @@ def fit_promp(
         cov = floor_cov(cov_new, 0.0, cov_floor_abs * scale)
         noise = _floor_noise(scatter / float(st.weights @ st.n_steps), noise_level)
     else:
-        w, _, ll = _e_step(st, mu, cov, noise)  # posteriors under the returned params
-        history.append(ll)
+        history.append(0.0)  # (replaced below: L of the returned parameters)
+    # the returned model has the floored covariance: its posteriors and its L (the floor
+    # can lower L a little: it is the price of a prior exact conditioning can use)
     cov = floor(cov)
+    w, _, history[-1] = _e_step(st, mu, cov, noise)
     promp = ProMP._trusted(basis, d, mu, cov, _freeze_copy(noise), None, None, duration)
     freeze(w)
     return FitResult(promp, w, tuple(history), n_iter, converged)

@@ -68,11 +68,36 @@ def test_em_never_decreases_likelihood_and_improves_on_ridge() -> None:
     assert ll[-1] > ll[0]
     st = demo_statistics(demos, basis)
     p = res.promp
-    # the reported objective is the one of the returned parameters (up to the final floor)
+    # the reported objective is the one of the returned parameters
     np.testing.assert_allclose(log_likelihood(st, p.mean, p.cov, p.noise_cov), ll[-1],
-                               rtol=1e-6)
+                               rtol=1e-12)
     np.linalg.cholesky(p.cov)
     np.linalg.cholesky(p.noise_cov)
+
+
+@pytest.mark.parametrize("cov_floor", [1e-6, 0.0])
+def test_em_reports_the_likelihood_and_posteriors_of_the_returned_floored_model(
+        cov_floor: float) -> None:
+    """The floor lifts small eigenvalues of the returned covariance after EM: the last
+    reported L and the demo weights are those of the returned model, not of the
+    unfloored last iterate (they were off by 13.5 nats here)."""
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 1, 50)
+    demos = [np.stack([rng.normal(1, .2) * np.sin(2 * t), rng.normal() * t], 1)
+             + 1e-3 * rng.normal(size=(50, 2)) for _ in range(30)]
+    res = fit_promp(demos, 10, method="em", cov_floor=cov_floor)
+    p = res.promp
+    st = demo_statistics(demos, p.basis)
+    np.testing.assert_allclose(log_likelihood(st, p.mean, p.cov, p.noise_cov),
+                               res.log_likelihood[-1], rtol=1e-12)
+    # demo weights: posterior means under the returned parameters (the E-step's mu_j)
+    g = p.basis(t)
+    psi = np.kron(np.eye(2), g)  # (2 n, 2 N_f), rows DoF-major
+    noise = np.kron(p.noise_cov, np.eye(50))
+    gain = p.cov @ psi.T @ np.linalg.inv(psi @ p.cov @ psi.T + noise)
+    y = demos[3].T.ravel()
+    np.testing.assert_allclose(res.demo_weights[3], p.mean + gain @ (y - psi @ p.mean),
+                               rtol=1e-6, atol=1e-8)
 
 
 @pytest.mark.parametrize("method", ["ridge", "em"])

@@ -111,8 +111,10 @@ def assert_valid(res: FitResult) -> None:
     assert np.all(np.isfinite(res.log_likelihood)) and res.converged
     # noise-free data put Sigma_y at its floor (1e-10 of the mean square), where L's
     # quadratic term computed from sufficient statistics has a round-off of about
-    # eps / 1e-10 = 1e-6 per value: L may only drop by that much
-    assert np.all(np.diff(res.log_likelihood) >= -1e-6 * abs(res.log_likelihood[-1]))
+    # eps / 1e-10 = 1e-6 per value: over the EM iterates L may only drop by that much
+    # (the last entry is the returned model's L, after the covariance floor)
+    iterates = np.array(res.log_likelihood[:-1])  # (empty for ridge: one entry)
+    assert np.all(np.diff(iterates) >= -1e-6 * np.abs(iterates[1:]))
 
 
 @pytest.mark.parametrize("method", ["ridge", "em"])
