@@ -45,11 +45,11 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.signal as sps
 
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
+from promplan.solvers.linalg import solve_normal_equations
 from promplan.solvers.records import check_record
 from promplan.validation import (
     FloatArray,
@@ -260,7 +260,9 @@ class DMP:
             Gains; defaults beta_z = alpha_z / 4 (critical damping) and
             alpha_x = ln(100) (the phase reaches 0.01 at t = tau).
         ridge : float
-            Ridge regulariser of the least-squares weight fit (>= 0).
+            Ridge regulariser of the least-squares weight fit (>= 0), relative to the
+            mean diagonal of the features' Gram matrix; 0 is plain least squares (the
+            least-norm solution when there are fewer samples than basis functions).
         goal_scaling, amplitude_eps, max_goal_scale
             See the module docstring.
 
@@ -287,9 +289,13 @@ class DMP:
         proto = cls(d, basis, np.zeros(d * basis.n_basis), yy[0], yy[-1], az, bz, ax, tau,
                     goal_scaling, span, amplitude_eps, max_goal_scale, yy.shape[0])
         a = proto._features(phase)
-        gram = a.T @ a
-        gram += (ridge * max(float(np.trace(gram)) / gram.shape[0], 1e-300)) * np.eye(len(gram))
-        w = sla.solve(gram, a.T @ f, assume_a="pos", check_finite=False)  # (N_f, d)
+        if ridge == 0.0:  # plain least squares, least-norm when underdetermined
+            w = np.linalg.lstsq(a, f, rcond=None)[0]  # (N_f, d)
+        else:
+            gram = a.T @ a
+            gram += (ridge * max(float(np.trace(gram)) / gram.shape[0], 1e-300)
+                     ) * np.eye(len(gram))
+            w = solve_normal_equations(gram, a.T @ f)  # (N_f, d)
         return proto.with_weights(w.T.reshape(-1))
 
     def with_weights(self, w: Any) -> DMP:

@@ -23,6 +23,7 @@ __all__ = [
     "floor_covariance",
     "gaussian_kl",
     "logdet_from_cholesky",
+    "solve_normal_equations",
     "symmetrize",
 ]
 
@@ -95,6 +96,30 @@ def cholesky(a: FloatArray, *, max_tries: int = 8, base_jitter: float = 1e-12) -
         if info == 0:
             return Cholesky(np.asarray(L), jitter)
     raise SolverError(f"matrix of size {n} is not positive definite (jitter up to {jitter:.3g})")
+
+
+def solve_normal_equations(gram: FloatArray, rhs: FloatArray) -> FloatArray:
+    """Solve the normal equations ``G^T G x = G^T y`` given ``gram = G^T G`` (+ a ridge).
+
+    Cholesky when ``gram`` is positive definite; otherwise (no ridge and fewer
+    independent samples than unknowns) the minimum-norm least-squares solution
+    ``x = G^+ y``, which is ``gram^+ rhs`` because ``rhs`` lies in the range of ``gram``
+    (as ``numpy.linalg.pinv`` regression gives).
+
+    Parameters
+    ----------
+    gram : (n, n) array, symmetric positive semi-definite
+    rhs : (n,) or (n, k) array
+
+    Returns
+    -------
+    x : (n,) or (n, k) array
+    """
+    chol, info = _potrf(gram, lower=1, clean=1)
+    if info == 0:
+        return Cholesky(np.asarray(chol), 0.0).solve(np.asarray(rhs, dtype=float))
+    x, *_ = sla.lstsq(symmetrize(gram), rhs, check_finite=False)
+    return np.asarray(x)
 
 
 def logdet_from_cholesky(L: FloatArray) -> float:

@@ -53,7 +53,12 @@ import scipy.linalg as sla
 from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
-from promplan.solvers.linalg import cholesky, floor_covariance, symmetrize
+from promplan.solvers.linalg import (
+    cholesky,
+    floor_covariance,
+    solve_normal_equations,
+    symmetrize,
+)
 from promplan.solvers.promp.floors import floor_cov, weighted_mean_square
 from promplan.solvers.promp.model import ProMP
 from promplan.validation import (
@@ -298,10 +303,8 @@ def _fit_ridge(st: DemoStatistics, ridge: float, noise_level: float,
     w = np.empty((n, d * nf))
     scatter = np.zeros((d, d))
     for gtg, idx in zip(st.gtg, st.members, strict=True):
-        a = gtg + ridge * np.eye(nf)
-        f = sla.cho_factor(a, lower=True, check_finite=False)
-        sol = sla.cho_solve(f, st.gty[idx].transpose(1, 0, 2).reshape(nf, -1),
-                            check_finite=False)  # (N_f, N_g d)
+        sol = solve_normal_equations(  # (N_f, N_g d); ridge 0: least-norm if singular
+            gtg + ridge * np.eye(nf), st.gty[idx].transpose(1, 0, 2).reshape(nf, -1))
         wmat = sol.reshape(nf, len(idx), d).transpose(1, 2, 0)  # (N_g, d, N_f)
         w[idx] = wmat.reshape(len(idx), -1)
         rr = _residual_scatter(st, idx, gtg, wmat)
@@ -348,7 +351,8 @@ def fit_promp(
     duration : float
         Duration T [s] stored in the ProMP (for velocities).
     ridge : float
-        lambda of the per-demo ridge regression (>= 0).
+        lambda of the per-demo ridge regression (>= 0); 0 with fewer samples than
+        basis functions gives the least-norm weights (``pinv(G) Y``).
     cov_floor, cov_floor_abs : float
         Eigenvalue floor of the returned weight covariance relative to its mean
         eigenvalue / to the data's mean square per DoF :func:`data_scale` (module

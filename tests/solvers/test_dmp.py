@@ -220,3 +220,15 @@ def test_default_rollout_uses_the_demo_sampling() -> None:
     assert dmp.n_steps == 137 and r.y.shape == (137, 2)
     np.testing.assert_allclose(r.t, t, atol=1e-12)
     assert DMP.from_dict(dmp.to_dict()).n_steps == 137
+
+
+def test_ridge_zero_with_fewer_samples_than_basis_functions_gives_least_norm_weights() -> None:
+    # ridge=0 is allowed; a singular Gram matrix used to raise numpy's LinAlgError
+    t = np.linspace(0, 1, 5)
+    y = np.random.default_rng(0).normal(size=(5, 1))
+    dmp = DMP.fit(y, t, 30, ridge=0.0)
+    phase, f = dmp.compute_forcing_term(t, y)
+    a = dmp.forcing_features(phase)
+    np.testing.assert_allclose(dmp.weights, np.linalg.lstsq(a, f, rcond=None)[0].T.ravel(),
+                               rtol=1e-8, atol=1e-10 * np.abs(dmp.weights).max())
+    np.testing.assert_allclose(a @ dmp.weights, f.ravel(), atol=1e-8 * np.abs(f).max())

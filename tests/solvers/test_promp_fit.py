@@ -208,3 +208,16 @@ def test_information_form_e_step_equals_covariance_form() -> None:
         np.testing.assert_allclose(means[j], mu + gain @ (y.ravel() - psi @ mu), atol=1e-9)
         group = next(i for i, m in enumerate(st.members) if j in m)
         np.testing.assert_allclose(posts[group], cov - gain @ psi @ cov, atol=1e-9)
+
+
+@pytest.mark.parametrize("method", ["ridge", "em"])
+def test_ridge_zero_with_fewer_samples_than_basis_functions_is_least_norm(method: str) -> None:
+    # ridge=0 is allowed; a singular G^T G used to raise numpy's LinAlgError
+    y = np.random.default_rng(0).normal(size=(5, 2))
+    res = fit_promp([y], 10, ridge=0.0, method=method)
+    g = GaussianBasis(10)(np.linspace(0, 1, 5))
+    if method == "ridge":
+        np.testing.assert_allclose(res.demo_weights[0].reshape(2, 10),
+                                   (np.linalg.pinv(g) @ y).T, atol=1e-10)
+    np.linalg.cholesky(res.promp.cov)
+    assert np.all(np.isfinite(res.log_likelihood))
