@@ -91,6 +91,8 @@ def as_array(
         If the value is not numeric, has the wrong shape, or holds NaN/inf.
     """
     try:
+        if value is None:  # numpy would make it a NaN
+            raise TypeError("None")
         arr: FloatArray = (
             np.array(value, dtype=dtype, copy=True) if copy else np.asarray(value, dtype=dtype)
         )

@@ -200,8 +200,11 @@ def fit_contextual_promp(
         Bad demos (see fit_promp), contexts of the wrong shape or non-finite,
         negative regularisers.
     """
+    if isinstance(demos, (str, bytes)) or not isinstance(demos, (Sequence, np.ndarray)):
+        raise InvalidInputError("demos", "a sequence of (n_j, d) arrays or an (N, n, d) "
+                                "array", describe(demos))
     n_demos = len(demos)
-    raw = np.asarray(contexts, dtype=float) if not isinstance(contexts, np.ndarray) else contexts
+    raw = as_array("contexts", contexts)
     if raw.ndim == 1:
         raw = raw[:, None]
     s = as_array("contexts", raw, (n_demos, None))

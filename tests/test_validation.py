@@ -32,3 +32,10 @@ def test_scalar_checks() -> None:
         check_int("n", 2.5)
     with pytest.raises(InvalidInputError, match="'a', 'b'"):
         check_choice("mode", "c", ["a", "b"])
+
+
+def test_as_array_refuses_none_instead_of_making_it_nan() -> None:
+    with pytest.raises(InvalidInputError, match="x: expected a numeric array, got None"):
+        as_array("x", None)
+    with pytest.raises(InvalidInputError, match="got None"):
+        as_array("x", None, finite=False)

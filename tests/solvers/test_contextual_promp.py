@@ -97,6 +97,12 @@ def test_bad_contextual_input_is_rejected() -> None:
         fit_contextual_promp(demos, np.full(5, np.nan), 5)
     with pytest.raises(InvalidInputError, match="demos"):
         fit_contextual_promp([], np.zeros((0, 1)), 5)
+    for bad_demos in (5, None, "abc"):  # raw TypeErrors / a 3-demo string before
+        with pytest.raises(InvalidInputError, match="demos: expected a sequence"):
+            fit_contextual_promp(bad_demos, [1.0], 5)
+    for bad_contexts, got in (("x", "got 'x'"), (None, "got None")):
+        with pytest.raises(InvalidInputError, match=f"contexts: expected a numeric .*{got}"):
+            fit_contextual_promp(demos, bad_contexts, 5)
     with pytest.raises(InvalidInputError, match="context_reg"):
         fit_contextual_promp(demos, np.zeros(5), 5, context_reg=-1.0)
     m = fit_contextual_promp(demos, rng.standard_normal((5, 2)), 5).model
