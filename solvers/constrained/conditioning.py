@@ -232,7 +232,9 @@ def condition_constrained(
         mean, cov, _ = condition_task_via_points(mean, cov, task, deadline=deadline)
         cond = promp.with_params(mean, cov)
         nls = (*nls, task)
-    factor = whitening_factor(cov)
+    # Directions at the round-off level of the conditioning (relative to the prior's
+    # variance, not to what is left of it) are dropped.
+    factor = whitening_factor(cov, reference=float(np.linalg.eigvalsh(promp.cov)[-1]))
     blocks = [*via_point_blocks(promp, joint_vps)]
     if lims is not None:
         blocks += limit_blocks(promp, lims, phase)

@@ -34,19 +34,38 @@ __all__ = [
 ]
 
 
-def whitening_factor(cov: FloatArray, rel_tol: float = 1e-12) -> FloatArray:
+def whitening_factor(cov: FloatArray, rel_tol: float = 1e-10,
+                     reference: float | None = None) -> FloatArray:
     """Square root ``L (M, r)`` of a PSD covariance with ``L L^T = cov``, dropping the
-    directions whose variance is below ``rel_tol`` times the largest.
+    directions whose variance is at the round-off level.
 
     Exact conditioning (via-points) leaves directions of zero variance; a Cholesky with
     jitter would keep them at sqrt(jitter), and the whitened QP would then amplify
     round-off along them. Here they are removed: the mean cannot move along a direction
     of zero variance (the KL objective is infinite there), and a constraint that needs
     it becomes a "fixed" row checked as it stands.
+
+    Parameters
+    ----------
+    cov : (M, M) array
+        Sigma' (the conditioned covariance).
+    rel_tol : float
+        Eigenvalues below ``rel_tol * max(top, reference)`` are dropped (top: the
+        largest eigenvalue of ``cov``).
+    reference : float, optional
+        The variance scale at which ``cov`` was *computed*: the largest eigenvalue of
+        the prior before conditioning. ``Sigma' = Sigma - K H Sigma`` carries round-off
+        of order ``eps |Sigma|`` times the conditioning's amplification (measured up
+        to ``1e-12 |Sigma|`` with 10 exact via-points on 10 basis functions), whatever
+        is left of ``Sigma'``: after many via-points Sigma''s own largest eigenvalue
+        can be the fit's floor (``1e-8``), and a cut relative to it alone keeps
+        round-off directions (QA: 7 exact via-points gave "solver_failed").
+        None: relative to ``top`` only.
     """
     vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
     top = float(vals[-1]) if vals.size else 0.0
-    keep = vals > rel_tol * max(top, 1e-300)
+    level = max(top, 0.0 if reference is None else float(reference))
+    keep = vals > rel_tol * max(level, 1e-300)
     return np.asarray(vecs[:, keep] * np.sqrt(vals[keep]))
 
 
@@ -69,6 +88,11 @@ class ConstraintBlock(NamedTuple):
         The DoF (limits, via-points) or the pair index (clearance) of each row.
     chance : bool
         Tighten by ``kappa |a^T L|`` when the problem has an alpha.
+    conditioned : bool
+        The covariance was conditioned exactly on these rows (exact via-points):
+        ``A Sigma' = 0``, so ``A L = 0`` and the rows are "fixed" in the whitened QP
+        (checked as they stand at mu', which meets them); what a computed ``A L``
+        holds is round-off, which the QP would otherwise treat as directions.
     """
 
     name: str
@@ -78,6 +102,7 @@ class ConstraintBlock(NamedTuple):
     phase: FloatArray
     item: np.ndarray
     chance: bool = True
+    conditioned: bool = False
 
     @property
     def n_rows(self) -> int:

@@ -84,7 +84,8 @@ class WhitenedQP(NamedTuple):
 
     @staticmethod
     def from_rows(C: FloatArray, lo: FloatArray, hi: FloatArray,
-                  reference: FloatArray | None = None) -> WhitenedQP:
+                  reference: FloatArray | None = None,
+                  fixed: np.ndarray | None = None) -> WhitenedQP:
         """Normalise rows ``lo <= C z <= hi`` (rows the distribution cannot move are kept
         with scale 0 and checked as they stand).
 
@@ -95,8 +96,12 @@ class WhitenedQP(NamedTuple):
         widest direction's standard deviation): the round-off of a row that exact
         conditioning removed, e.g. the via-point itself, whatever the other rows of the
         call (rows of a block of via-points alone would otherwise be normalised noise).
+        Rows marked in ``fixed`` (m,) bool are fixed whatever their norm (rows the
+        covariance was conditioned on exactly: ``C = 0`` up to round-off).
         """
         norms = np.sqrt(np.einsum("ij,ij->i", C, C))
+        if fixed is not None:
+            norms = np.where(fixed, 0.0, norms)
         big = norms > 1e-6 * float(norms.max(initial=0.0))
         if reference is not None:
             big &= norms > 1e-9 * reference

@@ -107,7 +107,10 @@ def whiten_blocks(mean: FloatArray, L: FloatArray, blocks: Sequence[ConstraintBl
     # Rows' standard deviations against |a| times the widest direction's (for
     # whitening_factor's L, the largest column norm is sqrt of the largest eigenvalue).
     widest = float(np.sqrt(np.einsum("ij,ij->j", L, L)).max(initial=0.0))
-    return WhitenedQP.from_rows(C, lo, hi, np.sqrt(np.einsum("ij,ij->i", A, A)) * widest)
+    # Rows Sigma' was conditioned on exactly (A L = 0 but for round-off) are fixed.
+    conditioned = np.concatenate([np.full(b.n_rows, b.conditioned) for b in blocks])
+    return WhitenedQP.from_rows(C, lo, hi, np.sqrt(np.einsum("ij,ij->i", A, A)) * widest,
+                                fixed=conditioned)
 
 
 def _nonlinear_blocks(problem: ConstrainedProblem, v: FloatArray,

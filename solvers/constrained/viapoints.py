@@ -39,6 +39,10 @@ def via_point_blocks(promp: Any, observations: Sequence[Any]) -> list[Constraint
     promp : ProMP
     observations : sequence of Observation
         Already validated; noisy ones are skipped (soft via-points are conditioned on).
+
+    The blocks are marked ``conditioned``: the ProMP they go with must be conditioned
+    on the same observations (``promp.condition(observations)``), which leaves no
+    variance along their rows, so the whitened QP keeps them as fixed rows.
     """
     from promplan.solvers.promp import stack_observations
 
@@ -51,7 +55,8 @@ def via_point_blocks(promp: Any, observations: Sequence[Any]) -> list[Constraint
         y = st.y if promp.offset is None else st.y - st.H @ promp.offset
         dofs = np.arange(promp.n_dofs) if obs.dofs is None else np.asarray(obs.dofs)
         out.append(ConstraintBlock(f"via_point[{i}]", H, y.copy(), y.copy(),
-                                   np.full(y.shape[0], obs.phase), dofs, chance=False))
+                                   np.full(y.shape[0], obs.phase), dofs, chance=False,
+                                   conditioned=True))
     return out
 
 
