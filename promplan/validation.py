@@ -146,8 +146,8 @@ def check_range(
     if ok and high is not None:
         ok = x < high if high_open else x <= high
     if not ok:
-        lo_b = "(" if low_open else "["
-        hi_b = ")" if high_open else "]"
+        lo_b = "(" if low_open or low is None else "["  # (an infinite end is open:
+        hi_b = ")" if high_open or high is None else "]"  # the number must be finite)
         interval = (f"{lo_b}{'-inf' if low is None else low}, "
                     f"{'inf' if high is None else high}{hi_b}")
         raise InvalidInputError(name, f"a finite number in {interval}", repr(value))

@@ -39,3 +39,10 @@ def test_as_array_refuses_none_instead_of_making_it_nan() -> None:
         as_array("x", None)
     with pytest.raises(InvalidInputError, match="got None"):
         as_array("x", None, finite=False)
+
+
+def test_check_range_message_gives_infinite_ends_open() -> None:
+    with pytest.raises(InvalidInputError, match=r"a finite number in \(0.0, inf\), got inf"):
+        check_range("epsilon", float("inf"), low=0.0, low_open=True)
+    with pytest.raises(InvalidInputError, match=r"in \(-inf, 1.0\], got 2.0"):
+        check_range("x", 2.0, high=1.0)
