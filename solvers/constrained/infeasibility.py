@@ -97,13 +97,15 @@ def conditioned_directions(equality_rows: FloatArray, basis: FloatArray,
 
 
 def _one_sided(qp: WhitenedQP, idx: np.ndarray, coordinates: FloatArray | None,
-               tolerance: float) -> tuple[FloatArray, FloatArray, np.ndarray, np.ndarray]:
+               tolerance: float | FloatArray
+               ) -> tuple[FloatArray, FloatArray, np.ndarray, np.ndarray]:
     """Rows ``idx`` as normalised one-sided rows ``G u <= h``.
 
     Returns G (k, n), h (k,), the row of each one-sided row and its side (+1 upper,
-    -1 lower). Every row is relaxed by ``tolerance`` (its units) so that round-off is
-    not reported as a conflict; a row that nothing can move (zero coefficients) is
-    kept as it stands and is a conflict on its own when violated.
+    -1 lower). Every row is relaxed by ``tolerance`` (its units; a scalar or one per
+    row of ``qp``) so that round-off is not reported as a conflict; a row that nothing
+    can move (zero coefficients) is kept as it stands and is a conflict on its own when
+    violated.
     """
     s = np.where(qp.scale[idx] > 0, qp.scale[idx], 1.0)
     # The whitened rows in their own units (0 when fixed), or the caller's coordinates.
@@ -112,7 +114,8 @@ def _one_sided(qp: WhitenedQP, idx: np.ndarray, coordinates: FloatArray | None,
     norms = np.sqrt(np.einsum("ij,ij->i", X, X))
     norms = np.where(norms > 0, norms, 1.0)
     X = X / norms[:, None]
-    lo, hi, tol = lo / norms, hi / norms, tolerance / norms
+    relax = np.broadcast_to(np.asarray(tolerance, dtype=float), qp.lo.shape)[idx]
+    lo, hi, tol = lo / norms, hi / norms, relax / norms
     up = np.flatnonzero(np.isfinite(hi))
     dn = np.flatnonzero(np.isfinite(lo))
     G = np.vstack([X[up], -X[dn]])
@@ -186,7 +189,8 @@ def _irreducible_support(G: FloatArray, h: FloatArray, y: FloatArray, radius: fl
 
 
 def find_conflicting_rows(qp: WhitenedQP, rows: np.ndarray | None = None,
-                          tolerance: float = 1e-7, coordinates: FloatArray | None = None,
+                          tolerance: float | FloatArray = 1e-7,
+                          coordinates: FloatArray | None = None,
                           radius: float = BOX_FACTOR) -> list[tuple[int, str, float]]:
     """Rows of an infeasible QP that conflict, from an irreducible Farkas certificate.
 
@@ -196,7 +200,7 @@ def find_conflicting_rows(qp: WhitenedQP, rows: np.ndarray | None = None,
         ``lo <= C z <= hi`` (m rows).
     rows : (m,) bool array, optional
         Candidate rows (default: all).
-    tolerance : float
+    tolerance : float or (m,) array
         Violation that counts (rows are feasible within it), in the rows' units.
     coordinates : (m, n) array, optional
         The rows in other coordinates, in their own units (the bounds are the QP's,
@@ -277,7 +281,12 @@ def find_conflicts(qp: WhitenedQP, blocks: Sequence[ConstraintBlock], factor: Fl
     factor : (M, r) array
         L with ``L L^T = Sigma'``.
     tolerance : float
-        Violation that counts, in the rows' units.
+        Violation that counts, in the rows' units (the SQP's feasibility tolerance, the
+        one its fixed-row check uses). Equalities conditioned away are relaxed only by
+        what the conditioned mean misses them by (twice that, at most ``tolerance``):
+        the mean meets them to round-off, and relaxing them by ``tolerance`` too would
+        let a limit that a via-point exceeds by between one and two tolerances go
+        without a certificate (QA: "solver_failed", or the limit reported alone).
     candidates : (m,) bool array, optional
         Rows to look among first (the QP's final working set, which was infeasible
         on its own; fixed rows and equalities are added): a far smaller LP. All rows
@@ -301,6 +310,9 @@ def find_conflicts(qp: WhitenedQP, blocks: Sequence[ConstraintBlock], factor: Fl
     # Equalities with no variance left (fixed rows of the QP): conditioned away.
     pinned = np.flatnonzero(equal & fixed)
     radius = BOX_FACTOR * max(1.0, float(scale))
+    # For fixed rows qp.lo, qp.hi are unscaled: lo - a^T mu' (the mean's residual).
+    relax = np.full(qp.lo.shape, float(tolerance))
+    relax[pinned] = np.minimum(tolerance, 2.0 * np.abs(qp.lo[pinned]) + 1e-12)
     coordinates: list[FloatArray | None] = [None]
     if pinned.size:
         U = range_basis(factor)
@@ -322,7 +334,7 @@ def find_conflicts(qp: WhitenedQP, blocks: Sequence[ConstraintBlock], factor: Fl
         subsets.insert(0, first)
     for coords in coordinates:
         for subset in subsets:
-            rows = find_conflicting_rows(qp, subset, tolerance, coords, radius)
+            rows = find_conflicting_rows(qp, subset, relax, coords, radius)
             if rows:
                 return conflicts_from_rows(rows, blocks)
     return ()

@@ -32,7 +32,11 @@ import scipy.sparse as sp
 from promplan.errors import SolverError
 from promplan.validation import FloatArray
 
-__all__ = ["QPOptions", "WhitenedQP", "WhitenedSolution", "solve_whitened_qp"]
+__all__ = ["FIXED_VIOLATED", "QPOptions", "WhitenedQP", "WhitenedSolution",
+           "solve_whitened_qp"]
+
+FIXED_VIOLATED = "constraints violated where the distribution has no variance"
+"""Message of a :class:`WhitenedSolution` infeasible because a fixed row is violated."""
 
 
 class QPOptions(NamedTuple):
@@ -258,6 +262,7 @@ def solve_whitened_qp(
     working: np.ndarray | None = None,
     box: tuple[FloatArray, FloatArray] | None = None,
     options: QPOptions | None = None,
+    fixed_tolerance: float | None = None,
 ) -> WhitenedSolution:
     """Solve ``minimise 1/2 |z|^2  s.t.  lo <= C z <= hi`` by a working set of rows.
 
@@ -272,6 +277,14 @@ def solve_whitened_qp(
     box : ((M,), (M,)) arrays, optional
         Bounds on z (the SQP's trust region).
     options : QPOptions
+    fixed_tolerance : float, optional
+        Allowed violation of a fixed row (scale 0: no solve can change it) [its units];
+        default ``options.tolerance``. The SQP passes its feasibility tolerance, the one
+        its final check and the infeasibility certificate
+        (:func:`~promplan.solvers.constrained.infeasibility.find_conflicts`) use: a
+        fixed row is then "infeasible" exactly when it violates the constraint beyond
+        what a "solved" result may (QA: a via-point 2e-7 above a limit was
+        "solver_failed" between the QP's 1e-7 and the certificate's 1e-6).
 
     Returns
     -------
@@ -286,11 +299,10 @@ def solve_whitened_qp(
     # Rows z cannot move must hold as they are.
     fixed = qp.scale == 0
     if fixed.any():
-        bad = fixed & ((qp.lo > tol) | (qp.hi < -tol))
+        ftol = tol if fixed_tolerance is None else fixed_tolerance
+        bad = fixed & ((qp.lo > ftol) | (qp.hi < -ftol))
         if bad.any():
-            return WhitenedSolution("infeasible", z, bad, np.zeros(m, bool), 0,
-                                    "constraints violated where the distribution has no "
-                                    "variance")
+            return WhitenedSolution("infeasible", z, bad, np.zeros(m, bool), 0, FIXED_VIOLATED)
     r = qp.C @ z
     slack = np.minimum(r - qp.lo, qp.hi - r)
     work = (~fixed) & ((slack < options.margin) | (qp.lo == qp.hi))

@@ -24,7 +24,12 @@ import numpy as np
 from promplan.deadline import Deadline, check_deadline
 from promplan.solvers.constrained.infeasibility import find_conflicts
 from promplan.solvers.constrained.problem import ConstrainedProblem, ConstraintBlock
-from promplan.solvers.constrained.qp import QPOptions, WhitenedQP, solve_whitened_qp
+from promplan.solvers.constrained.qp import (
+    FIXED_VIOLATED,
+    QPOptions,
+    WhitenedQP,
+    solve_whitened_qp,
+)
 from promplan.solvers.constrained.result import Conflict, Residuals, WarmStart
 from promplan.validation import FloatArray
 
@@ -215,18 +220,28 @@ def solve_constrained_problem(
         qp = WhitenedQP(*(np.concatenate([a, b]) for a, b in zip(linear, nl_qp, strict=True)))
         working = np.concatenate([work_lin, np.ones(nl_qp.C.shape[0], bool)])
         box = (z - radius, z + radius) if has_nl else None
-        sol = solve_whitened_qp(qp, z0=z, working=working, box=box, options=qp_opts)
+        sol = solve_whitened_qp(qp, z0=z, working=working, box=box, options=qp_opts,
+                                fixed_tolerance=tol)
         qp_solves += sol.rounds
         if sol.status != "solved" and box is not None:
-            sol = solve_whitened_qp(qp, z0=z, working=working, options=qp_opts)
+            sol = solve_whitened_qp(qp, z0=z, working=working, options=qp_opts,
+                                    fixed_tolerance=tol)
             qp_solves += sol.rounds
         if sol.status != "solved":
             # Infeasible for sure only with a Farkas certificate (solvers also stop on
             # "insufficient progress" for nearly infeasible problems).
             # The equalities conditioned away (exact via-points) take part in it.
-            conflicts = find_conflicts(qp, [*problem.blocks, *nl_blocks], L, tolerance=tol,
-                                       candidates=sol.working,
-                                       scale=float(np.abs(problem.mean).max(initial=0.0)))
+            all_blocks = [*problem.blocks, *nl_blocks]
+            size = float(np.abs(problem.mean).max(initial=0.0))
+            conflicts = find_conflicts(qp, all_blocks, L, tolerance=tol,
+                                       candidates=sol.working, scale=size)
+            if not conflicts and sol.message == FIXED_VIOLATED:
+                # A fixed row off by just over tol: the LP cannot resolve a margin of
+                # round-off size. The only point that row admits violates it by more
+                # than a solved result may, so a certificate of the rows relaxed by
+                # tol / 2 (a proof that the exact rows cannot hold) is the answer.
+                conflicts = find_conflicts(qp, all_blocks, L, tolerance=0.5 * tol,
+                                           candidates=sol.working, scale=size)
             if conflicts:
                 status, message = "infeasible", sol.message or "constraints conflict"
                 if has_nl:
