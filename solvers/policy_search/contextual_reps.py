@@ -15,16 +15,29 @@ only the eta part, written with A_i = R_i - R_max, which is the episodic special
 
 so at the solution the weighted feature mean matches the empirical one and the sample KL
 equals epsilon. The solver centres the features (which removes the ``theta^T phi_bar``
-term and makes a constant feature drop out), whitens them by an SVD (collinear features
-are dropped, theta is returned as the minimum-norm solution), standardises the returns
-and runs Newton's method with Armijo backtracking on the convex dual in
-``(eta, theta)``, keeping eta > 0.
+term), drops every feature column that does not vary (its centred spread at round-off
+level of its own magnitude: the constant feature, a context that is constant over the
+batch), standardises the others and whitens them by an SVD (collinear features are
+dropped, theta is returned as the minimum-norm solution), so the weights do not depend
+on the units of the contexts. It standardises the returns and runs Newton's method
+with Armijo backtracking on the convex dual in ``(eta, theta)``, keeping eta > 0.
+
+Near eta = 0 (see :mod:`.contextual_limit`): when the iteration heads to eta -> 0 (or
+stalls) the eta -> 0 limit is computed, the linear program ``max sum p R`` subject to
+the feature constraint and p in the simplex (HiGHS). If its minimum-KL optimum has
+``KL <= epsilon`` the KL bound is inactive and that optimum is the solution (status
+``"greedy"``, eta = 0, sample KL <= epsilon, theta an LP dual solution); otherwise
+eta > 0 and the dual is solved by Brent's method in ``log eta`` with an inner Newton
+solve for theta (status ``"optimal"``). If that temperature is too small to resolve
+(< 1e-12 of the return spread) the LP optimum is mixed with q until the KL equals
+epsilon (status ``"bound_mixed"``: feasible, within ``t (V_LP - E_q[R])`` of the
+optimum, t the mixing weight). Every result satisfies ``KL <= epsilon`` and the
+feature match.
 
 Degenerate input: NaN returns/contexts and epsilon <= 0 raise
 :class:`~promplan.errors.InvalidInputError`; one rollout or equal returns give uniform
-weights (status ``"single_rollout"`` / ``"returns_equal"``); if eta would have to go to
-0 (epsilon larger than the sample can realise) the iteration stops at the greedy limit
-with status ``"greedy"`` and the realised KL (< epsilon).
+weights (status ``"single_rollout"`` / ``"returns_equal"``); no varying feature makes
+the feature constraint trivial: the result is :func:`solve_reps`' (theta = 0).
 """
 
 from __future__ import annotations
@@ -34,7 +47,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from promplan.errors import ConvergenceError, InvalidInputError
+from promplan.errors import ConvergenceError, InvalidInputError, NoSolutionFound
 from promplan.solvers.policy_search._common import (
     check_epsilon,
     check_log_base,
@@ -46,6 +59,12 @@ from promplan.solvers.policy_search._common import (
     scaled_difference,
     softmax_from_log,
 )
+from promplan.solvers.policy_search.contextual_limit import (
+    greedy_limit,
+    mix_to_bound,
+    solve_nested,
+)
+from promplan.solvers.policy_search.reps import solve_reps
 from promplan.validation import FloatArray, as_array, check_choice, freeze
 
 __all__ = [
@@ -58,6 +77,8 @@ __all__ = [
 
 Features = str | Callable[[FloatArray], Any]
 FEATURES = ("linear", "quadratic")
+X_SMALL = 1e-6   # standardised temperature below which the eta -> 0 limit is checked
+NEWTON_CAP = 50  # joint-Newton iterations before the robust path (LP limit, nested)
 
 
 class ContextualRepsResult(NamedTuple):
@@ -82,10 +103,13 @@ class ContextualRepsResult(NamedTuple):
         ``sum_i p_i phi_i`` (equals ``feature_mean`` at the solution).
     dual_value : float
     gradient_norm : float
-        Max-norm of the gradient of the standardised dual at the solution.
+        Max-norm of the gradient of the standardised dual at the solution (for eta = 0:
+        of its feature part, the whitened feature-mean error).
     iterations : int
     status : str
-        ``"optimal"``, ``"greedy"``, ``"returns_equal"`` or ``"single_rollout"``.
+        ``"optimal"`` (KL = epsilon), ``"greedy"`` (eta = 0: the minimum-KL optimum of
+        the feature-constrained LP, KL <= epsilon), ``"bound_mixed"`` (see the module
+        docstring), ``"returns_equal"`` or ``"single_rollout"``.
     solver : str
     effective_sample_size : float
     """
@@ -134,13 +158,27 @@ def _features(contexts: Any, features: Features, n: int) -> FloatArray:
 
 
 def _whiten(phi: FloatArray, log_base: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Centred, q-orthonormal features Z (N, k') and the map ``theta = T theta_z``."""
+    """Centred, q-orthonormal features Z (N, k') and the map ``theta = T theta_z`` (k, k').
+
+    Invariant to the units of every feature column (the span of ``[1, a + b s]`` does
+    not depend on a, b): a column whose centred q-spread is at round-off level of its
+    own magnitude (``<= 1e3 eps |phi_j|_max``, e.g. the constant feature, or a context
+    that does not vary) is constant and dropped; the others are standardised to unit
+    q-spread before the SVD, whose rank test (``sv > 1e-10 sv_max``) is then unit free.
+    """
     q = np.exp(log_base)
     phi_bar = q @ phi
     c = phi - phi_bar
-    _, sv, vt = np.linalg.svd(c * np.sqrt(q)[:, None], full_matrices=False)
-    keep = sv > 1e-10 * max(float(sv[0]) if sv.size else 0.0, 1e-300)
-    t = vt[keep].T / sv[keep]
+    spread = np.sqrt(q @ (c * c))
+    size = np.max(np.abs(phi), axis=0) if phi.shape[0] else np.zeros(phi.shape[1])
+    varies = spread > 1e3 * np.finfo(float).eps * size
+    cs = c[:, varies] / spread[varies]
+    t = np.zeros((phi.shape[1], 0))
+    if cs.shape[1]:
+        _, sv, vt = np.linalg.svd(cs * np.sqrt(q)[:, None], full_matrices=False)
+        keep = sv > 1e-10 * float(sv[0])
+        t = np.zeros((phi.shape[1], int(keep.sum())))
+        t[varies] = (vt[keep].T / sv[keep]) / spread[varies][:, None]
     return c @ t, t, phi_bar
 
 
@@ -160,12 +198,17 @@ def _terms(x: float, th: FloatArray, r: FloatArray, z: FloatArray, lb: FloatArra
 
 def _newton(r: FloatArray, z: FloatArray, lb: FloatArray, eps: float, tol: float,
             max_iter: int) -> tuple[float, FloatArray, int, bool]:
+    """Joint damped Newton on the standardised dual; ``(x, theta_z, its, converged)``.
+
+    Not converged: the iteration cap, or x below ``X_SMALL`` (the optimum may be at
+    eta = 0, where the dual is not differentiable: the caller checks the LP limit).
+    """
     x = 1.0 / np.sqrt(2.0 * eps)
     th = np.zeros(z.shape[1])
     g, grad, hess, _ = _terms(x, th, r, z, lb, eps)
     for it in range(1, max_iter + 1):
         if np.max(np.abs(grad)) <= tol:
-            return x, th, it, False
+            return x, th, it, True
         k = hess.shape[0]
         try:
             step = -np.linalg.solve(hess + 1e-14 * np.eye(k), grad)
@@ -185,15 +228,13 @@ def _newton(r: FloatArray, z: FloatArray, lb: FloatArray, eps: float, tol: float
                 break
             if t < 1e-12:                 # round-off floor: no decrease is measurable
                 if np.max(np.abs(grad)) <= np.sqrt(tol):
-                    return x, th, it, False
+                    return x, th, it, True
                 break
             t *= 0.5
         x, th, g, grad, hess = x_new, th_new, g_new, grad_new, hess_new
-        if x < 1e-9:
-            return x, th, it, True
-    raise ConvergenceError(f"contextual REPS dual: gradient {np.max(np.abs(grad)):.3g} > "
-                           f"{tol:g} after {max_iter} iterations", max_iter,
-                           float(np.max(np.abs(grad))))
+        if x < X_SMALL or (t < 1e-6 and not tiny) or it >= NEWTON_CAP:
+            return x, th, it, False     # near eta = 0, or a poor Newton model: robust path
+    return x, th, max_iter, False
 
 
 def contextual_reps_dual(
@@ -276,23 +317,59 @@ def solve_contextual_reps(
                        0, status, solver, phi_bar)
     r_std = scaled_difference(r[used], float(np.max(r[used])), scale)
     z, tmap, _ = _whiten(phi[used], lb[used])
+    if z.shape[1] == 0:
+        # no feature varies over the used samples: the feature constraint is trivial
+        ep = solve_reps(r, eps, importance_weights=importance_weights, solver=solver, tol=tol,
+                        max_iter=max_iter)
+        return _result(ep.eta, np.zeros(k), ep.weights, phi, lb, eps, ep.dual_value,
+                       abs(ep.gradient), ep.iterations, ep.status, solver, phi_bar)
+    lbu = lb[used]
+    x0 = 1.0 / np.sqrt(2.0 * eps)
     if solver == "casadi":
         from promplan.solvers.policy_search.casadi_duals import casadi_contextual_dual
 
-        x, th_z, its = casadi_contextual_dual(r_std, z, lb[used], eps,
-                                              1.0 / np.sqrt(2.0 * eps), np.zeros(z.shape[1]))
-        greedy = x < 1e-7
+        ipopt_error: NoSolutionFound | None = None
+        try:
+            x, th_z, its = casadi_contextual_dual(r_std, z, lbu, eps, x0,
+                                                  np.zeros(z.shape[1]))
+        except NoSolutionFound as exc:         # typically an optimum at eta = 0
+            ipopt_error, x, th_z, its = exc, 0.0, np.zeros(z.shape[1]), 0
+        converged = ipopt_error is None and x >= 1e-7    # IPOPT's bound is x >= 1e-8
     else:
-        x, th_z, its, greedy = _newton(r_std, z, lb[used], eps, tol, max_iter)
-    _g_std, grad, _, p_used = _terms(x, th_z, r_std, z, lb[used], eps)
+        ipopt_error = None
+        x, th_z, its, converged = _newton(r_std, z, lbu, eps, tol, max_iter)
+    if not converged:
+        lim = greedy_limit(r_std, z, lbu, tol, max_iter)
+        if lim.kl <= eps:                      # the KL bound is inactive: eta* = 0
+            p = np.zeros(n)
+            p[used] = lim.weights
+            return _result(0.0, (tmap @ lim.theta) * scale, p, phi, lb, eps,
+                           float(p[used] @ r[used]), lim.feature_error, its, "greedy",
+                           solver, phi_bar)
+        if solver == "casadi" and ipopt_error is not None:
+            raise ipopt_error
+        try:
+            x, th_z, evals = solve_nested(r_std, z, lbu, eps, tol, max_iter)
+        except ConvergenceError:
+            # eta* > 0 but too small to resolve: the LP limit mixed with q to KL = epsilon
+            p = np.zeros(n)
+            p[used], _t = mix_to_bound(lim.weights, lbu, eps)
+            return _result(0.0, (tmap @ lim.theta) * scale, p, phi, lb, eps,
+                           float(p[used] @ r[used]), float(np.max(np.abs(p[used] @ z))),
+                           its, "bound_mixed", solver, phi_bar)
+        its += evals
+    _g_std, grad, _, p_used = _terms(x, th_z, r_std, z, lbu, eps)
+    gnorm = float(np.max(np.abs(grad)))
+    if not gnorm <= np.sqrt(tol):
+        raise ConvergenceError(f"contextual REPS dual: gradient {gnorm:.3g} > {tol:g} after "
+                               f"{its} iterations", its, gnorm)
     p = np.zeros(n)
     p[used] = p_used
     theta = (tmap @ th_z) * scale
     eta = x * scale
     adv = r[used] - phi[used] @ theta
-    g = eta * eps + float(theta @ phi_bar) + eta * log_normalise(lb[used] + adv / eta)[0]
-    return _result(eta, theta, p, phi, lb, eps, g, float(np.max(np.abs(grad))), its,
-                   "greedy" if greedy else "optimal", solver, phi_bar)
+    g = eta * eps + float(theta @ phi_bar) + eta * log_normalise(lbu + adv / eta)[0]
+    return _result(eta, theta, p, phi, lb, eps, g, gnorm, its, "optimal", solver, phi_bar)
 
 
 def _result(eta: float, theta: FloatArray, p: FloatArray, phi: FloatArray, lb: FloatArray,

@@ -1,0 +1,213 @@
+"""Contextual REPS near eta = 0: the linear-programming limit and a nested root-finder.
+
+The primal of contextual REPS (math.md, "Policy search by re-weighting") over the used
+samples, in standardised returns ``r (N,)`` and centred, whitened features ``Z (N, k)``
+(``sum_i q_i z_i = 0``, see ``contextual_reps._whiten``) is
+
+    max_p  sum_i p_i r_i   s.t.  KL(p || q) <= epsilon,  sum_i p_i z_i = 0,  p in the simplex.
+
+As eta -> 0 its dual ``g(eta, theta)`` tends to ``max_i (r_i - theta^T z_i)``, the dual
+of the linear program (LP) without the KL constraint. Let F be the LP's optimal face and
+``kappa = min_{p in F} KL(p || q)``. Then
+
+- ``kappa <= epsilon``: the KL bound is inactive (eta* = 0) and every p in F with
+  ``KL <= epsilon`` is optimal. :func:`greedy_limit` returns the one of least KL, which
+  is the limit of the REPS weights as eta -> 0+ (entropic regularisation of an LP
+  converges to its minimum-KL optimum; Cominetti & San Martin 1994) and, without
+  features, the episodic "greedy" answer (uniform over the best rollouts);
+- ``kappa > epsilon``: eta* > 0 and ``KL(p(eta) || q) = epsilon`` has a root; since
+  ``h(eta) = min_theta g(eta, theta)`` is convex with ``h' = epsilon - KL``,
+  ``KL(p(eta))`` falls monotonically from kappa (eta -> 0) to 0, and
+  :func:`solve_nested` finds the root by Brent's method in ``log eta`` with an inner
+  Newton solve for theta (slower than the joint Newton of ``contextual_reps``, used
+  when that one ends near eta = 0).
+
+F is found from one LP solve (HiGHS): with a dual optimum ``(v, theta)`` every index of
+zero reduced cost ``v + theta^T z_i - r_i`` may carry weight, and every p >= 0 on those
+indices meeting the feature constraint is LP-optimal (complementary slackness), so the
+minimum-KL point of F is the I-projection of q onto ``{p on that set, sum p z = 0}``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.optimize import brentq, linprog
+
+from promplan.errors import ConvergenceError, SolverError
+from promplan.solvers.policy_search._common import log_normalise, sample_kl
+from promplan.validation import FloatArray
+
+__all__ = ["GreedyLimit", "greedy_limit", "mix_to_bound", "solve_nested"]
+
+FACE_TOL = 1e-9        # reduced cost [standardised return] counted as zero
+X_FLOOR = 1e-12        # smallest standardised temperature solve_nested resolves
+
+
+class GreedyLimit(NamedTuple):
+    """The eta -> 0 limit: weights ``p (N,)``, LP dual ``theta (k,)``, LP value, KL."""
+
+    weights: FloatArray
+    theta: FloatArray
+    value: float
+    kl: float
+    feature_error: float
+
+
+def _i_projection(w: FloatArray, lq: FloatArray, tol: float, max_iter: int
+                  ) -> FloatArray | None:
+    """``argmin KL(p || q)`` s.t. ``sum p w = 0`` by Newton on ``log sum q exp(w lam)``.
+
+    ``w (n, k)``, ``lq (n,)`` unnormalised log q. None if it does not converge (0 on the
+    boundary of the hull of w: the minimiser escapes to infinity).
+    """
+    lam = np.zeros(w.shape[1])
+    f, p = log_normalise(lq)
+    for _ in range(max_iter):
+        grad = p @ w
+        if np.max(np.abs(grad), initial=0.0) <= tol:
+            return p
+        cen = w - grad
+        hess = (cen * p[:, None]).T @ cen
+        step = -np.linalg.lstsq(hess, grad, rcond=1e-12)[0]
+        if not grad @ step < 0:
+            step = -grad
+        t = 1.0
+        while True:
+            f_new, p_new = log_normalise(lq + w @ (lam + t * step))
+            if f_new <= f + 1e-4 * t * float(grad @ step) or t < 1e-10:
+                break
+            t *= 0.5
+        if t < 1e-10:
+            return None
+        lam, f, p = lam + t * step, f_new, p_new
+    return None
+
+
+def _polish_vertex(x: FloatArray, z: FloatArray) -> FloatArray:
+    """The LP vertex re-solved on its support: ``sum p z = 0``, ``sum p = 1`` to round-off."""
+    sup = x > 0
+    a = np.vstack([z[sup].T, np.ones((1, int(sup.sum())))])
+    b = np.r_[np.zeros(z.shape[1]), 1.0]
+    p = np.zeros_like(x)
+    p[sup] = np.maximum(np.linalg.lstsq(a, b, rcond=None)[0], 0.0)
+    return p / p.sum()
+
+
+def greedy_limit(r: FloatArray, z: FloatArray, lb: FloatArray, tol: float,
+                 max_iter: int) -> GreedyLimit:
+    """Minimum-KL optimum of the LP ``max p.r, p >= 0, sum p = 1, Z^T p = 0``.
+
+    Parameters
+    ----------
+    r : (N,) array
+        Standardised returns of the used samples.
+    z : (N, k) array
+        Centred, whitened features (``q @ z = 0``).
+    lb : (N,) array
+        log q (finite).
+    tol, max_iter
+        Of the I-projection (feature residual in whitened units).
+    """
+    n, k = z.shape
+    res = linprog(-r, A_eq=np.vstack([z.T, np.ones((1, n))]), b_eq=np.r_[np.zeros(k), 1.0],
+                  bounds=(0, None), method="highs")
+    if res.status != 0:                 # always feasible (p = q) and bounded (simplex)
+        raise SolverError(f"contextual REPS: the eta -> 0 linear program failed: "
+                          f"{res.message}")
+    y = np.asarray(res.eqlin.marginals, dtype=float)
+    theta, v = -y[:k], -float(y[k])
+    face = v + z @ theta - r <= FACE_TOL
+    candidates = [_polish_vertex(np.maximum(np.asarray(res.x, dtype=float), 0.0), z)]
+    p_face = _i_projection(z[face], lb[face], tol, max_iter)
+    if p_face is not None:
+        p = np.zeros(n)
+        p[face] = p_face
+        candidates.append(p)
+    best = min(candidates, key=lambda c: sample_kl(c, lb))
+    return GreedyLimit(best, theta, float(best @ r), sample_kl(best, lb),
+                       float(np.max(np.abs(best @ z), initial=0.0)))
+
+
+def _inner_theta(x: float, th: FloatArray, r: FloatArray, z: FloatArray, lb: FloatArray,
+                 tol: float, max_iter: int) -> tuple[FloatArray, FloatArray]:
+    """``argmin_theta x log sum q exp((r - Z theta) / x)`` (strictly convex) by Newton."""
+    def value(t: FloatArray) -> tuple[float, FloatArray]:
+        lz, p = log_normalise(lb + (r - z @ t) / x)
+        return x * lz, p
+
+    f, p = value(th)
+    for _ in range(max_iter):
+        grad = -(p @ z)
+        if np.max(np.abs(grad), initial=0.0) <= tol:
+            return th, p
+        cen = z + grad
+        hess = (cen * p[:, None]).T @ cen / x
+        step = -np.linalg.lstsq(hess, grad, rcond=1e-14)[0]
+        if not grad @ step < 0:
+            step = -grad
+        t = 1.0
+        while True:
+            f_new, p_new = value(th + t * step)
+            if f_new <= f + 1e-4 * t * float(grad @ step) or t < 1e-12:
+                break
+            t *= 0.5
+        th, f, p = th + t * step, f_new, p_new
+        if t < 1e-12:
+            break
+    if np.max(np.abs(p @ z), initial=0.0) <= np.sqrt(tol):
+        return th, p
+    raise ConvergenceError(f"contextual REPS: feature constraint {np.max(np.abs(p @ z)):.3g}"
+                           f" > {tol:g} at eta = {x:.3g}", max_iter,
+                           float(np.max(np.abs(p @ z))))
+
+
+def solve_nested(r: FloatArray, z: FloatArray, lb: FloatArray, eps: float, tol: float,
+                 max_iter: int) -> tuple[float, FloatArray, int]:
+    """Root of ``epsilon - KL(p(x) || q)`` in the standardised temperature x > 0.
+
+    Only valid when the LP limit's KL exceeds epsilon (then the root exists). The
+    bracket is found by continuation in ``log x`` (steps of 1 from ``1 / sqrt(2 eps)``,
+    each inner solve warm-started from the last), then Brent's method. Returns
+    ``(x, theta_z, inner solves)``; raises :class:`ConvergenceError` when the root lies
+    below ``X_FLOOR`` (too close to eta = 0 to resolve in floating point).
+    """
+    th_last: FloatArray = np.zeros(z.shape[1])
+    evals = 0
+
+    def f(s: float) -> float:
+        nonlocal th_last, evals
+        th_last, p = _inner_theta(float(np.exp(s)), th_last, r, z, lb, tol, max_iter)
+        evals += 1
+        return eps - sample_kl(p, lb)
+
+    s = -0.5 * float(np.log(2.0 * eps))
+    direction = 1.0 if f(s) < 0.0 else -1.0     # f increases with s
+    while True:
+        s_next = s + direction
+        if s_next < np.log(X_FLOOR):
+            raise ConvergenceError(f"contextual REPS: the temperature realising epsilon is "
+                                   f"below {X_FLOOR:g} (return units)", evals)
+        if (f(s_next) < 0.0) != (direction > 0):
+            break
+        s = s_next
+    lo, hi = sorted((s, s_next))
+    root = brentq(f, lo, hi, xtol=1e-14, rtol=4 * np.finfo(float).eps,
+                  maxiter=max_iter)
+    x = float(np.exp(root))
+    th, _ = _inner_theta(x, th_last, r, z, lb, tol, max_iter)
+    return x, th, evals
+
+
+def mix_to_bound(p0: FloatArray, lb: FloatArray, eps: float) -> tuple[FloatArray, float]:
+    """``p = (1 - t) p0 + t q`` with ``KL(p || q) = epsilon`` (t in (0, 1]), and t.
+
+    Feature-feasible when p0 is (q is): the feasible fallback when ``KL(p0) > epsilon``
+    and the dual's temperature cannot be resolved.
+    """
+    q = np.exp(lb)
+    t = brentq(lambda t: sample_kl((1.0 - t) * p0 + t * q, lb) - eps, 0.0, 1.0,
+               xtol=1e-15, maxiter=200)
+    t = min(1.0, t * (1.0 + 1e-12) + 1e-15)         # on the feasible side of the root
+    return (1.0 - t) * p0 + t * q, t
