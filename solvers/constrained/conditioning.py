@@ -55,24 +55,42 @@ from promplan.validation import (
     as_array,
     check_choice,
     check_int,
-    check_range,
     describe,
 )
 
 __all__ = ["condition_constrained", "kappa_from_alpha", "phase_grid"]
 
 
+ALPHA_RANGE = "a finite number in (0, 0.5)"
+"""What ``alpha`` must be (:func:`kappa_from_alpha`)."""
+
+
 def kappa_from_alpha(alpha: float | None) -> float:
     """``z_{1-alpha}`` (0 for ``alpha=None``: constraints on the mean only).
+
+    Only ``alpha < 0.5`` is a chance constraint this solver can honour: the tightened
+    row ``a^T mu + kappa |L^T a| <= b`` is a second-order cone (convex) for
+    ``kappa >= 0``; for ``alpha > 0.5`` (``kappa < 0``) the term ``kappa |L^T a|`` is
+    concave and the constraint non-convex (it asks the mean to be *outside* the limit
+    by up to ``|kappa| sigma``, a union of regions), and ``alpha = 0.5`` is
+    ``alpha=None`` (kappa 0). Rather than treat them as 0.5 silently, they are refused.
 
     Raises
     ------
     InvalidInputError
-        alpha outside the open interval (0, 1).
+        alpha not a finite number in the open interval (0, 0.5) (argument ``"alpha"``).
     """
     if alpha is None:
         return 0.0
-    a = check_range("alpha", alpha, 0.0, 1.0, low_open=True, high_open=True)
+    try:
+        a = float(alpha)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError("alpha", ALPHA_RANGE, describe(alpha)) from exc
+    if not (np.isfinite(a) and 0.0 < a < 0.5):
+        why = (" (alpha >= 0.5 would loosen the limits: a non-convex chance constraint; "
+               "use alpha=None for constraints on the mean)") if np.isfinite(a) and \
+            0.5 <= a < 1.0 else ""
+        raise InvalidInputError("alpha", ALPHA_RANGE + why, repr(alpha))
     return float(norm.ppf(1.0 - a))
 
 
@@ -147,9 +165,10 @@ def condition_constrained(
         :class:`PointClearance` (point ProMP among spheres) or
         :class:`~promplan.solvers.constrained.robot_clearance.RobotClearance`; build
         them on the *prior* ProMP (rows depend only on the basis and the offset).
-    alpha : float in (0, 1), optional
+    alpha : float in (0, 0.5), optional
         Chance level: every limit / clearance row holds with probability 1 - alpha
-        under the returned ProMP (None: constraints on the mean only).
+        under the returned ProMP (None: constraints on the mean only; alpha >= 0.5
+        is refused, see :func:`kappa_from_alpha`).
     steps : int or (n,) array
         Phase grid of the limits (int n: ``linspace(0, 1, n)``).
     robot : Robot, optional
@@ -179,7 +198,7 @@ def condition_constrained(
     Raises
     ------
     InvalidInputError
-        NaN via-point, unknown DoF, alpha outside (0, 1), malformed limits.
+        NaN via-point, unknown DoF, alpha outside (0, 0.5), malformed limits.
     DeadlineReached
         ``deadline`` passed; ``stage`` says where (``"SQP iteration 3"``, ``"clearance
         refinement round 1"``, ``"covariance scale step 2"``, ``"task via-point

@@ -22,6 +22,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
+from promplan.errors import InvalidInputError
 from promplan.validation import FloatArray, freeze
 
 __all__ = [
@@ -186,7 +187,8 @@ class ConstrainedProblem:
     nonlinear : tuple of NonlinearConstraint
         Constraints re-linearised by the SQP (clearance, task-space via-points).
     kappa : float
-        Chance tightening z_{1-alpha} (0 = constraints on the mean only).
+        Chance tightening z_{1-alpha} >= 0 (0 = constraints on the mean only; a
+        negative kappa, alpha > 0.5, would make the rows non-convex and is refused).
     """
 
     mean: FloatArray
@@ -196,6 +198,9 @@ class ConstrainedProblem:
     kappa: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (np.isfinite(self.kappa) and self.kappa >= 0.0):
+            raise InvalidInputError("kappa", "a finite number >= 0 (z_{1-alpha}, alpha < 0.5)",
+                                    repr(self.kappa))
         freeze(self.mean, self.factor)
 
     @property

@@ -303,10 +303,29 @@ def test_input_is_not_mutated_and_result_is_new(arm_promp: ProMP) -> None:
     assert r.objective > 0 and r.timings.total >= r.timings.solve
 
 
-@pytest.mark.parametrize("alpha", [0.0, 1.0, -0.1, 1.5, float("nan")])
+@pytest.mark.parametrize("alpha", [0.0, 1.0, -0.1, 1.5, float("nan"), 0.5, 0.7, 0.99, "x"])
 def test_alpha_outside_open_interval(arm_promp: ProMP, alpha: float) -> None:
-    with pytest.raises(InvalidInputError, match="alpha"):
+    """alpha in (0, 0.5) only: above 0.5 the chance constraint is non-convex (QA: it
+    was accepted and treated as 0.5)."""
+    with pytest.raises(InvalidInputError, match=r"alpha.*\(0, 0\.5\)") as info:
         condition_constrained(arm_promp, alpha=alpha)
+    assert info.value.argument == "alpha"
+    if alpha in (0.5, 0.7, 0.99):
+        assert "non-convex" in str(info.value)
+
+
+def test_alpha_just_below_half_is_nearly_the_mean_constraint(arm_promp: ProMP) -> None:
+    """alpha -> 0.5 is kappa -> 0: the objective approaches the alpha=None one from above."""
+    lim = _limits(arm_promp)
+    base = condition_constrained(arm_promp, limits=lim, steps=STEPS)
+    near = condition_constrained(arm_promp, limits=lim, alpha=0.49, steps=STEPS)
+    assert base.ok and near.ok
+    assert base.objective <= near.objective <= 1.2 * base.objective
+
+
+def test_problem_refuses_negative_kappa() -> None:
+    with pytest.raises(InvalidInputError, match="kappa"):
+        ConstrainedProblem(np.zeros(2), np.eye(2), kappa=-0.5)
 
 
 def test_bad_input(arm_promp: ProMP) -> None:
