@@ -285,7 +285,8 @@ def condition_constrained(
         if best is not None:
             out, scale = best, lo
     if out.status == "infeasible":
-        new = cond
+        # The unconstrained conditioned ProMP, as a new object also without via-points.
+        new = cond.with_params(cond.mean, cond.cov)
     else:
         new = cond.with_params(out.v, cond.cov * scale**2 if scale != 1.0 else cond.cov)
     t2 = time.perf_counter()

@@ -18,6 +18,7 @@ a similar, warm-started request starts from the refined grid.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -49,7 +50,7 @@ def _previous_phases(problem: ConstrainedProblem, warm_start: WarmStart | None
     """Refined phases of a warm start, for the constraints that take them."""
     prev = {} if warm_start is None else warm_start.active.get(_KEY, {})
     out: dict[int, np.ndarray] = {}
-    if not isinstance(prev, dict):
+    if not isinstance(prev, Mapping):
         return out
     for i, x in prev.items():
         if (isinstance(i, int) and 0 <= i < len(problem.nonlinear)
@@ -139,7 +140,7 @@ def solve_with_refinement(
         qp_solves += out.qp_solves
         solve_time += out.solve_time
     active: dict[str, Any] = dict(out.warm_start.active)
-    active[_KEY] = {i: x.copy() for i, x in added.items()}
+    active[_KEY] = dict(added)  # (WarmStart keeps read-only copies)
     return out._replace(status=status, message=message, iterations=iterations,
                         qp_solves=qp_solves, solve_time=solve_time,
                         residuals=out.residuals._replace(swept_clearance=swept,

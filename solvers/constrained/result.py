@@ -19,9 +19,14 @@ Statuses (the documented set, :data:`STATUSES`):
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any, NamedTuple
 
-from promplan.validation import FloatArray
+import numpy as np
+
+from promplan.validation import FloatArray, freeze
 
 __all__ = ["STATUSES", "Conflict", "ConstrainedResult", "Residuals", "Timings", "WarmStart"]
 
@@ -100,19 +105,40 @@ class Timings(NamedTuple):
     total: float = 0.0
 
 
-class WarmStart(NamedTuple):
-    """Reusable solver state for a similar request (same constraint layout).
+def _frozen(value: Any) -> Any:
+    """A read-only deep copy: arrays copied and made read-only, mappings wrapped in
+    ``MappingProxyType``, lists and tuples made tuples; other values kept."""
+    if isinstance(value, np.ndarray):
+        out = value.copy()
+        freeze(out)
+        return out
+    if isinstance(value, Mapping):
+        return MappingProxyType({k: _frozen(v) for k, v in value.items()})
+    if isinstance(value, (list, tuple)):
+        return tuple(_frozen(v) for v in value)
+    return value
+
+
+@dataclass(frozen=True, eq=False)
+class WarmStart:
+    """Reusable solver state for a similar request (same constraint layout); immutable.
 
     Attributes
     ----------
     z : (M,) array
-        Whitened solution.
-    active : dict
-        Block name -> row indices that were in the working set.
+        Whitened solution (a read-only copy of what was passed).
+    active : Mapping
+        ``"linear"``: the rows (bool array) that were in the QP working set;
+        ``"refined_phases"``: constraint index -> phases added to its clearance grid.
+        A read-only view (``MappingProxyType``, arrays read-only, copies of the input).
     """
 
     z: FloatArray
-    active: dict[str, Any]
+    active: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "z", _frozen(np.asarray(self.z, dtype=float)))
+        object.__setattr__(self, "active", _frozen(dict(self.active)))
 
 
 class ConstrainedResult(NamedTuple):

@@ -31,7 +31,7 @@ from promplan.solvers.constrained.qp import (
     solve_whitened_qp,
 )
 from promplan.solvers.constrained.result import Conflict, Residuals, WarmStart
-from promplan.validation import FloatArray
+from promplan.validation import FloatArray, freeze
 
 __all__ = ["SQPOptions", "SolveOutcome", "evaluate_residuals", "solve_constrained_problem",
            "whiten_blocks"]
@@ -303,7 +303,9 @@ def solve_constrained_problem(
     residuals = evaluate_residuals(problem, z, linear)
     if status == "solved" and _violation(residuals) > tol:
         status, message = "not_converged", "constraints violated beyond tolerance"
+    z = np.array(z, dtype=float)
     v = problem.params_from_whitened(z)
-    warm = WarmStart(z.copy(), {"linear": work_lin.copy()})
+    freeze(z, v)
+    warm = WarmStart(z, {"linear": work_lin})
     return SolveOutcome(status, v, z, it, qp_solves, residuals, conflicts, warm,
                         time.perf_counter() - t0, message)
