@@ -15,12 +15,15 @@ import numpy as np
 
 from promplan.errors import InvalidInputError
 from promplan.solvers.linalg import cholesky
-from promplan.validation import FloatArray, as_array, check_range
+from promplan.validation import FloatArray, as_array, check_int, check_range
 
 __all__ = [
+    "carries_one_rollout",
     "check_epsilon",
+    "check_floor",
     "check_log_base",
     "check_returns",
+    "check_solver_options",
     "effective_sample_size",
     "gaussian_logpdf",
     "log_normalise",
@@ -41,6 +44,18 @@ def check_returns(name: str, returns: Any, n: int | None = None) -> FloatArray:
 def check_epsilon(name: str, value: Any) -> float:
     """Validate a KL bound: a finite number > 0 [nats]."""
     return check_range(name, value, 0.0, None, low_open=True)
+
+
+def check_solver_options(tol: Any, max_iter: Any) -> tuple[float, int]:
+    """Validate an iterative solver's tolerance (finite, > 0) and iteration cap (>= 1)."""
+    return (check_range("tol", tol, 0.0, None, low_open=True),
+            check_int("max_iter", max_iter, 1))
+
+
+def check_floor(floor: Any) -> float:
+    """Validate the relative eigenvalue floor of a covariance update: in (0, 1] (every
+    update's result must be positive definite, so 0 is rejected)."""
+    return check_range("floor", floor, 0.0, 1.0, low_open=True)
 
 
 def check_log_base(importance_weights: Any, n: int) -> FloatArray:
@@ -111,6 +126,13 @@ def sample_kl(p: FloatArray, log_base: FloatArray) -> float:
     """Sample KL ``sum_i p_i log(p_i / q_i)`` [nats] of weights ``p`` to the base ``q``."""
     mask = p > 0
     return max(0.0, float(np.sum(p[mask] * (np.log(p[mask]) - log_base[mask]))))
+
+
+def carries_one_rollout(p: FloatArray) -> bool:
+    """Whether normalised weights ``p`` put (to round-off) all mass on one rollout:
+    ``1 - sum p_i^2 <= 1e-12``, where the unbiased weighted covariance (normaliser
+    ``Z = 1 - sum p^2``) and any fitted Gaussian's covariance are undefined."""
+    return 1.0 - float(p @ p) <= 1e-12
 
 
 def effective_sample_size(p: FloatArray) -> float:

@@ -28,14 +28,14 @@ import scipy.linalg as sla
 
 from promplan.errors import InvalidInputError
 from promplan.solvers.linalg import cholesky
-from promplan.solvers.policy_search._common import check_returns
+from promplan.solvers.policy_search._common import carries_one_rollout, check_returns
 from promplan.solvers.policy_search.contextual_reps import (
     Features,
     linear_features,
     quadratic_features,
     solve_contextual_reps,
 )
-from promplan.solvers.policy_search.optimizer import detect_collapse
+from promplan.solvers.policy_search.optimizer import announce_collapse, collapse_message
 from promplan.solvers.policy_search.updates import (
     LinearGaussianPolicy,
     fit_linear_gaussian_policy,
@@ -187,24 +187,25 @@ class ContextualPolicySearchOptimizer:
         r = check_returns("returns", returns, n)
         res = solve_contextual_reps(r, phi, self.epsilon, features="precomputed")
         status = res.status
-        try:
-            new = fit_linear_gaussian_policy(phi, theta, res.weights, ridge=self.ridge)
-        except InvalidInputError:
-            # all weight on one rollout (greedy dual: epsilon too large for the batch):
-            # no policy can be fitted, keep the current one and say so
+        if carries_one_rollout(res.weights):
+            # all weight on one rollout: no policy can be fitted, keep the current one
             new, status = self.policy, "skipped_single_weight"
+        else:
+            new = fit_linear_gaussian_policy(phi, theta, res.weights, ridge=self.ridge)
         kl = _average_kl(phi, new, self.policy)
         entropy = gaussian_entropy(new.cov)
-        self.policy = new
-        collapsed = detect_collapse(entropy, self._entropy0, new.cov.shape[0],
-                                    self.collapse_ratio, self.on_collapse,
-                                    len(self._history) + 1, already=self.collapsed)
-        self.collapsed = self.collapsed or collapsed
+        iteration = len(self._history) + 1
+        msg = collapse_message(entropy, self._entropy0, new.cov.shape[0], self.collapse_ratio,
+                               iteration)
         rec = ContextualUpdateRecord(
-            iteration=len(self._history) + 1, mean_return=float(np.mean(r)),
+            iteration=iteration, mean_return=float(np.mean(r)),
             max_return=float(np.max(r)), eta=res.eta, sample_kl=res.sample_kl,
             gaussian_kl=kl, entropy=entropy,
             effective_sample_size=res.effective_sample_size, status=status,
-            collapsed=collapsed)
+            collapsed=msg is not None)
+        if msg is not None and not self.collapsed:
+            announce_collapse(msg, self.on_collapse, iteration, new, rec)   # may raise
+        self.policy = new                      # commit: nothing above changed the state
+        self.collapsed = self.collapsed or msg is not None
         self._history.append(rec)
         return rec

@@ -52,6 +52,7 @@ from promplan.solvers.policy_search._common import (
     check_epsilon,
     check_log_base,
     check_returns,
+    check_solver_options,
     effective_sample_size,
     log_normalise,
     return_scale,
@@ -293,8 +294,9 @@ def solve_contextual_reps(
     solver : {"numeric", "casadi"}
         Damped Newton (default, faster) or IPOPT.
     tol : float
-        Tolerance on the max-norm of the standardised gradient.
+        Tolerance on the max-norm of the standardised gradient, finite and > 0.
     max_iter : int
+        Iteration cap (>= 1) of each Newton solve.
 
     Returns
     -------
@@ -305,6 +307,7 @@ def solve_contextual_reps(
     phi = _features(contexts, features, n)
     eps = check_epsilon("epsilon", epsilon)
     solver = check_choice("solver", solver, ("numeric", "casadi"))
+    tol, max_iter = check_solver_options(tol, max_iter)
     lb = check_log_base(importance_weights, n)
     used = np.isfinite(lb)
     scale = return_scale(r, lb)

@@ -49,6 +49,7 @@ from promplan.solvers.policy_search._common import (
     check_epsilon,
     check_log_base,
     check_returns,
+    check_solver_options,
     effective_sample_size,
     gaussian_logpdf,
     log_normalise,
@@ -385,6 +386,7 @@ def solve_dual_reps(
     n = r.shape[0]
     eps = check_epsilon("epsilon", epsilon)
     solver = check_choice("solver", solver, ("numeric", "casadi"))
+    tol, max_iter = check_solver_options(tol, max_iter)
     lb_ = np.zeros((0, n)) if log_ratio_bad is None else _as_rows("log_ratio_bad",
                                                                    log_ratio_bad, n)
     k = lb_.shape[0]

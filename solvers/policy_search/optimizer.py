@@ -32,8 +32,13 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from promplan.deadline import Deadline, check_deadline
-from promplan.errors import ConvergenceError, NoSolutionFound
-from promplan.solvers.policy_search._common import check_returns
+from promplan.errors import ConvergenceError, InvalidInputError, NoSolutionFound
+from promplan.solvers.policy_search._common import (
+    carries_one_rollout,
+    check_log_base,
+    check_returns,
+    sample_kl,
+)
 from promplan.solvers.policy_search.dual_reps import dual_reps_log_ratios, solve_dual_reps
 from promplan.solvers.policy_search.importance import RolloutBuffer
 from promplan.solvers.policy_search.pi2 import pi2_cma_update, pi2_weights
@@ -67,7 +72,24 @@ class EntropyCollapseWarning(RuntimeWarning):
 
 
 class EntropyCollapseError(ConvergenceError):
-    """Raised on entropy collapse with ``on_collapse="raise"``."""
+    """Raised on entropy collapse with ``on_collapse="raise"``.
+
+    The optimizer is left as it was before the ``tell`` (mean, covariance, history,
+    rollout buffer, best return); the rejected step is kept here.
+
+    Attributes
+    ----------
+    update : GaussianUpdate or LinearGaussianPolicy or None
+        The proposed new search distribution (policy, for the contextual optimizer).
+    record : NamedTuple or None
+        The record ``tell`` would have appended (``collapsed=True``).
+    """
+
+    def __init__(self, message: str, iterations: int = 0, residual: float = float("nan"),
+                 *, update: Any = None, record: Any = None) -> None:
+        super().__init__(message, iterations, residual)
+        self.update = update
+        self.record = record
 
 
 class UpdateRecord(NamedTuple):
@@ -138,9 +160,11 @@ class PolicySearchOptimizer:
     h : float
         PI2 temperature.
     xi, bad_fraction, good_fraction, epsilon_good : float
-        Dual REPS: KL(pi||p_bad,k) >= xi for ``n_clusters`` k-means clusters of the
-        ``bad_fraction`` worst rollouts and (if ``good_fraction``)
-        KL(pi||p_good) <= epsilon_good over the best.
+        Dual REPS: KL(pi||p_bad,k) >= xi (>= 0) for ``n_clusters`` k-means clusters of
+        the ``bad_fraction`` (in (0, 1)) worst rollouts and (if ``good_fraction`` in
+        (0, 1) is given, then with ``epsilon_good`` > 0; without it epsilon_good is
+        unused) KL(pi||p_good) <= epsilon_good over the best. Validated here; whether a
+        fraction selects enough rollouts depends on the batch and is checked at ``tell``.
     n_clusters : int
         Number of bad clusters of Dual REPS.
     reuse : int
@@ -189,12 +213,18 @@ class PolicySearchOptimizer:
         default_n = max(10, 2 * int(4 + 3 * np.log(m)))
         self.n_samples = default_n if n_samples is None else check_int("n_samples", n_samples,
                                                                         2)
-        self.h = check_range("h", h, 0.0, None, low_open=True)
         self.xi = check_range("xi", xi, 0.0, None)
-        self.bad_fraction = bad_fraction
-        self.good_fraction = good_fraction
-        self.epsilon_good = epsilon_good
+        self.h = check_range("h", h, 0.0, None, low_open=True)
         self.n_clusters = check_int("n_clusters", n_clusters, 1)
+        self.bad_fraction = check_range("bad_fraction", bad_fraction, 0.0, 1.0,
+                                        low_open=True, high_open=True)
+        self.good_fraction = None if good_fraction is None else check_range(
+            "good_fraction", good_fraction, 0.0, 1.0, low_open=True, high_open=True)
+        self.epsilon_good = None if epsilon_good is None else check_range(
+            "epsilon_good", epsilon_good, 0.0, None, low_open=True)
+        if self.good_fraction is not None and self.epsilon_good is None:
+            raise InvalidInputError("epsilon_good", "a bound > 0 with good_fraction (the "
+                                    "attractive constraint needs both)", "None")
         self.reuse = check_int("reuse", reuse, 1)
         self.projection = None if projection is None else as_array(
             "projection", projection, (None, m), copy=True)
@@ -263,16 +293,11 @@ class PolicySearchOptimizer:
         m = self._mean.shape[0]
         theta = as_array("params", params, (None, m))
         r = check_returns("returns", returns, theta.shape[0])
-        i_best = int(np.argmax(r))
-        if r[i_best] > self._best:
-            self._best = float(r[i_best])
-            self._best_params = theta[i_best].copy()
-            freeze(self._best_params)
         old_mean, old_cov = self._mean, self._cov
-        self._buffer = self._buffer.add(theta, r, old_mean, old_cov)
-        if self.reuse > 1 and len(self._buffer.batches) > 1:
-            pool_t, pool_r = self._buffer.params, self._buffer.returns
-            iw: FloatArray | None = self._buffer.importance_weights(old_mean, old_cov).weights
+        buffer = self._buffer.add(theta, r, old_mean, old_cov)
+        if self.reuse > 1 and len(buffer.batches) > 1:
+            pool_t, pool_r = buffer.params, buffer.returns
+            iw: FloatArray | None = buffer.importance_weights(old_mean, old_cov).weights
         else:
             pool_t, pool_r, iw = theta, r, None
         eta = float("nan")
@@ -280,7 +305,9 @@ class PolicySearchOptimizer:
         if self.method in ("pi2", "pi2_cma"):
             res = pi2_weights(-pool_r, self.h)
             p = res.weights if iw is None else res.weights * iw / np.sum(res.weights * iw)
-            skl = res.sample_kl
+            # KL of the weights used to the base q = W / sum W (uniform without reuse),
+            # as the REPS records define it
+            skl = sample_kl(p, check_log_base(iw, pool_r.shape[0]))
             if self.method == "pi2_cma":
                 new_mean, new_cov = pi2_cma_update(pool_t, p, old_mean)
             else:
@@ -288,21 +315,40 @@ class PolicySearchOptimizer:
             upd = self._report(new_mean, new_cov, old_mean, old_cov, p)
         else:
             p, eta, skl, status = self._reps_weights(pool_t, pool_r, iw, old_mean, old_cov)
-            if self.update == "kl_bounded":
+            if carries_one_rollout(p):
+                # all weight on one rollout (epsilon >= -log q of the best: a greedy dual):
+                # no Gaussian can be fitted; keep the distribution, as the contextual
+                # optimizer does
+                upd = GaussianUpdate(self.mean, self.cov, 0.0, 0.0,
+                                     gaussian_entropy(old_cov), 0.0, False, 1.0)
+                status = "skipped_single_weight"
+            elif self.update == "kl_bounded":
                 upd = kl_bounded_update(pool_t, p, old_mean, old_cov, self.kl_bound)
             else:
                 upd = weighted_ml_update(pool_t, p, old_mean, old_cov)
-        self._mean = np.array(upd.mean)
-        self._cov = np.array(upd.cov)
-        collapsed = self._check_collapse(upd.entropy)
+        iteration = len(self._history) + 1
+        msg = collapse_message(upd.entropy, self._entropy0, m, self.collapse_ratio, iteration)
+        i_best = int(np.argmax(r))
+        best = max(self._best, float(r[i_best]))
         rec = UpdateRecord(
-            iteration=len(self._history) + 1, n_rollouts=pool_t.shape[0],
+            iteration=iteration, n_rollouts=pool_t.shape[0],
             mean_return=float(np.mean(r)), max_return=float(np.max(r)),
-            best_return=self._best, eta=eta, sample_kl=skl, gaussian_kl=upd.kl,
+            best_return=best, eta=eta, sample_kl=skl, gaussian_kl=upd.kl,
             gaussian_kl_reverse=upd.kl_reverse, entropy=upd.entropy,
             effective_sample_size=upd.effective_sample_size, status=status,
-            collapsed=collapsed,
+            collapsed=msg is not None,
         )
+        if msg is not None and not self.collapsed:
+            announce_collapse(msg, self.on_collapse, iteration, upd, rec)  # may raise
+        # commit: nothing above changed the optimizer
+        if r[i_best] > self._best:
+            self._best = float(r[i_best])
+            self._best_params = theta[i_best].copy()
+            freeze(self._best_params)
+        self._buffer = buffer
+        self._mean = np.array(upd.mean)
+        self._cov = np.array(upd.cov)
+        self.collapsed = self.collapsed or msg is not None
         self._history.append(rec)
         return rec
 
@@ -348,27 +394,22 @@ class PolicySearchOptimizer:
                               0.5 * (n * np.log(2.0 * np.pi * np.e) + logdet), 0.0, False,
                               float(1.0 / np.sum(p * p)))
 
-    def _check_collapse(self, entropy: float) -> bool:
-        collapsed = detect_collapse(entropy, self._entropy0, self._mean.shape[0],
-                                    self.collapse_ratio, self.on_collapse,
-                                    len(self._history) + 1, already=self.collapsed)
-        self.collapsed = self.collapsed or collapsed
-        return collapsed
+
+def collapse_message(entropy: float, entropy0: float, m: int, ratio: float,
+                     iteration: int) -> str | None:
+    """A message if the geometric-mean std ``exp((H - H0) / M)`` fell below ``ratio``
+    (entropy collapse), else None. No side effects."""
+    if (entropy - entropy0) / m >= float(np.log(ratio)):
+        return None
+    return (f"entropy collapse: geometric-mean std is {np.exp((entropy - entropy0) / m):.2e}"
+            f" of its initial value (threshold {ratio:g}) after {iteration} updates")
 
 
-def detect_collapse(entropy: float, entropy0: float, m: int, ratio: float, mode: str,
-                    iteration: int, *, already: bool = False) -> bool:
-    """Whether the geometric-mean std ``exp((H - H0) / M)`` fell below ``ratio``.
-
-    On the first detection (``already`` False) warns, raises or stays silent per
-    ``mode`` ("warn", "raise", "ignore").
-    """
-    collapsed = (entropy - entropy0) / m < float(np.log(ratio))
-    if collapsed and not already:
-        msg = (f"entropy collapse: geometric-mean std is {np.exp((entropy - entropy0) / m):.2e}"
-               f" of its initial value (threshold {ratio:g}) after {iteration} updates")
-        if mode == "raise":
-            raise EntropyCollapseError(msg, iteration)
-        if mode == "warn":
-            warnings.warn(msg, EntropyCollapseWarning, stacklevel=4)
-    return collapsed
+def announce_collapse(message: str, mode: str, iteration: int, update: Any,
+                      record: Any) -> None:
+    """Warn, raise :class:`EntropyCollapseError` (keeping the proposed ``update`` and
+    ``record``) or stay silent per ``mode`` ("warn", "raise", "ignore")."""
+    if mode == "raise":
+        raise EntropyCollapseError(message, iteration, update=update, record=record)
+    if mode == "warn":
+        warnings.warn(message, EntropyCollapseWarning, stacklevel=3)

@@ -23,7 +23,11 @@ import numpy as np
 
 from promplan.errors import InvalidInputError
 from promplan.solvers.linalg import floor_covariance, symmetrize
-from promplan.solvers.policy_search._common import check_returns, effective_sample_size
+from promplan.solvers.policy_search._common import (
+    check_floor,
+    check_returns,
+    effective_sample_size,
+)
 from promplan.validation import FloatArray, as_array, check_range, freeze
 
 __all__ = ["Pi2Result", "pi2_cma_update", "pi2_weights"]
@@ -82,12 +86,13 @@ def pi2_cma_update(
     old_mean : (M,) array
         Mean the rollouts were sampled around (the covariance is taken around it).
     floor : float
-        Relative eigenvalue floor keeping the covariance positive definite.
+        Relative eigenvalue floor in (0, 1] keeping the covariance positive definite.
     """
     sizes: dict[str, int] = {}
     theta = as_array("params", params, ("N", "M"), sizes=sizes)
     d = as_array("weights", weights, ("N",), sizes=sizes)
     mu0 = as_array("old_mean", old_mean, ("M",), sizes=sizes)
+    floor = check_floor(floor)
     if np.any(d < 0) or not np.any(d > 0):
         raise InvalidInputError("weights", "non-negative weights, at least one positive",
                                 f"min {d.min():.3g}, max {d.max():.3g}")

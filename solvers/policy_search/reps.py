@@ -38,6 +38,7 @@ from promplan.solvers.policy_search._common import (
     check_epsilon,
     check_log_base,
     check_returns,
+    check_solver_options,
     effective_sample_size,
     log_normalise,
     return_scale,
@@ -45,7 +46,7 @@ from promplan.solvers.policy_search._common import (
     scaled_difference,
     softmax_from_log,
 )
-from promplan.validation import FloatArray, check_choice, freeze
+from promplan.validation import FloatArray, check_choice, check_range, freeze
 
 __all__ = ["RepsResult", "reps_dual", "reps_weights", "solve_reps"]
 
@@ -107,7 +108,7 @@ def reps_dual(
     Parameters
     ----------
     eta : float
-        Temperature > 0 [units of return].
+        Temperature > 0, finite [units of return].
     returns : (N,) array
         Returns R_i (higher is better).
     epsilon : float
@@ -121,11 +122,12 @@ def reps_dual(
         ``g(eta)``, ``dg/deta`` and ``d2g/deta2`` (see the module docstring).
     """
     r = check_returns("returns", returns)
+    eta = check_range("eta", eta, 0.0, None, low_open=True)
     eps = check_epsilon("epsilon", epsilon)
     lb = check_log_base(importance_weights, r.shape[0])
     r_max = float(np.max(r[np.isfinite(lb)]))
     a = r - r_max
-    log_z, _p, mean_u, var_u = _dual_terms(float(eta), a, lb)
+    log_z, _p, mean_u, var_u = _dual_terms(eta, a, lb)
     g = eta * eps + r_max + eta * log_z
     return float(g), eps + log_z - mean_u, var_u / eta
 
@@ -186,9 +188,9 @@ def solve_reps(
         ``"numeric"`` (default; safeguarded Newton, the faster one, agreeing with
         IPOPT to 1e-6, see docs/policy_search.md) or ``"casadi"`` (IPOPT).
     tol : float
-        Tolerance on ``|g'(eta)| = |epsilon - KL|`` [nats].
+        Tolerance on ``|g'(eta)| = |epsilon - KL|`` [nats], finite and > 0.
     max_iter : int
-        Iteration cap.
+        Iteration cap, >= 1.
 
     Returns
     -------
@@ -198,6 +200,7 @@ def solve_reps(
     r = check_returns("returns", returns)
     eps = check_epsilon("epsilon", epsilon)
     solver = check_choice("solver", solver, SOLVERS)
+    tol, max_iter = check_solver_options(tol, max_iter)
     lb = check_log_base(importance_weights, r.shape[0])
     used = np.isfinite(lb)
     scale = return_scale(r, lb)
@@ -252,7 +255,21 @@ def _result(
 
 
 def reps_weights(returns: Any, eta: float, importance_weights: Any = None) -> FloatArray:
-    """Weights ``p_i`` ``(N,)`` of the REPS dual at a given ``eta > 0`` (sum 1)."""
+    """Weights ``p_i ~ q_i exp((R_i - R_max) / eta)`` ``(N,)`` (sum 1) at a given eta.
+
+    ``eta`` [units of return] must be > 0 (a negative eta would favour the worst
+    rollouts, 0 is the greedy limit: use :func:`solve_reps`); ``eta = inf`` (the
+    ``RepsResult.eta`` of equal returns) gives the base distribution q.
+    """
     r = check_returns("returns", returns)
     lb = check_log_base(importance_weights, r.shape[0])
-    return softmax_from_log(lb + (r - np.max(r)) / float(eta))
+    try:
+        flat = float(eta) == np.inf
+    except (TypeError, ValueError):
+        flat = False                       # (check_range names the bad value)
+    if flat:
+        return softmax_from_log(lb)
+    x = check_range("eta", eta, 0.0, None, low_open=True)
+    used = np.isfinite(lb)
+    a = np.where(used, scaled_difference(r, float(np.max(r[used])), x), 0.0)
+    return softmax_from_log(lb + a)

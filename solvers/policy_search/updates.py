@@ -27,7 +27,12 @@ from scipy.optimize import brentq
 
 from promplan.errors import InvalidInputError, NoSolutionFound
 from promplan.solvers.linalg import cholesky, floor_covariance, symmetrize
-from promplan.solvers.policy_search._common import check_epsilon, effective_sample_size
+from promplan.solvers.policy_search._common import (
+    carries_one_rollout,
+    check_epsilon,
+    check_floor,
+    effective_sample_size,
+)
 from promplan.validation import (
     FloatArray,
     as_array,
@@ -50,6 +55,7 @@ __all__ = [
 ]
 
 DIVERGENCES = ("forward", "reverse")
+RTOL_MIN = 4.0 * float(np.finfo(float).eps)   # Brent's method cannot resolve less
 
 
 class GaussianUpdate(NamedTuple):
@@ -119,13 +125,23 @@ def _check_params_weights(params: Any, weights: Any) -> tuple[FloatArray, FloatA
     return theta, d / d.sum()
 
 
-def _weighted_moments(theta: FloatArray, p: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Weighted mean and unbiased weighted covariance (normalised weights p)."""
-    z = 1.0 - float(p @ p)
-    if z <= 1e-12:
+def _check_two_rollouts(p: FloatArray, hint: str = "") -> None:
+    """The unbiased normaliser ``Z = 1 - sum p^2`` needs two rollouts of non-zero weight."""
+    if carries_one_rollout(p):
         raise InvalidInputError(
             "weights", "at least two rollouts with non-zero weight (unbiased normaliser "
-            "Z = 1 - sum p^2 > 0)", f"Z = {z:.3g} (all weight on one rollout)")
+            f"Z = 1 - sum p^2 > 0){hint}",
+            f"Z = {1.0 - float(p @ p):.3g} (all weight on one rollout)")
+
+
+def _weighted_moments(theta: FloatArray, p: FloatArray, *, unbiased: bool = True,
+                      hint: str = "") -> tuple[FloatArray, FloatArray]:
+    """Weighted mean and weighted covariance (normalised weights p): unbiased (normaliser
+    ``Z = 1 - sum p^2``, two rollouts needed) or the plain scatter ``sum p c c^T``."""
+    z = 1.0
+    if unbiased:
+        _check_two_rollouts(p, hint)
+        z = 1.0 - float(p @ p)
     mu = p @ theta
     x = (theta - mu) * np.sqrt(p / z)[:, None]
     return mu, x.T @ x          # X^T X is evaluated as a symmetric rank-k product
@@ -209,9 +225,11 @@ def weighted_ml_update(
     mean, cov : (M,), (M, M) arrays, optional
         The old distribution, only to report the Gaussian KLs.
     floor : float
-        Relative eigenvalue floor: when the Cholesky factor of the ML covariance fails or
-        has a pivot ``L_ii^2 < floor * trace / M``, eigenvalues below that level are
-        lifted (``floored=True``). With fewer effective samples than M the ML covariance is
+        Relative eigenvalue floor in (0, 1] (0 is rejected: the result must be positive
+        definite; the same rule holds for every update of this package): when the
+        Cholesky factor of the ML covariance fails or has a pivot
+        ``L_ii^2 < floor * trace / M``, eigenvalues below that level are lifted
+        (``floored=True``). With fewer effective samples than M the ML covariance is
         singular, so this floor is what keeps it positive definite: the resulting
         Gaussian KL is then large and honest; prefer :func:`kl_bounded_update`.
 
@@ -220,8 +238,9 @@ def weighted_ml_update(
     GaussianUpdate
     """
     theta, p = _check_params_weights(params, weights)
-    floor = check_range("floor", floor, 0.0, 1.0, low_open=True)
-    mu, s = _weighted_moments(theta, p)
+    floor = check_floor(floor)
+    mu, s = _weighted_moments(theta, p, hint="; kl_bounded_update(..., "
+                              "divergence='reverse') accepts a single rollout")
     s_f, factor, floored = _factor_with_floor(s, floor)
     old = (None, None) if mean is None else _check_old(mean, cov, theta.shape[1])
     return _finish(mu, s_f, factor, old[0], old[1], 0.0, floored, p)
@@ -302,23 +321,30 @@ def kl_bounded_update(
       is its closed-form surrogate along the family, with the KL held exactly.
 
     If the unconstrained step (``nu = 0``) is already within epsilon it is returned.
-    Works with fewer samples than dimensions (``nu > 0`` keeps Sigma positive definite).
+    Works with fewer samples than dimensions (``nu > 0`` keeps Sigma positive definite),
+    and with ``divergence="reverse"`` with all weight on one rollout theta*: S = 0, the
+    family ``mu = (theta* + nu mu0) / (1 + nu)``,
+    ``Sigma = (nu Sigma0 + nu / (1 + nu) delta delta^T) / (1 + nu)`` is positive definite
+    for every nu > 0 and ``KL(old || new)`` falls from infinity (nu -> 0) to 0, so the
+    bound is always active (the forward surrogate needs two rollouts: its unbiased S is
+    undefined for one).
     Cost: one eigendecomposition of an (M, M) matrix and O(M) per root-finding step.
 
     Parameters
     ----------
     params : (N, M) array
     weights : (N,) array
-        d_i >= 0, at least two non-zero.
+        d_i >= 0, at least two non-zero for ``"forward"``, one for ``"reverse"``.
     mean, cov : (M,), (M, M) arrays
         The old search distribution N(mu0, Sigma0).
     epsilon : float
         Bound on the Gaussian KL > 0 [nats].
     divergence : {"forward", "reverse"}
     floor : float
-        Relative eigenvalue floor of the result (see :func:`weighted_ml_update`).
+        Relative eigenvalue floor in (0, 1] of the result (see
+        :func:`weighted_ml_update`; only used when the bound is inactive, nu = 0).
     rtol : float
-        Relative tolerance on nu.
+        Relative tolerance on nu, in ``[4 machine eps, 1)`` (Brent's method's limit).
 
     Returns
     -------
@@ -330,10 +356,13 @@ def kl_bounded_update(
     mu0, s0 = _check_old(mean, cov, theta.shape[1])
     eps = check_epsilon("epsilon", epsilon)
     direction = check_choice("divergence", divergence, DIVERGENCES)
-    m, s = _weighted_moments(theta, p)
-    z = 1.0 - float(p @ p)  # S = scatter / z
-    if direction == "reverse":  # the exact maximiser uses the plain weighted scatter
-        s, z = s * z, 1.0
+    floor = check_floor(floor)
+    rtol = check_range("rtol", rtol, RTOL_MIN, 1.0, high_open=True)
+    # the exact reverse maximiser uses the plain weighted scatter (defined for one
+    # rollout); the forward surrogate the unbiased covariance S = scatter / z
+    m, s = _weighted_moments(theta, p, unbiased=direction == "forward",
+                             hint="; divergence='reverse' accepts a single rollout")
+    z = 1.0 - float(p @ p) if direction == "forward" else 1.0
     delta = m - mu0
     fam = _WhitenedFamily(theta - m, p, delta, cholesky(s0).L, z)
     nu = 0.0
@@ -382,20 +411,25 @@ def fit_linear_gaussian_policy(
     ridge : float
         lambda >= 0, relative to ``trace(Phi^T D Phi) / k``.
     floor : float
-        Relative eigenvalue floor of Sigma.
+        Relative eigenvalue floor of Sigma, in (0, 1].
+
+    Raises
+    ------
+    InvalidInputError
+        Fewer than two rollouts of non-zero weight (the residual covariance needs the
+        unbiased normaliser), a bad ridge or floor.
     """
     theta, p = _check_params_weights(params, weights)
     phi = as_array("features", features, (theta.shape[0], None))
     ridge = check_range("ridge", ridge, 0.0, None)
+    floor = check_floor(floor)
+    _check_two_rollouts(p)
     gram = (phi * p[:, None]).T @ phi
     k = gram.shape[0]
     gram[np.diag_indices(k)] += ridge * max(float(np.trace(gram)) / k, 1e-300)
     gain = cholesky(gram).solve((phi * p[:, None]).T @ theta)
     res = theta - phi @ gain
     z = 1.0 - float(p @ p)
-    if z <= 1e-12:
-        raise InvalidInputError("weights", "at least two rollouts with non-zero weight",
-                                "all weight on one rollout")
     cov = floor_covariance((res * p[:, None]).T @ res / z, floor)
     freeze(gain, cov)
     return LinearGaussianPolicy(gain, cov)
