@@ -14,9 +14,11 @@ over the batch and refits the policy by weighted ridge regression
 Records report the temperature, the sample KL, the *context-averaged* Gaussian KL
 ``mean_i KL(N(W'^T phi_i, Sigma') || N(W^T phi_i, Sigma))`` over the batch, the
 entropy of Sigma, the ESS, and entropy collapse (as :class:`PolicySearchOptimizer`).
-When the dual puts all weight on one rollout (epsilon too large for the batch: status
-``"greedy"`` of the dual) no policy can be fitted: the policy is kept and the record's
-status is ``"skipped_single_weight"``.
+When the dual puts all weight on one rollout (a greedy dual without varying features,
+epsilon too large for the batch) no policy can be fitted: the policy is kept and the
+record's status is ``"skipped_single_weight"``. ``tell`` is atomic: a raised
+:class:`~promplan.solvers.policy_search.optimizer.EntropyCollapseError` leaves the
+policy and history unchanged and carries the rejected policy (``update``) and record.
 """
 
 from __future__ import annotations

@@ -21,6 +21,16 @@ Entropy collapse is detected and reported: when the geometric-mean standard devi
 the record has ``collapsed=True``, ``opt.collapsed`` is set and, depending on
 ``on_collapse``, a :class:`EntropyCollapseWarning` is issued (``"warn"``, default),
 :class:`EntropyCollapseError` raised (``"raise"``) or nothing (``"ignore"``).
+``tell`` is atomic: it computes the whole step first, so when it raises (bad input, a
+solver failure, the collapse error) the optimizer is as before the call; the collapse
+error carries the rejected step (``update``, ``record``).
+
+When the REPS-family weights put all mass on one rollout (the dual is greedy:
+``epsilon >= -log q`` of the unique best, i.e. ``epsilon >= log n`` without reuse) no
+Gaussian can be fitted: the distribution is kept and the record says
+``status="skipped_single_weight"`` (Gaussian KLs 0, ESS 1), as
+:class:`~promplan.solvers.policy_search.contextual_optimizer.ContextualPolicySearchOptimizer`
+does. Choose ``epsilon < log n_samples`` for a step every time.
 """
 
 from __future__ import annotations
@@ -108,7 +118,9 @@ class UpdateRecord(NamedTuple):
     eta : float
         REPS temperature (nan for PI2).
     sample_kl : float
-        KL of the weights to the (importance) base [nats].
+        ``KL(p || q)`` [nats] of the weights p the update used to the base
+        ``q_i = W_i / sum W`` (importance weights W of the pooled rollouts; uniform
+        without reuse), for every method (PI2: p ~ PI2 weight x W).
     gaussian_kl : float
         ``KL(new || old)`` of the search distribution [nats].
     gaussian_kl_reverse : float
@@ -117,7 +129,9 @@ class UpdateRecord(NamedTuple):
         Entropy of the new search distribution [nats].
     effective_sample_size : float
     status : str
-        The dual's status (or "fallback_reps" when Dual REPS had no KKT point).
+        The dual's status, ``"fallback_reps"`` when Dual REPS had no KKT point,
+        ``"skipped_single_weight"`` when all weight fell on one rollout (no update), or
+        ``"pi2"``.
     collapsed : bool
         Entropy collapse detected at this update.
     """
