@@ -149,3 +149,17 @@ def test_contextual_optimizer_with_constant_contexts_learns_like_reps() -> None:
         assert rec.status == "optimal"
         assert rec.sample_kl == pytest.approx(0.5, abs=1e-9)
     assert np.all(opt.mean(ctx[:1])[0] > 0.5)
+
+
+@pytest.mark.parametrize("seed", [0, 11, 14])
+def test_greedy_weights_are_the_limit_of_the_interior_solutions(seed: int) -> None:
+    # tied returns and contexts: the LP's optimal face holds many points; the greedy
+    # answer is its least-KL point, which the eta > 0 solutions converge to
+    rng = np.random.default_rng(seed)
+    s = np.round(2 * rng.uniform(-1, 1, size=(30, 1))) / 2
+    r = np.round(-(rng.normal(size=30) - s[:, 0]) ** 2)
+    g = solve_contextual_reps(r, s, 50.0)
+    assert g.status == "greedy" and np.count_nonzero(g.weights) > 3   # a face, not a vertex
+    near = solve_contextual_reps(r, s, g.sample_kl * (1 - 1e-7))
+    assert near.status == "optimal"
+    np.testing.assert_allclose(near.weights, g.weights, atol=1e-7)
