@@ -160,9 +160,9 @@ def check_int(name: str, value: Any, low: int | None = None, high: int | None = 
         raise InvalidInputError(name, "an integer", describe(value))
     v = int(value)
     if (low is not None and v < low) or (high is not None and v > high):
-        lo = "-inf" if low is None else str(low)
-        hi = "inf" if high is None else str(high)
-        raise InvalidInputError(name, f"an integer in [{lo}, {hi}]", repr(value))
+        lo = "(-inf" if low is None else f"[{low}"
+        hi = "inf)" if high is None else f"{high}]"
+        raise InvalidInputError(name, f"an integer in {lo}, {hi}", repr(value))
     return v
 
 

@@ -46,3 +46,10 @@ def test_check_range_message_gives_infinite_ends_open() -> None:
         check_range("epsilon", float("inf"), low=0.0, low_open=True)
     with pytest.raises(InvalidInputError, match=r"in \(-inf, 1.0\], got 2.0"):
         check_range("x", 2.0, high=1.0)
+
+
+def test_check_int_message_gives_infinite_ends_open() -> None:
+    with pytest.raises(InvalidInputError, match=r"an integer in \[1, inf\), got 0"):
+        check_int("max_iter", 0, low=1)
+    with pytest.raises(InvalidInputError, match=r"an integer in \(-inf, 5\], got 6"):
+        check_int("k", 6, high=5)
