@@ -1,8 +1,10 @@
 """``plan``: the whole pipeline in one call.
 
 demonstrations (or a ProMP) -> fit -> constrained conditioning on the goal/via-points
-under the robot's joint limits (chance-constrained with ``alpha``) -> the mean joint
-trajectory -> collision check in the scene -> optional MuJoCo validation. The request's
+under the robot's joint limits (chance-constrained with ``alpha``) and, when the scene
+has obstacles, a clearance of every link from them -> the mean joint trajectory ->
+collision check in the scene (self-collision included) -> optional MuJoCo validation,
+over the movement's duration. The request's
 deadline is checked between stages and, through the shared :class:`Context`, passed
 into every stage's solver as ``deadline=context.solver_deadline`` (EM iterations, SQP
 iterations and refinement rounds, collision chunks, simulation steps), so a late plan
@@ -22,11 +24,13 @@ from promplan.service.operations.collision import CollisionReply, CollisionReque
 from promplan.service.operations.constrained import (
     ConstrainedReply,
     ConstrainedRequest,
+    RobotClearanceModel,
     TaskViaPointModel,
     constrained,
 )
 from promplan.service.operations.promp import FitPrompRequest, ObservationModel, ProMPModel, fit
 from promplan.service.operations.validation import ValidateReply, ValidateRequest, validate
+from promplan.service.operations.world import scene_from_params
 from promplan.service.schemas import Matrix, Model, Vector
 
 __all__ = ["PlanReply", "PlanRequest", "plan"]
@@ -35,7 +39,15 @@ __all__ = ["PlanReply", "PlanRequest", "plan"]
 class PlanRequest(Model):
     """What to plan: ``demos`` (each (n_j, n_dofs) [rad]) or a fitted ``promp``; a joint
     ``goal (n_dofs,)`` [rad] and/or ``start``, extra ``via_points``, or an end-effector
-    ``task_goal (3,)`` [m]; the ``scene``; ``alpha`` chance level; ``duration`` [s]."""
+    ``task_goal (3,)`` [m]; the ``scene``; ``alpha`` chance level.
+
+    ``duration`` [s] is the movement's: the fit's, and the one the velocity limits and
+    the validation assume; with a ``promp`` and no ``duration`` it is the ProMP's own
+    (a given one re-times the ProMP). With obstacles in the ``scene`` the conditioning
+    keeps every link ``clearance.d_safe`` [m] from them (default
+    :class:`RobotClearanceModel`: 0.02 m) unless ``avoid_obstacles`` is false (the plan
+    is then only checked against them).
+    """
 
     robot: str = "arm7"
     scene: dict[str, Any] | None = None
@@ -49,6 +61,8 @@ class PlanRequest(Model):
     alpha: float | None = Field(default=None, gt=0, lt=1)
     n_steps: int = Field(default=100, ge=2, le=10_000)
     duration: float = Field(default=2.0, gt=0, le=600)
+    avoid_obstacles: bool = True
+    clearance: RobotClearanceModel | None = None
     validate_in_mujoco: bool = False
 
 
@@ -79,12 +93,17 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         context.check_deadline(stage)
 
     promp = request.promp
+    duration = request.duration
     if request.demos is not None and promp is None:
         promp = fit(FitPrompRequest(demos=request.demos, n_basis=request.n_basis,
-                                    duration=request.duration), context).promp
+                                    duration=duration), context).promp
         lap("fit")
     elif promp is None or request.demos is not None:
         raise InvalidRequest("give exactly one of demos and promp", field="params.demos")
+    elif "duration" in request.model_fields_set:  # re-time the given ProMP
+        promp = promp.model_copy(update={"duration": duration})
+    else:
+        duration = promp.duration
     for name, value in (("start", request.start), ("goal", request.goal)):
         if value is not None and value.shape[0] != promp.n_dofs:
             raise InvalidRequest(f"{name} must hold one value per DoF ({promp.n_dofs}), "
@@ -99,21 +118,24 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         via.append(ObservationModel(phase=1.0, value=request.goal))
     task = [] if request.task_goal is None else [
         TaskViaPointModel(phase=1.0, position=request.task_goal)]
+    clearance = None
+    if request.avoid_obstacles and scene_from_params(request.scene).obstacles:
+        clearance = request.clearance or RobotClearanceModel()
     conditioned = constrained(ConstrainedRequest(
         promp=promp, via_points=via, task_via_points=task, robot=request.robot,
-        robot_limits=True, alpha=request.alpha, steps=min(request.n_steps, 200),
-        n_steps=request.n_steps), context)
+        robot_limits=True, scene=request.scene, clearance=clearance, alpha=request.alpha,
+        steps=min(request.n_steps, 200), n_steps=request.n_steps), context)
     lap("condition")
     Q, std = conditioned.mean, conditioned.std
     if Q is None or std is None:
         raise InvalidRequest("n_steps must be >= 2", field="params.n_steps")
     collision = check_collision(CollisionRequest(robot=request.robot, scene=request.scene,
-                                                 Q=Q), context)
+                                                 Q=Q, self_collision=True), context)
     lap("collision")
     validation = None
     if request.validate_in_mujoco:
         validation = validate(ValidateRequest(robot=request.robot, scene=request.scene, Q=Q,
-                                              duration=request.duration), context)
+                                              duration=duration), context)
         lap("validation")
     ok = (conditioned.status == "solved" and collision.collision_free
           and (validation is None or validation.success))

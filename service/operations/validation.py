@@ -24,7 +24,7 @@ class ValidateRequest(Model):
     Q: Matrix
     duration: float = Field(gt=0, le=600)
     controller: Literal["computed_torque", "position"] = "computed_torque"
-    sim_dt: float = Field(default=0.001, gt=0, le=0.05)
+    sim_dt: float = Field(default=0.001, gt=0, le=0.01)
     clearance_threshold: float = Field(default=0.02, ge=0)
     require_clearance: bool = False
     tracking_tolerance: float = Field(default=0.05, gt=0)

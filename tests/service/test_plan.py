@@ -1,0 +1,68 @@
+"""``plan`` end to end in-process: it avoids the obstacles of its scene, checks
+self-collision, and validates over the movement's own duration."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from promplan.clients.demo.scenario import DemoTask, make_demonstrations
+from promplan.geometry.kinematics import frame_positions
+from promplan.geometry.robot import load_robot
+from promplan.service.operations import call, registry
+
+
+@pytest.fixture(scope="module")
+def demos() -> tuple[list[list[Any]], np.ndarray]:
+    if "plan" not in registry():
+        pytest.fail("plan needs every capability (all are installed in CI)")
+    robot = load_robot("arm7")
+    ds, q0 = make_demonstrations(robot, DemoTask(n_demos=8))
+    return [d.tolist() for d in ds], q0
+
+
+def test_plan_keeps_every_link_clear_of_an_obstacle_on_its_path(demos: Any) -> None:
+    ds, _ = demos
+    free = call("plan", {"demos": ds, "duration": 3.0, "n_steps": 60})
+    robot = load_robot("arm7")
+    ball = frame_positions(robot, free.Q[30][None])[0]  # the free plan's hand at mid-way
+    scene = {"obstacles": [{"name": "ball", "shape": "sphere", "radius": 0.05,
+                            "pose": {"position": ball.tolist()}}]}
+    params = {"demos": ds, "duration": 3.0, "n_steps": 60, "scene": scene}
+    checked_only = call("plan", {**params, "avoid_obstacles": False})
+    assert not checked_only.collision.collision_free and not checked_only.ok
+    np.testing.assert_allclose(checked_only.Q, free.Q)
+    avoided = call("plan", {**params, "clearance": {"d_safe": 0.03}})
+    assert avoided.conditioning.status == "solved"
+    assert avoided.collision.collision_free
+    # coal's distances on the returned waypoints: every link at least d_safe from it
+    assert min(avoided.collision.min_distance) >= 0.03 - 1e-4
+    default = call("plan", params)  # obstacles in the scene: avoided by default (0.02 m)
+    assert default.ok and min(default.collision.min_distance) >= 0.02 - 1e-4
+
+
+def test_plan_reports_a_self_collision_of_its_trajectory(demos: Any) -> None:
+    ds, q0 = demos
+    reply = call("plan", {"demos": ds, "duration": 3.0, "start": q0.tolist()})
+    check = call("check_collision", {"Q": reply.Q, "self_collision": True})
+    assert not check.collision_free  # this start bends link2 into link4 at the end
+    assert not reply.collision.collision_free and not reply.ok
+    assert reply.collision.first_collision == check.first_collision
+    assert {frozenset(p) for p in check.colliding_pairs} == {
+        frozenset(p) for p in reply.collision.colliding_pairs}
+    assert frozenset({"link2", "link4"}) in {frozenset(p) for p in check.colliding_pairs}
+
+
+def test_plan_validates_over_the_promp_duration_or_the_given_one(demos: Any) -> None:
+    ds, _ = demos
+    fitted = call("fit_promp", {"demos": ds, "n_basis": 10, "duration": 6.0}).promp
+    base = {"promp": fitted.model_dump(), "goal": np.asarray(ds[0])[-1].tolist(),
+            "n_steps": 40, "validate_in_mujoco": True}
+    own = call("plan", base)
+    assert own.validation is not None and own.validation.report["duration"] == 6.0
+    assert own.conditioning.promp.duration == 6.0
+    retimed = call("plan", {**base, "duration": 4.0})
+    assert retimed.validation is not None and retimed.validation.report["duration"] == 4.0
+    assert retimed.conditioning.promp.duration == 4.0
