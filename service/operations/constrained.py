@@ -98,7 +98,7 @@ class ConstrainedRequest(Model):
     point_clearance: PointClearanceModel | None = None
     scene: dict[str, Any] | None = None
     clearance: RobotClearanceModel | None = None
-    alpha: float | None = Field(default=None, gt=0, lt=1)
+    alpha: float | None = Field(default=None, gt=0, lt=0.5)
     steps: int = Field(default=100, ge=2, le=10_000)
     covariance: Literal["keep", "scale"] = "keep"
     n_steps: int = Field(default=0, ge=0, le=100_000)

@@ -58,7 +58,7 @@ class PlanRequest(Model):
     goal: Vector | None = None
     task_goal: Vector | None = None
     via_points: list[ObservationModel] = Field(default_factory=list, max_length=1_000)
-    alpha: float | None = Field(default=None, gt=0, lt=1)
+    alpha: float | None = Field(default=None, gt=0, lt=0.5)
     n_steps: int = Field(default=100, ge=2, le=10_000)
     duration: float = Field(default=2.0, gt=0, le=600)
     avoid_obstacles: bool = True

@@ -66,3 +66,19 @@ def test_plan_validates_over_the_promp_duration_or_the_given_one(demos: Any) -> 
     retimed = call("plan", {**base, "duration": 4.0})
     assert retimed.validation is not None and retimed.validation.report["duration"] == 4.0
     assert retimed.conditioning.promp.duration == 4.0
+
+
+@pytest.mark.parametrize("operation", ["plan", "condition_constrained"])
+def test_a_chance_level_of_one_half_or_more_is_refused_on_params_alpha(
+        operation: str) -> None:
+    # above 0.5 the chance row would loosen the bound (kappa < 0: not convex)
+    import promplan_op_examples
+
+    from promplan.service.codec import decode_json, encode_json
+    from promplan.service.dispatch import serve_request
+
+    params = {**promplan_op_examples.examples()[operation], "alpha": 0.7}
+    payload = encode_json({"schema": 1, "params": params})
+    error = decode_json(serve_request(operation, payload, "json").payload)["error"]
+    assert (error["code"], error["field"]) == ("invalid_request", "params.alpha")
+    assert "0.5" in error["message"]
