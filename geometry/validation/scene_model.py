@@ -30,6 +30,7 @@ from typing import Any
 import mujoco
 import numpy as np
 import numpy.typing as npt
+import pinocchio as pin
 
 from promplan.errors import ModelError, SceneError, SolverError
 from promplan.geometry.robot import Robot
@@ -217,23 +218,83 @@ def _robot_collision_bits(spec: Any) -> tuple[int, int]:
     return contype, conaffinity
 
 
-def _add_adjacent_excludes(spec: Any, robot: Robot) -> None:
-    """``<exclude>`` for the robot's adjacent pairs whose geoms the MJCF names, if missing."""
-    body_of = {}
-    for body in spec.worldbody.find_all(mujoco.mjtObj.mjOBJ_BODY):
+def _body_frame(model: Any, frame: int) -> int:
+    """The BODY frame a Pinocchio frame hangs from (itself if it is one), -1 if none."""
+    while 0 <= frame < len(model.frames):
+        if model.frames[frame].type == pin.FrameType.BODY:
+            return frame
+        parent = int(model.frames[frame].parentFrame)
+        if parent == frame:
+            break
+        frame = parent
+    return -1
+
+
+def _spec_bodies_of_geometries(spec: Any, robot: Robot) -> dict[str, Any]:
+    """The MjSpec body carrying each of the robot's collision geometry objects, by name.
+
+    Pinocchio names an unnamed MJCF geom ``<body>Geom_<i>`` and an unnamed body
+    ``<parent>Bis``, so names alone cannot find them in the MJCF. Pinocchio's BODY frames
+    and MuJoCo's bodies are both the MJCF's ``<body>`` elements in document order: they are
+    matched by position (checked: every named MuJoCo body has the Pinocchio frame's name),
+    and an unnamed MuJoCo body gets Pinocchio's name (so an ``<exclude>`` can name it and
+    reports use the robot's link names). When the two lists disagree, or the robot has no
+    Pinocchio models, geometry objects are matched by body name and by MJCF geom name.
+    """
+    bodies = list(spec.worldbody.find_all(mujoco.mjtObj.mjOBJ_BODY))
+    model = getattr(robot, "model", None)
+    geometry = getattr(robot, "collision_model", None)
+    out: dict[str, Any] = {}
+    if model is not None and geometry is not None:
+        body_frames = [i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY]
+        names = [model.frames[i].name for i in body_frames]
+        taken = {b.name for b in bodies if b.name}
+        by_order = len(names) == len(bodies) and all(
+            b.name in ("", name) for b, name in zip(bodies, names, strict=True))
+        if by_order:
+            for body, name in zip(bodies, names, strict=True):
+                if not body.name and name not in taken:
+                    body.name = name
+                    taken.add(name)
+            spec_of_frame = dict(zip(body_frames, bodies, strict=True))
+        else:
+            by_name = {b.name: b for b in bodies if b.name}
+            spec_of_frame = {i: by_name[model.frames[i].name] for i in body_frames
+                             if model.frames[i].name in by_name}
+        for obj in geometry.geometryObjects:
+            body = spec_of_frame.get(_body_frame(model, int(obj.parentFrame)))
+            if body is not None and body.name:
+                out[obj.name] = body
+    for body in bodies:  # robots without Pinocchio models: MJCF geom and body names
         for geom in body.geoms:
             if geom.name:
-                body_of[geom.name] = body.name
-        body_of.setdefault(body.name, body.name)
+                out.setdefault(geom.name, body)
+        if body.name:
+            out.setdefault(body.name, body)
+    return out
+
+
+def _add_adjacent_excludes(spec: Any, robot: Robot) -> None:
+    """``<exclude>`` for the robot's adjacent geometry pairs on two bodies, if missing.
+
+    MuJoCo filters parent-child contacts only between moving bodies (not when the parent
+    is welded to the world), so a base link and the first link would collide from the
+    start without one. Geometry objects are mapped to bodies by
+    :func:`_spec_bodies_of_geometries` (unnamed geoms and bodies included).
+    """
+    body_of = _spec_bodies_of_geometries(spec, robot)
     existing = {frozenset((e.bodyname1, e.bodyname2)) for e in spec.excludes}
     for a, b in getattr(robot, "adjacent_pairs", ()):
-        ba, bb = body_of.get(a), body_of.get(b)
-        if not ba or not bb or ba == bb or frozenset((ba, bb)) in existing:
+        body_a, body_b = body_of.get(a), body_of.get(b)
+        if body_a is None or body_b is None:
+            continue
+        pair = frozenset((body_a.name, body_b.name))
+        if len(pair) < 2 or pair in existing:
             continue
         exclude = spec.add_exclude()
-        exclude.bodyname1 = ba
-        exclude.bodyname2 = bb
-        existing.add(frozenset((ba, bb)))
+        exclude.bodyname1 = body_a.name
+        exclude.bodyname2 = body_b.name
+        existing.add(pair)
 
 
 def _finite_range(limit: float) -> tuple[bool, list[float]]:

@@ -209,3 +209,43 @@ def test_position_servo_gains_scale_with_the_joint_inertia(arm) -> None:
     assert np.allclose(m.actuator_gainprm[:, 0], sim.kp)
     assert np.allclose(m.actuator_biasprm[:, 1:3], -np.c_[sim.kp, sim.kv])
     assert np.all(m.jnt_actgravcomp == 1) and np.allclose(m.jnt_actfrcrange[:, 1], arm.tau_max)
+
+
+TWO_LINK = """
+<mujoco model="two_link">
+  <worldbody>
+    <body name="base">
+      <geom type="capsule" fromto="0 0 0 0 0 0.1" size="0.05"/>
+      <body {l1} pos="0 0 0.1">
+        <joint name="j1" axis="0 0 1" range="-90 90"/>
+        <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.04" mass="1"/>
+        <site name="tool" pos="0.3 0 0"/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+
+@pytest.mark.parametrize("l1", ['name="l1"', ""])
+def test_adjacent_excludes_for_unnamed_geoms_and_bodies(tmp_path, l1) -> None:
+    """docs/robot.md's two-link MJCF names no geom (Pinocchio calls them baseGeom_0,
+    l1Geom_0) and, in the second case, not the moving body either (Pinocchio: baseBis):
+    the base (welded to the world, so MuJoCo's parent filter does not apply) and l1
+    overlap by 9 cm at the joint and must still be excluded."""
+    from promplan.geometry.robot import load_robot_from_file
+
+    path = tmp_path / "two_link.xml"
+    path.write_text(TWO_LINK.format(l1=l1))
+    robot = load_robot_from_file(path, end_effector="tool")
+    link = "l1" if l1 else "baseBis"
+    assert robot.adjacent_pairs == (("baseGeom_0", f"{link}Geom_0"),)
+    sim = build_simulation_model(robot, None)
+    m = sim.model
+    excluded = {frozenset((mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, s >> 16),
+                           mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, s & 0xFFFF)))
+                for s in m.exclude_signature}
+    assert excluded == {frozenset(("base", link))}
+    assert sim.link_names == ("base", link)  # the robot's names in the reports
+    report = validate_trajectory(robot, None, np.zeros((2, 1)), 0.2, keep_trace=False)
+    assert report.success, report.reasons
+    assert report.self_contacts == ()
