@@ -9,8 +9,10 @@ end-effector frame and the geometry pairs that must never be checked (adjacent l
 loads a user's MJCF or URDF file. An MJCF file is compiled by MuJoCo too (the one source
 for the MuJoCo validation), which gives the limits Pinocchio's reader drops: velocity
 limits from ``<custom><numeric name="velocity_limit/<joint>" data="..."/>`` and torque
-limits from the ``ctrlrange`` (times ``gear``) of the actuators driving each joint, or from
-the joint's ``actuatorfrcrange``. Missing limits are ``inf``.
+limits from the actuators driving each joint (a motor's ``ctrlrange`` times its gain and
+``gear``, any actuator's ``forcerange`` times ``gear``; a position or velocity servo's
+``ctrlrange`` is a range of targets and bounds no torque), summed over the joint's
+actuators and clipped by the joint's ``actuatorfrcrange``. Missing limits are ``inf``.
 
 Pinocchio's MJCF reader has gotchas (architecture.md) which are turned into a
 :class:`~promplan.errors.ModelError` naming the unsupported element: several top-level
@@ -43,6 +45,10 @@ __all__ = [
 
 _UNIT_TOL = 1e-9
 _VELOCITY_PREFIX = "velocity_limit/"
+_JOINT_TRANSMISSIONS = (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))
+# Activation dynamics whose force input stays within the control range (or none).
+_INPUT_BOUNDED_BY_CTRL = (int(mujoco.mjtDyn.mjDYN_NONE), int(mujoco.mjtDyn.mjDYN_FILTER),
+                          int(mujoco.mjtDyn.mjDYN_FILTEREXACT))
 
 
 @dataclass(frozen=True, eq=False)
@@ -280,6 +286,56 @@ def check_mjcf(path: Path, root: ET.Element) -> None:
             _check_unit(path, label, element.get("axisangle"))
 
 
+def _actuator_force_bound(mj: Any, a: int) -> float:
+    """Largest ``|actuator_force|`` actuator ``a`` can produce (before its gear), or inf.
+
+    MuJoCo's actuator force is ``gain * input + bias``, then clamped to ``forcerange`` if
+    ``forcelimited``. A motor-like actuator (fixed gain, no bias: ``<motor>``, a
+    ``<general>`` with only ``gainprm``) is bounded by ``|gain| * ctrlrange`` when
+    ``ctrllimited`` (or by ``actrange`` for an activation-driven one with ``actlimited``;
+    a filter's activation stays within the control range too). A servo (``<position>``,
+    ``<velocity>``, any bias or state-dependent gain) has ``ctrlrange`` as a range of
+    targets, not of forces: only ``forcerange`` bounds it.
+    """
+    bound = math.inf
+    # (int(): a numpy integer compared with a MuJoCo enum by ``in`` is never equal.)
+    if (int(mj.actuator_gaintype[a]) == int(mujoco.mjtGain.mjGAIN_FIXED)
+            and int(mj.actuator_biastype[a]) == int(mujoco.mjtBias.mjBIAS_NONE)):
+        gain = abs(float(mj.actuator_gainprm[a, 0]))
+        dyn = int(mj.actuator_dyntype[a])
+        if dyn != int(mujoco.mjtDyn.mjDYN_NONE) and mj.actuator_actlimited[a]:
+            bound = gain * float(np.max(np.abs(mj.actuator_actrange[a])))
+        elif mj.actuator_ctrllimited[a] and dyn in _INPUT_BOUNDED_BY_CTRL:
+            bound = gain * float(np.max(np.abs(mj.actuator_ctrlrange[a])))
+    if mj.actuator_forcelimited[a]:
+        bound = min(bound, float(np.max(np.abs(mj.actuator_forcerange[a]))))
+    return bound
+
+
+def _actuator_torque_limits(mj: Any) -> FloatArray:
+    """(njnt,) torque limit per joint [N m or N] from the MJCF's actuators.
+
+    The joint torque is the sum over the actuators with a joint transmission of ``gear *
+    actuator_force``, so the limit is the sum of ``|gear| *`` :func:`_actuator_force_bound`,
+    clipped by the joint's ``actuatorfrcrange`` when ``actuatorfrclimited`` (MuJoCo clamps
+    the summed actuator force on the joint to it). Asymmetric ranges count by their larger
+    magnitude. A joint without actuators, or with an unbounded one, gets inf (or its
+    actuatorfrcrange).
+    """
+    tau_max = np.zeros(mj.njnt)
+    driven = np.zeros(mj.njnt, dtype=bool)
+    for a in range(mj.nu):
+        if int(mj.actuator_trntype[a]) not in _JOINT_TRANSMISSIONS:
+            continue
+        joint = int(mj.actuator_trnid[a, 0])
+        tau_max[joint] += abs(float(mj.actuator_gear[a, 0])) * _actuator_force_bound(mj, a)
+        driven[joint] = True
+    tau_max[~driven] = np.inf
+    for j in np.flatnonzero(mj.jnt_actfrclimited):
+        tau_max[j] = min(tau_max[j], float(np.max(np.abs(mj.jnt_actfrcrange[j]))))
+    return tau_max
+
+
 def _mujoco_limits(mj: Any, joint_names: tuple[str, ...], path: Path) -> tuple[
         FloatArray, FloatArray, FloatArray, FloatArray]:
     """(q_min, q_max, v_max, tau_max) from a compiled MuJoCo model, in Pinocchio order."""
@@ -289,7 +345,6 @@ def _mujoco_limits(mj: Any, joint_names: tuple[str, ...], path: Path) -> tuple[
     q_min = np.full(n, -np.inf)
     q_max = np.full(n, np.inf)
     v_max = np.full(n, np.inf)
-    tau_max = np.full(n, np.inf)
     for j in range(n):
         mj_name = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_JOINT, j)
         if mj_name and mj_name != joint_names[j]:
@@ -299,14 +354,7 @@ def _mujoco_limits(mj: Any, joint_names: tuple[str, ...], path: Path) -> tuple[
             )
         if mj.jnt_limited[j]:
             q_min[j], q_max[j] = mj.jnt_range[j]
-        if mj.jnt_actfrclimited[j]:
-            tau_max[j] = float(np.max(np.abs(mj.jnt_actfrcrange[j])))
-    for a in range(mj.nu):
-        joint, _ = mj.actuator_trnid[a]
-        if mj.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT or not mj.actuator_ctrllimited[a]:
-            continue
-        torque = float(np.max(np.abs(mj.actuator_ctrlrange[a])) * abs(mj.actuator_gear[a, 0]))
-        tau_max[joint] = torque if np.isinf(tau_max[joint]) else min(tau_max[joint], torque)
+    tau_max = _actuator_torque_limits(mj)
     index = {name: j for j, name in enumerate(joint_names)}
     for k in range(mj.nnumeric):
         key = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_NUMERIC, k) or ""

@@ -290,3 +290,97 @@ def test_user_urdf(tmp_path: Path) -> None:
         robot.mujoco_model()
     with pytest.raises(ModelError, match="'continuous'"):
         load_robot_from_file(_write(tmp_path, URDF.format(kind="continuous"), "c.urdf"))
+
+
+ACTUATED = """
+<mujoco model="actuated">
+  <compiler angle="radian"/>
+  <worldbody>
+    <body name="base">
+      <geom type="capsule" fromto="0 0 0 0 0 0.1" size="0.05"/>
+      {bodies}
+    </body>
+  </worldbody>
+  <actuator>
+    <position joint="j1" kp="200" ctrlrange="-2 2" forcerange="-40 40"/>
+    <velocity joint="j2" kv="10" ctrlrange="-1 1"/>
+    <motor joint="j3" gear="2" ctrlrange="-5 5" forcerange="-4 4"/>
+    <motor joint="j3" gear="3" ctrlrange="-1 1"/>
+    <general joint="j4" gainprm="4" ctrlrange="-1.5 1.5"/>
+    <motor joint="j5" gear="-2" ctrlrange="-3 1"/>
+    <position joint="j7" kp="50" ctrlrange="-1 1"/>
+  </actuator>
+</mujoco>
+"""
+_FRC = {4: ' actuatorfrcrange="-5 5"', 6: ' actuatorfrcrange="-7 7"'}
+
+
+def _actuated(tmp_path: Path) -> Path:
+    bodies = ""
+    for j in range(7, 0, -1):  # nested from the innermost
+        bodies = (f'<body name="l{j}" pos="0 0 0.1"><joint name="j{j}" axis="0 0 1"'
+                  f'{_FRC.get(j, "")}/><geom type="sphere" size="0.03" mass="0.2"/>'
+                  f'{bodies}</body>')
+    return _write(tmp_path, ACTUATED.format(bodies=bodies), "actuated.xml")
+
+
+def test_torque_limits_follow_mujoco_actuator_semantics(tmp_path: Path) -> None:
+    """A servo's ctrlrange is a target range (only forcerange bounds its force); a motor's
+    force is gain * ctrl (ctrlrange), clamped to forcerange, times gear; a joint sums its
+    actuators and clamps the sum to actuatorfrcrange. Checked against the largest joint
+    torque MuJoCo produces at saturated controls and far-off states."""
+    robot = load_robot_from_file(_actuated(tmp_path))
+    # j1 forcerange 40; j2 velocity servo: unbounded; j3 2*min(5, 4) + 3*1; j4 4*1.5
+    # clipped to 5; j5 |-2| * 3; j6 no actuator, actuatorfrcrange 7; j7 servo, unbounded.
+    np.testing.assert_array_equal(robot.tau_max, [40.0, np.inf, 11.0, 5.0, 6.0, 7.0, np.inf])
+    mj = robot.mujoco_model()
+    d = mujoco.MjData(mj)
+    largest = np.zeros(mj.nv)
+    corners = np.array(np.meshgrid(*[[0, 1]] * mj.nu)).reshape(mj.nu, -1).T
+    for pick in corners:
+        for q, qd in ((-50.0, -1e4), (50.0, 1e4)):
+            d.ctrl[:] = mj.actuator_ctrlrange[np.arange(mj.nu), pick]
+            d.qpos[:] = q
+            d.qvel[:] = qd
+            mujoco.mj_forward(mj, d)
+            largest = np.maximum(largest, np.abs(d.qfrc_actuator))
+    actuated = np.arange(7) != 5  # j6 has no actuator: its limit is its actuatorfrcrange
+    finite = np.isfinite(robot.tau_max) & actuated
+    np.testing.assert_allclose(largest[finite], robot.tau_max[finite], rtol=1e-12)
+    assert np.all(largest[~finite & actuated] > 100.0)  # servos grow unbounded
+
+
+def test_position_servo_robot_holds_still_against_gravity(tmp_path: Path) -> None:
+    """With position actuators (ctrlrange = target angles of +-2 rad) the torque limits
+    are their forceranges, so holding a pose needing 2.2 N m at j2 is within the limits."""
+    from promplan.geometry.validation import validate_trajectory
+
+    xml = """
+    <mujoco model="servo_arm">
+      <compiler angle="radian"/>
+      <worldbody>
+        <body name="base">
+          <geom type="capsule" fromto="0 0 0 0 0 0.1" size="0.05"/>
+          <body name="l1" pos="0 0 0.1">
+            <joint name="j1" axis="0 0 1" range="-2 2" damping="2"/>
+            <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.04" mass="1"/>
+            <body name="l2" pos="0.3 0 0">
+              <joint name="j2" axis="0 1 0" range="-2 2" damping="0.5"/>
+              <geom type="capsule" fromto="0 0 0 0.25 0 0" size="0.035" mass="0.8"/>
+              <site name="tool" pos="0.25 0 0"/>
+            </body>
+          </body>
+        </body>
+      </worldbody>
+      <actuator>
+        <position joint="j1" kp="200" ctrlrange="-2 2" forcerange="-40 40"/>
+        <position joint="j2" kp="100" ctrlrange="-2 2" forcerange="-30 30"/>
+      </actuator>
+    </mujoco>
+    """
+    robot = load_robot_from_file(_write(tmp_path, xml, "servo.xml"), end_effector="tool")
+    np.testing.assert_array_equal(robot.tau_max, [40.0, 30.0])
+    report = validate_trajectory(robot, None, np.tile([0.0, 0.3], (2, 1)), 0.3,
+                                 keep_trace=False)
+    assert report.success, report.reasons
+    assert report.tracking.worst < 1e-3
