@@ -192,7 +192,8 @@ class ValidationReport:
     self_contacts : tuple of ContactSummary
         Link-link contacts.
     max_penetration : float [m]
-        Deepest robot-obstacle or self penetration (0 if none).
+        Deepest robot-obstacle or self penetration (0 if none): of MuJoCo's contacts, and
+        of the clearance of a pair that penetrated without a MuJoCo contact.
     violations : tuple of LimitViolation
         Position / velocity / torque limit violations (planned and executed).
     clearances : tuple of PairClearance
@@ -206,9 +207,12 @@ class ValidationReport:
     diverged : bool
         MuJoCo reported a bad acceleration (simulation unstable) and stopped.
     notes : tuple of str
-        Approximations made (e.g. non-convex meshes simulated as convex hulls).
+        Approximations made and options of the robot's MJCF overridden (non-convex meshes
+        simulated as convex hulls; contacts, constraints, actuation or control clamping
+        the MJCF disabled and the validation enabled).
     success : bool
-        No contact, no violation, no divergence, tracking within tolerance (and no near
+        No contact, no penetration by the clearance measure (deeper than the contact
+        tolerance), no violation, no divergence, tracking within tolerance (and no near
         miss when clearance was required).
     reasons : tuple of str
         Why ``success`` is False (empty when it is True).

@@ -40,6 +40,7 @@ from promplan.validation import FloatArray, as_array, check_choice, check_range,
 __all__ = [
     "CONTROLLERS",
     "OBSTACLE_PREFIX",
+    "OVERRIDDEN_FLAGS",
     "SimulationModel",
     "build_simulation_model",
     "spec_from_robot_and_scene",
@@ -52,6 +53,20 @@ OBSTACLE_PREFIX = "scene/"
 """MuJoCo geom names of scene obstacles are ``OBSTACLE_PREFIX + obstacle.name``."""
 
 IntArray = npt.NDArray[np.int64]
+
+OVERRIDDEN_FLAGS: tuple[tuple[Any, str, str], ...] = (
+    (mujoco.mjtDisableBit.mjDSBL_CONTACT, "contact", "contacts"),
+    (mujoco.mjtDisableBit.mjDSBL_CONSTRAINT, "constraint", "constraints (contacts included)"),
+    (mujoco.mjtDisableBit.mjDSBL_ACTUATION, "actuation", "actuation"),
+    (mujoco.mjtDisableBit.mjDSBL_CLAMPCTRL, "clampctrl",
+     "control clamping (the torque saturation)"),
+)
+"""``(MuJoCo disable bit, MJCF <flag> attribute, what it switches off)`` of the options
+a robot's MJCF may disable that the validation enables again: with contacts or
+constraints off MuJoCo detects no contact at all, without actuation the controller drives
+nothing, without control clamping the torque motors do not saturate at ``tau_max``.
+Physics switches such as gravity, springs, dampers or joint limits are the user's model
+and are kept."""
 
 _OBSTACLE_RGBA = (0.85, 0.25, 0.25, 0.6)
 _PLANE_RGBA = (0.55, 0.55, 0.6, 1.0)
@@ -90,6 +105,8 @@ class SimulationModel:
     non_convex_meshes : tuple of str
         Mesh obstacles that are not convex (and not declared ``convex=True``): MuJoCo
         collides their convex hull.
+    notes : tuple of str
+        Options of the robot's MJCF the validation overrode (:data:`OVERRIDDEN_FLAGS`).
     """
 
     model: Any
@@ -107,6 +124,7 @@ class SimulationModel:
     kp: FloatArray
     kv: FloatArray
     non_convex_meshes: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()
 
     @property
     def n_dofs(self) -> int:
@@ -357,6 +375,13 @@ def spec_from_robot_and_scene(robot: Robot, scene: Scene | None, *,
     non_convex_meshes : tuple of str
         Names of mesh obstacles that MuJoCo will replace by their convex hull.
 
+    Notes
+    -----
+    Options of the MJCF that would blind or disarm the validation are overridden (see
+    :data:`OVERRIDDEN_FLAGS`): contacts and constraints, actuation and control clamping
+    are enabled, and no actuator group is disabled. :func:`build_simulation_model` lists
+    what it changed in ``SimulationModel.notes``.
+
     Raises
     ------
     ModelError
@@ -364,6 +389,29 @@ def spec_from_robot_and_scene(robot: Robot, scene: Scene | None, *,
     SceneError
         An obstacle is malformed.
     """
+    spec, non_convex, _ = _build_spec(robot, scene, controller, sim_dt)
+    return spec, non_convex
+
+
+def _enable_validation_options(spec: Any) -> tuple[str, ...]:
+    """Clear the MJCF's :data:`OVERRIDDEN_FLAGS` and actuator-group disabling; one note each."""
+    notes = []
+    for flag, attribute, what in OVERRIDDEN_FLAGS:
+        if int(spec.option.disableflags) & int(flag):
+            spec.option.disableflags = int(spec.option.disableflags) & ~int(flag)
+            notes.append(f"the robot's MJCF disables {what} (<option><flag "
+                         f"{attribute}=\"disable\"/>): the validation enables it")
+    if int(spec.option.disableactuator):
+        notes.append(f"the robot's MJCF disables actuator groups (<option "
+                     f"actuatorgroupdisable>, bits {int(spec.option.disableactuator):#x}): the "
+                     "validation's actuators need them, it enables all")
+        spec.option.disableactuator = 0
+    return tuple(notes)
+
+
+def _build_spec(robot: Robot, scene: Scene | None, controller: str, sim_dt: float
+                ) -> tuple[Any, tuple[str, ...], tuple[str, ...]]:
+    """:func:`spec_from_robot_and_scene`, plus the notes of the options it overrode."""
     path = getattr(robot, "mjcf_path", None)
     if path is None:
         raise ModelError(f"robot {getattr(robot, 'name', '?')!r} has no MJCF model "
@@ -374,6 +422,7 @@ def spec_from_robot_and_scene(robot: Robot, scene: Scene | None, *,
         raise ModelError(f"MuJoCo cannot read the robot MJCF {path}: {exc}") from exc
     spec.option.timestep = sim_dt
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    notes = _enable_validation_options(spec)
     contype, conaffinity = _robot_collision_bits(spec)
     _add_adjacent_excludes(spec, robot)
     _add_actuators(spec, robot, controller)
@@ -390,7 +439,7 @@ def spec_from_robot_and_scene(robot: Robot, scene: Scene | None, *,
         if geom.name.startswith(OBSTACLE_PREFIX):
             geom.contype = conaffinity or 1
             geom.conaffinity = contype or 1
-    return spec, tuple(non_convex)
+    return spec, tuple(non_convex), notes
 
 
 # ------------------------------------------------------------------ compilation
@@ -490,8 +539,7 @@ def build_simulation_model(
     """
     controller = check_choice("controller", controller, CONTROLLERS)
     sim_dt = check_range("sim_dt", sim_dt, 0.0, 0.01, low_open=True)
-    spec, non_convex = spec_from_robot_and_scene(robot, scene, controller=controller,
-                                                 sim_dt=sim_dt)
+    spec, non_convex, notes = _build_spec(robot, scene, controller, sim_dt)
     try:
         m = spec.compile()
     except ValueError as exc:
@@ -529,5 +577,5 @@ def build_simulation_model(
         link_names=links, obstacle_names=obstacles, geom_link=geom_link,
         geom_obstacle=geom_obstacle, distance_pairs=pairs, monitored_geoms=monitored,
         kp=kp, kv=kv,
-        non_convex_meshes=non_convex,
+        non_convex_meshes=non_convex, notes=notes,
     )

@@ -47,6 +47,9 @@ recording then holds about 180 MB for a 7-DoF arm)."""
 
 _PLANNED_TOL = 1e-9  # [rad], [rad/s]: the plan itself gets no slack
 _TORQUE_TOL = 1e-6  # [N m]: a demand above tau_max saturates the actuator
+# [m] A clearance below -(contact_tolerance + this) is a penetration even without a MuJoCo
+# contact: mj_geomDistance and the contact routines agree to MuJoCo's ccd tolerance (1e-6).
+_CLEARANCE_SLACK = 1e-6
 
 
 def _check_robot(robot: Any) -> Robot:
@@ -131,7 +134,9 @@ def validate_trajectory(
         executed motion (MuJoCo's limits are soft) and of the interpolating spline between
         waypoints; the given waypoints ``Q`` (and ``Qd``) themselves get none.
     contact_tolerance : float
-        Contacts shallower than this [m] are ignored (0: any penetration counts).
+        Contacts shallower than this [m] are ignored (0: any penetration counts); so are
+        negative clearances above ``-contact_tolerance`` (a pair whose clearance says it
+        penetrated deeper is a failure even if MuJoCo reported no contact for it).
     keep_trace : bool
         Attach the per-step :class:`SimulationTrace` to the report (for plots, renders).
     deadline : Deadline, optional
@@ -246,9 +251,16 @@ def _build_report(robot: Robot, sim: SimulationModel, trace: SimulationTrace,
     clearances = summarize_clearances(sim, trace, contacts, clearance_threshold, distance_cap,
                                       deadline)
     near = tuple((c.link, c.obstacle) for c in clearances if c.near_miss)
-    depths = [c.max_penetration for c in (*contacts, *self_contacts)]
-    notes = tuple(f"mesh obstacle {name!r} is not convex: MuJoCo collides its convex hull"
-                  for name in sim.non_convex_meshes)
+    # A pair that penetrates by the clearance measure without any MuJoCo contact (which
+    # the contact summary would have reported) still fails the plan.
+    in_contact = {(c.link, c.other) for c in contacts}
+    unseen = [c for c in clearances if (c.link, c.obstacle) not in in_contact
+              and c.min_distance < -(contact_tolerance + _CLEARANCE_SLACK)]
+    depths = [*(c.max_penetration for c in (*contacts, *self_contacts)),
+              *(-c.min_distance for c in unseen)]
+    notes = (*sim.notes,
+             *(f"mesh obstacle {name!r} is not convex: MuJoCo collides its convex hull"
+               for name in sim.non_convex_meshes))
     reasons: list[str] = []
     diverged = trace.diverged_step >= 0
     if diverged:
@@ -256,6 +268,9 @@ def _build_report(robot: Robot, sim: SimulationModel, trace: SimulationTrace,
                        f"t={t[trace.diverged_step]:.3f} s")
     reasons += [c.describe("contact") for c in contacts]
     reasons += [c.describe("self contact") for c in self_contacts]
+    reasons += [f"penetration {c.link} - {c.obstacle}: clearance {1e3 * c.min_distance:.2f} mm "
+                f"at t={c.time:.3f} s (mj_geomDistance; MuJoCo reported no contact)"
+                for c in unseen]
     reasons += [v.describe() for v in violations]
     if tracking.worst > tracking_tolerance:
         j = int(np.argmax(tracking.max))

@@ -249,3 +249,55 @@ def test_adjacent_excludes_for_unnamed_geoms_and_bodies(tmp_path, l1) -> None:
     report = validate_trajectory(robot, None, np.zeros((2, 1)), 0.2, keep_trace=False)
     assert report.success, report.reasons
     assert report.self_contacts == ()
+
+
+def test_disabled_contacts_in_the_mjcf_are_enabled_and_noted(tmp_path, arm) -> None:
+    """A user MJCF with <flag contact="disable"/> (and actuation off) is still checked for
+    contacts: the validation enables them again and says so in the notes."""
+    text = arm.mjcf_path.read_text().replace(
+        "<worldbody>", '<option><flag contact="disable" actuation="disable"/></option>'
+        "<worldbody>", 1)
+    path = tmp_path / "no_contacts.xml"
+    path.write_text(text)
+    blind = dataclasses.replace(arm, mjcf_path=path)
+    assert mujoco.MjModel.from_xml_path(str(path)).opt.disableflags & (
+        mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_ACTUATION)
+    sim = build_simulation_model(blind, None)
+    assert sim.model.opt.disableflags == 0
+    assert len(sim.notes) == 2 and 'contact="disable"' in sim.notes[0]
+    assert 'actuation="disable"' in sim.notes[1]
+    report = validate_trajectory(blind, Scene((obstacle_at("sphere", -0.03),)), Q_UP, 0.05,
+                                 keep_trace=False)
+    assert not report.success
+    assert ("link4", "ob") in report.contact_pairs
+    assert report.notes == sim.notes
+    still = validate_trajectory(blind, None, Q_UP, 0.05, keep_trace=False)
+    assert still.success and still.tracking.worst < 1e-6  # the controller's actuators act
+
+
+def test_penetration_without_a_mujoco_contact_fails(arm) -> None:
+    """The clearance measure is a failure reason of its own: with MuJoCo's contacts off
+    (so no contact is recorded), a pair 3 cm deep still fails the plan."""
+    from promplan.geometry.validation.reference import resample_reference, waypoint_times
+    from promplan.geometry.validation.tracking import simulate_tracking
+    from promplan.geometry.validation.validate import _build_report
+
+    scene = Scene((obstacle_at("sphere", -0.03),))
+    sim = build_simulation_model(arm, scene)
+    sim.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    t = waypoint_times(2, 0.05)
+    trace = simulate_tracking(sim, resample_reference(t, Q_UP, sim.sim_dt))
+    assert len(trace.contact_step) == 0
+    options = dict(distance_cap=1.0, clearance_threshold=0.02, require_clearance=False,
+                   tracking_tolerance=0.05, position_tolerance=1e-3, velocity_tolerance=1e-2,
+                   keep_trace=False)
+    report = _build_report(arm, sim, trace, t, Q_UP, None, contact_tolerance=0.0, **options)
+    assert report.contacts == ()
+    depth = -min(c.min_distance for c in report.clearances if c.link == "link4")
+    assert depth == pytest.approx(0.03, abs=2e-3)
+    assert not report.success
+    assert any(r.startswith("penetration link4 - ob") for r in report.reasons)
+    assert report.max_penetration == pytest.approx(depth)
+    # Shallower than the contact tolerance: ignored, as contacts are.
+    lenient = _build_report(arm, sim, trace, t, Q_UP, None, contact_tolerance=0.05, **options)
+    assert lenient.success, lenient.reasons
