@@ -9,7 +9,9 @@ answer with a few calls per pair:
    cylinder: its axis and radius; a sphere: its centre and radius; anything else: its
    centre and bounding radius ``geom_rbound``; a box: its longest axis, its bounding
    sphere and the separation along its three axes); an infinite plane stays a plane;
-2. for all steps and pairs at once (numpy), the signed distance of the enclosing
+2. vectorised over steps and pairs (numpy; in blocks of :data:`CHUNK_ELEMENTS` for
+   groups of pairs of :data:`BOUND_ELEMENTS` bounds, so memory stays bounded however
+   long the motion and however many obstacles), the signed distance of the enclosing
    shapes is a lower bound ``LB[k, p]`` of the true signed distance (distances of
    supersets are smaller; a translation separating the supersets separates the shapes,
    so penetration depths are bounded too);
@@ -28,6 +30,7 @@ Collision Detection, section 5.1.9).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any, NamedTuple
 
 import mujoco
@@ -37,13 +40,20 @@ import numpy.typing as npt
 from promplan.deadline import Deadline, check_deadline
 from promplan.validation import FloatArray
 
-__all__ = ["RESOLUTION", "PairMinima", "compute_pair_minima", "lower_bounds",
-           "segment_distance", "static_poses"]
+__all__ = ["BOUND_ELEMENTS", "CHUNK_ELEMENTS", "RESOLUTION", "PairMinima",
+           "compute_pair_minima", "lower_bounds", "segment_distance", "static_poses"]
 
 IntArray = npt.NDArray[np.int64]
 
 RESOLUTION = 1e-6
 """[m] Steps whose bound is within this of the best distance found are not evaluated."""
+
+CHUNK_ELEMENTS = 1 << 15
+"""(step, pair) elements per vectorised block of :func:`lower_bounds` (its temporaries:
+a few dozen arrays of this many elements, or three times it, about 20 MB at most)."""
+
+BOUND_ELEMENTS = 1 << 20
+"""(step, pair) bounds held at once by :func:`compute_pair_minima` (8 MB)."""
 
 _EPS = 1e-12  # relative parallelism test
 _POINT = 1e-300  # squared length below which a segment is a point
@@ -162,8 +172,8 @@ def static_poses(m: Any) -> tuple[FloatArray, FloatArray]:
 
 
 def lower_bounds(m: Any, pairs: IntArray, geoms: IntArray, xpos: FloatArray,
-                 xmat: FloatArray, static_xpos: FloatArray, static_xmat: FloatArray
-                 ) -> FloatArray:
+                 xmat: FloatArray, static_xpos: FloatArray, static_xmat: FloatArray,
+                 *, chunk: int = CHUNK_ELEMENTS) -> FloatArray:
     """``LB[k, p]`` <= signed distance of pair p at step k (see the module docstring).
 
     Parameters
@@ -177,32 +187,60 @@ def lower_bounds(m: Any, pairs: IntArray, geoms: IntArray, xpos: FloatArray,
         Their recorded world poses per step.
     static_xpos : (ngeom, 3), static_xmat : (ngeom, 9)
         World poses of the static geoms (:func:`static_poses`).
+    chunk : int
+        Steps are processed in blocks of ``max(1, chunk // P)``, so the temporaries
+        (a few dozen ``(block, P)`` and ``(block, P, 3)`` arrays) stay bounded by
+        ``chunk`` elements each, whatever ``K``; only the (K, P) result grows with both.
+
+    Returns
+    -------
+    (K, P) [m]
     """
+    K, P = xpos.shape[0], len(pairs)
+    out: FloatArray = np.empty((K, P))
+    if P == 0 or K == 0:
+        return out
     b = pairs[:, 1]
-    index = _local_index(geoms, pairs[:, 0])
-    axis_a, half_a, radius_g = _swept_sphere(m, geoms)
-    ends_p, ends_q = _segments(xpos, xmat, axis_a, half_a)  # (K, G, 3)
-    pa, qa = ends_p[:, index], ends_q[:, index]  # (K, P, 3)
-    radius_a = radius_g[index]
+    # Only the moving geoms these pairs use: (U,) recorded columns, pair -> column.
+    columns, pair_column = np.unique(_local_index(geoms, pairs[:, 0]), return_inverse=True)
+    axis_a, half_a, radius_u = _swept_sphere(m, geoms[columns])
+    radius_a = radius_u[pair_column]
     axis_b, half_b, radius_b = _swept_sphere(m, b)
     pb, qb = _segments(static_xpos[b], static_xmat[b], axis_b, half_b)  # (P, 3)
-    bound = segment_distance(pa, qa, pb[None], qb[None]) - radius_a - radius_b
     box = np.flatnonzero(m.geom_type[b] == mujoco.mjtGeom.mjGEOM_BOX)
-    if len(box):  # also: separation along the box axes, and the bounding sphere
-        pa_box, qa_box, centre = pa[:, box], qa[:, box], static_xpos[b[box]]
-        slab = _box_slab_bound(pa_box, qa_box, centre, static_xmat[b[box]],
-                               m.geom_size[b[box]])
-        sphere = segment_distance(pa_box, qa_box, centre[None], centre[None]) - m.geom_rbound[
-            b[box]]
-        bound[:, box] = np.maximum(bound[:, box], np.maximum(slab, sphere) - radius_a[box])
-    plane = m.geom_type[b] == mujoco.mjtGeom.mjGEOM_PLANE
-    if np.any(plane):
-        normal = static_xmat[b][:, [2, 5, 8]]
-        height_p = np.einsum("kpi,pi->kp", pa - static_xpos[b], normal)
-        height_q = np.einsum("kpi,pi->kp", qa - static_xpos[b], normal)
-        bound = np.where(plane, np.minimum(height_p, height_q) - radius_a, bound)
-    result: FloatArray = bound
-    return result
+    plane = np.flatnonzero(m.geom_type[b] == mujoco.mjtGeom.mjGEOM_PLANE)
+    centre, box_xmat, box_half = static_xpos[b[box]], static_xmat[b[box]], m.geom_size[b[box]]
+    box_rbound = m.geom_rbound[b[box]]
+    normal = static_xmat[b[plane]][:, [2, 5, 8]]
+    origin = static_xpos[b[plane]]
+    block = max(1, int(chunk) // P)
+    for k0 in range(0, K, block):
+        rows = slice(k0, min(K, k0 + block))
+        ends_p, ends_q = _segments(xpos[rows][:, columns], xmat[rows][:, columns], axis_a,
+                                   half_a)  # (B, U, 3)
+        pa, qa = ends_p[:, pair_column], ends_q[:, pair_column]  # (B, P, 3)
+        bound = segment_distance(pa, qa, pb[None], qb[None]) - radius_a - radius_b
+        if len(box):  # also: separation along the box axes, and the bounding sphere
+            pa_box, qa_box = pa[:, box], qa[:, box]
+            slab = _box_slab_bound(pa_box, qa_box, centre, box_xmat, box_half)
+            sphere = segment_distance(pa_box, qa_box, centre[None], centre[None]) - box_rbound
+            bound[:, box] = np.maximum(bound[:, box],
+                                       np.maximum(slab, sphere) - radius_a[box])
+        if len(plane):
+            height_p = np.einsum("kpi,pi->kp", pa[:, plane] - origin, normal)
+            height_q = np.einsum("kpi,pi->kp", qa[:, plane] - origin, normal)
+            bound[:, plane] = np.minimum(height_p, height_q) - radius_a[plane]
+        out[rows] = bound
+    return out
+
+
+def _by_increasing_bound(lb: FloatArray, limit: float, batch: int = 64) -> Iterator[int]:
+    """Steps by increasing bound (ties by step), only those below ``limit``, lazily: the
+    search usually stops after a few, so the order is handed out in small batches."""
+    order = np.argsort(lb, kind="stable")
+    n_open = int(np.searchsorted(lb[order], limit))
+    for start in range(0, n_open, batch):
+        yield from order[start:min(start + batch, n_open)].tolist()
 
 
 class PairMinima(NamedTuple):
@@ -225,7 +263,9 @@ class PairMinima(NamedTuple):
 
 def compute_pair_minima(m: Any, pairs: IntArray, geoms: IntArray, xpos: FloatArray,
                         xmat: FloatArray, cap: float,
-                        deadline: Deadline | None = None) -> PairMinima:
+                        deadline: Deadline | None = None, *,
+                        chunk: int = CHUNK_ELEMENTS,
+                        bound_elements: int = BOUND_ELEMENTS) -> PairMinima:
     """Per-pair minimum of ``mj_geomDistance`` over recorded steps (branch and bound).
 
     Parameters
@@ -241,6 +281,12 @@ def compute_pair_minima(m: Any, pairs: IntArray, geoms: IntArray, xpos: FloatArr
         ``distmax``: distances are exact below it.
     deadline : Deadline, optional
         Checked before every pair (stage ``"clearance pair p of P"``).
+    chunk : int
+        Element budget of the temporaries of :func:`lower_bounds`.
+    bound_elements : int
+        Pairs are bounded and searched in groups of ``max(1, bound_elements // K)``, so
+        the bounds held at once, ``(K, group)``, stay near ``8 * bound_elements`` bytes
+        (8 MB by default) however long the motion and however many pairs.
     """
     P = len(pairs)
     K = xpos.shape[0]
@@ -249,29 +295,32 @@ def compute_pair_minima(m: Any, pairs: IntArray, geoms: IntArray, xpos: FloatArr
     if P == 0 or K == 0:
         return PairMinima(distance, step, 0)
     static_xpos, static_xmat = static_poses(m)
-    bound = lower_bounds(m, pairs, geoms, xpos, xmat, static_xpos, static_xmat)
     d = mujoco.MjData(m)
     d.geom_xpos[:] = static_xpos
     d.geom_xmat[:] = static_xmat
     geom_xpos, geom_xmat = d.geom_xpos, d.geom_xmat
     local = _local_index(geoms, pairs[:, 0]).tolist()
     evaluations = 0
-    for p, (ga, gb) in enumerate(pairs.tolist()):
-        check_deadline(deadline, f"clearance pair {p + 1} of {P}")
-        lb = bound[:, p]
-        order = np.argsort(lb, kind="stable")
-        step[p] = order[0]
-        best = float(cap)
-        i = local[p]
-        for k in order.tolist():
-            if lb[k] >= best - RESOLUTION:
-                break
-            geom_xpos[ga] = xpos[k, i]
-            geom_xmat[ga] = xmat[k, i]
-            value = mujoco.mj_geomDistance(m, d, ga, gb, cap, None)
-            evaluations += 1
-            if value < best:
-                best = value
-                step[p] = k
-        distance[p] = best
+    group = max(1, int(bound_elements) // K)
+    for p0 in range(0, P, group):
+        bound = lower_bounds(m, pairs[p0:p0 + group], geoms, xpos, xmat, static_xpos,
+                             static_xmat, chunk=chunk)
+        for j, (ga, gb) in enumerate(pairs[p0:p0 + group].tolist()):
+            p = p0 + j
+            check_deadline(deadline, f"clearance pair {p + 1} of {P}")
+            lb = bound[:, j]
+            step[p] = int(np.argmin(lb))
+            best = float(cap)
+            i = local[p]
+            for k in _by_increasing_bound(lb, best - RESOLUTION):
+                if lb[k] >= best - RESOLUTION:
+                    break
+                geom_xpos[ga] = xpos[k, i]
+                geom_xmat[ga] = xmat[k, i]
+                value = mujoco.mj_geomDistance(m, d, ga, gb, cap, None)
+                evaluations += 1
+                if value < best:
+                    best = value
+                    step[p] = k
+            distance[p] = best
     return PairMinima(distance, step, evaluations)

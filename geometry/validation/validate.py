@@ -42,8 +42,13 @@ from promplan.validation import FloatArray, as_array, check_choice, check_range
 __all__ = ["MAX_STEPS", "validate_trajectory"]
 
 MAX_STEPS = 200_000
-"""Largest number of simulation steps one validation may run (200 s at 1 kHz: the
-recording then holds about 180 MB for a 7-DoF arm)."""
+"""Largest number of simulation steps one validation may run (200 s at 1 kHz). Memory
+grows with the steps only: measured for the 7-DoF arm, the peak resident size grows by
+about 1.7 MB per simulated second at 1 kHz (the per-step recording, about 1.1 kB, and
+the checks' temporaries), so about 330 MB at this limit; the clearance search holds a
+bounded amount whatever the number of obstacles (about 25 MB:
+:data:`~promplan.geometry.validation.clearance.BOUND_ELEMENTS`,
+:data:`~promplan.geometry.validation.clearance.CHUNK_ELEMENTS`)."""
 
 _PLANNED_TOL = 1e-9  # [rad], [rad/s]: the plan itself gets no slack
 _TORQUE_TOL = 1e-6  # [N m]: a demand above tau_max saturates the actuator

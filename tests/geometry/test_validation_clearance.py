@@ -153,3 +153,60 @@ def test_clearance_agrees_with_the_collision_module(recorded) -> None:
     assert len(common) == len(ours) == 35
     for key in common:
         assert ours[key] == pytest.approx(theirs[key], abs=1e-5), key
+
+
+def test_chunked_bounds_and_minima_equal_one_block(any_recorded) -> None:
+    """Blocks of one step (lower_bounds) and groups of one pair (compute_pair_minima) give
+    the same bounds and minima as one block holding everything."""
+    sim, trace = any_recorded
+    m, pairs, geoms = sim.model, sim.distance_pairs, sim.monitored_geoms
+    xpos, xmat = trace.geom_xpos, trace.geom_xmat
+    K, P = xpos.shape[0], len(pairs)
+    whole = lower_bounds(m, pairs, geoms, xpos, xmat, *static_poses(m), chunk=K * P)
+    for chunk in (1, 3 * P + 1):  # one step per block; blocks that do not divide K
+        split = lower_bounds(m, pairs, geoms, xpos, xmat, *static_poses(m), chunk=chunk)
+        np.testing.assert_allclose(split, whole, rtol=0.0, atol=1e-12)
+    one = compute_pair_minima(m, pairs, geoms, xpos, xmat, 2.0, chunk=K * P,
+                              bound_elements=K * P)
+    for bound_elements in (1, 3 * K):  # one pair per group; groups that do not divide P
+        grouped = compute_pair_minima(m, pairs, geoms, xpos, xmat, 2.0, chunk=5 * P,
+                                      bound_elements=bound_elements)
+        np.testing.assert_array_equal(grouped.distance, one.distance)
+        np.testing.assert_array_equal(grouped.step, one.step)
+        assert grouped.evaluations == one.evaluations
+
+
+def test_clearance_memory_does_not_grow_with_steps_times_pairs() -> None:
+    """150 obstacles (1050 link-obstacle pairs) over 3001 steps: a (K, P, 3) float array
+    alone would be 76 MB and the unchunked bounds held dozens of them; the chunked search
+    peaks at the bound group (8 MB) plus block temporaries."""
+    import tracemalloc
+
+    from promplan.geometry.validation.clearance import BOUND_ELEMENTS, CHUNK_ELEMENTS
+
+    rng = np.random.default_rng(3)
+    spheres = tuple(Obstacle.sphere(f"s{i}", 0.03, _at(list(rng.uniform([-1, -1, 0],
+                                                                         [1, 1, 1.5]))))
+                    for i in range(150))
+    sim = build_simulation_model(load_robot("arm7"), Scene(spheres))
+    m, pairs, geoms = sim.model, sim.distance_pairs, sim.monitored_geoms
+    K = 3001
+    qa = np.array([0.0, 0.3, 0.0, -1.5, 0.0, 1.2, 0.0])
+    qb = np.array([1.0, -0.3, 0.5, -1.0, 0.5, 0.6, 1.0])
+    d = mujoco.MjData(m)
+    xpos = np.empty((K, len(geoms), 3))
+    xmat = np.empty((K, len(geoms), 9))
+    for k, s in enumerate(np.linspace(0.0, 1.0, K)):
+        d.qpos[:] = qa + (qb - qa) * s
+        mujoco.mj_kinematics(m, d)
+        xpos[k], xmat[k] = d.geom_xpos[geoms], d.geom_xmat[geoms]
+    assert len(pairs) == 1050 and K * len(pairs) * 3 * 8 > 75e6
+    tracemalloc.start()
+    try:
+        minima = compute_pair_minima(m, pairs, geoms, xpos, xmat, 1.0)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    budget = 8 * (BOUND_ELEMENTS + K) + 8 * 3 * 30 * CHUNK_ELEMENTS  # ~ 8 MB + 24 MB
+    assert peak < budget, f"peak {peak / 1e6:.1f} MB"
+    assert np.all(minima.distance <= 1.0) and np.any(minima.distance < 0.3)
