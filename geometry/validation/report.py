@@ -83,7 +83,8 @@ class LimitViolation:
         simulated motion; for torque: what the controller demanded).
     joint : str
     count : int
-        Samples beyond the limit (plus tolerance).
+        Samples beyond the limit (plus tolerance); for the plan, distinct times (a
+        waypoint and the spline sample at its time count once, as the waypoint).
     limit : float
         The bound crossed at the worst sample (signed: ``q_min`` or ``q_max``, ``±v_max``).
     worst_value : float

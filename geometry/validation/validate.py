@@ -18,6 +18,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
@@ -216,6 +217,16 @@ def validate_trajectory(
     )
 
 
+def _samples_at(t: FloatArray, times: FloatArray, tol: float) -> npt.NDArray[np.bool_]:
+    """(K,) mask of the samples of the sorted ``t`` within ``tol`` [s] of one of ``times``."""
+    right = np.clip(np.searchsorted(t, times), 1, len(t) - 1)
+    left = right - 1
+    nearest = np.where(np.abs(t[left] - times) <= np.abs(t[right] - times), left, right)
+    mask = np.zeros(len(t), dtype=bool)
+    mask[nearest[np.abs(t[nearest] - times) <= tol]] = True
+    return mask
+
+
 def _build_report(robot: Robot, sim: SimulationModel, trace: SimulationTrace,
                   t_way: FloatArray, Q: FloatArray, Qd: FloatArray | None, *,
                   distance_cap: float, clearance_threshold: float, require_clearance: bool,
@@ -227,18 +238,20 @@ def _build_report(robot: Robot, sim: SimulationModel, trace: SimulationTrace,
     v_max, tau_max = np.asarray(robot.v_max, float), np.asarray(robot.tau_max, float)
     t = trace.t
     # The plan's own samples get no slack; the spline between them gets the executed
-    # tolerances (a not-a-knot spline may overshoot a waypoint that sits on a limit).
-    planned_t = np.concatenate([t_way, t])
-    planned_q = np.vstack([Q, trace.q_ref])
+    # tolerances (a not-a-knot spline may overshoot a waypoint that sits on a limit). A
+    # spline sample at a waypoint's time is that waypoint: each time counts once.
+    between = ~_samples_at(t, t_way, 1e-6 * sim.sim_dt)
+    planned_t = np.concatenate([t_way, t[between]])
+    planned_q = np.vstack([Q, trace.q_ref[between]])
     q_tol = np.concatenate([np.full(len(t_way), _PLANNED_TOL),
-                            np.full(len(t), position_tolerance)])
+                            np.full(len(planned_t) - len(t_way), position_tolerance)])
     if Qd is None:
         planned_qd_t, planned_qd = t, trace.qd_ref
         v_tol: float | FloatArray = velocity_tolerance
     else:
-        planned_qd_t, planned_qd = planned_t, np.vstack([Qd, trace.qd_ref])
+        planned_qd_t, planned_qd = planned_t, np.vstack([Qd, trace.qd_ref[between]])
         v_tol = np.concatenate([np.full(len(t_way), _PLANNED_TOL),
-                                np.full(len(t), velocity_tolerance)])
+                                np.full(len(planned_t) - len(t_way), velocity_tolerance)])
     violations = [
         *find_limit_violations("position", "planned", planned_t, planned_q, q_min, q_max,
                                names, q_tol),

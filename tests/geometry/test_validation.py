@@ -169,6 +169,33 @@ def test_planned_position_beyond_a_joint_limit_is_reported(arm) -> None:
     assert 0.0 < executed[0].excess < 0.2
 
 
+def test_planned_violation_counts_each_time_once(arm) -> None:
+    """A waypoint and the spline sample at its time are one planned sample: the count is
+    the number of distinct times beyond the limit (waypoints without slack, the spline
+    between them with the position tolerance)."""
+    from promplan.geometry.validation import resample_reference
+
+    s = np.linspace(0.0, 1.0, 101)
+    Q = np.tile(QA, (101, 1))
+    Q[:, 3] = -1.0 + 1.4 * np.sin(np.pi * s) ** 2  # joint4 up to 0.4, its limit is 0.3
+    t_way = 2.0 * s
+    report = validate_trajectory(arm, None, Q, 2.0, keep_trace=False)
+    (v,) = report.violations_of("position", "planned")
+    ref = resample_reference(t_way, Q, 0.001)
+    limit = float(arm.q_max[3])
+    times = {round(float(x), 9) for x in ref.t[ref.q[:, 3] > limit + 1e-3]}
+    times |= {round(float(x), 9) for x in t_way[Q[:, 3] > limit + 1e-9]}
+    waypoints = int(np.sum(Q[:, 3] > limit))
+    assert waypoints == 17 and len(times) == 343
+    assert v.count == len(times)  # (was 360: 343 samples + the 17 waypoints again)
+    # Waypoints off the simulation grid are distinct times of their own.
+    t_off = t_way + np.r_[0.0, np.full(99, 3e-4), 0.0]
+    off = validate_trajectory(arm, None, Q, t=t_off, keep_trace=False)
+    ref = resample_reference(t_off, Q, 0.001)
+    expected = int(np.sum(ref.q[:, 3] > limit + 1e-3)) + waypoints
+    assert off.violations_of("position", "planned")[0].count == expected
+
+
 def test_planned_velocity_beyond_its_limit_is_reported(arm) -> None:
     qa = QA.copy()
     qb = QA.copy()
