@@ -20,7 +20,8 @@ import numpy as np
 from scipy.interpolate import BPoly, CubicHermiteSpline, CubicSpline
 
 from promplan.errors import InvalidInputError
-from promplan.validation import FloatArray, as_array, check_range, freeze
+from promplan.geometry.validation.arguments import check_real, check_real_array
+from promplan.validation import FloatArray, freeze
 
 __all__ = ["Reference", "resample_reference", "waypoint_times"]
 
@@ -59,10 +60,10 @@ def waypoint_times(n_waypoints: int, duration: Any = None, t: Any = None) -> Flo
         raise InvalidInputError("duration / t", "exactly one of duration [s] or t (N,) [s]",
                                 f"duration={duration!r}, t={'None' if t is None else '...'}")
     if duration is not None:
-        T = check_range("duration", duration, 0.0, low_open=True)
+        T = check_real("duration", duration, 0.0, low_open=True)
         times: FloatArray = np.linspace(0.0, T, n_waypoints)
         return times
-    times = as_array("t", t, (n_waypoints,))
+    times = check_real_array("t", t, (n_waypoints,))
     steps = np.diff(times)
     if np.any(steps <= 0.0):
         k = int(np.argmax(steps <= 0.0))
@@ -98,6 +99,7 @@ def resample_reference(t: FloatArray, Q: FloatArray, sim_dt: float, *,
     if Qdd is not None and Qd is None:
         raise InvalidInputError("Qdd", "accelerations together with velocities Qd",
                                 "Qdd without Qd")
+    sim_dt = check_real("sim_dt", sim_dt, 0.0, low_open=True)
     T = float(t[-1])
     K = max(1, round(T / sim_dt))
     # The step need not divide the duration: the last sample is within half a step of

@@ -21,14 +21,15 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from promplan.errors import SolverError
+from promplan.errors import InvalidInputError, SolverError
 from promplan.geometry.robot import Robot
 from promplan.geometry.scene import Scene
+from promplan.geometry.validation.arguments import check_real, check_real_array
 from promplan.geometry.validation.scene_model import (
     OBSTACLE_PREFIX,
     spec_from_robot_and_scene,
 )
-from promplan.validation import as_array, check_int, check_range
+from promplan.validation import check_int
 
 __all__ = ["GL_BACKENDS", "RenderError", "render_frames", "save_png"]
 
@@ -71,14 +72,20 @@ def save_png(path: str | Path, image: npt.NDArray[np.uint8]) -> Path:
 
 
 def _configurations(trajectory: Any, n: int) -> Any:
+    """(M, n) finite configurations of an array, a report or a trace (rows after a
+    divergence, NaN, dropped)."""
     trace = getattr(trajectory, "trace", trajectory)
     if trace is None:
-        raise SolverError("the report has no trace: validate with keep_trace=True to render it")
-    q = getattr(trace, "q", trajectory)
-    Q = np.asarray(q, dtype=float)
-    if Q.ndim == 2:
-        Q = Q[np.all(np.isfinite(Q), axis=1)]
-    return as_array("Q", Q, (None, n))
+        raise InvalidInputError("trajectory", "a report validated with keep_trace=True (or "
+                                "a SimulationTrace or an (M, n) array)",
+                                "a report without trace")
+    Q = check_real_array("trajectory", getattr(trace, "q", trajectory), (None, n),
+                         finite=False)
+    Q = Q[np.all(np.isfinite(Q), axis=1)]
+    if len(Q) == 0:
+        raise InvalidInputError("trajectory", "at least one finite configuration",
+                                "none (empty, or NaN throughout)")
+    return Q
 
 
 def _picture_model(robot: Robot, scene: Scene | None, width: int, height: int
@@ -149,6 +156,9 @@ def render_frames(
 
     Raises
     ------
+    InvalidInputError
+        A report without trace (validate with ``keep_trace=True``), no finite
+        configuration, bad sizes or camera values.
     RenderError
         No OpenGL backend works on this machine.
     """
@@ -156,8 +166,6 @@ def render_frames(
     width = check_int("width", width, low=16, high=4096)
     height = check_int("height", height, low=16, high=4096)
     Q = _configurations(trajectory, len(robot.joint_names))
-    if len(Q) == 0:
-        raise SolverError("no finite configuration to render")
     rows = np.unique(np.linspace(0, len(Q) - 1, min(n_frames, len(Q))).round().astype(int))
     m, qpos_index = _picture_model(robot, scene, width, height)
     d = mujoco.MjData(m)
@@ -165,12 +173,12 @@ def render_frames(
     mujoco.mj_forward(m, d)
     camera = mujoco.MjvCamera()
     camera.type = mujoco.mjtCamera.mjCAMERA_FREE
-    camera.azimuth = check_range("azimuth", azimuth)
-    camera.elevation = check_range("elevation", elevation)
+    camera.azimuth = check_real("azimuth", azimuth)
+    camera.elevation = check_real("elevation", elevation)
     centre = d.xpos[1:].mean(axis=0) if m.nbody > 1 else m.stat.center
-    camera.lookat[:] = centre if lookat is None else as_array("lookat", lookat, (3,))
+    camera.lookat[:] = centre if lookat is None else check_real_array("lookat", lookat, (3,))
     camera.distance = (2.2 * float(m.stat.extent) if distance is None
-                       else check_range("distance", distance, 0.0, low_open=True))
+                       else check_real("distance", distance, 0.0, low_open=True))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     context, _ = _open_gl_context(width, height)

@@ -35,7 +35,8 @@ import pinocchio as pin
 from promplan.errors import ModelError, SceneError, SolverError
 from promplan.geometry.robot import Robot
 from promplan.geometry.scene import Scene
-from promplan.validation import FloatArray, as_array, check_choice, check_range, freeze
+from promplan.geometry.validation.arguments import check_real, check_real_array
+from promplan.validation import FloatArray, check_choice, freeze
 
 __all__ = [
     "CONTROLLERS",
@@ -384,11 +385,15 @@ def spec_from_robot_and_scene(robot: Robot, scene: Scene | None, *,
 
     Raises
     ------
+    InvalidInputError
+        Unknown controller (valid ones listed), ``sim_dt`` not in (0, 0.01] (or a bool).
     ModelError
         The robot has no MJCF, or MuJoCo cannot read it, or a joint is missing in it.
     SceneError
         An obstacle is malformed.
     """
+    controller = check_choice("controller", controller, CONTROLLERS)
+    sim_dt = check_real("sim_dt", sim_dt, 0.0, 0.01, low_open=True)
     spec, non_convex, _ = _build_spec(robot, scene, controller, sim_dt)
     return spec, non_convex
 
@@ -538,7 +543,7 @@ def build_simulation_model(
         MuJoCo failed to compile the combined model.
     """
     controller = check_choice("controller", controller, CONTROLLERS)
-    sim_dt = check_range("sim_dt", sim_dt, 0.0, 0.01, low_open=True)
+    sim_dt = check_real("sim_dt", sim_dt, 0.0, 0.01, low_open=True)
     spec, non_convex, notes = _build_spec(robot, scene, controller, sim_dt)
     try:
         m = spec.compile()
@@ -558,10 +563,10 @@ def build_simulation_model(
     kp: FloatArray = np.zeros(n)
     kv: FloatArray = np.zeros(n)
     if controller == "position":
-        q_start = as_array("q0", robot.q_mid if q0 is None else q0, (n,))
+        q_start = check_real_array("q0", robot.q_mid if q0 is None else q0, (n,))
         kp, kv = _servo_gains(m, dof_index, q_start, qpos_index,
-                              check_range("servo_frequency", servo_frequency, 0.0, low_open=True),
-                              check_range("servo_damping_ratio", servo_damping_ratio, 0.0,
+                              check_real("servo_frequency", servo_frequency, 0.0, low_open=True),
+                              check_real("servo_damping_ratio", servo_damping_ratio, 0.0,
                                           low_open=True))
         m.actuator_gainprm[actuator_index, 0] = kp
         m.actuator_biasprm[actuator_index, 1] = -kp

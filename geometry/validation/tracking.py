@@ -30,6 +30,7 @@ import numpy.typing as npt
 
 from promplan.deadline import Deadline
 from promplan.errors import InvalidInputError, ModelError
+from promplan.geometry.validation.arguments import check_real
 from promplan.geometry.validation.reference import Reference
 from promplan.geometry.validation.scene_model import SimulationModel
 from promplan.validation import FloatArray, freeze
@@ -178,10 +179,15 @@ def simulate_tracking(
 
     Raises
     ------
+    InvalidInputError
+        A reference not sampled at the model's step; ``frequency`` or ``damping_ratio``
+        not a positive number (a bool is none).
     DeadlineReached
         ``deadline`` passed during the simulation.
     """
     _check_layout(sim)
+    frequency = check_real("frequency", frequency, 0.0, low_open=True)
+    damping_ratio = check_real("damping_ratio", damping_ratio, 0.0, low_open=True)
     m = sim.model
     if len(ref.t) < 2 or not np.isclose(ref.t[1] - ref.t[0], m.opt.timestep, rtol=1e-9,
                                         atol=0.0):

@@ -24,6 +24,7 @@ from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
 from promplan.geometry.robot import Robot
 from promplan.geometry.scene import Scene
+from promplan.geometry.validation.arguments import check_real, check_real_array
 from promplan.geometry.validation.checks import (
     compute_tracking_error,
     find_limit_violations,
@@ -38,7 +39,7 @@ from promplan.geometry.validation.scene_model import (
     build_simulation_model,
 )
 from promplan.geometry.validation.tracking import SimulationTrace, simulate_tracking
-from promplan.validation import FloatArray, as_array, check_choice, check_range
+from promplan.validation import FloatArray, check_choice
 
 __all__ = ["MAX_STEPS", "validate_trajectory"]
 
@@ -173,15 +174,15 @@ def validate_trajectory(
     controller = check_choice("controller", controller, CONTROLLERS)
     n = len(robot.joint_names)
     sizes: dict[str, int] = {}
-    Q_arr = as_array("Q", Q, ("N", n), sizes=sizes)
+    Q_arr = check_real_array("Q", Q, ("N", n), sizes=sizes)
     if Q_arr.shape[0] < 2:
         raise InvalidInputError("Q", f"at least 2 waypoints of shape (N, {n})",
                                 f"shape {Q_arr.shape}")
-    Qd_arr = None if Qd is None else as_array("Qd", Qd, ("N", n), sizes=sizes)
-    Qdd_arr = None if Qdd is None else as_array("Qdd", Qdd, ("N", n), sizes=sizes)
+    Qd_arr = None if Qd is None else check_real_array("Qd", Qd, ("N", n), sizes=sizes)
+    Qdd_arr = None if Qdd is None else check_real_array("Qdd", Qdd, ("N", n), sizes=sizes)
     duration, t = _split_timing(duration, t)
     t_arr = waypoint_times(Q_arr.shape[0], duration, t)
-    sim_dt = check_range("sim_dt", sim_dt, 0.0, 0.01, low_open=True)
+    sim_dt = check_real("sim_dt", sim_dt, 0.0, 0.01, low_open=True)
     if t_arr[-1] < sim_dt:
         raise InvalidInputError("duration", f"at least one simulation step (sim_dt = {sim_dt} s)",
                                 f"{t_arr[-1]} s")
@@ -189,15 +190,15 @@ def validate_trajectory(
     if n_steps > MAX_STEPS:
         raise InvalidInputError("duration / sim_dt", f"at most {MAX_STEPS} simulation steps",
                                 f"{n_steps} steps ({t_arr[-1]} s at {sim_dt} s)")
-    frequency = check_range("frequency", frequency, 0.0, low_open=True)
-    damping_ratio = check_range("damping_ratio", damping_ratio, 0.0, low_open=True)
-    distance_cap = check_range("distance_cap", distance_cap, 0.0, low_open=True)
-    clearance_threshold = check_range("clearance_threshold", clearance_threshold, 0.0,
+    frequency = check_real("frequency", frequency, 0.0, low_open=True)
+    damping_ratio = check_real("damping_ratio", damping_ratio, 0.0, low_open=True)
+    distance_cap = check_real("distance_cap", distance_cap, 0.0, low_open=True)
+    clearance_threshold = check_real("clearance_threshold", clearance_threshold, 0.0,
                                       distance_cap)
-    tracking_tolerance = check_range("tracking_tolerance", tracking_tolerance, 0.0)
-    position_tolerance = check_range("position_tolerance", position_tolerance, 0.0)
-    velocity_tolerance = check_range("velocity_tolerance", velocity_tolerance, 0.0)
-    contact_tolerance = check_range("contact_tolerance", contact_tolerance, 0.0)
+    tracking_tolerance = check_real("tracking_tolerance", tracking_tolerance, 0.0)
+    position_tolerance = check_real("position_tolerance", position_tolerance, 0.0)
+    velocity_tolerance = check_real("velocity_tolerance", velocity_tolerance, 0.0)
+    contact_tolerance = check_real("contact_tolerance", contact_tolerance, 0.0)
 
     if isinstance(scene, Mapping):
         scene = Scene.from_dict(scene)

@@ -359,3 +359,52 @@ def test_bad_inputs_raise_clear_errors(arm) -> None:
         validate_trajectory(object(), None, Q, 1.0)
     with pytest.raises(ModelError, match="MJCF"):
         validate_trajectory(dataclasses.replace(arm, mjcf_path=None), None, Q, 1.0)
+
+
+NUMERIC_OPTIONS = ("sim_dt", "frequency", "damping_ratio", "distance_cap",
+                   "clearance_threshold", "tracking_tolerance", "position_tolerance",
+                   "velocity_tolerance", "contact_tolerance")
+
+
+@pytest.mark.parametrize("name", NUMERIC_OPTIONS)
+def test_bools_are_no_numbers(arm, name) -> None:
+    """True would pass for 1.0 (a 1 s simulation for duration=True): refused, named."""
+    Q = min_jerk(QA, QB, 11)
+    with pytest.raises(InvalidInputError, match="not a bool") as err:
+        validate_trajectory(arm, None, Q, 1.0, **{name: True})
+    assert err.value.argument == name
+
+
+def test_bool_timing_and_arrays_are_refused(arm) -> None:
+    from promplan.geometry.validation import (
+        build_simulation_model,
+        resample_reference,
+        simulate_tracking,
+        spec_from_robot_and_scene,
+        waypoint_times,
+    )
+
+    Q = min_jerk(QA, QB, 11)
+    for call, argument in (
+        (lambda: validate_trajectory(arm, None, Q, True), "duration"),
+        (lambda: validate_trajectory(arm, None, Q, np.True_), "duration"),
+        (lambda: validate_trajectory(arm, None, Q, t=np.arange(11) > -1), "t"),
+        (lambda: validate_trajectory(arm, None, Q > 0, 1.0), "Q"),
+        (lambda: validate_trajectory(arm, None, Q, 1.0, Qd=Q > 0), "Qd"),
+        (lambda: waypoint_times(11, True), "duration"),
+        (lambda: build_simulation_model(arm, None, sim_dt=True), "sim_dt"),
+        (lambda: build_simulation_model(arm, None, controller="position",
+                                        servo_frequency=True), "servo_frequency"),
+        (lambda: build_simulation_model(arm, None, controller="position",
+                                        q0=np.ones(7, dtype=bool)), "q0"),
+        (lambda: spec_from_robot_and_scene(arm, None, sim_dt=True), "sim_dt"),
+        (lambda: resample_reference(np.array([0.0, 1.0]), Q[:2], True), "sim_dt"),
+    ):
+        with pytest.raises(InvalidInputError, match=r"not a bool|not bools") as err:
+            call()
+        assert err.value.argument == argument
+    sim = build_simulation_model(arm, None)
+    ref = resample_reference(np.array([0.0, 0.01]), Q[:2], 0.001)
+    for name in ("frequency", "damping_ratio"):
+        with pytest.raises(InvalidInputError, match="not a bool"):
+            simulate_tracking(sim, ref, **{name: True})

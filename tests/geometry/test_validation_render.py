@@ -86,3 +86,26 @@ def test_no_working_backend_is_a_clear_error(report_and_scene, tmp_path, monkeyp
     message = str(err.value)
     assert "egl: ImportError: no mujoco.egl here" in message
     assert "osmesa: ImportError" in message and "MUJOCO_GL" in message
+
+
+def test_missing_trace_or_frames_are_input_errors(report_and_scene, tmp_path) -> None:
+    """A report validated with keep_trace=False is the caller's mistake (InvalidInputError,
+    as plot_tracking says), not a backend failure (SolverError/RenderError)."""
+    import dataclasses
+
+    from promplan.errors import InvalidInputError
+
+    robot, report, scene = report_and_scene
+    bare = dataclasses.replace(report, trace=None)
+    for picture in (lambda: render_frames(robot, scene, bare, tmp_path, n_frames=1),
+                    lambda: plot_tracking(bare, tmp_path / "p.png")):
+        with pytest.raises(InvalidInputError, match="keep_trace=True") as err:
+            picture()
+        assert not isinstance(err.value, RenderError)
+    with pytest.raises(InvalidInputError, match="finite configuration") as err:
+        render_frames(robot, scene, np.full((3, 7), np.nan), tmp_path)
+    assert err.value.argument == "trajectory"
+    with pytest.raises(InvalidInputError, match="not a bool"):
+        render_frames(robot, scene, report, tmp_path, azimuth=True)
+    with pytest.raises(InvalidInputError, match="not bools"):
+        render_frames(robot, scene, np.zeros((2, 7), dtype=bool), tmp_path)
