@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from promplan.errors import InvalidInputError
-from promplan.solvers.constrained.problem import Linearization
+from promplan.solvers.constrained.problem import Linearization, pinned_phases
 from promplan.validation import FloatArray, as_array, check_range
 
 __all__ = ["PointClearance", "normals_with_fallback"]
@@ -145,6 +145,10 @@ class PointClearance:
     def evaluate(self, v: FloatArray) -> Linearization:
         """All rows at v: signed distances (n K,), Jacobians (n K, M), bounds, labels."""
         return self._rows(v)
+
+    def pinned_rows(self, factor: FloatArray) -> np.ndarray:
+        """Rows of :meth:`evaluate` (n K,) at phases whose point ``L`` cannot move."""
+        return np.repeat(pinned_phases(self._H, factor), self.radii.size)
 
     def linearize(self, v: FloatArray) -> Linearization:
         """Rows at v, restricted to distances below ``d_safe + activation``."""

@@ -26,6 +26,7 @@ the limit row.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -245,22 +246,32 @@ def condition_constrained(
     if extra:
         phase = np.union1d(phase, np.asarray(extra, dtype=float))
     cond = promp.condition(joint_vps).promp if joint_vps else promp
-    mean, cov = cond.mean, cond.cov
-    if task_vps:
-        task = TaskViaPointConstraint(promp, robot, task_vps)
-        mean, cov, _ = condition_task_via_points(mean, cov, task, deadline=deadline)
-        cond = promp.with_params(mean, cov)
-        nls = (*nls, task)
+    mean = np.array(cond.mean)
     # Directions at the round-off level of the conditioning (relative to the prior's
     # variance, not to what is left of it) are dropped.
-    factor = whitening_factor(cov, reference=float(np.linalg.eigvalsh(promp.cov)[-1]))
+    reference = float(np.linalg.eigvalsh(promp.cov)[-1])
+    factor = whitening_factor(cond.cov, reference=reference)
+    tightening = start = None
+    if task_vps:
+        # The mean moves in the metric of the joint-conditioned covariance with the task
+        # points as nonlinear equalities (re-linearised by the SQP), from the mode of the
+        # task conditioning; a covariance conditioned on one linearisation would tie the
+        # mean to that linearisation's tangent space (QA: limits then "infeasible" for
+        # reachable targets). The chance constraints and the returned covariance are the
+        # task-conditioned ones.
+        task = TaskViaPointConstraint(promp, robot, task_vps)
+        mean_t, cov_t, _ = condition_task_via_points(mean, np.asarray(cond.cov), task,
+                                                     deadline=deadline)
+        cond = promp.with_params(mean_t, cov_t)
+        tightening = whitening_factor(cov_t, reference=reference)
+        start, *_ = np.linalg.lstsq(factor, mean_t - mean, rcond=None)
+        nls = (*nls, task)
     blocks = [*via_point_blocks(promp, joint_vps)]
     if lims is not None:
         blocks += limit_blocks(promp, lims, phase)
     blocks += wall_blocks(promp, tuple(walls), phase)
-    mean = np.array(mean)
     t1 = time.perf_counter()
-    problem = ConstrainedProblem(mean, factor, tuple(blocks), nls, kappa)
+    problem = ConstrainedProblem(mean, factor, tuple(blocks), nls, kappa, tightening, start)
     out = solve_with_refinement(problem, options=options, warm_start=warm_start,
                                 deadline=deadline)
     scale = 1.0
@@ -273,7 +284,7 @@ def condition_constrained(
             check_deadline(deadline, f"covariance scale step {step}")
             s = 0.5 * (lo + hi)
             trial = solve_with_refinement(
-                ConstrainedProblem(mean, factor, tuple(blocks), nls, kappa * s),
+                dataclasses.replace(problem, kappa=kappa * s),
                 options=options, warm_start=out.warm_start if best is None else best.warm_start,
                 deadline=deadline)
             iterations += trial.iterations
@@ -290,7 +301,9 @@ def condition_constrained(
     else:
         new = cond.with_params(out.v, cond.cov * scale**2 if scale != 1.0 else cond.cov)
     t2 = time.perf_counter()
+    # With task via-points |z|^2 is measured from the mean conditioned on the joint-space
+    # via-points, in its metric (the task points are constraints, not conditioned on).
+    objective = float(out.z @ out.z) if out.status != "infeasible" else 0.0
     return ConstrainedResult(out.status, new, iterations, qp_solves, out.residuals,
                              Timings(t1 - t0, t2 - t1, t2 - t0), out.conflicts,
-                             float(out.z @ out.z) if out.status != "infeasible" else 0.0,
-                             out.warm_start, out.message, scale)
+                             objective, out.warm_start, out.message, scale)

@@ -176,7 +176,7 @@ def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
         links, sphere obstacles only) nonlinear constraints; others raise
         InvalidInputError.
     z0 : (M,) array, optional
-        Whitened start point (default 0, the conditioned mean).
+        Whitened start point (default ``problem.start``, or 0: the conditioned mean).
     max_iter, tol : IPOPT settings.
     deadline : Deadline, optional
         Wall-clock budget (:class:`promplan.deadline.Deadline`): checked before and
@@ -191,6 +191,7 @@ def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
     t0 = time.perf_counter()
     M = problem.n_whitened
     L, mu, kappa = problem.factor, problem.mean, problem.kappa
+    T = problem.tightening_factor  # the chance constraints' covariance factor
     # The arm's clearance is one kinematics function mapped over the phases: an MX graph
     # keeps it (and its derivatives) a single function instead of expanding every phase
     # (~0.1 s instead of ~4 s of symbolic set-up for 40 phases).
@@ -203,14 +204,14 @@ def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
         norms = np.sqrt(np.einsum("ij,ij->i", A @ L, A @ L))
         # Rows z cannot move (exact via-points) hold already; IPOPT needs independent rows.
         movable = norms > 1e-6 * norms.max(initial=0.0)
-        A, lo, hi, ch, norms = A[movable], lo[movable], hi[movable], ch[movable], norms[movable]
-        sig = norms * kappa * ch
+        A, lo, hi, ch = A[movable], lo[movable], hi[movable], ch[movable]
+        sig = np.sqrt(np.einsum("ij,ij->i", A @ T, A @ T)) * kappa * ch
         g.append(ca.mtimes(ca.DM(A), v))
         lbg.append(np.where(np.isfinite(lo), lo + sig, -np.inf))
         ubg.append(np.where(np.isfinite(hi), hi - sig, np.inf))
     for nl in problem.nonlinear:
         if isinstance(nl, RobotClearance):
-            g_r, lb_r = _robot_clearance(nl, v, L, kappa)
+            g_r, lb_r = _robot_clearance(nl, v, T, kappa)
             g.append(g_r)
             lbg.append(lb_r)
             ubg.append(np.full(lb_r.size, np.inf))
@@ -222,7 +223,7 @@ def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
         for t in range(n_steps):
             Ht = ca.DM(nl._H[t])
             y = ca.mtimes(Ht, v) + ca.DM(nl._c[t])
-            HL = ca.DM(nl._H[t] @ L)
+            HL = ca.DM(nl._H[t] @ T)
             for k in range(nl.radii.size):
                 diff = y - ca.DM(nl.centers[k])
                 dist = ca.sqrt(ca.sumsqr(diff) + 1e-12)
@@ -234,7 +235,8 @@ def solve_ipopt(problem: ConstrainedProblem, *, z0: FloatArray | None = None,
                 lbg.append(np.array([nl.d_safe]))
                 ubg.append(np.array([np.inf]))
     nlp = {"x": z, "f": ca.sumsqr(z), "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
-    x0 = np.zeros(M) if z0 is None else np.asarray(z0, float)
+    x0 = (np.zeros(M) if problem.start is None else np.array(problem.start)) if z0 is None \
+        else np.asarray(z0, float)
     status, zs, iters = _ipopt(nlp, x0, np.concatenate(lbg) if lbg else np.zeros(0),
                                np.concatenate(ubg) if ubg else np.zeros(0), max_iter, tol,
                                expand=_EXPAND and not robot, deadline=deadline)

@@ -30,6 +30,7 @@ __all__ = [
     "ConstraintBlock",
     "Linearization",
     "NonlinearConstraint",
+    "pinned_phases",
     "row_label",
     "whitening_factor",
 ]
@@ -68,6 +69,40 @@ def whitening_factor(cov: FloatArray, rel_tol: float = 1e-10,
     level = max(top, 0.0 if reference is None else float(reference))
     keep = vals > rel_tol * max(level, 1e-300)
     return np.asarray(vecs[:, keep] * np.sqrt(vals[keep]))
+
+
+def pinned_phases(design: FloatArray, factor: FloatArray, rel_tol: float = 1e-9) -> np.ndarray:
+    """Which phases of a nonlinear constraint the distribution cannot move at all.
+
+    A constraint that depends on v only through ``x_t = H_t v + c_t`` (clearance, task
+    via-points: the configuration or point at phase t) is constant on the feasible set
+    ``mu' + range(L)`` where ``H_t L = 0``, e.g. at the phase of an exact joint
+    via-point on every DoF that H_t reads: its value there can be neither improved
+    nor spoiled by any step, so a violation there is a proof of infeasibility, unlike
+    an infeasible linearisation.
+
+    Parameters
+    ----------
+    design : (n, p, M) array
+        ``H_t`` per phase.
+    factor : (M, r) array
+        L.
+    rel_tol : float
+        ``|H_t L|_F <= rel_tol |H_t|_F`` times the widest direction's standard deviation
+        counts as zero (round-off of exact conditioning, as in
+        :meth:`~promplan.solvers.constrained.qp.WhitenedQP.from_rows`).
+
+    Returns
+    -------
+    (n,) bool array
+    """
+    if design.shape[0] == 0:
+        return np.zeros(0, bool)
+    widest = float(np.sqrt(np.einsum("ij,ij->j", factor, factor)).max(initial=0.0))
+    HL = design @ factor
+    moved = np.sqrt(np.einsum("npr,npr->n", HL, HL))
+    size = np.sqrt(np.einsum("npm,npm->n", design, design))
+    return np.asarray(moved <= rel_tol * size * widest)
 
 
 class ConstraintBlock(NamedTuple):
@@ -156,6 +191,9 @@ class NonlinearConstraint(Protocol):
     ``linearize(v)`` returns the rows at the parameter iterate ``v`` (it may drop rows far
     from active, e.g. pairs farther than an activation distance); ``evaluate(v)`` returns
     the true values and bounds of *every* row so that the final check is exhaustive.
+    Optionally, ``pinned_rows(factor) -> (m,) bool`` says which rows of ``evaluate``
+    the distribution cannot move (:func:`pinned_phases`): a violation of such a row
+    proves the problem infeasible.
     """
 
     name: str
@@ -189,6 +227,15 @@ class ConstrainedProblem:
     kappa : float
         Chance tightening z_{1-alpha} >= 0 (0 = constraints on the mean only; a
         negative kappa, alpha > 0.5, would make the rows non-convex and is refused).
+    tightening : (M, s) array, optional
+        Factor ``T`` (``T T^T`` the covariance the chance constraints hold under, the
+        returned one) when it is not ``factor``'s: with task-space via-points the mean
+        moves in the metric of the covariance before the task conditioning (``factor``,
+        the via-points are nonlinear equalities of the SQP) and the rows are tightened
+        by ``kappa |a^T T|`` under the task-conditioned covariance. Default: ``factor``.
+    start : (r,) array, optional
+        Whitened start point of the SQP when no warm start is given (default 0; with
+        task-space via-points the whitened task-conditioned mode).
     """
 
     mean: FloatArray
@@ -196,12 +243,28 @@ class ConstrainedProblem:
     blocks: tuple[ConstraintBlock, ...] = ()
     nonlinear: tuple[NonlinearConstraint, ...] = ()
     kappa: float = 0.0
+    tightening: FloatArray | None = None
+    start: FloatArray | None = None
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.kappa) and self.kappa >= 0.0):
             raise InvalidInputError("kappa", "a finite number >= 0 (z_{1-alpha}, alpha < 0.5)",
                                     repr(self.kappa))
+        if self.tightening is not None and self.tightening.shape[0] != self.mean.shape[0]:
+            raise InvalidInputError("tightening", f"shape ({self.mean.shape[0]}, s)",
+                                    f"shape {self.tightening.shape}")
+        if self.start is not None and self.start.shape != (self.factor.shape[1],):
+            raise InvalidInputError("start", f"shape ({self.factor.shape[1]},)",
+                                    f"shape {self.start.shape}")
         freeze(self.mean, self.factor)
+        for a in (self.tightening, self.start):
+            if a is not None:
+                freeze(a)
+
+    @property
+    def tightening_factor(self) -> FloatArray:
+        """T of the chance tightening (``tightening``, default ``factor``)."""
+        return self.factor if self.tightening is None else self.tightening
 
     @property
     def n_params(self) -> int:

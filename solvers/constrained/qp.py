@@ -209,10 +209,11 @@ def _solve_ldp(C: FloatArray, lo: FloatArray, hi: FloatArray,
     dn = np.isfinite(lo)
     G = [-C[up], C[dn]]
     g = [-hi[up], lo[dn]]
-    if box is not None:
+    if box is not None:  # finite bounds only (an infinite one is no row)
         eye = np.eye(n)
-        G += [eye, -eye]
-        g += [box[0], -box[1]]
+        below, above = np.isfinite(box[0]), np.isfinite(box[1])
+        G += [eye[below], -eye[above]]
+        g += [box[0][below], -box[1][above]]
     Gm = np.vstack(G)
     gv = np.concatenate(g)
     if Gm.shape[0] == 0:

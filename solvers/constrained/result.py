@@ -11,9 +11,16 @@ Statuses (the documented set, :data:`STATUSES`):
   set that can hold; :mod:`~promplan.solvers.constrained.infeasibility`). The
   returned ``promp`` is the unconstrained conditioned ProMP, never a silently
   violating plan dressed as a solution.
-- ``"not_converged"``: the SQP hit its iteration limit, or the clearance still dips
-  below ``d_safe`` between the grid phases after the refinement rounds; ``promp`` is
-  the last iterate and ``residuals`` say by how much it violates.
+  With nonlinear constraints (clearance, task-space via-points) it is reported only
+  when proven: the linear rows alone (via-points, limits, walls) have a certificate,
+  or a nonlinear row that no step can change (its configuration pinned by exact
+  via-points, e.g. the goal inside an obstacle) is violated. An infeasible
+  *linearisation* proves nothing: the SQP then takes restoration steps.
+- ``"not_converged"``: the SQP hit its iteration limit, or it is locally infeasible
+  (the restoration steps cannot reduce the constraint violation: the message says
+  "locally infeasible"; e.g. an unreachable task-space point), or the clearance still
+  dips below ``d_safe`` between the grid phases after the refinement rounds; ``promp``
+  is the last iterate and ``residuals`` say by how much it violates.
 - ``"solver_failed"``: the QP backend failed (message in ``message``).
 """
 

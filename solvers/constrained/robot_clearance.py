@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from promplan.errors import InvalidInputError
-from promplan.solvers.constrained.problem import Linearization
+from promplan.solvers.constrained.problem import Linearization, pinned_phases
 from promplan.solvers.constrained.swept import SweptCheck, certify_between
 from promplan.validation import FloatArray, as_array, check_range
 
@@ -136,6 +136,10 @@ class RobotClearance:
     def evaluate(self, v: FloatArray) -> Linearization:
         """Every pair at every phase (the final, exhaustive check)."""
         return self._rows(v)
+
+    def pinned_rows(self, factor: FloatArray) -> np.ndarray:
+        """Rows of :meth:`evaluate` (n P,) at phases whose configuration ``L`` cannot move."""
+        return np.repeat(pinned_phases(self._H, factor), len(self.pair_names))
 
     def with_phases(self, phases: Any) -> RobotClearance:
         """The same clearance with ``phases`` added to its grid (shares the checker).

@@ -33,8 +33,8 @@ from promplan.solvers.constrained.qp import (
 from promplan.solvers.constrained.result import Conflict, Residuals, WarmStart
 from promplan.validation import FloatArray, freeze
 
-__all__ = ["SQPOptions", "SolveOutcome", "evaluate_residuals", "solve_constrained_problem",
-           "whiten_blocks"]
+__all__ = ["RESTORATION_WEIGHT", "SQPOptions", "SolveOutcome", "elastic_qp",
+           "evaluate_residuals", "solve_constrained_problem", "whiten_blocks"]
 
 
 class SQPOptions(NamedTuple):
@@ -43,7 +43,10 @@ class SQPOptions(NamedTuple):
     Attributes
     ----------
     max_iterations : int
-        SQP iterations (each one QP with cutting-plane rounds).
+        SQP iterations (each one QP with cutting-plane rounds). 100 by default: the
+        Gauss-Newton model of the SQP (no curvature of the constraints) converges
+        linearly where the multipliers are large (a task-space via-point far from the
+        prior: 70 to 100 iterations of about 1 ms; obstacles on the path: 10 to 40).
     step_tolerance : float
         Stop when ``|z_{k+1} - z_k| <= step_tolerance (1 + |z_k|)``.
     feasibility_tolerance : float
@@ -63,7 +66,7 @@ class SQPOptions(NamedTuple):
         (:func:`~promplan.solvers.constrained.refinement.solve_with_refinement`).
     """
 
-    max_iterations: int = 30
+    max_iterations: int = 100
     step_tolerance: float = 1e-4
     feasibility_tolerance: float = 1e-6
     trust_radius: float = 3.0
@@ -89,8 +92,9 @@ class SolveOutcome(NamedTuple):
 
 
 def whiten_blocks(mean: FloatArray, L: FloatArray, blocks: Sequence[ConstraintBlock],
-                  kappa: float) -> WhitenedQP:
-    """Rows of ``blocks`` in whitened variables, chance rows tightened by ``kappa |L^T a|``.
+                  kappa: float, tightening: FloatArray | None = None) -> WhitenedQP:
+    """Rows of ``blocks`` in whitened variables, chance rows tightened by ``kappa |T^T a|``
+    (``T = tightening``, default L).
 
     Returns the normalised :class:`WhitenedQP` ``lo <= C z <= hi`` with ``C = A L``.
     """
@@ -106,7 +110,8 @@ def whiten_blocks(mean: FloatArray, L: FloatArray, blocks: Sequence[ConstraintBl
     hi = hi - r0
     if kappa > 0:
         chance = np.concatenate([np.full(b.n_rows, b.chance) for b in blocks])
-        t = kappa * np.sqrt(np.einsum("ij,ij->i", C, C)) * chance
+        CT = C if tightening is None else A @ tightening
+        t = kappa * np.sqrt(np.einsum("ij,ij->i", CT, CT)) * chance
         lo = np.where(np.isfinite(lo), lo + t, lo)
         hi = np.where(np.isfinite(hi), hi - t, hi)
     # Rows' standard deviations against |a| times the widest direction's (for
@@ -132,7 +137,7 @@ def evaluate_residuals(problem: ConstrainedProblem, z: FloatArray,
     """True residuals at ``v = mu' + L z`` of every (tightened) constraint of ``problem``."""
     v = problem.params_from_whitened(z)
     lin = linear if linear is not None else whiten_blocks(
-        problem.mean, problem.factor, problem.blocks, problem.kappa)
+        problem.mean, problem.factor, problem.blocks, problem.kappa, problem.tightening)
     viol = lin.violation(z)
     eq_rows = lin.lo == lin.hi
     equality = float(viol[eq_rows].max(initial=0.0))
@@ -146,7 +151,7 @@ def evaluate_residuals(problem: ConstrainedProblem, z: FloatArray,
         if e.equality:
             equality = max(equality, float(np.abs(e.values - e.lower).max()))
             continue
-        tight = problem.kappa * np.linalg.norm(e.jacobian @ problem.factor, axis=1) \
+        tight = problem.kappa * np.linalg.norm(e.jacobian @ problem.tightening_factor, axis=1) \
             if (problem.kappa > 0 and nl.chance) else 0.0
         margin = e.values - tight - e.lower
         min_clear = min(min_clear, float(margin.min()))
@@ -154,8 +159,87 @@ def evaluate_residuals(problem: ConstrainedProblem, z: FloatArray,
     return Residuals(equality, inequality, clearance, min_clear)
 
 
+def _violated_pinned_rows(problem: ConstrainedProblem, v: FloatArray,
+                          tol: float) -> tuple[Conflict, ...]:
+    """Conflicts of the nonlinear rows that no step can change and that are violated
+    at v (constraints with ``pinned_rows``; empty when none)."""
+    out = []
+    for nl in problem.nonlinear:
+        if not hasattr(nl, "pinned_rows"):
+            continue
+        e = nl.evaluate(v)
+        pinned = np.asarray(nl.pinned_rows(problem.factor), bool)
+        if pinned.shape != e.values.shape:
+            continue
+        gap = (np.abs(e.values - e.lower) if e.equality else e.lower - e.values)
+        for i in np.flatnonzero(pinned & (gap > tol)):
+            out.append(Conflict(nl.name, "equal" if e.equality else "lower", int(e.item[i]),
+                                (float(e.phase[i]),), float(gap[i])))
+    return tuple(out)
+
+
 def _violation(res: Residuals) -> float:
     return max(res.equality, res.inequality, res.clearance)
+
+
+RESTORATION_WEIGHT = 1e3
+"""rho of the elastic (restoration) QP: a violation s of a relaxed row costs
+``(rho s)^2`` against ``|z|^2`` (whitened units)."""
+
+
+def elastic_qp(qp: WhitenedQP, z: FloatArray, radius: float,
+               rho: float = RESTORATION_WEIGHT, max_slacks: int | None = None
+               ) -> tuple[WhitenedQP, FloatArray, tuple[FloatArray, FloatArray]]:
+    """The restoration QP of a linearisation that is infeasible in the trust region.
+
+    The movable rows violated at ``z`` (by ``x_i``) are relaxed by slacks (the rows that
+    hold at z stay hard; fixed rows, which no step changes, are left out):
+
+        minimise |z'|^2 + |t|^2   s.t.   lo <= C z' + E t / rho <= hi,
+                                         |z' - z|_inf <= radius,
+
+    one free slack per violated row (``E_ij = 1``) for the ``max_slacks`` (default
+    ``max(2 n, 100)``) most violated rows; the rest, if any, share one slack scaled by
+    their violations (``E_i = x_i``: the fraction of their violation left, the same
+    for all), which keeps the QP small when a start violates hundreds of limit rows.
+    This is a least-distance problem in ``(z', t)`` (the same solver as the SQP's QP)
+    that is always feasible: ``z' = z`` with ``t0 = rho x`` (``rho`` for the shared
+    slack) meets it, with ``rho = rho_0 / max(1, max x)``: far from feasible the weight
+    is lowered so that ``|t0|`` stays of order ``rho_0``. A violation s costs
+    ``rho^2 s^2``, so the step minimises the violation of the linearisation within the
+    trust region first (the quadratic-penalty form of the elastic mode / feasibility
+    restoration of SQP methods) and the objective after.
+
+    Returns
+    -------
+    qp : WhitenedQP
+        Rows ``[C, E / rho]`` of the movable rows (scale 1: normalised units).
+    x0 : (n + k,) array
+        The feasible start ``(z, t0)``.
+    box : ((n + k,), (n + k,)) arrays
+        The trust region on z' (t unbounded: -inf, inf).
+    """
+    movable = qp.scale > 0
+    C, lo, hi = qp.C[movable], qp.lo[movable], qp.hi[movable]
+    r = C @ z
+    below, above = lo - r > 0, r - hi > 0
+    viol = np.where(below, lo - r, np.where(above, hi - r, 0.0))  # signed
+    bad = np.flatnonzero(below | above)
+    bad = bad[np.argsort(-np.abs(viol[bad]), kind="stable")]
+    cap = max(2 * z.shape[0], 100) if max_slacks is None else max_slacks
+    own, common = np.sort(bad[:cap]), bad[cap:]
+    rho = rho / max(1.0, float(np.abs(viol).max(initial=0.0)))
+    k = own.size + (1 if common.size else 0)
+    E = np.zeros((C.shape[0], k))
+    E[own, np.arange(own.size)] = 1.0 / rho
+    t0 = rho * viol[own]
+    if common.size:
+        E[common, -1] = viol[common] / rho
+        t0 = np.concatenate([t0, [rho]])
+    box = (np.concatenate([z - radius, np.full(k, -np.inf)]),
+           np.concatenate([z + radius, np.full(k, np.inf)]))
+    eqp = WhitenedQP(np.hstack([C, E]), lo, hi, np.ones(C.shape[0]))
+    return eqp, np.concatenate([z, t0]), box
 
 
 def solve_constrained_problem(
@@ -193,9 +277,9 @@ def solve_constrained_problem(
     t0 = time.perf_counter()
     n = problem.n_whitened
     L = problem.factor
-    linear = whiten_blocks(problem.mean, L, problem.blocks, problem.kappa)
+    linear = whiten_blocks(problem.mean, L, problem.blocks, problem.kappa, problem.tightening)
     m_lin = linear.C.shape[0]
-    z: FloatArray = np.zeros(n)
+    z: FloatArray = np.zeros(n) if problem.start is None else np.array(problem.start)
     work_lin = np.zeros(m_lin, bool)
     if warm_start is not None and warm_start.z.shape == (n,):
         z = np.array(warm_start.z, dtype=float)
@@ -206,50 +290,85 @@ def solve_constrained_problem(
     qp_opts = options.qp._replace(tolerance=min(options.qp.tolerance, tol))
     has_nl = bool(problem.nonlinear)
     radius = options.trust_radius
+    min_radius = 1e-3
     qp_solves = 0
     best: tuple[float, FloatArray] | None = None
     res_z = evaluate_residuals(problem, z, linear) if has_nl else None
     status, message = "not_converged", ""
     conflicts: tuple[Conflict, ...] = ()
+    linear_feasible: bool | None = None  # the linear rows alone (checked when needed)
+    restorations = 0
     it = 0
     for it in range(1, options.max_iterations + 1):
         check_deadline(deadline, f"SQP iteration {it}")
         v = problem.params_from_whitened(z)
         nl_blocks = _nonlinear_blocks(problem, v, evaluate=False) if has_nl else []
-        nl_qp = whiten_blocks(problem.mean, L, nl_blocks, problem.kappa)
+        nl_qp = whiten_blocks(problem.mean, L, nl_blocks, problem.kappa, problem.tightening)
         qp = WhitenedQP(*(np.concatenate([a, b]) for a, b in zip(linear, nl_qp, strict=True)))
         working = np.concatenate([work_lin, np.ones(nl_qp.C.shape[0], bool)])
         box = (z - radius, z + radius) if has_nl else None
         sol = solve_whitened_qp(qp, z0=z, working=working, box=box, options=qp_opts,
                                 fixed_tolerance=tol)
         qp_solves += sol.rounds
-        if sol.status != "solved" and box is not None:
-            sol = solve_whitened_qp(qp, z0=z, working=working, options=qp_opts,
-                                    fixed_tolerance=tol)
-            qp_solves += sol.rounds
+        restoring = False
+        cert_qp, cert_blocks = qp, [*problem.blocks, *nl_blocks]
+        if sol.status != "solved" and has_nl:
+            # The linearisation has no point in the trust region. That proves nothing
+            # about the nonlinear problem, unless the linear rows alone (via-points,
+            # limits, walls) are infeasible: checked once, then a restoration step.
+            if linear_feasible is None:
+                lin_sol = solve_whitened_qp(linear, z0=z, working=work_lin, options=qp_opts,
+                                            fixed_tolerance=tol)
+                qp_solves += lin_sol.rounds
+                linear_feasible = lin_sol.status == "solved"
+                if not linear_feasible:
+                    sol, cert_qp, cert_blocks = lin_sol, linear, list(problem.blocks)
+            pinned = _violated_pinned_rows(problem, v, tol) if linear_feasible else ()
+            if pinned:
+                # Rows no step can change, violated: proven (the linearised rows then
+                # name the conflict, the via-points that pin them included).
+                size = float(np.abs(problem.mean).max(initial=0.0))
+                conflicts = find_conflicts(qp, cert_blocks, L, tolerance=tol,
+                                           candidates=sol.working, scale=size) or pinned
+                status = "infeasible"
+                message = ("nonlinear constraints violated where the distribution has no "
+                           "variance (their inputs are pinned by exact via-points)")
+                break
+            if linear_feasible:
+                eqp, x0, ebox = elastic_qp(qp, z, radius)
+                rsol = solve_whitened_qp(eqp, z0=x0, box=ebox, options=qp_opts)
+                qp_solves += rsol.rounds
+                if rsol.status != "solved":
+                    status, message = "not_converged", (
+                        "the linearised constraints are infeasible in the trust region and "
+                        f"the restoration QP failed ({rsol.message})")
+                    break
+                sol = sol._replace(status="solved", z=rsol.z[:n], working=working)
+                restoring = True
+                restorations += 1
         if sol.status != "solved":
             # Infeasible for sure only with a Farkas certificate (solvers also stop on
-            # "insufficient progress" for nearly infeasible problems).
-            # The equalities conditioned away (exact via-points) take part in it.
-            all_blocks = [*problem.blocks, *nl_blocks]
+            # "insufficient progress" for nearly infeasible problems), and only of
+            # linear rows: of the problem's own (via-points, limits, walls), never of a
+            # linearisation. The equalities conditioned away (exact via-points) take
+            # part in it.
             size = float(np.abs(problem.mean).max(initial=0.0))
-            conflicts = find_conflicts(qp, all_blocks, L, tolerance=tol,
+            conflicts = find_conflicts(cert_qp, cert_blocks, L, tolerance=tol,
                                        candidates=sol.working, scale=size)
             if not conflicts and sol.message == FIXED_VIOLATED:
                 # A fixed row off by just over tol: the LP cannot resolve a margin of
                 # round-off size. The only point that row admits violates it by more
                 # than a solved result may, so a certificate of the rows relaxed by
                 # tol / 2 (a proof that the exact rows cannot hold) is the answer.
-                conflicts = find_conflicts(qp, all_blocks, L, tolerance=0.5 * tol,
+                conflicts = find_conflicts(cert_qp, cert_blocks, L, tolerance=0.5 * tol,
                                            candidates=sol.working, scale=size)
             if conflicts:
                 status, message = "infeasible", sol.message or "constraints conflict"
-                if has_nl:
-                    message += " (at the linearisation of the nonlinear constraints)"
             else:
                 status, message = "solver_failed", sol.message
             break
-        work_lin = sol.working[:m_lin] | work_lin
+        if not restoring:
+            work_lin = sol.working[:m_lin] | work_lin
         if not has_nl:
             z = sol.z
             status = "solved"
@@ -257,36 +376,63 @@ def solve_constrained_problem(
         step = sol.z - z
         if res_z is None:
             res_z = evaluate_residuals(problem, z, linear)
-        if (np.linalg.norm(step) <= options.step_tolerance * (1 + np.linalg.norm(z))
-                and _violation(res_z) <= tol):
+        viol_old = _violation(res_z)
+        if restoring and np.linalg.norm(step) <= options.step_tolerance * (1 + np.linalg.norm(z)):
+            if radius > min_radius:
+                radius = max(radius * 0.5, min_radius)
+                continue
+            status, message = "not_converged", (
+                f"locally infeasible: the constraint violation {viol_old:.3g} cannot be "
+                "reduced from this plan (the linearised constraints have no solution near "
+                "it); the nonlinear constraints may be unsatisfiable")
+            break
+        if (not restoring
+                and np.linalg.norm(step) <= options.step_tolerance * (1 + np.linalg.norm(z))
+                and viol_old <= tol):
             # The QP at z returns z: a KKT point of the linearisation that already holds
             # the true constraints (typical for a warm start); no new evaluation needed.
             status = "solved"
             break
-        viol_old = _violation(res_z)
         tau = 1.0
+        accepted = False
         for _ in range(8):
             cand = z + tau * step
             res_c = evaluate_residuals(problem, cand, linear)
-            if _violation(res_c) <= max(options.accept_violation, viol_old):
+            viol_c = _violation(res_c)
+            # Restoration must reduce the violation; an optimality step may keep it.
+            if (viol_c < viol_old or viol_c <= tol) if restoring \
+                    else viol_c <= max(options.accept_violation, viol_old):
+                accepted = True
                 break
             tau *= 0.5
+        if restoring and not accepted:
+            # No reduction along the step: shrink the trust region and re-linearise here.
+            if radius <= min_radius:
+                status, message = "not_converged", (
+                    f"locally infeasible: the constraint violation {viol_old:.3g} cannot "
+                    "be reduced from this plan; the nonlinear constraints may be "
+                    "unsatisfiable")
+                break
+            radius = max(radius * 0.25, min_radius)
+            continue
         if tau < 1.0:
-            radius = max(radius * 0.5, 1e-3)
-        elif box is not None and float(np.max(np.abs(step))) >= 0.99 * radius:
+            radius = max(radius * 0.5, min_radius)
+        elif float(np.max(np.abs(step), initial=0.0)) >= 0.99 * radius:
             # A full step that the trust region cut short: the model is good, widen it
-            # (otherwise a far first iterate, e.g. from an unboxed fallback QP, takes
-            # many iterations of at most radius each to come back).
+            # (a far first iterate takes fewer iterations of at most radius each).
             radius *= 2.0
         z_prev, z, res_z = z, cand, res_c
         if options.verbose:
             print(f"sqp {it}: |z|^2={z @ z:.6g} viol={_violation(res_z):.3g} tau={tau:.3g} "
                   f"step={np.linalg.norm(z - z_prev):.3g} radius={radius:.3g} "
-                  f"rows={qp.C.shape[0]} rounds={sol.rounds}")
+                  f"rows={qp.C.shape[0]} rounds={sol.rounds}"
+                  + (" (restoration)" if restoring else ""))
         if _violation(res_z) <= tol:
             obj = float(z @ z)
             if best is None or obj <= best[0]:
                 best = (obj, z.copy())
+        if restoring:
+            continue
         small_step = (np.linalg.norm(z - z_prev)
                       <= options.step_tolerance * (1 + np.linalg.norm(z_prev)))
         # Rows of tiny variance (an exactly conditioned task via-point) leave round-off
@@ -297,6 +443,9 @@ def solve_constrained_problem(
             break
     else:
         message = f"SQP stopped after {options.max_iterations} iterations"
+        if restorations:
+            message += (f" ({restorations} restoration steps: the linearised constraints "
+                        "were infeasible)")
         if best is not None:
             z = best[1]
             message += " (returning the best feasible iterate)"

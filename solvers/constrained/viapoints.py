@@ -23,7 +23,7 @@ import numpy as np
 
 from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
-from promplan.solvers.constrained.problem import ConstraintBlock, Linearization
+from promplan.solvers.constrained.problem import ConstraintBlock, Linearization, pinned_phases
 from promplan.solvers.gaussian import condition_gaussian
 from promplan.validation import FloatArray, as_array, check_range, freeze
 
@@ -131,6 +131,11 @@ class TaskViaPointConstraint:
                              self._phase, self._item, equality=True)
 
     evaluate = linearize
+
+    def pinned_rows(self, factor: FloatArray) -> np.ndarray:
+        """Rows (3 K,) of points whose configuration ``L`` cannot move (e.g. an exact
+        joint via-point at the same phase)."""
+        return np.repeat(pinned_phases(self._H, factor), 3)
 
 
 def condition_task_via_points(mean: FloatArray, cov: FloatArray,
