@@ -71,11 +71,23 @@ class Reply(NamedTuple):
     error: str | None = None
 
 
+#: Location parts pydantic adds for the member of a union (``noise: float | Matrix``).
+_UNION_TAGS = frozenset({"float", "int", "str", "bool", "none", "list", "dict", "tuple"})
+
+
 def field_path(loc: Sequence[int | str], prefix: str = "params") -> str:
-    """Dotted path of a pydantic error location: ``('obs', 0, 'value') -> params.obs[0].value``."""
+    """Dotted path of a pydantic error location: ``('obs', 0, 'value') -> params.obs[0].value``.
+
+    The union member pydantic names in a location (``float``,
+    ``function-before[refuse_bool(), float]``) is left out: the path names the field."""
     out = prefix
     for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in _UNION_TAGS or not part.isidentifier():
+            continue
+        else:
+            out += f".{part}" if out else part
     return out
 
 

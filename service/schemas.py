@@ -27,11 +27,12 @@ refused) and use the array types :data:`Vector`, :data:`Matrix`, :data:`Array3` 
 
 from __future__ import annotations
 
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
 
 import numpy as np
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     PlainSerializer,
@@ -48,12 +49,16 @@ __all__ = [
     "SUPPORTED_VERSIONS",
     "Array3",
     "ErrorBody",
+    "Integer",
     "Matrix",
     "Model",
+    "Real",
+    "RecordVersion",
     "RequestEnvelope",
     "Vector",
     "array_type",
     "construct",
+    "refuse_bool",
 ]
 
 #: Schema version written into every message.
@@ -77,6 +82,20 @@ class Model(BaseModel):
         ser_json_inf_nan="constants",
     )
 
+
+def refuse_bool(value: Any) -> Any:
+    """A pydantic before-validator: refuse a boolean where a number is expected."""
+    if isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"expected a number, got the boolean {str(value).lower()}")
+    return value
+
+
+#: A float field that refuses JSON booleans (pydantic would read ``true`` as 1.0).
+Real = Annotated[float, BeforeValidator(refuse_bool)]
+#: An int field that refuses JSON booleans (pydantic would read ``true`` as 1).
+Integer = Annotated[int, BeforeValidator(refuse_bool)]
+#: The version 1 of a library record (``true`` refused: it equals 1 in Python).
+RecordVersion = Annotated[Literal[1], BeforeValidator(refuse_bool)]
 
 _ModelT = TypeVar("_ModelT", bound=BaseModel)
 _set_attribute = object.__setattr__
@@ -172,7 +191,7 @@ class RequestEnvelope(Model):
 
     schema_: int = Field(alias="schema", description="schema version (1)")
     id: str | None = Field(default=None, max_length=200, description="client request id")
-    deadline_ms: float | None = Field(
+    deadline_ms: Real | None = Field(
         default=None, gt=0, description="time budget [ms] from the server's receipt"
     )
     params: dict[str, Any] = Field(default_factory=dict, description="operation fields")

@@ -10,7 +10,7 @@ from pydantic import Field
 from promplan.geometry.collision import check_trajectory
 from promplan.service.operations import Context, Operation
 from promplan.service.operations.world import robot_by_name, scene_from_params, trajectory_for
-from promplan.service.schemas import Matrix, Model, Vector
+from promplan.service.schemas import Integer, Matrix, Model, Real, Vector
 
 __all__ = ["CollisionReply", "CollisionRequest", "check_collision"]
 
@@ -24,7 +24,7 @@ class CollisionRequest(Model):
     Q: Matrix
     backend: Literal["coal", "fcl"] = "coal"
     distances: bool = True
-    swept_resolution: float | None = Field(default=None, gt=0)
+    swept_resolution: Real | None = Field(default=None, gt=0)
     self_collision: bool = False
 
 
@@ -34,7 +34,7 @@ class CollisionReply(Model):
 
     collision_free: bool
     in_collision: list[bool]
-    first_collision: int | None
+    first_collision: Integer | None
     pair_names: list[tuple[str, str]]
     colliding_pairs: list[tuple[str, str]]
     min_distance: Vector | None = None

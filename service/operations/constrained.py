@@ -23,7 +23,7 @@ from promplan.service.operations.promp import (
     model_from_promp,
 )
 from promplan.service.operations.promp import promp_from_model as _promp
-from promplan.service.schemas import Matrix, Model, Vector
+from promplan.service.schemas import Integer, Matrix, Model, Real, Vector
 from promplan.solvers.constrained import (
     ConstrainedResult,
     JointLimits,
@@ -50,7 +50,7 @@ class WallModel(Model):
     """Half-space ``normal . y <= offset`` on the trajectory (all steps)."""
 
     normal: Vector
-    offset: float
+    offset: Real
     name: str = "wall"
 
 
@@ -60,14 +60,14 @@ class PointClearanceModel(Model):
 
     centers: Matrix
     radii: Vector
-    d_safe: float = Field(default=0.0, ge=0)
+    d_safe: Real = Field(default=0.0, ge=0)
     dofs: list[int] | None = None
 
 
 class TaskViaPointModel(Model):
     """A robot frame position [m] at ``phase`` (needs ``robot``)."""
 
-    phase: float = Field(ge=0, le=1)
+    phase: Real = Field(ge=0, le=1)
     position: Vector
     frame: str | None = None
 
@@ -78,9 +78,9 @@ class RobotClearanceModel(Model):
     the execution steps), by sequential QPs on the linearised distances (pairs closer
     than ``d_safe + activation`` [m] enter each QP); ``backend`` "coal" or "fcl"."""
 
-    d_safe: float = Field(default=0.02, ge=0)
-    steps: int = Field(default=200, ge=2, le=10_000)
-    activation: float = Field(default=0.1, ge=0)
+    d_safe: Real = Field(default=0.02, ge=0)
+    steps: Integer = Field(default=200, ge=2, le=10_000)
+    activation: Real = Field(default=0.1, ge=0)
     backend: Literal["coal", "fcl"] = "coal"
 
 
@@ -98,10 +98,10 @@ class ConstrainedRequest(Model):
     point_clearance: PointClearanceModel | None = None
     scene: dict[str, Any] | None = None
     clearance: RobotClearanceModel | None = None
-    alpha: float | None = Field(default=None, gt=0, lt=0.5)
-    steps: int = Field(default=100, ge=2, le=10_000)
+    alpha: Real | None = Field(default=None, gt=0, lt=0.5)
+    steps: Integer = Field(default=100, ge=2, le=10_000)
     covariance: Literal["keep", "scale"] = "keep"
-    n_steps: int = Field(default=0, ge=0, le=100_000)
+    n_steps: Integer = Field(default=0, ge=0, le=100_000)
 
 
 class ConflictModel(Model):
@@ -109,9 +109,9 @@ class ConflictModel(Model):
 
     name: str
     side: str
-    item: int
+    item: Integer
     phases: list[float]
-    weight: float
+    weight: Real
 
 
 class ConstrainedReply(Model):
@@ -120,10 +120,10 @@ class ConstrainedReply(Model):
 
     status: str
     promp: ProMPModel
-    iterations: int
-    objective: float | None
+    iterations: Integer
+    objective: Real | None
     message: str
-    cov_scale: float
+    cov_scale: Real
     residuals: dict[str, float | None]
     conflicts: list[ConflictModel]
     mean: Matrix | None = None

@@ -28,7 +28,7 @@ from promplan.service.operations.promp import (
     promp_from_model,
     under_field,
 )
-from promplan.service.schemas import Matrix, Model, Vector
+from promplan.service.schemas import Integer, Matrix, Model, Real, RecordVersion, Vector
 from promplan.solvers.contextual_promp import ContextualProMP, fit_contextual_promp
 
 __all__ = [
@@ -50,7 +50,7 @@ class ContextualProMPModel(Model):
 
     type: Literal["promplan.contextual_promp"] = Field(
         default="promplan.contextual_promp", description="record tag (optional)")
-    version: Literal[1] = Field(default=1, description="record version (optional)")
+    version: RecordVersion = Field(default=1, description="record version (optional)")
     promp: ProMPModel
     context_mean: Vector
     context_cov: Matrix
@@ -79,12 +79,12 @@ class ContextualFitRequest(Model):
 
     demos: list[Matrix] = Field(min_length=1, max_length=100_000)
     contexts: Matrix | Vector
-    n_basis: int = Field(default=20, ge=1, le=1_000)
+    n_basis: Integer = Field(default=20, ge=1, le=1_000)
     weights: Vector | None = None
-    duration: float = Field(default=1.0, gt=0)
-    ridge: float = Field(default=1e-8, ge=0)
-    cov_floor: float = Field(default=1e-6, gt=0, lt=1)
-    context_reg: float = Field(default=1e-6, ge=0)
+    duration: Real = Field(default=1.0, gt=0)
+    ridge: Real = Field(default=1e-8, ge=0)
+    cov_floor: Real = Field(default=1e-6, gt=0, lt=1)
+    context_reg: Real = Field(default=1e-6, ge=0)
 
 
 class ContextualFitReply(Model):
@@ -114,7 +114,7 @@ class ConditionContextualRequest(Model):
     model: ContextualProMPModel
     context: Vector
     observations: list[ObservationModel] = Field(default_factory=list, max_length=10_000)
-    n_steps: int = Field(default=0, ge=0, le=100_000)
+    n_steps: Integer = Field(default=0, ge=0, le=100_000)
 
 
 def _condition_cost(request: ConditionContextualRequest) -> float:

@@ -7,7 +7,7 @@ import numpy as np
 
 from promplan.service.operations import Context, Operation
 from promplan.service.operations.promp import REPLY_ELEMENT_COST
-from promplan.service.schemas import Matrix, Model, Vector
+from promplan.service.schemas import Matrix, Model, Real, Vector
 from promplan.solvers.gaussian import condition_gaussian
 from promplan.validation import as_array, check_covariance
 
@@ -34,7 +34,7 @@ class ConditionGaussianReply(Model):
     mean: Vector
     cov: Matrix
     residual: Vector
-    jitter: float
+    jitter: Real
 
 
 def condition(request: ConditionGaussianRequest, context: Context) -> ConditionGaussianReply:

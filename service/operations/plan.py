@@ -31,7 +31,7 @@ from promplan.service.operations.constrained import (
 from promplan.service.operations.promp import FitPrompRequest, ObservationModel, ProMPModel, fit
 from promplan.service.operations.validation import ValidateReply, ValidateRequest, validate
 from promplan.service.operations.world import scene_from_params
-from promplan.service.schemas import Matrix, Model, Vector
+from promplan.service.schemas import Integer, Matrix, Model, Real, Vector
 
 __all__ = ["PlanReply", "PlanRequest", "plan"]
 
@@ -53,14 +53,14 @@ class PlanRequest(Model):
     scene: dict[str, Any] | None = None
     demos: list[Matrix] | None = Field(default=None, min_length=1, max_length=10_000)
     promp: ProMPModel | None = None
-    n_basis: int = Field(default=10, ge=2, le=200)
+    n_basis: Integer = Field(default=10, ge=2, le=200)
     start: Vector | None = None
     goal: Vector | None = None
     task_goal: Vector | None = None
     via_points: list[ObservationModel] = Field(default_factory=list, max_length=1_000)
-    alpha: float | None = Field(default=None, gt=0, lt=0.5)
-    n_steps: int = Field(default=100, ge=2, le=10_000)
-    duration: float = Field(default=2.0, gt=0, le=600)
+    alpha: Real | None = Field(default=None, gt=0, lt=0.5)
+    n_steps: Integer = Field(default=100, ge=2, le=10_000)
+    duration: Real = Field(default=2.0, gt=0, le=600)
     avoid_obstacles: bool = True
     clearance: RobotClearanceModel | None = None
     validate_in_mujoco: bool = False

@@ -13,7 +13,7 @@ from typing import Literal
 from pydantic import Field
 
 from promplan.service.operations import Context, Operation
-from promplan.service.schemas import Matrix, Model, Vector
+from promplan.service.schemas import Integer, Matrix, Model, Real, Vector
 from promplan.solvers.policy_search import (
     pi2_weights,
     solve_contextual_reps,
@@ -40,7 +40,7 @@ class RepsRequest(Model):
     optional ``importance_weights (N,)`` of reused rollouts, ``solver``."""
 
     returns: Vector
-    epsilon: float = Field(gt=0)
+    epsilon: Real = Field(gt=0)
     importance_weights: Vector | None = None
     solver: Literal["numeric", "casadi"] = "numeric"
 
@@ -50,11 +50,11 @@ class RepsReply(Model):
     ``sample_kl`` [nats], solver status and effective sample size."""
 
     weights: Vector
-    eta: float | None
-    sample_kl: float
+    eta: Real | None
+    sample_kl: Real
     status: str
-    iterations: int
-    effective_sample_size: float
+    iterations: Integer
+    effective_sample_size: Real
 
 
 def reps(request: RepsRequest, context: Context) -> RepsReply:
@@ -73,7 +73,7 @@ class ContextualRepsRequest(Model):
 
     returns: Vector
     contexts: Matrix
-    epsilon: float = Field(gt=0)
+    epsilon: Real = Field(gt=0)
     features: Literal["linear", "quadratic", "precomputed"] = "linear"
     importance_weights: Vector | None = None
     solver: Literal["numeric", "casadi"] = "numeric"
@@ -103,11 +103,11 @@ class DualRepsRequest(Model):
     (stay at least xi nats from the bad distribution), optional good-distribution term."""
 
     returns: Vector
-    epsilon: float = Field(gt=0)
+    epsilon: Real = Field(gt=0)
     log_ratio_bad: Vector
-    xi: float
+    xi: Real
     log_ratio_good: Vector | None = None
-    epsilon_good: float | None = Field(default=None, gt=0)
+    epsilon_good: Real | None = Field(default=None, gt=0)
     importance_weights: Vector | None = None
     solver: Literal["numeric", "casadi"] = "numeric"
 
@@ -116,10 +116,10 @@ class DualRepsReply(RepsReply):
     """REPS reply plus the multipliers ``lam`` and ``kappa`` and the realised KLs
     (``kl_good`` null without a good-distribution term)."""
 
-    lam: float
-    kappa: float
-    kl_bad: float
-    kl_good: float | None
+    lam: Real
+    kappa: Real
+    kl_bad: Real
+    kl_good: Real | None
     active: list[str]
 
 
@@ -142,16 +142,16 @@ class Pi2Request(Model):
     """PI2 / PI-BB: ``costs (N,)`` (lower is better) at temperature ``h`` > 0."""
 
     costs: Vector
-    h: float = Field(default=10.0, gt=0)
+    h: Real = Field(default=10.0, gt=0)
 
 
 class Pi2Reply(Model):
     """Weights ``(N,)``, the temperature and the realised KL to uniform [nats]."""
 
     weights: Vector
-    h: float
-    sample_kl: float
-    effective_sample_size: float
+    h: Real
+    sample_kl: Real
+    effective_sample_size: Real
 
 
 def pi2(request: Pi2Request, context: Context) -> Pi2Reply:

@@ -11,10 +11,10 @@ import contextlib
 import hashlib
 import threading
 from collections.abc import Iterator, Sequence
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import BeforeValidator, Field
 
 from promplan.errors import InvalidInputError
 from promplan.service.errors import InvalidRequest
@@ -22,10 +22,14 @@ from promplan.service.operations import Context, Operation
 from promplan.service.schemas import (
     MAX_ARRAY_ELEMENTS,
     Array3,
+    Integer,
     Matrix,
     Model,
+    Real,
+    RecordVersion,
     Vector,
     construct,
+    refuse_bool,
 )
 from promplan.solvers.promp import Observation, ProMP, fit_promp
 from promplan.validation import check_covariance, freeze
@@ -53,9 +57,9 @@ __all__ = [
 class BasisModel(Model):
     """Gaussian basis: ``n_basis`` centres in phase with a shared ``width``."""
 
-    n_basis: int = Field(ge=1, le=10_000)
+    n_basis: Integer = Field(ge=1, le=10_000)
     centers: Vector
-    width: float = Field(gt=0)
+    width: Real = Field(gt=0)
 
 
 class ProMPModel(Model):
@@ -67,16 +71,19 @@ class ProMPModel(Model):
 
     type: Literal["promplan.promp"] = Field(
         default="promplan.promp", description="record tag of ProMP.to_dict (optional)")
-    version: Literal[1] = Field(default=1, description="record version (optional)")
+    version: RecordVersion = Field(default=1, description="record version (optional)")
     basis: BasisModel
-    n_dofs: int = Field(ge=1, le=1_000)
+    n_dofs: Integer = Field(ge=1, le=1_000)
     mean: Vector
     cov: Matrix
     noise_cov: Matrix
     projection: Matrix | None = None
     offset: Vector | None = None
-    duration: float = Field(default=1.0, gt=0)
+    duration: Real = Field(default=1.0, gt=0)
 
+
+#: A derivative order 0, 1 or 2 (a JSON boolean is refused, not read as 0 or 1).
+Derivative = Annotated[Literal[0, 1, 2], BeforeValidator(refuse_bool)]
 
 #: Library ProMPs built from wire models, by content digest (most recent last).
 _BUILT: collections.OrderedDict[bytes, ProMP] = collections.OrderedDict()
@@ -163,11 +170,11 @@ class ObservationModel(Model):
     ``noise`` a variance, a (k, k) covariance, or null/0 for exact conditioning.
     """
 
-    phase: float = Field(ge=0.0, le=1.0)
+    phase: Real = Field(ge=0.0, le=1.0)
     value: Vector
     dofs: list[int] | None = None
-    derivative: Literal[0, 1, 2] = 0
-    noise: float | Matrix | None = None
+    derivative: Derivative = 0
+    noise: Real | Matrix | None = None
 
     def to_observation(self) -> Observation:
         """The library observation (validated)."""
@@ -184,13 +191,13 @@ class FitPrompRequest(Model):
     e.g. to 1e-4, when few demonstrations must be conditioned on many constraints)."""
 
     demos: list[Matrix] = Field(min_length=1, max_length=100_000)
-    n_basis: int = Field(default=20, ge=1, le=1_000)
+    n_basis: Integer = Field(default=20, ge=1, le=1_000)
     method: Literal["ridge", "em"] = "ridge"
     weights: Vector | None = None
-    duration: float = Field(default=1.0, gt=0)
-    max_iter: int = Field(default=100, ge=1, le=10_000)
-    tol: float = Field(default=1e-7, ge=0, lt=1)
-    cov_floor: float = Field(default=1e-6, gt=0, lt=1)
+    duration: Real = Field(default=1.0, gt=0)
+    max_iter: Integer = Field(default=100, ge=1, le=10_000)
+    tol: Real = Field(default=1e-7, ge=0, lt=1)
+    cov_floor: Real = Field(default=1e-6, gt=0, lt=1)
 
 
 class FitPrompReply(Model):
@@ -198,7 +205,7 @@ class FitPrompReply(Model):
 
     promp: ProMPModel
     log_likelihood: list[float]
-    n_iter: int
+    n_iter: Integer
     converged: bool
 
 
@@ -221,7 +228,7 @@ class ConditionPrompRequest(Model):
 
     promp: ProMPModel
     observations: list[ObservationModel] = Field(min_length=1, max_length=10_000)
-    n_steps: int = Field(default=0, ge=0, le=100_000)
+    n_steps: Integer = Field(default=0, ge=0, le=100_000)
 
 
 class ConditionPrompReply(Model):
@@ -229,7 +236,7 @@ class ConditionPrompReply(Model):
 
     promp: ProMPModel
     residuals: list[Vector]
-    jitter: float
+    jitter: Real
     mean: Matrix | None = None
     std: Matrix | None = None
 
@@ -308,10 +315,10 @@ class TrajectoryRequest(Model):
     plus ``n_samples`` sampled trajectories drawn with ``seed``."""
 
     promp: ProMPModel
-    n_steps: int = Field(default=100, ge=1, le=100_000)
-    derivative: Literal[0, 1, 2] = 0
-    n_samples: int = Field(default=0, ge=0, le=10_000)
-    seed: int = 0
+    n_steps: Integer = Field(default=100, ge=1, le=100_000)
+    derivative: Derivative = 0
+    n_samples: Integer = Field(default=0, ge=0, le=10_000)
+    seed: Integer = 0
     include_noise: bool = True
 
 

@@ -14,7 +14,7 @@ from pydantic import Field
 
 from promplan.service.operations import Context, Operation
 from promplan.service.operations.promp import ProMPModel, model_from_promp
-from promplan.service.schemas import Matrix, Model, Vector
+from promplan.service.schemas import Integer, Matrix, Model, Real, Vector
 from promplan.solvers.reduction import fit_joint_space_promp, fit_reduced_promp
 
 __all__ = ["ReducedFitReply", "ReducedFitRequest"]
@@ -26,12 +26,12 @@ class ReducedFitRequest(Model):
     [s], EM ``max_iter`` and relative tolerance ``tol``."""
 
     demos: list[Matrix] = Field(min_length=1, max_length=100_000)
-    n_latent: int = Field(ge=1, le=10_000)
-    n_basis: int = Field(default=20, ge=1, le=1_000)
+    n_latent: Integer = Field(ge=1, le=10_000)
+    n_basis: Integer = Field(default=20, ge=1, le=1_000)
     weights: Vector | None = None
-    duration: float = Field(default=1.0, gt=0)
-    max_iter: int = Field(default=500, ge=1, le=100_000)
-    tol: float = Field(default=1e-7, gt=0, lt=1)
+    duration: Real = Field(default=1.0, gt=0)
+    max_iter: Integer = Field(default=500, ge=1, le=100_000)
+    tol: Real = Field(default=1e-7, gt=0, lt=1)
 
 
 class ReducedFitReply(Model):
@@ -42,7 +42,7 @@ class ReducedFitReply(Model):
     omega: Matrix
     kind: Literal["parameter", "joint"]
     log_likelihood: list[float]
-    n_iter: int
+    n_iter: Integer
     converged: bool
 
 

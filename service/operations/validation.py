@@ -10,7 +10,7 @@ from pydantic import Field
 from promplan.geometry.validation import validate_trajectory
 from promplan.service.operations import Context, Operation
 from promplan.service.operations.world import robot_by_name, scene_from_params, trajectory_for
-from promplan.service.schemas import Matrix, Model
+from promplan.service.schemas import Matrix, Model, Real
 
 __all__ = ["ValidateReply", "ValidateRequest", "validate"]
 
@@ -22,12 +22,12 @@ class ValidateRequest(Model):
     robot: str = "arm7"
     scene: dict[str, Any] | None = None
     Q: Matrix
-    duration: float = Field(gt=0, le=600)
+    duration: Real = Field(gt=0, le=600)
     controller: Literal["computed_torque", "position"] = "computed_torque"
-    sim_dt: float = Field(default=0.001, gt=0, le=0.01)
-    clearance_threshold: float = Field(default=0.02, ge=0)
+    sim_dt: Real = Field(default=0.001, gt=0, le=0.01)
+    clearance_threshold: Real = Field(default=0.02, ge=0)
     require_clearance: bool = False
-    tracking_tolerance: float = Field(default=0.05, gt=0)
+    tracking_tolerance: Real = Field(default=0.05, gt=0)
 
 
 class ValidateReply(Model):

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -38,3 +41,39 @@ def test_construct_refuses_missing_and_unknown_fields_naming_them() -> None:
     env = construct(RequestEnvelope, schema_=1, id="r", deadline_ms=None, params={"a": 1})
     assert env.model_dump(by_alias=True) == {"schema": 1, "id": "r", "deadline_ms": None,
                                              "params": {"a": 1}}
+
+
+@pytest.mark.parametrize(("operation", "path", "value"), [
+    ("validate", ("duration",), True),  # pydantic would read it as 1.0 s
+    ("fit_promp", ("n_basis",), True),
+    ("condition_promp", ("observations", 0, "derivative"), True),
+    ("condition_promp", ("observations", 0, "noise"), False),
+    ("condition_promp", ("promp", "version"), True),
+    ("reps", ("epsilon",), True),
+])
+def test_a_json_boolean_where_a_number_is_expected_is_refused_on_its_field(
+        operation: str, path: tuple[Any, ...], value: bool) -> None:
+    import promplan_op_examples
+
+    from promplan.service.codec import decode_json, encode_json
+    from promplan.service.dispatch import serve_request
+
+    params = json.loads(encode_json(promplan_op_examples.examples()[operation]))
+    node = params
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    payload = encode_json({"schema": 1, "params": params})
+    error = decode_json(serve_request(operation, payload, "json").payload)["error"]
+    field = "params" + "".join(f"[{k}]" if isinstance(k, int) else f".{k}" for k in path)
+    assert (error["code"], error["field"]) == ("invalid_request", field), error
+    assert "boolean" in error["message"]
+
+
+def test_a_boolean_deadline_is_refused() -> None:
+    from promplan.service.codec import decode_json, encode_json
+    from promplan.service.dispatch import serve_request
+
+    payload = encode_json({"schema": 1, "deadline_ms": True, "params": {}})
+    error = decode_json(serve_request("info", payload, "json").payload)["error"]
+    assert (error["code"], error["field"]) == ("invalid_request", "deadline_ms")
