@@ -119,6 +119,12 @@ class PointClearance:
         return np.asarray(self._H @ v + self._c)
 
     def _rows(self, v: FloatArray) -> Linearization:
+        return self._geometry(v)[0]
+
+    def _geometry(self, v: FloatArray) -> tuple[Linearization, FloatArray, FloatArray]:
+        """Rows at v, the normals (n, K, p) and the curvature factor (n, K) of each row:
+        ``1 / |y - c|`` (the Hessian of the distance in y is ``(I - n n^T) / |y - c|``),
+        0 for rows inside an obstacle (their normal is held fixed: linear rows)."""
         y = self.points(v)  # (n, p)
         vel = self._Hd @ v + self._cd
         diff = y[:, None, :] - self.centers[None, :, :]  # (n, K, p)
@@ -139,8 +145,42 @@ class PointClearance:
         values = sd.ravel()  # row t*K + k
         jac = np.einsum("nkp,npm->nkm", normal, self._H).reshape(values.size, -1)
         K = self.radii.size
-        return Linearization(values, jac, np.full(values.size, self.d_safe),
-                             np.repeat(self.phase, K), np.tile(np.arange(K), self.phase.size))
+        curv = np.where(inside | (dist < 1e-9), 0.0, 1.0 / np.maximum(dist, 1e-300))
+        return (Linearization(values, jac, np.full(values.size, self.d_safe),
+                              np.repeat(self.phase, K), np.tile(np.arange(K), self.phase.size)),
+                normal, curv)
+
+    def linearize_tightened(self, v: FloatArray, factor: FloatArray,
+                            kappa: float) -> Linearization:
+        """Rows of the chance-tightened constraint ``d(v) - kappa sigma(v) >= d_safe``
+        linearised at v, ``sigma(v) = |n(v)^T H_t T|`` (T = ``factor``, the
+        linearised standard deviation of the distance), with its gradient:
+
+            d sigma / d v = H_t^T (I - n n^T) / |y - c| H_t T T^T H_t^T n / sigma
+
+        (the distance's Hessian in y is ``(I - n n^T) / |y - c|``). Leaving it out
+        (sigma frozen at the iterate) makes the SQP stop at a point that is not the
+        optimum of the tightened problem (QA: 23.83 against IPOPT's 23.73 on
+        ``frank_2d(1)``, alpha 0.1). Same rows as :meth:`linearize`.
+        """
+        lin, normal, curv = self._geometry(v)
+        HT = self._H @ factor  # (n, p, s)
+        b = np.einsum("nkp,nps->nks", normal, HT)  # rows' J T
+        sigma = np.sqrt(np.einsum("nks,nks->nk", b, b))
+        w = np.einsum("nps,nks->nkp", HT, b) / np.maximum(sigma, 1e-300)[..., None]
+        pw = (w - np.einsum("nkp,nkp->nk", w, normal)[..., None] * normal) * curv[..., None]
+        dsig = np.einsum("nkp,npm->nkm", pw, self._H).reshape(lin.values.size, -1)
+        out = lin._replace(values=lin.values - kappa * sigma.ravel(),
+                           jacobian=lin.jacobian - kappa * dsig)
+        return self._active(out, lin.values)
+
+    def _active(self, lin: Linearization, values: FloatArray) -> Linearization:
+        """The rows with (untightened) ``values`` below ``d_safe + activation``."""
+        if self.activation is None:
+            return lin
+        keep = values <= self.d_safe + self.activation
+        return Linearization(lin.values[keep], lin.jacobian[keep], lin.lower[keep],
+                             lin.phase[keep], lin.item[keep])
 
     def evaluate(self, v: FloatArray) -> Linearization:
         """All rows at v: signed distances (n K,), Jacobians (n K, M), bounds, labels."""
@@ -153,8 +193,4 @@ class PointClearance:
     def linearize(self, v: FloatArray) -> Linearization:
         """Rows at v, restricted to distances below ``d_safe + activation``."""
         lin = self._rows(v)
-        if self.activation is None:
-            return lin
-        keep = lin.values <= self.d_safe + self.activation
-        return Linearization(lin.values[keep], lin.jacobian[keep], lin.lower[keep],
-                             lin.phase[keep], lin.item[keep])
+        return self._active(lin, lin.values)

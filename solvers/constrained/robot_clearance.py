@@ -95,7 +95,7 @@ class RobotClearance:
                                       low_open=True)
         self._promp = promp
         self._rate: FloatArray | None = None
-        self._last: tuple[FloatArray, Linearization] | None = None
+        self._last: tuple[FloatArray, Linearization, FloatArray] | None = None
         self._last_check: tuple[FloatArray, SweptCheck] | None = None
 
     def joints(self, v: FloatArray) -> FloatArray:
@@ -105,26 +105,68 @@ class RobotClearance:
     def _rows(self, v: FloatArray) -> Linearization:
         """Every (phase, pair) row at v; Jacobians only where the distance is below
         ``d_safe + activation + chance_margin`` (zero elsewhere). Cached for the last v."""
+        return self._evaluated(v)[0]
+
+    def _evaluated(self, v: FloatArray) -> tuple[Linearization, FloatArray]:
+        """:meth:`_rows` and the distances' joint-space gradients ``dd/dq`` (n, P, d)."""
         # Same iterate up to round-off (a warm-started request re-evaluating its start):
         # distances move by less than 1e-12 m, reuse them.
         if (self._last is not None and self._last[0].shape == v.shape
                 and np.max(np.abs(self._last[0] - v), initial=0.0) <= 1e-13):
-            return self._last[1]
+            return self._last[1], self._last[2]
         Q = self.joints(v)
         dist = np.array(self.checker.check(Q, witnesses=False).distance)  # (n, P)
         n, P = dist.shape
-        jac = np.zeros((n, P, self._H.shape[2]))
+        dq = np.zeros((n, P, Q.shape[1]))
         near = dist <= self.d_safe + self.activation + self.chance_margin
         steps = np.flatnonzero(near.any(axis=1))
         if steps.size:
             dj = self.checker.distance_jacobians(Q[steps], select="all")
             dist[steps] = dj.distance
-            jac[steps] = np.einsum("spd,sdk->spk", dj.jacobian, self._H[steps])
+            dq[steps] = dj.jacobian
+        jac = np.einsum("npd,ndk->npk", dq, self._H)
         lin = Linearization(dist.ravel(), jac.reshape(n * P, -1),
                             np.full(n * P, self.d_safe), np.repeat(self.phase, P),
                             np.tile(np.arange(P, dtype=np.int64), n))
-        self._last = (v.copy(), lin)
-        return lin
+        self._last = (v.copy(), lin, dq)
+        return lin, dq
+
+    def linearize_tightened(self, v: FloatArray, factor: FloatArray,
+                            kappa: float) -> Linearization:
+        """Rows of ``d(q_t) - kappa sigma(v) >= d_safe`` linearised at v, the rows of
+        :meth:`linearize`, ``sigma(v) = |(dd/dq) H_t T|`` (T = ``factor``) with its
+        gradient ``H_t^T (d^2 d / dq^2) u``, ``u = H_t T T^T H_t^T (dd/dq)^T / sigma``.
+
+        The collision module gives first derivatives only: the Hessian-vector product
+        is a central difference of ``dd/dq`` along u (``|h u| = 1e-5`` rad), one batched
+        distance-Jacobian call for all active rows. Without the gradient (sigma frozen at
+        the iterate) the SQP stops short of the tightened problem's optimum.
+        """
+        lin, dq = self._evaluated(v)
+        P = dq.shape[1]
+        keep = np.flatnonzero(lin.values <= self.d_safe + self.activation)
+        step, pair = keep // P, keep % P
+        H = self._H[step]  # (k, d, M)
+        G = dq[step, pair]  # (k, d)
+        B = np.einsum("kd,kdm->km", G, H) @ factor  # (k, s) rows' J T
+        sigma = np.sqrt(np.einsum("ks,ks->k", B, B))
+        dsig = np.zeros((keep.size, H.shape[2]))
+        live = np.flatnonzero(sigma > 0)
+        if live.size:
+            u = np.einsum("kdm,km->kd", H[live] @ factor,
+                          B[live]) / sigma[live, None]  # (k, d) [rad per unit]
+            h = 1e-5 / np.maximum(np.linalg.norm(u, axis=1), 1e-300)
+            Q = self.joints(v)[step[live]]
+            shifted = np.vstack([Q + h[:, None] * u, Q - h[:, None] * u])
+            dj = self.checker.distance_jacobians(shifted, select="all")
+            m = live.size
+            rows = np.arange(m)
+            plus, minus = dj.jacobian[rows, pair[live]], dj.jacobian[m + rows, pair[live]]
+            Hu = (plus - minus) / (2.0 * h[:, None])  # (k, d): Hessian of d times u
+            dsig[live] = np.einsum("kd,kdm->km", Hu, H[live])
+        return Linearization(lin.values[keep] - kappa * sigma,
+                             lin.jacobian[keep] - kappa * dsig, lin.lower[keep],
+                             lin.phase[keep], lin.item[keep])
 
     def linearize(self, v: FloatArray) -> Linearization:
         """Rows of the pairs closer than ``d_safe + activation`` at v."""

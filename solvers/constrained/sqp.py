@@ -34,7 +34,8 @@ from promplan.solvers.constrained.result import Conflict, Residuals, WarmStart
 from promplan.validation import FloatArray, freeze
 
 __all__ = ["RESTORATION_WEIGHT", "SQPOptions", "SolveOutcome", "elastic_qp",
-           "evaluate_residuals", "solve_constrained_problem", "whiten_blocks"]
+           "evaluate_residuals", "solve_constrained_problem", "violation_sum_squares",
+           "whiten_blocks"]
 
 
 class SQPOptions(NamedTuple):
@@ -124,9 +125,24 @@ def whiten_blocks(mean: FloatArray, L: FloatArray, blocks: Sequence[ConstraintBl
 
 
 def _nonlinear_blocks(problem: ConstrainedProblem, v: FloatArray,
-                      evaluate: bool) -> list[ConstraintBlock]:
+                      evaluate: bool, exact: bool = True) -> list[ConstraintBlock]:
+    """Linearised rows of the nonlinear constraints at v.
+
+    A chance-tightened row ``g(v) - kappa sigma(v) >= lower`` is linearised with the
+    gradient of ``sigma(v) = |J(v) T|`` when the constraint provides it
+    (``linearize_tightened(v, T, kappa)``): the block is then final (not tightened
+    again). Otherwise sigma is frozen at the iterate (the block's own tightening,
+    ``kappa |J T|`` at v_k), which the SQP then converges to as a fixed point that is
+    not the tightened problem's optimum. ``exact=False`` freezes sigma for every
+    constraint (the SQP's first phase, see :func:`solve_constrained_problem`).
+    """
     out = []
+    tight = problem.kappa > 0 and exact
     for nl in problem.nonlinear:
+        if tight and nl.chance and not evaluate and hasattr(nl, "linearize_tightened"):
+            lin = nl.linearize_tightened(v, problem.tightening_factor, problem.kappa)
+            out.append(lin.block(nl.name, v, False))
+            continue
         lin = nl.evaluate(v) if evaluate else nl.linearize(v)
         out.append(lin.block(nl.name, v, nl.chance))
     return out
@@ -182,6 +198,27 @@ def _violation(res: Residuals) -> float:
     return max(res.equality, res.inequality, res.clearance)
 
 
+def violation_sum_squares(problem: ConstrainedProblem, z: FloatArray,
+                          linear: WhitenedQP) -> float:
+    """Sum of squared violations of every (tightened) true constraint at
+    ``v = mu' + L z``, in the rows' units: the merit of a restoration step (the
+    quantity :func:`elastic_qp` minimises for the linearisation)."""
+    total = float(np.sum(linear.violation(z) ** 2))
+    v = problem.params_from_whitened(z)
+    T = problem.tightening_factor
+    for nl in problem.nonlinear:
+        e = nl.evaluate(v)
+        if e.values.size == 0:
+            continue
+        if e.equality:
+            total += float(np.sum((e.values - e.lower) ** 2))
+            continue
+        tight = problem.kappa * np.linalg.norm(e.jacobian @ T, axis=1) \
+            if (problem.kappa > 0 and nl.chance) else 0.0
+        total += float(np.sum(np.maximum(e.lower + tight - e.values, 0.0) ** 2))
+    return total
+
+
 RESTORATION_WEIGHT = 1e3
 """rho of the elastic (restoration) QP: a violation s of a relaxed row costs
 ``(rho s)^2`` against ``|z|^2`` (whitened units)."""
@@ -198,17 +235,20 @@ def elastic_qp(qp: WhitenedQP, z: FloatArray, radius: float,
         minimise |z'|^2 + |t|^2   s.t.   lo <= C z' + E t / rho <= hi,
                                          |z' - z|_inf <= radius,
 
-    one free slack per violated row (``E_ij = 1``) for the ``max_slacks`` (default
+    one free slack per violated row (``E_ij = 1 / scale_i``: the slack is the violation
+    in the row's own units, rad or m, as the SQP's merit) for the ``max_slacks`` (default
     ``max(2 n, 100)``) most violated rows; the rest, if any, share one slack scaled by
     their violations (``E_i = x_i``: the fraction of their violation left, the same
     for all), which keeps the QP small when a start violates hundreds of limit rows.
     This is a least-distance problem in ``(z', t)`` (the same solver as the SQP's QP)
     that is always feasible: ``z' = z`` with ``t0 = rho x`` (``rho`` for the shared
     slack) meets it, with ``rho = rho_0 / max(1, max x)``: far from feasible the weight
-    is lowered so that ``|t0|`` stays of order ``rho_0``. A violation s costs
-    ``rho^2 s^2``, so the step minimises the violation of the linearisation within the
-    trust region first (the quadratic-penalty form of the elastic mode / feasibility
-    restoration of SQP methods) and the objective after.
+    is lowered so that ``|t0|`` stays of order ``rho_0``. A violation x costs
+    ``rho^2 x^2``, so the step minimises the sum of squared violations of the
+    linearisation within the trust region first (the quadratic-penalty form of the
+    elastic mode / feasibility restoration of SQP methods) and the objective after;
+    the SQP keeps it when the same measure of the *true* constraints decreases
+    (:func:`violation_sum_squares`).
 
     Returns
     -------
@@ -220,19 +260,21 @@ def elastic_qp(qp: WhitenedQP, z: FloatArray, radius: float,
         The trust region on z' (t unbounded: -inf, inf).
     """
     movable = qp.scale > 0
-    C, lo, hi = qp.C[movable], qp.lo[movable], qp.hi[movable]
+    C, lo, hi, scale = qp.C[movable], qp.lo[movable], qp.hi[movable], qp.scale[movable]
     r = C @ z
     below, above = lo - r > 0, r - hi > 0
-    viol = np.where(below, lo - r, np.where(above, hi - r, 0.0))  # signed
+    viol = np.where(below, lo - r, np.where(above, hi - r, 0.0))  # signed, normalised
+    units = viol * scale  # in the rows' own units (rad, m), as the SQP's merit
     bad = np.flatnonzero(below | above)
-    bad = bad[np.argsort(-np.abs(viol[bad]), kind="stable")]
+    bad = bad[np.argsort(-np.abs(units[bad]), kind="stable")]
     cap = max(2 * z.shape[0], 100) if max_slacks is None else max_slacks
     own, common = np.sort(bad[:cap]), bad[cap:]
-    rho = rho / max(1.0, float(np.abs(viol).max(initial=0.0)))
+    rho = rho / max(1.0, float(np.abs(units).max(initial=0.0)))
     k = own.size + (1 if common.size else 0)
     E = np.zeros((C.shape[0], k))
-    E[own, np.arange(own.size)] = 1.0 / rho
-    t0 = rho * viol[own]
+    # Own slacks measure the violation in the row's units: t / rho = s_i * (C z - lo)_i.
+    E[own, np.arange(own.size)] = 1.0 / (rho * scale[own])
+    t0 = rho * units[own]
     if common.size:
         E[common, -1] = viol[common] / rho
         t0 = np.concatenate([t0, [rho]])
@@ -298,11 +340,22 @@ def solve_constrained_problem(
     conflicts: tuple[Conflict, ...] = ()
     linear_feasible: bool | None = None  # the linear rows alone (checked when needed)
     restorations = 0
+    # Chance-tightened nonlinear rows: a first phase with sigma frozen at the iterate
+    # (to its fixed point, at most 15 iterations; it picks the side of the obstacles
+    # as the deterministic problem does), then the exact linearisation with sigma's
+    # gradient to the tightened problem's KKT point. A warm start (a converged earlier
+    # solution) starts exact.
+    exact = warm_start is not None or not (problem.kappa > 0 and any(
+        nl.chance and hasattr(nl, "linearize_tightened") for nl in problem.nonlinear))
+    frozen_limit = 15  # the frozen phase's fixed point iteration need not converge
     it = 0
     for it in range(1, options.max_iterations + 1):
         check_deadline(deadline, f"SQP iteration {it}")
+        if it > frozen_limit:
+            exact = True
         v = problem.params_from_whitened(z)
-        nl_blocks = _nonlinear_blocks(problem, v, evaluate=False) if has_nl else []
+        nl_blocks = _nonlinear_blocks(problem, v, evaluate=False, exact=exact) \
+            if has_nl else []
         nl_qp = whiten_blocks(problem.mean, L, nl_blocks, problem.kappa, problem.tightening)
         qp = WhitenedQP(*(np.concatenate([a, b]) for a, b in zip(linear, nl_qp, strict=True)))
         working = np.concatenate([work_lin, np.ones(nl_qp.C.shape[0], bool)])
@@ -391,17 +444,22 @@ def solve_constrained_problem(
                 and viol_old <= tol):
             # The QP at z returns z: a KKT point of the linearisation that already holds
             # the true constraints (typical for a warm start); no new evaluation needed.
+            if not exact:
+                exact = True
+                continue
             status = "solved"
             break
         tau = 1.0
         accepted = False
+        merit_old = violation_sum_squares(problem, z, linear) if restoring else 0.0
         for _ in range(8):
             cand = z + tau * step
             res_c = evaluate_residuals(problem, cand, linear)
             viol_c = _violation(res_c)
-            # Restoration must reduce the violation; an optimality step may keep it.
-            if (viol_c < viol_old or viol_c <= tol) if restoring \
-                    else viol_c <= max(options.accept_violation, viol_old):
+            # Restoration must reduce the violation (its own merit, the sum of squares);
+            # an optimality step may keep it.
+            if (viol_c <= tol or violation_sum_squares(problem, cand, linear) < merit_old) \
+                    if restoring else viol_c <= max(options.accept_violation, viol_old):
                 accepted = True
                 break
             tau *= 0.5
@@ -439,6 +497,9 @@ def solve_constrained_problem(
         # steps that do not change the objective: stop on a stalled objective as well.
         stalled = abs(float(z @ z - z_prev @ z_prev)) <= 1e-9 * (1 + float(z_prev @ z_prev))
         if (small_step or stalled) and _violation(res_z) <= tol:
+            if not exact:
+                exact = True
+                continue
             status = "solved"
             break
     else:

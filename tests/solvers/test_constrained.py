@@ -166,9 +166,8 @@ def _problem_2d(s: tuple, alpha: float | None) -> tuple[ConstrainedProblem, Poin
 @pytest.mark.parametrize("alpha", [None, 0.2])
 def test_sqp_and_ipopt_agree(plane: tuple, alpha: float | None) -> None:
     """Same problem, two solvers. With an alpha the walls are chance constraints in
-    both; the clearance is kept deterministic here because the SQP freezes the
-    distance's standard deviation at the iterate (a fixed point, documented), while
-    IPOPT differentiates it."""
+    both; the clearance is deterministic here (chance clearance against IPOPT:
+    test_constrained_chance.py)."""
     s = plane
     prob, cl = _problem_2d(s, alpha)
     opts = SQPOptions(step_tolerance=1e-9, feasibility_tolerance=1e-9)
