@@ -135,7 +135,10 @@ def check_range(
     low_open: bool = False,
     high_open: bool = False,
 ) -> float:
-    """Validate a finite scalar in ``[low, high]`` (ends open on request) and return it."""
+    """Validate a finite scalar in ``[low, high]`` (ends open on request) and return it
+    (a bool is refused: ``True`` is no number here)."""
+    if isinstance(value, (bool, np.bool_)):
+        raise InvalidInputError(name, "a real number", describe(value))
     try:
         x = float(value)
     except (TypeError, ValueError) as exc:

@@ -53,3 +53,9 @@ def test_check_int_message_gives_infinite_ends_open() -> None:
         check_int("max_iter", 0, low=1)
     with pytest.raises(InvalidInputError, match=r"an integer in \(-inf, 5\], got 6"):
         check_int("k", 6, high=5)
+
+
+def test_check_range_refuses_booleans() -> None:
+    for flag in (True, np.bool_(False)):
+        with pytest.raises(InvalidInputError, match="x: expected a real number"):
+            check_range("x", flag)
