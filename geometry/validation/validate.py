@@ -188,8 +188,10 @@ def validate_trajectory(
                                 f"{t_arr[-1]} s")
     n_steps = round(float(t_arr[-1]) / sim_dt)
     if n_steps > MAX_STEPS:
-        raise InvalidInputError("duration / sim_dt", f"at most {MAX_STEPS} simulation steps",
-                                f"{n_steps} steps ({t_arr[-1]} s at {sim_dt} s)")
+        raise InvalidInputError("duration", f"at most {MAX_STEPS} simulation steps of "
+                                f"sim_dt = {sim_dt} s ({MAX_STEPS * sim_dt:.6g} s; raise "
+                                "sim_dt for a longer plan)",
+                                f"{n_steps} steps ({t_arr[-1]} s)")
     frequency = check_real("frequency", frequency, 0.0, low_open=True)
     damping_ratio = check_real("damping_ratio", damping_ratio, 0.0, low_open=True)
     distance_cap = check_real("distance_cap", distance_cap, 0.0, low_open=True)

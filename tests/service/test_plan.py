@@ -82,3 +82,14 @@ def test_a_chance_level_of_one_half_or_more_is_refused_on_params_alpha(
     error = decode_json(serve_request(operation, payload, "json").payload)["error"]
     assert (error["code"], error["field"]) == ("invalid_request", "params.alpha")
     assert "0.5" in error["message"]
+
+
+def test_a_validation_longer_than_the_step_limit_names_params_duration() -> None:
+    from promplan.service.codec import decode_json, encode_json
+    from promplan.service.dispatch import serve_request
+
+    params = {"Q": np.zeros((2, 7)), "duration": 500.0}  # 500,000 steps of 1 ms
+    payload = encode_json({"schema": 1, "params": params})
+    error = decode_json(serve_request("validate", payload, "json").payload)["error"]
+    assert (error["code"], error["field"]) == ("invalid_request", "params.duration")
+    assert "200000 simulation steps" in error["message"] and "raise sim_dt" in error["message"]
