@@ -178,7 +178,7 @@ def _solve_subproblem(qp: WhitenedQP, rows: np.ndarray, z0: FloatArray,
     except Exception as exc:  # backend crash: re-raised typed
         raise SolverError(f"QP backend {options.solver!r} failed: {exc}") from exc
     if sol.found and sol.x is not None and np.all(np.isfinite(sol.x)):
-        return "solved", np.asarray(sol.x, dtype=float), ""
+        return _refined(qp, rows, np.asarray(sol.x, dtype=float), box, options, "")
     extras = sol.extras if isinstance(sol.extras, dict) else {}
     info = extras.get("info")
     text = str(getattr(info, "status", "")) if info is not None else str(extras.get("status", ""))
@@ -187,11 +187,35 @@ def _solve_subproblem(qp: WhitenedQP, rows: np.ndarray, z0: FloatArray,
         return "infeasible", z0, text
     x = getattr(sol, "x", None)
     if x is not None and np.all(np.isfinite(x)):
-        # Inaccurate / iteration-limited: usable when the rows hold (checked by caller).
-        viol = qp.violation(np.asarray(x, dtype=float))[rows].max(initial=0.0)
-        if viol <= 100 * options.tolerance:
-            return "solved", np.asarray(x, dtype=float), text
+        # Inaccurate / iteration-limited: refined exactly, or usable when nearly holding.
+        status, z, msg = _refined(qp, rows, np.asarray(x, dtype=float), box, options, text)
+        if status == "solved":
+            return status, z, msg
     return "solver_failed", z0, text or "no solution"
+
+
+def _refined(qp: WhitenedQP, rows: np.ndarray, x: FloatArray,
+             box: tuple[FloatArray, FloatArray] | None, options: QPOptions,
+             text: str) -> tuple[str, FloatArray, str]:
+    """A backend's solution of the subproblem on ``rows``, made exact where needed.
+
+    ADMM (OSQP) stops at ``eps`` in its own scaling, which can leave rows violated by
+    more than ``options.tolerance`` (QA: 1.6e-6 against 1e-6), and the active face of
+    such a point is not always the optimal one (polishing it then fails). The same
+    subproblem is then solved exactly by least-distance programming (the rows are
+    the backend's final working set, so the exact solve is small); an inexact point
+    within ``100 tolerance`` is kept only if that fails too.
+    """
+    viol = qp.violation(x)[rows].max(initial=0.0)
+    if viol <= options.tolerance:
+        return "solved", x, text
+    C, lo, hi = qp.C[rows], qp.lo[rows], qp.hi[rows]
+    status, z, msg = _solve_ldp(C, lo, hi, box, x.shape[0])
+    if status == "solved" and qp.violation(z)[rows].max(initial=0.0) <= options.tolerance:
+        return "solved", z, f"{text} (refined exactly on the working set)".strip()
+    if viol <= 100 * options.tolerance:
+        return "solved", x, text
+    return "solver_failed", x, text or msg
 
 
 def _solve_ldp(C: FloatArray, lo: FloatArray, hi: FloatArray,

@@ -8,11 +8,20 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from promplan.solvers.constrained import ConstrainedProblem, ConstraintBlock, QPOptions
+from promplan.solvers.constrained import (
+    ConstrainedProblem,
+    ConstraintBlock,
+    JointLimits,
+    QPOptions,
+    SQPOptions,
+    condition_constrained,
+)
 from promplan.solvers.constrained.infeasibility import conflicts_from_rows, find_conflicting_rows
 from promplan.solvers.constrained.problem import whitening_factor
 from promplan.solvers.constrained.qp import WhitenedQP, solve_whitened_qp
+from promplan.solvers.constrained.scenarios import reaching_demos
 from promplan.solvers.constrained.sqp import solve_constrained_problem, whiten_blocks
+from promplan.solvers.promp import Observation, fit_promp
 
 
 def _random_qp(seed: int, n: int = 12, m: int = 60) -> WhitenedQP:
@@ -105,3 +114,23 @@ def test_problem_with_equality_and_bounds(solver: str) -> None:
     out = solve_constrained_problem(prob, options=SQPOptions(qp=QPOptions(solver=solver)))
     assert out.status == "solved"
     np.testing.assert_allclose(out.v, [0.5, 1.5, 0.0], atol=1e-8)
+
+
+@pytest.mark.parametrize("solver", ["osqp", "clarabel"])
+@pytest.mark.parametrize("shrink", [0.97, 0.9])
+def test_backends_agree_with_chance_velocity_limits(solver: str, shrink: float) -> None:
+    """QA finding 7: velocity limits just below the goal-conditioned mean's peak speeds,
+    alpha 0.3: OSQP stopped with rows violated by 1.6e-6 (> 1e-6), "not_converged",
+    while LDP and clarabel were solved. Backend solutions are refined exactly on their
+    working set."""
+    promp = fit_promp(reaching_demos(n_steps=60), 10, duration=2.0).promp
+    phase = np.linspace(0, 1, 60)
+    goal = Observation(1.0, promp.mean_trajectory([1.0])[0] + 0.05)
+    vel = np.abs(promp.condition([goal]).promp.mean_trajectory(phase, 1)).max(axis=0)
+    lim = JointLimits(np.full(7, -2.5), np.full(7, 2.5), velocity_max=shrink * vel)
+    kw = dict(via_points=[goal], limits=lim, alpha=0.3, steps=60)
+    ref = condition_constrained(promp, **kw)
+    got = condition_constrained(promp, options=SQPOptions(qp=QPOptions(solver=solver)), **kw)
+    assert ref.status == got.status == "solved", got.message
+    assert got.objective == pytest.approx(ref.objective, rel=1e-7)
+    assert got.residuals.inequality <= 1e-6
