@@ -22,6 +22,7 @@ between the grid phases and refines the grid where it dips (``check_between``,
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import numpy as np
@@ -106,6 +107,9 @@ class PointClearance:
             "clearance.activation", activation, low=0.0)
         self.chance = bool(chance)
         self.centers, self.radii, self.phase = c, r, np.asarray(phase, dtype=float)
+        # Per obstacle: the side a path through it is pushed to is the opposite of the
+        # default (with_sides; chosen by the SQP when the path is inside).
+        self.flipped = np.zeros(r.size, bool)
         n = self.phase.shape[0]
         H = promp.design(self.phase, 0).reshape(n, d, -1)[:, sel]  # (n, p, M)
         self._H = H
@@ -140,6 +144,8 @@ class PointClearance:
             t = vel[deep] / max(float(np.linalg.norm(vel[deep])), 1e-300)
             across = diff[deep, k] - (diff[deep, k] @ t) * t
             n_k, _ = normals_with_fallback(across[None, :], vel[deep][None, :])
+            if self.flipped[k]:
+                n_k = -n_k
             normal[inside[:, k], k] = n_k[0]
             sd[inside[:, k], k] = diff[inside[:, k], k] @ n_k[0] - self.radii[k]
         values = sd.ravel()  # row t*K + k
@@ -185,6 +191,19 @@ class PointClearance:
     def evaluate(self, v: FloatArray) -> Linearization:
         """All rows at v: signed distances (n K,), Jacobians (n K, M), bounds, labels."""
         return self._rows(v)
+
+    def inside_obstacles(self, v: FloatArray) -> np.ndarray:
+        """Indices of the obstacles the point path at v passes through (some grid phase
+        inside the sphere): those whose side the linearisation has to choose."""
+        diff = self.points(v)[:, None, :] - self.centers[None, :, :]
+        return np.flatnonzero((np.linalg.norm(diff, axis=-1) < self.radii[None, :]).any(axis=0))
+
+    def with_sides(self, flip: np.ndarray) -> PointClearance:
+        """A copy pushing a path through obstacle k to the other side where ``flip[k]``
+        (the across-the-path normal of the steps inside, negated)."""
+        out = copy.copy(self)
+        out.flipped = self.flipped ^ np.asarray(flip, bool)
+        return out
 
     def pinned_rows(self, factor: FloatArray) -> np.ndarray:
         """Rows of :meth:`evaluate` (n K,) at phases whose point ``L`` cannot move."""

@@ -15,9 +15,10 @@ The QP working set is carried across iterations and returned as a warm start.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -173,6 +174,84 @@ def evaluate_residuals(problem: ConstrainedProblem, z: FloatArray,
         min_clear = min(min_clear, float(margin.min()))
         clearance = max(clearance, float(np.maximum(-margin, 0.0).max()))
     return Residuals(equality, inequality, clearance, min_clear)
+
+
+MAX_SIDE_CHOICES = 4
+"""Obstacles whose side is chosen jointly (2^k unboxed QPs) when a path passes through."""
+
+SIDE_PREFERENCE = 0.5
+"""Another side replaces the current one when its least-norm estimate is at most this
+fraction of the current side's (the estimate, from one linearisation, is rough)."""
+
+
+def _choose_sides(problem: ConstrainedProblem, v: FloatArray, linear: WhitenedQP,
+                  options: QPOptions, fixed_tolerance: float, exact: bool,
+                  decided: dict[int, set[int]]
+                  ) -> tuple[ConstrainedProblem, FloatArray | None, int]:
+    """The side of each obstacle a path through it passes on, chosen by the objective.
+
+    Called when the trust-region QP is infeasible. For a constraint that offers sides
+    (``inside_obstacles(v)``, ``with_sides(flip)``:
+    :class:`~promplan.solvers.constrained.clearance.PointClearance`), the obstacles the
+    path at v passes through and whose side is not decided yet are tried on both sides
+    (jointly, at most ``MAX_SIDE_CHOICES`` of them; the rest keep the default): for each
+    choice the linearisation's QP without trust region (the least-norm plan on that
+    side of the tangent half-spaces, which lie outside the spheres) is solved, and the
+    choice of the lowest ``|z|^2`` is kept for the rest of the solve; the current side
+    unless another's is at most ``SIDE_PREFERENCE`` (half) of it or the current one is
+    infeasible (on QA's cases the estimates differ by 10^4 where the side matters, by
+    15 % where both sides are good and the current one is the better one). The default
+    normal (across the path at its deepest step) otherwise pushes the path to whichever
+    side it happens to lie on, which may be the side a wall or a limit closes (QA:
+    relaxing a wall made the objective 950 times worse; or "not_converged").
+
+    Returns
+    -------
+    problem : ConstrainedProblem
+        With the chosen sides.
+    z : (r,) array or None
+        The chosen side's least-norm point (None when nothing was chosen or no choice
+        is feasible): the step to take when the trust-region QP is infeasible.
+    qp_solves : int
+    """
+    solves = 0
+    best_z: FloatArray | None = None
+    for i, nl in enumerate(problem.nonlinear):
+        if not (hasattr(nl, "inside_obstacles") and hasattr(nl, "with_sides")
+                and hasattr(nl, "flipped")):
+            continue
+        todo = [int(k) for k in nl.inside_obstacles(v) if int(k) not in decided.get(i, set())]
+        todo = todo[:MAX_SIDE_CHOICES]
+        if not todo:
+            continue
+        K = len(nl.flipped)
+        best: tuple[float, Any, FloatArray] | None = None
+        for code in range(2 ** len(todo)):
+            flip = np.zeros(K, bool)
+            flip[[k for j, k in enumerate(todo) if code >> j & 1]] = True
+            cand = nl.with_sides(flip)
+            trial = dataclasses.replace(
+                problem, nonlinear=(*problem.nonlinear[:i], cand, *problem.nonlinear[i + 1:]))
+            blocks = _nonlinear_blocks(trial, v, evaluate=False, exact=exact)
+            nl_qp = whiten_blocks(trial.mean, trial.factor, blocks, trial.kappa,
+                                  trial.tightening)
+            qp = WhitenedQP(*(np.concatenate([a, b]) for a, b in zip(linear, nl_qp,
+                                                                       strict=True)))
+            sol = solve_whitened_qp(qp, options=options, fixed_tolerance=fixed_tolerance)
+            solves += sol.rounds
+            if sol.status != "solved":
+                continue
+            # The estimate is rough: the current side (code 0) is kept unless another
+            # is clearly better.
+            score = float(sol.z @ sol.z) / (1.0 if code == 0 else SIDE_PREFERENCE)
+            if best is None or score < best[0]:
+                best = (score, cand, sol.z)
+        decided.setdefault(i, set()).update(todo)
+        if best is not None:
+            problem = dataclasses.replace(
+                problem, nonlinear=(*problem.nonlinear[:i], best[1], *problem.nonlinear[i + 1:]))
+            best_z = best[2]
+    return problem, best_z, solves
 
 
 def _violated_pinned_rows(problem: ConstrainedProblem, v: FloatArray,
@@ -348,6 +427,7 @@ def solve_constrained_problem(
     exact = warm_start is not None or not (problem.kappa > 0 and any(
         nl.chance and hasattr(nl, "linearize_tightened") for nl in problem.nonlinear))
     frozen_limit = 15  # the frozen phase's fixed point iteration need not converge
+    decided: dict[int, set[int]] = {}  # obstacles whose side was chosen, per constraint
     it = 0
     for it in range(1, options.max_iterations + 1):
         check_deadline(deadline, f"SQP iteration {it}")
@@ -387,7 +467,16 @@ def solve_constrained_problem(
                 message = ("nonlinear constraints violated where the distribution has no "
                            "variance (their inputs are pinned by exact via-points)")
                 break
+            side_z = None
             if linear_feasible:
+                # A path through an obstacle, pushed to a side that walls or limits close?
+                problem, side_z, solves = _choose_sides(problem, v, linear, qp_opts, tol,
+                                                        exact, decided)
+                qp_solves += solves
+            if linear_feasible and side_z is not None:
+                # The chosen side's least-norm plan (outside the tangent half-spaces).
+                sol = sol._replace(status="solved", z=side_z, working=working)
+            elif linear_feasible:
                 eqp, x0, ebox = elastic_qp(qp, z, radius)
                 rsol = solve_whitened_qp(eqp, z0=x0, box=ebox, options=qp_opts)
                 qp_solves += rsol.rounds

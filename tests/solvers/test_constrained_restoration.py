@@ -81,6 +81,7 @@ def test_obstacle_early_on_the_path_default_options(arm: ArmReaching) -> None:
                               limits=JointLimits.from_robot(arm.robot), clearance=clear,
                               steps=STEPS, options=SQPOptions(verbose=False))
     assert r.status == "solved", r.message
+    assert r.iterations <= 30  # the old default budget: the restoration step, not a larger one
     assert r.objective < 10.0
 
 
