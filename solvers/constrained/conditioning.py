@@ -3,15 +3,20 @@
 ``condition_constrained(promp, via_points=..., limits=..., walls=..., clearance=...,
 alpha=...)`` does math.md's "Constrained conditioning (the QP)":
 
-1. condition on the via-points (exact and noisy joint-space observations, then
-   task-space points, linearised and iterated): mu', Sigma';
+1. condition on the joint-space via-points (exact and noisy observations): mu',
+   Sigma';
 2. factor Sigma' (its symmetric square root on the directions with variance: the
    directions an exact via-point conditioned away are dropped, so the mean cannot move
-   along them) and build the rows: via-point equalities, joint
-   position / velocity / acceleration limits and walls at every step of the phase
-   grid, clearance (nonlinear, re-linearised by the SQP);
-3. with an ``alpha``, tighten every limit and clearance row by ``kappa sigma``
-   (``kappa = z_{1-alpha}``, ``sigma`` the row's standard deviation under Sigma');
+   along them; "no variance" relative to the prior's) and build the rows: via-point
+   equalities, joint position / velocity / acceleration limits and walls at every step
+   of the phase grid, clearance and task-space via-points (nonlinear, re-linearised by
+   the SQP). Task-space points are equalities of the SQP in Sigma''s metric, started
+   from the mode of the task conditioning (linearised and iterated), whose covariance
+   Sigma_t is the returned one and the one of the chance tightening;
+3. with an ``alpha`` in (0, 0.5), tighten every limit and clearance row by
+   ``kappa sigma`` (``kappa = z_{1-alpha}``, ``sigma`` the row's standard deviation
+   under the returned covariance; for clearance a function of the plan, linearised
+   with its gradient);
 4. solve the whitened QP / SQP; return a **new** ProMP with the mean moved to the
    solution and the covariance Sigma' kept, so that each (linear) limit holds with
    probability >= 1 - alpha under the returned distribution (exactly for linear rows;
