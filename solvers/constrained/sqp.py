@@ -299,8 +299,8 @@ def violation_sum_squares(problem: ConstrainedProblem, z: FloatArray,
 
 
 RESTORATION_WEIGHT = 1e3
-"""rho of the elastic (restoration) QP: a violation s of a relaxed row costs
-``(rho s)^2`` against ``|z|^2`` (whitened units)."""
+"""rho_0 of the elastic (restoration) QP: a violation x of a relaxed row (in its own
+units, rad or m) costs ``(rho x)^2`` against ``|z|^2`` (:func:`elastic_qp`)."""
 
 
 def elastic_qp(qp: WhitenedQP, z: FloatArray, radius: float,
