@@ -70,7 +70,7 @@ def test_with_sides_flips_only_the_inside_rows() -> None:
     s = frank_2d(1)
     p = s.promp
     c = p.mean_trajectory([0.5])[0] - np.array([0.0, 0.02])
-    clear = PointClearance(p, np.vstack([c, c + [0.0, 5.0]]), [0.3, 0.3], PHASE)
+    clear = PointClearance(p, np.vstack([c, c + np.array([0.0, 5.0])]), [0.3, 0.3], PHASE)
     v = np.array(p.mean)
     assert list(clear.inside_obstacles(v)) == [0]
     flipped = clear.with_sides(np.array([True, False]))
