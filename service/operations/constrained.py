@@ -73,15 +73,17 @@ class TaskViaPointModel(Model):
 
 
 class RobotClearanceModel(Model):
-    """Clearance of every robot link from every obstacle of the request's ``scene``:
-    signed distance >= ``d_safe`` [m] on ``linspace(0, 1, steps)`` (choose it denser than
-    the execution steps), by sequential QPs on the linearised distances (pairs closer
-    than ``d_safe + activation`` [m] enter each QP); ``backend`` "coal" or "fcl"."""
+    """Clearance of every robot link from every obstacle of the request's ``scene`` (and
+    with ``self_collision`` from the robot's other non-adjacent links): signed distance
+    >= ``d_safe`` [m] on ``linspace(0, 1, steps)`` (choose it denser than the execution
+    steps), by sequential QPs on the linearised distances (pairs closer than ``d_safe +
+    activation`` [m] enter each QP); ``backend`` "coal" or "fcl"."""
 
     d_safe: Real = Field(default=0.02, ge=0)
     steps: Integer = Field(default=200, ge=2, le=10_000)
     activation: Real = Field(default=0.1, ge=0)
     backend: Literal["coal", "fcl"] = "coal"
+    self_collision: bool = False
 
 
 class ConstrainedRequest(Model):
@@ -160,14 +162,16 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
         from promplan.service.operations.world import scene_from_params
         from promplan.solvers.constrained.robot_clearance import RobotClearance
 
+        rc = request.clearance
         if robot is None:
             raise InvalidRequest("clearance needs a robot", field="params.robot")
-        if request.scene is None:
-            raise InvalidRequest("clearance needs a scene", field="params.scene")
-        rc = request.clearance
+        if request.scene is None and not rc.self_collision:
+            raise InvalidRequest("clearance needs a scene (or self_collision)",
+                                 field="params.scene")
         clearance.append(RobotClearance(prior, robot, scene_from_params(request.scene),
                                         phase_grid(rc.steps), rc.d_safe,
-                                        activation=rc.activation, backend=rc.backend))
+                                        activation=rc.activation, backend=rc.backend,
+                                        self_collision=rc.self_collision))
     via: list[Any] = [o.to_observation() for o in request.via_points]
     via += [TaskViaPoint(t.phase, t.position, t.frame) for t in request.task_via_points]
     return condition_constrained(

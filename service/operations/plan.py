@@ -44,9 +44,10 @@ class PlanRequest(Model):
     ``duration`` [s] is the movement's: the fit's, and the one the velocity limits and
     the validation assume; with a ``promp`` and no ``duration`` it is the ProMP's own
     (a given one re-times the ProMP). With obstacles in the ``scene`` the conditioning
-    keeps every link ``clearance.d_safe`` [m] from them (default
-    :class:`RobotClearanceModel`: 0.02 m) unless ``avoid_obstacles`` is false (the plan
-    is then only checked against them).
+    keeps every link ``clearance.d_safe`` [m] from them and from the robot's other links
+    (default :class:`RobotClearanceModel` with ``self_collision``: 0.02 m); without
+    obstacles a plan that collides with itself is conditioned again with that
+    self-clearance. ``avoid_collisions`` false only checks (obstacles and self).
     """
 
     robot: str = "arm7"
@@ -61,7 +62,7 @@ class PlanRequest(Model):
     alpha: Real | None = Field(default=None, gt=0, lt=0.5)
     n_steps: Integer = Field(default=100, ge=2, le=10_000)
     duration: Real = Field(default=2.0, gt=0, le=600)
-    avoid_obstacles: bool = True
+    avoid_collisions: bool = True
     clearance: RobotClearanceModel | None = None
     validate_in_mujoco: bool = False
 
@@ -118,20 +119,32 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         via.append(ObservationModel(phase=1.0, value=request.goal))
     task = [] if request.task_goal is None else [
         TaskViaPointModel(phase=1.0, position=request.task_goal)]
+
+    def condition(clearance: RobotClearanceModel | None, again: str = ""
+                  ) -> tuple[ConstrainedReply, CollisionReply]:
+        reply = constrained(ConstrainedRequest(
+            promp=promp, via_points=via, task_via_points=task, robot=request.robot,
+            robot_limits=True, scene=request.scene, clearance=clearance,
+            alpha=request.alpha, steps=min(request.n_steps, 200), n_steps=request.n_steps),
+            context)
+        lap(f"condition{again}")
+        collision = check_collision(CollisionRequest(
+            robot=request.robot, scene=request.scene, Q=reply.mean, self_collision=True),
+            context)
+        lap(f"collision{again}")
+        return reply, collision
+
     clearance = None
-    if request.avoid_obstacles and scene_from_params(request.scene).obstacles:
-        clearance = request.clearance or RobotClearanceModel()
-    conditioned = constrained(ConstrainedRequest(
-        promp=promp, via_points=via, task_via_points=task, robot=request.robot,
-        robot_limits=True, scene=request.scene, clearance=clearance, alpha=request.alpha,
-        steps=min(request.n_steps, 200), n_steps=request.n_steps), context)
-    lap("condition")
+    if request.avoid_collisions and scene_from_params(request.scene).obstacles:
+        clearance = request.clearance or RobotClearanceModel(self_collision=True)
+    conditioned, collision = condition(clearance)
+    if (request.avoid_collisions and clearance is None and request.clearance is None
+            and not collision.collision_free):  # it collides with itself: avoid that too
+        conditioned, collision = condition(RobotClearanceModel(self_collision=True),
+                                           " with self-clearance")
     Q, std = conditioned.mean, conditioned.std
     if Q is None or std is None:
         raise InvalidRequest("n_steps must be >= 2", field="params.n_steps")
-    collision = check_collision(CollisionRequest(robot=request.robot, scene=request.scene,
-                                                 Q=Q, self_collision=True), context)
-    lap("collision")
     validation = None
     if request.validate_in_mujoco:
         validation = validate(ValidateRequest(robot=request.robot, scene=request.scene, Q=Q,

@@ -32,7 +32,8 @@ __all__ = ["RobotClearance"]
 
 
 class RobotClearance:
-    """Signed distance of every robot link to every obstacle >= ``d_safe``.
+    """Signed distance of every robot link to every obstacle (and, with
+    ``self_collision``, to every other link it may collide with) >= ``d_safe``.
 
     Parameters
     ----------
@@ -61,6 +62,10 @@ class RobotClearance:
     swept_step : float
         Initial motion bound between the sub-phases sampled by ``check_between`` [m]
         (segments are bisected near the obstacles until the bound is settled).
+    self_collision : bool
+        Also keep the robot's own non-adjacent link pairs ``d_safe`` apart (the
+        collision module's self pairs: both links move, ``dd/dq`` is the difference of
+        their witness-point Jacobians).
 
     Notes
     -----
@@ -73,7 +78,8 @@ class RobotClearance:
     def __init__(self, promp: Any, robot: Any, scene: Any, phase: Any, d_safe: float = 0.02,
                  *, activation: float = 0.1, backend: str = "coal",
                  chance: bool = True, chance_margin: float = 0.3,
-                 swept_tolerance: float = 1e-3, swept_step: float = 0.05) -> None:
+                 swept_tolerance: float = 1e-3, swept_step: float = 0.05,
+                 self_collision: bool = False) -> None:
         from promplan.geometry.collision import CollisionChecker
 
         if promp.n_dofs != robot.n_dofs:
@@ -83,7 +89,8 @@ class RobotClearance:
         self.activation = check_range("clearance.activation", activation, low=0.0)
         self.chance = bool(chance)
         self.phase = np.asarray(phase, dtype=float)
-        self.checker = CollisionChecker(robot, scene, backend=backend)
+        self.checker = CollisionChecker(robot, scene, backend=backend,
+                                        self_collision=bool(self_collision))
         n, d = self.phase.shape[0], promp.n_dofs
         self._H = promp.design(self.phase, 0).reshape(n, d, -1)
         self._c = promp.mean_trajectory(self.phase, 0) - self._H @ promp.mean

@@ -31,7 +31,7 @@ def test_plan_keeps_every_link_clear_of_an_obstacle_on_its_path(demos: Any) -> N
     scene = {"obstacles": [{"name": "ball", "shape": "sphere", "radius": 0.05,
                             "pose": {"position": ball.tolist()}}]}
     params = {"demos": ds, "duration": 3.0, "n_steps": 60, "scene": scene}
-    checked_only = call("plan", {**params, "avoid_obstacles": False})
+    checked_only = call("plan", {**params, "avoid_collisions": False})
     assert not checked_only.collision.collision_free and not checked_only.ok
     np.testing.assert_allclose(checked_only.Q, free.Q)
     avoided = call("plan", {**params, "clearance": {"d_safe": 0.03}})
@@ -43,16 +43,21 @@ def test_plan_keeps_every_link_clear_of_an_obstacle_on_its_path(demos: Any) -> N
     assert default.ok and min(default.collision.min_distance) >= 0.02 - 1e-4
 
 
-def test_plan_reports_a_self_collision_of_its_trajectory(demos: Any) -> None:
+def test_plan_avoids_a_self_collision_and_reports_it_when_only_checking(demos: Any) -> None:
     ds, q0 = demos
-    reply = call("plan", {"demos": ds, "duration": 3.0, "start": q0.tolist()})
-    check = call("check_collision", {"Q": reply.Q, "self_collision": True})
+    params = {"demos": ds, "duration": 3.0, "start": q0.tolist()}
+    checked = call("plan", {**params, "avoid_collisions": False})
+    check = call("check_collision", {"Q": checked.Q, "self_collision": True})
     assert not check.collision_free  # this start bends link2 into link4 at the end
-    assert not reply.collision.collision_free and not reply.ok
-    assert reply.collision.first_collision == check.first_collision
-    assert {frozenset(p) for p in check.colliding_pairs} == {
-        frozenset(p) for p in reply.collision.colliding_pairs}
+    assert not checked.collision.collision_free and not checked.ok
+    assert checked.collision.first_collision == check.first_collision
     assert frozenset({"link2", "link4"}) in {frozenset(p) for p in check.colliding_pairs}
+    avoided = call("plan", params)  # conditioned again with a self-clearance of 0.02 m
+    assert "condition with self-clearance" in avoided.timings_ms
+    assert avoided.conditioning.status == "solved" and avoided.ok
+    again = call("check_collision", {"Q": avoided.Q, "self_collision": True})
+    assert again.collision_free and min(again.min_distance) >= 0.02 - 1e-4
+    np.testing.assert_allclose(avoided.Q[0], q0, atol=1e-6)  # the start still holds
 
 
 def test_plan_validates_over_the_promp_duration_or_the_given_one(demos: Any) -> None:
