@@ -43,6 +43,7 @@ __all__ = ["GreedyLimit", "greedy_limit", "mix_to_bound", "solve_nested"]
 
 FACE_TOL = 1e-9        # reduced cost [standardised return] counted as zero
 X_FLOOR = 1e-12        # smallest standardised temperature solve_nested resolves
+ROUNDOFF = 1e3 * float(np.finfo(float).eps)   # relative round-off of a computed sum
 
 
 class GreedyLimit(NamedTuple):
@@ -61,27 +62,38 @@ def _i_projection(w: FloatArray, lq: FloatArray, tol: float, max_iter: int
 
     ``w (n, k)``, ``lq (n,)`` unnormalised log q. None if it does not converge (0 on the
     boundary of the hull of w: the minimiser escapes to infinity).
+
+    Near the solution the decrease of the convex objective ``f`` a step promises (the
+    Newton decrement ``-grad^T step``) falls below the round-off of ``f`` and the Armijo
+    test can no longer measure it: a step is then accepted when it reduces the gradient
+    (the feature residual, computed without cancellation against ``f``), so Newton's
+    quadratic convergence carries the residual to ``tol``.
     """
     lam = np.zeros(w.shape[1])
     f, p = log_normalise(lq)
+    grad = p @ w
     for _ in range(max_iter):
-        grad = p @ w
-        if np.max(np.abs(grad), initial=0.0) <= tol:
+        gmax = float(np.max(np.abs(grad), initial=0.0))
+        if gmax <= tol:
             return p
         cen = w - grad
         hess = (cen * p[:, None]).T @ cen
         step = -np.linalg.lstsq(hess, grad, rcond=1e-12)[0]
         if not grad @ step < 0:
             step = -grad
+        unmeasurable = -float(grad @ step) <= ROUNDOFF * max(1.0, abs(f))
         t = 1.0
         while True:
             f_new, p_new = log_normalise(lq + w @ (lam + t * step))
-            if f_new <= f + 1e-4 * t * float(grad @ step) or t < 1e-10:
+            grad_new = p_new @ w
+            if f_new <= f + 1e-4 * t * float(grad @ step):
                 break
+            if unmeasurable and np.max(np.abs(grad_new), initial=0.0) < gmax:
+                break
+            if t < 1e-10:
+                return p if gmax <= np.sqrt(tol) else None    # as contextual_reps
             t *= 0.5
-        if t < 1e-10:
-            return None
-        lam, f, p = lam + t * step, f_new, p_new
+        lam, f, p, grad = lam + t * step, f_new, p_new, grad_new
     return None
 
 
