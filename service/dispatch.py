@@ -10,6 +10,7 @@ reply with a documented code (:mod:`promplan.service.errors`).
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
@@ -160,6 +161,11 @@ def _decode_envelope(payload: bytes, fmt: Format, limits: Limits) -> tuple[Reque
         raise InvalidRequest(f"request must be an object, got {type(doc).__name__}",
                              field="payload")
     rid = _echoable_id(doc.get("id"))
+    if fmt == "binary" or _ARRAY_BOOLEAN.search(payload):
+        where = _boolean_in_array(doc, ())
+        if where is not None:
+            raise InvalidRequest("expected a number, got a boolean inside an array",
+                                 field=field_path(where, prefix=""), request_id=rid)
     version = doc.get("schema")
     if version is None:
         raise InvalidRequest(f"missing schema version (send \"schema\": {SCHEMA_VERSION})",
@@ -179,6 +185,31 @@ def _decode_envelope(payload: bytes, fmt: Format, limits: Limits) -> tuple[Reque
         err.request_id = rid
         raise err from exc
     return envelope, rid
+
+
+#: A JSON boolean as an array element (``[true``, ``, false``): numpy would read an array
+#: mixing it with numbers as 1.0 / 0.0. (A match inside a string only costs a walk.)
+_ARRAY_BOOLEAN = re.compile(rb"[\[,]\s*(?:true|false)\b")
+
+
+def _boolean_in_array(node: Any, path: tuple[int | str, ...]) -> tuple[int | str, ...] | None:
+    """Location of the first boolean that is an element of a list (no request field is
+    a list of booleans), or None."""
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if isinstance(value, (dict, list)):
+                found = _boolean_in_array(value, (*path, str(key)))
+                if found is not None:
+                    return found
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            if isinstance(value, bool):
+                return (*path, i)
+            if isinstance(value, (dict, list)):
+                found = _boolean_in_array(value, (*path, i))
+                if found is not None:
+                    return found
+    return None
 
 
 #: Longest request id accepted (and echoed).

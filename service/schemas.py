@@ -49,6 +49,7 @@ __all__ = [
     "SUPPORTED_VERSIONS",
     "Array3",
     "ErrorBody",
+    "Flag",
     "Integer",
     "Matrix",
     "Model",
@@ -59,6 +60,7 @@ __all__ = [
     "array_type",
     "construct",
     "refuse_bool",
+    "require_bool",
 ]
 
 #: Schema version written into every message.
@@ -84,16 +86,31 @@ class Model(BaseModel):
 
 
 def refuse_bool(value: Any) -> Any:
-    """A pydantic before-validator: refuse a boolean where a number is expected."""
-    if isinstance(value, (bool, np.bool_)):
+    """A pydantic before-validator where a number is expected: refuse a boolean (also a
+    0-d boolean array of the binary encoding) and a string (pydantic would read
+    ``true`` as 1 and ``"0.5"`` as 0.5)."""
+    if isinstance(value, (bool, np.bool_)) or (isinstance(value, np.ndarray)
+                                               and value.dtype.kind == "b"):
         raise ValueError(f"expected a number, got the boolean {str(value).lower()}")
+    if isinstance(value, (str, bytes)):
+        raise ValueError(f"expected a number, got the string {value!r}")
     return value
+
+
+def require_bool(value: Any) -> Any:
+    """A pydantic before-validator where a boolean is expected: refuse numbers and
+    strings (pydantic would read ``1`` and ``"yes"`` as true)."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise ValueError(f"expected true or false, got {value!r}")
 
 
 #: A float field that refuses JSON booleans (pydantic would read ``true`` as 1.0).
 Real = Annotated[float, BeforeValidator(refuse_bool)]
 #: An int field that refuses JSON booleans (pydantic would read ``true`` as 1).
 Integer = Annotated[int, BeforeValidator(refuse_bool)]
+#: A bool field that takes only ``true``/``false``.
+Flag = Annotated[bool, BeforeValidator(require_bool)]
 #: The version 1 of a library record (``true`` refused: it equals 1 in Python).
 RecordVersion = Annotated[Literal[1], BeforeValidator(refuse_bool)]
 
@@ -123,6 +140,35 @@ def construct(cls: type[_ModelT], **values: Any) -> _ModelT:
     return model
 
 
+def _numeric_array(value: Any) -> FloatArray:
+    """``value`` (nested lists or an array) as float64, refusing what only converts:
+    booleans, numeric strings and nulls (numpy would read ``true`` as 1.0, ``"0.5"`` as
+    0.5 and ``null`` as NaN)."""
+    try:
+        raw = value if isinstance(value, np.ndarray) else np.asarray(value)
+        kind = raw.dtype.kind
+        if kind == "O":  # Python ints beyond int64, or a null / bool / str among numbers
+            items = raw.ravel().tolist()
+            odd = [x for x in items if type(x) not in (int, float)]
+            if not odd:
+                raw, kind = np.asarray(items, dtype=np.float64).reshape(raw.shape), "f"
+            else:
+                kind = ("b" if isinstance(odd[0], bool) else
+                        "U" if isinstance(odd[0], (str, bytes)) else "O")
+        if kind not in "fiu":
+            got = {"b": "booleans", "U": "strings", "S": "strings", "O": "nulls or "
+                   "objects"}.get(kind, f"{raw.dtype} values")
+            raise ValueError(f"expected a numeric array, got {got}")
+        return np.asarray(raw, dtype=np.float64)
+    except (TypeError, OverflowError) as exc:
+        raise ValueError("expected a numeric array (nested lists of numbers)") from exc
+    except ValueError as exc:
+        if str(exc).startswith("expected a numeric array"):
+            raise
+        raise ValueError("expected a numeric array (nested lists of numbers of one "
+                         "shape)") from exc
+
+
 def _validator(ndim: int | None) -> Any:
     def to_array(value: Any) -> FloatArray:
         if isinstance(value, (str, bytes, dict)) or value is None:
@@ -130,10 +176,7 @@ def _validator(ndim: int | None) -> Any:
         if type(value) is np.ndarray and value.dtype == np.float64:
             arr = value  # what asarray would return, without its call overhead
         else:
-            try:
-                arr = np.asarray(value, dtype=np.float64)
-            except (TypeError, ValueError, OverflowError) as exc:
-                raise ValueError("expected a numeric array (nested lists of numbers)") from exc
+            arr = _numeric_array(value)
         if ndim is not None and arr.ndim != ndim:
             raise ValueError(f"expected a {ndim}-d array, got shape {arr.shape}")
         if arr.size > MAX_ARRAY_ELEMENTS:

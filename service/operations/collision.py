@@ -10,7 +10,7 @@ from pydantic import Field
 from promplan.geometry.collision import check_trajectory
 from promplan.service.operations import Context, Operation
 from promplan.service.operations.world import robot_by_name, scene_from_params, trajectory_for
-from promplan.service.schemas import Integer, Matrix, Model, Real, Vector
+from promplan.service.schemas import Flag, Integer, Matrix, Model, Real, Vector
 
 __all__ = ["CollisionReply", "CollisionRequest", "check_collision"]
 
@@ -23,16 +23,16 @@ class CollisionRequest(Model):
     scene: dict[str, Any] | None = None
     Q: Matrix
     backend: Literal["coal", "fcl"] = "coal"
-    distances: bool = True
+    distances: Flag = True
     swept_resolution: Real | None = Field(default=None, gt=0)
-    self_collision: bool = False
+    self_collision: Flag = False
 
 
 class CollisionReply(Model):
     """Per-waypoint flags; ``min_distance (N,)`` [m] and the closest pair per waypoint
     (with ``distances``); ``pair_names`` (robot geometry, obstacle) per checked pair."""
 
-    collision_free: bool
+    collision_free: Flag
     in_collision: list[bool]
     first_collision: Integer | None
     pair_names: list[tuple[str, str]]

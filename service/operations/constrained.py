@@ -21,9 +21,10 @@ from promplan.service.operations.promp import (
     ProMPModel,
     check_output_size,
     model_from_promp,
+    observations_from_models,
 )
 from promplan.service.operations.promp import promp_from_model as _promp
-from promplan.service.schemas import Integer, Matrix, Model, Real, Vector
+from promplan.service.schemas import Flag, Integer, Matrix, Model, Real, Vector
 from promplan.solvers.constrained import (
     ConstrainedResult,
     JointLimits,
@@ -61,7 +62,7 @@ class PointClearanceModel(Model):
     centers: Matrix
     radii: Vector
     d_safe: Real = Field(default=0.0, ge=0)
-    dofs: list[int] | None = None
+    dofs: list[Integer] | None = None
 
 
 class TaskViaPointModel(Model):
@@ -83,7 +84,7 @@ class RobotClearanceModel(Model):
     steps: Integer = Field(default=200, ge=2, le=10_000)
     activation: Real = Field(default=0.1, ge=0)
     backend: Literal["coal", "fcl"] = "coal"
-    self_collision: bool = False
+    self_collision: Flag = False
 
 
 class ConstrainedRequest(Model):
@@ -94,7 +95,7 @@ class ConstrainedRequest(Model):
     via_points: list[ObservationModel] = Field(default_factory=list, max_length=10_000)
     task_via_points: list[TaskViaPointModel] = Field(default_factory=list, max_length=1_000)
     robot: str | None = None
-    robot_limits: bool = False
+    robot_limits: Flag = False
     limits: LimitsModel | None = None
     walls: list[WallModel] = Field(default_factory=list, max_length=1_000)
     point_clearance: PointClearanceModel | None = None
@@ -172,7 +173,7 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
                                         phase_grid(rc.steps), rc.d_safe,
                                         activation=rc.activation, backend=rc.backend,
                                         self_collision=rc.self_collision))
-    via: list[Any] = [o.to_observation() for o in request.via_points]
+    via: list[Any] = observations_from_models(request.via_points, "via_points")
     via += [TaskViaPoint(t.phase, t.position, t.frame) for t in request.task_via_points]
     return condition_constrained(
         prior, via_points=via, limits=limits,

@@ -25,6 +25,7 @@ from promplan.service.operations.promp import (
     condition_reply,
     conditioning_cost,
     model_from_promp,
+    observations_from_models,
     promp_from_model,
     under_field,
 )
@@ -134,7 +135,8 @@ def condition(request: ConditionContextualRequest,
     promp = model.condition_context(request.context)
     if not request.observations:
         return condition_reply(promp, [], 0.0, request.n_steps)
-    result = promp.condition([o.to_observation() for o in request.observations])
+    result = promp.condition(observations_from_models(request.observations,
+                                                      "observations"))
     return condition_reply(result.promp, result.residuals, result.jitter, request.n_steps)
 
 

@@ -8,7 +8,7 @@ import importlib
 from promplan import __version__
 from promplan.service.codec import BINARY_ENCODING, JSON_ENCODING
 from promplan.service.operations import Context, Limits, Operation, registry, unavailable
-from promplan.service.schemas import SCHEMA_VERSION, SUPPORTED_VERSIONS, Model
+from promplan.service.schemas import SCHEMA_VERSION, SUPPORTED_VERSIONS, Flag, Model
 
 __all__ = ["InfoReply", "InfoRequest", "OperationInfo", "info"]
 
@@ -22,7 +22,7 @@ class OperationInfo(Model):
 
     name: str
     summary: str
-    idempotent: bool
+    idempotent: Flag
 
 
 class InfoReply(Model):

@@ -31,7 +31,7 @@ from promplan.service.operations.constrained import (
 from promplan.service.operations.promp import FitPrompRequest, ObservationModel, ProMPModel, fit
 from promplan.service.operations.validation import ValidateReply, ValidateRequest, validate
 from promplan.service.operations.world import scene_from_params
-from promplan.service.schemas import Integer, Matrix, Model, Real, Vector
+from promplan.service.schemas import Flag, Integer, Matrix, Model, Real, Vector
 
 __all__ = ["PlanReply", "PlanRequest", "plan"]
 
@@ -62,16 +62,16 @@ class PlanRequest(Model):
     alpha: Real | None = Field(default=None, gt=0, lt=0.5)
     n_steps: Integer = Field(default=100, ge=2, le=10_000)
     duration: Real = Field(default=2.0, gt=0, le=600)
-    avoid_collisions: bool = True
+    avoid_collisions: Flag = True
     clearance: RobotClearanceModel | None = None
-    validate_in_mujoco: bool = False
+    validate_in_mujoco: Flag = False
 
 
 class PlanReply(Model):
     """``ok`` (conditioning solved, collision free, and validated if asked), the
     trajectory ``Q (n_steps, n_dofs)`` [rad] with its ``std``, and each stage's reply."""
 
-    ok: bool
+    ok: Flag
     Q: Matrix
     std: Matrix
     conditioning: ConstrainedReply

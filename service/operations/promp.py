@@ -22,6 +22,7 @@ from promplan.service.operations import Context, Operation
 from promplan.service.schemas import (
     MAX_ARRAY_ELEMENTS,
     Array3,
+    Flag,
     Integer,
     Matrix,
     Model,
@@ -172,15 +173,32 @@ class ObservationModel(Model):
 
     phase: Real = Field(ge=0.0, le=1.0)
     value: Vector
-    dofs: list[int] | None = None
+    dofs: list[Integer] | None = None
     derivative: Derivative = 0
     noise: Real | Matrix | None = None
 
     def to_observation(self) -> Observation:
-        """The library observation (validated)."""
+        """The library observation (validated; its errors name ``observation.<field>``,
+        see :func:`observations_from_models` for the request's path)."""
         return Observation(self.phase, self.value,
                            None if self.dofs is None else tuple(self.dofs),
                            self.derivative, self.noise)
+
+
+def observations_from_models(models: Sequence[ObservationModel],
+                             field: str) -> list[Observation]:
+    """The library observations of a request's list ``field`` (``observations``,
+    ``via_points``); a library validation error names ``<field>[i].<name>`` (the
+    library says ``observation.noise``, which is no path of the request)."""
+    out = []
+    for i, model in enumerate(models):
+        try:
+            out.append(model.to_observation())
+        except InvalidInputError as exc:
+            name = exc.argument.removeprefix("observation").lstrip(".")
+            raise InvalidInputError(f"{field}[{i}]" + (f".{name}" if name else ""),
+                                    exc.expected, exc.got) from exc
+    return out
 
 
 class FitPrompRequest(Model):
@@ -206,7 +224,7 @@ class FitPrompReply(Model):
     promp: ProMPModel
     log_likelihood: list[float]
     n_iter: Integer
-    converged: bool
+    converged: Flag
 
 
 def fit(request: FitPrompRequest, context: Context) -> FitPrompReply:
@@ -304,7 +322,7 @@ def condition(request: ConditionPrompRequest, context: Context) -> ConditionProm
     """Exact or noisy conditioning of a ProMP (math.md ProMP conditioning)."""
     check_output_size("n_steps", request.n_steps * request.promp.n_dofs)
     promp = promp_from_model(request.promp)
-    observations = [o.to_observation() for o in request.observations]
+    observations = observations_from_models(request.observations, "observations")
     context.check_deadline("condition_promp")
     result = promp.condition(observations)
     return condition_reply(result.promp, result.residuals, result.jitter, request.n_steps)
@@ -319,7 +337,7 @@ class TrajectoryRequest(Model):
     derivative: Derivative = 0
     n_samples: Integer = Field(default=0, ge=0, le=10_000)
     seed: Integer = 0
-    include_noise: bool = True
+    include_noise: Flag = True
 
 
 def _trajectory_cost(request: TrajectoryRequest) -> float:

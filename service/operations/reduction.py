@@ -14,7 +14,7 @@ from pydantic import Field
 
 from promplan.service.operations import Context, Operation
 from promplan.service.operations.promp import ProMPModel, model_from_promp
-from promplan.service.schemas import Integer, Matrix, Model, Real, Vector
+from promplan.service.schemas import Flag, Integer, Matrix, Model, Real, Vector
 from promplan.solvers.reduction import fit_joint_space_promp, fit_reduced_promp
 
 __all__ = ["ReducedFitReply", "ReducedFitRequest"]
@@ -43,7 +43,7 @@ class ReducedFitReply(Model):
     kind: Literal["parameter", "joint"]
     log_likelihood: list[float]
     n_iter: Integer
-    converged: bool
+    converged: Flag
 
 
 def _reply(result: Any, kind: Literal["parameter", "joint"]) -> ReducedFitReply:

@@ -10,7 +10,7 @@ from pydantic import Field
 from promplan.geometry.validation import validate_trajectory
 from promplan.service.operations import Context, Operation
 from promplan.service.operations.world import robot_by_name, scene_from_params, trajectory_for
-from promplan.service.schemas import Matrix, Model, Real
+from promplan.service.schemas import Flag, Matrix, Model, Real
 
 __all__ = ["ValidateReply", "ValidateRequest", "validate"]
 
@@ -26,14 +26,14 @@ class ValidateRequest(Model):
     controller: Literal["computed_torque", "position"] = "computed_torque"
     sim_dt: Real = Field(default=0.001, gt=0, le=0.01)
     clearance_threshold: Real = Field(default=0.02, ge=0)
-    require_clearance: bool = False
+    require_clearance: Flag = False
     tracking_tolerance: Real = Field(default=0.05, gt=0)
 
 
 class ValidateReply(Model):
     """``success`` and its ``reasons``; ``report`` is ``ValidationReport.to_dict()``."""
 
-    success: bool
+    success: Flag
     reasons: list[str]
     report: dict[str, Any]
 

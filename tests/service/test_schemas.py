@@ -77,3 +77,70 @@ def test_a_boolean_deadline_is_refused() -> None:
     payload = encode_json({"schema": 1, "deadline_ms": True, "params": {}})
     error = decode_json(serve_request("info", payload, "json").payload)["error"]
     assert (error["code"], error["field"]) == ("invalid_request", "deadline_ms")
+
+
+def _error(operation: str, params: dict[str, Any], fmt: str = "json") -> dict[str, Any]:
+    from promplan.service.codec import decode, encode_binary, encode_json
+    from promplan.service.dispatch import serve_request
+
+    envelope = {"schema": 1, "params": params}
+    payload = encode_json(envelope) if fmt == "json" else encode_binary(envelope)
+    doc = decode(serve_request(operation, payload, fmt).payload, fmt)  # type: ignore[arg-type]
+    assert "error" in doc, doc
+    return dict(doc["error"])
+
+
+def _example(operation: str) -> dict[str, Any]:
+    import promplan_op_examples
+
+    from promplan.service.codec import encode_json
+
+    return dict(json.loads(encode_json(promplan_op_examples.examples()[operation])))
+
+
+@pytest.mark.parametrize(("operation", "path", "value", "said"), [
+    ("reps", ("returns", 1), True, "boolean"),  # among numbers: numpy made it 1.0
+    ("reps", ("returns",), [True, False, True], "boolean"),
+    ("reps", ("returns", 0), "0.5", "strings"),  # numpy read it as 0.5
+    ("reps", ("returns", 0), None, "null"),  # numpy read it as NaN
+    ("reps", ("epsilon",), "0.5", "string"),
+    ("condition_promp", ("observations", 0, "dofs"), [True], "boolean"),
+    ("promp_trajectory", ("include_noise",), 1, "true or false"),
+    ("promp_trajectory", ("include_noise",), "yes", "true or false"),
+])
+def test_booleans_strings_and_nulls_where_numbers_belong_are_refused(
+        operation: str, path: tuple[Any, ...], value: Any, said: str) -> None:
+    params = _example(operation)
+    node: Any = params
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    error = _error(operation, params)
+    field = "params" + "".join(f"[{k}]" if isinstance(k, int) else f".{k}" for k in path)
+    assert error["code"] == "invalid_request"
+    # the field (an array field for a bad element), or the bad element itself
+    base = field.rsplit("[", 1)[0] if isinstance(path[-1], int) else field
+    assert error["field"] == base or error["field"].startswith(base + "["), error
+    assert said in error["message"], error
+
+
+def test_binary_boolean_arrays_are_refused() -> None:
+    params = _example("reps")
+    params["returns"] = np.array([True, False, True])
+    error = _error("reps", params, "binary")
+    assert (error["code"], error["field"]) == ("invalid_request", "params.returns")
+    params = _example("fit_promp")
+    params["n_basis"] = np.array(True)  # a 0-d boolean array: was read as 1 basis function
+    error = _error("fit_promp", params, "binary")
+    assert (error["code"], error["field"]) == ("invalid_request", "params.n_basis")
+
+
+@pytest.mark.parametrize(("noise", "name"), [(-0.1, "noise"), ([[1.0, 3.0], [3.0, 1.0]], "noise")])
+def test_a_library_observation_error_names_its_place_in_the_request(noise: Any,
+                                                                   name: str) -> None:
+    params = _example("condition_promp")
+    first = params["observations"][0]
+    params["observations"] = [first, {**first, "noise": noise}]
+    error = _error("condition_promp", params)
+    assert (error["code"], error["field"]) == ("invalid_request",
+                                               f"params.observations[1].{name}"), error
