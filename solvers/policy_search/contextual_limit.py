@@ -30,7 +30,7 @@ minimum-KL point of F is the I-projection of q onto ``{p on that set, sum p z = 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.optimize import brentq, linprog
@@ -121,13 +121,24 @@ def greedy_limit(r: FloatArray, z: FloatArray, lb: FloatArray, tol: float,
         log q (finite).
     tol, max_iter
         Of the I-projection (feature residual in whitened units).
+
+    HiGHS reporting the LP (feasible by construction) infeasible or failing is a
+    numerical symptom: the last, worst-conditioned feature directions are dropped one
+    at a time until it solves (``theta`` is 0 on them, ``feature_error`` measured on
+    all of them).
     """
     n, k = z.shape
-    res = linprog(-r, A_eq=np.vstack([z.T, np.ones((1, n))]), b_eq=np.r_[np.zeros(k), 1.0],
-                  bounds=(0, None), method="highs")
-    if res.status != 0:                 # always feasible (p = q) and bounded (simplex)
+    res = _feature_lp(r, z)
+    while res.status != 0 and k > 0:
+        # always feasible (p = q) and bounded (simplex): a failure is numerical, caused
+        # by the worst-conditioned feature directions (whiten_features orders them last)
+        k -= 1
+        res = _feature_lp(r, z[:, :k])
+    if res.status != 0:
         raise SolverError(f"contextual REPS: the eta -> 0 linear program failed: "
                           f"{res.message}")
+    theta_full = np.zeros(z.shape[1])
+    z_all, z = z, z[:, :k]
     y = np.asarray(res.eqlin.marginals, dtype=float)
     theta, v = -y[:k], -float(y[k])
     face = v + z @ theta - r <= FACE_TOL
@@ -138,8 +149,16 @@ def greedy_limit(r: FloatArray, z: FloatArray, lb: FloatArray, tol: float,
         p[face] = p_face
         candidates.append(p)
     best = min(candidates, key=lambda c: sample_kl(c, lb))
-    return GreedyLimit(best, theta, float(best @ r), sample_kl(best, lb),
-                       float(np.max(np.abs(best @ z), initial=0.0)))
+    theta_full[:k] = theta
+    return GreedyLimit(best, theta_full, float(best @ r), sample_kl(best, lb),
+                       float(np.max(np.abs(best @ z_all), initial=0.0)))
+
+
+def _feature_lp(r: FloatArray, z: FloatArray) -> Any:
+    """HiGHS on ``max p.r, p >= 0, sum p = 1, Z^T p = 0`` (scipy's OptimizeResult)."""
+    n, k = z.shape
+    return linprog(-r, A_eq=np.vstack([z.T, np.ones((1, n))]), b_eq=np.r_[np.zeros(k), 1.0],
+                   bounds=(0, None), method="highs")
 
 
 def _inner_theta(x: float, th: FloatArray, r: FloatArray, z: FloatArray, lb: FloatArray,

@@ -14,13 +14,16 @@ only the eta part, written with A_i = R_i - R_max, which is the episodic special
     Hessian   = Cov_p([u_i, phi_i]) / eta,   u_i = (R_i - theta^T phi_i) / eta,
 
 so at the solution the weighted feature mean matches the empirical one and the sample KL
-equals epsilon. The solver centres the features (which removes the ``theta^T phi_bar``
-term), drops every feature column that does not vary (its centred spread at round-off
-level of its own magnitude: the constant feature, a context that is constant over the
-batch), standardises the others and whitens them by an SVD (collinear features are
-dropped, theta is returned as the minimum-norm solution), so the weights do not depend
-on the units of the contexts. It standardises the returns and runs Newton's method
-with Armijo backtracking on the convex dual in ``(eta, theta)``, keeping eta > 0.
+equals epsilon. The solver works on features scaled by powers of two (built-in maps:
+evaluated on scaled contexts, so nothing overflows for any finite context), centres
+them (which removes the ``theta^T phi_bar`` term), drops every direction whose spread
+is not well above its round-off level (the constant feature, a context constant over
+the batch, collinear or round-off-collinear columns) and whitens the rest
+(:mod:`.contextual_features`; theta is returned as the minimum-norm solution), so the
+weights do not depend on the units of the contexts. It standardises the returns and
+runs Newton's method with Armijo backtracking on the convex dual in ``(eta, theta)``,
+keeping eta > 0. Reported ``theta`` and feature means are in the features' units
+(beyond the float range, e.g. quadratic features of ``|s| > 1e154``: inf or 0 there).
 
 Near eta = 0 (see :mod:`.contextual_limit`): when the iteration heads to eta -> 0 (or
 stalls) the eta -> 0 limit is computed, the linear program ``max sum p R`` subject to
@@ -42,12 +45,11 @@ the feature constraint trivial: the result is :func:`solve_reps`' (theta = 0).
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from promplan.errors import ConvergenceError, InvalidInputError, NoSolutionFound
+from promplan.errors import ConvergenceError, NoSolutionFound
 from promplan.solvers.policy_search._common import (
     check_epsilon,
     check_log_base,
@@ -59,6 +61,14 @@ from promplan.solvers.policy_search._common import (
     sample_kl,
     scaled_difference,
     softmax_from_log,
+)
+from promplan.solvers.policy_search.contextual_features import (
+    Features,
+    linear_features,
+    quadratic_features,
+    to_reported_units,
+    whiten_features,
+    work_features,
 )
 from promplan.solvers.policy_search.contextual_limit import (
     greedy_limit,
@@ -76,8 +86,6 @@ __all__ = [
     "solve_contextual_reps",
 ]
 
-Features = str | Callable[[FloatArray], Any]
-FEATURES = ("linear", "quadratic")
 X_SMALL = 1e-6   # standardised temperature below which the eta -> 0 limit is checked
 NEWTON_CAP = 50  # joint-Newton iterations before the robust path (LP limit, nested)
 
@@ -128,59 +136,6 @@ class ContextualRepsResult(NamedTuple):
     status: str
     solver: str
     effective_sample_size: float
-
-
-def linear_features(contexts: Any) -> FloatArray:
-    """``[1, s]`` features ``(N, 1 + n_s)`` of contexts ``(N, n_s)``."""
-    s = as_array("contexts", contexts, (None, None))
-    return np.hstack([np.ones((s.shape[0], 1)), s])
-
-
-def quadratic_features(contexts: Any) -> FloatArray:
-    """``[1, s, s_a s_b (a <= b)]`` features ``(N, 1 + n_s + n_s (n_s + 1) / 2)``."""
-    s = as_array("contexts", contexts, (None, None))
-    iu = np.triu_indices(s.shape[1])
-    quad = (s[:, :, None] * s[:, None, :])[:, iu[0], iu[1]]
-    return np.hstack([np.ones((s.shape[0], 1)), s, quad])
-
-
-def _features(contexts: Any, features: Features, n: int) -> FloatArray:
-    if callable(features):
-        s = as_array("contexts", contexts, (n, None))
-        phi = as_array("features(contexts)", features(s), (n, None))
-    else:
-        kind = check_choice("features", features, (*FEATURES, "precomputed"))
-        if kind == "precomputed":
-            phi = as_array("contexts", contexts, (n, None))
-        else:
-            phi = (linear_features if kind == "linear" else quadratic_features)(
-                as_array("contexts", contexts, (n, None)))
-    return phi
-
-
-def _whiten(phi: FloatArray, log_base: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Centred, q-orthonormal features Z (N, k') and the map ``theta = T theta_z`` (k, k').
-
-    Invariant to the units of every feature column (the span of ``[1, a + b s]`` does
-    not depend on a, b): a column whose centred q-spread is at round-off level of its
-    own magnitude (``<= 1e3 eps |phi_j|_max``, e.g. the constant feature, or a context
-    that does not vary) is constant and dropped; the others are standardised to unit
-    q-spread before the SVD, whose rank test (``sv > 1e-10 sv_max``) is then unit free.
-    """
-    q = np.exp(log_base)
-    phi_bar = q @ phi
-    c = phi - phi_bar
-    spread = np.sqrt(q @ (c * c))
-    size = np.max(np.abs(phi), axis=0) if phi.shape[0] else np.zeros(phi.shape[1])
-    varies = spread > 1e3 * np.finfo(float).eps * size
-    cs = c[:, varies] / spread[varies]
-    t = np.zeros((phi.shape[1], 0))
-    if cs.shape[1]:
-        _, sv, vt = np.linalg.svd(cs * np.sqrt(q)[:, None], full_matrices=False)
-        keep = sv > 1e-10 * float(sv[0])
-        t = np.zeros((phi.shape[1], int(keep.sum())))
-        t[varies] = (vt[keep].T / sv[keep]) / spread[varies][:, None]
-    return c @ t, t, phi_bar
 
 
 def _terms(x: float, th: FloatArray, r: FloatArray, z: FloatArray, lb: FloatArray,
@@ -304,28 +259,34 @@ def solve_contextual_reps(
     """
     r = check_returns("returns", returns)
     n = r.shape[0]
-    phi = _features(contexts, features, n)
+    feats = work_features(contexts, features, n)
+    phi_w = feats.work                  # the solver's units: phi = phi_w * feats.unit
     eps = check_epsilon("epsilon", epsilon)
     solver = check_choice("solver", solver, ("numeric", "casadi"))
     tol, max_iter = check_solver_options(tol, max_iter)
     lb = check_log_base(importance_weights, n)
     used = np.isfinite(lb)
     scale = return_scale(r, lb)
-    phi_bar = np.exp(lb[used]) @ phi[used]
-    k = phi.shape[1]
+    phi_bar_w = np.exp(lb[used]) @ phi_w[used]
+    k = phi_w.shape[1]
+
+    def result(eta: float, theta_w: FloatArray, p: FloatArray, g: float, gnorm: float,
+               its: int, status: str) -> ContextualRepsResult:
+        return _result(eta, theta_w, p, feats.phi, phi_w, feats.unit, lb, eps, g, gnorm,
+                       its, status, solver, phi_bar_w)
+
     if int(used.sum()) == 1 or scale == 0.0:
         p = softmax_from_log(lb)
         status = "single_rollout" if int(used.sum()) == 1 else "returns_equal"
-        return _result(np.inf, np.zeros(k), p, phi, lb, eps, float(np.max(r[used])), 0.0,
-                       0, status, solver, phi_bar)
+        return result(np.inf, np.zeros(k), p, float(np.max(r[used])), 0.0, 0, status)
     r_std = scaled_difference(r[used], float(np.max(r[used])), scale)
-    z, tmap, _ = _whiten(phi[used], lb[used])
+    z, tmap, _ = whiten_features(phi_w[used], lb[used])
     if z.shape[1] == 0:
         # no feature varies over the used samples: the feature constraint is trivial
         ep = solve_reps(r, eps, importance_weights=importance_weights, solver=solver, tol=tol,
                         max_iter=max_iter)
-        return _result(ep.eta, np.zeros(k), ep.weights, phi, lb, eps, ep.dual_value,
-                       abs(ep.gradient), ep.iterations, ep.status, solver, phi_bar)
+        return result(ep.eta, np.zeros(k), ep.weights, ep.dual_value, abs(ep.gradient),
+                      ep.iterations, ep.status)
     lbu = lb[used]
     x0 = 1.0 / np.sqrt(2.0 * eps)
     if solver == "casadi":
@@ -346,9 +307,8 @@ def solve_contextual_reps(
         if lim.kl <= eps:                      # the KL bound is inactive: eta* = 0
             p = np.zeros(n)
             p[used] = lim.weights
-            return _result(0.0, (tmap @ lim.theta) * scale, p, phi, lb, eps,
-                           float(p[used] @ r[used]), lim.feature_error, its, "greedy",
-                           solver, phi_bar)
+            return result(0.0, (tmap @ lim.theta) * scale, p, float(p[used] @ r[used]),
+                          lim.feature_error, its, "greedy")
         if solver == "casadi" and ipopt_error is not None:
             raise ipopt_error
         try:
@@ -357,9 +317,8 @@ def solve_contextual_reps(
             # eta* > 0 but too small to resolve: the LP limit mixed with q to KL = epsilon
             p = np.zeros(n)
             p[used], _t = mix_to_bound(lim.weights, lbu, eps)
-            return _result(0.0, (tmap @ lim.theta) * scale, p, phi, lb, eps,
-                           float(p[used] @ r[used]), float(np.max(np.abs(p[used] @ z))),
-                           its, "bound_mixed", solver, phi_bar)
+            return result(0.0, (tmap @ lim.theta) * scale, p, float(p[used] @ r[used]),
+                          float(np.max(np.abs(p[used] @ z))), its, "bound_mixed")
         its += evals
     _g_std, grad, _, p_used = _terms(x, th_z, r_std, z, lbu, eps)
     gnorm = float(np.max(np.abs(grad)))
@@ -368,19 +327,23 @@ def solve_contextual_reps(
                                f"{its} iterations", its, gnorm)
     p = np.zeros(n)
     p[used] = p_used
-    theta = (tmap @ th_z) * scale
+    theta_w = (tmap @ th_z) * scale
     eta = x * scale
-    adv = r[used] - phi[used] @ theta
-    g = eta * eps + float(theta @ phi_bar) + eta * log_normalise(lbu + adv / eta)[0]
-    return _result(eta, theta, p, phi, lb, eps, g, gnorm, its, "optimal", solver, phi_bar)
+    adv = r[used] - phi_w[used] @ theta_w
+    g = eta * eps + float(theta_w @ phi_bar_w) + eta * log_normalise(lbu + adv / eta)[0]
+    return result(eta, theta_w, p, g, gnorm, its, "optimal")
 
 
-def _result(eta: float, theta: FloatArray, p: FloatArray, phi: FloatArray, lb: FloatArray,
-            eps: float, g: float, gnorm: float, its: int, status: str, solver: str,
-            phi_bar: FloatArray) -> ContextualRepsResult:
-    if p.shape[0] != phi.shape[0]:
-        raise InvalidInputError("features", f"{p.shape[0]} rows", f"{phi.shape[0]}")
-    wmean = p @ phi
+def _result(eta: float, theta_w: FloatArray, p: FloatArray, phi: FloatArray,
+            phi_w: FloatArray, unit: FloatArray, lb: FloatArray, eps: float, g: float,
+            gnorm: float, its: int, status: str, solver: str, phi_bar_w: FloatArray
+            ) -> ContextualRepsResult:
+    """The result in reported units: ``theta = theta_w / unit``, means ``* unit``
+    (beyond the float range where the reported features are: inf or 0)."""
+    with np.errstate(divide="ignore", over="ignore", under="ignore"):
+        theta = np.where(theta_w == 0.0, 0.0, theta_w / unit)
+    wmean = to_reported_units(p @ phi_w, unit)
+    phi_bar = to_reported_units(phi_bar_w, unit)
     phi = np.array(phi)
     freeze(theta, p, phi, phi_bar, wmean)
     return ContextualRepsResult(
