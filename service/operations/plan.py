@@ -13,12 +13,13 @@ stops inside the stage that runs out of time. ``timings_ms`` says where the time
 
 from __future__ import annotations
 
+import contextlib
 import time
 from typing import Any
 
 from pydantic import Field
 
-from promplan.service.errors import InvalidRequest
+from promplan.service.errors import Infeasible, InvalidRequest
 from promplan.service.operations import Context, Operation
 from promplan.service.operations.collision import CollisionReply, CollisionRequest, check_collision
 from promplan.service.operations.constrained import (
@@ -44,10 +45,11 @@ class PlanRequest(Model):
     ``duration`` [s] is the movement's: the fit's, and the one the velocity limits and
     the validation assume; with a ``promp`` and no ``duration`` it is the ProMP's own
     (a given one re-times the ProMP). With obstacles in the ``scene`` the conditioning
-    keeps every link ``clearance.d_safe`` [m] from them and from the robot's other links
-    (default :class:`RobotClearanceModel` with ``self_collision``: 0.02 m); without
-    obstacles a plan that collides with itself is conditioned again with that
-    self-clearance. ``avoid_collisions`` false only checks (obstacles and self).
+    keeps every link ``clearance.d_safe`` [m] from them (default
+    :class:`RobotClearanceModel`: 0.02 m); a plan that collides with itself is
+    conditioned again keeping the robot's links that far apart too (unless
+    ``clearance.self_collision`` is given: true applies it from the start, false never).
+    ``avoid_collisions`` false only checks (obstacles and self).
     """
 
     robot: str = "arm7"
@@ -134,14 +136,23 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         lap(f"collision{again}")
         return reply, collision
 
+    obstacles = {o.name for o in scene_from_params(request.scene).obstacles}
+    base = request.clearance or RobotClearanceModel()
+    # self pairs: the user's choice if given, else added only when the plan needs them
+    # (they cost a distance Jacobian per pair and phase)
+    self_on_demand = "self_collision" not in base.model_fields_set
     clearance = None
-    if request.avoid_collisions and scene_from_params(request.scene).obstacles:
-        clearance = request.clearance or RobotClearanceModel(self_collision=True)
+    if request.avoid_collisions and (obstacles or base.self_collision):
+        clearance = base
     conditioned, collision = condition(clearance)
-    if (request.avoid_collisions and clearance is None and request.clearance is None
-            and not collision.collision_free):  # it collides with itself: avoid that too
-        conditioned, collision = condition(RobotClearanceModel(self_collision=True),
-                                           " with self-clearance")
+    hits_itself = any(other not in obstacles for _, other in collision.colliding_pairs)
+    if (request.avoid_collisions and self_on_demand and not base.self_collision
+            and hits_itself):  # it collides with itself: condition again, avoiding that too
+        # (infeasible, e.g. links closer than d_safe at a pinned start: the first plan
+        # stays, whose self-collision the reply reports, ok false)
+        with contextlib.suppress(Infeasible):
+            conditioned, collision = condition(
+                base.model_copy(update={"self_collision": True}), " with self-clearance")
     Q, std = conditioned.mean, conditioned.std
     if Q is None or std is None:
         raise InvalidRequest("n_steps must be >= 2", field="params.n_steps")

@@ -98,3 +98,31 @@ def test_a_validation_longer_than_the_step_limit_names_params_duration() -> None
     error = decode_json(serve_request("validate", payload, "json").payload)["error"]
     assert (error["code"], error["field"]) == ("invalid_request", "params.duration")
     assert "200000 simulation steps" in error["message"] and "raise sim_dt" in error["message"]
+
+
+def test_a_given_clearance_also_avoids_self_collision_when_needed(demos: Any) -> None:
+    ds, q0 = demos
+    far = {"obstacles": [{"name": "far", "shape": "sphere", "radius": 0.03,
+                          "pose": {"position": [-0.6, -0.6, 1.6]}}]}
+    params = {"demos": ds, "duration": 3.0, "start": q0.tolist(), "scene": far,
+              "clearance": {"d_safe": 0.03}}
+    reply = call("plan", params)  # the user's d_safe, the self pairs added on demand
+    assert "condition with self-clearance" in reply.timings_ms and reply.ok
+    check = call("check_collision", {"Q": reply.Q, "self_collision": True, "scene": far})
+    assert check.collision_free and min(check.min_distance) >= 0.03 - 1e-4
+    never = call("plan", {**params, "clearance": {"d_safe": 0.03, "self_collision": False}})
+    assert "condition with self-clearance" not in never.timings_ms and not never.ok
+
+
+def test_links_closer_than_d_safe_at_the_start_give_a_plan_not_an_error(demos: Any) -> None:
+    ds, _ = demos
+    q = [-0.1851, 1.95, -1.6583, -2.4687, -0.166, 0.353, -0.3003]  # link2/link4 1.47 cm
+    assert call("check_collision", {"Q": [q], "self_collision": True}).collision_free
+    far = {"obstacles": [{"name": "far", "shape": "sphere", "radius": 0.03,
+                          "pose": {"position": [-0.6, -0.6, 1.6]}}]}
+    reply = call("plan", {"demos": ds, "duration": 3.0, "n_steps": 60, "start": q,
+                          "scene": far})
+    np.testing.assert_allclose(reply.Q[0], q, atol=1e-6)
+    check = call("check_collision", {"Q": reply.Q, "self_collision": True, "scene": far})
+    assert reply.collision.collision_free == check.collision_free
+    assert reply.ok == (reply.conditioning.status == "solved" and check.collision_free)
