@@ -34,8 +34,9 @@ eta > 0 and the dual is solved by Brent's method in ``log eta`` with an inner Ne
 solve for theta (status ``"optimal"``). If that temperature is too small to resolve
 (< 1e-12 of the return spread) the LP optimum is mixed with q until the KL equals
 epsilon (status ``"bound_mixed"``: feasible, within ``t (V_LP - E_q[R])`` of the
-optimum, t the mixing weight). Every result satisfies ``KL <= epsilon`` and the
-feature match.
+optimum, t the mixing weight). Every result satisfies ``KL <= epsilon`` (the
+optimal one after :func:`_temper_to_bound`: KL within tol below epsilon) and the feature
+match (to tol, in whitened units).
 
 Degenerate input: NaN returns/contexts and epsilon <= 0 raise
 :class:`~promplan.errors.InvalidInputError`; one rollout or equal returns give uniform
@@ -193,6 +194,27 @@ def _newton(r: FloatArray, z: FloatArray, lb: FloatArray, eps: float, tol: float
     return x, th, max_iter, False
 
 
+def _temper_to_bound(x: float, th: FloatArray, r: FloatArray, z: FloatArray,
+                     lb: FloatArray, eps: float) -> float:
+    """Smallest standardised temperature ``x' >= x`` with ``KL(p(x', theta) || q) <= eps``.
+
+    The solve stops at ``|epsilon - KL| <= tol``, so the KL may exceed epsilon by up to
+    tol. With theta fixed, ``dKL / dlog x = -Var_p(u)`` (u = advantage / x) < 0: Newton
+    steps in ``log x`` (each 0.1% longer) raise x until the bound holds. The change of x
+    is of the order of the excess, and so is the change of the feature match.
+    """
+    adv = r - z @ th
+    for _ in range(8):
+        u = adv / x
+        _, p = log_normalise(lb + u)
+        excess = sample_kl(p, lb) - eps
+        var = float(p @ (u - p @ u) ** 2)
+        if excess <= 0.0 or not var > 0.0:
+            break
+        x *= float(np.exp(1.001 * excess / var)) * (1.0 + 4.0 * np.finfo(float).eps)
+    return x
+
+
 def contextual_reps_dual(
     eta: float, theta: Any, returns: Any, features: Any, epsilon: float,
     importance_weights: Any = None,
@@ -320,6 +342,7 @@ def solve_contextual_reps(
             return result(0.0, (tmap @ lim.theta) * scale, p, float(p[used] @ r[used]),
                           float(np.max(np.abs(p[used] @ z))), its, "bound_mixed")
         its += evals
+    x = _temper_to_bound(x, th_z, r_std, z, lbu, eps)
     _g_std, grad, _, p_used = _terms(x, th_z, r_std, z, lbu, eps)
     gnorm = float(np.max(np.abs(grad)))
     if not gnorm <= np.sqrt(tol):

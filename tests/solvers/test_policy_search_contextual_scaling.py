@@ -86,3 +86,20 @@ def test_lp_limit_survives_a_numerically_infeasible_lp(seed: int) -> None:
     assert np.isfinite(lim.kl) and lim.theta.shape == (z.shape[1],)
     # the kept (leading) directions are matched
     assert np.abs(lim.weights @ z[:, :3]).max() < 1e-8
+
+
+@pytest.mark.parametrize("solver", ["numeric", "casadi"])
+def test_optimal_results_satisfy_the_kl_bound_exactly(solver: str) -> None:
+    # QA: "optimal" results exceeded epsilon by up to 9.6e-10 (relative 1.6e-7 at 0.004)
+    n_optimal = 0
+    for seed in range(8 if solver == "numeric" else 3):
+        r, s = _batch(seed, 2)
+        for eps in (0.004, 0.05, 0.5):
+            res = solve_contextual_reps(r, s, eps, solver=solver)
+            assert res.sample_kl <= eps
+            if res.status == "optimal":
+                n_optimal += 1
+                assert res.sample_kl == pytest.approx(eps, abs=1e-9)
+                err = np.abs(res.weighted_feature_mean - res.feature_mean).max()
+                assert err <= 1e-8 * np.abs(res.features).max()
+    assert n_optimal >= 6

@@ -12,8 +12,10 @@ import pytest
 from promplan.errors import InvalidInputError
 from promplan.solvers.policy_search import (
     ContextualPolicySearchOptimizer,
+    ContextualUpdateRecord,
     EntropyCollapseError,
     GaussianUpdate,
+    LinearGaussianPolicy,
     PolicySearchOptimizer,
     UpdateRecord,
     kl_bounded_update,
@@ -129,6 +131,9 @@ def test_contextual_raised_collapse_keeps_the_policy() -> None:
     assert copt.policy is policy and copt.history == () and not copt.collapsed
     assert info.value.record.collapsed
     assert info.value.update.cov.shape == (2, 2)
+    # docs/policy_search.md: the contextual optimizer's rejected step is a policy
+    assert isinstance(info.value.update, LinearGaussianPolicy)
+    assert isinstance(info.value.record, ContextualUpdateRecord)
 
 
 def test_warned_collapse_still_applies_the_step() -> None:
