@@ -2,7 +2,7 @@
 
 The primal of contextual REPS (math.md, "Policy search by re-weighting") over the used
 samples, in standardised returns ``r (N,)`` and centred, whitened features ``Z (N, k)``
-(``sum_i q_i z_i = 0``, see ``contextual_reps._whiten``) is
+(``sum_i q_i z_i = 0``, see ``contextual_features.whiten_features``) is
 
     max_p  sum_i p_i r_i   s.t.  KL(p || q) <= epsilon,  sum_i p_i z_i = 0,  p in the simplex.
 
@@ -240,5 +240,9 @@ def mix_to_bound(p0: FloatArray, lb: FloatArray, eps: float) -> tuple[FloatArray
     q = np.exp(lb)
     t = brentq(lambda t: sample_kl((1.0 - t) * p0 + t * q, lb) - eps, 0.0, 1.0,
                xtol=1e-15, maxiter=200)
-    t = min(1.0, t * (1.0 + 1e-12) + 1e-15)         # on the feasible side of the root
-    return (1.0 - t) * p0 + t * q, t
+    p = (1.0 - t) * p0 + t * q
+    step = 1e-15
+    while sample_kl(p, lb) > eps and t < 1.0:        # on the feasible side of the root
+        t, step = min(1.0, t + step), 2.0 * step
+        p = (1.0 - t) * p0 + t * q
+    return p, t

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from promplan.solvers.policy_search import quadratic_features, solve_contextual_reps
-from promplan.solvers.policy_search.contextual_limit import greedy_limit
+from promplan.solvers.policy_search.contextual_limit import greedy_limit, mix_to_bound
 
 
 def _batch(seed: int, n_s: int) -> tuple[np.ndarray, np.ndarray]:
@@ -103,3 +103,16 @@ def test_optimal_results_satisfy_the_kl_bound_exactly(solver: str) -> None:
                 err = np.abs(res.weighted_feature_mean - res.feature_mean).max()
                 assert err <= 1e-8 * np.abs(res.features).max()
     assert n_optimal >= 6
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_mixing_to_the_bound_is_on_its_feasible_side(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    lb = np.log(rng.dirichlet(np.ones(20)))
+    p0 = np.zeros(20)
+    p0[rng.choice(20, 3, replace=False)] = rng.dirichlet(np.ones(3))
+    eps = float(rng.uniform(0.01, 1.0))
+    p, t = mix_to_bound(p0, lb, eps)
+    np.testing.assert_allclose(p, (1 - t) * p0 + t * np.exp(lb), rtol=0, atol=1e-15)
+    kl = float(np.sum(p * (np.log(p) - lb)))
+    assert kl <= eps and kl == pytest.approx(eps, abs=1e-9) and 0 < t < 1
