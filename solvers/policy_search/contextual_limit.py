@@ -56,29 +56,29 @@ class GreedyLimit(NamedTuple):
     feature_error: float
 
 
-def _i_projection(w: FloatArray, lq: FloatArray, tol: float, max_iter: int
-                  ) -> FloatArray | None:
-    """``argmin KL(p || q)`` s.t. ``sum p w = 0`` by Newton on ``log sum q exp(w lam)``.
+def _newton_logsumexp(w: FloatArray, lq: FloatArray, lam: FloatArray, tol: float,
+                      max_iter: int, rcond: float) -> tuple[FloatArray, FloatArray, float]:
+    """Minimise the convex ``f(lam) = log sum exp(lq + w lam)`` by damped Newton.
 
-    ``w (n, k)``, ``lq (n,)`` unnormalised log q. None if it does not converge (0 on the
-    boundary of the hull of w: the minimiser escapes to infinity).
+    ``w (n, k)``, ``lq (n,)``, start ``lam (k,)``. Gradient ``p^T w``, Hessian
+    ``Cov_p(w)`` (p the softmax). Returns ``(lam, p, max|p^T w|)`` at the first point with
+    gradient <= tol, after ``max_iter`` steps, or when no step is accepted.
 
-    Near the solution the decrease of the convex objective ``f`` a step promises (the
-    Newton decrement ``-grad^T step``) falls below the round-off of ``f`` and the Armijo
-    test can no longer measure it: a step is then accepted when it reduces the gradient
-    (the feature residual, computed without cancellation against ``f``), so Newton's
+    Near the solution the decrease a step promises (the Newton decrement
+    ``-grad^T step``) falls below the round-off of ``f`` and the Armijo test can no
+    longer measure it: a step is then accepted when it reduces the gradient (the
+    feature residual, computed without cancellation against ``f``), so Newton's
     quadratic convergence carries the residual to ``tol``.
     """
-    lam = np.zeros(w.shape[1])
-    f, p = log_normalise(lq)
+    f, p = log_normalise(lq + w @ lam)
     grad = p @ w
+    gmax = float(np.max(np.abs(grad), initial=0.0))
     for _ in range(max_iter):
-        gmax = float(np.max(np.abs(grad), initial=0.0))
         if gmax <= tol:
-            return p
+            break
         cen = w - grad
         hess = (cen * p[:, None]).T @ cen
-        step = -np.linalg.lstsq(hess, grad, rcond=1e-12)[0]
+        step = -np.linalg.lstsq(hess, grad, rcond=rcond)[0]
         if not grad @ step < 0:
             step = -grad
         unmeasurable = -float(grad @ step) <= ROUNDOFF * max(1.0, abs(f))
@@ -86,15 +86,26 @@ def _i_projection(w: FloatArray, lq: FloatArray, tol: float, max_iter: int
         while True:
             f_new, p_new = log_normalise(lq + w @ (lam + t * step))
             grad_new = p_new @ w
-            if f_new <= f + 1e-4 * t * float(grad @ step):
+            g_new = float(np.max(np.abs(grad_new), initial=0.0))
+            if f_new <= f + 1e-4 * t * float(grad @ step) or (unmeasurable and g_new < gmax):
                 break
-            if unmeasurable and np.max(np.abs(grad_new), initial=0.0) < gmax:
-                break
-            if t < 1e-10:
-                return p if gmax <= np.sqrt(tol) else None    # as contextual_reps
+            if t < 1e-12:
+                return lam, p, gmax
             t *= 0.5
-        lam, f, p, grad = lam + t * step, f_new, p_new, grad_new
-    return None
+        lam, f, p, grad, gmax = lam + t * step, f_new, p_new, grad_new, g_new
+    return lam, p, gmax
+
+
+def _i_projection(w: FloatArray, lq: FloatArray, tol: float, max_iter: int
+                  ) -> FloatArray | None:
+    """``argmin KL(p || q)`` s.t. ``sum p w = 0`` by Newton on ``log sum q exp(w lam)``.
+
+    ``w (n, k)``, ``lq (n,)`` unnormalised log q. None if it does not converge (0 on the
+    boundary of the hull of w: the minimiser escapes to infinity); a residual at most
+    ``sqrt(tol)`` is accepted when no step reduces it further (as ``contextual_reps``).
+    """
+    _, p, gmax = _newton_logsumexp(w, lq, np.zeros(w.shape[1]), tol, max_iter, 1e-12)
+    return p if gmax <= np.sqrt(tol) else None
 
 
 def _polish_vertex(x: FloatArray, z: FloatArray) -> FloatArray:
@@ -163,35 +174,16 @@ def _feature_lp(r: FloatArray, z: FloatArray) -> Any:
 
 def _inner_theta(x: float, th: FloatArray, r: FloatArray, z: FloatArray, lb: FloatArray,
                  tol: float, max_iter: int) -> tuple[FloatArray, FloatArray]:
-    """``argmin_theta x log sum q exp((r - Z theta) / x)`` (strictly convex) by Newton."""
-    def value(t: FloatArray) -> tuple[float, FloatArray]:
-        lz, p = log_normalise(lb + (r - z @ t) / x)
-        return x * lz, p
+    """``argmin_theta x log sum q exp((r - Z theta) / x)`` (strictly convex) by Newton.
 
-    f, p = value(th)
-    for _ in range(max_iter):
-        grad = -(p @ z)
-        if np.max(np.abs(grad), initial=0.0) <= tol:
-            return th, p
-        cen = z + grad
-        hess = (cen * p[:, None]).T @ cen / x
-        step = -np.linalg.lstsq(hess, grad, rcond=1e-14)[0]
-        if not grad @ step < 0:
-            step = -grad
-        t = 1.0
-        while True:
-            f_new, p_new = value(th + t * step)
-            if f_new <= f + 1e-4 * t * float(grad @ step) or t < 1e-12:
-                break
-            t *= 0.5
-        th, f, p = th + t * step, f_new, p_new
-        if t < 1e-12:
-            break
-    if np.max(np.abs(p @ z), initial=0.0) <= np.sqrt(tol):
-        return th, p
-    raise ConvergenceError(f"contextual REPS: feature constraint {np.max(np.abs(p @ z)):.3g}"
-                           f" > {tol:g} at eta = {x:.3g}", max_iter,
-                           float(np.max(np.abs(p @ z))))
+    In ``lam = -theta / x`` this is :func:`_newton_logsumexp` on ``lq = lb + r / x``,
+    ``w = Z`` (the same iterates: Newton's method is affine invariant).
+    """
+    lam, p, gmax = _newton_logsumexp(z, lb + r / x, -th / x, tol, max_iter, 1e-14)
+    if gmax <= np.sqrt(tol):
+        return -x * lam, p
+    raise ConvergenceError(f"contextual REPS: feature constraint {gmax:.3g} > {tol:g} at "
+                           f"eta = {x:.3g}", max_iter, gmax)
 
 
 def solve_nested(r: FloatArray, z: FloatArray, lb: FloatArray, eps: float, tol: float,
