@@ -99,9 +99,10 @@ def work_features(contexts: Any, features: Features, n: int) -> WorkFeatures:
             fmap = linear_features if kind == "linear" else quadratic_features
             s = as_array("contexts", contexts, (n, None))
             c = power_of_two_scale(s)
-            phi = fmap(s)
-            work = fmap(s / c)               # exact: c are powers of two
-            unit = fmap(c[None, :])[0]
+            both = fmap(np.vstack([s / c, c]))     # exact: c are powers of two
+            work, unit = both[:-1], both[-1]
+            with np.errstate(over="ignore", under="ignore"):
+                phi = work * unit                  # = fmap(s), inf beyond the float range
     d = power_of_two_scale(work)
     with np.errstate(over="ignore", under="ignore"):
         unit = unit * d

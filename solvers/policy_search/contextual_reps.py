@@ -342,8 +342,10 @@ def solve_contextual_reps(
             return result(0.0, (tmap @ lim.theta) * scale, p, float(p[used] @ r[used]),
                           float(np.max(np.abs(p[used] @ z))), its, "bound_mixed")
         its += evals
-    x = _temper_to_bound(x, th_z, r_std, z, lbu, eps)
     _g_std, grad, _, p_used = _terms(x, th_z, r_std, z, lbu, eps)
+    if sample_kl(p_used, lbu) > eps:
+        x = _temper_to_bound(x, th_z, r_std, z, lbu, eps)
+        _g_std, grad, _, p_used = _terms(x, th_z, r_std, z, lbu, eps)
     gnorm = float(np.max(np.abs(grad)))
     if not gnorm <= np.sqrt(tol):
         raise ConvergenceError(f"contextual REPS dual: gradient {gnorm:.3g} > {tol:g} after "
