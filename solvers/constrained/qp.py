@@ -32,11 +32,19 @@ import scipy.sparse as sp
 from promplan.errors import SolverError
 from promplan.validation import FloatArray
 
-__all__ = ["FIXED_VIOLATED", "QPOptions", "WhitenedQP", "WhitenedSolution",
+__all__ = ["FIXED_VIOLATED", "MAX_WHITENED_NORM", "QPOptions", "WhitenedQP", "WhitenedSolution",
            "solve_whitened_qp"]
 
 FIXED_VIOLATED = "constraints violated where the distribution has no variance"
 """Message of a :class:`WhitenedSolution` infeasible because a fixed row is violated."""
+
+
+MAX_WHITENED_NORM = 1e6
+"""A QP whose least-norm point is farther than this (whitened units: standard
+deviations of the conditioned prior) is reported infeasible by the LDP backend: such a
+point is no plan, and the conflict certificate's box counts the same sets infeasible
+(nearly parallel rows, e.g. velocity limits between two close via-points, meet only
+there)."""
 
 
 class QPOptions(NamedTuple):
@@ -154,7 +162,12 @@ def _solve_subproblem(qp: WhitenedQP, rows: np.ndarray, z0: FloatArray,
     C, lo, hi = qp.C[rows], qp.lo[rows], qp.hi[rows]
     eq = lo == hi
     if options.solver == "ldp":
-        return _solve_ldp(C, lo, hi, box, n)
+        status, z, msg = _solve_ldp(C, lo, hi, box, n)
+        if status != "solved" or _subproblem_violation(qp, rows, z, box) <= options.tolerance:
+            return status, z, msg
+        # Still inaccurate (every row of the subproblem is checked, the working ones
+        # included): the interior-point backend on the same rows.
+        options = options._replace(solver="clarabel")
     from qpsolvers import Problem, solve_problem
 
     up = ~eq & np.isfinite(hi)
@@ -194,6 +207,16 @@ def _solve_subproblem(qp: WhitenedQP, rows: np.ndarray, z0: FloatArray,
     return "solver_failed", z0, text or "no solution"
 
 
+def _subproblem_violation(qp: WhitenedQP, rows: np.ndarray, z: FloatArray,
+                          box: tuple[FloatArray, FloatArray] | None) -> float:
+    """Largest violation of the subproblem's rows [their units] and box at z."""
+    viol = float(qp.violation(z)[rows].max(initial=0.0))
+    if box is not None:
+        viol = max(viol, float(np.max(box[0] - z, initial=0.0)),
+                   float(np.max(z - box[1], initial=0.0)))
+    return viol
+
+
 def _refined(qp: WhitenedQP, rows: np.ndarray, x: FloatArray,
              box: tuple[FloatArray, FloatArray] | None, options: QPOptions,
              text: str) -> tuple[str, FloatArray, str]:
@@ -218,17 +241,10 @@ def _refined(qp: WhitenedQP, rows: np.ndarray, x: FloatArray,
     return "solver_failed", x, text or msg
 
 
-def _solve_ldp(C: FloatArray, lo: FloatArray, hi: FloatArray,
-               box: tuple[FloatArray, FloatArray] | None, n: int) -> tuple[str, FloatArray, str]:
-    """Least-distance programming by NNLS (Lawson and Hanson, ch. 23), exact and dense.
-
-    ``min |z| s.t. G z >= g`` is solved by ``u = argmin_{u >= 0} |E u - f|`` with
-    ``E = [G^T; g^T]``, ``f = e_{n+1}``; the residual ``r = E u - f`` gives
-    ``z = -r[:n] / r[n]``, and ``r = 0`` means infeasible (then u is a Farkas
-    certificate).
-    """
-    from scipy.optimize import nnls
-
+def _ldp_rows(C: FloatArray, lo: FloatArray, hi: FloatArray,
+              box: tuple[FloatArray, FloatArray] | None,
+              n: int) -> tuple[FloatArray, FloatArray]:
+    """The one-sided rows ``G z >= g`` of ``lo <= C z <= hi`` and the finite box bounds."""
     up = np.isfinite(hi)
     dn = np.isfinite(lo)
     G = [-C[up], C[dn]]
@@ -238,11 +254,40 @@ def _solve_ldp(C: FloatArray, lo: FloatArray, hi: FloatArray,
         below, above = np.isfinite(box[0]), np.isfinite(box[1])
         G += [eye[below], -eye[above]]
         g += [box[0][below], -box[1][above]]
-    Gm = np.vstack(G)
-    gv = np.concatenate(g)
+    return np.vstack(G), np.concatenate(g)
+
+
+def _ldp_violation(G: FloatArray, g: FloatArray, z: FloatArray) -> float:
+    """Largest violation ``max(g - G z)`` of the one-sided rows (0 when all hold)."""
+    return float(np.max(g - G @ z, initial=0.0))
+
+
+def _solve_ldp(C: FloatArray, lo: FloatArray, hi: FloatArray,
+               box: tuple[FloatArray, FloatArray] | None, n: int) -> tuple[str, FloatArray, str]:
+    """Least-distance programming by NNLS (Lawson and Hanson, ch. 23), exact and dense.
+
+    ``min |z| s.t. G z >= g`` is solved by ``u = argmin_{u >= 0} |E u - f|`` with
+    ``E = [G^T; g^T / s]``, ``f = e_{n+1}``; the residual ``r = E u - f`` gives
+    ``z = -s r[:n] / r[n]``, and ``r = 0`` means infeasible (then u is a Farkas
+    certificate). ``|r|^2 = 1 / (1 + |z / s|^2)``: without the scale ``s`` (the
+    largest ``g_i / |G_i|``, a lower bound on ``|z|``) a far solution has a residual of
+    round-off size and ``-r[:n] / r[n]`` loses its accuracy (QA: ``|z| = 1.5e4``
+    violated its active rows by 1.8e-6; an elastic QP with ``|z| = 8e3`` was called
+    infeasible). A solution beyond ``MAX_WHITENED_NORM`` standard deviations counts as
+    infeasible, explicitly (before the scaling, the test ``r[n] >= -1e-12`` did the
+    same implicitly: ``-r[n] = 1 / (1 + |z|^2)``). The point is then made exact on its
+    active set (NNLS's positive multipliers): the least-norm solution of those rows as
+    equalities, kept when it violates no row more.
+    """
+    from scipy.optimize import nnls
+
+    Gm, gv = _ldp_rows(C, lo, hi, box, n)
     if Gm.shape[0] == 0:
         return "solved", np.zeros(n), ""
-    E = np.vstack([Gm.T, gv[None, :]])
+    norms = np.sqrt(np.einsum("ij,ij->i", Gm, Gm))
+    ratio = np.divide(gv, norms, out=np.zeros_like(gv), where=norms > 0)
+    s = max(1.0, float(ratio.max(initial=0.0)))
+    E = np.vstack([Gm.T, gv[None, :] / s])
     f = np.zeros(n + 1)
     f[n] = 1.0
     try:
@@ -252,7 +297,17 @@ def _solve_ldp(C: FloatArray, lo: FloatArray, hi: FloatArray,
     r = E @ u - f
     if rnorm <= 1e-10 or r[n] >= -1e-12:
         return "infeasible", np.zeros(n), "primal infeasible (LDP residual 0)"
-    return "solved", -r[:n] / r[n], ""
+    z = -s * r[:n] / r[n]
+    if float(np.linalg.norm(z)) > MAX_WHITENED_NORM:
+        return "infeasible", np.zeros(n), (
+            f"primal infeasible within |z| <= {MAX_WHITENED_NORM:.0e} (LDP)")
+    active = u > 0
+    if active.any():
+        GA, gA = Gm[active], gv[active]
+        zp, *_ = np.linalg.lstsq(GA, gA, rcond=1e-12)
+        if _ldp_violation(Gm, gv, zp) <= _ldp_violation(Gm, gv, z):
+            z = zp
+    return "solved", z, ""
 
 
 def _polish(qp: WhitenedQP, z: FloatArray, active: np.ndarray,

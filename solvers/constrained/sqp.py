@@ -23,8 +23,13 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from promplan.deadline import Deadline, check_deadline
+from promplan.errors import SolverError
 from promplan.solvers.constrained.infeasibility import find_conflicts
-from promplan.solvers.constrained.problem import ConstrainedProblem, ConstraintBlock
+from promplan.solvers.constrained.problem import (
+    ConstrainedProblem,
+    ConstraintBlock,
+    Linearization,
+)
 from promplan.solvers.constrained.qp import (
     FIXED_VIOLATED,
     QPOptions,
@@ -34,7 +39,7 @@ from promplan.solvers.constrained.qp import (
 from promplan.solvers.constrained.result import Conflict, Residuals, WarmStart
 from promplan.validation import FloatArray, freeze
 
-__all__ = ["RESTORATION_WEIGHT", "SQPOptions", "SolveOutcome", "elastic_qp",
+__all__ = ["RESTORATION_WEIGHT", "SQPOptions", "SolveOutcome", "checked_rows", "elastic_qp",
            "evaluate_residuals", "solve_constrained_problem", "violation_sum_squares",
            "whiten_blocks"]
 
@@ -50,7 +55,8 @@ class SQPOptions(NamedTuple):
         linearly where the multipliers are large (a task-space via-point far from the
         prior: 70 to 100 iterations of about 1 ms; obstacles on the path: 10 to 40).
     step_tolerance : float
-        Stop when ``|z_{k+1} - z_k| <= step_tolerance (1 + |z_k|)``.
+        Stop when ``|z_{k+1} - z_k| <= step_tolerance (1 + |z_k|)`` and the objective
+        changes by at most ``0.01 step_tolerance (1 + |z_k|^2)``.
     feasibility_tolerance : float
         Allowed violation of a true constraint [its units: rad, m].
     trust_radius : float
@@ -125,6 +131,41 @@ def whiten_blocks(mean: FloatArray, L: FloatArray, blocks: Sequence[ConstraintBl
                                 fixed=conditioned)
 
 
+def checked_rows(nl: Any, lin: Linearization, method: str) -> Linearization:
+    """``lin`` (what ``nl.<method>(v)`` returned), refused when not finite.
+
+    A NaN value or a non-finite Jacobian entry would be dropped by the comparisons of
+    the violation (``max(0, nan)`` is 0: QA had a constraint evaluating to NaN reported
+    "solved") or poison the QP.
+
+    Raises
+    ------
+    SolverError
+        Naming the constraint, the method, the row's phase and item.
+    """
+    values = np.asarray(lin.values, dtype=float)
+    jac = np.asarray(lin.jacobian, dtype=float)
+    bad = np.isnan(values)
+    if jac.shape[:1] == values.shape:
+        bad |= ~np.isfinite(jac).all(axis=tuple(range(1, jac.ndim)))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        phase = np.asarray(lin.phase)
+        item = np.asarray(lin.item)
+        where = (f" at phase {float(phase[i]):.6g}, item {int(item[i])}"
+                 if phase.shape == values.shape and item.shape == values.shape else "")
+        raise SolverError(
+            f"constraint {getattr(nl, 'name', type(nl).__name__)!r}: {method} returned a "
+            f"non-finite value or Jacobian in {int(bad.sum())} of {values.size} rows"
+            f"{where} (value {float(values[i])!r}); expected finite distances and gradients")
+    return lin
+
+
+def _evaluate(nl: Any, v: FloatArray) -> Linearization:
+    """``nl.evaluate(v)``, checked (:func:`checked_rows`)."""
+    return checked_rows(nl, nl.evaluate(v), "evaluate")
+
+
 def _nonlinear_blocks(problem: ConstrainedProblem, v: FloatArray,
                       evaluate: bool, exact: bool = True) -> list[ConstraintBlock]:
     """Linearised rows of the nonlinear constraints at v.
@@ -141,10 +182,12 @@ def _nonlinear_blocks(problem: ConstrainedProblem, v: FloatArray,
     tight = problem.kappa > 0 and exact
     for nl in problem.nonlinear:
         if tight and nl.chance and not evaluate and hasattr(nl, "linearize_tightened"):
-            lin = nl.linearize_tightened(v, problem.tightening_factor, problem.kappa)
+            lin = checked_rows(nl, nl.linearize_tightened(v, problem.tightening_factor,
+                                                           problem.kappa),
+                               "linearize_tightened")
             out.append(lin.block(nl.name, v, False))
             continue
-        lin = nl.evaluate(v) if evaluate else nl.linearize(v)
+        lin = _evaluate(nl, v) if evaluate else checked_rows(nl, nl.linearize(v), "linearize")
         out.append(lin.block(nl.name, v, nl.chance))
     return out
 
@@ -162,7 +205,7 @@ def evaluate_residuals(problem: ConstrainedProblem, z: FloatArray,
     clearance = 0.0
     min_clear = float("inf")
     for nl in problem.nonlinear:
-        e = nl.evaluate(v)
+        e = _evaluate(nl, v)
         if e.values.size == 0:
             continue
         if e.equality:
@@ -262,7 +305,7 @@ def _violated_pinned_rows(problem: ConstrainedProblem, v: FloatArray,
     for nl in problem.nonlinear:
         if not hasattr(nl, "pinned_rows"):
             continue
-        e = nl.evaluate(v)
+        e = _evaluate(nl, v)
         pinned = np.asarray(nl.pinned_rows(problem.factor), bool)
         if pinned.shape != e.values.shape:
             continue
@@ -273,8 +316,24 @@ def _violated_pinned_rows(problem: ConstrainedProblem, v: FloatArray,
     return tuple(out)
 
 
+def _converged(z_old: FloatArray, z_new: FloatArray, step_tolerance: float) -> bool:
+    """The SQP's stopping test on a step from ``z_old`` to ``z_new``.
+
+    The step is small, ``|dz| <= step_tolerance (1 + |z|)``, *and* so is the change of
+    the objective, ``| |z_new|^2 - |z_old|^2 | <= 0.01 step_tolerance (1 + |z_old|^2)``:
+    the step test alone is relative to ``|z|``, which far from the optimum counts
+    steps that still lower the objective by 10^6 as converged (QA: steps of 8.6 at
+    ``|z| = 7.5e4``, "solved" at 5.6e9 where the optimum is 8846).
+    """
+    dz = float(np.linalg.norm(z_new - z_old))
+    old = float(z_old @ z_old)
+    return (dz <= step_tolerance * (1.0 + np.sqrt(old))
+            and abs(float(z_new @ z_new) - old) <= 0.01 * step_tolerance * (1.0 + old))
+
+
 def _violation(res: Residuals) -> float:
-    return max(res.equality, res.inequality, res.clearance)
+    """The largest violation (NaN propagates: it never passes a ``<= tol`` test)."""
+    return float(np.max([res.equality, res.inequality, res.clearance]))
 
 
 def violation_sum_squares(problem: ConstrainedProblem, z: FloatArray,
@@ -286,7 +345,7 @@ def violation_sum_squares(problem: ConstrainedProblem, z: FloatArray,
     v = problem.params_from_whitened(z)
     T = problem.tightening_factor
     for nl in problem.nonlinear:
-        e = nl.evaluate(v)
+        e = _evaluate(nl, v)
         if e.values.size == 0:
             continue
         if e.equality:
@@ -474,12 +533,26 @@ def solve_constrained_problem(
                                                         exact, decided)
                 qp_solves += solves
             if linear_feasible and side_z is not None:
-                # The chosen side's least-norm plan (outside the tangent half-spaces).
-                sol = sol._replace(status="solved", z=side_z, working=working)
+                # Towards the chosen side's least-norm plan (outside the tangent
+                # half-spaces), within the trust region: that plan comes from one
+                # linearisation without trust region and can be very far (QA: a step of
+                # 7.5e4 to |z|^2 = 5.6e9 where the optimum is 8846). Judged as a
+                # restoration step (the violation must fall), re-linearised after.
+                direction = side_z - z
+                reach = float(np.abs(direction).max(initial=0.0))
+                if reach > radius:
+                    direction = direction * (radius / reach)
+                sol = sol._replace(status="solved", z=z + direction, working=working)
+                restoring = True
             elif linear_feasible:
                 eqp, x0, ebox = elastic_qp(qp, z, radius)
                 rsol = solve_whitened_qp(eqp, z0=x0, box=ebox, options=qp_opts)
                 qp_solves += rsol.rounds
+                if rsol.status != "solved" and qp_opts.solver != "clarabel":
+                    # Feasible by construction (at x0): a failure is the backend's.
+                    rsol = solve_whitened_qp(eqp, z0=x0, box=ebox,
+                                             options=qp_opts._replace(solver="clarabel"))
+                    qp_solves += rsol.rounds
                 if rsol.status != "solved":
                     status, message = "not_converged", (
                         "the linearised constraints are infeasible in the trust region and "
@@ -528,8 +601,7 @@ def solve_constrained_problem(
                 "reduced from this plan (the linearised constraints have no solution near "
                 "it); the nonlinear constraints may be unsatisfiable")
             break
-        if (not restoring
-                and np.linalg.norm(step) <= options.step_tolerance * (1 + np.linalg.norm(z))
+        if (not restoring and _converged(z, sol.z, options.step_tolerance)
                 and viol_old <= tol):
             # The QP at z returns z: a KKT point of the linearisation that already holds
             # the true constraints (typical for a warm start); no new evaluation needed.
@@ -580,8 +652,7 @@ def solve_constrained_problem(
                 best = (obj, z.copy())
         if restoring:
             continue
-        small_step = (np.linalg.norm(z - z_prev)
-                      <= options.step_tolerance * (1 + np.linalg.norm(z_prev)))
+        small_step = _converged(z_prev, z, options.step_tolerance)
         # Rows of tiny variance (an exactly conditioned task via-point) leave round-off
         # steps that do not change the objective: stop on a stalled objective as well.
         stalled = abs(float(z @ z - z_prev @ z_prev)) <= 1e-9 * (1 + float(z_prev @ z_prev))

@@ -1,0 +1,139 @@
+"""Second QA pass on the constrained SQP: far side-choice steps and the stopping test,
+LDP accuracy far from the mean, restoration QPs never infeasible, NaN constraint
+values, restoration progress, conflicts with self-collision."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from promplan.errors import SolverError
+from promplan.geometry.robot import load_robot
+from promplan.solvers.constrained import (
+    ConstrainedProblem,
+    JointLimits,
+    Linearization,
+    PointClearance,
+    QPOptions,
+    SQPOptions,
+    condition_constrained,
+)
+from promplan.solvers.constrained.conditioning import phase_grid
+from promplan.solvers.constrained.ipopt import solve_ipopt
+from promplan.solvers.constrained.limits import limit_blocks
+from promplan.solvers.constrained.problem import whitening_factor
+from promplan.solvers.constrained.qp import WhitenedQP, solve_whitened_qp
+from promplan.solvers.constrained.scenarios import frank_2d, point_demos, reaching_demos
+from promplan.solvers.constrained.sqp import elastic_qp
+from promplan.solvers.constrained.viapoints import via_point_blocks
+from promplan.solvers.promp import Observation, fit_promp
+
+
+def _far_qp(seed: int, distance: float, n: int = 30, m: int = 80) -> tuple[WhitenedQP, np.ndarray]:
+    """Rows through a point ``distance`` from the origin, a band around it, and a box."""
+    rng = np.random.default_rng(seed)
+    centre = rng.standard_normal(n)
+    centre *= distance / np.linalg.norm(centre)
+    C = rng.standard_normal((m, n))
+    r = C @ centre
+    lo = r - rng.uniform(0.0, 1.0, m)
+    hi = r + rng.uniform(0.0, 1.0, m)
+    lo[m // 2:] = -np.inf
+    return WhitenedQP.from_rows(C, lo, hi), centre
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_ldp_is_exact_far_from_the_origin(seed: int) -> None:
+    # The LDP's z = -r[:n] / r[n] loses its accuracy as |z| grows; the result must hold
+    # every row (the working ones included) to the tolerance, as clarabel's does.
+    qp, centre = _far_qp(seed, 2e4)
+    box = (centre - 3.0, centre + 3.0)
+    ldp = solve_whitened_qp(qp, z0=centre, box=box)
+    ref = solve_whitened_qp(qp, z0=centre, box=box, options=QPOptions(solver="clarabel"))
+    assert ldp.status == ref.status == "solved"
+    assert qp.violation(ldp.z).max() <= 1e-9
+    assert np.all(ldp.z >= box[0] - 1e-9) and np.all(ldp.z <= box[1] + 1e-9)
+    np.testing.assert_allclose(ldp.z @ ldp.z, ref.z @ ref.z, rtol=1e-9)
+
+
+def test_linear_request_far_from_the_mean_is_solved_by_ldp() -> None:
+    # QA: a 7-DoF prior, a start via-point far from it, the robot's joint limits: LDP
+    # was not_converged (1.8e-6 past a limit) where clarabel and OSQP solved.
+    robot = load_robot("arm7")
+    promp = fit_promp(reaching_demos(n_steps=60), 10, duration=3.0).promp
+    start = Observation(0.0, [0.40380271, -0.36568227, 0.07959219, -1.89410856, 0.4372654,
+                              1.78784763, 0.54051083])
+    out = {}
+    for solver in ("ldp", "clarabel"):
+        out[solver] = condition_constrained(
+            promp, via_points=[start], limits=JointLimits.from_robot(robot), steps=60,
+            options=SQPOptions(qp=QPOptions(solver=solver)))
+    assert out["ldp"].status == out["clarabel"].status == "solved"
+    assert out["ldp"].residuals.inequality <= 1e-9
+    np.testing.assert_allclose(out["ldp"].objective, out["clarabel"].objective, rtol=1e-9)
+
+
+def test_restoration_qp_far_from_the_origin_is_never_infeasible() -> None:
+    # The elastic QP is feasible at its start (z, t0) by construction; far from the
+    # origin the LDP's residual test called it "primal infeasible (LDP residual 0)".
+    qp, centre = _far_qp(3, 8e3)
+    z = centre + 5.0 * np.sign(np.random.default_rng(4).standard_normal(centre.size))
+    assert qp.violation(z).max() > 1e-3
+    eqp, x0, box = elastic_qp(qp, z, radius=1.0)
+    assert eqp.violation(x0).max() <= 1e-9
+    sol = solve_whitened_qp(eqp, z0=x0, box=box, options=QPOptions(tolerance=1e-6))
+    assert sol.status == "solved"
+    assert eqp.violation(sol.z).max() <= 1e-6
+    assert sol.z @ sol.z <= x0 @ x0 + 1e-6 * (x0 @ x0)
+
+
+@pytest.fixture(scope="module")
+def side_case() -> tuple:
+    """QA's 2-D case (seed 53, alpha 0.1): the side choice's unboxed least-norm plan
+    was taken as the step (|z|^2 = 5.6e9) and the stopping test, relative to |z|,
+    called steps that still lowered the objective by 1e6 converged."""
+    prior = fit_promp(point_demos(30, 101, seed=53), 8).promp
+    ph = np.linspace(0, 1, 51)
+    clear = PointClearance(prior, [[1.7959378806334505, 0.011110881375543766]],
+                           [0.31943004927317387], ph, d_safe=0.05)
+    vps = [Observation(0.85, [2.590157257294847, -0.0732966213722859])]
+    lims = JointLimits([-np.inf, -0.6705719106882444], [np.inf, 0.6538861181501749])
+    return prior, clear, vps, lims
+
+
+def test_side_choice_result_is_a_local_optimum(side_case: tuple) -> None:
+    prior, clear, vps, lims = side_case
+    r = condition_constrained(prior, via_points=vps, limits=lims, clearance=clear,
+                              alpha=0.1, steps=51)
+    assert r.status == "solved"
+    cond = prior.condition(vps).promp
+    phase = np.union1d(phase_grid(51), [0.85])
+    blocks = (*via_point_blocks(prior, vps), *limit_blocks(prior, lims.validated(2), phase))
+    L = whitening_factor(cond.cov, reference=float(np.linalg.eigvalsh(prior.cov)[-1]))
+    prob = ConstrainedProblem(np.array(cond.mean), L, blocks, (clear,),
+                              kappa=float(norm.ppf(0.9)))
+    # IPOPT started at the returned plan stays there (was: 5.6e9 -> 12018.5).
+    ip = solve_ipopt(prob, z0=np.array(r.warm_start.z))
+    assert ip.status == "solved"
+    np.testing.assert_allclose(r.objective, float(ip.z @ ip.z), rtol=1e-5)
+    assert r.objective < 2e4  # IPOPT cold: 8846.2; the other side: 10026.2
+
+
+def test_nan_constraint_value_is_a_solver_error() -> None:
+    # Python's max / min dropped NaN: a constraint evaluating to NaN was "solved".
+    s = frank_2d(1)
+    M = s.promp.mean.shape[0]
+
+    class NanRow:
+        name = "custom"
+        chance = False
+
+        def evaluate(self, v: np.ndarray) -> Linearization:
+            return Linearization(np.array([np.nan, 1.0]), np.zeros((2, M)), np.zeros(2),
+                                 np.array([0.5, 0.6]), np.zeros(2, int))
+
+        linearize = evaluate
+
+    with pytest.raises(SolverError, match=r"'custom'.*phase 0\.5"):
+        condition_constrained(s.promp, clearance=NanRow(), steps=s.steps)
