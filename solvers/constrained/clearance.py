@@ -192,6 +192,14 @@ class PointClearance:
         """All rows at v: signed distances (n K,), Jacobians (n K, M), bounds, labels."""
         return self._rows(v)
 
+    def signed_distances(self, v: FloatArray) -> FloatArray:
+        """The true signed distances ``|y_t - c_k| - r_k`` (n K,), rows as
+        :meth:`evaluate` (whose rows inside an obstacle measure along one shared
+        normal instead): the restoration merit's measure
+        (:func:`~promplan.solvers.constrained.sqp.violation_sum_squares`)."""
+        diff = self.points(v)[:, None, :] - self.centers[None, :, :]
+        return np.asarray((np.linalg.norm(diff, axis=-1) - self.radii[None, :]).ravel())
+
     def inside_obstacles(self, v: FloatArray) -> np.ndarray:
         """Indices of the obstacles the point path at v passes through (some grid phase
         inside the sphere): those whose side the linearisation has to choose."""

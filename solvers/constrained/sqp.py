@@ -40,8 +40,8 @@ from promplan.solvers.constrained.result import Conflict, Residuals, WarmStart
 from promplan.validation import FloatArray, freeze
 
 __all__ = ["RESTORATION_WEIGHT", "SQPOptions", "SolveOutcome", "checked_rows", "elastic_qp",
-           "evaluate_residuals", "solve_constrained_problem", "violation_sum_squares",
-           "whiten_blocks"]
+           "evaluate_residuals", "merit_descent_step", "solve_constrained_problem",
+           "violation_sum_squares", "whiten_blocks"]
 
 
 class SQPOptions(NamedTuple):
@@ -353,8 +353,63 @@ def violation_sum_squares(problem: ConstrainedProblem, z: FloatArray,
             continue
         tight = problem.kappa * np.linalg.norm(e.jacobian @ T, axis=1) \
             if (problem.kappa > 0 and nl.chance) else 0.0
-        total += float(np.sum(np.maximum(e.lower + tight - e.values, 0.0) ** 2))
+        values = e.values
+        if hasattr(nl, "signed_distances"):
+            # The true distances (evaluate's rows inside an obstacle share a normal:
+            # a surrogate whose violation can be stationary where the true one is not).
+            true = np.asarray(nl.signed_distances(v), dtype=float)
+            if true.shape == values.shape and not np.isnan(true).any():
+                values = true
+        total += float(np.sum(np.maximum(e.lower + tight - values, 0.0) ** 2))
     return total
+
+
+def merit_descent_step(problem: ConstrainedProblem, z: FloatArray, linear: WhitenedQP,
+                       length: float) -> FloatArray | None:
+    """A step that lowers :func:`violation_sum_squares` along its (numerical) gradient.
+
+    The restoration QP minimises the squared violations of the *linearisation*; where
+    that model disagrees with the true constraints (PointClearance's shared normal of
+    the steps inside an obstacle, a RobotClearance normal that turns) its step can
+    fail to reduce the true merit in every trust region although the merit does fall
+    along its gradient (QA: 0.2156729 -> 0.2156705 after a step of 1e-3, where the SQP
+    said "locally infeasible"). The gradient is taken by central differences (``2 r``
+    evaluations of the constraints, only in this fallback), and a backtracking search
+    from ``length`` (whitened units) down to ``1e-8 length`` along ``-g`` keeps the first
+    point with an Armijo decrease.
+
+    Returns
+    -------
+    (r,) array or None
+        The new point, or None when no decrease was found (a stationary point of the
+        violation: then locally infeasible).
+    """
+    f0 = violation_sum_squares(problem, z, linear)
+    if f0 <= 0.0:
+        return None
+    h = 1e-6 * (1.0 + float(np.abs(z).max(initial=0.0)))
+    eye = np.eye(z.shape[0])
+    g = np.array([(violation_sum_squares(problem, z + h * e, linear)
+                   - violation_sum_squares(problem, z - h * e, linear)) / (2 * h) for e in eye])
+    gnorm = float(np.linalg.norm(g))
+    if not np.isfinite(gnorm) or gnorm == 0.0:
+        return None
+    d = -g / gnorm
+    t = length
+    while t >= 1e-8 * length:
+        cand = z + t * d
+        if violation_sum_squares(problem, cand, linear) < f0 - 1e-4 * t * gnorm:
+            return cand
+        t *= 0.5
+    return None
+
+
+def _locally_infeasible(violation: float) -> str:
+    """The message of a restoration that cannot reduce the violation."""
+    return (f"locally infeasible: the constraint violation {violation:.3g} cannot be reduced "
+            "from this plan (neither the restoration QP's steps nor a step along the "
+            "gradient of the sum of squared violations lower it: a stationary point of the "
+            "violation); the nonlinear constraints may be unsatisfiable")
 
 
 RESTORATION_WEIGHT = 1e3
@@ -596,10 +651,12 @@ def solve_constrained_problem(
             if radius > min_radius:
                 radius = max(radius * 0.5, min_radius)
                 continue
-            status, message = "not_converged", (
-                f"locally infeasible: the constraint violation {viol_old:.3g} cannot be "
-                "reduced from this plan (the linearised constraints have no solution near "
-                "it); the nonlinear constraints may be unsatisfiable")
+            descent = merit_descent_step(problem, z, linear, options.trust_radius)
+            if descent is not None:
+                z, res_z, radius = descent, None, max(radius, options.trust_radius)
+                restorations += 1
+                continue
+            status, message = "not_converged", _locally_infeasible(viol_old)
             break
         if (not restoring and _converged(z, sol.z, options.step_tolerance)
                 and viol_old <= tol):
@@ -627,10 +684,12 @@ def solve_constrained_problem(
         if restoring and not accepted:
             # No reduction along the step: shrink the trust region and re-linearise here.
             if radius <= min_radius:
-                status, message = "not_converged", (
-                    f"locally infeasible: the constraint violation {viol_old:.3g} cannot "
-                    "be reduced from this plan; the nonlinear constraints may be "
-                    "unsatisfiable")
+                descent = merit_descent_step(problem, z, linear, options.trust_radius)
+                if descent is not None:
+                    z, res_z, radius = descent, None, max(radius, options.trust_radius)
+                    restorations += 1
+                    continue
+                status, message = "not_converged", _locally_infeasible(viol_old)
                 break
             radius = max(radius * 0.25, min_radius)
             continue

@@ -137,3 +137,32 @@ def test_nan_constraint_value_is_a_solver_error() -> None:
 
     with pytest.raises(SolverError, match=r"'custom'.*phase 0\.5"):
         condition_constrained(s.promp, clearance=NanRow(), steps=s.steps)
+
+
+@pytest.mark.parametrize("seed", [34])
+def test_restoration_through_overlapping_circles_reaches_a_local_optimum(seed: int) -> None:
+    # QA: two overlapping circles on a 2-D path, alpha 0.1: "locally infeasible: the
+    # constraint violation 0.329 cannot be reduced" although the merit fell along its
+    # gradient and IPOPT solved it. The restoration merit measures the true distances
+    # (evaluate's rows inside an obstacle share one normal) and falls back to a step
+    # along the merit's gradient.
+    prior = fit_promp(point_demos(30, 101, seed=seed), 8).promp
+    ph = np.linspace(0, 1, 51)
+    clear = PointClearance(prior, [[0.9823462384952559, 0.09677761918341105],
+                                   [0.9157637307637582, -0.18121396559834327]],
+                           [0.15713605575471923, 0.252977764054274], ph, d_safe=0.05)
+    vps = [Observation(0.85, [2.6317545047906683, 0.04689762617799724])]
+    lims = JointLimits([-np.inf, -0.657058823299757], [np.inf, 0.6484367176967522])
+    r = condition_constrained(prior, via_points=vps, limits=lims, clearance=clear,
+                              alpha=0.1, steps=51)
+    assert r.status == "solved", r.message
+    assert r.residuals.min_clearance >= -1e-6
+    cond = prior.condition(vps).promp
+    L = whitening_factor(cond.cov, reference=float(np.linalg.eigvalsh(prior.cov)[-1]))
+    blocks = (*via_point_blocks(prior, vps),
+              *limit_blocks(prior, lims.validated(2), np.union1d(ph, [0.85])))
+    prob = ConstrainedProblem(np.array(cond.mean), L, blocks, (clear,),
+                              kappa=float(norm.ppf(0.9)))
+    ip = solve_ipopt(prob, z0=np.array(r.warm_start.z))
+    assert ip.status == "solved"
+    np.testing.assert_allclose(r.objective, float(ip.z @ ip.z), rtol=1e-4)
