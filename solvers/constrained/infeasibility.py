@@ -112,7 +112,13 @@ def _one_sided(qp: WhitenedQP, idx: np.ndarray, coordinates: FloatArray | None,
     X = qp.C[idx] * s[:, None] if coordinates is None else coordinates[idx]
     lo, hi = qp.lo[idx] * s, qp.hi[idx] * s
     norms = np.sqrt(np.einsum("ij,ij->i", X, X))
-    norms = np.where(norms > 0, norms, 1.0)
+    # Rows of round-off size (a millionth of a millionth of the largest: e.g. the
+    # distance of two links that a pinned configuration fixes, 1e-17) are zero rows:
+    # normalised, they would be random directions with bounds of 1e15 that make the LP
+    # fail (QA: self-collision rows hid the via-points from the certificate).
+    tiny = norms <= 1e-12 * float(norms.max(initial=0.0))
+    X = np.where(tiny[:, None], 0.0, X)
+    norms = np.where(tiny, 1.0, norms)
     X = X / norms[:, None]
     relax = np.broadcast_to(np.asarray(tolerance, dtype=float), qp.lo.shape)[idx]
     lo, hi, tol = lo / norms, hi / norms, relax / norms

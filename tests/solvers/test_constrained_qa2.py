@@ -166,3 +166,29 @@ def test_restoration_through_overlapping_circles_reaches_a_local_optimum(seed: i
     ip = solve_ipopt(prob, z0=np.array(r.warm_start.z))
     assert ip.status == "solved"
     np.testing.assert_allclose(r.objective, float(ip.z @ ip.z), rtol=1e-4)
+
+
+def test_self_collision_rows_keep_the_pinning_via_point_in_the_conflicts() -> None:
+    # QA: a ball on the goal's hand; without self-collision the conflicts are the
+    # clearance rows and the via-point that pins them, with it the clearance row alone
+    # (self-pair rows of round-off size, 1e-17, at the pinned phase broke the LP).
+    from promplan.geometry.kinematics import frame_positions
+    from promplan.geometry.scene import Obstacle, Scene
+    from promplan.solvers.constrained.robot_clearance import RobotClearance
+    from promplan.solvers.constrained.scenarios import arm_reaching
+
+    arm = arm_reaching(1, n_steps=40, n_basis=10)
+    pose = np.eye(4)
+    pose[:3, 3] = frame_positions(arm.robot, arm.goal.value[None])[0]
+    scene = Scene((Obstacle.sphere("ball", 0.05, pose),))
+    names = {}
+    for self_collision in (False, True):
+        clear = RobotClearance(arm.promp, arm.robot, scene, np.linspace(0, 1, 40),
+                               d_safe=0.02, self_collision=self_collision)
+        r = condition_constrained(arm.promp, via_points=[arm.goal],
+                                  limits=JointLimits.from_robot(arm.robot),
+                                  clearance=clear, steps=40)
+        assert r.status == "infeasible"
+        names[self_collision] = {(c.name, c.side, c.item, c.phases) for c in r.conflicts}
+    assert any(n == "via_point[0]" for n, *_ in names[True])
+    assert names[True] == names[False]
