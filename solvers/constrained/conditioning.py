@@ -277,6 +277,11 @@ def condition_constrained(
     blocks += wall_blocks(promp, tuple(walls), phase)
     t1 = time.perf_counter()
     problem = ConstrainedProblem(mean, factor, tuple(blocks), nls, kappa, tightening, start)
+    # Constraints that compute less when told the tightening (RobotClearance: distance
+    # Jacobians only for the pairs that can enter the QP).
+    problem = dataclasses.replace(problem, nonlinear=tuple(
+        nl.with_tightening(kappa, problem.tightening_factor)
+        if hasattr(nl, "with_tightening") else nl for nl in problem.nonlinear))
     out = solve_with_refinement(problem, options=options, warm_start=warm_start,
                                 deadline=deadline)
     scale = 1.0

@@ -101,6 +101,8 @@ class RobotClearance:
         self.swept_step = check_range("clearance.swept_step", swept_step, low=0.0,
                                       low_open=True)
         self._promp = promp
+        self._tightening: tuple[float, FloatArray] | None = None  # (kappa, T), see below
+        self._margin: FloatArray | None = None
         self._rate: FloatArray | None = None
         self._last: tuple[FloatArray, Linearization, FloatArray] | None = None
         self._last_check: tuple[FloatArray, SweptCheck] | None = None
@@ -125,7 +127,7 @@ class RobotClearance:
         dist = np.array(self.checker.check(Q, witnesses=False).distance)  # (n, P)
         n, P = dist.shape
         dq = np.zeros((n, P, Q.shape[1]))
-        near = dist <= self.d_safe + self.activation + self.chance_margin
+        near = dist <= self.d_safe + self.activation + self._jacobian_margin()
         steps = np.flatnonzero(near.any(axis=1))
         if steps.size:
             dj = self.checker.distance_jacobians(Q[steps], select="all")
@@ -137,6 +139,54 @@ class RobotClearance:
                             np.tile(np.arange(P, dtype=np.int64), n))
         self._last = (v.copy(), lin, dq)
         return lin, dq
+
+    def _pair_rates(self) -> FloatArray:
+        """(P, d) bound on ``|dd/dq_j|`` per pair and joint [m/rad] (lever arms)."""
+        if self._rate is None:
+            from promplan.geometry.collision.swept import motion_bound_matrix, pair_rate_matrix
+
+            pairs = self.checker.pairs
+            self._rate = pair_rate_matrix(motion_bound_matrix(self.checker.robot),
+                                          pairs.first, pairs.second, pairs.is_self,
+                                          pairs.n_robot_geoms)
+        return self._rate
+
+    def with_tightening(self, kappa: float, factor: FloatArray) -> RobotClearance:
+        """The same clearance, told the chance tightening ``kappa |(dd/dq) H_t T|`` it
+        will be judged with (``T = factor``; the SQP's problem calls it).
+
+        A pair needs a distance Jacobian only if it can enter the QP: closer than
+        ``d_safe + activation`` plus what the tightening can subtract. That is bounded
+        by ``kappa sum_j R_pj s_tj`` (``R_pj`` the pair's lever-arm bound on
+        ``|dd/dq_j|``, ``s_tj`` the standard deviation of joint j at phase t under T),
+        capped by ``chance_margin``; 0 without tightening (``kappa = 0`` or
+        ``chance=False``). Without this call the margin is ``chance_margin`` everywhere
+        (QA: with ``self_collision`` all 21 self pairs of arm7 are within 0.42 m, so
+        every phase computed every pair's Jacobian: 1.34 s of 1.64 s).
+        """
+        out = copy.copy(self)
+        out._tightening = (float(kappa), np.asarray(factor, dtype=float))
+        out._margin = None
+        out._last = out._last_check = None
+        return out
+
+    def _jacobian_margin(self) -> FloatArray | float:
+        """Distance beyond ``d_safe + activation`` within which pairs get Jacobians:
+        (n, P) per phase and pair after :meth:`with_tightening`, else ``chance_margin``."""
+        if self._tightening is None:
+            return self.chance_margin
+        if self._margin is not None and self._margin.shape[0] == self.phase.size:
+            return self._margin
+        kappa, T = self._tightening
+        P = len(self.pair_names)
+        if kappa <= 0 or not self.chance:
+            self._margin = np.zeros((self.phase.size, P))
+            return self._margin
+        HT = self._H @ T  # (n, d, r)
+        std = np.sqrt(np.einsum("ndr,ndr->nd", HT, HT))  # (n, d) joint std [rad]
+        bound = kappa * std @ self._pair_rates().T  # (n, P) [m]
+        self._margin = np.minimum(bound, self.chance_margin)
+        return self._margin
 
     def linearize_tightened(self, v: FloatArray, factor: FloatArray,
                             kappa: float) -> Linearization:
@@ -211,6 +261,7 @@ class RobotClearance:
             out._H = np.concatenate([self._H, H])
             out._c = np.concatenate([self._c, c])
         out._last = out._last_check = None
+        out._margin = None
         return out
 
     def _weights(self, v: FloatArray) -> FloatArray:
@@ -233,13 +284,7 @@ class RobotClearance:
         if (self._last_check is not None and self._last_check[0].shape == v.shape
                 and np.array_equal(self._last_check[0], v)):
             return self._last_check[1]
-        if self._rate is None:
-            from promplan.geometry.collision.swept import motion_bound_matrix, pair_rate_matrix
-
-            pairs = self.checker.pairs
-            self._rate = pair_rate_matrix(motion_bound_matrix(self.checker.robot),
-                                          pairs.first, pairs.second, pairs.is_self,
-                                          pairs.n_robot_geoms)
+        rate = self._pair_rates()
 
         def distances(Q: FloatArray) -> FloatArray:
             return np.asarray(self.checker.check(Q, witnesses=False).distance)
@@ -255,7 +300,7 @@ class RobotClearance:
 
         grid, first = np.unique(self.phase, return_index=True)
         known = self._rows(v).values.reshape(self.phase.size, -1)[first]  # cached at v
-        check = certify_between(grid, positions, curvature, distances, self._rate,
+        check = certify_between(grid, positions, curvature, distances, rate,
                                 self.d_safe, self.swept_tolerance, self.swept_step,
                                 grid_distances=known)
         self._last_check = (v.copy(), check)

@@ -192,3 +192,37 @@ def test_self_collision_rows_keep_the_pinning_via_point_in_the_conflicts() -> No
         names[self_collision] = {(c.name, c.side, c.item, c.phases) for c in r.conflicts}
     assert any(n == "via_point[0]" for n, *_ in names[True])
     assert names[True] == names[False]
+
+
+@pytest.mark.parametrize("self_collision", [False, True])
+def test_told_the_tightening_robot_clearance_skips_jacobians_it_cannot_use(
+        self_collision: bool) -> None:
+    # QA (performance): every phase within d_safe + activation + chance_margin of a
+    # pair got distance Jacobians. Told kappa and T, only phases with a pair that can
+    # enter the QP get them (the collision module computes all pairs of a phase), and
+    # the rows and tightened residuals are those of the full computation.
+    from promplan.solvers.constrained.robot_clearance import RobotClearance
+    from promplan.solvers.constrained.scenarios import arm_reaching
+    from promplan.solvers.constrained.sqp import evaluate_residuals
+
+    arm = arm_reaching(1, n_steps=30, n_basis=8)
+    full = RobotClearance(arm.promp, arm.robot, arm.scene, np.linspace(0, 1, 30),
+                          d_safe=0.02, self_collision=self_collision)
+    L = whitening_factor(np.asarray(arm.promp.cov))
+    v = np.array(arm.promp.mean)
+    base = full.evaluate(v)
+    near = base.values <= full.d_safe + full.activation
+    for kappa in (0.0, float(norm.ppf(0.9))):
+        told = full.with_tightening(kappa, L)
+        e = told.evaluate(v)
+        np.testing.assert_allclose(e.values, base.values, atol=1e-12)
+        # Every row that can enter the QP keeps its Jacobian.
+        np.testing.assert_allclose(e.jacobian[near], base.jacobian[near], atol=1e-12)
+        probs = [ConstrainedProblem(v, L, (), (c,), kappa=kappa) for c in (full, told)]
+        r_full, r_told = (evaluate_residuals(p, np.zeros(L.shape[1])) for p in probs)
+        assert r_told.clearance == pytest.approx(r_full.clearance, abs=1e-12)
+        assert r_told.min_clearance == pytest.approx(r_full.min_clearance, abs=1e-12)
+    if not self_collision:  # self pairs of neighbouring links are near at every phase
+        e = full.with_tightening(0.0, L).evaluate(v)
+        has = np.abs(e.jacobian).max(axis=1) > 0
+        assert has.sum() < (np.abs(base.jacobian).max(axis=1) > 0).sum()
