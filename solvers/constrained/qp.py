@@ -291,10 +291,13 @@ def _solve_ldp(C: FloatArray, lo: FloatArray, hi: FloatArray,
     f = np.zeros(n + 1)
     f[n] = 1.0
     try:
-        u, rnorm = nnls(E, f, maxiter=50 * E.shape[1])
+        u, _ = nnls(E, f, maxiter=50 * E.shape[1])
     except RuntimeError as exc:
         return "solver_failed", np.zeros(n), f"NNLS: {exc}"
     r = E @ u - f
+    # The residual as it is, not NNLS's own report (QA: scipy's nnls said 0 with
+    # n + 1 positive multipliers, a numerically singular fit, where |r| = 0.066).
+    rnorm = float(np.linalg.norm(r))
     if rnorm <= 1e-10 or r[n] >= -1e-12:
         return "infeasible", np.zeros(n), "primal infeasible (LDP residual 0)"
     z = -s * r[:n] / r[n]

@@ -608,12 +608,19 @@ def solve_constrained_problem(
                     rsol = solve_whitened_qp(eqp, z0=x0, box=ebox,
                                              options=qp_opts._replace(solver="clarabel"))
                     qp_solves += rsol.rounds
-                if rsol.status != "solved":
+                target: FloatArray | None = rsol.z[:n] if rsol.status == "solved" else None
+                if target is None:
+                    # Both backends failed on an ill-conditioned elastic QP (QA: rows of
+                    # norm 88 at |z| = 8e3): the restoration only needs a point of lower
+                    # violation, which a step along the merit's gradient may give.
+                    target = merit_descent_step(problem, z, linear, radius)
+                if target is None:
                     status, message = "not_converged", (
-                        "the linearised constraints are infeasible in the trust region and "
-                        f"the restoration QP failed ({rsol.message})")
+                        "the linearised constraints are infeasible in the trust region, "
+                        f"the restoration QP failed ({rsol.message}) and no step along the "
+                        "gradient of the sum of squared violations lowers it")
                     break
-                sol = sol._replace(status="solved", z=rsol.z[:n], working=working)
+                sol = sol._replace(status="solved", z=target, working=working)
                 restoring = True
                 restorations += 1
         if sol.status != "solved":
