@@ -373,7 +373,7 @@ def merit_descent_step(problem: ConstrainedProblem, z: FloatArray, linear: White
     the steps inside an obstacle, a RobotClearance normal that turns) its step can
     fail to reduce the true merit in every trust region although the merit does fall
     along its gradient (QA: 0.2156729 -> 0.2156705 after a step of 1e-3, where the SQP
-    said "locally infeasible"). The gradient is taken by central differences (``2 r``
+    said "locally infeasible"). The gradient is taken by forward differences (``r``
     evaluations of the constraints, only in this fallback), and a backtracking search
     from ``length`` (whitened units) down to ``1e-8 length`` along ``-g`` keeps the first
     point with an Armijo decrease.
@@ -387,10 +387,9 @@ def merit_descent_step(problem: ConstrainedProblem, z: FloatArray, linear: White
     f0 = violation_sum_squares(problem, z, linear)
     if f0 <= 0.0:
         return None
-    h = 1e-6 * (1.0 + float(np.abs(z).max(initial=0.0)))
+    h = 1e-7 * (1.0 + float(np.abs(z).max(initial=0.0)))
     eye = np.eye(z.shape[0])
-    g = np.array([(violation_sum_squares(problem, z + h * e, linear)
-                   - violation_sum_squares(problem, z - h * e, linear)) / (2 * h) for e in eye])
+    g = np.array([(violation_sum_squares(problem, z + h * e, linear) - f0) / h for e in eye])
     gnorm = float(np.linalg.norm(g))
     if not np.isfinite(gnorm) or gnorm == 0.0:
         return None
