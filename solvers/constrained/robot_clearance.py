@@ -103,6 +103,7 @@ class RobotClearance:
         self._promp = promp
         self._tightening: tuple[float, FloatArray] | None = None  # (kappa, T), see below
         self._margin: FloatArray | None = None
+        self._tightened: RobotClearance | None = None  # the last with_tightening result
         self._rate: FloatArray | None = None
         self._last: tuple[FloatArray, Linearization, FloatArray] | None = None
         self._last_check: tuple[FloatArray, SweptCheck] | None = None
@@ -164,10 +165,18 @@ class RobotClearance:
         (QA: with ``self_collision`` all 21 self pairs of arm7 are within 0.42 m, so
         every phase computed every pair's Jacobian: 1.34 s of 1.64 s).
         """
+        kappa, T = float(kappa), np.asarray(factor, dtype=float)
+        last = self._tightened
+        if last is not None and last._tightening is not None and (
+                last._tightening[0] == kappa and last._tightening[1].shape == T.shape
+                and np.array_equal(last._tightening[1], T)):
+            return last  # the same request again (a warm start): keep its caches
         out = copy.copy(self)
-        out._tightening = (float(kappa), np.asarray(factor, dtype=float))
+        out._tightening = (kappa, T)
         out._margin = None
+        out._tightened = None
         out._last = out._last_check = None
+        self._tightened = out
         return out
 
     def _jacobian_margin(self) -> FloatArray | float:
@@ -260,6 +269,7 @@ class RobotClearance:
             out.phase = np.concatenate([self.phase, x])
             out._H = np.concatenate([self._H, H])
             out._c = np.concatenate([self._c, c])
+        out._tightened = None  # (its grid differs: its own tightened copies)
         out._last = out._last_check = None
         out._margin = None
         return out

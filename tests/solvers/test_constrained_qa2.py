@@ -226,3 +226,25 @@ def test_told_the_tightening_robot_clearance_skips_jacobians_it_cannot_use(
         e = full.with_tightening(0.0, L).evaluate(v)
         has = np.abs(e.jacobian).max(axis=1) > 0
         assert has.sum() < (np.abs(base.jacobian).max(axis=1) > 0).sum()
+
+
+def test_the_same_tightening_reuses_its_clearance_and_its_caches() -> None:
+    # condition_constrained tells the clearance its tightening on every call: a new copy
+    # each time lost the evaluation cache a warm start reuses (warm-started C1 went from
+    # 6 to 10-15 ms); the same request must get the same object back.
+    from promplan.solvers.constrained.robot_clearance import RobotClearance
+    from promplan.solvers.constrained.scenarios import arm_reaching
+
+    arm = arm_reaching(1, n_steps=30, n_basis=8)
+    cl = RobotClearance(arm.promp, arm.robot, arm.scene, np.linspace(0, 1, 30), d_safe=0.02)
+    L = whitening_factor(np.asarray(arm.promp.cov))
+    a = cl.with_tightening(0.0, L)
+    assert cl.with_tightening(0.0, L.copy()) is a  # equal request: same object
+    b = cl.with_tightening(1.0, L)
+    assert b is not a and cl.with_tightening(1.0, L) is b
+    finer = cl.with_phases([0.515])  # another grid: never a stale tightened copy
+    told = finer.with_tightening(1.0, L)
+    assert told is not b and told.phase.size == 31
+    v = np.array(arm.promp.mean)
+    np.testing.assert_allclose(told.evaluate(v).values[:30 * len(cl.pair_names)],
+                               b.evaluate(v).values, atol=1e-12)
