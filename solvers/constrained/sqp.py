@@ -653,17 +653,13 @@ def solve_constrained_problem(
         if res_z is None:
             res_z = evaluate_residuals(problem, z, linear)
         viol_old = _violation(res_z)
-        if restoring and np.linalg.norm(step) <= options.step_tolerance * (1 + np.linalg.norm(z)):
-            if radius > min_radius:
-                radius = max(radius * 0.5, min_radius)
-                continue
-            descent = merit_descent_step(problem, z, linear, options.trust_radius)
-            if descent is not None:
-                z, res_z, radius = descent, None, max(radius, options.trust_radius)
-                restorations += 1
-                continue
-            status, message = "not_converged", _locally_infeasible(viol_old)
-            break
+        # a restoration step that no longer moves: shrink the region, then (below) a
+        # descent step on the merit or 'locally infeasible', as for a rejected step
+        stalled = restoring and bool(
+            np.linalg.norm(step) <= options.step_tolerance * (1 + np.linalg.norm(z)))
+        if stalled and radius > min_radius:
+            radius = max(radius * 0.5, min_radius)
+            continue
         if (not restoring and _converged(z, sol.z, options.step_tolerance)
                 and viol_old <= tol):
             # The QP at z returns z: a KKT point of the linearisation that already holds
@@ -675,8 +671,9 @@ def solve_constrained_problem(
             break
         tau = 1.0
         accepted = False
-        merit_old = violation_sum_squares(problem, z, linear) if restoring else 0.0
-        for _ in range(8):
+        merit_old = (violation_sum_squares(problem, z, linear) if restoring and not stalled
+                     else 0.0)
+        for _ in range(0 if stalled else 8):
             cand = z + tau * step
             res_c = evaluate_residuals(problem, cand, linear)
             viol_c = _violation(res_c)
