@@ -80,7 +80,7 @@ def field_path(loc: Sequence[int | str], prefix: str = "params") -> str:
     """Dotted path of a pydantic error location: ``('obs', 0, 'value') -> params.obs[0].value``.
 
     The union member pydantic names in a location (``float``,
-    ``function-before[refuse_bool(), float]``) is left out: the path names the field."""
+    ``function-before[refuse_non_number(), float]``) is left out: the path names the field."""
     out = prefix
     for part in loc:
         if isinstance(part, int):

@@ -59,7 +59,7 @@ __all__ = [
     "Vector",
     "array_type",
     "construct",
-    "refuse_bool",
+    "refuse_non_number",
     "require_bool",
 ]
 
@@ -85,7 +85,7 @@ class Model(BaseModel):
     )
 
 
-def refuse_bool(value: Any) -> Any:
+def refuse_non_number(value: Any) -> Any:
     """A pydantic before-validator where a number is expected: refuse a boolean (also a
     0-d boolean array of the binary encoding) and a string (pydantic would read
     ``true`` as 1 and ``"0.5"`` as 0.5)."""
@@ -106,13 +106,13 @@ def require_bool(value: Any) -> Any:
 
 
 #: A float field that refuses JSON booleans (pydantic would read ``true`` as 1.0).
-Real = Annotated[float, BeforeValidator(refuse_bool)]
+Real = Annotated[float, BeforeValidator(refuse_non_number)]
 #: An int field that refuses JSON booleans (pydantic would read ``true`` as 1).
-Integer = Annotated[int, BeforeValidator(refuse_bool)]
+Integer = Annotated[int, BeforeValidator(refuse_non_number)]
 #: A bool field that takes only ``true``/``false``.
 Flag = Annotated[bool, BeforeValidator(require_bool)]
 #: The version 1 of a library record (``true`` refused: it equals 1 in Python).
-RecordVersion = Annotated[Literal[1], BeforeValidator(refuse_bool)]
+RecordVersion = Annotated[Literal[1], BeforeValidator(refuse_non_number)]
 
 _ModelT = TypeVar("_ModelT", bound=BaseModel)
 _set_attribute = object.__setattr__

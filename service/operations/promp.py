@@ -30,7 +30,7 @@ from promplan.service.schemas import (
     RecordVersion,
     Vector,
     construct,
-    refuse_bool,
+    refuse_non_number,
 )
 from promplan.solvers.promp import Observation, ProMP, fit_promp
 from promplan.validation import check_covariance, freeze
@@ -84,7 +84,7 @@ class ProMPModel(Model):
 
 
 #: A derivative order 0, 1 or 2 (a JSON boolean is refused, not read as 0 or 1).
-Derivative = Annotated[Literal[0, 1, 2], BeforeValidator(refuse_bool)]
+Derivative = Annotated[Literal[0, 1, 2], BeforeValidator(refuse_non_number)]
 
 #: Library ProMPs built from wire models, by content digest (most recent last).
 _BUILT: collections.OrderedDict[bytes, ProMP] = collections.OrderedDict()
