@@ -146,8 +146,8 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         clearance = base
     conditioned, collision = condition(clearance)
     hits_itself = any(other not in obstacles for _, other in collision.colliding_pairs)
-    if (request.avoid_collisions and self_on_demand and not base.self_collision
-            and hits_itself):  # it collides with itself: condition again, avoiding that too
+    if request.avoid_collisions and self_on_demand and hits_itself:
+        # it collides with itself: condition again, avoiding that too
         # (infeasible, e.g. links closer than d_safe at a pinned start: the first plan
         # stays, whose self-collision the reply reports, ok false)
         with contextlib.suppress(Infeasible):
