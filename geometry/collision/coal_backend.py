@@ -11,6 +11,14 @@ plain ``GeometryPool`` pair loop). Distances are exact signed distances on primi
 convex meshes (negative = penetration depth); a non-convex mesh gives exact separation
 distances and a per-triangle depth. No broadphase manager is used for distances (coal's
 report a wrong minimum, coal PR #885).
+
+Every collision request of the yes/no paths has ``enable_contact = True``: with
+Pinocchio's default request (``enable_contact = False``), coal 3.0.3's ``collide`` reports
+NO collision for a capsule deep inside a box when the capsule's axis lies within about
+1e-3 m of the box's centre axis (measured: 358 of 721 yaws missed on the axis, 716 of 721
+at 1e-9 to 1e-6 m off it, a 0.11 m deep penetration), so the yes/no answer disagreed with
+the signed distance. With the contact request, coal runs the full GJK/EPA and the flags
+equal ``distance <= 0``.
 """
 
 from __future__ import annotations
@@ -35,7 +43,7 @@ from promplan.validation import FloatArray
 if TYPE_CHECKING:
     from promplan.geometry.robot import Robot
 
-__all__ = ["CoalBackend", "build_geometry_model"]
+__all__ = ["CoalBackend", "build_geometry_model", "request_contacts"]
 
 N_THREADS = 1
 """Threads for the batched yes/no query (the machines here share 2 cores)."""
@@ -57,6 +65,17 @@ def build_geometry_model(robot: Robot, scene: Scene, pairs: PairTable) -> Any:
     return gm
 
 
+def request_contacts(gdata: Any) -> None:
+    """Set ``enable_contact = True`` on every collision request of a ``GeometryData``.
+
+    coal 3.0.3's boolean-only collision (``enable_contact = False``, Pinocchio's default)
+    misses deep capsule-box penetrations when the capsule's axis is near the box's centre
+    axis (module text); the contact request gives the same answer as the distance.
+    """
+    for request in gdata.collisionRequests:
+        request.enable_contact = True
+
+
 @register_backend
 class CoalBackend(CollisionBackend):
     """coal via Pinocchio (exact signed distance; C++ pair loops)."""
@@ -73,6 +92,7 @@ class CoalBackend(CollisionBackend):
         self.geometry_model = build_geometry_model(robot, scene, pairs)
         self._data = robot.model.createData()
         self._gdata = pin.GeometryData(self.geometry_model)
+        request_contacts(self._gdata)
         # references into the C++ result vectors: refreshed in place by every call
         self._dres = list(self._gdata.distanceResults)
         self._cres = list(self._gdata.collisionResults)
@@ -97,6 +117,8 @@ class CoalBackend(CollisionBackend):
                     else pin.GeometryPool)
             pool = self._pools[self.broadphase] = make(self.robot.model, self.geometry_model,
                                                        N_THREADS)
+            for gdata in pool.getGeometryDatas():
+                request_contacts(gdata)
         try:
             res = pin.computeCollisionsInParallel(N_THREADS, pool, np.asfortranarray(Q.T),
                                                   True, stop_in_batch)

@@ -1,0 +1,92 @@
+"""Regression tests of the QA2 collision findings (yes/no paths, fcl half-spaces, fcl
+witness points, containment in watertight non-convex meshes)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from promplan.geometry.collision import CollisionChecker
+from promplan.geometry.robot import load_robot
+from promplan.geometry.scene import Obstacle, Scene, pose_from_position_quaternion
+
+BACKENDS = ("coal", "fcl")
+
+
+@pytest.fixture(scope="module")
+def arm() -> object:
+    return load_robot("arm7")
+
+
+def _yes_no_paths(checker: CollisionChecker, Q: np.ndarray) -> dict[str, np.ndarray]:
+    """Every yes/no answer of a checker for Q, per waypoint where it has one."""
+    flags = checker.check(Q, distances=False).in_collision
+    resting = np.repeat(Q[:1], 3, axis=0)  # a segment resting at Q[0]: swept interiors
+    swept = checker.check(resting, distances=False, swept_resolution=1e-3).swept
+    assert swept is not None
+    return {"waypoint_collisions": checker.waypoint_collisions(Q),
+            "check(distances=False)": flags,
+            "in_collision": np.array([checker.in_collision(q[None]) for q in Q]),
+            "swept interior": np.repeat(swept.collision[0], len(Q))}
+
+
+# -- 2: the yes/no paths equal the distance path on deep capsule-box penetrations --------
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_yes_no_sees_capsule_deep_in_a_slab_box(arm, backend: str) -> None:
+    """link1 stands vertically in a slab whose centre axis is the base axis: coal's
+    boolean-only collide (enable_contact=False) missed it at 31 of 50 random q."""
+    slab = Scene((Obstacle.box("slab", [0.5, 0.5, 0.1],
+                               pose_from_position_quaternion([0, 0, 0.1])),))
+    Q = arm.random_configurations(50, np.random.default_rng(0))[[5, 7, 8, 12, 14, 18, 21]]
+    checker = CollisionChecker(arm, slab, backend=backend)
+    truth = checker.check(Q, witnesses=False)
+    assert truth.distance is not None
+    assert np.all(truth.distance.min(axis=1) < -0.1)  # 0.1075 m deep
+    assert truth.in_collision.all()
+    for path, flags in _yes_no_paths(checker, Q).items():
+        assert np.array_equal(flags, truth.in_collision), path
+    assert np.array_equal(checker.check(Q, distances=False).pair_collision,
+                          truth.pair_collision)
+
+
+@pytest.mark.parametrize("height", [0.45, 0.7, 1.0])
+def test_yes_no_sees_arm_through_a_centred_plate(arm, height: float) -> None:
+    """The straight-up arm yawed through a plate centred on the base axis (at z = 0.45
+    the yes/no path said 37 of 73 configurations collide; all 73 do)."""
+    Q = np.zeros((73, 7))
+    Q[:, 0] = np.linspace(-2.9, 2.9, 73)
+    plate = Scene((Obstacle.box("plate", [0.3, 0.3, 0.03],
+                                pose_from_position_quaternion([0, 0, height])),))
+    for backend in BACKENDS:
+        checker = CollisionChecker(arm, plate, backend=backend)
+        truth = checker.check(Q, witnesses=False).in_collision
+        assert truth.all()
+        assert np.array_equal(checker.waypoint_collisions(Q), truth), backend
+        assert np.array_equal(checker.check(Q, distances=False).in_collision, truth), backend
+        assert checker.in_collision(Q), backend
+
+
+def test_yes_no_equals_distance_flags_on_random_primitive_scenes(arm) -> None:
+    """Seeded scenes of boxes, spheres, capsules and cylinders, random and axis-aligned q:
+    the pair flags of the collision path equal ``distance <= 0``."""
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        obs = []
+        for k in range(4):
+            pose = pose_from_position_quaternion(rng.uniform([-0.4, -0.4, 0.1], [0.4, 0.4, 1.2]))
+            obs.append([Obstacle.box(f"b{k}", rng.uniform(0.02, 0.3, 3), pose),
+                        Obstacle.sphere(f"s{k}", float(rng.uniform(0.05, 0.2)), pose),
+                        Obstacle.cylinder(f"c{k}", float(rng.uniform(0.05, 0.2)),
+                                          float(rng.uniform(0.05, 0.4)), pose),
+                        Obstacle.capsule(f"p{k}", float(rng.uniform(0.05, 0.2)),
+                                         float(rng.uniform(0.05, 0.4)), pose)][k])
+        obs.append(Obstacle.box("centred", rng.uniform(0.05, 0.4, 3),
+                                pose_from_position_quaternion([0, 0, rng.uniform(0.1, 1.2)])))
+        checker = CollisionChecker(arm, Scene(tuple(obs)))
+        Q = np.vstack([arm.random_configurations(20, rng), np.zeros((10, 7))])
+        Q[20:, 0] = rng.uniform(-3.0, 3.0, 10)
+        truth = checker.check(Q, witnesses=False)
+        assert np.array_equal(checker.check(Q, distances=False).pair_collision,
+                              truth.pair_collision)
+        assert np.array_equal(checker.waypoint_collisions(Q), truth.in_collision)
