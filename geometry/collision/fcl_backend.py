@@ -4,9 +4,11 @@ Robot geometry placements come from Pinocchio (``updateGeometryPlacements``); ev
 is one ``fcl.collide`` / ``fcl.distance`` call from Python (python-fcl has no batched pair
 loop), with a FRESH ``DistanceResult`` per query (a reused one keeps the smallest distance
 ever seen). The yes/no fast path culls obstacle pairs with FCL's dynamic AABB tree
-manager. Measured limits (architecture.md): GJK distance errors up to about 2e-3 m;
-penetration involving a mesh gives an inexact depth and no normal (NaN); python-fcl 0.7
-crashes on distance queries with half-spaces, so those raise
+manager; half-spaces stay out of that manager (their infinite AABB makes python-fcl 0.7's
+``DynamicAABBTreeCollisionManager.setup()`` segfault as soon as a second obstacle is
+registered) and are tested pair by pair. Measured limits (architecture.md): GJK
+distance errors up to about 2e-3 m; penetration involving a mesh gives an inexact depth
+and no normal (NaN); python-fcl 0.7 crashes on distance queries with half-spaces, so those raise
 :class:`~promplan.errors.InvalidInputError` on ``backend`` (a request error: the
 combination is unsupported; collision flags with half-spaces work).
 """
@@ -78,9 +80,18 @@ class FclBackend(CollisionBackend):
         self._gdata = pin.GeometryData(robot.collision_model)
         self._pair_list = [(int(i), int(j)) for i, j in zip(pairs.first, pairs.second,
                                                             strict=True)]
+        # half-spaces (infinite AABB) never enter a broadphase manager: setup() of a tree
+        # holding one and any other object segfaults (python-fcl 0.7)
+        bounded = [k for k, ob in enumerate(scene.obstacles) if ob.shape != "halfspace"]
+        self._halfspace_pairs = [
+            (int(i), int(j)) for i, j in zip(pairs.first[: pairs.n_obstacle_pairs],
+                                             pairs.second[: pairs.n_obstacle_pairs],
+                                             strict=True)
+            if scene.obstacles[j - G].shape == "halfspace"]
         self._obs_manager = fcl.DynamicAABBTreeCollisionManager()
-        self._obs_manager.registerObjects([self._objects[G + k] for k in range(len(scene))])
+        self._obs_manager.registerObjects([self._objects[G + k] for k in bounded])
         self._obs_manager.setup()
+        self._has_bounded = bool(bounded)
         self._moving = sorted({int(i) for i in pairs.first[: pairs.n_obstacle_pairs]})
         self._robot_manager = fcl.DynamicAABBTreeCollisionManager()
         self._robot_manager.registerObjects([self._objects[i] for i in self._moving])
@@ -97,15 +108,17 @@ class FclBackend(CollisionBackend):
             self._objects[i].setTransform(fcl.Transform(M.rotation, M.translation))
 
     def waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
-        """(N,) flags: AABB-tree culling for obstacle pairs, pair loop for self pairs."""
+        """(N,) flags: AABB-tree culling for bounded obstacles, a pair loop for
+        half-space and self pairs."""
         fcl = self._fcl
         out = np.zeros(Q.shape[0], dtype=bool)
         if len(self.pairs) == 0:
             return out
         n_obs = self.pairs.n_obstacle_pairs
+        rest = self._halfspace_pairs + self._pair_list[n_obs:]
         for i, q in enumerate(Q):
             self._place(q)
-            if n_obs:
+            if n_obs and self._has_bounded:
                 self._robot_manager.update()
                 cdata = fcl.CollisionData(request=fcl.CollisionRequest())
                 self._robot_manager.collide(self._obs_manager, cdata,
@@ -113,7 +126,7 @@ class FclBackend(CollisionBackend):
                 if cdata.result.is_collision:
                     out[i] = True
                     continue
-            out[i] = any(self._collide(a, b) for a, b in self._pair_list[n_obs:])
+            out[i] = any(self._collide(a, b) for a, b in rest)
         return out
 
     def _collide(self, a: int, b: int) -> bool:

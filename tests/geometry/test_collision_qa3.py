@@ -90,3 +90,56 @@ def test_yes_no_equals_distance_flags_on_random_primitive_scenes(arm) -> None:
         assert np.array_equal(checker.check(Q, distances=False).pair_collision,
                               truth.pair_collision)
         assert np.array_equal(checker.waypoint_collisions(Q), truth.in_collision)
+
+
+# -- 3: fcl with a half-space and other obstacles must not kill the process ---------------
+
+_FCL_HALFSPACE_CHILD = """
+import json, sys
+import numpy as np
+from promplan.geometry.collision import CollisionChecker
+from promplan.geometry.robot import load_robot
+from promplan.geometry.scene import Obstacle, Scene, pose_from_position_quaternion
+
+arm = load_robot("arm7")
+floor = Obstacle.halfspace("floor")
+wall = Obstacle.halfspace("wall", pose_from_position_quaternion(
+    [0.5, 0.0, 0.0], [0.7071068, 0.0, -0.7071068, 0.0]))
+ball = Obstacle.sphere("ball", 0.1, pose_from_position_quaternion([0.4, 0.0, 0.6]))
+box = Obstacle.box("box", [0.1, 0.1, 0.1], pose_from_position_quaternion([-0.4, 0.0, 0.6]))
+Q = arm.random_configurations(40, np.random.default_rng(2))
+out = {}
+for name, obs in {"floor+ball": (floor, ball), "ball+floor": (ball, floor),
+                  "ball+floor+box": (ball, floor, box), "floor+wall": (floor, wall),
+                  "box+wall+ball+floor": (box, wall, ball, floor)}.items():
+    scene = Scene(obs)
+    fcl = CollisionChecker(arm, scene, backend="fcl")
+    truth = CollisionChecker(arm, scene).check(Q, witnesses=False)
+    out[name] = {"truth": truth.in_collision.tolist(),
+                 "pairs_truth": truth.pair_collision.tolist(),
+                 "waypoints": fcl.waypoint_collisions(Q).tolist(),
+                 "pairs": fcl.check(Q, distances=False).pair_collision.tolist(),
+                 "any": fcl.in_collision(Q)}
+json.dump(out, sys.stdout)
+"""
+
+
+def test_fcl_halfspace_with_other_obstacles_does_not_crash() -> None:
+    """python-fcl 0.7 segfaulted in DynamicAABBTreeCollisionManager.setup() with a
+    half-space and any other obstacle; run in a child so a crash fails this test only."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    proc = subprocess.run([sys.executable, "-c", _FCL_HALFSPACE_CHILD], capture_output=True,
+                          text=True, timeout=120, env=env, check=False)
+    assert proc.returncode == 0, f"child exited with {proc.returncode}: {proc.stderr[-2000:]}"
+    out = json.loads(proc.stdout)
+    assert len(out) == 5
+    for name, res in out.items():
+        assert any(res["truth"]) and not all(res["truth"]), name  # a real mix
+        assert res["waypoints"] == res["truth"], name
+        assert res["pairs"] == res["pairs_truth"], name
+        assert res["any"] == any(res["truth"]), name
