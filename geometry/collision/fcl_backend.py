@@ -72,6 +72,13 @@ class FclBackend(CollisionBackend):
         self._sphere_second = np.array(
             [j >= G and scene.obstacles[j - G].shape == "sphere" for j in pairs.second],
             dtype=bool)
+        # centre [m] and radius [m] of each pair's sphere obstacle (NaN for other pairs)
+        self._sphere_centre = np.full((len(pairs), 3), np.nan)
+        self._sphere_radius = np.full(len(pairs), np.nan)
+        for col in np.flatnonzero(self._sphere_second):
+            sphere = scene.obstacles[int(pairs.second[col]) - G]
+            self._sphere_centre[col] = sphere.pose[:3, 3]
+            self._sphere_radius[col] = float(sphere.radius)  # type: ignore[arg-type]
         self._halfspace = [
             scene.obstacles[j - G].name for j in pairs.second
             if j >= G and scene.obstacles[j - G].shape == "halfspace"
@@ -155,6 +162,23 @@ class FclBackend(CollisionBackend):
         pos = np.asarray(c.pos, dtype=float)
         return -depth, pos + 0.5 * depth * n, pos - 0.5 * depth * n, -n
 
+    def _sphere_witnesses(self, k: int, distance: float, normal: FloatArray,
+                          p_robot: FloatArray, p_other: FloatArray) -> None:
+        """Witness points of pair ``k`` (a sphere obstacle) touching or penetrating, from
+        the geometry, written into ``p_robot`` and ``p_other`` (3,) [m].
+
+        FCL's contact point is not the midpoint of the two deepest points (its
+        ``c +- n depth / 2`` were shifted along the normal by up to 0.04 m at 0.06 m
+        depth), while its depth and normal are exact. The sphere's deepest point into the
+        robot is its support point along the normal ``n`` (other -> robot),
+        ``p_other = centre + R n``, and ``p_robot = p_other + d n`` (d <= 0): the robot's
+        deepest point, on its surface when d and n are exact.
+        """
+        if not np.all(np.isfinite(normal)):
+            return
+        p_other[:] = self._sphere_centre[k] + self._sphere_radius[k] * normal
+        p_robot[:] = p_other + distance * normal
+
     def pair_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N, P) flags, one ``fcl.collide`` per pair."""
         out = np.zeros((Q.shape[0], len(self.pairs)), dtype=bool)
@@ -198,7 +222,11 @@ class FclBackend(CollisionBackend):
                     continue
                 dist[i, k], p1[i, k], p2[i, k], contact_normal[i, k] = self._penetration(
                     a, b, res)
-                if self._sphere_second[k] or -dist[i, k] < SHALLOW:
+                if self._sphere_second[k]:
+                    self._sphere_witnesses(k, dist[i, k], contact_normal[i, k], p1[i, k],
+                                           p2[i, k])
+                    continue
+                if -dist[i, k] < SHALLOW:
                     continue
                 res = fcl.DistanceResult()
                 fcl.distance(self._objects[a], self._objects[b], signed, res)

@@ -6,9 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from promplan.geometry.collision import CollisionChecker
+from promplan.geometry.collision import CollisionChecker, check_trajectory
 from promplan.geometry.robot import load_robot
 from promplan.geometry.scene import Obstacle, Scene, pose_from_position_quaternion
+
+from .collision_helpers import capsule_segments, point_segment
 
 BACKENDS = ("coal", "fcl")
 
@@ -97,7 +99,7 @@ def test_yes_no_equals_distance_flags_on_random_primitive_scenes(arm) -> None:
 _FCL_HALFSPACE_CHILD = """
 import json, sys
 import numpy as np
-from promplan.geometry.collision import CollisionChecker
+from promplan.geometry.collision import CollisionChecker, check_trajectory
 from promplan.geometry.robot import load_robot
 from promplan.geometry.scene import Obstacle, Scene, pose_from_position_quaternion
 
@@ -143,3 +145,63 @@ def test_fcl_halfspace_with_other_obstacles_does_not_crash() -> None:
         assert res["waypoints"] == res["truth"], name
         assert res["pairs"] == res["pairs_truth"], name
         assert res["any"] == any(res["truth"]), name
+
+
+# -- 4: fcl witness points of penetrating sphere pairs ---------------------------------
+
+@pytest.mark.parametrize(("radius", "depth"), [(0.1, 0.02), (0.1, 0.06), (0.3, 0.02),
+                                               (0.05, 0.08)])
+def test_fcl_sphere_penetration_witnesses_are_exact(arm, radius: float, depth: float) -> None:
+    """A sphere pressed into link4 perpendicular to its axis: the closed-form witnesses
+    (fcl's were shifted along the normal by 0.02 to 0.04 m), on both backends."""
+    q = np.zeros(7)
+    q[1], q[3] = 1.0, -1.0
+    a, b, rad = capsule_segments(arm, q)["link4"]
+    mid = 0.5 * (a + b)
+    axis = (b - a) / np.linalg.norm(b - a)
+    perp = np.cross(axis, np.eye(3)[np.argmin(np.abs(axis))])
+    perp /= np.linalg.norm(perp)
+    centre = mid + perp * (rad + radius - depth)
+    scene = Scene((Obstacle.sphere("s", radius, pose_from_position_quaternion(centre)),))
+    n_true = -perp
+    for backend in BACKENDS:
+        rep = check_trajectory(arm, scene, q[None], backend=backend)
+        assert rep.distance is not None and rep.point_robot is not None
+        assert rep.point_other is not None and rep.normal is not None
+        k = rep.pairs.index("link4", "s")
+        assert rep.distance[0, k] == pytest.approx(-depth, abs=1e-9), backend
+        np.testing.assert_allclose(rep.normal[0, k], n_true, atol=1e-9, err_msg=backend)
+        np.testing.assert_allclose(rep.point_robot[0, k], mid - rad * n_true, atol=1e-9,
+                                   err_msg=backend)
+        np.testing.assert_allclose(rep.point_other[0, k], centre + radius * n_true,
+                                   atol=1e-9, err_msg=backend)
+
+
+def test_fcl_sphere_witnesses_lie_on_both_surfaces(arm) -> None:
+    """Random spheres around random configurations: every penetrating sphere pair's
+    witnesses satisfy ``p_other = p_robot - d n``, p_other on the sphere and p_robot on
+    the robot capsule."""
+    rng = np.random.default_rng(11)
+    Q = arm.random_configurations(12, rng)
+    n_pen = 0
+    for q in Q:
+        segs = capsule_segments(arm, q)
+        a, b, _ = segs["link5"]
+        centre = a + rng.uniform(0, 1) * (b - a) + rng.normal(size=3) * 0.05
+        R = float(rng.uniform(0.04, 0.15))
+        scene = Scene((Obstacle.sphere("s", R, pose_from_position_quaternion(centre)),))
+        rep = check_trajectory(arm, scene, q[None], backend="fcl")
+        assert rep.distance is not None and rep.point_robot is not None
+        assert rep.point_other is not None and rep.normal is not None
+        for k, (link, _) in enumerate(rep.pair_names):
+            d = rep.distance[0, k]
+            if d >= 0 or not np.all(np.isfinite(rep.normal[0, k])):
+                continue
+            n_pen += 1
+            pr, po, n = rep.point_robot[0, k], rep.point_other[0, k], rep.normal[0, k]
+            np.testing.assert_allclose(po, pr - d * n, atol=1e-12)
+            assert np.linalg.norm(po - centre) == pytest.approx(R, abs=1e-9)
+            sa, sb, srad = segs[link]
+            off, _ = point_segment(pr, sa, sb)
+            assert off == pytest.approx(srad, abs=1e-6), link
+    assert n_pen >= 10
