@@ -14,7 +14,7 @@ origin) or ``"local"`` (the frame's own axes).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -22,7 +22,8 @@ import pinocchio as pin
 from promplan.geometry.robot import Robot
 from promplan.validation import FloatArray, check_choice
 
-__all__ = ["REFERENCES", "frame_jacobians", "frame_poses", "frame_positions"]
+__all__ = ["REFERENCES", "Reach", "compute_reach", "frame_jacobians", "frame_poses",
+           "frame_positions"]
 
 REFERENCES = {
     "local_world_aligned": pin.ReferenceFrame.LOCAL_WORLD_ALIGNED,
@@ -97,3 +98,90 @@ def frame_jacobians(
     for k, q in enumerate(Q):
         out[k] = pin.computeFrameJacobian(model, data, q, fid, ref)
     return out
+
+#: Pinocchio's 1-DoF joints that turn about their origin / slide along an axis.
+_REVOLUTE = frozenset({"JointModelRX", "JointModelRY", "JointModelRZ",
+                       "JointModelRevoluteUnaligned"})
+_AXES = {"JointModelRX": np.array([1.0, 0.0, 0.0]), "JointModelRY": np.array([0.0, 1.0, 0.0]),
+         "JointModelRZ": np.array([0.0, 0.0, 1.0])}
+_PRISMATIC = frozenset({"JointModelPX", "JointModelPY", "JointModelPZ",
+                        "JointModelPrismaticUnaligned"})
+
+
+class Reach(NamedTuple):
+    """A ball that holds every position a frame can take, whatever the configuration.
+
+    Attributes
+    ----------
+    center : (3,) [m]
+        World position of the first moving joint's origin (at q = 0 for a prismatic
+        joint), or the frame's own position when no joint moves it.
+    radius : float [m]
+        Bound on ``|p_frame(q) - center|`` over every q within the position limits
+        (``inf`` when a prismatic joint of the chain has no finite limit).
+    """
+
+    center: FloatArray
+    radius: float
+
+    def excess(self, position: Any) -> float:
+        """``|position - center| - radius`` [m]: > 0 proves ``position`` unreachable."""
+        return float(np.linalg.norm(np.asarray(position, dtype=float) - self.center)
+                     - self.radius)
+
+
+def compute_reach(robot: Robot, frame: str | None = None) -> Reach:
+    """The reach ball of a frame: a bound from the kinematic chain's geometry alone.
+
+    A revolute joint turns everything after it about its own axis, so the distance
+    between two consecutive joint origins (the translation of the child's placement in
+    its parent joint) never changes; a prismatic joint adds at most its largest |limit|.
+    By the triangle inequality the frame stays within the sum of those lengths, and of
+    the frame's offset from its joint, of the last joint origin no joint before it can
+    move (the first joint's, or one further down on the axes of the revolute joints
+    before it: e.g. an arm's shoulder above its base joint).
+
+    Parameters
+    ----------
+    robot : Robot
+    frame : str, optional
+        Frame name (default ``robot.end_effector``).
+
+    Returns
+    -------
+    Reach
+        ``radius`` is ``inf`` if a joint of the chain is neither revolute nor prismatic
+        with finite limits (no bound then).
+    """
+    fid = robot.frame_id(robot.end_effector if frame is None else frame)
+    model = robot.model
+    f = model.frames[fid]
+    chain = []
+    j = int(f.parentJoint)
+    while j > 0:
+        chain.append(j)
+        j = int(model.parents[j])
+    chain.reverse()
+    if not chain:  # fixed to the world: its placement is the world pose
+        return Reach(np.array(f.placement.translation, dtype=float), 0.0)
+    kinds = [model.joints[j].shortname() for j in chain]
+    fixed = 0  # chain index of the last joint origin that no motion moves
+    while fixed + 1 < len(chain):
+        axis = _AXES.get(kinds[fixed])
+        t = np.asarray(model.jointPlacements[chain[fixed + 1]].translation, dtype=float)
+        if axis is None or np.linalg.norm(np.cross(axis, t)) > 1e-12 * (1.0 + np.linalg.norm(t)):
+            break
+        fixed += 1
+    radius = float(np.linalg.norm(f.placement.translation))
+    for k in range(fixed, len(chain)):
+        if k > fixed:
+            radius += float(np.linalg.norm(model.jointPlacements[chain[k]].translation))
+        if kinds[k] in _PRISMATIC:
+            i = model.joints[chain[k]].idx_q
+            radius += max(abs(float(model.lowerPositionLimit[i])),
+                          abs(float(model.upperPositionLimit[i])))  # (inf: no bound)
+        elif kinds[k] not in _REVOLUTE:
+            radius = np.inf  # (helical and other joints: no bound derived)
+    data = model.createData()
+    pin.forwardKinematics(model, data, np.zeros(model.nq))  # (that origin: any q)
+    return Reach(np.array(data.oMi[chain[fixed]].translation, dtype=float), radius)

@@ -50,6 +50,7 @@ from promplan.solvers.constrained.problem import (
 from promplan.solvers.constrained.refinement import solve_with_refinement
 from promplan.solvers.constrained.result import ConstrainedResult, Timings, WarmStart
 from promplan.solvers.constrained.sqp import SQPOptions
+from promplan.solvers.constrained.task_start import joint_targets
 from promplan.solvers.constrained.viapoints import (
     TaskViaPoint,
     TaskViaPointConstraint,
@@ -113,7 +114,9 @@ def phase_grid(steps: Any) -> FloatArray:
 def _split_via_points(promp: Any, via_points: Any) -> tuple[list[Any], list[TaskViaPoint]]:
     from promplan.solvers.promp import Observation
 
-    if isinstance(via_points, (Observation, TaskViaPoint)):
+    if via_points is None:
+        via_points = ()
+    elif isinstance(via_points, (Observation, TaskViaPoint)):
         via_points = (via_points,)
     if not isinstance(via_points, Sequence):
         raise InvalidInputError("via_points", "a sequence of Observation / TaskViaPoint",
@@ -137,13 +140,44 @@ def _split_via_points(promp: Any, via_points: Any) -> tuple[list[Any], list[Task
     return joint, task
 
 
+def _within_range(promp: Any, v: FloatArray, limits: JointLimits, phase: FloatArray,
+                  tol: float) -> bool:
+    """The mean trajectory of parameters ``v`` within the position limits on ``phase``."""
+    Y = promp.with_params(v, promp.cov).mean_trajectory(phase)
+    lo = -np.inf if limits.position_min is None else limits.position_min
+    hi = np.inf if limits.position_max is None else limits.position_max
+    return bool(np.all(lo - tol <= Y) and np.all(hi + tol >= Y))
+
+
+def _start_from_ik(cond: Any, task: TaskViaPointConstraint, limits: JointLimits,
+                   mean_t: FloatArray, cov_t: FloatArray, deadline: Deadline | None
+                   ) -> tuple[FloatArray, FloatArray]:
+    """The mean conditioned on the task points' limit-aware IK configurations
+    (:func:`~promplan.solvers.constrained.task_start.joint_targets`) and the covariance
+    linearised there; ``(mean_t, cov_t)`` unchanged when the IK finds none."""
+    from promplan.solvers.promp import Observation
+
+    n = cond.n_dofs
+    lo = np.full(n, -np.inf) if limits.position_min is None else limits.position_min
+    hi = np.full(n, np.inf) if limits.position_max is None else limits.position_max
+    Q = joint_targets(task, np.asarray(cond.mean), np.asarray(cond.cov), lo, hi, mean_t)
+    if Q is None:
+        return mean_t, cov_t
+    at_ik = cond.condition([Observation(pt.phase, q) for pt, q in zip(task.points, Q,
+                                                                      strict=True)])
+    v, cov, _ = condition_task_via_points(np.asarray(cond.mean), np.asarray(cond.cov), task,
+                                          iterations=1, start=np.asarray(at_ik.promp.mean),
+                                          deadline=deadline)
+    return v, cov
+
+
 def condition_constrained(
     promp: Any,
     *,
-    via_points: Sequence[Any] = (),
+    via_points: Sequence[Any] | None = (),
     limits: JointLimits | None = None,
-    walls: Sequence[Wall] = (),
-    clearance: Sequence[NonlinearConstraint] | NonlinearConstraint = (),
+    walls: Sequence[Wall] | None = (),
+    clearance: Sequence[NonlinearConstraint] | NonlinearConstraint | None = (),
     alpha: float | None = None,
     steps: Any = 100,
     robot: Any = None,
@@ -159,15 +193,15 @@ def condition_constrained(
     ----------
     promp : ProMP
         Prior (full or reduced).
-    via_points : sequence of Observation or TaskViaPoint
+    via_points : sequence of Observation or TaskViaPoint, optional
         Exact observations are equalities of the mean (and zero-variance points of
         the returned covariance); noisy ones are soft (conditioned on only);
         TaskViaPoint needs ``robot``.
     limits : JointLimits, optional
         Position / velocity / acceleration bounds per DoF (``JointLimits.from_robot``).
-    walls : sequence of Wall
+    walls : sequence of Wall, optional
         Half-spaces on the trajectory.
-    clearance : NonlinearConstraint or sequence of them
+    clearance : NonlinearConstraint or sequence of them, optional
         :class:`PointClearance` (point ProMP among spheres) or
         :class:`~promplan.solvers.constrained.robot_clearance.RobotClearance`; build
         them on the *prior* ProMP (rows depend only on the basis and the offset).
@@ -226,7 +260,9 @@ def condition_constrained(
         raise InvalidInputError("limits", "a JointLimits(position_min, position_max, "
                                 "velocity_max, acceleration_max)", describe(limits))
     lims = None if limits is None else limits.validated(promp.n_dofs)
-    if isinstance(walls, Wall):
+    if walls is None:
+        walls = ()
+    elif isinstance(walls, Wall):
         walls = (walls,)
     if not isinstance(walls, Sequence):
         raise InvalidInputError("walls", "a sequence of Wall", describe(walls))
@@ -237,9 +273,14 @@ def condition_constrained(
     if warm_start is not None and not isinstance(warm_start, WarmStart):
         raise InvalidInputError("warm_start", "the WarmStart of an earlier result "
                                 "(result.warm_start) or None", describe(warm_start))
+    if clearance is None:
+        clearance = ()
+    elif not hasattr(clearance, "linearize") and not isinstance(clearance, Sequence):
+        raise InvalidInputError("clearance", "a NonlinearConstraint (PointClearance, "
+                                "RobotClearance) or a sequence of them", describe(clearance))
     nls: tuple[NonlinearConstraint, ...] = (
         (clearance,) if hasattr(clearance, "linearize")  # type: ignore[assignment]
-        else tuple(clearance))
+        else tuple(clearance))  # type: ignore[arg-type]
     for i, nl in enumerate(nls):
         if not hasattr(nl, "linearize") or not hasattr(nl, "evaluate"):
             raise InvalidInputError(f"clearance[{i}]", "a NonlinearConstraint (PointClearance, "
@@ -265,8 +306,15 @@ def condition_constrained(
         # reachable targets). The chance constraints and the returned covariance are the
         # task-conditioned ones.
         task = TaskViaPointConstraint(promp, robot, task_vps)
-        mean_t, cov_t, _ = condition_task_via_points(mean, np.asarray(cond.cov), task,
-                                                     deadline=deadline)
+        tol = (options or SQPOptions()).feasibility_tolerance
+        mean_t, cov_t = mean, np.asarray(cond.cov)
+        if not task.proven_conflicts(tol):  # (else the SQP reports them at once)
+            mean_t, cov_t, _ = condition_task_via_points(mean, cov_t, task,
+                                                         deadline=deadline)
+            if lims is not None and not _within_range(promp, mean_t, lims, phase, tol):
+                # That mode leaves the joint range: start from the limit-aware IK
+                # configurations instead (restoration from the mode can stall).
+                mean_t, cov_t = _start_from_ik(cond, task, lims, mean_t, cov_t, deadline)
         cond = promp.with_params(mean_t, cov_t)
         tightening = whitening_factor(cov_t, reference=reference)
         start, *_ = np.linalg.lstsq(factor, mean_t - mean, rcond=None)

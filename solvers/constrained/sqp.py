@@ -24,6 +24,11 @@ import numpy as np
 
 from promplan.deadline import Deadline, check_deadline
 from promplan.errors import SolverError
+from promplan.solvers.constrained.curvature import (
+    estimate_multipliers,
+    lagrangian_curvature,
+    solve_with_curvature,
+)
 from promplan.solvers.constrained.infeasibility import find_conflicts
 from promplan.solvers.constrained.problem import (
     ConstrainedProblem,
@@ -51,9 +56,10 @@ class SQPOptions(NamedTuple):
     ----------
     max_iterations : int
         SQP iterations (each one QP with cutting-plane rounds). 100 by default: the
-        Gauss-Newton model of the SQP (no curvature of the constraints) converges
-        linearly where the multipliers are large (a task-space via-point far from the
-        prior: 70 to 100 iterations of about 1 ms; obstacles on the path: 10 to 40).
+        QP's model has the curvature of task-space via-points
+        (:mod:`~promplan.solvers.constrained.curvature`; a far point: 5 iterations,
+        99 without it) but not the clearance's, which converges linearly where the
+        multipliers are large (obstacles on the path: 10 to 40).
     step_tolerance : float
         Stop when ``|z_{k+1} - z_k| <= step_tolerance (1 + |z_k|)`` and the objective
         changes by at most ``0.01 step_tolerance (1 + |z_k|^2)``.
@@ -541,8 +547,22 @@ def solve_constrained_problem(
         nl.chance and hasattr(nl, "linearize_tightened") for nl in problem.nonlinear))
     frozen_limit = 15  # the frozen phase's fixed point iteration need not converge
     decided: dict[int, set[int]] = {}  # obstacles whose side was chosen, per constraint
+    # Nonlinear rows proven impossible before any iteration (a task point beyond the
+    # robot's reach): infeasible, the SQP does not start.
+    proven = tuple(c for nl in problem.nonlinear if hasattr(nl, "proven_conflicts")
+                   for c in nl.proven_conflicts(tol))
+    # Constraints with second derivatives (task points) add them to the QP's model,
+    # with the multipliers of the previous QP (none at the first iteration).
+    curved = any(hasattr(nl, "curvature") for nl in problem.nonlinear)
+    multipliers: dict[int, FloatArray] = {}
     it = 0
     for it in range(1, options.max_iterations + 1):
+        if proven:
+            it, status, conflicts = 0, "infeasible", proven
+            message = ("task via-points beyond the robot's reach (farther from the first "
+                       "fixed joint origin than the chain's link lengths add up to): "
+                       + "; ".join(f"point {c.item} by {c.weight:.3g} m" for c in proven))
+            break
         check_deadline(deadline, f"SQP iteration {it}")
         if it > frozen_limit:
             exact = True
@@ -553,9 +573,19 @@ def solve_constrained_problem(
         qp = WhitenedQP(*(np.concatenate([a, b]) for a, b in zip(linear, nl_qp, strict=True)))
         working = np.concatenate([work_lin, np.ones(nl_qp.C.shape[0], bool)])
         box = (z - radius, z + radius) if has_nl else None
-        sol = solve_whitened_qp(qp, z0=z, working=working, box=box, options=qp_opts,
-                                fixed_tolerance=tol)
-        qp_solves += sol.rounds
+        B = (lagrangian_curvature(problem, z, multipliers) if multipliers else None)
+        sol = None
+        if B is not None:
+            sol = solve_with_curvature(qp, z, B, working, radius, qp_opts, tol)
+            qp_solves += sol.rounds
+            if sol.status != "solved":  # (the same rows: the plain QP says what is wrong)
+                sol, B = None, None
+        if sol is None:
+            sol = solve_whitened_qp(qp, z0=z, working=working, box=box, options=qp_opts,
+                                    fixed_tolerance=tol)
+            qp_solves += sol.rounds
+        if sol.status == "solved" and curved:
+            multipliers = estimate_multipliers(problem, qp, sol, z, B, nl_blocks, m_lin)
         restoring = False
         cert_qp, cert_blocks = qp, [*problem.blocks, *nl_blocks]
         if sol.status != "solved" and has_nl:

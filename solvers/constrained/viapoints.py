@@ -24,6 +24,7 @@ import numpy as np
 from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
 from promplan.solvers.constrained.problem import ConstraintBlock, Linearization, pinned_phases
+from promplan.solvers.constrained.result import Conflict
 from promplan.solvers.gaussian import condition_gaussian
 from promplan.validation import FloatArray, as_array, check_range, freeze
 
@@ -112,6 +113,11 @@ class TaskViaPointConstraint:
         self._target = np.concatenate([p.position for p in self.points])
         self._item = np.tile(np.arange(3), len(self.points))
 
+    @property
+    def design(self) -> FloatArray:
+        """``(K, n, M)``: configuration at point k's phase = ``design[k] @ v`` + offset."""
+        return self._H
+
     def joints(self, v: FloatArray) -> FloatArray:
         """Joint configurations (K, n) at the via-point phases for parameters v."""
         return np.asarray(np.einsum("kjm,m->kj", self._H, v) + self._c)
@@ -132,6 +138,46 @@ class TaskViaPointConstraint:
 
     evaluate = linearize
 
+    def curvature(self, v: FloatArray, multipliers: FloatArray) -> FloatArray:
+        """``sum_i lambda_i d^2 g_i / dv^2`` (M, M): the rows' share of the Hessian of
+        the Lagrangian at v, for the multipliers ``(3K,)`` of the rows of
+        :meth:`linearize` (same order).
+
+        ``d^2 p / dv^2 = H^T (d^2 p / dq^2) H`` per point (q = H v + c is linear in
+        v); the frame's second derivatives in q are central differences of its
+        Jacobian (step 1e-6 rad: error ~1e-12 relative, round-off ~1e-10).
+        """
+        from promplan.geometry.kinematics import frame_jacobians
+
+        lam = np.asarray(multipliers, dtype=float).reshape(len(self.points), 3)
+        Q = self.joints(v)
+        n = Q.shape[1]
+        h = 1e-6
+        out = np.zeros((self._H.shape[2], self._H.shape[2]))
+        for k, pt in enumerate(self.points):
+            if not np.any(lam[k]):
+                continue
+            shifted = Q[k] + h * np.concatenate([np.eye(n), -np.eye(n)])
+            J = frame_jacobians(self.robot, shifted, pt.frame)[:, :3]  # (2n, 3, n)
+            d2 = (J[:n] - J[n:]) / (2 * h)  # d2[j, i, a] = d^2 p_i / dq_a dq_j
+            K = np.einsum("i,jia->aj", lam[k], d2)
+            K = 0.5 * (K + K.T)
+            out += self._H[k].T @ K @ self._H[k]
+        return out
+
+    def proven_conflicts(self, tolerance: float) -> tuple[Conflict, ...]:
+        """The points no configuration reaches (outside the frame's reach ball,
+        :func:`~promplan.geometry.kinematics.compute_reach`, by more than ``tolerance``
+        [m]): one conflict each, ``item`` the point's index, ``weight`` the excess [m]."""
+        from promplan.geometry.kinematics import compute_reach
+
+        out = []
+        for i, pt in enumerate(self.points):
+            excess = compute_reach(self.robot, pt.frame).excess(pt.position)
+            if excess > tolerance:
+                out.append(Conflict(self.name, "equal", i, (pt.phase,), excess))
+        return tuple(out)
+
     def pinned_rows(self, factor: FloatArray) -> np.ndarray:
         """Rows (3 K,) of points whose configuration ``L`` cannot move (e.g. an exact
         joint via-point at the same phase)."""
@@ -141,6 +187,7 @@ class TaskViaPointConstraint:
 def condition_task_via_points(mean: FloatArray, cov: FloatArray,
                               constraint: TaskViaPointConstraint, *,
                               iterations: int = 20, tolerance: float = 1e-9,
+                              start: FloatArray | None = None,
                               deadline: Deadline | None = None,
                               ) -> tuple[FloatArray, FloatArray, float]:
     """Condition N(mean, cov) on the task-space via-points, linearised and iterated.
@@ -148,6 +195,10 @@ def condition_task_via_points(mean: FloatArray, cov: FloatArray,
     Each iteration conditions the *prior* on ``J (v - v_k) = p* - p(v_k)`` (the
     linearisation at the current posterior mean v_k), which converges to the mode of
     the posterior on the nonlinear constraint when the Gauss-Newton steps converge.
+    The returned covariance is the prior conditioned on the linearisation at the
+    returned mean (also when the first linearisation already holds the points).
+    ``start`` (default ``mean``) is the first linearisation point: a point that holds
+    the task points (``iterations=1``) gets its own linearisation's covariance.
     ``deadline`` (optional :class:`~promplan.deadline.Deadline`) is checked before every
     iteration (stage ``"task via-point iteration k"``).
 
@@ -158,22 +209,19 @@ def condition_task_via_points(mean: FloatArray, cov: FloatArray,
     residual : float
         ``max |p(mean) - p*|`` [m] at the returned mean.
     """
-    v = mean.copy()
-    post_mean, post_cov = mean, cov
+    v = np.array(mean if start is None else start, dtype=float)
+    post_cov = cov
     resid = np.inf
     for k in range(1, iterations + 1):
         check_deadline(deadline, f"task via-point iteration {k}")
         lin = constraint.linearize(v)
         resid = float(np.abs(lin.values - lin.lower).max())
-        if resid <= tolerance:
-            break
         y = lin.lower - lin.values + lin.jacobian @ v
         post = condition_gaussian(mean, cov, lin.jacobian, y, np.zeros((y.size, y.size)))
+        post_cov = post.cov
+        if resid <= tolerance or k == iterations:
+            break  # (v holds the points: its own linearisation's covariance)
         v = post.mean
-        post_mean, post_cov = post.mean, post.cov
-    else:
-        lin = constraint.linearize(v)
-        resid = float(np.abs(lin.values - lin.lower).max())
     if not np.all(np.isfinite(v)):
         raise InvalidInputError("task_via_points", "reachable positions", "a diverging update")
-    return post_mean, post_cov, resid
+    return v, post_cov, resid

@@ -116,13 +116,39 @@ def test_task_via_point_near_prior_is_the_conditioned_mode(arm: ArmReaching) -> 
     assert np.abs(J @ r.promp.cov @ J.T).max() <= 1e-9 * np.abs(r.promp.cov).max()
 
 
-def test_unreachable_task_point_is_not_infeasible(arm: ArmReaching) -> None:
-    """5 m away: no proof from the linear rows, so not "infeasible" (and no crash)."""
-    r = condition_constrained(arm.promp, via_points=[TaskViaPoint(0.6, [5.0, 0.0, 0.5])],
+def test_task_point_beyond_reach_is_proven_infeasible(arm: ArmReaching) -> None:
+    """5 m away, farther than the arm's links reach: "infeasible" before any SQP
+    iteration (it took 100 restoration steps to "not_converged"), the conflict naming
+    the point and by how much it is out of reach."""
+    from promplan.geometry.kinematics import compute_reach
+
+    target = np.array([5.0, 0.0, 0.5])
+    excess = compute_reach(arm.robot).excess(target)
+    assert excess > 4.0
+    r = condition_constrained(arm.promp, via_points=[arm.goal, TaskViaPoint(0.6, target)],
+                              robot=arm.robot, limits=JointLimits.from_robot(arm.robot),
+                              steps=STEPS)
+    assert r.status == "infeasible" and r.iterations == 0, r.message
+    assert [(c.name, c.side, c.item, c.phases) for c in r.conflicts] == [
+        ("task_via_point", "equal", 0, (0.6,))]
+    assert r.conflicts[0].weight == pytest.approx(excess)
+    assert "reach" in r.message
+    # the ProMP conditioned on the joint-space via-point only
+    expected = arm.promp.condition([arm.goal]).promp
+    np.testing.assert_allclose(r.promp.mean, expected.mean, atol=1e-12)
+
+
+def test_task_point_within_reach_is_not_proven_infeasible(arm: ArmReaching) -> None:
+    """Inside the reach ball (no proof from the lengths) and far from the prior: never
+    "infeasible", however few iterations it gets."""
+    from promplan.geometry.kinematics import compute_reach
+
+    reach = compute_reach(arm.robot)
+    target = reach.center + np.array([0.0, -0.97 * reach.radius, 0.0])
+    r = condition_constrained(arm.promp, via_points=[TaskViaPoint(0.6, target)],
                               robot=arm.robot, limits=JointLimits.from_robot(arm.robot),
                               steps=STEPS, options=SQPOptions(max_iterations=15))
-    assert r.status == "not_converged"
-    assert not r.conflicts and r.residuals.equality > 1.0
+    assert r.status in ("solved", "not_converged") and not r.conflicts
 
 
 def test_linear_rows_infeasible_with_clearance_is_proven(arm: ArmReaching) -> None:
