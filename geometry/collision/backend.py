@@ -11,6 +11,11 @@ configurations ``Q (N, n)``:
 Backends: ``"coal"`` (default; Pinocchio's GeometryModel, exact signed distance, pair
 loops in C++) and ``"fcl"`` (python-fcl, the design card's binding; GJK, errors up to
 about 2e-3 m, see architecture.md).
+
+A backend implements the raw queries (``_waypoint_collisions``, ``_pair_collisions``,
+``_distances``, optionally ``_any_collision``); the public methods add, for scenes with
+closed non-convex meshes, the robot geometries wholly inside them
+(:mod:`promplan.geometry.collision.containment`), so every path gives the same answer.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from promplan.errors import ModelError
+from promplan.geometry.collision.containment import MeshInteriors
 from promplan.geometry.collision.pairs import PairTable
 from promplan.geometry.collision.results import DistanceArrays
 from promplan.geometry.scene import Scene
@@ -56,22 +62,52 @@ class CollisionBackend(ABC):
         self.robot = robot
         self.scene = scene
         self.pairs = pairs
+        self.interiors: MeshInteriors | None = MeshInteriors.build(robot, scene, pairs)
+        """Inside tests of the scene's closed non-convex meshes (None: there is none)."""
 
-    @abstractmethod
     def waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N,) True where any pair collides at configuration ``Q[i]`` (Q: (N, n) [rad])."""
+        flags = self._waypoint_collisions(Q)
+        if self.interiors is not None and not flags.all():
+            free = np.flatnonzero(~flags)
+            flags[free] = self.interiors.contained(Q[free]).any(axis=1)
+        return flags
 
     def any_collision(self, Q: FloatArray) -> bool:
         """Whether any configuration of ``Q (N, n)`` collides (may stop at the first)."""
-        return bool(np.any(self.waypoint_collisions(Q)))
+        if self._any_collision(Q):
+            return True
+        return self.interiors is not None and bool(self.interiors.contained(Q).any())
 
-    @abstractmethod
     def pair_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N, P) collision flag of every pair at every configuration."""
+        flags = self._pair_collisions(Q)
+        if self.interiors is not None:
+            self.interiors.mark_collisions(Q, flags)
+        return flags
 
-    @abstractmethod
     def distances(self, Q: FloatArray, *, witnesses: bool = True) -> DistanceArrays:
         """Signed distances (N, P) [m]; witness points and normals when ``witnesses``."""
+        arrays = self._distances(Q, witnesses=witnesses)
+        if self.interiors is not None:
+            arrays = self.interiors.correct(Q, arrays)
+        return arrays
+
+    @abstractmethod
+    def _waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
+        """The backend's (N,) any-pair flags (a new writable array)."""
+
+    def _any_collision(self, Q: FloatArray) -> bool:
+        """The backend's yes/no for the batch (may stop at the first collision)."""
+        return bool(np.any(self._waypoint_collisions(Q)))
+
+    @abstractmethod
+    def _pair_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
+        """The backend's (N, P) pair flags (a new writable array)."""
+
+    @abstractmethod
+    def _distances(self, Q: FloatArray, *, witnesses: bool = True) -> DistanceArrays:
+        """The backend's signed distances (N, P) [m] (and witnesses, normals)."""
 
 
 def register_backend(cls: type[CollisionBackend]) -> type[CollisionBackend]:

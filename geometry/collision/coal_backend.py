@@ -9,8 +9,9 @@ through a pool of dynamic-AABB-tree broadphase managers (culls far pairs: 4x fas
 a 1k-triangle mesh in the scene, no slower without; set ``broadphase = False`` for the
 plain ``GeometryPool`` pair loop). Distances are exact signed distances on primitives and
 convex meshes (negative = penetration depth); a non-convex mesh gives exact separation
-distances and a per-triangle depth. No broadphase manager is used for distances (coal's
-report a wrong minimum, coal PR #885).
+distances and a per-triangle depth (a geometry wholly inside a closed one is made a
+penetration by :mod:`promplan.geometry.collision.containment`). No broadphase manager
+is used for distances (coal's report a wrong minimum, coal PR #885).
 
 Every collision request of the yes/no paths has ``enable_contact = True``: with
 Pinocchio's default request (``enable_contact = False``), coal 3.0.3's ``collide`` reports
@@ -98,11 +99,11 @@ class CoalBackend(CollisionBackend):
         self._cres = list(self._gdata.collisionResults)
         self._pools: dict[bool, Any] = {}
 
-    def waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
+    def _waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N,) any-pair collision per configuration, the whole batch in one C++ call."""
         return self._batch(Q, stop_in_batch=False)
 
-    def any_collision(self, Q: FloatArray) -> bool:
+    def _any_collision(self, Q: FloatArray) -> bool:
         """Yes/no for the batch; the C++ loop stops at the first colliding configuration."""
         return bool(np.any(self._batch(Q, stop_in_batch=True)))
 
@@ -126,7 +127,7 @@ class CoalBackend(CollisionBackend):
             raise SolverError(f"coal batched collision check failed: {exc}") from exc
         return np.asarray(res, dtype=bool).reshape(N)
 
-    def pair_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
+    def _pair_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N, P) flags; one C++ pair loop per configuration."""
         pin, m, d, gm, gd = self._pin, self.robot.model, self._data, self.geometry_model, \
             self._gdata
@@ -143,7 +144,7 @@ class CoalBackend(CollisionBackend):
             raise SolverError(f"coal collision check failed: {exc}") from exc
         return out
 
-    def distances(self, Q: FloatArray, *, witnesses: bool = True) -> DistanceArrays:
+    def _distances(self, Q: FloatArray, *, witnesses: bool = True) -> DistanceArrays:
         """Signed distances (N, P); one C++ pair loop per configuration."""
         pin, m, d, gm, gd = self._pin, self.robot.model, self._data, self.geometry_model, \
             self._gdata

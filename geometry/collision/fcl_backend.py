@@ -114,7 +114,7 @@ class FclBackend(CollisionBackend):
             M = oMg[i]
             self._objects[i].setTransform(fcl.Transform(M.rotation, M.translation))
 
-    def waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
+    def _waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N,) flags: AABB-tree culling for bounded obstacles, a pair loop for
         half-space and self pairs."""
         fcl = self._fcl
@@ -179,7 +179,7 @@ class FclBackend(CollisionBackend):
         p_other[:] = self._sphere_centre[k] + self._sphere_radius[k] * normal
         p_robot[:] = p_other + distance * normal
 
-    def pair_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
+    def _pair_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N, P) flags, one ``fcl.collide`` per pair."""
         out = np.zeros((Q.shape[0], len(self.pairs)), dtype=bool)
         for i, q in enumerate(Q):
@@ -187,7 +187,7 @@ class FclBackend(CollisionBackend):
             out[i] = [self._collide(a, b) for a, b in self._pair_list]
         return out
 
-    def distances(self, Q: FloatArray, *, witnesses: bool = True) -> DistanceArrays:
+    def _distances(self, Q: FloatArray, *, witnesses: bool = True) -> DistanceArrays:
         """Signed distances (N, P), fresh ``DistanceResult`` per query."""
         if self._halfspace:
             raise InvalidInputError(

@@ -76,7 +76,8 @@ def _joint_jacobians(robot: Robot, Q: FloatArray, joints: npt.NDArray[np.int64],
     for i, q in enumerate(Q):
         pin.computeJointJacobians(model, data, q)
         for j in used:
-            J[i, j] = pin.getJointJacobian(model, data, j, frame)
+            # (a 1-DoF model's 6 x 1 Jacobian comes back as a (6,) vector)
+            J[i, j] = np.reshape(pin.getJointJacobian(model, data, j, frame), (6, model.nv))
             origin[i, j] = data.oMi[j].translation
     return J, origin
 

@@ -35,8 +35,10 @@ def _primitive(lib: Any, obstacle: Obstacle) -> Any:
 def coal_geometry(obstacle: Obstacle) -> Any:
     """The coal collision geometry of ``obstacle`` (in its own frame).
 
-    A mesh becomes a ``BVHModelOBBRSS`` (exact separation distance, per-triangle depth in
-    penetration) or, with ``convex=True``, its convex hull (exact signed distance).
+    A mesh becomes a ``BVHModelOBBRSS`` (a surface: exact separation distance,
+    per-triangle depth in penetration; the inside of a closed mesh is handled by
+    :mod:`promplan.geometry.collision.containment`) or, with ``convex=True``, its convex
+    hull (exact signed distance).
     """
     import coal
 

@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from promplan.geometry.collision import CollisionChecker, check_trajectory
 from promplan.geometry.robot import load_robot
@@ -205,3 +208,152 @@ def test_fcl_sphere_witnesses_lie_on_both_surfaces(arm) -> None:
             off, _ = point_segment(pr, sa, sb)
             assert off == pytest.approx(srad, abs=1e-6), link
     assert n_pen >= 10
+
+
+# -- 1: a robot geometry inside a closed non-convex mesh is in collision -----------------
+
+_BALL_ARM = """
+<mujoco model="ball_arm"><compiler angle="radian"/>
+  <worldbody><body name="base">
+    <geom name="base" type="capsule" fromto="0 0 0 0 0 0.1" size="0.05"/>
+    <body name="l1" pos="0 0 0.1"><joint name="j1" axis="0 1 0" range="-1 1"/>
+      <geom name="tip" type="sphere" pos="0.5 0 0" size="0.03" mass="1"/>
+    </body></body></worldbody>
+  <actuator><motor joint="j1" ctrlrange="-10 10"/></actuator>
+</mujoco>"""
+
+#: A thick washer (closed, non-convex): radii 0.02 to 0.25 m, 0.16 m high, centred 0.12 m
+#: from the tip sphere (radius 0.03 m) at q = 0: the sphere is wholly inside the solid.
+_WASHER_POSE = pose_from_position_quaternion([0.38, 0.0, 0.1])
+
+
+@pytest.fixture(scope="module")
+def ball_arm(tmp_path_factory: pytest.TempPathFactory) -> object:
+    from promplan.geometry.robot import load_robot_from_file
+
+    path = tmp_path_factory.mktemp("ball_arm") / "ball_arm.xml"
+    path.write_text(_BALL_ARM)
+    return load_robot_from_file(path)
+
+
+def _washer() -> trimesh.Trimesh:
+    return trimesh.creation.annulus(r_min=0.02, r_max=0.25, height=0.16)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_sphere_inside_a_closed_nonconvex_mesh_penetrates(ball_arm, backend: str) -> None:
+    """Both backends said +0.05 m (the clearance to the surface) and free; the true
+    depth through the nearest (planar) face is 0.11 m at q = 0 and 0.11 - 0.5 sin(q) for
+    q > 0 (the sphere's centre 0.5 sin(q) below mid-height, nearest the bottom face); the
+    convex hull and MuJoCo give the same at q = 0."""
+    washer = _washer()
+    scene = Scene((Obstacle.mesh("washer", washer.vertices, washer.faces, _WASHER_POSE),))
+    q = np.array([[0.0], [0.05], [0.1]])
+    checker = CollisionChecker(ball_arm, scene, backend=backend)
+    rep = checker.check(q)
+    assert rep.distance is not None and rep.normal is not None
+    assert rep.point_robot is not None and rep.point_other is not None
+    k = rep.pairs.index("tip", "washer")
+    expected = -(0.11 - 0.5 * np.sin(q[:, 0]))
+    np.testing.assert_allclose(rep.distance[:, k], expected, atol=1e-9)
+    assert rep.in_collision.all() and rep.pair_collision[:, k].all()
+    # the normal points the way out (down through the bottom face for q > 0) and the
+    # witnesses satisfy p_other = p_robot - d n, p_other on the bottom face
+    np.testing.assert_allclose(rep.normal[1:, k], [[0.0, 0.0, -1.0]] * 2, atol=1e-9)
+    np.testing.assert_allclose(rep.point_other[:, k],
+                               rep.point_robot[:, k] - rep.distance[:, k, None]
+                               * rep.normal[:, k], atol=1e-12)
+    np.testing.assert_allclose(rep.point_other[1:, k, 2], 0.1 - 0.08, atol=1e-9)
+    for path, flags in _yes_no_paths(checker, q).items():
+        assert flags.all(), path
+    assert np.array_equal(checker.check(q, distances=False).pair_collision,
+                          rep.pair_collision)
+    # the gradient pushes out: d/dq of -(0.11 - 0.5 sin q) is 0.5 cos q
+    jac = checker.distance_jacobians(q[1:], select="all")
+    np.testing.assert_allclose(jac.jacobian[:, k, 0], 0.5 * np.cos(q[1:, 0]), atol=1e-9)
+    hull = Scene((Obstacle.mesh("washer", washer.vertices, washer.faces, _WASHER_POSE,
+                                convex=True),))
+    d_hull = check_trajectory(ball_arm, hull, q[:1], backend=backend).distance
+    assert d_hull is not None
+    assert rep.distance[0, k] == pytest.approx(d_hull[0, 0], abs=2e-3)
+
+
+def test_open_mesh_stays_a_surface(ball_arm, tmp_path) -> None:
+    """A mesh with a hole has no inside: the sphere in the (open) washer keeps its
+    positive clearance; the closed washer read from an STL file (vertices repeated per
+    face) is a solid."""
+    washer = _washer()
+    open_faces = washer.faces[1:]
+    scene = Scene((Obstacle.mesh("washer", washer.vertices, open_faces, _WASHER_POSE),))
+    q = np.zeros((1, 1))
+    for backend in BACKENDS:
+        rep = check_trajectory(ball_arm, scene, q, backend=backend)
+        assert rep.distance is not None
+        assert rep.distance[0, 0] == pytest.approx(0.05, abs=2e-3)
+        assert not rep.in_collision[0]
+    path = tmp_path / "washer.stl"
+    washer.export(path)
+    solid = Scene((Obstacle.mesh_file("washer", path, _WASHER_POSE),))
+    assert len(solid.obstacle("washer").vertices) == 3 * len(washer.faces)
+    rep = check_trajectory(ball_arm, solid, q)
+    assert rep.distance is not None
+    assert rep.distance[0, 0] == pytest.approx(-0.11, abs=1e-6)  # float32 STL vertices
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_arm_through_a_closed_ring_all_paths_agree(arm, backend: str) -> None:
+    """arm7 moving in and out of a thick closed ring (inside, crossing and outside
+    states): every yes/no path equals the distance path, and contained links have
+    negative distances with witnesses p_other = p_robot - d n."""
+    ring = trimesh.creation.annulus(r_min=0.05, r_max=0.6, height=0.6)
+    scene = Scene((Obstacle.mesh("ring", ring.vertices, ring.faces,
+                                 pose_from_position_quaternion([-0.3, 0.0, 1.31])),))
+    Q = np.zeros((25, 7))
+    Q[:, 1] = np.linspace(-1.2, 1.2, 25)
+    checker = CollisionChecker(arm, scene, backend=backend)
+    rep = checker.check(Q)
+    assert rep.distance is not None and rep.normal is not None
+    assert rep.point_robot is not None and rep.point_other is not None
+    assert rep.in_collision.any() and not rep.in_collision.all()
+    interiors = checker.backend.interiors
+    assert interiors is not None
+    contained = interiors.contained(Q)
+    assert contained.any()
+    cols = interiors.columns
+    assert np.all(rep.distance[:, cols][contained] < 0)
+    finite = np.all(np.isfinite(rep.normal), axis=-1)  # fcl: NaN for mesh contacts
+    assert finite.all() or backend == "fcl"
+    np.testing.assert_allclose(rep.point_other[finite], (rep.point_robot - rep.distance[
+        ..., None] * rep.normal)[finite], atol=1e-6)
+    assert np.array_equal(checker.waypoint_collisions(Q), rep.in_collision)
+    assert np.array_equal(checker.check(Q, distances=False).pair_collision,
+                          rep.pair_collision)
+    assert checker.in_collision(Q[rep.in_collision][:1])
+    assert not checker.in_collision(Q[~rep.in_collision])
+
+
+def test_conservative_advancement_sees_the_inside(ball_arm) -> None:
+    """A segment resting inside the washer is a contact for the swept checks too."""
+    from promplan.geometry.collision import SweptResolution
+
+    washer = _washer()
+    scene = Scene((Obstacle.mesh("washer", washer.vertices, washer.faces, _WASHER_POSE),))
+    Q = np.array([[0.05], [0.06]])
+    for res in (SweptResolution(contact_tolerance=1e-3), SweptResolution(max_joint_step=1e-3)):
+        sw = check_trajectory(ball_arm, scene, Q, distances=False, swept_resolution=res).swept
+        assert sw is not None and sw.collision[0]
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.floats(-0.3, 0.3), min_size=3, max_size=3))
+def test_winding_number_of_a_box(point: list[float]) -> None:
+    """+-1 inside a closed box mesh, 0 outside (away from the surface)."""
+    from promplan.geometry.collision.containment import winding_numbers
+
+    box = trimesh.creation.box([0.4, 0.2, 0.3])
+    p = np.asarray(point)
+    margin = np.abs(p) - np.array([0.2, 0.1, 0.15])
+    if np.abs(margin).min() < 1e-6:
+        return
+    w = winding_numbers(np.asarray(box.triangles), p[None])[0]
+    assert abs(w) == pytest.approx(1.0 if np.all(margin < 0) else 0.0, abs=1e-9)
