@@ -33,6 +33,8 @@ geometry is on and, when inside, turns the pair into a penetration.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -139,6 +141,39 @@ class _Solid:
     rotation: FloatArray
     translation: FloatArray
     bvh: Any  # coal BVH model (surface) for the clearance of a contained geometry
+    hull: Any  # coal convex hull (the prefilter)
+
+
+_SOLIDS: OrderedDict[int, tuple[Obstacle, _Solid | None]] = OrderedDict()
+_SOLIDS_SIZE = 32
+_SOLIDS_LOCK = threading.Lock()
+
+
+def _solid(obstacle: Obstacle) -> _Solid | None:
+    """The solid of a non-convex mesh obstacle, None if it is not closed; cached per
+    (immutable) obstacle object, as building a checker again reuses its scene (the
+    closedness test, the BVH and the hull cost about 10 ms for 1k triangles)."""
+    key = id(obstacle)
+    with _SOLIDS_LOCK:
+        hit = _SOLIDS.get(key)
+        if hit is not None and hit[0] is obstacle:
+            _SOLIDS.move_to_end(key)
+            return hit[1]
+    if obstacle.vertices is None or obstacle.faces is None:
+        return None
+    V = np.asarray(obstacle.vertices, dtype=float)
+    F = np.asarray(obstacle.faces, dtype=np.int64)
+    solid = None
+    if is_closed_mesh(V, F):
+        solid = _Solid(obstacle, V[F], V.min(axis=0), V.max(axis=0),
+                       np.array(obstacle.pose[:3, :3], dtype=float),
+                       np.array(obstacle.pose[:3, 3], dtype=float), coal_geometry(obstacle),
+                       coal_geometry(replace(obstacle, convex=True)))
+    with _SOLIDS_LOCK:
+        _SOLIDS[key] = (obstacle, solid)
+        while len(_SOLIDS) > _SOLIDS_SIZE:
+            _SOLIDS.popitem(last=False)
+    return solid
 
 
 class MeshInteriors:
@@ -163,16 +198,10 @@ class MeshInteriors:
         solid_of: dict[int, int] = {}
         self._solids: list[_Solid] = []
         for k, ob in enumerate(scene.obstacles):
-            if ob.shape != "mesh" or ob.convex or ob.vertices is None or ob.faces is None:
-                continue
-            V = np.asarray(ob.vertices, dtype=float)
-            F = np.asarray(ob.faces, dtype=np.int64)
-            if is_closed_mesh(V, F):
+            solid = _solid(ob) if ob.shape == "mesh" and not ob.convex else None
+            if solid is not None:
                 solid_of[G + k] = len(self._solids)
-                self._solids.append(_Solid(
-                    ob, V[F], V.min(axis=0), V.max(axis=0),
-                    np.array(ob.pose[:3, :3], dtype=float),
-                    np.array(ob.pose[:3, 3], dtype=float), coal_geometry(ob)))
+                self._solids.append(solid)
         n_obs = pairs.n_obstacle_pairs
         cols = [k for k in range(n_obs) if int(pairs.second[k]) in solid_of]
         self.columns = np.asarray(cols, dtype=np.int64)
@@ -190,10 +219,9 @@ class MeshInteriors:
         for obj in objs:
             hulls.addGeometryObject(pin.GeometryObject(obj))
         for solid in self._solids:
-            hull = coal_geometry(replace(solid.obstacle, convex=True))
             hulls.addGeometryObject(pin.GeometryObject(
                 f"hull/{solid.obstacle.name}", 0, 0,
-                pin.SE3(solid.rotation, solid.translation), hull))
+                pin.SE3(solid.rotation, solid.translation), solid.hull))
         for g, s in zip(self.geoms, self._solid, strict=True):
             hulls.addCollisionPair(pin.CollisionPair(int(g), G + int(s)))
         self._hull_pool = pin.GeometryPool(robot.model, hulls, 1)
