@@ -25,15 +25,22 @@ EM (estimating Sigma_y): information-form E-step
 marginal log-likelihood ``L = sum_j d_j log N(Y^j | Psi mu, Psi Sigma Psi^T + R)``
 by Woodbury and the determinant lemma; it never decreases.
 
-Floors, all relative to the data's scale so that fitting ``c Y`` gives the fit of
-``Y`` with means times c and covariances times c^2 (same iterations). The scale is
-the weighted mean square per DoF ``s = sum_j d_j tr(Y_j^T Y_j) / (d sum_j d_j n_j)``
-[units^2] (:func:`data_scale`; ``s = 1`` for all-zero demos, the only absolute
-guard). The returned weight covariance has its eigenvalues lifted (once, at the end
-of every fit) to ``max(cov_floor * trace(Sigma) / (d N_f), cov_floor_abs * s)``, so a
-rank-deficient prior (fewer demos than weights) stays positive definite and exact
-conditioning can hit any value; ``noise_cov`` is lifted (every iteration) to
-``max(1e-9 trace(Sigma_y) / d, noise_floor * s)``.
+The data are centred first: with the per-DoF weighted mean
+``m = sum_j d_j sum_t y_t / sum_j d_j n_j`` (d,), the fit of ``Y_j - m`` plus
+``repeat(m, N_f)`` on the weights is the fit of ``Y_j`` (the basis sums to 1), so the
+statistics carry no offset round-off and the floors do not grow with an offset.
+Floors, all relative to the per-DoF scales ``s_a`` [units_a^2]
+(:func:`promplan.solvers.promp.floors.dof_scales`: DoF a's weighted variance, its mean
+square for a constant DoF, 1 for an all-zero DoF, the only absolute guard), are applied
+in per-DoF-normalised coordinates (``S = diag(s) kron I_{N_f}``), so that the fit is
+equivariant under per-DoF units (``y -> D y`` gives ``w -> (D kron I) w``, the other
+DoFs unchanged) and fitting ``c Y`` gives means times c, covariances times c^2 (same
+iterations): the returned weight covariance has the eigenvalues of
+``S^-1/2 Sigma S^-1/2`` lifted (once, at the end of every fit) to
+``max(cov_floor * trace / (d N_f), cov_floor_abs)``, so a rank-deficient prior (fewer
+demos than weights) stays positive definite and exact conditioning can hit any value;
+``noise_cov`` has the eigenvalues of ``diag(s)^-1/2 Sigma_y diag(s)^-1/2`` lifted (every
+iteration) to ``max(1e-9 trace / d, noise_floor)``.
 
 EM stopping rule: stop when ``L_k - L_{k-1} < tol * n_obs`` with
 ``n_obs = d sum_j d_j n_j`` the weighted number of observed values, i.e. when the
@@ -53,13 +60,8 @@ import scipy.linalg as sla
 from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
-from promplan.solvers.linalg import (
-    cholesky,
-    floor_covariance,
-    solve_normal_equations,
-    symmetrize,
-)
-from promplan.solvers.promp.floors import floor_cov, weighted_mean_square
+from promplan.solvers.linalg import cholesky, solve_normal_equations, symmetrize
+from promplan.solvers.promp.floors import dof_scales, floor_cov_scaled, weighted_mean_square
 from promplan.solvers.promp.model import ProMP
 from promplan.validation import (
     FloatArray,
@@ -198,7 +200,12 @@ def demo_statistics(
         d_j >= 0 with a positive sum (default all 1).
     """
     ys, xs = _validate_demos(demos, phases)
-    dj = _validate_weights(weights, len(ys))
+    return _statistics(ys, xs, basis, _validate_weights(weights, len(ys)))
+
+
+def _statistics(ys: list[FloatArray], xs: list[FloatArray], basis: GaussianBasis,
+                dj: FloatArray) -> DemoStatistics:
+    """:class:`DemoStatistics` of validated demos."""
     groups: dict[bytes, list[int]] = {}
     for j, x in enumerate(xs):
         groups.setdefault(x.tobytes(), []).append(j)
@@ -285,19 +292,28 @@ def _e_step(st: DemoStatistics, mean: FloatArray, cov: FloatArray, noise_cov: Fl
 
 
 def data_scale(st: DemoStatistics) -> float:
-    """The data's weighted mean square per DoF [units^2], the reference of every floor.
+    """The data's weighted mean square averaged over DoFs [units^2].
 
     ``s = sum_j d_j tr(Y_j^T Y_j) / (d sum_j d_j n_j)``; 1.0 when it is zero (all-zero
-    demos), so that the floors still give a positive-definite model.
+    demos). (A summary only: the fit's floors use the per-DoF scales of the
+    centred data, module docstring.)
     """
     return weighted_mean_square(st.weights, st.yty, st.n_steps)
 
 
-def _floor_noise(noise: FloatArray, level: float) -> FloatArray:
-    return floor_covariance(noise, 1e-9, absolute=level)
+def _dof_mean(ys: list[FloatArray], dj: FloatArray) -> FloatArray:
+    """Per-DoF weighted mean over every sample, ``sum_j d_j sum_t y_t / sum_j d_j n_j``, (d,)."""
+    sums = np.stack([y.sum(axis=0) for y in ys])  # (N, d)
+    lengths = np.array([y.shape[0] for y in ys], dtype=float)
+    out: FloatArray = dj @ sums / float(dj @ lengths)
+    return out
 
 
-def _fit_ridge(st: DemoStatistics, ridge: float, noise_level: float,
+def _floor_noise(noise: FloatArray, scales: FloatArray, level: float) -> FloatArray:
+    return floor_cov_scaled(noise, scales, 1e-9, level)
+
+
+def _fit_ridge(st: DemoStatistics, ridge: float, scales: FloatArray, noise_level: float,
                ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     n, nf, d = st.gty.shape
     w = np.empty((n, d * nf))
@@ -310,7 +326,7 @@ def _fit_ridge(st: DemoStatistics, ridge: float, noise_level: float,
         rr = _residual_scatter(st, idx, gtg, wmat)
         scatter += np.einsum("j,jab->ab", st.weights[idx], rr)
     mu, cov = _weighted_moments(w, st.weights)
-    noise = _floor_noise(scatter / float(st.weights @ st.n_steps), noise_level)
+    noise = _floor_noise(scatter / float(st.weights @ st.n_steps), scales, noise_level)
     return w, mu, cov, noise
 
 
@@ -351,16 +367,20 @@ def fit_promp(
     duration : float
         Duration T [s] stored in the ProMP (for velocities).
     ridge : float
-        lambda of the per-demo ridge regression (>= 0); 0 with fewer samples than
-        basis functions gives the least-norm weights (``pinv(G) Y``).
+        lambda of the per-demo ridge regression (>= 0) of the centred data (module
+        docstring: the per-DoF mean is not shrunk); 0 with fewer samples than basis
+        functions gives the least-norm weights of the centred data
+        (``pinv(G) (Y - m) + repeat(m, N_f)``).
     cov_floor, cov_floor_abs : float
-        Eigenvalue floor of the returned weight covariance relative to its mean
-        eigenvalue / to the data's mean square per DoF :func:`data_scale` (module
+        Eigenvalue floor of the returned weight covariance, in per-DoF-normalised
+        coordinates, relative to its mean eigenvalue / absolute (i.e. relative to each
+        DoF's scale :func:`~promplan.solvers.promp.floors.dof_scales`, module
         docstring); the second keeps a zero covariance (one demo, identical demos)
         positive definite.
     noise_floor : float
-        Eigenvalue floor of Sigma_y relative to the data's mean square per DoF
-        (> 0; the default 1e-10 is a noise std of 1e-5 of the data's RMS).
+        Eigenvalue floor of Sigma_y relative to each DoF's scale (its variance)
+        (> 0; the default 1e-10 is a noise std of 1e-5 of each DoF's standard
+        deviation).
     max_iter : int
         EM iteration limit.
     tol : float
@@ -395,20 +415,28 @@ def fit_promp(
     max_iter = check_int("max_iter", max_iter, low=1)
     tol = check_range("tol", tol, low=0.0)
     duration = check_range("duration", duration, low=0.0, low_open=True)
-    st = demo_statistics(demos, basis, phases, weights)
-    d = st.gty.shape[2]
-    scale = data_scale(st)
-    noise_level = noise_floor * scale
+    ys, xs = _validate_demos(demos, phases)
+    dj = _validate_weights(weights, len(ys))
+    # fit the centred data (exact: the basis sums to 1, so w + repeat(m, N_f) fits Y + m),
+    # with every floor relative to the per-DoF scales (module docstring)
+    offset = _dof_mean(ys, dj)
+    st = _statistics([y - offset for y in ys], xs, basis, dj)
+    d, nf = st.gty.shape[2], basis.n_basis
+    scales = dof_scales(st.weights, st.yty, st.n_steps, offset)
+    wscales = np.repeat(scales, nf)
+    w_offset = np.repeat(offset, nf)
 
     def floor(c: FloatArray) -> FloatArray:
-        return floor_covariance(c, cov_floor, absolute=max(cov_floor_abs * scale, 1e-300))
+        return floor_cov_scaled(c, wscales, cov_floor, max(cov_floor_abs, 1e-300))
 
-    w, mu, cov, noise = _fit_ridge(st, ridge, noise_level)
+    w, mu, cov, noise = _fit_ridge(st, ridge, scales, noise_floor)
     if method == "ridge":
         cov = floor(cov)
+        ll = log_likelihood(st, mu, cov, noise)
+        mu, w = mu + w_offset, w + w_offset
         promp = ProMP._trusted(basis, d, mu, cov, _freeze_copy(noise), None, None, duration)
         freeze(w)
-        return FitResult(promp, w, (log_likelihood(st, mu, cov, noise),), 0, True)
+        return FitResult(promp, w, (ll,), 0, True)
 
     cov = floor(cov)
     history: list[float] = []
@@ -442,14 +470,15 @@ def fit_promp(
         # spread + posterior covariances: PD by construction; the data-relative floor
         # stops the endless shrinking towards 0 of a degenerate spread (one demo,
         # identical demos), where L would creep up for ever
-        cov = floor_cov(cov_new, 0.0, cov_floor_abs * scale)
-        noise = _floor_noise(scatter / float(st.weights @ st.n_steps), noise_level)
+        cov = floor_cov_scaled(cov_new, wscales, 0.0, cov_floor_abs)
+        noise = _floor_noise(scatter / float(st.weights @ st.n_steps), scales, noise_floor)
     else:
         history.append(0.0)  # (replaced below: L of the returned parameters)
     # the returned model has the floored covariance: its posteriors and its L (the floor
     # can lower L a little: it is the price of a prior exact conditioning can use)
     cov = floor(cov)
     w, _, history[-1] = _e_step(st, mu, cov, noise)
+    mu, w = mu + w_offset, w + w_offset
     promp = ProMP._trusted(basis, d, mu, cov, _freeze_copy(noise), None, None, duration)
     freeze(w)
     return FitResult(promp, w, tuple(history), n_iter, converged)

@@ -1,28 +1,38 @@
 """Data-relative eigenvalue floors shared by the ProMP fits (full and reduced).
 
-Every floor of a fitted covariance is relative: to the covariance's own mean
-eigenvalue, or to the data's scale, the weighted mean square per DoF
-
-    s = sum_j d_j tr(Y_j^T Y_j) / (d sum_j d_j n_j)   [units^2],
-
-so that fitting ``c Y`` gives the fit of ``Y`` with means times c and covariances
-times c^2 (and, with a scale-free stopping rule, the same iterations). The only
-absolute number is the guard ``s = 1`` for all-zero demonstrations, which keeps the
-floors, and hence the model, positive definite.
+Every floor of a fitted covariance is relative, and applied per DoF: to the
+covariance's own mean eigenvalue in per-DoF-normalised coordinates, or to the data's
+per-DoF scale ``s_a`` [units_a^2] (:func:`dof_scales`), so that the fits are
+equivariant under per-DoF units: fitting ``Y D`` (``D = diag(k_a)``, DoF a re-expressed
+in a unit k_a times smaller) gives the fit of ``Y`` with weights ``(D kron I) w``,
+weight covariance ``(D kron I) Sigma (D kron I)`` and ``Sigma_y -> D Sigma_y D``; the
+model of the other DoFs does not depend on DoF a's unit (a single scale averaged
+over the DoFs let the large-unit DoF set the floors of all of them). A covariance C
+over d N_f DoF-major weights is floored as ``S^1/2 floor(S^-1/2 C S^-1/2) S^1/2`` with
+``S = diag(s) kron I_{N_f}`` (:func:`floor_cov_scaled`); Sigma_y likewise with
+``S = diag(s)``. The only absolute number is the guard ``s_a = 1`` for a DoF that
+is zero in every demonstration, which keeps the floors, and hence the model,
+positive definite.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from promplan.solvers.linalg import floor_covariance
+from promplan.solvers.linalg import floor_covariance, symmetrize
 from promplan.validation import FloatArray
 
-__all__ = ["floor_cov", "weighted_mean_square"]
+__all__ = ["ROUNDOFF_VARIANCE", "dof_scales", "floor_cov", "floor_cov_scaled",
+           "weighted_mean_square"]
+
+#: A DoF's variance at most this fraction of its mean square (a relative std of 1e-12,
+#: ~5000 eps) is round-off of the centring: the DoF is constant and its scale is
+#: its mean square instead.
+ROUNDOFF_VARIANCE = 1e-24
 
 
 def weighted_mean_square(weights: FloatArray, second: FloatArray, lengths: FloatArray) -> float:
-    """The data scale s [units^2] (module docstring); 1.0 when the data are all zero.
+    """The data's mean square averaged over DoFs [units^2]; 1.0 when the data are all zero.
 
     Parameters
     ----------
@@ -38,6 +48,36 @@ def weighted_mean_square(weights: FloatArray, second: FloatArray, lengths: Float
     return ms if ms > 0.0 else 1.0
 
 
+def dof_scales(weights: FloatArray, second: FloatArray, lengths: FloatArray,
+               offset: FloatArray | None = None) -> FloatArray:
+    """Per-DoF data scales ``s_a`` [units_a^2], the reference of every floor, shape (d,).
+
+    ``s_a = sum_j d_j (Y_j^T Y_j)_aa / sum_j d_j n_j``. When ``second`` holds the
+    statistics of data centred by ``offset`` (the per-DoF weighted mean m, shape (d,)),
+    ``s_a`` is DoF a's variance, except for a constant DoF (variance at most
+    ``ROUNDOFF_VARIANCE`` times its mean square ``s_a + m_a^2``), whose scale is that
+    mean square; a DoF that is zero everywhere gets 1.0 (the only absolute guard).
+
+    Parameters
+    ----------
+    weights : (N,) array
+        d_j >= 0 with a positive sum.
+    second : (N, d, d) array
+        ``Y_j^T Y_j`` (of the centred data when ``offset`` is given).
+    lengths : (N,) array
+        n_j.
+    offset : (d,) array, optional
+        The per-DoF mean the data were centred by.
+    """
+    diag = np.diagonal(second, axis1=1, axis2=2)  # (N, d)
+    s = np.asarray(weights @ diag, dtype=float) / float(weights @ lengths)
+    if offset is not None:
+        raw = s + np.asarray(offset, dtype=float) ** 2
+        s = np.where(s > ROUNDOFF_VARIANCE * raw, s, raw)
+    out: FloatArray = np.where(s > 0.0, s, 1.0)
+    return out
+
+
 def floor_cov(cov: FloatArray, floor: float, absolute: float = 0.0) -> FloatArray:
     """:func:`~promplan.solvers.linalg.floor_covariance` (eigenvalues lifted to
     ``max(absolute, floor * trace / n)``), skipping the eigendecomposition when a
@@ -50,3 +90,30 @@ def floor_cov(cov: FloatArray, floor: float, absolute: float = 0.0) -> FloatArra
     except np.linalg.LinAlgError:
         return floor_covariance(cov, floor, absolute=absolute)
     return cov
+
+
+def floor_cov_scaled(cov: FloatArray, scale: FloatArray, floor: float,
+                     absolute: float = 0.0) -> FloatArray:
+    """Floor ``cov`` in the coordinates normalised by ``scale`` (module docstring).
+
+    ``S^1/2 floor_cov(S^-1/2 cov S^-1/2, floor, absolute) S^1/2`` with ``S = diag(scale)``:
+    the eigenvalues of the normalised covariance are lifted to
+    ``max(absolute, floor * trace / n)`` (both dimensionless). Returns ``cov``
+    symmetrised when no eigenvalue is below the level.
+
+    Parameters
+    ----------
+    cov : (n, n) array
+    scale : (n,) array
+        Positive per-coordinate scales [units^2] (``repeat(s, N_f)`` for weights).
+    """
+    outer = np.outer(np.sqrt(scale), np.sqrt(scale))
+    normed = symmetrize(cov / outer)
+    n = normed.shape[0]
+    level = max(absolute, floor * float(np.trace(normed)) / n)
+    try:
+        np.linalg.cholesky(normed - level * np.eye(n))
+    except np.linalg.LinAlgError:
+        out: FloatArray = symmetrize(floor_covariance(normed, floor, absolute=absolute) * outer)
+        return out
+    return symmetrize(cov)

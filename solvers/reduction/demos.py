@@ -22,13 +22,14 @@ import numpy as np
 
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
-from promplan.solvers.promp.floors import weighted_mean_square
+from promplan.solvers.promp.floors import dof_scales, weighted_mean_square
 from promplan.validation import FloatArray, as_array, describe
 
 __all__ = [
     "DemoStats",
     "compute_demo_stats",
     "data_scale",
+    "data_scales",
     "ridge_weights",
     "validate_weights",
 ]
@@ -86,7 +87,8 @@ class DemoStats(NamedTuple):
 
 
 def data_scale(stats: DemoStats) -> float:
-    """The data's weighted mean square per DoF [units^2], the reference of every floor.
+    """The data's weighted mean square averaged over DoFs [units^2] (a summary; the
+    floors use the per-DoF :func:`data_scales`).
 
     ``s = sum_j d_j tr(Q_j) / (d sum_j d_j n_j)``; 1.0 when it is zero (all-zero
     demos: the only absolute guard, so that the floors still give a positive-definite
@@ -94,6 +96,17 @@ def data_scale(stats: DemoStats) -> float:
     (:func:`promplan.solvers.promp.floors.weighted_mean_square`).
     """
     return weighted_mean_square(stats.weights, stats.Q, stats.lengths)
+
+
+def data_scales(stats: DemoStats) -> FloatArray:
+    """The per-DoF scales of every floor, DoF a's weighted mean square [units_a^2], (d,).
+
+    ``s_a = sum_j d_j (Q_j)_aa / sum_j d_j n_j``, 1.0 for a DoF that is zero in every
+    demo (:func:`promplan.solvers.promp.floors.dof_scales`; the reduced models have no
+    offset, so a DoF's mean is part of its signal). Scaling DoF a by k scales s_a by
+    k^2 and leaves the other entries.
+    """
+    return dof_scales(stats.weights, stats.Q, stats.lengths)
 
 
 def validate_weights(weights: Any, n_demos: int) -> FloatArray:

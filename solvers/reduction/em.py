@@ -10,8 +10,9 @@ depends on neither: only the weights' ratios and the data's shape matter. The
 returned trace holds L(theta_0), ..., L(theta_K) [nats]: the last entry belongs to
 the returned parameters.
 
-The floors of Sigma_v and Sigma_y are relative to the data's mean square per DoF
-(:func:`~promplan.solvers.reduction.demos.data_scale`, see
+The floors of Sigma_v and Sigma_y are applied in per-DoF-normalised coordinates,
+relative to each DoF's mean square
+(:func:`~promplan.solvers.reduction.demos.data_scales`, see
 :mod:`promplan.solvers.reduction.mstep`).
 """
 
@@ -25,7 +26,7 @@ import numpy as np
 from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
-from promplan.solvers.reduction.demos import DemoStats, compute_demo_stats, data_scale
+from promplan.solvers.reduction.demos import DemoStats, compute_demo_stats, data_scales
 from promplan.solvers.reduction.errors import LatentSizeError
 from promplan.solvers.reduction.estep import LatentModel, e_step
 from promplan.solvers.reduction.mstep import (
@@ -119,7 +120,8 @@ def run_em(stats: DemoStats, model: LatentModel, omega_step: OmegaStep | None,
         the initial parameters); raises :class:`~promplan.errors.DeadlineReached`.
     """
     w = stats.weights
-    scale = data_scale(stats)
+    scales = data_scales(stats)
+    wscales = np.repeat(scales, stats.n_basis)
     n_obs = stats.n_dofs * float(w @ stats.lengths)  # weighted number of observed values
     trace: list[float] = []
     converged = False
@@ -138,12 +140,12 @@ def run_em(stats: DemoStats, model: LatentModel, omega_step: OmegaStep | None,
         trace.append(ll)
         if n_iter >= options.max_iter:
             break
-        mean, cov = update_latent_gaussian(stats, es, options.cov_floor,
-                                           options.cov_floor * scale)
+        mean, cov = update_latent_gaussian(stats, es, options.cov_floor, options.cov_floor,
+                                           model.omega, wscales)
         mom = posterior_moments(stats, es)
         omega = model.omega if omega_step is None else omega_step(stats, mom)
         noise = update_noise(stats, mom, omega, floor=options.cov_floor,
-                             absolute=options.noise_floor * scale)
+                             absolute=options.noise_floor, scales=scales)
         model = LatentModel(omega, mean, cov, noise)
         n_iter += 1
     out = np.array(trace)

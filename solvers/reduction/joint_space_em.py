@@ -9,10 +9,13 @@ DoF-major weight layout of :mod:`promplan.solvers.basis`, ``W = Omega V`` with
 
 E-step, Sigma_v, mu_v and Sigma_y updates are those of the parameter-space EM with
 that projection; the Omega step is the joint-space one (Sigma_y cancels, exact).
-Initialisation: Omega = the r leading eigenvectors of the weighted uncentred DoF
-second moment ``sum_j d_j W_j W_j^T / D`` of the per-demo ridge weights,
-``V_j = Omega^T W_j``, mu_v and Sigma_v their weighted moments (floored like the
-parameter-space initialisation), Sigma_y the residual covariance.
+Initialisation: the per-demo ridge weights normalised per DoF,
+``U_j = diag(s)^-1/2 W_j`` (``s_a`` DoF a's mean square, so that no DoF dominates by its
+unit), E = the r leading eigenvectors of their weighted uncentred DoF second moment
+``sum_j d_j U_j U_j^T / D``, ``Omega = diag(s)^1/2 E / sqrt(mean(s))`` (orthonormal
+columns when all DoFs share one scale), ``V_j = sqrt(mean(s)) E^T U_j``, mu_v and
+Sigma_v their weighted moments (floored like the parameter-space initialisation),
+Sigma_y the residual covariance.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ import numpy as np
 from promplan.deadline import Deadline
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.promp import ProMP
-from promplan.solvers.reduction.demos import DemoStats, ridge_weights
+from promplan.solvers.reduction.demos import DemoStats, data_scales, ridge_weights
 from promplan.solvers.reduction.em import EMOptions, check_latent_size, prepare_stats, run_em
 from promplan.solvers.reduction.estep import LatentModel
 from promplan.solvers.reduction.mstep import (
@@ -58,15 +61,19 @@ def initial_joint_model(stats: DemoStats, n_latent: int, *, ridge: float = 1e-6,
     wj = ridge_weights(stats, ridge)  # (N_d, d, N_f)
     if omega is None:
         sw = stats.weights
-        omega = leading_eigenvectors(np.einsum("j,jaf,jbf->ab", sw, wj, wj) / sw.sum(),
-                                     n_latent)
-        v = np.matmul(omega.T, wj)
+        scales = data_scales(stats)
+        gauge = float(np.sqrt(np.mean(scales)))
+        uj = wj / np.sqrt(scales)[:, None]
+        top = leading_eigenvectors(np.einsum("j,jaf,jbf->ab", sw, uj, uj) / sw.sum(),
+                                   n_latent)
+        omega = top * (np.sqrt(scales) / gauge)[:, None]
+        v = np.matmul(top.T, uj) * gauge
     else:
         v = np.linalg.lstsq(omega, wj.transpose(1, 0, 2).reshape(d, -1), rcond=None)[0]
         v = v.reshape(n_latent, -1, nf).transpose(1, 0, 2)
     v = v.reshape(stats.n_demos, n_latent * nf)
-    mean, cov = weighted_moments(stats, v)
     full = projection_from_joint(omega, nf)
+    mean, cov = weighted_moments(stats, v, full)
     noise = initial_noise(stats, (v @ full.T).reshape(-1, d, nf), noise_floor)
     return LatentModel(full, mean, cov, noise)
 

@@ -5,15 +5,19 @@ Model: ``y_t = Phi_t^T Omega v + eps``, ``v ~ N(mu_v, Sigma_v)`` (M_f dims),
 d_j >= 0 (policy-search re-weighting). The fit maximises the weighted marginal
 log-likelihood ``L = sum_j d_j log N(Y^j | A mu_v, A Sigma_v A^T + R)``.
 
-Initialisation (math.md): per-demo ridge weights w_j, Omega = the M_f leading
-eigenvectors of their weighted *uncentred* second moment ``sum_j d_j w_j w_j^T / D``
-(so the mean weight lies in the span; the model has no offset), ``v_j = Omega^T w_j``,
-mu_v and Sigma_v their weighted mean and covariance (eigenvalues lifted to 1e-3 of
-their mean so that EM can move every direction, and to at least ``COV_FLOOR s``),
-Sigma_y the residual covariance of ``Phi^T Omega v_j`` (eigenvalues lifted to
-``max(1e-6 trace / d, noise_floor s)``); ``s`` is the data's mean square per DoF
-(:func:`~promplan.solvers.reduction.demos.data_scale`), so the start, like the EM,
-is scale-equivariant.
+Initialisation (math.md): per-demo ridge weights w_j, normalised per DoF,
+``u_j = S^-1/2 w_j`` with ``S = diag(s) kron I_{N_f}`` (``s_a`` DoF a's mean square,
+:func:`~promplan.solvers.reduction.demos.data_scales`), so that no DoF dominates the
+PCA by its unit; U = the M_f leading eigenvectors of their weighted *uncentred*
+second moment ``sum_j d_j u_j u_j^T / D`` (so the mean weight lies in the span; the
+model has no offset), ``Omega = S^1/2 U / sqrt(mean(s))`` (unit-norm columns when all
+DoFs share one scale, as a plain PCA), ``v_j = sqrt(mean(s)) U^T u_j``; mu_v and
+Sigma_v their weighted mean and covariance (eigenvalues lifted, in the metric of
+:func:`~promplan.solvers.reduction.mstep.floor_latent_cov`, to 1e-3 of their mean so
+that EM can move every direction, and to at least ``COV_FLOOR``), Sigma_y the residual
+covariance of ``Phi^T Omega v_j`` (eigenvalues of ``diag(s)^-1/2 Sigma_y diag(s)^-1/2``
+lifted to ``max(1e-6 trace / d, noise_floor)``). The start, like the EM, is therefore
+equivariant under per-DoF units and under scaling the data.
 """
 
 from __future__ import annotations
@@ -26,15 +30,16 @@ import numpy as np
 from promplan.deadline import Deadline
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
-from promplan.solvers.linalg import floor_covariance
 from promplan.solvers.promp import ProMP
-from promplan.solvers.reduction.demos import DemoStats, data_scale, ridge_weights
+from promplan.solvers.promp.floors import floor_cov_scaled
+from promplan.solvers.reduction.demos import DemoStats, data_scales, ridge_weights
 from promplan.solvers.reduction.em import EMOptions, check_latent_size, prepare_stats, run_em
 from promplan.solvers.reduction.estep import LatentModel, weighted_scatter
 from promplan.solvers.reduction.mstep import (
     COV_FLOOR,
     NOISE_FLOOR,
     PosteriorMoments,
+    floor_latent_cov,
     update_omega_parameter,
 )
 from promplan.solvers.reduction.results import ReducedFit
@@ -67,25 +72,28 @@ def leading_eigenvectors(second: FloatArray, n: int) -> FloatArray:
     return np.asarray(top * np.where(pivot < 0.0, -1.0, 1.0))
 
 
-def weighted_moments(stats: DemoStats, v: FloatArray) -> tuple[FloatArray, FloatArray]:
+def weighted_moments(stats: DemoStats, v: FloatArray,
+                     omega: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Weighted mean (M,) and covariance (M, M) of latents v (N_d, M), the covariance's
-    eigenvalues lifted to ``max(INIT_COV_FLOOR trace / M, COV_FLOOR s)`` (module docstring)."""
+    eigenvalues lifted in the metric of ``omega`` (d N_f, M) and the per-DoF scales to
+    ``max(INIT_COV_FLOOR trace / M, COV_FLOOR)`` (module docstring)."""
     w = stats.weights
     mean = w @ v / w.sum()
     dev = v - mean
     cov = (w[:, None] * dev).T @ dev / w.sum()
-    return mean, floor_covariance(cov, INIT_COV_FLOOR, absolute=COV_FLOOR * data_scale(stats))
+    wscales = np.repeat(data_scales(stats), stats.n_basis)
+    return mean, floor_latent_cov(cov, omega, wscales, INIT_COV_FLOOR, COV_FLOOR)
 
 
 def initial_noise(stats: DemoStats, w_fit: FloatArray, noise_floor: float) -> FloatArray:
     """Residual covariance of the weights ``w_fit`` (N_d, d, N_f) to the data, (d, d).
 
-    Eigenvalues lifted to ``max(1e-6 trace / d, noise_floor s)`` (``noise_floor``
-    relative to the data's mean square per DoF s).
+    Eigenvalues of ``diag(s)^-1/2 Sigma_y diag(s)^-1/2`` lifted to
+    ``max(1e-6 trace / d, noise_floor)`` (``s`` the per-DoF mean squares).
     """
     total = weighted_scatter(stats, w_fit, stats.weights)
-    return floor_covariance(total / float(stats.weights @ stats.lengths), 1e-6,
-                            absolute=max(noise_floor * data_scale(stats), 1e-300))
+    return floor_cov_scaled(total / float(stats.weights @ stats.lengths), data_scales(stats),
+                            1e-6, max(noise_floor, 1e-300))
 
 
 def initial_model(stats: DemoStats, n_latent: int, *, ridge: float = 1e-6,
@@ -103,11 +111,16 @@ def initial_model(stats: DemoStats, n_latent: int, *, ridge: float = 1e-6,
     v: FloatArray
     if omega is None:
         sw = stats.weights
-        omega = leading_eigenvectors((sw[:, None] * wj).T @ wj / sw.sum(), n_latent)
-        v = wj @ omega
+        scales = data_scales(stats)
+        root = np.repeat(np.sqrt(scales), nf)
+        gauge = float(np.sqrt(np.mean(scales)))
+        uj = wj / root
+        top = leading_eigenvectors((sw[:, None] * uj).T @ uj / sw.sum(), n_latent)
+        omega = top * (root / gauge)[:, None]
+        v = (uj @ top) * gauge
     else:
         v = np.linalg.lstsq(omega, wj.T, rcond=None)[0].T
-    mean, cov = weighted_moments(stats, v)
+    mean, cov = weighted_moments(stats, v, omega)
     noise = initial_noise(stats, (v @ omega.T).reshape(-1, d, nf), noise_floor)
     return LatentModel(omega, mean, cov, noise)
 

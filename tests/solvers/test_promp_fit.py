@@ -127,8 +127,11 @@ def test_explicit_phases_equal_default_and_rank_deficient_prior_is_floored() -> 
     b = fit_promp(demos, basis=basis, phases=[np.linspace(0, 1, len(y)) for y in demos])
     np.testing.assert_array_equal(a.promp.mean, b.promp.mean)
     # 3 demos, 24 weights: the ML covariance has rank 2; the floor keeps it PD
-    vals = np.linalg.eigvalsh(a.promp.cov)
-    assert vals.min() >= 0.99e-6 * np.trace(a.promp.cov) / 24
+    # (in per-DoF-normalised coordinates: each DoF's variance over all samples)
+    root = np.repeat(np.concatenate(demos).std(axis=0), 8)
+    normed = a.promp.cov / np.outer(root, root)
+    vals = np.linalg.eigvalsh(normed)
+    assert vals.min() >= 0.99e-6 * np.trace(normed) / 24
     assert a.promp.n_params == 24
 
 
@@ -216,8 +219,10 @@ def test_ridge_zero_with_fewer_samples_than_basis_functions_is_least_norm(method
     y = np.random.default_rng(0).normal(size=(5, 2))
     res = fit_promp([y], 10, ridge=0.0, method=method)
     g = GaussianBasis(10)(np.linspace(0, 1, 5))
-    if method == "ridge":
+    if method == "ridge":  # least norm of the centred data, plus the mean on every weight
+        m = y.mean(axis=0)
         np.testing.assert_allclose(res.demo_weights[0].reshape(2, 10),
-                                   (np.linalg.pinv(g) @ y).T, atol=1e-10)
+                                   (np.linalg.pinv(g) @ (y - m)).T + m[:, None], atol=1e-10)
+        np.testing.assert_allclose(res.demo_weights[0].reshape(2, 10) @ g.T, y.T, atol=1e-10)
     np.linalg.cholesky(res.promp.cov)
     assert np.all(np.isfinite(res.log_likelihood))

@@ -138,17 +138,23 @@ def test_degenerate_demonstrations_give_valid_models(method: str, case: str) -> 
              "identical demos": [base] * 5,
              "constant demos": [np.full((40, 2), 3.0)] * 3,
              "unequal lengths": smooth_demos(rng, 5, (7, 50, 200))}[case]
-    res = fit_promp(demos, 10, method=method)
+    # (the EM creeps along the unidentified directions of 5 demos x 20 weights towards
+    # the per-DoF floor: about 140 iterations for "unequal lengths")
+    res = fit_promp(demos, 10, method=method, max_iter=300)
     assert_valid(res)
     p = res.promp
-    scale = np.mean([np.mean(y**2) for y in demos])
-    # the weight covariance is floored relative to the data's mean square
-    assert np.linalg.eigvalsh(p.cov).min() >= 0.99e-10 * scale
+    # the weight covariance is floored relative to each DoF's variance over all samples
+    # (its mean square for a constant DoF), in per-DoF-normalised coordinates
+    allv = np.concatenate(demos)
+    scale = allv.var(axis=0)
+    scale = np.where(scale > 1e-24 * np.mean(allv**2, axis=0), scale, np.mean(allv**2, axis=0))
+    root = np.repeat(np.sqrt(scale), 10)
+    assert np.linalg.eigvalsh(p.cov / np.outer(root, root)).min() >= 0.99e-10
     if case != "unequal lengths":  # every demo is the mean: no spread to learn
         np.testing.assert_allclose(res.demo_weights, res.demo_weights[:1].repeat(len(demos), 0),
                                    rtol=1e-12)
         np.testing.assert_allclose(p.mean, res.demo_weights[0], atol=1e-6)
-        assert np.trace(p.cov) < 1e-6 * scale * p.n_params
+        assert np.trace(p.cov) < 1e-6 * scale.mean() * p.n_params
     if case == "constant demos":
         np.testing.assert_allclose(p.mean_trajectory(np.linspace(0, 1, 7)), 3.0, rtol=1e-6)
     hit = p.condition(Observation(0.5, [2.0, 0.0])).promp

@@ -477,12 +477,13 @@ def test_covariances_stay_positive_definite_on_degenerate_data() -> None:
     g = basis(np.linspace(0.0, 1.0, 30))
     w = rng.standard_normal((2, 5))
     demos = [g @ (w * (1 + 0.1 * rng.standard_normal())).T for _ in range(3)]
-    mean_square = np.mean([np.mean(y**2) for y in demos])
+    # the floors act per DoF: relative to each DoF's mean square
+    root = np.sqrt(np.mean(np.concatenate(demos) ** 2, axis=0))
     for m in (1, 5, 10):
         fit = fit_reduced_promp(demos, m, basis=basis, max_iter=200)
         assert np.all(np.isfinite(fit.log_likelihood))
-        noise = np.linalg.eigvalsh(fit.promp.noise_cov)
-        assert noise.min() >= 1e-8 * mean_square * (1 - 1e-9)
+        noise = np.linalg.eigvalsh(fit.promp.noise_cov / np.outer(root, root))
+        assert noise.min() >= 1e-8 * (1 - 1e-9)
         assert np.linalg.eigvalsh(fit.promp.cov).min() > 0.0
         np.linalg.cholesky(fit.promp.cov)
         ll = fit.log_likelihood

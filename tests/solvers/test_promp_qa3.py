@@ -1,0 +1,111 @@
+"""QA3 regressions of the ProMP fit and conditioning.
+
+- F1: the fit is equivariant under per-DoF units, ``y -> D y`` gives
+  ``w -> (D kron I) w``, ``Sigma_y -> D Sigma_y D``: the floors act in per-DoF-normalised
+  coordinates (an isotropic floor let a DoF in a small unit set every DoF's floor:
+  the other DoFs' trajectory std grew 8x at a factor of 1e4).
+- D1: the fit is translation-equivariant: ``Y + c`` gives the mean plus c and the same
+  covariances (floors relative to the raw mean square clamped Sigma_y's std to 1e-5 of
+  the offset).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from promplan.solvers.promp import FitResult, Observation, fit_promp
+
+SETTINGS = settings(max_examples=10, deadline=None)
+EXPONENT = st.floats(-3.0, 4.0)  # unit factors 1e-3 .. 1e4 per DoF
+
+
+def w1_like(rng: np.random.Generator, n_demos: int = 8, n_dofs: int = 3,
+            n_steps: int = 40) -> list[np.ndarray]:
+    t = np.linspace(0, 1, n_steps)
+    return [np.stack([(1 + 0.05 * rng.normal()) * np.sin(2 * np.pi * (1 + 0.25 * k) * t
+                                                          + 0.1 * rng.normal()) + 0.1 * k
+                      for k in range(n_dofs)], 1) + 0.01 * rng.standard_normal((n_steps, n_dofs))
+            for _ in range(n_demos)]
+
+
+def assert_unit_equivariant(a: FitResult, b: FitResult, factors: np.ndarray,
+                            rel: float) -> None:
+    """b is the fit of the demos with DoF a multiplied by factors[a]."""
+    nf = a.promp.basis.n_basis
+    dw = np.repeat(factors, nf)
+    pa, pb = a.promp, b.promp
+    assert (b.n_iter, b.converged) == (a.n_iter, a.converged)
+    for got, ref in ((pb.mean / dw, pa.mean), (b.demo_weights / dw, a.demo_weights),
+                     (pb.cov / np.outer(dw, dw), pa.cov),
+                     (pb.noise_cov / np.outer(factors, factors), pa.noise_cov)):
+        np.testing.assert_allclose(got, ref, rtol=rel, atol=rel * np.abs(ref).max())
+    x = np.linspace(0, 1, 23)
+    np.testing.assert_allclose(pb.std_trajectory(x) / factors, pa.std_trajectory(x), rtol=rel)
+
+
+@SETTINGS
+@given(exponents=st.lists(EXPONENT, min_size=3, max_size=3),
+       method=st.sampled_from(["ridge", "em"]), n_demos=st.sampled_from([3, 8]),
+       seed=st.integers(0, 2**16))
+def test_fit_is_equivariant_under_per_dof_units(exponents: list[float], method: str,
+                                                n_demos: int, seed: int) -> None:
+    demos = w1_like(np.random.default_rng(seed), n_demos)
+    factors = 10.0 ** np.array(exponents)
+    kw = {"method": method, "max_iter": 40}
+    a = fit_promp(demos, 12, **kw)
+    b = fit_promp([y * factors for y in demos], 12, **kw)
+    assert_unit_equivariant(a, b, factors, 1e-8)
+
+
+@pytest.mark.parametrize("method", ["ridge", "em"])
+@pytest.mark.parametrize("factor", [1e-3, 57.29578, 1e4])
+def test_qa_one_dof_unit_leaves_the_other_dofs(method: str, factor: float) -> None:
+    # QA F1 (7 DoFs, 20 demos): DoF 6 x1e4 grew the other DoFs' std 8x, Sigma_y std 4x,
+    # and moved their conditioned mean by 0.16
+    demos = w1_like(np.random.default_rng(0), 20, 7, 100)
+    conv = np.ones(7)
+    conv[6] = factor
+    a = fit_promp(demos, 20, method=method)
+    b = fit_promp([y * conv for y in demos], 20, method=method)
+    assert_unit_equivariant(a, b, conv, 1e-8)
+    via = Observation(0.5, a.promp.mean_trajectory([0.5])[0][:6] + 0.1, dofs=tuple(range(6)))
+    x = np.linspace(0, 1, 51)
+    ma = a.promp.condition(via).promp.mean_trajectory(x)
+    mb = b.promp.condition(via).promp.mean_trajectory(x) / conv
+    np.testing.assert_allclose(mb, ma, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("method", ["ridge", "em"])
+def test_fit_is_translation_equivariant(method: str) -> None:
+    # QA D1: with an offset of 100 the noise std was clamped to 1e-3 (true 1.4e-4, 2.4e-5)
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 1, 100)
+    demos = [np.stack([0.05 * np.sin(2 * np.pi * t + 0.3 * rng.normal()),
+                       0.03 * t * (1 + 0.2 * rng.normal())], 1)
+             + 2e-5 * rng.standard_normal((100, 2)) for _ in range(25)]
+    a = fit_promp(demos, 10, method=method)
+    for c in ([1.0, -1.0], [100.0, 1000.0], [1e4, 0.0]):
+        b = fit_promp([y + np.array(c) for y in demos], 10, method=method)
+        assert b.n_iter == a.n_iter
+        np.testing.assert_allclose(b.promp.mean - np.repeat(c, 10), a.promp.mean,
+                                   rtol=0, atol=1e-12 * max(np.abs(c).max(), 1.0))
+        for got, ref in ((b.promp.cov, a.promp.cov), (b.promp.noise_cov, a.promp.noise_cov)):
+            np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
+    # the noise is the data's (2e-5 white + the basis' misfit), far from the old floor
+    assert np.sqrt(np.diag(a.promp.noise_cov)).max() < 2e-4
+
+
+def test_constant_dof_keeps_a_floor_relative_to_its_magnitude() -> None:
+    # a constant DoF has no variance: its scale is its mean square (positive definite model)
+    rng = np.random.default_rng(3)
+    demos = [np.c_[y[:, :2], np.full(40, 0.3)] for y in w1_like(rng, 6)]
+    res = fit_promp(demos, 8, method="em")
+    np.linalg.cholesky(res.promp.cov)
+    np.linalg.cholesky(res.promp.noise_cov)
+    std = res.promp.std_trajectory(np.linspace(0, 1, 9))[:, 2]
+    assert np.all(std > 1e-6 * 0.3) and np.all(std < 1e-3 * 0.3)
+    np.testing.assert_allclose(res.promp.mean_trajectory(np.linspace(0, 1, 9))[:, 2], 0.3,
+                               rtol=1e-9)
