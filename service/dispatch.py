@@ -55,6 +55,7 @@ __all__ = [
     "Reply",
     "encode_error",
     "field_path",
+    "peek_deadline",
     "peek_request_id",
     "serve_inline",
     "serve_request",
@@ -145,6 +146,35 @@ def peek_request_id(payload: bytes, fmt: Format) -> str | None:
     return _echoable_id(doc.get("id")) if isinstance(doc, dict) else None
 
 
+def _budget_ms(deadline_ms: float | None, limits: Limits) -> float:
+    """The time budget [ms] a request gets: its own ``deadline_ms`` or the server's
+    default, at most the server's maximum."""
+    wanted = limits.default_deadline_ms if deadline_ms is None else deadline_ms
+    return min(wanted, limits.max_deadline_ms)
+
+
+def peek_deadline(payload: bytes, fmt: Format, received_at: float,
+                  limits: Limits) -> tuple[float | None, str | None]:
+    """Best-effort absolute deadline (``time.time()`` [s]) and request id of an encoded
+    request, as serving it computes them (its ``deadline_ms``, else the server's
+    default, at most the maximum, counted from ``received_at``). The deadline is None
+    when the request cannot be read or its ``deadline_ms`` is invalid: serving it
+    answers ``invalid_request`` then, whenever that happens."""
+    if len(payload) > limits.max_request_bytes:
+        return None, None
+    try:
+        doc = decode(payload, fmt)
+    except Exception:
+        return None, None
+    if not isinstance(doc, dict):
+        return None, None
+    rid = _echoable_id(doc.get("id"))
+    deadline = doc.get("deadline_ms")
+    if not _plain_deadline(deadline):
+        return None, rid
+    return received_at + _budget_ms(deadline, limits) / 1e3, rid
+
+
 def _echoable_id(rid: Any) -> str | None:
     """A request id to echo: a string of at most :data:`MAX_ID_LENGTH` characters (the
     envelope refuses longer ones; an error reply never echoes 100 kB back)."""
@@ -218,6 +248,12 @@ MAX_ID_LENGTH = 200
 _ENVELOPE_KEYS = frozenset({"schema", "id", "deadline_ms", "params"})
 
 
+def _plain_deadline(deadline: Any) -> bool:
+    """``deadline_ms`` is null or a finite positive number (the model's rule)."""
+    return deadline is None or (type(deadline) in (float, int) and
+                                0 < deadline < 1e300 and math.isfinite(deadline))
+
+
 def _fast_envelope(doc: dict[str, Any]) -> RequestEnvelope | None:
     """The envelope of a plainly valid request without running pydantic (None: let
     :class:`RequestEnvelope` validate, and report, the rest). Accepts exactly what the
@@ -229,8 +265,7 @@ def _fast_envelope(doc: dict[str, Any]) -> RequestEnvelope | None:
     if rid is not None and not (type(rid) is str and len(rid) <= MAX_ID_LENGTH):
         return None
     deadline = doc.get("deadline_ms")
-    if deadline is not None and not (type(deadline) in (float, int) and
-                                     0 < deadline < 1e300 and math.isfinite(deadline)):
+    if not _plain_deadline(deadline):
         return None
     params = doc.get("params", {})
     if type(params) is not dict or not all(type(k) is str for k in params):
@@ -303,8 +338,7 @@ def _serve(operation: str, payload: bytes, fmt: Format, received_at: float | Non
     try:
         envelope, rid = _decode_envelope(payload, fmt, limits)
         op = get_operation(operation)
-        budget = min(envelope.deadline_ms if envelope.deadline_ms is not None else
-                     limits.default_deadline_ms, limits.max_deadline_ms)
+        budget = _budget_ms(envelope.deadline_ms, limits)
         context = Context(deadline=received_at + budget / 1e3, server_id=server_id,
                           limits=limits)
         if on_deadline is not None:

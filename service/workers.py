@@ -7,10 +7,16 @@ frames (:mod:`promplan.service.worker_main`). A worker holds at most one request
 admitted request is written straight to an idle worker's pipe by the thread that admitted
 it (no thread hand-off on the way in), or waits in the bounded admission queue. One slot
 thread per worker waits for its replies, answers the query and feeds the worker the next
-queued request. A worker that dies is known to have died on exactly its request: that
-request is answered with an ``internal`` error and the worker is replaced. A worker that
-overruns its request's guard deadline (plus :data:`DEADLINE_GRACE`) is killed and
-replaced, and the request answered with ``deadline_exceeded``: no input can hang a query.
+queued request. A queued request's deadline is enforced while it waits: the pool's
+queue-guard thread keeps a heap of the queued deadlines (the client's attachment
+budget, and the request's own ``deadline_ms`` or the server's default, read from the
+payload by that thread) and answers a request still queued at its deadline with
+``deadline_exceeded``; it is never run. Taking a job off the queue (a slot, the guard)
+happens under the pool's lock, so each job gets exactly one reply. A worker that dies
+is known to have died on exactly its request: that request is answered with an
+``internal`` error and the worker is replaced. A worker that overruns its request's
+guard deadline (plus :data:`DEADLINE_GRACE`) is killed and replaced, and the request
+answered with ``deadline_exceeded``: no input can hang a query.
 
 Protocol (pickled tuples): server -> worker ``(operation, payload, fmt, received_at)``
 or ``None`` (exit); worker -> server ``("ready", pid)`` once, then per request
@@ -26,6 +32,8 @@ import collections
 import contextlib
 import dataclasses
 import functools
+import heapq
+import itertools
 import json
 import os
 import select
@@ -34,13 +42,13 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import promplan
 from promplan.service.codec import Format
-from promplan.service.dispatch import Reply, encode_error, peek_request_id
+from promplan.service.dispatch import Reply, encode_error, peek_deadline, peek_request_id
 from promplan.service.errors import DeadlineExceeded, InternalError
 from promplan.service.operations import Limits
 from promplan.service.worker_main import read_frame, write_frame
@@ -55,9 +63,9 @@ START_TIMEOUT = 60.0
 _POLL = 0.25
 
 
-@dataclass
+@dataclass(eq=False)
 class Job:
-    """One admitted request: what to run and where the reply goes."""
+    """One admitted request: what to run and where the reply goes (compared by identity)."""
 
     operation: str
     payload: bytes
@@ -66,6 +74,8 @@ class Job:
     respond: Callable[[Reply], None]
     guard: float = float("inf")
     """``time.time()`` [s] after which the worker serving this job is stopped."""
+    waiting: bool = field(default=False, init=False, repr=False)
+    """In the admission queue (changed only under the pool's lock)."""
 
 
 def default_workers() -> int:
@@ -255,8 +265,13 @@ class _Slot:
         self.pool.release(self)
 
     def error(self, job: Job, error: InternalError | DeadlineExceeded) -> Reply:
-        error.request_id = peek_request_id(job.payload, job.fmt)
-        return encode_error(error, job.operation, self.pool.server_id, job.fmt)
+        return _error_reply(job, error, self.pool.server_id)
+
+
+def _error_reply(job: Job, error: InternalError | DeadlineExceeded, server_id: str) -> Reply:
+    """The error reply to ``job`` (its request id echoed)."""
+    error.request_id = peek_request_id(job.payload, job.fmt)
+    return encode_error(error, job.operation, server_id, job.fmt)
 
 
 class WorkerPool:
@@ -282,7 +297,14 @@ class WorkerPool:
         self.closing = False
         self.restarts = 0
         self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)  # wakes the queue guard
         self._waiting: collections.deque[Job] = collections.deque()
+        # queued deadlines: (time.time() [s], tie-break, job), stale entries included
+        self._expiry: list[tuple[float, int, Job]] = []
+        self._order = itertools.count()
+        self._unread: list[Job] = []  # queued jobs whose payload's deadline is unread
+        self._guard_stop = False
+        self.expired = 0
         self.slots = [_Slot(self, i) for i in range(max(n_workers, 1))]
         try:
             for slot in self.slots:
@@ -294,6 +316,9 @@ class WorkerPool:
         self._idle = list(reversed(self.slots))
         for slot in self.slots:
             slot.thread.start()
+        self._guard = threading.Thread(target=self._guard_queue, name="promplan-queue-guard",
+                                       daemon=True)
+        self._guard.start()
 
     def submit(self, job: Job) -> bool:
         """Admit ``job`` (True) or refuse it because the queue is full (False)."""
@@ -303,7 +328,11 @@ class WorkerPool:
             if not self._idle:
                 if len(self._waiting) >= max(self.limits.max_queue, 1):
                     return False
+                job.waiting = True
                 self._waiting.append(job)
+                self._expire_at(job.guard, job)
+                self._unread.append(job)
+                self._changed.notify()
                 return True
             slot = self._idle.pop()
             slot.current = job
@@ -315,12 +344,68 @@ class WorkerPool:
         with self._lock:
             if self._waiting:
                 job = self._waiting.popleft()
+                job.waiting = False
                 slot.current = job
             else:
                 slot.current = None
                 self._idle.append(slot)
                 return
         slot.send(job)
+
+    # -- deadlines of queued jobs ------------------------------------------------------------
+
+    def _expire_at(self, deadline: float, job: Job) -> None:
+        """Answer ``job`` at ``deadline`` if it is still queued then (under the lock).
+        Entries of jobs that left the queue stay until due, or until they outnumber the
+        queue (then the heap is rebuilt: it never holds more than a few queues' worth)."""
+        if deadline == float("inf"):
+            return
+        if len(self._expiry) > 2 * len(self._waiting) + 64:
+            self._expiry = [e for e in self._expiry if e[2].waiting]
+            heapq.heapify(self._expiry)
+        heapq.heappush(self._expiry, (deadline, next(self._order), job))
+
+    def _take_expired(self, now: float) -> list[tuple[Job, float]]:
+        """Take every queued job whose deadline is at or before ``now`` off the queue
+        (under the lock): they are this thread's to answer, and no slot's."""
+        expired = []
+        while self._expiry and self._expiry[0][0] <= now:
+            deadline, _, job = heapq.heappop(self._expiry)
+            if job.waiting:
+                job.waiting = False
+                self._waiting.remove(job)
+                expired.append((job, deadline))
+        return expired
+
+    def _guard_queue(self) -> None:
+        """The queue guard: read the deadline of each newly queued job from its payload,
+        and answer each job still queued at its deadline with ``deadline_exceeded``."""
+        while True:
+            with self._changed:
+                while not (self._guard_stop or self._unread or (
+                        self._expiry and self._expiry[0][0] <= time.time())):
+                    self._changed.wait(self._expiry[0][0] - time.time()
+                                       if self._expiry else None)
+                if self._guard_stop:
+                    return
+                unread, self._unread = self._unread, []
+                expired = self._take_expired(time.time())
+            for job, deadline in expired:
+                self.expired += 1
+                late = (time.time() - deadline) * 1e3
+                reply = _error_reply(job, DeadlineExceeded(
+                    f"deadline passed while waiting for a worker ({late:.1f} ms late; every "
+                    "worker was busy); the request was not run"), self.server_id)
+                try:
+                    job.respond(reply)
+                except Exception as exc:
+                    self.log(f"reply to {job.operation} failed: {exc}")
+            for job in unread:  # (decoding outside the lock: slots keep taking jobs)
+                own, _ = peek_deadline(job.payload, job.fmt, job.received_at, self.limits)
+                if own is not None and own < job.guard:
+                    with self._changed:
+                        if job.waiting:
+                            self._expire_at(own, job)
 
     @property
     def queued(self) -> int:
@@ -345,3 +430,7 @@ class WorkerPool:
             time.sleep(0.01)
         for slot in self.slots:
             slot.thread.join()
+        with self._changed:
+            self._guard_stop = True
+            self._changed.notify()
+        self._guard.join()
