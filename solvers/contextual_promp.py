@@ -15,10 +15,17 @@ Fit (:func:`fit_contextual_promp`): per-demo ridge weights w_j (as
 :func:`~promplan.solvers.promp.fit_promp`), then the weighted ML mean and covariance
 of ``[w_j; s_j]``, regularised so that a rank-deficient sample (fewer demos than
 weights + contexts) stays usable: the weight block is eigenvalue-floored like
-``fit_promp`` (``cov_floor``), and ``context_reg * trace(S_ss)/c * I`` (plus
-``context_reg_abs * m_s * I``, m_s the contexts' weighted mean square, a guard for
-all-equal contexts) is added to the context block (a ridge on the regression
-of w on s). Adding PSD blocks to the diagonal keeps the joint PSD.
+``fit_promp`` (``cov_floor``), and the per-dimension ridge
+``diag(context_reg * diag(S_ss) + context_reg_abs * m)`` (``m_i`` the weighted mean
+square of context dimension i, a guard for a constant dimension; 1 for an all-zero
+one) is added to the context block (a ridge on the regression of w on s), then its
+eigenvalues are lifted to ``context_reg_abs`` in coordinates normalised per dimension
+(``u_i = diag(S_ss)_i``, or ``m_i`` for a constant dimension). Every term scales with
+its own dimension, so ``p(v | s)`` is equivariant under context units
+(``s -> diag(k) s`` gives ``K -> K diag(k)^-1``, the same prediction); the isotropic
+ridge ``context_reg * trace(S_ss) / c * I`` it replaces shrank the gain of the
+dimensions with the smaller spread (the gain of a context in km, next to one in m,
+fell to 0.68 of the m fit). Adding PSD blocks to the diagonal keeps the joint PSD.
 """
 
 from __future__ import annotations
@@ -32,8 +39,9 @@ import numpy as np
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.gaussian import condition_gaussian
-from promplan.solvers.linalg import cholesky, floor_covariance, symmetrize
+from promplan.solvers.linalg import COVARIANCE_FLOOR, cholesky, symmetrize
 from promplan.solvers.promp import ProMP, fit_promp
+from promplan.solvers.promp.floors import ROUNDOFF_VARIANCE, floor_cov_scaled
 from promplan.solvers.records import check_record
 from promplan.validation import FloatArray, as_array, check_range, describe, freeze
 
@@ -187,8 +195,9 @@ def fit_contextual_promp(
     n_basis, weights, phases, basis, duration, ridge, cov_floor, cov_floor_abs
         As for :func:`~promplan.solvers.promp.fit_promp` (weights are the d_j).
     context_reg, context_reg_abs : float
-        Ridges added to S_ss, relative to ``trace(S_ss) / c`` and to the contexts' mean
-        square (module docstring): the fit of scaled contexts is the scaled fit.
+        Per-dimension ridges added to S_ss, relative to each dimension's variance and
+        to its mean square (module docstring): the fit of contexts in other units
+        (``s -> diag(k) s``) is the same model in those units.
 
     Returns
     -------
@@ -222,12 +231,15 @@ def fit_contextual_promp(
     cs = s - mu_s
     cw = w - fit.promp.mean
     s_ss = symmetrize((cs * dj[:, None]).T @ cs / total)
-    c = s.shape[1]
-    # the contexts' weighted mean square: the scale of the guard (1 for all-zero contexts)
-    scale = float(dj @ np.sum(s * s, axis=1)) / (total * c) or 1.0
-    level = context_reg * float(np.trace(s_ss)) / c + context_reg_abs * scale
-    s_ss = s_ss + max(level, 1e-300 * scale) * np.eye(c)
-    s_ss = floor_covariance(s_ss, absolute=context_reg_abs * scale)
+    # per dimension: its weighted mean square, the guard's scale (1 for an all-zero one),
+    # and its variance, the normalisation of the floor (the mean square if constant)
+    mean_sq = dj @ (s * s) / total
+    mean_sq = np.where(mean_sq > 0.0, mean_sq, 1.0)
+    var = np.diag(s_ss).copy()
+    norm = np.where(var > ROUNDOFF_VARIANCE * mean_sq, var, mean_sq)
+    level = context_reg * var + context_reg_abs * mean_sq
+    s_ss = s_ss + np.diag(np.maximum(level, 1e-300 * mean_sq))
+    s_ss = floor_cov_scaled(s_ss, norm, COVARIANCE_FLOOR, context_reg_abs)
     s_ws = (cw * dj[:, None]).T @ cs / total
     model = ContextualProMP(fit.promp, mu_s, s_ss, s_ws)
     contexts = np.array(s, dtype=float)  # (never the caller's array)
