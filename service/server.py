@@ -3,10 +3,11 @@
 A server declares, on its session:
 
 - ``promplan/v1/*`` with ``complete=True``: the public keys, one per operation
-  (``promplan/v1/info``, ...). Zenoh's default query target (BEST_MATCHING) sends a
-  query to ONE complete queryable, so a raw ``get`` from any Zenoh client gets exactly
-  one answer even with several servers running (measured: with non-complete queryables
-  every server executes every query).
+  (``promplan/v1/info``, ...), declared only while this server is the elected one
+  (:mod:`promplan.service.election`: the lowest live server id), so a raw ``get`` from
+  any Zenoh client is executed by one server and gets exactly one answer, whatever the
+  topology (Zenoh's BEST_MATCHING picks one complete queryable per routing node only:
+  with two routers both servers executed every query).
 - ``promplan/v1/@<server-id>/*``: the worker-private keys of this server (a chunk
   starting with ``@`` is never matched by wildcards), for clients that pick servers.
 - the liveliness token ``promplan/v1/servers/<server-id>``: discovery.
@@ -58,6 +59,7 @@ from promplan.service.dispatch import (
     serve_inline,
     service_error_from,
 )
+from promplan.service.election import Election
 from promplan.service.errors import InvalidRequest, Overloaded
 from promplan.service.lifecycle import close_before_exit
 from promplan.service.operations import Limits, registry
@@ -171,10 +173,12 @@ class Server:
                                           daemon=True) for i in range(INTAKE_THREADS)]
         for thread in self._threads:
             thread.start()
-        for key in (f"{KEY_PREFIX}/*", f"{private_prefix(self.server_id)}/*"):
-            self._declared.append(session.declare_queryable(key, self._on_query,
-                                                            complete=True))
+        self._declared.append(session.declare_queryable(
+            f"{private_prefix(self.server_id)}/*", self._on_query, complete=True))
         self.token = session.liveliness().declare_token(f"{SERVERS_KEY}/{self.server_id}")
+        self.election = Election(session, self.server_id, SERVERS_KEY, lambda: (
+            session.declare_queryable(f"{KEY_PREFIX}/*", self._on_query, complete=True)),
+            self.log)
         close_before_exit(self)  # the callback thread would block the interpreter's exit
 
     @property
@@ -290,6 +294,7 @@ class Server:
         if self._closed:
             return
         self._closed = True
+        self.election.close()
         try:
             self.token.undeclare()
         except Exception as exc:

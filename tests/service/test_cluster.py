@@ -57,6 +57,8 @@ def test_two_peer_servers_one_raw_reply_each_query() -> None:
     try:
         assert zh.wait_for(lambda: len(list(session.liveliness().get(
             "promplan/v1/servers/*", timeout=2))) == 2)
+        # (the servers see each other's tokens within milliseconds of starting)
+        assert zh.wait_for(lambda: _replies_per_query(session, 1) == {1})
         body = json.dumps({"schema": 1, "params": {"mean": [0.0], "cov": [[1.0]],
                                                    "H": [[1.0]], "y": [1.0]}}).encode()
         for _ in range(10):
@@ -64,10 +66,13 @@ def test_two_peer_servers_one_raw_reply_each_query() -> None:
                                        consolidation=zenoh.ConsolidationMode.NONE,
                                        timeout=5))
             assert len(replies) == 1 and replies[0].ok is not None
-        # asking for every queryable explicitly is the only way to reach both
+        # only the elected server declares the public keys: even asking for every
+        # queryable reaches one (it reached both before the election)
         every = list(session.get("promplan/v1/info", target=zenoh.QueryTarget.ALL,
                                  consolidation=zenoh.ConsolidationMode.NONE, timeout=5))
-        assert len(every) == 2
+        assert len(every) == 1
+        assert json.loads(every[0].ok.payload.to_bytes())["server"] == min(
+            s.server_id for s in servers)
     finally:
         session.close()
         for s in servers:
@@ -212,3 +217,65 @@ def test_workers_exit_when_their_server_is_killed() -> None:
     server.popen.wait(10)
     assert zh.wait_for(lambda: not any(zh.pid_alive(p) for p in workers), 10)
     server.stop()
+
+
+def _replies_per_query(session: zenoh.Session, n: int = 5) -> set[int]:
+    """Reply counts of ``n`` raw queries asking every queryable, unconsolidated (one
+    reply per server that executed the query)."""
+    return {len(list(session.get("promplan/v1/info", target=zenoh.QueryTarget.ALL,
+                                 consolidation=zenoh.ConsolidationMode.NONE, timeout=5)))
+            for _ in range(n)}
+
+
+def test_two_linked_routers_one_execution_per_raw_query() -> None:
+    """A server behind each of two linked routers, a raw client on the second: every
+    public query ran on both servers (two replies unconsolidated, QA); now on the
+    elected one only."""
+    ports = [zh.free_port(), zh.free_port()]
+    routers = [zh.start_router(ports[0]),
+               zh.Proc(["router", "--listen", zh.endpoint(ports[1]),
+                        "--connect", zh.endpoint(ports[0])])]
+    servers = [zh.start_server(connect=[zh.endpoint(p)], workers=1,
+                               extra=["--mode", "client"]) for p in ports]
+    session = zh.raw_session([zh.endpoint(ports[1])], mode="client")
+    try:
+        assert zh.wait_for(lambda: len(list(session.liveliness().get(
+            "promplan/v1/servers/*", timeout=2))) == 2)
+        assert zh.wait_for(lambda: _replies_per_query(session, 1) == {1})
+        assert _replies_per_query(session) == {1}
+    finally:
+        session.close()
+        for proc in [*servers, *routers]:
+            assert proc.stop() == 0
+
+
+def test_meshed_peers_and_a_client_mode_raw_client_one_execution() -> None:
+    """The second server connects to the first (two meshed peers); a raw client in
+    client mode on the first: both executed every query (QA); now one does. When the
+    elected server goes, the other takes the public keys over."""
+    ports = [zh.free_port(), zh.free_port()]
+    first = zh.start_server(listen=[zh.endpoint(ports[0])], workers=1)
+    second = zh.start_server(listen=[zh.endpoint(ports[1])],
+                             connect=[zh.endpoint(ports[0])], workers=1)
+    session = zh.raw_session([zh.endpoint(ports[0])], mode="client")
+    survivor_session = None
+    try:
+        assert zh.wait_for(lambda: len(list(session.liveliness().get(
+            "promplan/v1/servers/*", timeout=2))) == 2)
+        assert zh.wait_for(lambda: _replies_per_query(session, 1) == {1})
+        assert _replies_per_query(session) == {1}
+        by_id = {first.server_id: (first, ports[0]), second.server_id: (second, ports[1])}
+        elected = min(by_id)
+        (survivor, port), = (v for k, v in by_id.items() if k != elected)
+        by_id[elected][0].stop()
+        survivor_session = zh.raw_session([zh.endpoint(port)], mode="client")
+        assert zh.wait_for(lambda: [
+            json.loads(r.ok.payload.to_bytes())["server"]
+            for r in survivor_session.get("promplan/v1/info", timeout=2)
+            if r.ok is not None] == [survivor.server_id], 15)
+    finally:
+        session.close()
+        if survivor_session is not None:
+            survivor_session.close()
+        for proc in (first, second):
+            proc.stop()
