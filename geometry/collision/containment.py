@@ -296,14 +296,12 @@ class MeshInteriors:
         import coal
 
         dist = arrays.distance.copy()
-        with_points = arrays.point_robot is not None
         p_robot = None if arrays.point_robot is None else arrays.point_robot.copy()
         p_other = None if arrays.point_other is None else arrays.point_other.copy()
         normal = None if arrays.normal is None else arrays.normal.copy()
         rows, cs = np.nonzero(inside)
         R, t = self._placements(Q[rows])
-        pick = np.arange(len(rows))
-        R, t = R[pick, cs], t[pick, cs]
+        R, t = R[np.arange(len(rows)), cs], t[np.arange(len(rows)), cs]  # (m, 3, 3), (m, 3)
         gap = np.empty(len(rows))
         near_other = np.empty((len(rows), 3))
         u = np.empty((len(rows), 3))  # coal's normal: robot -> surface, the way out
@@ -320,7 +318,7 @@ class MeshInteriors:
                           for m, c in enumerate(cs)])
         d = -(gap + width)
         dist[rows, cols[cs]] = d
-        if with_points and p_robot is not None and p_other is not None and normal is not None:
+        if p_robot is not None and p_other is not None and normal is not None:
             p_other[rows, cols[cs]] = near_other
             p_robot[rows, cols[cs]] = near_other + d[:, None] * u
             normal[rows, cols[cs]] = u
