@@ -5,7 +5,10 @@ Given a prior ``x ~ N(mu, Sigma)`` and observations ``y* = H x + e``, ``e ~ N(0,
     S = H Sigma H^T + Sigma*,  K = Sigma H^T S^{-1},
     mu' = mu + K (y* - H mu),  Sigma' = Sigma - K H Sigma.
 
-``S`` is factored by Cholesky (never inverted). With zero observation noise and a
+``S`` is factored by Cholesky (never inverted), and the mean gets one step of
+iterative refinement (the residual of ``S a = y - H mu`` solved again with the same
+factor), so that exact conditioning hits its values to round-off even when ``S`` is
+ill-conditioned (many exact via-points: cond(S) ~ 1e10). With zero observation noise and a
 prior whose ``H Sigma H^T`` is singular (rank-deficient prior: fewer demonstrations
 than weights, or conflicting observations), the least jitter that makes ``S`` PD is
 added, and the posterior residual ``y* - H mu'`` is returned so that a miss is
@@ -82,10 +85,20 @@ def condition_gaussian(
     # mu' = mu + W^T L^-1 (y - H mu) and Sigma' = Sigma - W^T W (numpy forms W^T W with
     # a symmetric rank-k update, so Sigma' stays exactly symmetric).
     w = chol.solve_lower(hs)
-    new_mean = mean + w.T @ chol.solve_lower(innovation)
+    # mu' = mu + Sigma H^T a with S a = y - H mu, and one step of iterative refinement
+    # on the residual of that system (same factor, same jittered S):
+    # r = y - H mu - S a = (y - H mu') - (Sigma* + jitter I) a, a += S^-1 r. With ~10+
+    # exact all-DoF via-points cond(S) reaches 1e9-1e11 and the plain solve missed the
+    # values by up to 8e-7; after the step the miss is round-off (<= 1e-12).
+    a = chol.solve(innovation)
+    new_mean = mean + hs.T @ a
+    residual = y - H @ new_mean
+    system = residual - noise_cov @ a - chol.jitter * a
+    if np.any(system):
+        new_mean = new_mean + hs.T @ chol.solve(system)
+        residual = y - H @ new_mean
     new_cov = cov - w.T @ w
     diag = np.diagonal(new_cov)
     if diag.min(initial=0.0) < 0.0:  # round-off of an exactly observed direction
         np.fill_diagonal(new_cov, np.maximum(diag, 0.0))
-    residual = y - H @ new_mean
     return GaussianPosterior(new_mean, new_cov, residual, chol.jitter)

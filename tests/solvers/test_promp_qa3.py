@@ -109,3 +109,50 @@ def test_constant_dof_keeps_a_floor_relative_to_its_magnitude() -> None:
     assert np.all(std > 1e-6 * 0.3) and np.all(std < 1e-3 * 0.3)
     np.testing.assert_allclose(res.promp.mean_trajectory(np.linspace(0, 1, 9))[:, 2], 0.3,
                                rtol=1e-9)
+
+
+# ----------------------------------------------------------------------------- F3
+def many_viapoint_case(n_via: int, seed: int = 8) -> tuple:
+    from promplan.solvers.promp import stack_observations
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, 100)
+    demos = [np.stack([np.sin((2 + 0.1 * k) * np.pi * t + 0.1 * rng.normal()) for k in range(7)],
+                      1) for _ in range(3)]
+    p = fit_promp(demos, 20).promp  # 3 demos, 140 weights: rank-deficient prior, floored
+    ph = np.linspace(0.0, 1.0, n_via)
+    obs = [Observation(float(x), p.mean_trajectory([x])[0] + rng.normal(scale=0.3, size=7))
+           for x in ph]
+    return p, obs, stack_observations(obs, p.basis, p.n_dofs, p.duration)
+
+
+@pytest.mark.parametrize("n_via", [10, 15, 18])
+def test_qa_many_exact_viapoints_are_hit_to_round_off(n_via: int) -> None:
+    # QA F3: cond(S) 1e9-1e11; the miss was 7e-9 (10), 7e-8 (15), 1.2e-6 (18 via-points),
+    # above the documented 1e-8; one refinement step brings it to round-off
+    p, obs, st_ = many_viapoint_case(n_via)
+    r = p.condition(obs)
+    assert r.jitter == 0.0
+    assert max(np.abs(q).max() for q in r.residuals) < 1e-11
+    post = r.promp.mean_trajectory(np.array([o.phase for o in obs]))
+    np.testing.assert_allclose(post, np.array([o.value for o in obs]), rtol=0, atol=1e-11)
+    # the covariance is the posterior's: the observed rows are (almost) certain
+    hsh = st_.H @ r.promp.cov @ st_.H.T
+    assert np.abs(hsh).max() < 1e-9 * np.abs(st_.H @ p.cov @ st_.H.T).max()
+
+
+def test_noisy_conditioning_keeps_the_closed_form() -> None:
+    # refinement solves the same system (S = H Sigma H^T + Sigma*): noisy results unchanged
+    p, obs, st_ = many_viapoint_case(6)
+    noisy = [Observation(o.phase, o.value, noise=1e-4 * np.eye(7)) for o in obs]
+    r = p.condition(noisy)
+    s = st_.H @ p.cov @ st_.H.T + 1e-4 * np.eye(st_.H.shape[0])
+    gain = np.linalg.solve(s, st_.H @ p.cov).T
+    ref_mean = p.mean + gain @ (st_.y - st_.H @ p.mean)
+    np.testing.assert_allclose(r.promp.mean, ref_mean, rtol=0,
+                               atol=1e-9 * np.abs(ref_mean).max())
+    ref_cov = p.cov - gain @ st_.H @ p.cov
+    np.testing.assert_allclose(r.promp.cov, ref_cov, rtol=0, atol=1e-9 * np.abs(p.cov).max())
+    # the residual is what the noise leaves: Sigma* S^-1 (y - H mu)
+    np.testing.assert_allclose(np.concatenate(r.residuals),
+                               1e-4 * np.linalg.solve(s, st_.y - st_.H @ p.mean),
+                               rtol=1e-6, atol=1e-12)
