@@ -13,7 +13,9 @@ caused: ``invalid_request``, ``unsupported_version``, ``infeasible``,
 ``deadline_exceeded``) is written; a transient failure that outlived the client's
 retries (no responder, timeout, ``overloaded``, ``internal``) is not, so rerunning the
 same command resumes: ids already in the output are skipped, a torn last line from a
-crash is cut off, and nothing is lost or duplicated.
+crash is cut off, and nothing is lost or duplicated. When a request finds no server and
+none is alive any more, no further request is started (each would wait the client's
+discovery time): the run stops with the rest pending.
 
 The :class:`BatchSummary` describes the results file after the run, not only what the
 run did: ``complete`` (every request has a final answer) and ``failures`` (final error
@@ -73,7 +75,10 @@ class BatchSummary:
     ok, failed : int
         Results and final errors written by this run.
     pending : int
-        Requests left without a final answer (transient failures): rerun to resume.
+        Requests left without a final answer (transient failures, or not started after
+        the run stopped): rerun to resume.
+    stopped : str or None
+        Why the run stopped before starting every request (no server reachable).
     """
 
     total: int = 0
@@ -82,6 +87,7 @@ class BatchSummary:
     failed: int = 0
     pending: int = 0
     failed_before: int = 0
+    stopped: str | None = None
     errors: Counter[str] = field(default_factory=Counter)
     servers: Counter[str] = field(default_factory=Counter)
 
@@ -101,6 +107,8 @@ class BatchSummary:
         before = f" ({self.failed_before} of them failed)" if self.failed_before else ""
         out = [f"{self.total} requests: {self.skipped} already done{before}, {self.ok} ok, "
                f"{self.failed} failed, {self.pending} not finished{resume}"]
+        if self.stopped:
+            out.append(f"stopped: {self.stopped}; the unfinished requests were not sent")
         if self.errors:
             out.append("errors: " + ", ".join(f"{k} {v}" for k, v in sorted(self.errors.items())))
         if self.servers:
@@ -192,9 +200,13 @@ def _progress(total: int, initial: int, enabled: bool) -> Any:
 
 
 def _bounded(executor: ThreadPoolExecutor, client: Client, todo: Iterator[BatchRequest],
-             concurrency: int) -> Iterator[Future[dict[str, Any]]]:
+             concurrency: int, stop: threading.Event) -> Iterator[Future[dict[str, Any]]]:
+    """Futures of the requests, at most ``concurrency`` running; none is started once
+    ``stop`` is set (the running ones still finish)."""
     running: set[Future[dict[str, Any]]] = set()
     for request in todo:
+        if stop.is_set():
+            break
         running.add(executor.submit(_run_one, client, request))
         if len(running) >= concurrency:
             done, running = wait(running, return_when=FIRST_COMPLETED)
@@ -251,15 +263,21 @@ def run_batch(requests: str | Path | Sequence[BatchRequest], results_path: str |
     summary.skipped = len(requests) - len(todo)
     summary.failed_before = sum(1 for r in requests if done.get(r.id) is False)
     lock = threading.Lock()
+    stop = threading.Event()
     bar = _progress(len(requests), summary.skipped, progress)
     try:
         with open(results_path, "a", encoding="utf-8") as out, \
                 ThreadPoolExecutor(max_workers=concurrency) as executor:
-            for future in _bounded(executor, client, iter(todo), concurrency):
+            for future in _bounded(executor, client, iter(todo), concurrency, stop):
                 record = future.result()
                 if record.pop("_transient", False):
-                    summary.pending += 1
                     summary.errors[str(record["error"]["code"])] += 1
+                    if record["error"]["code"] == "NoResponder" and not client.servers():
+                        # no server alive: every other request would wait the client's
+                        # discovery time for nothing (QA: 514 requests, 132 s)
+                        stop.set()
+                        summary.stopped = ("no server reachable (none alive after the "
+                                           "client's discovery wait)")
                     continue
                 _write(out, lock, record)
                 if record["ok"]:
@@ -271,4 +289,5 @@ def run_batch(requests: str | Path | Sequence[BatchRequest], results_path: str |
                 bar.update(1)
     finally:
         bar.close()
+    summary.pending = len(todo) - summary.ok - summary.failed  # (transient or not started)
     return summary

@@ -211,3 +211,28 @@ def test_a_results_line_that_is_not_utf8_is_not_a_record(tmp_path: Path) -> None
     results.write_bytes(b'{"id": "a", "ok": true}\n\xff\xfe{"id": "b", "ok": true}\n'
                         b'{"id": "c", "ok": false}\n')
     assert finished_ids(results) == {"a", "c"}  # b's request runs again
+
+
+def test_batch_stops_when_no_server_is_reachable(tmp_path: Path) -> None:
+    """No server anywhere: the first requests find none and none is alive, so the run
+    starts no more (each would wait the discovery time: QA, 514 requests in 132 s); all
+    stay pending, and a rerun with a server resumes every one."""
+    requests, results = tmp_path / "in.jsonl", tmp_path / "out.jsonl"
+    _write_requests(requests, 40)
+    port = zh.free_port()
+    with Client(connect=[zh.endpoint(port)], discovery_timeout=0.2, retries=0) as c:
+        summary = run_batch(requests, results, c, concurrency=4, progress=False)
+    assert summary.pending == 40 and summary.ok == summary.failed == 0
+    assert summary.stopped is not None and "no server" in summary.stopped
+    assert 1 <= summary.errors["NoResponder"] <= 4  # only those started before the stop
+    assert any(line.startswith("stopped:") for line in summary.lines())
+    assert results.read_text() == ""
+    server = serve(server_config(None, listen=[zh.endpoint(port)]), workers=1)
+    try:
+        with Client(connect=[zh.endpoint(port)]) as c:
+            assert c.servers(wait=5)
+            again = run_batch(requests, results, c, concurrency=4, progress=False)
+        assert again.ok == 40 and again.pending == 0 and again.stopped is None
+        assert finished_ids(results) == {f"q{i}" for i in range(40)}
+    finally:
+        server.close()
