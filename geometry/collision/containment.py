@@ -20,10 +20,11 @@ geometry is on and, when inside, turns the pair into a penetration.
   surface (coal's exact BVH distance, whichever backend) and ``u`` the unit direction
   from its closest point to the surface's, ``d = -(g + w_u)``, ``w_u`` the geometry's
   width along ``u`` (sphere ``2 r``, capsule ``2 r + L |a . u|``, box
-  ``2 sum_i h_i |e_i . u|``): the translation along ``u`` that carries the geometry out
-  through the closest surface point, exact when the surface there is a plane wider than
-  the geometry (a sphere in a thick slab or washer), an estimate (not the minimum over
-  all directions) elsewhere. Normal ``u`` (moving the robot along it increases d, so
+  ``2 sum_i h_i |e_i . u|``): the translation along ``u`` that carries the geometry past
+  the plane through the closest surface point. It is the penetration depth when that is
+  the shortest way out (a sphere in a thick slab or washer); in a convex solid that plane
+  supports the solid, so it is a way out and never shallower than the true depth; in a
+  non-convex one an estimate either way. Normal ``u`` (moving the robot along it increases d, so
   ``d distance / dq = u^T J_p`` pushes it out), ``point_other`` the closest surface point
   and ``point_robot = point_other + d u`` (on the geometry's far side along u;
   ``point_other = point_robot - d normal`` as everywhere).

@@ -357,3 +357,31 @@ def test_winding_number_of_a_box(point: list[float]) -> None:
         return
     w = winding_numbers(np.asarray(box.triangles), p[None])[0]
     assert abs(w) == pytest.approx(1.0 if np.all(margin < 0) else 0.0, abs=1e-9)
+
+
+def test_closed_box_mesh_against_its_hull(arm) -> None:
+    """A box given as a non-convex mesh vs the same box as its hull (exact depth), 150
+    random arm7 configurations: the same collision flags everywhere, the same separated
+    distances, and a wholly-inside link's depth never below the true one (leaving through
+    the nearest face is a way out: an upper bound in a convex solid), often equal."""
+    box = trimesh.creation.box([0.8, 0.8, 0.5])
+    pose = pose_from_position_quaternion([0.3, 0.0, 0.9])
+    Q = arm.random_configurations(150, np.random.default_rng(0))
+    mesh = CollisionChecker(arm, Scene((Obstacle.mesh("b", box.vertices, box.faces, pose),)))
+    hull = CollisionChecker(arm, Scene((Obstacle.mesh("b", box.vertices, box.faces, pose,
+                                                      convex=True),)))
+    d_mesh = mesh.check(Q, witnesses=False).distance
+    d_hull = hull.check(Q, witnesses=False).distance
+    assert d_mesh is not None and d_hull is not None
+    assert np.array_equal(d_mesh <= 0, d_hull <= 0)
+    apart = d_hull > 0
+    np.testing.assert_allclose(d_mesh[apart], d_hull[apart], atol=1e-12)
+    interiors = mesh.backend.interiors
+    assert interiors is not None
+    inside = np.zeros(d_mesh.shape, dtype=bool)
+    inside[:, interiors.columns] = interiors.contained(Q)
+    wholly = inside & (d_mesh < 0) & (mesh.backend._distances(Q, witnesses=False).distance > 0)
+    assert wholly.sum() >= 20
+    assert np.all(d_mesh[wholly] <= d_hull[wholly] + 1e-9)
+    assert np.sum(np.abs(d_mesh[wholly] - d_hull[wholly]) < 1e-9) >= wholly.sum() // 2
+    assert np.array_equal(mesh.waypoint_collisions(Q), hull.waypoint_collisions(Q))
