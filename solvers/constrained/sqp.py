@@ -322,6 +322,28 @@ def _violated_pinned_rows(problem: ConstrainedProblem, v: FloatArray,
     return tuple(out)
 
 
+def _pinning_via_points(problem: ConstrainedProblem,
+                        pinned: tuple[Conflict, ...]) -> tuple[Conflict, ...]:
+    """The exact via-point rows at the phases of ``pinned`` rows (what pins them), one
+    conflict per DoF, weighted as the largest pinned violation.
+
+    (A certificate of the linearisation at that iterate is no proof: QA had a
+    self-collision row at phase 0.73, where every joint still varies, named instead of
+    the pinned goal phase.)
+    """
+    phases = np.array(sorted({c.phases[0] for c in pinned}))
+    weight = max(c.weight for c in pinned)
+    out = []
+    for block in problem.blocks:
+        if not block.conditioned:
+            continue
+        for i in range(block.n_rows):
+            if np.any(np.abs(phases - float(block.phase[i])) <= 1e-12):
+                out.append(Conflict(block.name, "equal", int(block.item[i]),
+                                    (float(block.phase[i]),), weight))
+    return tuple(out)
+
+
 def _converged(z_old: FloatArray, z_new: FloatArray, step_tolerance: float) -> bool:
     """The SQP's stopping test on a step from ``z_old`` to ``z_new``.
 
@@ -603,9 +625,7 @@ def solve_constrained_problem(
             if pinned:
                 # Rows no step can change, violated: proven (the linearised rows then
                 # name the conflict, the via-points that pin them included).
-                size = float(np.abs(problem.mean).max(initial=0.0))
-                conflicts = find_conflicts(qp, cert_blocks, L, tolerance=tol,
-                                           candidates=sol.working, scale=size) or pinned
+                conflicts = (*pinned, *_pinning_via_points(problem, pinned))
                 status = "infeasible"
                 message = ("nonlinear constraints violated where the distribution has no "
                            "variance (their inputs are pinned by exact via-points)")

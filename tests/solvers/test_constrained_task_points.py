@@ -103,8 +103,8 @@ def test_task_point_that_needs_other_ik_branch_under_limits(narrow: ProMP) -> No
             continue
         solved += 1
         Y = r.promp.mean_trajectory(np.linspace(0, 1, 100))
-        assert np.all(Y >= limits.position_min - 1e-6)
-        assert np.all(Y <= limits.position_max + 1e-6)
+        assert np.all(limits.position_min - 1e-6 <= Y)
+        assert np.all(limits.position_max + 1e-6 >= Y)
         end = frame_positions(robot, r.promp.mean_trajectory([1.0]))[0]
         assert np.abs(end - target).max() <= 1e-6
     assert solved == 4
@@ -118,7 +118,7 @@ def test_joint_targets_are_on_the_point_inside_the_range(narrow: ProMP) -> None:
     task = TaskViaPointConstraint(narrow, robot, [TaskViaPoint(1.0, target)])
     Q = joint_targets(task, narrow.mean, narrow.cov, lo, hi)
     assert Q is not None and Q.shape == (1, 7)
-    assert np.all(Q >= lo) and np.all(Q <= hi)
+    assert np.all(lo <= Q) and np.all(hi >= Q)
     assert np.abs(frame_positions(robot, Q)[0] - target).max() <= 1e-9
     # no configuration in a range that excludes every solution: None
     assert joint_targets(task, narrow.mean, narrow.cov, np.full(7, -1e-3),
@@ -157,3 +157,23 @@ def test_far_task_point_with_limits_and_sqp_options(arm: ArmReaching) -> None:
     assert r.status == "solved", r.message
     q = r.promp.mean_trajectory([0.6])
     assert np.abs(frame_positions(arm.robot, q)[0] - target).max() <= 1e-6
+
+
+def test_pinned_violation_names_the_pinned_row_and_its_via_point(arm: ArmReaching) -> None:
+    """Self-clearance d_safe above what link5-link7 can ever reach (0.03 m on the arm):
+    infeasible, proven at the goal phase that the exact goal pins. The conflicts were a
+    linearisation's row at phase 0.73, where every joint still varies (QA)."""
+    from promplan.geometry.scene import Scene
+    from promplan.solvers.constrained.robot_clearance import RobotClearance
+
+    clear = RobotClearance(arm.promp, arm.robot, Scene(), np.linspace(0, 1, STEPS),
+                           d_safe=0.05, self_collision=True)
+    r = condition_constrained(arm.promp, via_points=[arm.goal], clearance=clear,
+                              limits=JointLimits.from_robot(arm.robot), steps=STEPS)
+    assert r.status == "infeasible"
+    rows = [c for c in r.conflicts if c.name == "clearance"]
+    assert rows and all(c.phases == (1.0,) for c in rows)
+    assert ("link5", "link7") in {tuple(clear.pair_name(c.item).split("/")) for c in rows}
+    pinning = [c for c in r.conflicts if c.name == "via_point[0]"]
+    assert sorted(c.item for c in pinning) == list(range(7))
+    assert all(c.phases == (1.0,) for c in pinning)
