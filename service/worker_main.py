@@ -16,9 +16,12 @@ import struct
 import sys
 from typing import IO, Any
 
-__all__ = ["main", "read_frame", "write_frame"]
+__all__ = ["STOP_SIGNALS", "main", "read_frame", "write_frame"]
 
 _HEADER = struct.Struct("<I")
+#: Signals a worker ignores: its server stops it (the server blocks them around the
+#: spawn, so none interrupts the worker before :func:`main` ignores them).
+STOP_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
 
 
 def write_frame(out: IO[bytes], message: Any) -> None:
@@ -46,15 +49,30 @@ def read_frame(fd: int) -> Any:
 
 
 def main(argv: list[str]) -> int:
-    """Serve request frames until EOF or a ``None`` frame."""
+    """Serve request frames until EOF or a ``None`` frame; 0 also when the server's
+    pipes are gone (it stopped or died, also during this worker's start-up): a worker
+    whose server went away exits quietly, never with a traceback."""
     # The server owns its workers: a Ctrl-C or a SIGTERM sent to the whole process group
     # (a terminal, a service manager) stops the server, which drains and stops them; were
     # they to die first, it would replace them on its way out. They exit on their pipe's
-    # EOF when the server goes, however it goes.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # EOF when the server goes, however it goes. (Ignored before unblocked: a signal
+    # that arrived during the start-up, pending since, is discarded.)
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
     out = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)  # stray prints must not corrupt the frame stream
+    try:
+        return _serve(argv, out)
+    except (EOFError, OSError):  # (BrokenPipeError: the pipe's reader closed it)
+        # the server is gone: nothing to report to, and nothing left to flush at exit
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, out.fileno())
+        os.close(null)
+        return 0
+
+
+def _serve(argv: list[str], out: IO[bytes]) -> int:
     from promplan.service.dispatch import serve_request
     from promplan.service.operations import Limits, registry
 
@@ -71,13 +89,10 @@ def main(argv: list[str]) -> int:
         if message is None:
             return 0
         operation, payload, fmt, received_at = message
-        try:
-            reply = serve_request(operation, payload, fmt, received_at=received_at,
-                                  server_id=server_id, limits=limits,
-                                  on_deadline=lambda at: write_frame(out, ("deadline", at)))
-            write_frame(out, ("reply", *reply))
-        except (BrokenPipeError, OSError):
-            return 0
+        reply = serve_request(operation, payload, fmt, received_at=received_at,
+                              server_id=server_id, limits=limits,
+                              on_deadline=lambda at: write_frame(out, ("deadline", at)))
+        write_frame(out, ("reply", *reply))
 
 
 if __name__ == "__main__":

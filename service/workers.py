@@ -37,6 +37,7 @@ import itertools
 import json
 import os
 import select
+import signal
 import subprocess
 import sys
 import threading
@@ -51,6 +52,7 @@ from promplan.service.codec import Format
 from promplan.service.dispatch import Reply, encode_error, peek_deadline, peek_request_id
 from promplan.service.errors import DeadlineExceeded, InternalError
 from promplan.service.operations import Limits
+from promplan.service.worker_main import STOP_SIGNALS as _STOP_SIGNALS
 from promplan.service.worker_main import read_frame, write_frame
 
 __all__ = ["DEADLINE_GRACE", "Job", "WorkerPool", "default_workers"]
@@ -118,14 +120,24 @@ class _Slot:
     # -- process lifecycle -------------------------------------------------------------
 
     def launch(self) -> None:
-        """Start the worker process (it reports ready asynchronously)."""
+        """Start the worker process (it reports ready asynchronously).
+
+        The worker starts with SIGINT and SIGTERM blocked (the signal mask of the
+        launching thread, blocked around the spawn, is inherited): a Ctrl-C to the
+        process group while its interpreter starts stays pending until the worker
+        ignores both and unblocks them (:func:`~promplan.service.worker_main.main`),
+        so it never interrupts a worker's start-up with a traceback."""
         self.last_start = time.monotonic()
         with self._send_lock:
             self.ready = False
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "promplan.service.worker_main", self.pool.server_id,
-             json.dumps(dataclasses.asdict(self.pool.limits))],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=_child_env(), bufsize=0)
+        previous = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        try:
+            self.process = subprocess.Popen(
+                [sys.executable, "-m", "promplan.service.worker_main", self.pool.server_id,
+                 json.dumps(dataclasses.asdict(self.pool.limits))],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=_child_env(), bufsize=0)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
     def wait_ready(self) -> None:
         """Block until the worker reported ready (raises _WorkerDied if it did not)."""
@@ -305,14 +317,18 @@ class WorkerPool:
         self._unread: list[Job] = []  # queued jobs whose payload's deadline is unread
         self._guard_stop = False
         self.expired = 0
-        self.slots = [_Slot(self, i) for i in range(max(n_workers, 1))]
+        self.slots: list[_Slot] = []
         try:
+            for i in range(max(n_workers, 1)):
+                self.slots.append(_Slot(self, i))
             for slot in self.slots:
                 slot.wait_ready()
-        except _WorkerDied as exc:
+        except BaseException as exc:  # also a Ctrl-C during start-up: stop what started
             for slot in self.slots:
                 slot.stop(kill=True)
-            raise InternalError(f"a worker process failed to start: {exc}") from exc
+            if isinstance(exc, _WorkerDied):
+                raise InternalError(f"a worker process failed to start: {exc}") from exc
+            raise
         self._idle = list(reversed(self.slots))
         for slot in self.slots:
             slot.thread.start()
