@@ -34,7 +34,8 @@ least-squares fit of the demo's forcing term):
 Integration (:meth:`DMP.rollout`): the system is linear in (y, z) with a known input
 f(t), so each step is advanced exactly for the homogeneous part (2 x 2 matrix
 exponential shared by all DoFs) and by Simpson's rule for the input (4th order), the
-step recursion run in C as an AR(2) filter (``scipy.signal.lfilter``);
+step recursion ``s_{k+1} = E s_k + c_k`` run in C as two cascaded first-order filters
+in the Schur basis of E (``scipy.signal.lfilter``; accurate for any dt);
 a callable (state-dependent) coupling switches to classic RK4. Both cost O(N_t d).
 """
 
@@ -458,19 +459,56 @@ def _integrate_linear(state0: FloatArray, u: FloatArray, u_mid: FloatArray, h: f
     drive = (h / 6.0) * (b_full[None, :, None] * u[:-1, None, :]
                          + 4.0 * b_half[None, :, None] * u_mid[:, None, :])
     drive[:, 1, :] += (h / 6.0) * u[1:] / tau
-    n, d = u.shape[0], state0.shape[1]
-    out = np.empty((n, 2, d))
-    out[0] = state0
-    out[1] = e_full @ state0 + drive[0]
-    if n > 2:
-        # s_{k+1} = E s_k + c_k is, by Cayley-Hamilton, the AR(2) recursion
-        # s_{k+2} - tr(E) s_{k+1} + det(E) s_k = c_{k+1} + (E - tr(E) I) c_k,
-        # run in C by lfilter (direct form II transposed, initial state from s_0, s_1).
-        tr = float(np.trace(e_full))
-        det = float(np.linalg.det(e_full))
-        v = drive[1:] + np.einsum("ab,kbd->kad", e_full - tr * np.eye(2), drive[:-1])
-        zi = np.stack([tr * out[1] - det * out[0], -det * out[1]])  # (2, 2, d)
-        out[2:], _ = sps.lfilter([1.0], [1.0, -tr, det], v, axis=0, zi=zi)
+    return _propagate(e_full, _schur_basis(tau, az, bz), state0, drive)
+
+
+def _first_order(a: complex | float, x0: FloatArray, u: FloatArray) -> FloatArray:
+    """``x_{k+1} = a x_k + u_k`` from x_0 (d,) for inputs u (K, d): x_1..x_K, shape (K, d)."""
+    out, _ = sps.lfilter([1.0], [1.0, -a], u, axis=0, zi=(a * x0)[None])
+    return np.asarray(out)
+
+
+def _schur_basis(tau: float, az: float, bz: float) -> FloatArray:
+    """Unitary Q (2, 2) whose first column is an eigenvector of A (and of every e^{A h}).
+
+    A's eigenvalues are ``lambda = -az / (2 tau) +- sqrt(az^2 / 4 - az bz) / tau`` with the
+    eigenvector ``(1, lambda tau)``, known in closed form (a numerical Schur form splits
+    the critically damped double eigenvalue into a complex pair at round-off level).
+    Q is real unless the system is underdamped (complex lambda).
+    """
+    q2 = 0.25 * az * az - az * bz
+    root = np.sqrt(q2) if q2 >= 0.0 else 1j * np.sqrt(-q2)
+    lam = (-0.5 * az + root) / tau
+    v = np.array([1.0, lam * tau])
+    v = v / np.linalg.norm(v)
+    out: FloatArray = np.array([[v[0], -np.conj(v[1])], [v[1], np.conj(v[0])]])
+    return out
+
+
+def _propagate(e_full: FloatArray, q: FloatArray, state0: FloatArray,
+               drive: FloatArray) -> FloatArray:
+    """States of ``s_{k+1} = E s_k + c_k`` (s_0 (2, d), c (n - 1, 2, d)), shape (n, 2, d).
+
+    In the Schur basis ``E = Q T Q^H`` (Q unitary from :func:`_schur_basis`, T upper
+    triangular, its round-off-sized (2, 1) entry dropped; complex only for an
+    underdamped system) the recursion is two cascaded first-order recursions, run in
+    C by lfilter: ``w2' = t22 w2 + (Q^H c)_2``, ``w1' = t11 w1 + t12 w2 + (Q^H c)_1``. Q
+    keeps the state's norm, so this is as accurate as iterating E itself (error
+    ~ k eps). (The AR(2) form ``s_{k+2} = tr(E) s_{k+1} - det(E) s_k + ...`` it replaces
+    carries the state in two consecutive samples, whose difference is O(h): at
+    dt = 5e-7 its critically damped double root split by sqrt(eps) and the roll-out
+    lost 1e-4.)
+    """
+    qh = q.conj().T
+    tri = qh @ e_full @ q
+    w0 = qh @ state0  # (2, d)
+    c = np.matmul(qh, drive)  # (n - 1, 2, d)
+    n = drive.shape[0] + 1
+    w = np.empty((n, *state0.shape), dtype=np.result_type(tri, w0))
+    w[0] = w0
+    w[1:, 1] = _first_order(tri[1, 1], w0[1], c[:, 1])
+    w[1:, 0] = _first_order(tri[0, 0], w0[0], tri[0, 1] * w[:-1, 1] + c[:, 0])
+    out: FloatArray = np.matmul(q, w).real
     return out
 
 
