@@ -242,6 +242,29 @@ class DMP:
         s = self._scale(yy[0], yy[-1])
         return phase, f / np.where(s == 0.0, 1.0, s)
 
+    def forcing_roundoff(self, t: Any, y: Any) -> FloatArray:
+        """Round-off level of :meth:`compute_forcing_term`'s targets per DoF, shape (d,).
+
+        The finite differences amplify the round-off ``eps |y|`` of the positions:
+        ``r_a = eps max_t |y_a| (16 (tau / h)^2 + 4 alpha_z tau / h + alpha_z beta_z) / |s_a|``
+        (h the smallest step; 4 and 16 bound the sums of ``numpy.gradient``'s second-order
+        edge coefficients, once and twice applied). Targets of this size are round-off,
+        not forcing: a constant DoF at 100 sampled on a float grid gives |f| ~ 2e-10.
+
+        Parameters
+        ----------
+        t : (N_t,) array [s] or float dt [s]
+        y : (N_t, d) array
+        """
+        tt, yy = _check_demo(t, y, self.n_dofs)
+        ratio = float(tt[-1] / np.min(np.diff(tt)))
+        az, bz = self.alpha_z, self.beta_z
+        gain = 16.0 * ratio * ratio + 4.0 * az * ratio + az * bz
+        s = np.abs(self._scale(yy[0], yy[-1]))
+        out: FloatArray = (np.finfo(float).eps * gain * np.max(np.abs(yy), axis=0)
+                           / np.where(s == 0.0, 1.0, s))
+        return out
+
     @classmethod
     def fit(cls, y: Any, t: Any = None, n_basis: int = 20, *, alpha_z: float = 25.0,
             beta_z: float | None = None, alpha_x: float | None = None,

@@ -7,10 +7,16 @@ The forcing term is ``f_t = Phi_t^T Omega v`` (+ an optional offset) with
 1. Per step, the least-norm weights explaining f_t:
    ``w_t = (Phi_t^T)^+ f_t = vec(f_t a_t^T) / |a_t|^2`` (d N_f); steps whose
    ``|a_t|^2`` is below ``1e-12`` of the largest (no basis support) are skipped.
+   First, a DoF whose targets are all within 10 times their round-off level ``r_a``
+   (:meth:`~promplan.solvers.dmp.DMP.forcing_roundoff`, ~ 16 eps max|y_a| (tau/h)^2: the
+   finite differences of a constant DoF on a float grid leave ~1e-13 of its value)
+   has no forcing: its targets are set to zero.
 2. ``W = [w_1 .. w_Nt]`` (d N_f x N_t); its numerical rank is
    ``#{s_i > rank_tol * s_1}`` (singular values s_i; default
-   ``rank_tol = max(d N_f, N_t) * eps``, numpy's ``matrix_rank`` rule). A smooth forcing
-   term has rank(W) far below d N_f.
+   ``rank_tol = max(d N_f, N_t) * eps``, numpy's ``matrix_rank`` rule). So a constant
+   DoF at 100 next to 1e-3-sized DoFs does not raise the rank, and an all-constant
+   demo has rank 0 (any M_f raises :class:`LatentSizeError`). A smooth forcing term has
+   rank(W) far below d N_f.
 3. ``Omega`` = the M_f leading left singular vectors of W (uncentred, the model has
    no offset), or with ``center=True`` of ``W - w_bar 1^T`` with the offset
    ``w_bar = mean_t w_t`` so that ``f_t = Phi_t^T (w_bar + Omega v)`` (math.md).
@@ -41,6 +47,8 @@ __all__ = ["DMPPCAResult", "ReducedDMP", "fit_dmp_pca", "per_step_weights"]
 
 #: Steps with |a_t|^2 below this fraction of the largest are left out of W.
 FEATURE_CUTOFF = 1e-12
+#: Forcing within this factor of its round-off level (DMP.forcing_roundoff) is round-off.
+ROUNDOFF_FACTOR = 10.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,6 +187,13 @@ def fit_dmp_pca(dmp: DMP, t: Any, y: Any, n_latent: int, *, center: bool = False
         raise InvalidInputError("dmp", "a promplan.solvers.dmp.DMP", type(dmp).__name__)
     m = check_int("n_latent", n_latent, low=1)
     phase, forcing = dmp.compute_forcing_term(t, y)
+    tol = (max(dmp.n_weights, forcing.shape[0]) * np.finfo(float).eps if rank_tol is None
+           else check_range("rank_tol", rank_tol, low=0.0, high=1.0))
+    # a DoF whose targets are all within ROUNDOFF_FACTOR of its round-off level has no
+    # forcing (a constant DoF: np.gradient on a float grid leaves ~1e-13 of its value)
+    roundoff = dmp.forcing_roundoff(t, y)
+    silent = np.max(np.abs(forcing), axis=0) <= ROUNDOFF_FACTOR * roundoff
+    forcing = np.where(silent[None, :], 0.0, forcing)
     a = dmp.forcing_features(phase)
     norm2 = np.sum(a * a, axis=1)
     keep = norm2 > FEATURE_CUTOFF * float(norm2.max())
@@ -186,8 +201,6 @@ def fit_dmp_pca(dmp: DMP, t: Any, y: Any, n_latent: int, *, center: bool = False
     offset = w_steps.mean(axis=1) if center else None
     centred = w_steps if offset is None else w_steps - offset[:, None]
     u, s, _ = np.linalg.svd(centred, full_matrices=False)
-    tol = (max(centred.shape) * np.finfo(float).eps if rank_tol is None
-           else check_range("rank_tol", rank_tol, low=0.0, high=1.0))
     rank = int(np.sum(s > tol * s[0])) if s.size and s[0] > 0 else 0
     if m > rank:
         raise LatentSizeError("n_latent", m, rank,

@@ -71,3 +71,56 @@ def test_qa_one_dof_unit_leaves_the_other_dofs(factor: float) -> None:
     b = fit_reduced_promp([y * conv for y in demos], 10, basis=20)
     assert a.n_iter == b.n_iter
     assert_unit_equivariant(a.promp, b.promp, conv, 1e-8)
+
+
+# ----------------------------------------------------------------------------- F5
+def sine_demo(n_steps: int = 200) -> tuple[np.ndarray, np.ndarray]:
+    ts = np.linspace(0.0, 1.0, n_steps)
+    y = np.stack([np.sin(2 * np.pi * (1 + 0.25 * k) * ts + 0.3 * k) + 0.1 * k
+                  for k in range(6)], 1)
+    return ts, y
+
+
+@pytest.mark.parametrize(("amp", "const"), [(1.0, 100.0), (1e-3, 100.0), (1e-3, 1e4)])
+def test_qa_constant_dof_does_not_raise_the_dmp_pca_rank(amp: float, const: float) -> None:
+    # QA F5: np.gradient leaves 2e-10 (at 100) / 1.5e-7 (at 1e4) of forcing on a constant
+    # DoF; next to 1e-3-sized DoFs the rank rose from 59 to 61 / 64
+    from promplan.solvers.dmp import DMP
+    from promplan.solvers.reduction import fit_dmp_pca
+    ts, y = sine_demo()
+    base = fit_dmp_pca(DMP.fit(amp * y, ts, 20), ts, amp * y, 1).rank
+    yy = np.c_[amp * y, np.full(200, const)]
+    dmp = DMP.fit(yy, ts, 20)
+    _, f = dmp.compute_forcing_term(ts, yy)
+    assert 0.0 < np.abs(f[:, 6]).max() <= dmp.forcing_roundoff(ts, yy)[6]  # round-off only
+    res = fit_dmp_pca(dmp, ts, yy, 3)
+    assert res.rank == base
+    # the constant DoF gets no forcing: the reduced DMP keeps it exactly still
+    np.testing.assert_array_equal(res.reduced.dmp.weights.reshape(7, 20)[6], 0.0)
+    np.testing.assert_allclose(res.reduced.rollout(n_steps=200).y[:, 6], const, rtol=1e-15)
+
+
+def test_qa_all_constant_demo_has_rank_zero() -> None:
+    # QA F5: rank 10 from singular values of 4e-11, so no LatentSizeError for M_f = 5
+    from promplan.solvers.dmp import DMP
+    from promplan.solvers.reduction import LatentSizeError, fit_dmp_pca
+    y1, t1 = np.ones((50, 2)), np.linspace(0, 1, 50)
+    with pytest.raises(LatentSizeError) as info:
+        fit_dmp_pca(DMP.fit(y1, t1, 10), t1, y1, 1)
+    assert info.value.limit == 0
+
+
+def test_moving_dofs_keep_their_rank_and_fit() -> None:
+    # the round-off rule leaves genuine forcing alone (however small its amplitude)
+    from promplan.solvers.dmp import DMP
+    from promplan.solvers.reduction import fit_dmp_pca
+    from promplan.solvers.reduction.dmp_pca import FEATURE_CUTOFF, per_step_weights
+    ts, y = sine_demo()
+    for amp in (1.0, 1e-6):
+        dmp = DMP.fit(amp * y, ts, 20)
+        res = fit_dmp_pca(dmp, ts, amp * y, 10)
+        phase, f = dmp.compute_forcing_term(ts, amp * y)
+        a = dmp.forcing_features(phase)
+        norm2 = np.sum(a * a, axis=1)
+        keep = norm2 > FEATURE_CUTOFF * norm2.max()
+        assert res.rank == np.linalg.matrix_rank(per_step_weights(a[keep], f[keep])) > 10
