@@ -167,7 +167,8 @@ class PointClearance:
         (the distance's Hessian in y is ``(I - n n^T) / |y - c|``). Leaving it out
         (sigma frozen at the iterate) makes the SQP stop at a point that is not the
         optimum of the tightened problem (QA: 23.83 against IPOPT's 23.73 on
-        ``frank_2d(1)``, alpha 0.1). Same rows as :meth:`linearize`.
+        ``frank_2d(1)``, alpha 0.1). The rows whose *tightened* value is below
+        ``d_safe + activation`` (the tightening can exceed the activation band).
         """
         lin, normal, curv = self._geometry(v)
         HT = self._H @ factor  # (n, p, s)
@@ -178,10 +179,10 @@ class PointClearance:
         dsig = np.einsum("nkp,npm->nkm", pw, self._H).reshape(lin.values.size, -1)
         out = lin._replace(values=lin.values - kappa * sigma.ravel(),
                            jacobian=lin.jacobian - kappa * dsig)
-        return self._active(out, lin.values)
+        return self._active(out, out.values)  # (the band on the tightened value)
 
     def _active(self, lin: Linearization, values: FloatArray) -> Linearization:
-        """The rows with (untightened) ``values`` below ``d_safe + activation``."""
+        """The rows with ``values`` below ``d_safe + activation``."""
         if self.activation is None:
             return lin
         keep = values <= self.d_safe + self.activation

@@ -197,6 +197,29 @@ class RobotClearance:
         self._margin = np.minimum(bound, self.chance_margin)
         return self._margin
 
+    def _band_rows(self, lin: Linearization, dq: FloatArray, kappa: float,
+                   factor: FloatArray | None) -> tuple[np.ndarray, FloatArray, FloatArray]:
+        """Rows of :meth:`evaluate` whose *tightened* value ``d - kappa sigma`` is within
+        ``d_safe + activation``, with their ``J T`` (k, s) and ``sigma`` (k,).
+
+        The tightening can exceed the activation (QA: alpha 0.05 on the arm, kappa
+        sigma > 0.1 m): rows left out of the QP by their untightened distance were
+        violated by every step, and the SQP stalled at 4.41 where IPOPT has 4.37.
+        Without a tightening (``kappa = 0`` or no factor) the band is on ``d``.
+        """
+        P = dq.shape[1]
+        band = self.d_safe + self.activation
+        if kappa <= 0 or factor is None or not self.chance:
+            keep = np.flatnonzero(lin.values <= band)
+            return keep, np.zeros((keep.size, 0)), np.zeros(keep.size)
+        margin = self._jacobian_margin()
+        flat = margin.ravel() if isinstance(margin, np.ndarray) else margin
+        near = np.flatnonzero(lin.values <= band + flat)
+        B = (np.einsum("kd,kdm->km", dq[near // P, near % P], self._H[near // P]) @ factor)
+        sigma = np.sqrt(np.einsum("ks,ks->k", B, B))
+        inside = lin.values[near] - kappa * sigma <= band
+        return near[inside], B[inside], sigma[inside]
+
     def linearize_tightened(self, v: FloatArray, factor: FloatArray,
                             kappa: float) -> Linearization:
         """Rows of ``d(q_t) - kappa sigma(v) >= d_safe`` linearised at v, the rows of
@@ -210,12 +233,9 @@ class RobotClearance:
         """
         lin, dq = self._evaluated(v)
         P = dq.shape[1]
-        keep = np.flatnonzero(lin.values <= self.d_safe + self.activation)
+        keep, B, sigma = self._band_rows(lin, dq, kappa, factor)
         step, pair = keep // P, keep % P
         H = self._H[step]  # (k, d, M)
-        G = dq[step, pair]  # (k, d)
-        B = np.einsum("kd,kdm->km", G, H) @ factor  # (k, s) rows' J T
-        sigma = np.sqrt(np.einsum("ks,ks->k", B, B))
         dsig = np.zeros((keep.size, H.shape[2]))
         live = np.flatnonzero(sigma > 0)
         if live.size:
@@ -235,9 +255,11 @@ class RobotClearance:
                              lin.phase[keep], lin.item[keep])
 
     def linearize(self, v: FloatArray) -> Linearization:
-        """Rows of the pairs closer than ``d_safe + activation`` at v."""
-        lin = self._rows(v)
-        keep = lin.values <= self.d_safe + self.activation
+        """Rows of the pairs closer than ``d_safe + activation`` at v (their tightened
+        distance, after :meth:`with_tightening`)."""
+        lin, dq = self._evaluated(v)
+        kappa, T = self._tightening if self._tightening is not None else (0.0, None)
+        keep = self._band_rows(lin, dq, kappa, T)[0]  # (the tightening it is judged with)
         return Linearization(lin.values[keep], lin.jacobian[keep], lin.lower[keep],
                              lin.phase[keep], lin.item[keep])
 

@@ -746,6 +746,25 @@ def solve_constrained_problem(
                 break
             radius = max(radius * 0.25, min_radius)
             continue
+        if not restoring and not accepted:
+            # Every step length breaks the acceptance rule (the linearisation is poor at
+            # this scale): stay, and re-solve in a smaller trust region. (Taking the last,
+            # shortest candidate anyway let the iterates drift out of the feasible set,
+            # 2e-4 to 8e-4 over 100 iterations below IPOPT's objective: QA, arm, alpha
+            # 0.05.) In the frozen phase the frozen sigma is that poor model: go exact.
+            if not exact:
+                exact = True
+                continue
+            if radius > min_radius:
+                radius = max(radius * 0.25, min_radius)
+                continue
+            status, message = "not_converged", (
+                "no step within the smallest trust region keeps the constraints within "
+                f"{options.accept_violation:g}")
+            if best is not None:
+                z = best[1]
+                message += " (returning the best feasible iterate)"
+            break
         if tau < 1.0:
             radius = max(radius * 0.5, min_radius)
         elif float(np.max(np.abs(step), initial=0.0)) >= 0.99 * radius:

@@ -61,15 +61,22 @@ def test_sqp_and_ipopt_agree_with_chance_clearance(alpha: float) -> None:
                                atol=1e-3)
 
 
-def test_sqp_and_ipopt_agree_with_chance_clearance_on_the_arm(arm: ArmReaching) -> None:
+@pytest.mark.parametrize(("alpha", "on_prior_path"), [(0.1, False), (0.05, True),
+                                                     (0.03, True)])
+def test_sqp_and_ipopt_agree_with_chance_clearance_on_the_arm(
+        arm: ArmReaching, alpha: float, on_prior_path: bool) -> None:
+    """The 6 cm ball on the prior's path (C1) at alpha 0.05 / 0.03 stalled
+    "not_converged" at 4.379 / 5.369 (IPOPT 4.335 / 5.329, QA): rows whose tightening
+    kappa sigma exceeds the activation band were left out of the QP, and every step
+    violated them."""
     cond = arm.promp.condition([arm.goal]).promp
     pose = np.eye(4)
     pose[:3, 3] = frame_positions(arm.robot, cond.mean_trajectory([0.7]))[0]
-    scene = Scene((Obstacle.sphere("ball", 0.05, pose),))
+    scene = arm.scene if on_prior_path else Scene((Obstacle.sphere("ball", 0.05, pose),))
     clear = RobotClearance(arm.promp, arm.robot, scene, np.linspace(0, 1, 40), d_safe=0.02)
     limits = JointLimits.from_robot(arm.robot)
     r = condition_constrained(arm.promp, via_points=[arm.goal], limits=limits,
-                              clearance=clear, alpha=0.1, steps=40)
+                              clearance=clear, alpha=alpha, steps=40)
     assert r.status == "solved", r.message
     refined = r.warm_start.active.get("refined_phases", {}).get(0)
     grid = clear if refined is None else clear.with_phases(refined)
@@ -77,7 +84,7 @@ def test_sqp_and_ipopt_agree_with_chance_clearance_on_the_arm(arm: ArmReaching) 
               *limit_blocks(arm.promp, limits.validated(7),
                             np.union1d(phase_grid(40), [arm.goal.phase])))
     prob = ConstrainedProblem(np.array(cond.mean), _factor(arm.promp, cond), blocks, (grid,),
-                              kappa_from_alpha(0.1))
+                              kappa_from_alpha(alpha))
     ip = solve_ipopt(prob, z0=r.warm_start.z)
     assert ip.status == "solved"
     assert r.objective == pytest.approx(float(ip.z @ ip.z), rel=1e-4)
@@ -94,10 +101,20 @@ def _check_gradient(nl, v: np.ndarray, L: np.ndarray, kappa: float) -> None:
     assert up.values.size == down.values.size == lin.values.size
     fd = (up.values - down.values) / 2
     np.testing.assert_allclose(lin.jacobian @ dv, fd, atol=1e-3 * np.abs(fd).max() + 1e-12)
-    # The tightened values are the distance minus kappa times its linearised std.
-    plain = nl.linearize(v)
-    sigma = np.linalg.norm(plain.jacobian @ L, axis=1)
-    np.testing.assert_allclose(lin.values, plain.values - kappa * sigma, atol=1e-12)
+    # The tightened values are the distance minus kappa times its linearised std (on
+    # every row of the exhaustive evaluation that the tightened band keeps).
+    plain = nl.evaluate(v)
+    row = {(float(p), int(i)): k
+           for k, (p, i) in enumerate(zip(plain.phase, plain.item, strict=True))}
+    at = np.array([row[(float(p), int(i))]
+                   for p, i in zip(lin.phase, lin.item, strict=True)])
+    sigma = np.linalg.norm(plain.jacobian[at] @ L, axis=1)
+    np.testing.assert_allclose(lin.values, plain.values[at] - kappa * sigma, atol=1e-12)
+    # and the band is on the tightened value: no row outside it is within the band
+    tight = plain.values - kappa * np.linalg.norm(plain.jacobian @ L, axis=1)
+    outside = np.setdiff1d(np.arange(plain.values.size), at)
+    if nl.activation is not None:
+        assert np.all(tight[outside] > nl.d_safe + nl.activation - 1e-12)
 
 
 def test_point_clearance_tightened_gradient() -> None:
