@@ -27,6 +27,10 @@ from promplan.validation import FloatArray
 
 __all__ = ["GaussianPosterior", "condition_gaussian"]
 
+#: Relative size (of max |y|, ~2.3e-13) below which the residual of the innovation
+#: system is left as it is (the refinement step is skipped).
+_ROUND_OFF = 1024.0 * float(np.finfo(float).eps)
+
 
 class GaussianPosterior(NamedTuple):
     """Result of :func:`condition_gaussian`.
@@ -93,8 +97,11 @@ def condition_gaussian(
     a = chol.solve(innovation)
     new_mean = mean + hs.T @ a
     residual = y - H @ new_mean
-    system = residual - noise_cov @ a - chol.jitter * a
-    if np.any(system):
+    system = residual - noise_cov @ a
+    if chol.jitter:
+        system -= chol.jitter * a
+    # (skipped when the system's residual is already near round-off: <= 2.3e-13 of |y|)
+    if np.abs(system).max(initial=0.0) > _ROUND_OFF * np.abs(y).max(initial=0.0):
         new_mean = new_mean + hs.T @ chol.solve(system)
         residual = y - H @ new_mean
     new_cov = cov - w.T @ w

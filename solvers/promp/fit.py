@@ -204,8 +204,8 @@ def demo_statistics(
 
 
 def _statistics(ys: list[FloatArray], xs: list[FloatArray], basis: GaussianBasis,
-                dj: FloatArray) -> DemoStatistics:
-    """:class:`DemoStatistics` of validated demos."""
+                dj: FloatArray, offset: FloatArray | None = None) -> DemoStatistics:
+    """:class:`DemoStatistics` of validated demos (of ``Y_j - offset`` if given, (d,))."""
     groups: dict[bytes, list[int]] = {}
     for j, x in enumerate(xs):
         groups.setdefault(x.tobytes(), []).append(j)
@@ -216,6 +216,8 @@ def _statistics(ys: list[FloatArray], xs: list[FloatArray], basis: GaussianBasis
     for idx in groups.values():
         g = basis(xs[idx[0]], check=False)
         stack = np.stack([ys[j] for j in idx])  # (N_g, n, d)
+        if offset is not None:
+            stack -= offset
         gty[idx] = np.matmul(g.T, stack)
         yty[idx] = np.matmul(stack.transpose(0, 2, 1), stack)
         gtgs.append(g.T @ g)
@@ -420,7 +422,7 @@ def fit_promp(
     # fit the centred data (exact: the basis sums to 1, so w + repeat(m, N_f) fits Y + m),
     # with every floor relative to the per-DoF scales (module docstring)
     offset = _dof_mean(ys, dj)
-    st = _statistics([y - offset for y in ys], xs, basis, dj)
+    st = _statistics(ys, xs, basis, dj, offset)
     d, nf = st.gty.shape[2], basis.n_basis
     scales = dof_scales(st.weights, st.yty, st.n_steps, offset)
     wscales = np.repeat(scales, nf)
