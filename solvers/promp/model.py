@@ -111,8 +111,15 @@ class ProMP:
     -----
     Arrays are copied and made read-only (read-only float64 arrays are shared, so
     derived ProMPs share their basis, projection and noise arrays). Construction validates shapes,
-    finiteness, symmetry and non-negative diagonals (not full PSD-ness, which would
-    cost an eigendecomposition per object).
+    finiteness, symmetry and non-negative diagonals, not full PSD-ness: an indefinite
+    ``cov`` with a positive diagonal is accepted, and :meth:`sample_params` then factors
+    ``cov + jitter I`` with the least jitter of the library's rule
+    (:func:`~promplan.solvers.linalg.cholesky`), i.e. draws from a wider Gaussian. No
+    scale-free check can tell such a matrix from a legitimate one: the posterior of
+    exact conditioning on as many values as parameters is round-off throughout, with
+    eigenvalues down to -1.5 times its mean diagonal (and -2e-7 times it for 5 of 12
+    values observed), so refusing matrices whose Cholesky factorisation needs a
+    relative jitter would refuse those records. Pass PSD covariances.
     """
 
     basis: GaussianBasis
