@@ -49,12 +49,15 @@ def assert_unit_equivariant(a: FitResult, b: FitResult, factors: np.ndarray,
 @SETTINGS
 @given(exponents=st.lists(EXPONENT, min_size=3, max_size=3),
        method=st.sampled_from(["ridge", "em"]), n_demos=st.sampled_from([3, 8]),
-       seed=st.integers(0, 2**16))
+       weighted=st.booleans(), seed=st.integers(0, 2**16))
 def test_fit_is_equivariant_under_per_dof_units(exponents: list[float], method: str,
-                                                n_demos: int, seed: int) -> None:
-    demos = w1_like(np.random.default_rng(seed), n_demos)
+                                                n_demos: int, weighted: bool, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    demos = w1_like(rng, n_demos)
+    demos[0] = demos[0][:25]  # unequal lengths: two phase grids
     factors = 10.0 ** np.array(exponents)
-    kw = {"method": method, "max_iter": 40}
+    w = rng.uniform(0.2, 2.0, n_demos) if weighted else None
+    kw = {"method": method, "max_iter": 40, "weights": w}
     a = fit_promp(demos, 12, **kw)
     b = fit_promp([y * factors for y in demos], 12, **kw)
     assert_unit_equivariant(a, b, factors, 1e-8)
