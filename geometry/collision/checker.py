@@ -217,32 +217,51 @@ class CollisionChecker:
                              out.point_robot, out.point_other, out.normal) if a is not None))
         return out
 
-    def distance_jacobians(self, Q: Any, *, select: str = "closest",
+    def distance_jacobians(self, Q: Any, *, select: str | Any = "closest",
                            deadline: Deadline | None = None) -> DistanceJacobians:
         """Signed distances and ``d distance / dq`` of selected pairs at every waypoint.
 
         Parameters
         ----------
         Q : (N, n) [rad]
-        select : str
+        select : str or (N, P) bool array
             ``"closest"`` (K = 1 pair per waypoint), ``"per_geometry"`` (the closest pair
-            of each moving robot geometry) or ``"all"`` (K = P).
+            of each moving robot geometry), ``"all"`` (K = P), or a boolean mask
+            ``(N, P)`` over (waypoint, pair) (``(P,)`` for a single configuration):
+            K = P, the distances of every pair, the Jacobians of the True entries only
+            and exactly 0 at the False ones (an entry's distance and Jacobian are
+            bitwise those of ``"all"``: the same backend query, the same per-entry
+            arithmetic).
         deadline : Deadline, optional
             Checked before every chunk of waypoints (see :meth:`check`).
 
         Returns
         -------
         DistanceJacobians
-            ``distance (N, K)``, ``jacobian (N, K, n)`` = n^T (J_p(p_robot) - J_p(p_other)),
-            ``pair_index (N, K)``.
+            ``distance (N, K)`` [m], ``jacobian (N, K, n)`` [m/rad] = n^T (J_p(p_robot) -
+            J_p(p_other)), ``pair_index (N, K)``.
+
+        Raises
+        ------
+        InvalidInputError
+            ``select`` neither one of the names nor a boolean array of shape (N, P).
         """
-        check_choice("select", select, SELECTIONS)
         Qc = self._configurations(Q)
+        mask = self._selection_mask(select, Qc.shape[0])
+        start = 0
 
         def one(part: FloatArray) -> DistanceJacobians:
+            nonlocal start
             arrays = self.backend.distances(part, witnesses=True)
-            cols = select_pairs(arrays.distance, self.pairs, select)
-            jac = point_distance_gradients(self.robot, part, self.pairs, arrays, cols)
+            if mask is None:
+                cols = select_pairs(arrays.distance, self.pairs, str(select))
+                computed = None
+            else:
+                cols = select_pairs(arrays.distance, self.pairs, "all")
+                computed = mask[start:start + part.shape[0]]
+            start += part.shape[0]
+            jac = point_distance_gradients(self.robot, part, self.pairs, arrays, cols,
+                                           computed)
             return DistanceJacobians(np.take_along_axis(arrays.distance, cols, axis=1), jac,
                                      cols, self.pairs)
 
@@ -252,6 +271,24 @@ class CollisionChecker:
         cols = join_arrays([p.pair_index for p in parts])
         freeze(dist, jac, cols)
         return DistanceJacobians(dist, jac, cols, self.pairs)
+
+    def _selection_mask(self, select: Any, n_waypoints: int) -> npt.NDArray[np.bool_] | None:
+        """The (N, P) mask of a boolean ``select``; None for a selection name."""
+        if isinstance(select, str):
+            check_choice("select", select, SELECTIONS)
+            return None
+        P = len(self.pairs)
+        expected = (f"one of {', '.join(map(repr, SELECTIONS))} or a boolean mask of shape "
+                    f"({n_waypoints}, {P}) (waypoints, pairs)")
+        arr = np.asarray(select) if isinstance(select, (np.ndarray, list, tuple)) else None
+        if arr is None or arr.dtype != np.bool_:
+            got = type(select).__name__ if arr is None else f"an array of dtype {arr.dtype}"
+            raise InvalidInputError("select", expected, got)
+        if n_waypoints == 1 and arr.shape == (P,):
+            arr = arr[None, :]
+        if arr.shape != (n_waypoints, P):
+            raise InvalidInputError("select", expected, f"shape {arr.shape}")
+        return arr
 
 
 def get_checker(robot: Robot, scene: Scene, *, backend: str = "coal",
@@ -297,8 +334,9 @@ def trajectory_in_collision(robot: Robot, scene: Scene, Q: Any, *, backend: str 
 
 
 def distance_jacobians(robot: Robot, scene: Scene, Q: Any, *, backend: str = "coal",
-                       select: str = "closest", self_collision: bool = False,
+                       select: str | Any = "closest", self_collision: bool = False,
                        deadline: Deadline | None = None) -> DistanceJacobians:
-    """Distances and their joint Jacobians (see :meth:`CollisionChecker.distance_jacobians`)."""
+    """Distances and their joint Jacobians (see :meth:`CollisionChecker.distance_jacobians`;
+    ``select`` a name or an (N, P) boolean mask of the entries that need Jacobians)."""
     return get_checker(robot, scene, backend=backend, self_collision=self_collision
                        ).distance_jacobians(Q, select=select, deadline=deadline)

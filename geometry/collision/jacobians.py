@@ -58,57 +58,82 @@ def select_pairs(distance: FloatArray, pairs: PairTable, select: str) -> npt.NDA
     return cols
 
 
-def _joint_jacobians(robot: Robot, Q: FloatArray, joints: npt.NDArray[np.int64],
-                     ) -> tuple[FloatArray, FloatArray]:
-    """(N, njoints, 6, n) LOCAL_WORLD_ALIGNED joint Jacobians and (N, njoints, 3) origins.
+def _joint_jacobians(robot: Robot, Q: FloatArray, rows: npt.NDArray[np.int64],
+                     joints: npt.NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
+    """LOCAL_WORLD_ALIGNED Jacobians ``(m, 6, n)`` and origins ``(m, 3)`` [m] of joint
+    ``joints[k]`` at configuration ``Q[rows[k]]`` (m = len(rows); ``rows`` ascending).
 
-    Only the listed joints are filled; all others (and the universe, 0) stay zero.
+    One ``computeJointJacobians`` per listed waypoint, one ``getJointJacobian`` per
+    entry; the universe (joint 0) is left zero (obstacles do not move).
     """
     import pinocchio as pin
 
     model = robot.model
     data = model.createData()
-    N = Q.shape[0]
-    J = np.zeros((N, model.njoints, 6, model.nv))
-    origin = np.zeros((N, model.njoints, 3))
-    used = [int(j) for j in joints if j > 0]
+    J = np.zeros((rows.size, 6, model.nv))
+    origin = np.zeros((rows.size, 3))
     frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-    for i, q in enumerate(Q):
-        pin.computeJointJacobians(model, data, q)
-        for j in used:
-            # (a 1-DoF model's 6 x 1 Jacobian comes back as a (6,) vector)
-            J[i, j] = np.reshape(pin.getJointJacobian(model, data, j, frame), (6, model.nv))
-            origin[i, j] = data.oMi[j].translation
+    starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]]) if rows.size else rows
+    for lo, hi in zip(starts, np.r_[starts[1:], rows.size], strict=True):
+        pin.computeJointJacobians(model, data, Q[rows[lo]])
+        for k in range(int(lo), int(hi)):
+            j = int(joints[k])
+            if j > 0:
+                # (a 1-DoF model's 6 x 1 Jacobian comes back as a (6,) vector)
+                J[k] = np.reshape(pin.getJointJacobian(model, data, j, frame), (6, model.nv))
+                origin[k] = data.oMi[j].translation
     return J, origin
 
 
 def point_distance_gradients(robot: Robot, Q: FloatArray, pairs: PairTable,
                              arrays: DistanceArrays, columns: npt.NDArray[np.int64],
+                             computed: npt.NDArray[np.bool_] | None = None,
                              ) -> FloatArray:
-    """``d distance / dq (N, K, n)`` for the pair columns ``columns (N, K)``.
+    """``d distance / dq (N, K, n)`` [m/rad] for the pair columns ``columns (N, K)``.
 
     ``arrays`` must hold witness points and normals (``witnesses=True``).
+    ``computed (N, K)`` bool (None: every entry): the entries whose gradient is
+    computed; the others are 0. Each entry is computed on its own (its joint
+    Jacobians at its waypoint, its witness points and normal), so a computed entry is
+    bitwise the same whatever else is computed (or selected) with it.
     """
     if arrays.point_robot is None or arrays.point_other is None or arrays.normal is None:
         raise InvalidInputError("arrays", "DistanceArrays with witness points and normals",
                                 "witnesses=False arrays")
+    N, K = columns.shape
+    out: FloatArray = np.zeros((N, K, Q.shape[1]))
+    if computed is None:
+        row, entry = np.divmod(np.arange(N * K), K)
+    else:
+        row, entry = np.nonzero(computed)
+    if row.size == 0:
+        return out
     objs = list(robot.collision_model.geometryObjects)
     parent = np.array([int(o.parentJoint) for o in objs], dtype=np.int64)
     G = pairs.n_robot_geoms
-    ja = parent[pairs.first]
-    jb = np.where(pairs.second < G, parent[np.minimum(pairs.second, G - 1)], 0)
-    J, origin = _joint_jacobians(robot, Q, np.unique(np.concatenate([ja, jb])))
-    rows = np.arange(Q.shape[0])[:, None]
-    n = arrays.normal[rows, columns]  # (N, K, 3)
-    n = np.nan_to_num(n)
+    col = columns[row, entry]
+    ja = parent[pairs.first[col]]
+    second = pairs.second[col]
+    jb = np.where(second < G, parent[np.minimum(second, G - 1)], 0)
+    moving = np.flatnonzero(jb > 0)  # the other geometry is a link (a self pair)
+    # the (waypoint, joint) Jacobians the entries need, each computed once
+    base = int(robot.model.njoints)
+    keys, slot = np.unique(np.concatenate([row * base + ja, row[moving] * base + jb[moving]]),
+                           return_inverse=True)
+    J, origin = _joint_jacobians(robot, Q, keys // base, keys % base)
+    slot_a, slot_b = slot[:row.size], slot[row.size:]
+    n = np.nan_to_num(arrays.normal[row, col])  # (k, 3)
 
-    def grad(point: FloatArray, joint: npt.NDArray[np.int64]) -> FloatArray:
-        Jj = J[rows, joint]  # (N, K, 6, n)
-        lever = point - origin[rows, joint]
-        out: FloatArray = (np.einsum("nkc,nkcq->nkq", n, Jj[:, :, :3])
-                           + np.einsum("nkc,nkcq->nkq", np.cross(lever, n), Jj[:, :, 3:]))
-        return out
+    def grad(point: FloatArray, normal: FloatArray, at: npt.NDArray[np.int64]) -> FloatArray:
+        """``n^T J_v + ((p - o_j) x n)^T J_w`` per entry (k, n)."""
+        Jj = J[at]  # (k, 6, n)
+        lever = point - origin[at]
+        g: FloatArray = (np.einsum("kc,kcq->kq", normal, Jj[:, :3])
+                         + np.einsum("kc,kcq->kq", np.cross(lever, normal), Jj[:, 3:]))
+        return g
 
-    g = grad(arrays.point_robot[rows, columns], ja[columns])
-    g = g - grad(arrays.point_other[rows, columns], jb[columns])
-    return g
+    g = grad(arrays.point_robot[row, col], n, slot_a)
+    if moving.size:  # (an obstacle's witness point does not move: J = 0)
+        g[moving] -= grad(arrays.point_other[row[moving], col[moving]], n[moving], slot_b)
+    out[row, entry] = g
+    return out
