@@ -121,7 +121,7 @@ def run_em(stats: DemoStats, model: LatentModel, omega_step: OmegaStep | None,
     """
     w = stats.weights
     scales = data_scales(stats)
-    wscales = np.repeat(scales, stats.n_basis)
+    s_bar = float(np.mean(scales))
     n_obs = stats.n_dofs * float(w @ stats.lengths)  # weighted number of observed values
     trace: list[float] = []
     converged = False
@@ -140,8 +140,8 @@ def run_em(stats: DemoStats, model: LatentModel, omega_step: OmegaStep | None,
         trace.append(ll)
         if n_iter >= options.max_iter:
             break
-        mean, cov = update_latent_gaussian(stats, es, options.cov_floor, options.cov_floor,
-                                           model.omega, wscales)
+        mean, cov = update_latent_gaussian(stats, es, options.cov_floor,
+                                           options.cov_floor * s_bar)
         mom = posterior_moments(stats, es)
         omega = model.omega if omega_step is None else omega_step(stats, mom)
         noise = update_noise(stats, mom, omega, floor=options.cov_floor,

@@ -72,8 +72,8 @@ def initial_joint_model(stats: DemoStats, n_latent: int, *, ridge: float = 1e-6,
         v = np.linalg.lstsq(omega, wj.transpose(1, 0, 2).reshape(d, -1), rcond=None)[0]
         v = v.reshape(n_latent, -1, nf).transpose(1, 0, 2)
     v = v.reshape(stats.n_demos, n_latent * nf)
+    mean, cov = weighted_moments(stats, v)
     full = projection_from_joint(omega, nf)
-    mean, cov = weighted_moments(stats, v, full)
     noise = initial_noise(stats, (v @ full.T).reshape(-1, d, nf), noise_floor)
     return LatentModel(full, mean, cov, noise)
 

@@ -19,20 +19,23 @@ conditional-maximisation EM whose marginal likelihood cannot decrease:
 The floors are applied in per-DoF-normalised coordinates, relative to the per-DoF
 scales ``s_a = sum_j d_j (Q_j)_aa / sum_j d_j n_j`` [units_a^2]
 (:func:`promplan.solvers.reduction.demos.data_scales`, 1 for an all-zero DoF), so that
-the fit is equivariant under per-DoF units (``y -> D y``: ``Omega -> (D kron I) Omega``,
-v unchanged, ``Sigma_y -> D Sigma_y D``; the other DoFs' model does not depend on one
-DoF's unit) and fitting ``c Y`` gives means times c and covariances times c^2:
-``Sigma_y`` has the eigenvalues of ``diag(s)^-1/2 Sigma_y diag(s)^-1/2`` lifted to
-``max(noise_floor, floor * trace / d)`` (``noise_floor = 1e-8``: a noise std of at least
-1e-4 of each DoF's RMS; below that the residual scatter computed from sufficient
-statistics is round-off), and ``Sigma_v`` is floored in the metric of its weight-space
-image ``B = (diag(s)^-1/2 kron I) Omega``: with ``B^T B = L L^T``, the eigenvalues of
-``L^T Sigma_v L`` (those of ``B Sigma_v B^T``, the normalised weight covariance) are
-lifted to ``max(cov_floor, cov_floor * trace / M)`` (``cov_floor = 1e-10``), which is
-independent of the gauge ``Omega -> Omega A``, ``v -> A^-1 v`` and, for one unit and
-unit-norm orthogonal columns of Omega, is a floor of ``cov_floor s`` on Sigma_v. The
-floors are inactive on data whose noise std is above that level; when active they
-may lower L by round-off-sized amounts.
+the fit is equivariant under per-DoF units (``y -> D y``: ``Omega -> (D kron I) Omega``
+up to the scalar gauge below, ``Sigma_y -> D Sigma_y D``; the other DoFs' model does
+not depend on one DoF's unit) and fitting ``c Y`` gives means times c and covariances
+times c^2: ``Sigma_y`` has the eigenvalues of ``diag(s)^-1/2 Sigma_y diag(s)^-1/2``
+lifted to ``max(noise_floor, floor * trace / d)`` (``noise_floor = 1e-8``: a noise std
+of at least 1e-4 of each DoF's RMS; below that the residual scatter computed from
+sufficient statistics is round-off), and ``Sigma_v`` has its eigenvalues lifted to
+``max(cov_floor s_bar, cov_floor * trace / M)`` (``cov_floor = 1e-10``,
+``s_bar = mean(s)``): v is in the units of ``sqrt(s_bar)`` (the PCA start sets the
+gauge ``Omega = S^1/2 U / sqrt(s_bar)``, ``S = diag(s) kron I``, and every M-step
+keeps it), so one DoF's unit changes v, Sigma_v and this floor by the same scalar
+(``sqrt(s_bar)``, ``s_bar``), leaving the weight-space model unchanged. (A floor in
+the metric of Omega would be gauge-free, but feeds back through the Omega step: an
+unused latent direction's Omega column shrinks while its floored variance grows, to
+singular values of 1e-12 and a failed factorisation.) The floors are inactive on data
+whose noise std is above that level; when active they may lower L by round-off-sized
+amounts.
 """
 
 from __future__ import annotations
@@ -40,9 +43,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-import scipy.linalg as sla
 
-from promplan.solvers.linalg import cholesky, symmetrize
+from promplan.solvers.linalg import cholesky
 from promplan.solvers.promp.floors import floor_cov, floor_cov_scaled
 from promplan.solvers.reduction.demos import DemoStats
 from promplan.solvers.reduction.estep import EStep
@@ -53,7 +55,6 @@ __all__ = [
     "NOISE_FLOOR",
     "PosteriorMoments",
     "floor_cov",
-    "floor_latent_cov",
     "kron_trace",
     "posterior_moments",
     "update_latent_gaussian",
@@ -71,45 +72,11 @@ COV_FLOOR = 1e-10
 NOISE_FLOOR = 1e-8
 
 
-def floor_latent_cov(cov: FloatArray, omega: FloatArray, wscales: FloatArray,
-                     floor: float, absolute: float) -> FloatArray:
-    """Floor Sigma_v (M, M) in the metric of ``B = diag(wscales)^-1/2 Omega`` (module docstring).
-
-    Parameters
-    ----------
-    omega : (d N_f, M) array
-    wscales : (d N_f,) array
-        ``repeat(s, N_f)``, the per-DoF scales on the weights [units^2].
-
-    Returns
-    -------
-    ``L^-T floor_cov(L^T Sigma_v L, floor, absolute) L^-1`` with ``B^T B = L L^T``;
-    ``Sigma_v`` symmetrised when no eigenvalue is below the level.
-    """
-    b = omega / np.sqrt(wscales)[:, None]
-    low = cholesky(b.T @ b, max_tries=14).L
-    normed = symmetrize(low.T @ cov @ low)
-    m = normed.shape[0]
-    level = max(absolute, floor * float(np.trace(normed)) / m)
-    try:
-        np.linalg.cholesky(normed - level * np.eye(m))
-    except np.linalg.LinAlgError:
-        floored = floor_cov(normed, floor, absolute)
-        half = sla.solve_triangular(low, floored, trans="T", lower=True, check_finite=False)
-        out: FloatArray = sla.solve_triangular(low, half.T, trans="T", lower=True,
-                                               check_finite=False)
-        return symmetrize(out)
-    return symmetrize(cov)
-
-
 def update_latent_gaussian(stats: DemoStats, es: EStep, floor: float = COV_FLOOR,
-                           absolute: float = 0.0, omega: FloatArray | None = None,
-                           wscales: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+                           absolute: float = 0.0) -> tuple[FloatArray, FloatArray]:
     """A.8 and A.9: weighted mean and covariance of the posteriors, shapes (M,), (M, M).
 
-    The covariance's eigenvalues are lifted to ``max(absolute, floor * trace / M)``:
-    in the metric of Omega and the per-DoF scales ``wscales`` (d N_f,) when both are
-    given (:func:`floor_latent_cov`), else in v's own coordinates.
+    The covariance's eigenvalues are lifted to ``max(absolute, floor * trace / M)``.
     """
     w = stats.weights
     total = float(w.sum())
@@ -117,8 +84,6 @@ def update_latent_gaussian(stats: DemoStats, es: EStep, floor: float = COV_FLOOR
     dev = es.post_mean - mean
     cov = np.tensordot(stats.group_weights, es.post_cov, axes=1)
     cov += (w[:, None] * dev).T @ dev
-    if omega is not None and wscales is not None:
-        return mean, floor_latent_cov(cov / total, omega, wscales, floor, absolute)
     return mean, floor_cov(cov / total, floor, absolute)
 
 

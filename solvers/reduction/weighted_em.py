@@ -11,10 +11,10 @@ Initialisation (math.md): per-demo ridge weights w_j, normalised per DoF,
 PCA by its unit; U = the M_f leading eigenvectors of their weighted *uncentred*
 second moment ``sum_j d_j u_j u_j^T / D`` (so the mean weight lies in the span; the
 model has no offset), ``Omega = S^1/2 U / sqrt(mean(s))`` (unit-norm columns when all
-DoFs share one scale, as a plain PCA), ``v_j = sqrt(mean(s)) U^T u_j``; mu_v and
-Sigma_v their weighted mean and covariance (eigenvalues lifted, in the metric of
-:func:`~promplan.solvers.reduction.mstep.floor_latent_cov`, to 1e-3 of their mean so
-that EM can move every direction, and to at least ``COV_FLOOR``), Sigma_y the residual
+DoFs share one scale, as a plain PCA), ``v_j = sqrt(mean(s)) U^T u_j`` (v in units of
+``sqrt(mean(s))``); mu_v and Sigma_v their weighted mean and covariance (eigenvalues
+lifted to 1e-3 of their mean so that EM can move every direction, and to at least
+``COV_FLOOR mean(s)``), Sigma_y the residual
 covariance of ``Phi^T Omega v_j`` (eigenvalues of ``diag(s)^-1/2 Sigma_y diag(s)^-1/2``
 lifted to ``max(1e-6 trace / d, noise_floor)``). The start, like the EM, is therefore
 equivariant under per-DoF units and under scaling the data.
@@ -30,6 +30,7 @@ import numpy as np
 from promplan.deadline import Deadline
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
+from promplan.solvers.linalg import floor_covariance
 from promplan.solvers.promp import ProMP
 from promplan.solvers.promp.floors import floor_cov_scaled
 from promplan.solvers.reduction.demos import DemoStats, data_scales, ridge_weights
@@ -39,7 +40,6 @@ from promplan.solvers.reduction.mstep import (
     COV_FLOOR,
     NOISE_FLOOR,
     PosteriorMoments,
-    floor_latent_cov,
     update_omega_parameter,
 )
 from promplan.solvers.reduction.results import ReducedFit
@@ -72,17 +72,16 @@ def leading_eigenvectors(second: FloatArray, n: int) -> FloatArray:
     return np.asarray(top * np.where(pivot < 0.0, -1.0, 1.0))
 
 
-def weighted_moments(stats: DemoStats, v: FloatArray,
-                     omega: FloatArray) -> tuple[FloatArray, FloatArray]:
+def weighted_moments(stats: DemoStats, v: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Weighted mean (M,) and covariance (M, M) of latents v (N_d, M), the covariance's
-    eigenvalues lifted in the metric of ``omega`` (d N_f, M) and the per-DoF scales to
-    ``max(INIT_COV_FLOOR trace / M, COV_FLOOR)`` (module docstring)."""
+    eigenvalues lifted to ``max(INIT_COV_FLOOR trace / M, COV_FLOOR s_bar)``
+    (``s_bar`` the mean of the per-DoF scales, module docstring)."""
     w = stats.weights
     mean = w @ v / w.sum()
     dev = v - mean
     cov = (w[:, None] * dev).T @ dev / w.sum()
-    wscales = np.repeat(data_scales(stats), stats.n_basis)
-    return mean, floor_latent_cov(cov, omega, wscales, INIT_COV_FLOOR, COV_FLOOR)
+    s_bar = float(np.mean(data_scales(stats)))
+    return mean, floor_covariance(cov, INIT_COV_FLOOR, absolute=COV_FLOOR * s_bar)
 
 
 def initial_noise(stats: DemoStats, w_fit: FloatArray, noise_floor: float) -> FloatArray:
@@ -120,7 +119,7 @@ def initial_model(stats: DemoStats, n_latent: int, *, ridge: float = 1e-6,
         v = (uj @ top) * gauge
     else:
         v = np.linalg.lstsq(omega, wj.T, rcond=None)[0].T
-    mean, cov = weighted_moments(stats, v, omega)
+    mean, cov = weighted_moments(stats, v)
     noise = initial_noise(stats, (v @ omega.T).reshape(-1, d, nf), noise_floor)
     return LatentModel(omega, mean, cov, noise)
 

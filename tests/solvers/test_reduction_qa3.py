@@ -124,3 +124,24 @@ def test_moving_dofs_keep_their_rank_and_fit() -> None:
         norm2 = np.sum(a * a, axis=1)
         keep = norm2 > FEATURE_CUTOFF * norm2.max()
         assert res.rank == np.linalg.matrix_rank(per_step_weights(a[keep], f[keep])) > 10
+
+
+@pytest.mark.parametrize("kind", ["parameter", "joint"])
+@pytest.mark.parametrize("offset", [1.0, 100.0])
+def test_offset_data_fit_without_a_collapsing_gauge(kind: str, offset: float) -> None:
+    # a floor of Sigma_v in the metric of Omega fed back through the Omega step (an unused
+    # direction's column shrank to 1e-12 while its variance grew) until the E-step's
+    # factorisation failed at iteration 215 for an offset of 1 (M = 6): floor in v instead
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 1, 100)
+    demos = [np.stack([0.05 * np.sin(2 * np.pi * t + 0.3 * rng.normal()),
+                       0.03 * t * (1 + 0.2 * rng.normal())], 1)
+             + 2e-5 * rng.standard_normal((100, 2)) + offset for _ in range(25)]
+    res = (fit_reduced_promp(demos, 6, basis=10) if kind == "parameter"
+           else fit_joint_space_promp(demos, 2, basis=10))
+    assert np.all(np.isfinite(res.log_likelihood))
+    np.linalg.cholesky(res.promp.cov)
+    np.linalg.cholesky(res.promp.noise_cov)
+    # the mean follows the demos' mean (to a tenth of the 0.05 amplitude)
+    np.testing.assert_allclose(res.promp.mean_trajectory(t), np.mean(demos, axis=0),
+                               rtol=0, atol=5e-3)
