@@ -22,4 +22,6 @@ class LatentSizeError(InvalidInputError):
     def __init__(self, argument: str, requested: int, limit: int, reason: str) -> None:
         self.requested = requested
         self.limit = limit
-        super().__init__(argument, f"an integer in [1, {limit}] ({reason})", repr(requested))
+        allowed = (f"an integer in [1, {limit}]" if limit >= 1
+                   else "none: the limit is 0, no latent size fits")
+        super().__init__(argument, f"{allowed} ({reason})", repr(requested))
