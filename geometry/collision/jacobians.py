@@ -58,31 +58,34 @@ def select_pairs(distance: FloatArray, pairs: PairTable, select: str) -> npt.NDA
     return cols
 
 
-def _joint_jacobians(robot: Robot, Q: FloatArray, rows: npt.NDArray[np.int64],
-                     joints: npt.NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
-    """LOCAL_WORLD_ALIGNED Jacobians ``(m, 6, n)`` and origins ``(m, 3)`` [m] of joint
-    ``joints[k]`` at configuration ``Q[rows[k]]`` (m = len(rows); ``rows`` ascending).
+def _support_columns(robot: Robot) -> FloatArray:
+    """(njoints, n) 1.0 where velocity column c belongs to a joint on the path from the
+    universe to joint j (``model.supports[j]``), else 0.0; row 0 (the universe) is 0."""
+    model = robot.model
+    out = np.zeros((int(model.njoints), int(model.nv)))
+    for j in range(1, int(model.njoints)):
+        for i in model.supports[j]:
+            if i > 0:
+                joint = model.joints[i]
+                out[j, joint.idx_v:joint.idx_v + joint.nv] = 1.0
+    return out
 
-    One ``computeJointJacobians`` per listed waypoint, one ``getJointJacobian`` per
-    entry; the universe (joint 0) is left zero (obstacles do not move).
+
+def _world_jacobians(robot: Robot, Q: FloatArray, rows: npt.NDArray[np.int64]) -> FloatArray:
+    """(m, 6, n) WORLD-frame Jacobians of the whole kinematic tree at ``Q[rows[k]]``.
+
+    Pinocchio's ``computeJointJacobians`` fills every joint's columns at once: column c
+    is joint c's motion axis as a spatial velocity at the WORLD origin (linear rows:
+    velocity of the point at the origin, angular rows: angular velocity).
     """
     import pinocchio as pin
 
     model = robot.model
     data = model.createData()
-    J = np.zeros((rows.size, 6, model.nv))
-    origin = np.zeros((rows.size, 3))
-    frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-    starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]]) if rows.size else rows
-    for lo, hi in zip(starts, np.r_[starts[1:], rows.size], strict=True):
-        pin.computeJointJacobians(model, data, Q[rows[lo]])
-        for k in range(int(lo), int(hi)):
-            j = int(joints[k])
-            if j > 0:
-                # (a 1-DoF model's 6 x 1 Jacobian comes back as a (6,) vector)
-                J[k] = np.reshape(pin.getJointJacobian(model, data, j, frame), (6, model.nv))
-                origin[k] = data.oMi[j].translation
-    return J, origin
+    J = np.empty((rows.size, 6, int(model.nv)))
+    for k, i in enumerate(rows):
+        J[k] = pin.computeJointJacobians(model, data, Q[i])
+    return J
 
 
 def point_distance_gradients(robot: Robot, Q: FloatArray, pairs: PairTable,
@@ -93,9 +96,19 @@ def point_distance_gradients(robot: Robot, Q: FloatArray, pairs: PairTable,
 
     ``arrays`` must hold witness points and normals (``witnesses=True``).
     ``computed (N, K)`` bool (None: every entry): the entries whose gradient is
-    computed; the others are 0. Each entry is computed on its own (its joint
-    Jacobians at its waypoint, its witness points and normal), so a computed entry is
-    bitwise the same whatever else is computed (or selected) with it.
+    computed; the others are exactly 0.
+
+    With the WORLD-frame tree Jacobian (linear rows J_0: velocity of the point at the
+    world origin, angular rows J_w), the velocity of a point p on joint j's body is
+    ``(J_0 - [p]_x J_w) S_j`` (S_j keeps the columns of j's supporting joints), so
+
+        n^T J_p(p) = (n^T J_0 + (p x n)^T J_w) S_j,
+
+    the module formula with the lever about the world origin instead of o_j (equal
+    up to round-off; no per-joint Jacobian or placement is fetched). Each entry is
+    computed on its own from its waypoint's tree Jacobian, its witness point and
+    normal, so a computed entry is bitwise the same whatever else is computed (or
+    selected) with it.
     """
     if arrays.point_robot is None or arrays.point_other is None or arrays.normal is None:
         raise InvalidInputError("arrays", "DistanceArrays with witness points and normals",
@@ -110,30 +123,26 @@ def point_distance_gradients(robot: Robot, Q: FloatArray, pairs: PairTable,
         return out
     objs = list(robot.collision_model.geometryObjects)
     parent = np.array([int(o.parentJoint) for o in objs], dtype=np.int64)
+    support = _support_columns(robot)
     G = pairs.n_robot_geoms
     col = columns[row, entry]
-    ja = parent[pairs.first[col]]
     second = pairs.second[col]
     jb = np.where(second < G, parent[np.minimum(second, G - 1)], 0)
-    moving = np.flatnonzero(jb > 0)  # the other geometry is a link (a self pair)
-    # the (waypoint, joint) Jacobians the entries need, each computed once
-    base = int(robot.model.njoints)
-    keys, slot = np.unique(np.concatenate([row * base + ja, row[moving] * base + jb[moving]]),
-                           return_inverse=True)
-    J, origin = _joint_jacobians(robot, Q, keys // base, keys % base)
-    slot_a, slot_b = slot[:row.size], slot[row.size:]
+    waypoints, at = np.unique(row, return_inverse=True)
+    J = _world_jacobians(robot, Q, waypoints)[at]  # (k, 6, n), one per entry
     n = np.nan_to_num(arrays.normal[row, col])  # (k, 3)
 
-    def grad(point: FloatArray, normal: FloatArray, at: npt.NDArray[np.int64]) -> FloatArray:
-        """``n^T J_v + ((p - o_j) x n)^T J_w`` per entry (k, n)."""
-        Jj = J[at]  # (k, 6, n)
-        lever = point - origin[at]
-        g: FloatArray = (np.einsum("kc,kcq->kq", normal, Jj[:, :3])
-                         + np.einsum("kc,kcq->kq", np.cross(lever, normal), Jj[:, 3:]))
-        return g
+    def grad(point: FloatArray, normal: FloatArray, Jk: FloatArray,
+             joint: npt.NDArray[np.int64]) -> FloatArray:
+        """``(n^T J_0 + (p x n)^T J_w) S_j`` per entry (k, n)."""
+        g: FloatArray = (np.einsum("kc,kcq->kq", normal, Jk[:, :3])
+                         + np.einsum("kc,kcq->kq", np.cross(point, normal), Jk[:, 3:]))
+        return g * support[joint]
 
-    g = grad(arrays.point_robot[row, col], n, slot_a)
-    if moving.size:  # (an obstacle's witness point does not move: J = 0)
-        g[moving] -= grad(arrays.point_other[row[moving], col[moving]], n[moving], slot_b)
+    g = grad(arrays.point_robot[row, col], n, J, parent[pairs.first[col]])
+    moving = np.flatnonzero(jb > 0)  # the other geometry is a link (a self pair)
+    if moving.size:  # (an obstacle's witness point does not move)
+        g[moving] -= grad(arrays.point_other[row[moving], col[moving]], n[moving],
+                          J[moving], jb[moving])
     out[row, entry] = g
     return out
