@@ -229,9 +229,11 @@ class CollisionChecker:
             of each moving robot geometry), ``"all"`` (K = P), or a boolean mask
             ``(N, P)`` over (waypoint, pair) (``(P,)`` for a single configuration):
             K = P, the distances of every pair, the Jacobians of the True entries only
-            and exactly 0 at the False ones (an entry's distance and Jacobian are
-            bitwise those of ``"all"``: the same backend query, the same per-entry
-            arithmetic).
+            and exactly 0 at the False ones. An entry's distance and Jacobian are
+            bitwise those of ``"all"`` (the same backend query, the same per-entry
+            arithmetic) after the same preceding query: coal warm-starts GJK from a
+            pair's previous query, so its witness points and normals (and Jacobians)
+            depend on that at round-off, masked or not.
         deadline : Deadline, optional
             Checked before every chunk of waypoints (see :meth:`check`).
 

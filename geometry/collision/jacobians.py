@@ -9,9 +9,16 @@ points held fixed on their links (the envelope theorem of the closest-point prob
 
 where ``J_v,j, J_w,j`` are the linear and angular rows of joint j's Jacobian in the
 LOCAL_WORLD_ALIGNED frame (velocity of the point at the joint origin o_j, world axes).
-So ``n^T J_p(p) = n^T J_v,j + ((p - o_j) x n)^T J_w,j``; obstacles have J = 0. The
-gradient is exact where the closest points move smoothly (distinct, non-parallel
+So ``n^T J_p(p) = n^T J_v,j + ((p - o_j) x n)^T J_w,j``; obstacles have J = 0. It is
+computed from the WORLD-frame Jacobian of the whole tree (one Pinocchio call per
+waypoint) as ``(n^T J_0 + (p x n)^T J_w) S_j`` (see :func:`point_distance_gradients`).
+The gradient is exact where the closest points move smoothly (distinct, non-parallel
 features); at ties between features it is one element of the subdifferential.
+
+Only the (waypoint, pair) entries that need a gradient have to be computed (the
+``computed`` mask; ``CollisionChecker.distance_jacobians`` with a boolean ``select``):
+each entry is evaluated on its own, so a computed entry does not depend on which others
+are computed with it.
 
 This is the gradient behind math.md's linearised obstacle clearance (constrained
 conditioning): with q = Phi_t^T w, ``d(w) ~ d(w_k) + n^T J_p Phi_t^T (w - w_k) >= d_safe``.
@@ -83,8 +90,10 @@ def _world_jacobians(robot: Robot, Q: FloatArray, rows: npt.NDArray[np.int64]) -
     model = robot.model
     data = model.createData()
     J = np.empty((rows.size, 6, int(model.nv)))
+    shape = J.shape[1:]
     for k, i in enumerate(rows):
-        J[k] = pin.computeJointJacobians(model, data, Q[i])
+        # (a 1-DoF model's 6 x 1 Jacobian comes back as a (6,) vector)
+        J[k] = np.reshape(pin.computeJointJacobians(model, data, Q[i]), shape)
     return J
 
 

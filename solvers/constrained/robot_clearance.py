@@ -130,8 +130,8 @@ class RobotClearance:
         dq = np.zeros((n, P, Q.shape[1]))
         near = dist <= self.d_safe + self.activation + self._jacobian_margin()
         steps = np.flatnonzero(near.any(axis=1))
-        if steps.size:
-            dj = self.checker.distance_jacobians(Q[steps], select="all")
+        if steps.size:  # Jacobians of the near (phase, pair) entries only (0 elsewhere)
+            dj = self.checker.distance_jacobians(Q[steps], select=near[steps])
             dist[steps] = dj.distance
             dq[steps] = dj.jacobian
         jac = np.einsum("npd,ndk->npk", dq, self._H)
