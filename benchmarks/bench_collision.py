@@ -1,7 +1,9 @@
 """Collision benchmark: a 100-waypoint arm7 trajectory against 10 primitive obstacles.
 
 Goals (issue 5): yes/no <= 2 ms, all signed distances <= 5 ms; a scene with a
-1k-triangle mesh obstacle added is reported; both backends ("coal", "fcl"). The
+1k-triangle mesh obstacle added is reported; both backends ("coal", "fcl"). Distance
+Jacobians with self pairs: every pair (``select="all"``) against only the entries within
+``NEAR`` of contact (``select=mask``, what RobotClearance asks for). The
 trajectory is collision free (the yes/no query cannot stop early: the worst case), the
 checker is built once (as in a planning loop) and its build time is reported apart.
 
@@ -11,6 +13,7 @@ Run: ``cd /work/main && PYTHONPATH=. .venv/bin/python -m benchmarks collision``
 from __future__ import annotations
 
 import time
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -31,6 +34,7 @@ N_WAYPOINTS = 100
 N_OBSTACLES = 10
 CLEARANCE = 0.02  # [m] obstacles keep at least this distance to the trajectory
 CONSERVATIVE = SweptResolution(contact_tolerance=1e-3)
+NEAR = 0.12  # [m] a masked Jacobian entry: d_safe 0.02 + activation 0.1 (RobotClearance)
 
 
 def _trajectory(robot: Any) -> np.ndarray:
@@ -113,6 +117,25 @@ def _time_queries(checker: CollisionChecker, Q: np.ndarray, sweep: SweptResoluti
             median_time(advance, repeat=few))
 
 
+def _jacobian_table(robot: Any, Q: np.ndarray, scene: Scene, repeat: int) -> None:
+    """Distance Jacobians of the 10-primitive scene with self pairs: all vs masked."""
+    rows = []
+    for backend in ("coal", "fcl"):
+        checker = CollisionChecker(robot, scene, backend=backend, self_collision=True)
+        near = np.asarray(checker.check(Q, witnesses=False).distance) <= NEAR
+        times = [median_time(partial(checker.distance_jacobians, Q, select=select),
+                             repeat=repeat) for select in ("all", near, "closest")]
+        rows.append([backend, len(checker.pairs), f"{near.sum()} of {near.size}",
+                     *(f"{t * 1e3:.2f}" for t in times)])
+    print_table(
+        "Distance Jacobians: arm7 + self pairs, 100 waypoints, 10 primitives (ms; distances "
+        "of every pair included)",
+        ["backend", "pairs", f"masked entries (d <= {NEAR} m)", 'select="all"',
+         "select=mask", 'select="closest"'],
+        rows,
+    )
+
+
 def main(quick: bool = False) -> None:
     """Print the collision benchmark tables (milliseconds per 100-waypoint trajectory)."""
     repeat = 3 if quick else 7
@@ -137,6 +160,7 @@ def main(quick: bool = False) -> None:
          "swept yes/no (conservative advancement, 1 mm)", "build checker"],
         rows,
     )
+    _jacobian_table(robot, Q, primitives, repeat)
     coal = CollisionChecker(robot, with_mesh)
 
     def coal_yes_no() -> bool:

@@ -138,20 +138,26 @@ def point_distance_gradients(robot: Robot, Q: FloatArray, pairs: PairTable,
     second = pairs.second[col]
     jb = np.where(second < G, parent[np.minimum(second, G - 1)], 0)
     waypoints, at = np.unique(row, return_inverse=True)
-    J = _world_jacobians(robot, Q, waypoints)[at]  # (k, 6, n), one per entry
+    J = _world_jacobians(robot, Q, waypoints)  # (m, 6, n), one per waypoint
+    J_rows = [np.ascontiguousarray(J[:, c]) for c in range(6)]  # (m, n) each
     n = np.nan_to_num(arrays.normal[row, col])  # (k, 3)
 
-    def grad(point: FloatArray, normal: FloatArray, Jk: FloatArray,
+    def grad(point: FloatArray, normal: FloatArray, at: npt.NDArray[np.int64],
              joint: npt.NDArray[np.int64]) -> FloatArray:
-        """``(n^T J_0 + (p x n)^T J_w) S_j`` per entry (k, n)."""
-        g: FloatArray = (np.einsum("kc,kcq->kq", normal, Jk[:, :3])
-                         + np.einsum("kc,kcq->kq", np.cross(point, normal), Jk[:, 3:]))
-        return g * support[joint]
+        """``(n^T J_0 + (p x n)^T J_w) S_j`` per entry (k, n): elementwise products
+        summed in a fixed order (no gather of whole (6, n) Jacobians, and an entry's
+        result does not depend on the batch)."""
+        u = np.concatenate([normal.T, np.cross(point, normal).T])  # (6, k)
+        g: FloatArray = u[0][:, None] * np.take(J_rows[0], at, axis=0)
+        for c in range(1, 6):
+            g += u[c][:, None] * np.take(J_rows[c], at, axis=0)
+        g *= support[joint]
+        return g
 
-    g = grad(arrays.point_robot[row, col], n, J, parent[pairs.first[col]])
+    g = grad(arrays.point_robot[row, col], n, at, parent[pairs.first[col]])
     moving = np.flatnonzero(jb > 0)  # the other geometry is a link (a self pair)
     if moving.size:  # (an obstacle's witness point does not move)
         g[moving] -= grad(arrays.point_other[row[moving], col[moving]], n[moving],
-                          J[moving], jb[moving])
+                          at[moving], jb[moving])
     out[row, entry] = g
     return out
