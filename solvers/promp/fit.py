@@ -31,7 +31,8 @@ The data are centred first: with the per-DoF weighted mean
 statistics carry no offset round-off and the floors do not grow with an offset.
 Floors, all relative to the per-DoF scales ``s_a`` [units_a^2]
 (:func:`promplan.solvers.promp.floors.dof_scales`: DoF a's weighted variance, its mean
-square for a constant DoF, 1 for an all-zero DoF, the only absolute guard), are applied
+square for a constant DoF, the others' mean scale for a zero or round-off DoF, 1 for
+all-zero data, the only absolute guard), are applied
 in per-DoF-normalised coordinates (``S = diag(s) kron I_{N_f}``), so that the fit is
 equivariant under per-DoF units (``y -> D y`` gives ``w -> (D kron I) w``, the other
 DoFs unchanged) and fitting ``c Y`` gives means times c, covariances times c^2 (same

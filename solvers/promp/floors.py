@@ -10,9 +10,10 @@ model of the other DoFs does not depend on DoF a's unit (a single scale averaged
 over the DoFs let the large-unit DoF set the floors of all of them). A covariance C
 over d N_f DoF-major weights is floored as ``S^1/2 floor(S^-1/2 C S^-1/2) S^1/2`` with
 ``S = diag(s) kron I_{N_f}`` (:func:`floor_cov_scaled`); Sigma_y likewise with
-``S = diag(s)``. The only absolute number is the guard ``s_a = 1`` for a DoF that
-is zero in every demonstration, which keeps the floors, and hence the model,
-positive definite.
+``S = diag(s)``. A DoF of round-off values (scale below 1e-20 of the largest) and a
+zero DoF take the mean scale of the other DoFs; the only absolute number is the guard
+``s = 1`` for all-zero data, which keeps the floors, and hence the model, positive
+definite.
 """
 
 from __future__ import annotations
@@ -22,13 +23,17 @@ import numpy as np
 from promplan.solvers.linalg import floor_covariance, symmetrize
 from promplan.validation import FloatArray
 
-__all__ = ["ROUNDOFF_VARIANCE", "dof_scales", "floor_cov", "floor_cov_scaled",
+__all__ = ["DOF_SCALE_RANGE", "ROUNDOFF_VARIANCE", "dof_scales", "floor_cov", "floor_cov_scaled",
            "weighted_mean_square"]
 
 #: A DoF's variance at most this fraction of its mean square (a relative std of 1e-12,
 #: ~5000 eps) is round-off of the centring: the DoF is constant and its scale is
 #: its mean square instead.
 ROUNDOFF_VARIANCE = 1e-24
+#: A DoF whose scale is at most this fraction of the largest DoF's (a relative std of
+#: 1e-10, far beyond unit ratios: rad vs microrad is 1e6) carries round-off, not a
+#: signal (a joint that IK leaves at +-6e-17): it gets the mean scale of the others.
+DOF_SCALE_RANGE = 1e-20
 
 
 def weighted_mean_square(weights: FloatArray, second: FloatArray, lengths: FloatArray) -> float:
@@ -56,7 +61,12 @@ def dof_scales(weights: FloatArray, second: FloatArray, lengths: FloatArray,
     statistics of data centred by ``offset`` (the per-DoF weighted mean m, shape (d,)),
     ``s_a`` is DoF a's variance, except for a constant DoF (variance at most
     ``ROUNDOFF_VARIANCE`` times its mean square ``s_a + m_a^2``), whose scale is that
-    mean square; a DoF that is zero everywhere gets 1.0 (the only absolute guard).
+    mean square. A DoF whose scale is at most ``DOF_SCALE_RANGE`` times the largest (a
+    zero DoF, or one of round-off values: with its own tiny scale, its spurious
+    correlations with the other DoFs would give conditioning gains of 1e16) gets the
+    mean scale of the other DoFs; all-zero data get 1.0 (the only absolute guard).
+    Within that range (DoF stds within a factor 1e10), scaling DoF a by k scales s_a by
+    k^2 and leaves the other entries.
 
     Parameters
     ----------
@@ -74,7 +84,11 @@ def dof_scales(weights: FloatArray, second: FloatArray, lengths: FloatArray,
     if offset is not None:
         raw = s + np.asarray(offset, dtype=float) ** 2
         s = np.where(s > ROUNDOFF_VARIANCE * raw, s, raw)
-    out: FloatArray = np.where(s > 0.0, s, 1.0)
+    top = float(s.max(initial=0.0))
+    if top <= 0.0:
+        return np.ones_like(s)
+    small = s <= DOF_SCALE_RANGE * top
+    out: FloatArray = np.where(small, float(np.mean(s[~small])), s)
     return out
 
 

@@ -101,10 +101,11 @@ def data_scale(stats: DemoStats) -> float:
 def data_scales(stats: DemoStats) -> FloatArray:
     """The per-DoF scales of every floor, DoF a's weighted mean square [units_a^2], (d,).
 
-    ``s_a = sum_j d_j (Q_j)_aa / sum_j d_j n_j``, 1.0 for a DoF that is zero in every
-    demo (:func:`promplan.solvers.promp.floors.dof_scales`; the reduced models have no
+    ``s_a = sum_j d_j (Q_j)_aa / sum_j d_j n_j``; a zero or round-off DoF (scale below
+    1e-20 of the largest) gets the mean of the others, all-zero data 1.0
+    (:func:`promplan.solvers.promp.floors.dof_scales`; the reduced models have no
     offset, so a DoF's mean is part of its signal). Scaling DoF a by k scales s_a by
-    k^2 and leaves the other entries.
+    k^2 and leaves the other entries (within that range).
     """
     return dof_scales(stats.weights, stats.Q, stats.lengths)
 

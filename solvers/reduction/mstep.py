@@ -18,7 +18,7 @@ conditional-maximisation EM whose marginal likelihood cannot decrease:
 
 The floors are applied in per-DoF-normalised coordinates, relative to the per-DoF
 scales ``s_a = sum_j d_j (Q_j)_aa / sum_j d_j n_j`` [units_a^2]
-(:func:`promplan.solvers.reduction.demos.data_scales`, 1 for an all-zero DoF), so that
+(:func:`promplan.solvers.reduction.demos.data_scales`, 1 for all-zero data), so that
 the fit is equivariant under per-DoF units (``y -> D y``: ``Omega -> (D kron I) Omega``
 up to the scalar gauge below, ``Sigma_y -> D Sigma_y D``; the other DoFs' model does
 not depend on one DoF's unit) and fitting ``c Y`` gives means times c and covariances

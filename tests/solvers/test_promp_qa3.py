@@ -159,3 +159,23 @@ def test_noisy_conditioning_keeps_the_closed_form() -> None:
     np.testing.assert_allclose(np.concatenate(r.residuals),
                                1e-4 * np.linalg.solve(s, st_.y - st_.H @ p.mean),
                                rtol=1e-6, atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["ridge", "em"])
+def test_round_off_dof_does_not_take_its_own_scale(method: str) -> None:
+    # a joint that IK leaves at +-6e-17 (tests/service/test_plan.py's arm demos): with its
+    # own scale (1e-34) as floor reference, its spurious correlations with the other
+    # DoFs gave conditioning gains of 1e16 (velocities of 5e16 after a start via-point)
+    rng = np.random.default_rng(7)
+    demos = [np.c_[y, 6e-17 * rng.standard_normal(40)] for y in w1_like(rng, 6)]
+    res = fit_promp(demos, 10, method=method)
+    p = res.promp
+    target = np.r_[p.mean_trajectory([0.0])[0][:3] + 0.1, -0.3]
+    post = p.condition(Observation(0.0, target)).promp
+    np.testing.assert_allclose(post.mean_trajectory([0.0])[0], target, atol=1e-9)
+    vel = post.mean_trajectory(np.linspace(0, 1, 50), derivative=1)
+    ref = p.condition(Observation(0.0, target[:3], dofs=(0, 1, 2))).promp
+    ref_vel = ref.mean_trajectory(np.linspace(0, 1, 50), derivative=1)
+    # the other DoFs move as if the round-off DoF were not observed
+    np.testing.assert_allclose(vel[:, :3], ref_vel[:, :3], rtol=0, atol=1e-6)
+    assert np.abs(vel[:, 3]).max() < 100.0
