@@ -139,6 +139,7 @@ class DistanceJacobians(NamedTuple):
 
     distance : (N, K) [m]
     jacobian : (N, K, n) [m/rad]: ``d distance / dq = n^T (J_p,robot - J_p,other)``
+        (with a boolean ``select`` mask: K = P, exactly 0 where the mask is False)
     pair_index : (N, K) int, the pair column each entry belongs to
     pairs : PairTable
     """
