@@ -26,9 +26,8 @@ from promplan.validation import FloatArray
 __all__ = ["DOF_SCALE_RANGE", "ROUNDOFF_VARIANCE", "dof_scales", "floor_cov", "floor_cov_scaled",
            "weighted_mean_square"]
 
-#: A DoF's variance at most this fraction of its mean square (a relative std of 1e-12,
-#: ~5000 eps) is round-off of the centring: the DoF is constant and its scale is
-#: its mean square instead.
+#: A variance at most this fraction of the mean square (a relative std of 1e-12,
+#: ~5000 eps) is round-off of the centring (used for context dimensions).
 ROUNDOFF_VARIANCE = 1e-24
 #: A DoF whose scale is at most this fraction of the largest DoF's (a relative std of
 #: 1e-10, far beyond unit ratios: rad vs microrad is 1e6) carries round-off, not a
@@ -57,16 +56,18 @@ def dof_scales(weights: FloatArray, second: FloatArray, lengths: FloatArray,
                offset: FloatArray | None = None) -> FloatArray:
     """Per-DoF data scales ``s_a`` [units_a^2], the reference of every floor, shape (d,).
 
-    ``s_a = sum_j d_j (Y_j^T Y_j)_aa / sum_j d_j n_j``. When ``second`` holds the
-    statistics of data centred by ``offset`` (the per-DoF weighted mean m, shape (d,)),
-    ``s_a`` is DoF a's variance, except for a constant DoF (variance at most
-    ``ROUNDOFF_VARIANCE`` times its mean square ``s_a + m_a^2``), whose scale is that
-    mean square. A DoF whose scale is at most ``DOF_SCALE_RANGE`` times the largest (a
-    zero DoF, or one of round-off values: with its own tiny scale, its spurious
-    correlations with the other DoFs would give conditioning gains of 1e16) gets the
-    mean scale of the other DoFs; all-zero data get 1.0 (the only absolute guard).
-    Within that range (DoF stds within a factor 1e10), scaling DoF a by k scales s_a by
-    k^2 and leaves the other entries.
+    ``s_a = sum_j d_j (Y_j^T Y_j)_aa / sum_j d_j n_j``, DoF a's weighted mean square.
+    When ``second`` holds the statistics of data centred by ``offset`` (the per-DoF
+    weighted mean m, shape (d,)), the mean square is ``variance + m_a^2``, computed
+    without cancellation. (Not the variance: floors relative to the variance make the
+    prior of a joint with a large offset and a small spread much stiffer, and the
+    constrained planner's self-collision SQP then stops unconverged; see
+    :mod:`promplan.solvers.promp.fit`.) A DoF whose scale is at most
+    ``DOF_SCALE_RANGE`` times the largest (a zero DoF, or one of round-off values:
+    with its own tiny scale, its spurious correlations with the other DoFs would give
+    conditioning gains of 1e16) gets the mean scale of the other DoFs; all-zero data
+    get 1.0 (the only absolute guard). Within that range (DoF stds within a factor
+    1e10), scaling DoF a by k scales s_a by k^2 and leaves the other entries.
 
     Parameters
     ----------
@@ -81,9 +82,8 @@ def dof_scales(weights: FloatArray, second: FloatArray, lengths: FloatArray,
     """
     diag = np.diagonal(second, axis1=1, axis2=2)  # (N, d)
     s = np.asarray(weights @ diag, dtype=float) / float(weights @ lengths)
-    if offset is not None:
-        raw = s + np.asarray(offset, dtype=float) ** 2
-        s = np.where(s > ROUNDOFF_VARIANCE * raw, s, raw)
+    if offset is not None:  # the mean square of the data, from centred statistics
+        s = s + np.asarray(offset, dtype=float) ** 2
     top = float(s.max(initial=0.0))
     if top <= 0.0:
         return np.ones_like(s)

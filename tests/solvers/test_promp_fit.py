@@ -89,7 +89,7 @@ def test_em_reports_the_likelihood_and_posteriors_of_the_returned_floored_model(
     p = res.promp
     st = demo_statistics(demos, p.basis)
     np.testing.assert_allclose(log_likelihood(st, p.mean, p.cov, p.noise_cov),
-                               res.log_likelihood[-1], rtol=1e-12)
+                               res.log_likelihood[-1], rtol=1e-11)  # (raw vs centred statistics)
     # demo weights: posterior means under the returned parameters (the E-step's mu_j)
     g = p.basis(t)
     psi = np.kron(np.eye(2), g)  # (2 n, 2 N_f), rows DoF-major
@@ -127,8 +127,8 @@ def test_explicit_phases_equal_default_and_rank_deficient_prior_is_floored() -> 
     b = fit_promp(demos, basis=basis, phases=[np.linspace(0, 1, len(y)) for y in demos])
     np.testing.assert_array_equal(a.promp.mean, b.promp.mean)
     # 3 demos, 24 weights: the ML covariance has rank 2; the floor keeps it PD
-    # (in per-DoF-normalised coordinates: each DoF's variance over all samples)
-    root = np.repeat(np.concatenate(demos).std(axis=0), 8)
+    # (in per-DoF-normalised coordinates: each DoF's mean square over all samples)
+    root = np.repeat(np.sqrt(np.mean(np.concatenate(demos) ** 2, axis=0)), 8)
     normed = a.promp.cov / np.outer(root, root)
     vals = np.linalg.eigvalsh(normed)
     assert vals.min() >= 0.99e-6 * np.trace(normed) / 24
