@@ -261,13 +261,29 @@ def test_warm_start_reproduces_solution(arm_promp: ProMP) -> None:
 
 def test_reduced_promp(arm_promp: ProMP) -> None:
     vals, vecs = np.linalg.eigh(arm_promp.weight_cov())
-    r_dim = 19
+    # the directions the demos span (the rest is the fit's floor: which of those a
+    # fixed count keeps is arbitrary)
+    r_dim = int(np.sum(vals > 100 * vals.min()))
+    assert 7 <= r_dim < vals.size
     omega = vecs[:, -r_dim:]
     reduced = ProMP(arm_promp.basis, 7, np.zeros(r_dim), np.diag(vals[-r_dim:]),
                     arm_promp.noise_cov, projection=omega, offset=arm_promp.weight_mean(),
                     duration=arm_promp.duration)
-    lim = _limits(reduced, 0.05)
-    via = Observation(1.0, reduced.mean_trajectory([1.0])[0][:2] + 0.02, dofs=(0, 1))
+    m = reduced.mean_trajectory(np.linspace(0, 1, STEPS))
+    lim = JointLimits(m.min(axis=0) - 0.05, m.max(axis=0) + 0.05)
+    # goals for DoFs 0 and 1 that the kept directions reach: k std along the widest
+    u = np.zeros(r_dim)
+    u[-1] = np.sqrt(vals[-1])
+
+    def goal(k: float) -> Observation:
+        shift = (reduced.design([1.0]) @ (k * u))[:2]
+        return Observation(1.0, reduced.mean_trajectory([1.0])[0][:2] + shift, dofs=(0, 1))
+
+    # 2 std: the only plans of the kept directions through it leave the position range
+    far = condition_constrained(reduced, via_points=[goal(2.0)], limits=lim, steps=STEPS)
+    assert far.status == "infeasible"
+    assert {c.name for c in far.conflicts} >= {"via_point[0]", "position_limit"}
+    via = goal(1.0)
     r = condition_constrained(reduced, via_points=[via], limits=lim, steps=STEPS)
     assert r.status == "solved"
     assert r.promp.projection is not None and r.promp.n_params == r_dim
