@@ -31,11 +31,13 @@ from promplan.solvers.constrained import (
     PointClearance,
     TaskViaPoint,
     Wall,
+    WarmStart,
     condition_constrained,
     phase_grid,
 )
 
-__all__ = ["ConstrainedReply", "ConstrainedRequest", "constrained_from_request"]
+__all__ = ["ConstrainedReply", "ConstrainedRequest", "constrained_from_request",
+           "solve_request"]
 
 
 class LimitsModel(Model):
@@ -138,9 +140,11 @@ def _finite(x: float) -> float | None:
 
 
 def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
-                             deadline: Deadline | None = None) -> ConstrainedResult:
+                             deadline: Deadline | None = None,
+                             warm_start: WarmStart | None = None) -> ConstrainedResult:
     """Run ``condition_constrained`` for a request (``robot``: a loaded Robot or None;
-    ``deadline``: checked in the solver's iterations, see ``condition_constrained``)."""
+    ``deadline``: checked in the solver's iterations, see ``condition_constrained``;
+    ``warm_start``: of an earlier result with the same limits, steps and via-points)."""
     prior = _promp(request.promp)
     limits = None
     if request.robot_limits:
@@ -179,7 +183,7 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
         prior, via_points=via, limits=limits,
         walls=[Wall(w.normal, w.offset, w.name) for w in request.walls],
         clearance=clearance, alpha=request.alpha, steps=request.steps, robot=robot,
-        covariance=request.covariance, deadline=deadline)
+        covariance=request.covariance, deadline=deadline, warm_start=warm_start)
 
 
 def reply_from_result(result: ConstrainedResult, n_steps: int) -> ConstrainedReply:
@@ -204,8 +208,12 @@ def reply_from_result(result: ConstrainedResult, n_steps: int) -> ConstrainedRep
         conflicts=conflicts, mean=mean, std=std)
 
 
-def constrained(request: ConstrainedRequest, context: Context) -> ConstrainedReply:
-    """Constrained (chance-constrained, obstacle-aware) conditioning."""
+def solve_request(request: ConstrainedRequest, context: Context,
+                  warm_start: WarmStart | None = None
+                  ) -> tuple[ConstrainedReply, ConstrainedResult]:
+    """The reply and the library result of a request (``warm_start``: of an earlier
+    result with the same limits, steps and via-points); ``infeasible`` raises
+    :class:`Infeasible`."""
     check_output_size("n_steps", request.n_steps * request.promp.n_dofs)
     robot = None
     if request.robot is not None:
@@ -213,8 +221,13 @@ def constrained(request: ConstrainedRequest, context: Context) -> ConstrainedRep
 
         robot = robot_by_name(request.robot)
     context.check_deadline("condition_constrained")
-    return reply_from_result(constrained_from_request(request, robot, context.solver_deadline),
-                             request.n_steps)
+    result = constrained_from_request(request, robot, context.solver_deadline, warm_start)
+    return reply_from_result(result, request.n_steps), result
+
+
+def constrained(request: ConstrainedRequest, context: Context) -> ConstrainedReply:
+    """Constrained (chance-constrained, obstacle-aware) conditioning."""
+    return solve_request(request, context)[0]
 
 
 OPERATIONS = (

@@ -27,12 +27,13 @@ from promplan.service.operations.constrained import (
     ConstrainedRequest,
     RobotClearanceModel,
     TaskViaPointModel,
-    constrained,
+    solve_request,
 )
 from promplan.service.operations.promp import FitPrompRequest, ObservationModel, ProMPModel, fit
 from promplan.service.operations.validation import ValidateReply, ValidateRequest, validate
 from promplan.service.operations.world import scene_from_params
 from promplan.service.schemas import Flag, Integer, Matrix, Model, Real, Vector
+from promplan.solvers.constrained import WarmStart
 
 __all__ = ["PlanReply", "PlanRequest", "plan"]
 
@@ -122,13 +123,20 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
     task = [] if request.task_goal is None else [
         TaskViaPointModel(phase=1.0, position=request.task_goal)]
 
+    warm: list[WarmStart] = []  # the first conditioning's, for the second
+
     def condition(clearance: RobotClearanceModel | None, again: str = ""
                   ) -> tuple[ConstrainedReply, CollisionReply]:
-        reply = constrained(ConstrainedRequest(
+        sub = ConstrainedRequest(
             promp=promp, via_points=via, task_via_points=task, robot=request.robot,
             robot_limits=True, scene=request.scene, clearance=clearance,
-            alpha=request.alpha, steps=min(request.n_steps, 200), n_steps=request.n_steps),
-            context)
+            alpha=request.alpha, steps=min(request.n_steps, 200), n_steps=request.n_steps)
+        # The re-conditioning with self-clearance starts from the first plan (the same
+        # limits, steps and via-points: only the clearance rows differ), which already
+        # holds the limits; from the prior's mean it restored them first.
+        reply, result = solve_request(sub, context, warm[0] if warm else None)
+        if result.warm_start is not None and not warm:
+            warm.append(result.warm_start)
         lap(f"condition{again}")
         collision = check_collision(CollisionRequest(
             robot=request.robot, scene=request.scene, Q=reply.mean, self_collision=True),

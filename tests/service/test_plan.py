@@ -55,6 +55,9 @@ def test_plan_avoids_a_self_collision_and_reports_it_when_only_checking(demos: A
     avoided = call("plan", params)  # conditioned again with a self-clearance of 0.02 m
     assert "condition with self-clearance" in avoided.timings_ms
     assert avoided.conditioning.status == "solved" and avoided.ok
+    # warm-started from the first plan, which holds the limits already (from the
+    # prior's mean the SQP restored them first: 96 iterations)
+    assert avoided.conditioning.iterations <= 15
     again = call("check_collision", {"Q": avoided.Q, "self_collision": True})
     assert again.collision_free and min(again.min_distance) >= 0.02 - 1e-4
     np.testing.assert_allclose(avoided.Q[0], q0, atol=1e-6)  # the start still holds
