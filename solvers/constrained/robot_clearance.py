@@ -244,9 +244,11 @@ class RobotClearance:
             h = 1e-5 / np.maximum(np.linalg.norm(u, axis=1), 1e-300)
             Q = self.joints(v)[step[live]]
             shifted = np.vstack([Q + h[:, None] * u, Q - h[:, None] * u])
-            dj = self.checker.distance_jacobians(shifted, select="all")
             m = live.size
             rows = np.arange(m)
+            wanted = np.zeros((2 * m, P), bool)  # each shifted q: its own row's pair only
+            wanted[np.concatenate([rows, m + rows]), np.tile(pair[live], 2)] = True
+            dj = self.checker.distance_jacobians(shifted, select=wanted)
             plus, minus = dj.jacobian[rows, pair[live]], dj.jacobian[m + rows, pair[live]]
             Hu = (plus - minus) / (2.0 * h[:, None])  # (k, d): Hessian of d times u
             dsig[live] = np.einsum("kd,kdm->km", Hu, H[live])
