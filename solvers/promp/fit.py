@@ -30,9 +30,9 @@ The data are centred first: with the per-DoF weighted mean
 ``repeat(m, N_f)`` on the weights is the fit of ``Y_j`` (the basis sums to 1), so the
 statistics carry no offset round-off and the ridge does not shrink the mean.
 Floors, all relative to the per-DoF scales ``s_a`` [units_a^2]
-(:func:`promplan.solvers.promp.floors.dof_scales`: DoF a's weighted mean square, the
-others' mean scale for a zero or round-off DoF, 1 for all-zero data, the only absolute
-guard), are applied
+(:func:`promplan.solvers.promp.floors.dof_scales`: DoF a's weighted variance, the
+others' mean scale for a constant, zero or round-off DoF, the mean squares when no DoF
+varies, 1 for all-zero data, the only absolute guard), are applied
 in per-DoF-normalised coordinates (``S = diag(s) kron I_{N_f}``), so that the fit is
 equivariant under per-DoF units (``y -> D y`` gives ``w -> (D kron I) w``, the other
 DoFs unchanged) and fitting ``c Y`` gives means times c, covariances times c^2 (same
@@ -41,11 +41,12 @@ iterations): the returned weight covariance has the eigenvalues of
 ``max(cov_floor * trace / (d N_f), cov_floor_abs)``, so a rank-deficient prior (fewer
 demos than weights) stays positive definite and exact conditioning can hit any value;
 ``noise_cov`` has the eigenvalues of ``diag(s)^-1/2 Sigma_y diag(s)^-1/2`` lifted (every
-iteration) to ``max(1e-9 trace / d, noise_floor)``. The floors are relative to the mean
-square, not the variance, so they still grow with a DoF's offset (an offset of 100 on
-a 0.05-sized motion lifts its noise std to 1e-3): variance-relative floors were
-tried and made the prior of offset joints so stiff that the constrained planner's
-self-collision SQP stopped unconverged (tests/service/test_plan.py).
+iteration) to ``max(1e-9 trace / d, noise_floor)``. The floors are relative to the
+variance, so an offset changes nothing (QA D1: mean-square-relative floors lifted the
+noise std of a 0.05-sized motion to 1e-3 at an offset of 100, 40x its true value). The
+prior of a DoF with a small spread is then stiff, as its demonstrations say; the
+planner's self-collision re-conditioning starts from its first plan, which keeps that
+fast (it stalled from the prior's mean).
 
 EM stopping rule: stop when ``L_k - L_{k-1} < tol * n_obs`` with
 ``n_obs = d sum_j d_j n_j`` the weighted number of observed values, i.e. when the
@@ -385,8 +386,9 @@ def fit_promp(
         docstring); the second keeps a zero covariance (one demo, identical demos)
         positive definite.
     noise_floor : float
-        Eigenvalue floor of Sigma_y relative to each DoF's scale (its mean square)
-        (> 0; the default 1e-10 is a noise std of 1e-5 of each DoF's RMS).
+        Eigenvalue floor of Sigma_y relative to each DoF's scale (its variance)
+        (> 0; the default 1e-10 is a noise std of 1e-5 of each DoF's standard
+        deviation).
     max_iter : int
         EM iteration limit.
     tol : float

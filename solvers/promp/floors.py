@@ -56,16 +56,14 @@ def dof_scales(weights: FloatArray, second: FloatArray, lengths: FloatArray,
                offset: FloatArray | None = None) -> FloatArray:
     """Per-DoF data scales ``s_a`` [units_a^2], the reference of every floor, shape (d,).
 
-    ``s_a = sum_j d_j (Y_j^T Y_j)_aa / sum_j d_j n_j``, DoF a's weighted mean square.
-    When ``second`` holds the statistics of data centred by ``offset`` (the per-DoF
-    weighted mean m, shape (d,)), the mean square is ``variance + m_a^2``, computed
-    without cancellation. (Not the variance: floors relative to the variance make the
-    prior of a joint with a large offset and a small spread much stiffer, and the
-    constrained planner's self-collision SQP then stops unconverged; see
-    :mod:`promplan.solvers.promp.fit`.) A DoF whose scale is at most
-    ``DOF_SCALE_RANGE`` times the largest (a zero DoF, or one of round-off values:
-    with its own tiny scale, its spurious correlations with the other DoFs would give
-    conditioning gains of 1e16) gets the mean scale of the other DoFs; all-zero data
+    ``s_a = sum_j d_j (Y_j^T Y_j)_aa / sum_j d_j n_j``: with ``second`` the statistics
+    of data centred by ``offset`` (the per-DoF weighted mean m, shape (d,)), DoF a's
+    weighted variance, so an offset changes no floor; when no DoF varies at all
+    (constant demos) the mean square ``m_a^2``; without ``offset``, the mean square of
+    the data as given. A DoF whose scale is at most
+    ``DOF_SCALE_RANGE`` times the largest (a constant or zero DoF, or one of round-off
+    values: with its own tiny scale, its spurious correlations with the other DoFs would
+    give conditioning gains of 1e16) gets the mean scale of the other DoFs; all-zero data
     get 1.0 (the only absolute guard). Within that range (DoF stds within a factor
     1e10), scaling DoF a by k scales s_a by k^2 and leaves the other entries.
 
@@ -82,7 +80,8 @@ def dof_scales(weights: FloatArray, second: FloatArray, lengths: FloatArray,
     """
     diag = np.diagonal(second, axis1=1, axis2=2)  # (N, d)
     s = np.asarray(weights @ diag, dtype=float) / float(weights @ lengths)
-    if offset is not None:  # the mean square of the data, from centred statistics
+    if offset is not None and float(s.max(initial=0.0)) <= 0.0:
+        # no spread at all (constant demos): the mean square
         s = s + np.asarray(offset, dtype=float) ** 2
     top = float(s.max(initial=0.0))
     if top <= 0.0:

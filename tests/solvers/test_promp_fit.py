@@ -127,8 +127,8 @@ def test_explicit_phases_equal_default_and_rank_deficient_prior_is_floored() -> 
     b = fit_promp(demos, basis=basis, phases=[np.linspace(0, 1, len(y)) for y in demos])
     np.testing.assert_array_equal(a.promp.mean, b.promp.mean)
     # 3 demos, 24 weights: the ML covariance has rank 2; the floor keeps it PD
-    # (in per-DoF-normalised coordinates: each DoF's mean square over all samples)
-    root = np.repeat(np.sqrt(np.mean(np.concatenate(demos) ** 2, axis=0)), 8)
+    # (in per-DoF-normalised coordinates: each DoF's variance over all samples)
+    root = np.repeat(np.sqrt(np.var(np.concatenate(demos), axis=0)), 8)
     normed = a.promp.cov / np.outer(root, root)
     vals = np.linalg.eigvalsh(normed)
     assert vals.min() >= 0.99e-6 * np.trace(normed) / 24

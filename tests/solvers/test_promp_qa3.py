@@ -84,8 +84,7 @@ def test_qa_one_dof_unit_leaves_the_other_dofs(method: str, factor: float) -> No
 @pytest.mark.parametrize("method", ["ridge", "em"])
 def test_fit_centres_the_data_exactly(method: str) -> None:
     # the statistics are of the centred data: an offset moves the mean by exactly that
-    # much and leaves the covariances while the (mean-square-relative) floors are
-    # inactive (QA D1's offsets of 100 and more do lift the noise floor: documented)
+    # much and leaves the covariances
     rng = np.random.default_rng(0)
     t = np.linspace(0, 1, 100)
     demos = [np.stack([0.05 * np.sin(2 * np.pi * t + 0.3 * rng.normal()),
@@ -103,8 +102,28 @@ def test_fit_centres_the_data_exactly(method: str) -> None:
                 np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-4 * np.abs(ref).max())
 
 
+@pytest.mark.parametrize("method", ["ridge", "em"])
+def test_floors_do_not_grow_with_an_offset(method: str) -> None:
+    """QA D1: floors relative to the mean square lifted the noise std of a 0.05-sized
+    motion with 2.4e-5 noise to 1e-3 at an offset of 100 (40x) and 0.01 at 1000 (the
+    trajectory std +41 %); relative to the variance, offsets change nothing."""
+    rng = np.random.default_rng(1)
+    t = np.linspace(0, 1, 100)
+    demos = [np.stack([0.05 * np.sin(2 * np.pi * t + 0.3 * rng.normal()),
+                       0.03 * t * (1 + 0.2 * rng.normal())], 1)
+             + 2.4e-5 * rng.standard_normal((100, 2)) for _ in range(20)]
+    ref = fit_promp(demos, 10, method=method).promp
+    for offset in (100.0, 1000.0):
+        got = fit_promp([y + offset for y in demos], 10, method=method).promp
+        np.testing.assert_allclose(np.sqrt(np.diag(got.noise_cov)),
+                                   np.sqrt(np.diag(ref.noise_cov)), rtol=1e-3)
+        x = np.linspace(0, 1, 11)
+        np.testing.assert_allclose(got.std_trajectory(x), ref.std_trajectory(x), rtol=1e-3)
+
+
 def test_constant_dof_keeps_a_floor_relative_to_its_magnitude() -> None:
-    # a constant DoF has no variance: its scale is its mean square (positive definite model)
+    # a constant DoF has no variance: it takes the mean scale of the others (a positive
+    # definite model)
     rng = np.random.default_rng(3)
     demos = [np.c_[y[:, :2], np.full(40, 0.3)] for y in w1_like(rng, 6)]
     res = fit_promp(demos, 8, method="em")

@@ -143,9 +143,12 @@ def test_degenerate_demonstrations_give_valid_models(method: str, case: str) -> 
     res = fit_promp(demos, 10, method=method, max_iter=300)
     assert_valid(res)
     p = res.promp
-    # the weight covariance is floored relative to each DoF's mean square over all
-    # samples, in per-DoF-normalised coordinates
-    scale = np.mean(np.concatenate(demos) ** 2, axis=0)
+    # the weight covariance is floored relative to each DoF's variance over all
+    # samples (its mean square when no DoF varies), in per-DoF-normalised coordinates
+    samples = np.concatenate(demos)
+    scale = np.var(samples, axis=0)
+    if not scale.max() > 0:
+        scale = np.mean(samples**2, axis=0)
     root = np.repeat(np.sqrt(scale), 10)
     assert np.linalg.eigvalsh(p.cov / np.outer(root, root)).min() >= 0.99e-10
     if case != "unequal lengths":  # every demo is the mean: no spread to learn
