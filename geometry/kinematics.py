@@ -22,8 +22,8 @@ import pinocchio as pin
 from promplan.geometry.robot import Robot
 from promplan.validation import FloatArray, check_choice
 
-__all__ = ["REFERENCES", "Reach", "compute_reach", "frame_jacobians", "frame_poses",
-           "frame_positions"]
+__all__ = ["REFERENCES", "FramePosition", "Reach", "compute_reach", "frame_jacobians",
+           "frame_poses", "frame_positions"]
 
 REFERENCES = {
     "local_world_aligned": pin.ReferenceFrame.LOCAL_WORLD_ALIGNED,
@@ -98,6 +98,31 @@ def frame_jacobians(
     for k, q in enumerate(Q):
         out[k] = pin.computeFrameJacobian(model, data, q, fid, ref)
     return out
+
+class FramePosition:
+    """Position and position Jacobian of one frame at single configurations, with one
+    Pinocchio data reused across calls (iterative solvers call it many times; the
+    batched functions above create a data per call).
+
+    Parameters
+    ----------
+    robot : Robot
+    frame : str, optional
+        Frame name (default ``robot.end_effector``).
+    """
+
+    def __init__(self, robot: Robot, frame: str | None = None) -> None:
+        self.model = robot.model
+        self.data = self.model.createData()
+        self.fid = robot.frame_id(robot.end_effector if frame is None else frame)
+
+    def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``(p (3,) [m], dp/dq (3, n))`` at one configuration q (n,) [rad], world axes."""
+        J = pin.computeFrameJacobian(self.model, self.data, q, self.fid,
+                                     pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+        pin.updateFramePlacement(self.model, self.data, self.fid)
+        return np.array(self.data.oMf[self.fid].translation), np.asarray(J)
+
 
 #: Pinocchio's 1-DoF joints that turn about their origin / slide along an axis.
 _REVOLUTE = frozenset({"JointModelRX", "JointModelRY", "JointModelRZ",

@@ -144,8 +144,7 @@ def _within_range(promp: Any, v: FloatArray, limits: JointLimits, phase: FloatAr
                   tol: float) -> bool:
     """The mean trajectory of parameters ``v`` within the position limits on ``phase``."""
     Y = promp.with_params(v, promp.cov).mean_trajectory(phase)
-    lo = -np.inf if limits.position_min is None else limits.position_min
-    hi = np.inf if limits.position_max is None else limits.position_max
+    lo, hi = limits.position_bounds(promp.n_dofs)
     return bool(np.all(lo - tol <= Y) and np.all(hi + tol >= Y))
 
 
@@ -157,9 +156,7 @@ def _start_from_ik(cond: Any, task: TaskViaPointConstraint, limits: JointLimits,
     linearised there; ``(mean_t, cov_t)`` unchanged when the IK finds none."""
     from promplan.solvers.promp import Observation
 
-    n = cond.n_dofs
-    lo = np.full(n, -np.inf) if limits.position_min is None else limits.position_min
-    hi = np.full(n, np.inf) if limits.position_max is None else limits.position_max
+    lo, hi = limits.position_bounds(cond.n_dofs)
     Q = joint_targets(task, np.asarray(cond.mean), np.asarray(cond.cov), lo, hi, mean_t)
     if Q is None:
         return mean_t, cov_t

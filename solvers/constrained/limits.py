@@ -53,6 +53,13 @@ class JointLimits(NamedTuple):
     velocity_max: FloatArray | None = None
     acceleration_max: FloatArray | None = None
 
+    def position_bounds(self, n_dofs: int) -> tuple[FloatArray, FloatArray]:
+        """``(lower, upper)`` (n_dofs,) [rad], ``-inf`` / ``inf`` where unbounded."""
+        inf = np.full(n_dofs, np.inf)
+        lo = -inf if self.position_min is None else np.asarray(self.position_min, float)
+        hi = inf if self.position_max is None else np.asarray(self.position_max, float)
+        return lo, hi
+
     @classmethod
     def from_robot(cls, robot: Any, *, velocity: bool = True,
                    acceleration_max: Any = None) -> JointLimits:
@@ -126,10 +133,8 @@ def limit_blocks(promp: Any, limits: JointLimits, phase: FloatArray) -> list[Con
     """
     d = promp.n_dofs
     out: list[ConstraintBlock] = []
-    inf = np.full(d, np.inf)
     if limits.position_min is not None or limits.position_max is not None:
-        lo = -inf if limits.position_min is None else limits.position_min
-        hi = inf if limits.position_max is None else limits.position_max
+        lo, hi = limits.position_bounds(d)
         H, c = _rows(promp, phase, 0)
         b = _block("position_limit", H, c, lo, hi, phase, d)
         if b is not None:

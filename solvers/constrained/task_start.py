@@ -37,7 +37,6 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 from scipy.linalg import solve_triangular
 
 from promplan.solvers.linalg import cholesky
@@ -56,20 +55,17 @@ Residual = Callable[[FloatArray], tuple[FloatArray, FloatArray]]
 
 
 class _Frame:
-    """Position and position Jacobian of one frame (one Pinocchio data, reused)."""
+    """``q -> (p(q) - p*, dp/dq (3, n))`` for one task point."""
 
     def __init__(self, robot: Any, frame: str | None, target: FloatArray) -> None:
-        self.model = robot.model
-        self.data = self.model.createData()
-        self.fid = robot.frame_id(robot.end_effector if frame is None else frame)
+        from promplan.geometry.kinematics import FramePosition
+
+        self.position = FramePosition(robot, frame)
         self.target = target
 
     def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """``(p(q) - p*, dp/dq (3, n))``."""
-        J = pin.computeFrameJacobian(self.model, self.data, q, self.fid,
-                                     pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
-        pin.updateFramePlacement(self.model, self.data, self.fid)
-        return np.asarray(self.data.oMf[self.fid].translation) - self.target, np.asarray(J)
+        p, J = self.position(q)
+        return p - self.target, J
 
 
 def _bounded_least_squares(fun: Residual, q: FloatArray, lower: FloatArray,

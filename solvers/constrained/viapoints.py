@@ -112,6 +112,7 @@ class TaskViaPointConstraint:
         self._phase = np.repeat(phases, 3)
         self._target = np.concatenate([p.position for p in self.points])
         self._item = np.tile(np.arange(3), len(self.points))
+        self._reach: list[Any] | None = None
 
     @property
     def design(self) -> FloatArray:
@@ -171,9 +172,11 @@ class TaskViaPointConstraint:
         [m]): one conflict each, ``item`` the point's index, ``weight`` the excess [m]."""
         from promplan.geometry.kinematics import compute_reach
 
+        if self._reach is None:  # (asked by the conditioning and by the SQP)
+            self._reach = [compute_reach(self.robot, pt.frame) for pt in self.points]
         out = []
-        for i, pt in enumerate(self.points):
-            excess = compute_reach(self.robot, pt.frame).excess(pt.position)
+        for i, (pt, reach) in enumerate(zip(self.points, self._reach, strict=True)):
+            excess = reach.excess(pt.position)
             if excess > tolerance:
                 out.append(Conflict(self.name, "equal", i, (pt.phase,), excess))
         return tuple(out)
