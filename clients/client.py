@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import os
 import random
 import threading
 import time
 import uuid
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
@@ -71,6 +72,10 @@ if TYPE_CHECKING:
     from promplan.service.operations.validation import ValidateReply
 
 
+#: Default busy-poll time [s] of a lone request's reply (see :class:`Client`).
+DEFAULT_POLL = 0.001
+
+
 class ClientError(PromplanError):
     """A transport-level failure of a request (no service error code)."""
 
@@ -86,6 +91,25 @@ class Timeout(ClientError):
     """The request's time budget ran out before a reply arrived."""
 
     retryable = False
+
+
+def _replies(handler: Any, poll: float) -> Iterator[zenoh.Reply]:
+    """The replies of a ``get``: busy-polled for up to ``poll`` [s] (each empty poll
+    yields the CPU and the GIL), then received blocking until the query is finalised."""
+    if poll > 0:
+        end = time.perf_counter() + poll
+        while True:
+            try:
+                reply = handler.try_recv()
+            except zenoh.ZError:  # empty and closed: the query is finalised
+                return
+            if reply is not None:
+                yield reply
+            elif time.perf_counter() < end:
+                os.sched_yield()
+            else:
+                break
+    yield from handler
 
 
 class Client:
@@ -110,6 +134,11 @@ class Client:
         Extra attempts of an idempotent request after a retryable failure.
     discovery_timeout : float
         How long the first request waits for a server's liveliness token [s].
+    poll : float
+        How long [s] a request that is this client's only one in flight busy-polls for
+        its reply (yielding the CPU to any other runnable thread) before it blocks; 0
+        always blocks. A blocked thread's wake-up costs 0.1-0.25 ms a round trip on a
+        VM whose idle vCPUs halt; polling costs at most this much CPU time a request.
 
     Every operation has a method (``client.condition_promp(promp=..., observations=...)``)
     taking the request model positionally or its fields as keywords, plus ``timeout=``
@@ -120,7 +149,8 @@ class Client:
     def __init__(self, config: zenoh.Config | str | Path | None = None, *,
                  session: zenoh.Session | None = None, connect: list[str] | None = None,
                  mode: str | None = None, timeout: float = 30.0, encoding: Format = "json",
-                 retries: int = 3, discovery_timeout: float = 2.0) -> None:
+                 retries: int = 3, discovery_timeout: float = 2.0,
+                 poll: float = DEFAULT_POLL) -> None:
         from promplan.service.config import client_config
 
         if encoding not in ("json", "binary"):
@@ -140,6 +170,10 @@ class Client:
         self.format: Format = encoding
         self.retries = int(retries)
         self.discovery_timeout = float(discovery_timeout)
+        if not poll >= 0:
+            raise ClientError(f"poll must be a duration >= 0 [s], got {poll!r}")
+        self.poll = float(poll)
+        self._in_flight = 0
         self._lock = threading.Condition()
         self._servers: set[str] = set()
         self._outstanding: dict[str, int] = {}
@@ -204,10 +238,23 @@ class Client:
 
     def _once(self, operation: str, payload: bytes, server: str | None,
               timeout: float) -> dict[str, Any]:
-        replies = self.session.get(
-            self._key(operation, server), payload=payload, encoding=_ENCODINGS[self.format],
-            attachment=f"{timeout * 1e3:.3f}".encode(),  # the server's hang guard
-            timeout=timeout)
+        with self._lock:
+            self._in_flight += 1
+            lone = self._in_flight == 1
+        try:
+            replies = self.session.get(
+                self._key(operation, server), payload=payload,
+                encoding=_ENCODINGS[self.format],
+                attachment=f"{timeout * 1e3:.3f}".encode(),  # the server's hang guard
+                timeout=timeout)
+            return self._read_replies(operation, server, timeout, _replies(
+                replies, self.poll if lone else 0.0))
+        finally:
+            with self._lock:
+                self._in_flight -= 1
+
+    def _read_replies(self, operation: str, server: str | None, timeout: float,
+                      replies: Iterator[zenoh.Reply]) -> dict[str, Any]:
         for reply in replies:
             if reply.ok is not None:
                 doc = decode(reply.ok.payload.to_bytes(), self.format)

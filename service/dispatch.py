@@ -191,7 +191,8 @@ def _decode_envelope(payload: bytes, fmt: Format, limits: Limits) -> tuple[Reque
         raise InvalidRequest(f"request must be an object, got {type(doc).__name__}",
                              field="payload")
     rid = _echoable_id(doc.get("id"))
-    if fmt == "binary" or _ARRAY_BOOLEAN.search(payload):
+    if fmt == "binary" or ((b"true" in payload or b"false" in payload)
+                           and _ARRAY_BOOLEAN.search(payload)):
         where = _boolean_in_array(doc, ())
         if where is not None:
             raise InvalidRequest("expected a number, got a boolean inside an array",
