@@ -60,7 +60,12 @@ from promplan.service.dispatch import (
     service_error_from,
 )
 from promplan.service.election import Election
-from promplan.service.errors import InvalidRequest, Overloaded
+from promplan.service.errors import (
+    InvalidRequest,
+    Overloaded,
+    ServiceError,
+    UnsupportedVersion,
+)
 from promplan.service.lifecycle import close_before_exit
 from promplan.service.operations import Limits, registry
 from promplan.service.workers import Job, WorkerPool, default_workers
@@ -76,6 +81,10 @@ __all__ = [
 
 #: Prefix of every public key.
 KEY_PREFIX = "promplan/v1"
+#: First chunk of every promplan key (the elected server answers strays under it).
+ROOT_KEY = KEY_PREFIX.split("/", 1)[0]
+#: The public keys, as a key expression.
+_PUBLIC = zenoh.KeyExpr(f"{KEY_PREFIX}/*")
 #: Liveliness key expression of the servers (one token ``promplan/v1/servers/<id>`` each).
 SERVERS_KEY = f"{KEY_PREFIX}/servers"
 #: Dispatch threads (they serve inline operations and hand the rest to the workers).
@@ -121,6 +130,37 @@ def _respond(query: Any, reply: Reply) -> None:
             query.reply_err(reply.payload, encoding=zenc)
     finally:
         query.drop()
+
+
+class _Queryables:
+    """Queryables declared and undeclared together."""
+
+    def __init__(self, queryables: list[Any]) -> None:
+        self.queryables = queryables
+
+    def undeclare(self) -> None:
+        errors = []
+        for queryable in self.queryables:
+            try:
+                queryable.undeclare()
+            except Exception as exc:
+                errors.append(exc)
+        if errors:
+            raise errors[0]
+
+
+def stray_key_error(key: str, operations: list[str]) -> ServiceError:
+    """The error of a query on a key under ``promplan/`` that is no public key: another
+    key version (``unsupported_version``) or not one operation (``invalid_request``)."""
+    chunks = key.split("/")
+    valid = f"keys are {KEY_PREFIX}/<operation>, operations: " + ", ".join(operations)
+    version = chunks[1] if len(chunks) > 1 else KEY_PREFIX.split("/")[1]
+    if version != KEY_PREFIX.split("/")[1] and "*" not in version and "$" not in version:
+        return UnsupportedVersion(f"key version {version!r} of {key!r} is not "
+                                  f"served; supported: {KEY_PREFIX.split('/')[1]}; {valid}",
+                                  field="key")
+    return InvalidRequest(f"the key must name one operation, got {key!r}; {valid}",
+                          field="operation")
 
 
 def private_prefix(server_id: str) -> str:
@@ -176,10 +216,28 @@ class Server:
         self._declared.append(session.declare_queryable(
             f"{private_prefix(self.server_id)}/*", self._on_query, complete=True))
         self.token = session.liveliness().declare_token(f"{SERVERS_KEY}/{self.server_id}")
-        self.election = Election(session, self.server_id, SERVERS_KEY, lambda: (
-            session.declare_queryable(f"{KEY_PREFIX}/*", self._on_query, complete=True)),
-            self.log)
+        self.election = Election(session, self.server_id, SERVERS_KEY,
+                                 self._declare_public, self.log)
         close_before_exit(self)  # the callback thread would block the interpreter's exit
+
+    def _declare_public(self) -> _Queryables:
+        """The elected server's queryables: the public keys, and every other key under
+        ``promplan/`` (another version, several chunks), answered with an error."""
+        return _Queryables([
+            self.session.declare_queryable(f"{KEY_PREFIX}/*", self._on_query, complete=True),
+            self.session.declare_queryable(f"{ROOT_KEY}/**", self._on_stray_query)])
+
+    def _on_stray_query(self, query: Any) -> None:
+        """Zenoh's callback for a key under ``promplan/`` that names no operation of this
+        version: an error reply (a key the public queryable also matches is its alone)."""
+        try:
+            if _PUBLIC.intersects(query.key_expr):
+                query.drop()  # (``promplan/**``, ``promplan/*/info``: the public ones answer)
+                return
+            self._refuse(query, stray_key_error(str(query.key_expr), sorted(self.operations)))
+        except Exception as exc:  # never raise into Zenoh
+            self.log(f"answering a query on {query.key_expr} failed: {exc}")
+            query.drop()
 
     @property
     def worker_pids(self) -> list[int]:

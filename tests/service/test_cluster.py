@@ -73,6 +73,14 @@ def test_two_peer_servers_one_raw_reply_each_query() -> None:
         assert len(every) == 1
         assert json.loads(every[0].ok.payload.to_bytes())["server"] == min(
             s.server_id for s in servers)
+        # so do keys of another version (an error reply) and wildcards under promplan/
+        for key in ("promplan/v2/info", "promplan/v1/info/x", "promplan/**"):
+            [stray] = list(session.get(key, target=zenoh.QueryTarget.ALL,
+                                       consolidation=zenoh.ConsolidationMode.NONE,
+                                       timeout=5))
+            assert stray.err is not None
+            assert json.loads(stray.err.payload.to_bytes())["server"] == min(
+                s.server_id for s in servers)
     finally:
         session.close()
         for s in servers:
@@ -219,10 +227,11 @@ def test_workers_exit_when_their_server_is_killed() -> None:
     server.stop()
 
 
-def _replies_per_query(session: zenoh.Session, n: int = 5) -> set[int]:
-    """Reply counts of ``n`` raw queries asking every queryable, unconsolidated (one
-    reply per server that executed the query)."""
-    return {len(list(session.get("promplan/v1/info", target=zenoh.QueryTarget.ALL,
+def _replies_per_query(session: zenoh.Session, n: int = 5,
+                       key: str = "promplan/v1/info") -> set[int]:
+    """Reply counts of ``n`` raw queries on ``key`` asking every queryable,
+    unconsolidated (one reply per server that executed the query)."""
+    return {len(list(session.get(key, target=zenoh.QueryTarget.ALL,
                                  consolidation=zenoh.ConsolidationMode.NONE, timeout=5)))
             for _ in range(n)}
 
@@ -243,6 +252,8 @@ def test_two_linked_routers_one_execution_per_raw_query() -> None:
             "promplan/v1/servers/*", timeout=2))) == 2)
         assert zh.wait_for(lambda: _replies_per_query(session, 1) == {1})
         assert _replies_per_query(session) == {1}
+        # a key of another version: one error reply, from the elected server
+        assert _replies_per_query(session, key="promplan/v2/info") == {1}
     finally:
         session.close()
         for proc in [*servers, *routers]:

@@ -138,6 +138,12 @@ def test_a_request_model_is_sent_as_it_is(server: tuple[zh.Proc, str], encoding:
     ("promplan/v1/no_such_operation", b'{"schema": 1}', "invalid_request"),
     ("promplan/v1/info", b'{"schema": 99}', "unsupported_version"),
     ("promplan/v1/condition_gaussian", b'{"schema": 1, "params": {}}', "invalid_request"),
+    # keys that are no public key: another key version, several chunks, no operation
+    ("promplan/v2/info", b'{"schema": 1}', "unsupported_version"),
+    ("promplan/v0/condition_promp", None, "unsupported_version"),
+    ("promplan/v1/info/extra", b'{"schema": 1}', "invalid_request"),
+    ("promplan/v1", None, "invalid_request"),
+    ("promplan", None, "invalid_request"),
 ])
 def test_bad_input_is_an_error_reply_and_the_server_keeps_serving(
         raw: zenoh.Session, key: str, payload: bytes, code: str) -> None:
@@ -145,6 +151,27 @@ def test_bad_input_is_an_error_reply_and_the_server_keeps_serving(
     assert not ok and doc["error"]["code"] == code
     [(ok, _)] = _raw_get(raw, "promplan/v1/info")
     assert ok
+
+
+def test_a_stray_key_error_names_the_supported_version_and_operations(
+        raw: zenoh.Session) -> None:
+    [(ok, doc)] = _raw_get(raw, "promplan/v2/info")
+    assert not ok
+    assert doc["error"]["field"] == "key"
+    assert "'v2'" in doc["error"]["message"] and "supported: v1" in doc["error"]["message"]
+    assert all(op in doc["error"]["message"] for op in registry())
+
+
+@pytest.mark.parametrize("key", ["promplan/**", "promplan/*/info", "promplan/v1/*"])
+def test_a_wildcard_get_under_promplan_gets_exactly_one_reply(
+        raw: zenoh.Session, key: str) -> None:
+    # the public queryable answers it (the key must name one operation); the stray
+    # keys' queryable, which matches it too, stays silent
+    for target in (zenoh.QueryTarget.BEST_MATCHING, zenoh.QueryTarget.ALL):
+        replies = _raw_get(raw, key, consolidation=zenoh.ConsolidationMode.NONE,
+                           target=target)
+        assert len(replies) == 1, (key, target, replies)
+        assert not replies[0][0] and replies[0][1]["error"]["code"] == "invalid_request"
 
 
 def test_client_raises_the_service_codes(client: Client) -> None:
