@@ -40,6 +40,7 @@ import numpy as np
 from promplan.errors import InvalidInputError
 from promplan.solvers.dmp import DMP, DMPRollout
 from promplan.solvers.linalg import cholesky
+from promplan.solvers.reduction.em import linalg_errors
 from promplan.solvers.reduction.errors import LatentSizeError
 from promplan.validation import FloatArray, as_array, check_int, check_range, freeze
 
@@ -200,7 +201,8 @@ def fit_dmp_pca(dmp: DMP, t: Any, y: Any, n_latent: int, *, center: bool = False
     w_steps = per_step_weights(a[keep], forcing[keep])
     offset = w_steps.mean(axis=1) if center else None
     centred = w_steps if offset is None else w_steps - offset[:, None]
-    u, s, _ = np.linalg.svd(centred, full_matrices=False)
+    with linalg_errors("fit_dmp_pca"):
+        u, s, _ = np.linalg.svd(centred, full_matrices=False)
     rank = int(np.sum(s > tol * s[0])) if s.size and s[0] > 0 else 0
     if m > rank:
         raise LatentSizeError("n_latent", m, rank,

@@ -18,13 +18,14 @@ relative to each DoF's mean square
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from promplan.deadline import Deadline, check_deadline
-from promplan.errors import InvalidInputError
+from promplan.errors import InvalidInputError, SolverError
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.reduction.demos import DemoStats, compute_demo_stats, data_scales
 from promplan.solvers.reduction.errors import LatentSizeError
@@ -43,6 +44,7 @@ __all__ = [
     "EMOptions",
     "EMTrace",
     "check_latent_size",
+    "linalg_errors",
     "make_basis",
     "prepare_stats",
     "run_em",
@@ -56,6 +58,10 @@ class EMOptions(NamedTuple):
 
     ``tol`` is in nats per weighted observed value (module docstring); ``cov_floor``
     and ``noise_floor`` are relative (:mod:`promplan.solvers.reduction.mstep`).
+    ``noise_floor`` must be > 0 (as in :func:`~promplan.solvers.promp.fit_promp`): it is
+    what keeps Sigma_y, and hence the E-step's information matrices, positive definite
+    on data the model can fit exactly (with 0, Sigma_y collapsed to round-off, the
+    likelihood trace fell by 1e13 and the E-step's factorisation failed).
     """
 
     max_iter: int = 500
@@ -69,7 +75,7 @@ class EMOptions(NamedTuple):
             check_int("max_iter", self.max_iter, low=0),
             check_range("tol", self.tol, low=0.0),
             check_range("cov_floor", self.cov_floor, low=0.0, high=1.0),
-            check_range("noise_floor", self.noise_floor, low=0.0),
+            check_range("noise_floor", self.noise_floor, low=0.0, low_open=True),
         )
 
 
@@ -82,6 +88,19 @@ class EMTrace(NamedTuple):
     n_iter: int
     converged: bool
     latents: FloatArray
+
+
+@contextlib.contextmanager
+def linalg_errors(stage: str) -> Iterator[None]:
+    """Re-raise a numpy/scipy ``LinAlgError`` of ``stage`` as a
+    :class:`~promplan.errors.SolverError` (``from`` the original): no raw linear-algebra
+    exception leaves the reduction package."""
+    try:
+        yield
+    except np.linalg.LinAlgError as exc:
+        raise SolverError(f"{stage}: linear algebra failed ({exc}); the data are "
+                          "numerically degenerate for the model: raise noise_floor or "
+                          "cov_floor") from exc
 
 
 def make_basis(basis: GaussianBasis | int) -> GaussianBasis:

@@ -29,7 +29,13 @@ from promplan.deadline import Deadline
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.promp import ProMP
 from promplan.solvers.reduction.demos import DemoStats, data_scales, ridge_weights
-from promplan.solvers.reduction.em import EMOptions, check_latent_size, prepare_stats, run_em
+from promplan.solvers.reduction.em import (
+    EMOptions,
+    check_latent_size,
+    linalg_errors,
+    prepare_stats,
+    run_em,
+)
 from promplan.solvers.reduction.estep import LatentModel
 from promplan.solvers.reduction.mstep import (
     COV_FLOOR,
@@ -110,9 +116,11 @@ def fit_joint_space_promp(
     Raises
     ------
     InvalidInputError
-        Bad demos, weights or options.
+        Bad demos, weights or options (e.g. ``noise_floor <= 0``).
     LatentSizeError
         ``n_latent`` outside [1, d].
+    SolverError
+        A factorisation failed (never a raw ``LinAlgError``).
     DeadlineReached
         ``deadline`` passed before an iteration (stage ``"EM iteration k"``).
     """
@@ -122,13 +130,14 @@ def fit_joint_space_promp(
     r = check_latent_size(n_latent, d, "at most d, the number of DoFs")
     ridge = check_range("ridge", ridge, low=0.0)
     omega0 = None if omega_init is None else as_array("omega_init", omega_init, (d, r), copy=True)
-    model = initial_joint_model(stats, r, ridge=ridge, omega=omega0,
-                                noise_floor=options.noise_floor)
+    with linalg_errors("fit_joint_space_promp"):
+        model = initial_joint_model(stats, r, ridge=ridge, omega=omega0,
+                                    noise_floor=options.noise_floor)
 
-    def omega_step(s: DemoStats, mom: PosteriorMoments) -> FloatArray:
-        return projection_from_joint(update_omega_joint(s, mom, r), nf)
+        def omega_step(s: DemoStats, mom: PosteriorMoments) -> FloatArray:
+            return projection_from_joint(update_omega_joint(s, mom, r), nf)
 
-    result = run_em(stats, model, omega_step, options, deadline)
+        result = run_em(stats, model, omega_step, options, deadline)
     fitted = result.model
     joint = np.array(fitted.omega[::nf, ::nf])  # kron(Omega, I)[a N_f, b N_f] = Omega[a, b]
     freeze(joint)

@@ -23,6 +23,7 @@ import numpy as np
 from promplan.errors import InvalidInputError
 from promplan.solvers.promp import ProMP
 from promplan.solvers.reduction.demos import compute_demo_stats, validate_weights
+from promplan.solvers.reduction.em import linalg_errors
 from promplan.solvers.reduction.estep import LatentModel, e_step
 from promplan.solvers.reduction.joint_space_em import fit_joint_space_promp
 from promplan.solvers.reduction.results import ReducedFit
@@ -106,7 +107,8 @@ def compute_log_likelihood(promp: ProMP, demos: Sequence[Any], *,
                                 f"{stats.n_dofs} DoFs")
     omega = np.eye(promp.n_weights) if promp.projection is None else promp.projection
     model = LatentModel(omega, promp.mean, promp.cov, promp.noise_cov, promp.offset)
-    return e_step(stats, model).loglik
+    with linalg_errors("compute_log_likelihood"):
+        return e_step(stats, model).loglik
 
 
 def count_free_parameters(kind: str, n_latent: int, n_dofs: int, n_basis: int) -> int:

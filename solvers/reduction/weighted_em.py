@@ -34,7 +34,13 @@ from promplan.solvers.linalg import floor_covariance
 from promplan.solvers.promp import ProMP
 from promplan.solvers.promp.floors import floor_cov_scaled
 from promplan.solvers.reduction.demos import DemoStats, data_scales, ridge_weights
-from promplan.solvers.reduction.em import EMOptions, check_latent_size, prepare_stats, run_em
+from promplan.solvers.reduction.em import (
+    EMOptions,
+    check_latent_size,
+    linalg_errors,
+    prepare_stats,
+    run_em,
+)
 from promplan.solvers.reduction.estep import LatentModel, weighted_scatter
 from promplan.solvers.reduction.mstep import (
     COV_FLOOR,
@@ -195,7 +201,7 @@ def fit_reduced_promp(
     cov_floor, noise_floor : float
         Eigenvalue floors: ``cov_floor`` of Sigma_v and Sigma_y relative to their mean
         eigenvalue (and of Sigma_v relative to the data's mean square per DoF),
-        ``noise_floor`` of Sigma_y relative to the data's mean square per DoF
+        ``noise_floor`` (> 0) of Sigma_y relative to the data's mean square per DoF
         (see :mod:`promplan.solvers.reduction.mstep`).
     deadline : Deadline, optional
         Wall-clock budget (:class:`promplan.deadline.Deadline`, absolute ``time.time()``
@@ -209,9 +215,13 @@ def fit_reduced_promp(
     Raises
     ------
     InvalidInputError
-        Bad demos (shape, NaN), weights (negative, all zero) or options.
+        Bad demos (shape, NaN), weights (negative, all zero) or options (e.g.
+        ``noise_floor <= 0``).
     LatentSizeError
         ``n_latent`` outside [1, d N_f].
+    SolverError
+        A factorisation failed (numerically degenerate data; never a raw
+        ``LinAlgError``).
     DeadlineReached
         ``deadline`` passed before an iteration (stage ``"EM iteration k"``).
     """
@@ -225,14 +235,18 @@ def fit_reduced_promp(
     else:
         omega0 = (None if omega_init is None
                   else as_array("omega_init", omega_init, (n_w, m), copy=True))
-        model = initial_model(stats, m, ridge=ridge, omega=omega0, noise_floor=options.noise_floor)
-    gram_pinv = np.linalg.pinv(stats.grams[0], hermitian=True) if len(stats.groups) == 1 else None
+    with linalg_errors("fit_reduced_promp"):
+        if init is None:
+            model = initial_model(stats, m, ridge=ridge, omega=omega0,
+                                  noise_floor=options.noise_floor)
+        gram_pinv = (np.linalg.pinv(stats.grams[0], hermitian=True)
+                     if len(stats.groups) == 1 else None)
 
-    def omega_step(s: DemoStats, mom: PosteriorMoments) -> FloatArray:
-        return update_omega_parameter(s, mom, gram_pinv)
+        def omega_step(s: DemoStats, mom: PosteriorMoments) -> FloatArray:
+            return update_omega_parameter(s, mom, gram_pinv)
 
-    result = run_em(stats, model, omega_step if update_omega else None, options,
-                    deadline)
+        result = run_em(stats, model, omega_step if update_omega else None, options,
+                        deadline)
     fitted = result.model
     omega = np.array(fitted.omega)
     promp = ProMP(b, stats.n_dofs, fitted.mean, fitted.cov, fitted.noise_cov,

@@ -488,3 +488,38 @@ def test_covariances_stay_positive_definite_on_degenerate_data() -> None:
         np.linalg.cholesky(fit.promp.cov)
         ll = fit.log_likelihood
         assert np.all(np.diff(ll) >= -1e-9 * np.abs(ll[1:]))
+
+
+def exact_span_demos() -> tuple[GaussianBasis, list[np.ndarray]]:
+    """Noise-free demos exactly in the span of a 5-function basis (QA C t29)."""
+    rng = np.random.default_rng(0)
+    basis = GaussianBasis(5)
+    g = basis(np.linspace(0, 1, 25))
+    return basis, [g @ rng.standard_normal((5, 2)) for _ in range(6)]
+
+
+@pytest.mark.parametrize("kind, m", [("parameter", 3), ("parameter", 8), ("joint", 2)])
+def test_zero_noise_floor_is_refused_at_the_boundary(kind: str, m: int) -> None:
+    """noise_floor = 0 let Sigma_y collapse on exact-span data: a raw LinAlgError from the
+    E-step (M = 8) or a trace falling by 2.7e13 reported as converged (joint, r = 2)."""
+    basis, demos = exact_span_demos()
+    fit = fit_reduced_promp if kind == "parameter" else fit_joint_space_promp
+    for floor in (0.0, -1e-8):
+        with pytest.raises(InvalidInputError, match="noise_floor") as info:
+            fit(demos, m, basis=basis, noise_floor=floor, cov_floor=0.0, max_iter=300)
+        assert info.value.argument == "noise_floor"
+    with pytest.raises(InvalidInputError, match="noise_floor"):
+        EMOptions(noise_floor=0.0).checked()
+    ok = fit(demos, m, basis=basis, cov_floor=0.0, max_iter=300)   # the default floor
+    ll = ok.log_likelihood
+    assert np.all(np.diff(ll) >= -1e-9 * np.abs(ll[1:]))
+
+
+def test_no_raw_linalg_error_leaves_the_fits() -> None:
+    """A positive but absurd floor (1e-300) still breaks the E-step's factorisation on
+    exact-span data: it surfaces as a promplan SolverError, not numpy's LinAlgError."""
+    basis, demos = exact_span_demos()
+    with pytest.raises(PromplanError, match="noise_floor") as info:
+        fit_reduced_promp(demos, 8, basis=basis, noise_floor=1e-300, max_iter=300)
+    assert not isinstance(info.value, np.linalg.LinAlgError)
+    assert isinstance(info.value.__cause__, np.linalg.LinAlgError)
