@@ -44,6 +44,7 @@ __all__ = [
     "EMOptions",
     "EMTrace",
     "check_latent_size",
+    "latent_size_limit",
     "linalg_errors",
     "make_basis",
     "prepare_stats",
@@ -116,6 +117,14 @@ def prepare_stats(demos: Any, basis: GaussianBasis | int, weights: Any, phases: 
     b = make_basis(basis)
     stats = compute_demo_stats(demos, b, weights=weights, phases=phases)
     return b, stats, options.checked()
+
+
+def latent_size_limit(kind: str, n_dofs: int, n_basis: int) -> tuple[int, str]:
+    """The largest latent size of a fit of ``kind`` and why: d N_f weights (parameter
+    space) or d DoFs (joint space)."""
+    if kind == "parameter":
+        return n_dofs * n_basis, "at most d N_f, the number of weights"
+    return n_dofs, "at most d, the number of DoFs"
 
 
 def check_latent_size(n_latent: int, limit: int, reason: str) -> int:

@@ -32,6 +32,7 @@ from promplan.solvers.reduction.demos import DemoStats, data_scales, ridge_weigh
 from promplan.solvers.reduction.em import (
     EMOptions,
     check_latent_size,
+    latent_size_limit,
     linalg_errors,
     prepare_stats,
     run_em,
@@ -127,7 +128,7 @@ def fit_joint_space_promp(
     b, stats, options = prepare_stats(demos, basis, weights, phases,
                                       EMOptions(max_iter, tol, cov_floor, noise_floor))
     d, nf = stats.n_dofs, stats.n_basis
-    r = check_latent_size(n_latent, d, "at most d, the number of DoFs")
+    r = check_latent_size(n_latent, *latent_size_limit("joint", d, nf))
     ridge = check_range("ridge", ridge, low=0.0)
     omega0 = None if omega_init is None else as_array("omega_init", omega_init, (d, r), copy=True)
     with linalg_errors("fit_joint_space_promp"):

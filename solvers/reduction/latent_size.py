@@ -22,8 +22,9 @@ import numpy as np
 
 from promplan.errors import InvalidInputError
 from promplan.solvers.promp import ProMP
-from promplan.solvers.reduction.demos import compute_demo_stats, validate_weights
-from promplan.solvers.reduction.em import linalg_errors
+from promplan.solvers.reduction.demos import compute_demo_stats
+from promplan.solvers.reduction.em import latent_size_limit, linalg_errors, make_basis
+from promplan.solvers.reduction.errors import LatentSizeError
 from promplan.solvers.reduction.estep import LatentModel, e_step
 from promplan.solvers.reduction.joint_space_em import fit_joint_space_promp
 from promplan.solvers.reduction.results import ReducedFit
@@ -168,7 +169,9 @@ def select_latent_size_em(
     ----------
     demos : sequence of (n_j, d) arrays
     sizes : sequence of int
-        Candidate latent sizes.
+        Candidate latent sizes, all checked before the first fit (an out-of-range
+        ``sizes[i]`` raises :class:`LatentSizeError` naming ``sizes[i]`` with the valid
+        range [1, d N_f], or [1, d] for ``kind="joint"``).
     criterion : {"bic", "heldout"}
         Minimise BIC, or maximise the weighted mean held-out log-likelihood per demo
         (each demo held out once, folds from a permutation drawn with ``seed``).
@@ -192,8 +195,13 @@ def select_latent_size_em(
     if len(sizes) == 0:
         raise InvalidInputError("sizes", "a non-empty sequence of latent sizes", "empty")
     cand = [check_int(f"sizes[{i}]", s, low=1) for i, s in enumerate(sizes)]
-    n_d = len(demos)
-    w = validate_weights(weights, n_d)
+    stats = compute_demo_stats(demos, make_basis(fit_kwargs.get("basis", 20)),
+                               weights=weights, phases=phases)
+    n_d, w = stats.n_demos, stats.weights
+    limit, reason = latent_size_limit(kind, stats.n_dofs, stats.n_basis)
+    for i, m in enumerate(cand):   # every candidate before any fit
+        if m > limit:
+            raise LatentSizeError(f"sizes[{i}]", m, limit, reason)
     n_pos = int(np.count_nonzero(w))
     phase_list = None if phases is None else list(phases)
     folds: list[np.ndarray] = []

@@ -37,6 +37,7 @@ from promplan.solvers.reduction.demos import DemoStats, data_scales, ridge_weigh
 from promplan.solvers.reduction.em import (
     EMOptions,
     check_latent_size,
+    latent_size_limit,
     linalg_errors,
     prepare_stats,
     run_em,
@@ -228,7 +229,8 @@ def fit_reduced_promp(
     b, stats, options = prepare_stats(demos, basis, weights, phases,
                                       EMOptions(max_iter, tol, cov_floor, noise_floor))
     n_w = stats.n_dofs * stats.n_basis
-    m = check_latent_size(n_latent, n_w, "at most d N_f, the number of weights")
+    m = check_latent_size(n_latent, *latent_size_limit("parameter", stats.n_dofs,
+                                                        stats.n_basis))
     ridge = check_range("ridge", ridge, low=0.0)
     if init is not None:
         model = model_from_promp(init, stats, m, omega_init)

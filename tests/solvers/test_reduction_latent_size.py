@@ -79,3 +79,22 @@ def test_joint_kind_and_bad_arguments(planted) -> None:
         select_latent_size_em(demos, [], basis=basis)
     with pytest.raises(InvalidInputError, match="n_folds"):
         select_latent_size_em(demos, [1], criterion="heldout", n_folds=1, basis=basis)
+
+
+@pytest.mark.parametrize("kind, sizes, limit", [("parameter", [2, 50], 10), ("joint", [1, 3], 2)])
+def test_every_candidate_size_is_checked_before_any_fit(kind: str, sizes: list[int],
+                                                        limit: int) -> None:
+    """QA C t30: the error named n_latent (not an argument here), after fitting the
+    earlier sizes; a deadline that has already passed shows that no fit runs first."""
+    from promplan.deadline import Deadline
+    from promplan.solvers.reduction import LatentSizeError
+
+    rng = np.random.default_rng(1)
+    demos = [np.sin(np.linspace(0, 3, 20))[:, None] * (1 + 0.1 * rng.standard_normal(2))
+             for _ in range(5)]
+    with pytest.raises(LatentSizeError, match=r"sizes\[1\]") as info:
+        select_latent_size_em(demos, sizes, kind=kind, basis=5, max_iter=5,
+                              deadline=Deadline.after(-1.0))
+    assert info.value.argument == "sizes[1]"
+    assert (info.value.requested, info.value.limit) == (sizes[1], limit)
+    assert f"[1, {limit}]" in str(info.value)
