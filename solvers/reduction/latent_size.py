@@ -195,8 +195,11 @@ def select_latent_size_em(
     if len(sizes) == 0:
         raise InvalidInputError("sizes", "a non-empty sequence of latent sizes", "empty")
     cand = [check_int(f"sizes[{i}]", s, low=1) for i, s in enumerate(sizes)]
-    stats = compute_demo_stats(demos, make_basis(fit_kwargs.get("basis", 20)),
-                               weights=weights, phases=phases)
+    init = fit_kwargs.get("init")
+    basis = fit_kwargs.get("basis")
+    if basis is None:
+        basis = init.basis if isinstance(init, ProMP) else 20
+    stats = compute_demo_stats(demos, make_basis(basis), weights=weights, phases=phases)
     n_d, w = stats.n_demos, stats.weights
     limit, reason = latent_size_limit(kind, stats.n_dofs, stats.n_basis)
     for i, m in enumerate(cand):   # every candidate before any fit

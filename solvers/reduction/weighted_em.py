@@ -132,15 +132,15 @@ def initial_model(stats: DemoStats, n_latent: int, *, ridge: float = 1e-6,
 
 
 def model_from_promp(init: Any, stats: DemoStats, n_latent: int, omega_init: Any) -> LatentModel:
-    """The EM parameters of a warm-start ProMP, checked against the data and M_f."""
+    """The EM parameters of a warm-start ProMP, checked against the data and M_f (the
+    statistics must be those of ``init.basis``: :func:`setup_from_init`)."""
     if not isinstance(init, ProMP):
         raise InvalidInputError("init", "a promplan.solvers.promp.ProMP", type(init).__name__)
     if omega_init is not None:
         raise InvalidInputError("omega_init", "None when init is given", "both given")
-    if init.n_dofs != stats.n_dofs or init.basis.n_basis != stats.n_basis:
-        raise InvalidInputError("init", f"a ProMP with {stats.n_dofs} DoFs and "
-                                f"{stats.n_basis} basis functions",
-                                f"{init.n_dofs} DoFs, {init.basis.n_basis} basis functions")
+    if init.n_dofs != stats.n_dofs:
+        raise InvalidInputError("init", f"a ProMP with {stats.n_dofs} DoFs (the demos')",
+                                f"{init.n_dofs} DoFs")
     if init.n_params != n_latent or init.offset is not None:
         raise InvalidInputError("init", f"n_params = n_latent = {n_latent} and no offset",
                                 f"n_params {init.n_params}, offset "
@@ -150,14 +150,59 @@ def model_from_promp(init: Any, stats: DemoStats, n_latent: int, omega_init: Any
                        np.array(init.noise_cov))
 
 
+def describe_basis(basis: GaussianBasis) -> str:
+    """A short description of a basis: its size, centre range and width(s)."""
+    c, h = basis.center_values, basis.widths
+    width = f"{h[0]:.6g}" if np.all(h == h[0]) else f"{h.min():.6g} to {h.max():.6g}"
+    return (f"GaussianBasis with {basis.n_basis} functions, centres {c.min():.6g} to "
+            f"{c.max():.6g}, width {width}")
+
+
+def same_basis(a: GaussianBasis, b: GaussianBasis) -> bool:
+    """Whether two bases are the same functions (same centres and widths)."""
+    return (a.n_basis == b.n_basis and np.array_equal(a.center_values, b.center_values)
+            and np.array_equal(a.widths, b.widths))
+
+
+def setup_from_init(init: Any, basis: GaussianBasis | int | None,
+                    duration: float | None) -> tuple[GaussianBasis | int, float]:
+    """The basis and duration of a fit: the warm start's own when ``init`` is given.
+
+    Without ``init``: ``basis`` (default 20 functions) and ``duration`` (default 1 s).
+    With ``init``: ``init.basis`` and ``init.duration``; an explicit ``basis`` must be
+    that basis or its number of functions, an explicit ``duration`` that duration
+    (else :class:`InvalidInputError` naming it and stating what ``init`` has): the
+    EM's parameters only mean the init's model on the init's basis functions.
+    """
+    if init is None:
+        return (20 if basis is None else basis), (1.0 if duration is None else duration)
+    if not isinstance(init, ProMP):
+        raise InvalidInputError("init", "a promplan.solvers.promp.ProMP", type(init).__name__)
+    own = init.basis
+    if isinstance(basis, GaussianBasis):
+        if not same_basis(basis, own):
+            raise InvalidInputError("basis", f"None or the basis of init ({describe_basis(own)})",
+                                    describe_basis(basis))
+    elif basis is not None and not (isinstance(basis, (int, np.integer))
+                                    and not isinstance(basis, bool) and basis == own.n_basis):
+        raise InvalidInputError("basis", f"None or the basis of init ({describe_basis(own)}; "
+                                f"or its size {own.n_basis})", repr(basis))
+    if duration is not None:
+        given = check_range("duration", duration, low=0.0, low_open=True)
+        if given != init.duration:
+            raise InvalidInputError("duration", f"None or the duration of init "
+                                    f"({init.duration:.6g} s)", f"{given:.6g} s")
+    return own, init.duration
+
+
 def fit_reduced_promp(
     demos: Sequence[Any],
     n_latent: int,
     *,
-    basis: GaussianBasis | int = 20,
+    basis: GaussianBasis | int | None = None,
     weights: Any = None,
     phases: Sequence[Any] | None = None,
-    duration: float = 1.0,
+    duration: float | None = None,
     max_iter: int = 500,
     tol: float = 1e-7,
     ridge: float = 1e-6,
@@ -177,13 +222,16 @@ def fit_reduced_promp(
         unless ``phases`` is given.
     n_latent : int
         M_f, 1 <= M_f <= d N_f.
-    basis : GaussianBasis or int
-        The basis (or its number of functions N_f).
+    basis : GaussianBasis or int, optional
+        The basis (or its number of functions N_f, default widths and no margin).
+        Default: 20 functions, or the basis of ``init`` (with ``init`` an explicit
+        basis must be that one, or its N_f).
     weights : (N_d,) array_like, optional
         Trajectory weights d_j >= 0, positive sum (default all 1). Only ratios matter.
     phases : sequence of (n_j,) arrays in [0, 1], optional
-    duration : float
-        Movement duration T [s] stored in the ProMP.
+    duration : float, optional
+        Movement duration T [s] stored in the ProMP. Default 1 s, or the duration of
+        ``init`` (with ``init`` an explicit duration must equal it).
     max_iter, tol : int, float
         At most ``max_iter`` M-steps; stop when ``|dL| <= tol * d sum_j d_j n_j``, a
         change of the log-likelihood per weighted observed value of at most ``tol``
@@ -195,8 +243,11 @@ def fit_reduced_promp(
         then initialised from the least-squares latents of the ridge weights.
     init : ProMP, optional
         Warm start from all the parameters of this ProMP (projection Omega, or I for a
-        full ProMP, mean, cov, noise_cov; its offset must be None), e.g. the current
-        policy of a policy-search loop. Exclusive with ``omega_init``.
+        full ProMP, mean, cov, noise_cov; its offset must be None) on its own basis and
+        duration, e.g. the current policy of a policy-search loop: the first entry of
+        ``log_likelihood`` is ``init``'s weighted log-likelihood of the data
+        (:func:`~promplan.solvers.reduction.latent_size.compute_log_likelihood`).
+        Exclusive with ``omega_init``.
     update_omega : bool
         False keeps Omega fixed (with ``omega_init = I`` this is the full-space ProMP EM).
     cov_floor, noise_floor : float
@@ -226,6 +277,7 @@ def fit_reduced_promp(
     DeadlineReached
         ``deadline`` passed before an iteration (stage ``"EM iteration k"``).
     """
+    basis, duration = setup_from_init(init, basis, duration)
     b, stats, options = prepare_stats(demos, basis, weights, phases,
                                       EMOptions(max_iter, tol, cov_floor, noise_floor))
     n_w = stats.n_dofs * stats.n_basis

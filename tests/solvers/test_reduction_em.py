@@ -523,3 +523,34 @@ def test_no_raw_linalg_error_leaves_the_fits() -> None:
         fit_reduced_promp(demos, 8, basis=basis, noise_floor=1e-300, max_iter=300)
     assert not isinstance(info.value, np.linalg.LinAlgError)
     assert isinstance(info.value.__cause__, np.linalg.LinAlgError)
+
+
+def test_warm_start_uses_the_init_basis_and_duration() -> None:
+    """QA C t08: init= on a margin/width basis and T = 2.5 s, refitted with basis=8 (an
+    int), started from L = -141632.99 instead of the init's own 1104.42 and returned
+    margin 0 and duration 1 s."""
+    rng = np.random.default_rng(2)
+    t = np.linspace(0, 1, 40)
+    demos = [np.stack([np.sin(2 * np.pi * t + 0.3 * rng.normal()) * (1 + 0.2 * rng.normal()),
+                       np.cos(np.pi * t) + 0.1 * rng.normal()], 1)
+             + 0.02 * rng.standard_normal((40, 2)) for _ in range(10)]
+    b = GaussianBasis(8, margin=0.2, width_factor=0.7)
+    p = fit_reduced_promp(demos, 3, basis=b, duration=2.5, max_iter=30).promp
+    weights = np.linspace(1.0, 2.0, 10)
+    own = float(weights @ compute_log_likelihood(p, demos))
+    for kw in ({}, {"basis": 8}, {"basis": b}, {"basis": p.basis, "duration": 2.5}):
+        warm = fit_reduced_promp(demos, 3, init=p, weights=weights, max_iter=1, tol=0.0, **kw)
+        assert warm.log_likelihood[0] == pytest.approx(own, rel=1e-12)
+        assert warm.log_likelihood[1] >= warm.log_likelihood[0]
+        assert same_functions(warm.promp.basis, b) and warm.promp.duration == 2.5
+    for kw, name, hint in (({"basis": GaussianBasis(8)}, "basis", "centres -0.2 to 1.2"),
+                           ({"basis": 7}, "basis", "its size 8"),
+                           ({"duration": 1.0}, "duration", "2.5 s")):
+        with pytest.raises(InvalidInputError, match=hint) as info:
+            fit_reduced_promp(demos, 3, init=p, **kw)
+        assert info.value.argument == name
+
+
+def same_functions(a: GaussianBasis, b: GaussianBasis) -> bool:
+    return (np.array_equal(a.center_values, b.center_values)
+            and np.array_equal(a.widths, b.widths))
