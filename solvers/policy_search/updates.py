@@ -48,6 +48,7 @@ __all__ = [
     "LinearGaussianPolicy",
     "fit_linear_gaussian_policy",
     "gaussian_entropy",
+    "joint_space_omega",
     "kl_bounded_update",
     "latent_em_update",
     "two_way_gaussian_kl",
@@ -435,14 +436,40 @@ def fit_linear_gaussian_policy(
     return LinearGaussianPolicy(gain, cov)
 
 
+def joint_space_omega(model: Any) -> FloatArray | None:
+    """The (d, r) Omega of a joint-space reduced ProMP, or None for any other ProMP.
+
+    A ProMP is joint-space when its projection is exactly ``kron(Omega, I_{N_f})``
+    (as :func:`promplan.solvers.reduction.fit_joint_space_promp` returns it, and the
+    wire form keeps it): shape (d N_f, r N_f) with ``r <= d`` and every entry off the
+    ``kron`` pattern zero.
+    """
+    proj = model.projection
+    nf, d = model.basis.n_basis, model.n_dofs
+    if proj is None or proj.shape[1] % nf or proj.shape[1] // nf > d:
+        return None
+    omega = np.array(proj[::nf, ::nf])
+    if not np.array_equal(np.kron(omega, np.eye(nf)), proj):
+        return None
+    return omega
+
+
 def latent_em_update(trajectories: Any, weights: Any, model: Any, **kwargs: Any) -> Any:
     """Re-fit a reduced ProMP by the weighted latent EM with ``d_j = weights[j]``.
 
     The bridge of math.md ("Dimensionality reduction", weighted M-step, A.10
     corrected): the re-weighting of a policy-search step becomes the per-trajectory
-    weights d_j of :func:`promplan.solvers.reduction.weighted_em.fit_reduced_promp`,
-    which then updates ``(mu_v, Sigma_v)``, Omega and Sigma_y together (only the
-    weight ratios matter, so REPS/PI2 weights can be passed as they are).
+    weights d_j of the weighted EM, which then updates ``(mu_v, Sigma_v)``, Omega and
+    Sigma_y together (only the weight ratios matter, so REPS/PI2 weights can be passed
+    as they are). The EM keeps the model's structure:
+
+    - a joint-space (synergy) ProMP, whose projection is ``kron(Omega, I_{N_f})`` with
+      Omega (d, r) (:func:`joint_space_omega`), is updated by the joint-space EM
+      :func:`promplan.solvers.reduction.fit_joint_space_promp` started from its Omega:
+      the result is again joint-space, ``ReducedFit.omega`` (d, r) (the parameter-space
+      EM turned it into a general (d N_f, r N_f) projection);
+    - any other ProMP (parameter-space projection, or none: a full ProMP) by
+      :func:`promplan.solvers.reduction.fit_reduced_promp` started from its projection.
 
     Parameters
     ----------
@@ -451,17 +478,25 @@ def latent_em_update(trajectories: Any, weights: Any, model: Any, **kwargs: Any)
     weights : (N_d,) array
         d_j >= 0, e.g. ``RepsResult.weights``.
     model : ProMP or int
-        The current reduced ProMP (its basis, latent size, duration and projection
-        start the EM) or the latent size M_f.
+        The current reduced ProMP (its basis, latent size, duration and Omega start the
+        EM; mu_v, Sigma_v and Sigma_y are re-initialised from the weighted trajectories)
+        or the parameter-space latent size M_f.
     **kwargs
-        Passed on to ``fit_reduced_promp`` (``basis``, ``max_iter``, ``tol``,
-        ``update_omega``, ...).
+        Passed on to the fit (``basis``, ``max_iter``, ``tol``, ``deadline``, ...;
+        ``update_omega`` only for parameter-space models).
 
     Returns
     -------
     promplan.solvers.reduction.results.ReducedFit
+
+    Raises
+    ------
+    InvalidInputError
+        ``model`` neither a ProMP nor an int; an option the joint-space fit does not
+        have (``update_omega``, ``init``) for a joint-space model.
     """
     from promplan.solvers.promp import ProMP
+    from promplan.solvers.reduction.joint_space_em import fit_joint_space_promp
     from promplan.solvers.reduction.weighted_em import fit_reduced_promp
 
     d = as_array("weights", weights, (None,))
@@ -471,6 +506,16 @@ def latent_em_update(trajectories: Any, weights: Any, model: Any, **kwargs: Any)
         raise InvalidInputError("model", "a reduced ProMP or the latent size (int)",
                                 describe(model))
     opts: dict[str, Any] = {"basis": model.basis, "duration": model.duration}
+    joint = joint_space_omega(model)
+    if joint is not None:
+        for name in ("update_omega", "init"):
+            if name in kwargs:
+                raise InvalidInputError(name, "not given for a joint-space model (the "
+                                        "joint-space EM always updates Omega (d, r) from "
+                                        "the model's own)", repr(kwargs[name]))
+        opts["omega_init"] = joint
+        opts.update(kwargs)
+        return fit_joint_space_promp(trajectories, joint.shape[1], weights=d, **opts)
     if model.projection is not None:
         opts["omega_init"] = model.projection
     opts.update(kwargs)

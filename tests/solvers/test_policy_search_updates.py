@@ -226,3 +226,39 @@ def test_latent_em_bridge_weights_are_the_em_weights() -> None:
     # continuing from a reduced ProMP keeps its basis and latent size
     c = latent_em_update(demos, 10 * w, a.promp, max_iter=5)
     assert c.promp.n_params == 3 and c.promp.basis == a.promp.basis
+
+
+def test_latent_em_update_keeps_a_joint_space_model_joint_space() -> None:
+    """QA C t28: r = 2 synergies, N_f = 6, d = 3 came back as a general (18, 12)
+    projection, no longer kron(Omega', I_6) (max deviation 2.48)."""
+    from promplan.solvers.basis import GaussianBasis
+    from promplan.solvers.policy_search.updates import joint_space_omega
+    from promplan.solvers.reduction import fit_joint_space_promp, fit_reduced_promp
+
+    rng = np.random.default_rng(6)
+    t = np.linspace(0, 1, 30)
+    demos = [np.stack([a * np.sin(2 * np.pi * (1 + 0.3 * k) * t + p) + 0.1 * k
+                       for k, (a, p) in enumerate(zip(1 + 0.2 * rng.standard_normal(3),
+                                                      0.3 * rng.standard_normal(3),
+                                                      strict=True))], 1)
+             + 0.02 * rng.standard_normal((30, 3)) for _ in range(10)]
+    basis = GaussianBasis(6, margin=0.1)
+    syn = fit_joint_space_promp(demos, 2, basis=basis, duration=2.0, max_iter=50)
+    np.testing.assert_array_equal(joint_space_omega(syn.promp), syn.omega)
+    w = np.exp(-np.arange(10) / 3.0)
+    up = latent_em_update(demos, w, syn.promp, max_iter=20)
+    assert up.omega.shape == (3, 2) and up.promp.n_params == 12
+    np.testing.assert_array_equal(up.promp.projection, np.kron(up.omega, np.eye(6)))
+    assert up.promp.duration == 2.0
+    np.testing.assert_array_equal(up.promp.basis.center_values, basis.center_values)
+    ref = fit_joint_space_promp(demos, 2, basis=basis, weights=w, duration=2.0,
+                                omega_init=syn.omega, max_iter=20)
+    np.testing.assert_allclose(up.log_likelihood, ref.log_likelihood, rtol=1e-12)
+    ll = up.log_likelihood
+    assert np.all(np.diff(ll) >= -1e-9 * np.abs(ll[1:]))
+    with pytest.raises(InvalidInputError, match="update_omega"):
+        latent_em_update(demos, w, syn.promp, update_omega=False)
+    # a parameter-space model stays parameter-space (its projection is no kron)
+    par = fit_reduced_promp(demos, 4, basis=basis, max_iter=20)
+    assert joint_space_omega(par.promp) is None
+    assert latent_em_update(demos, w, par.promp, max_iter=5).omega.shape == (18, 4)
