@@ -16,16 +16,20 @@ Fit (:func:`fit_contextual_promp`): per-demo ridge weights w_j (as
 of ``[w_j; s_j]``, regularised so that a rank-deficient sample (fewer demos than
 weights + contexts) stays usable: the weight block is eigenvalue-floored like
 ``fit_promp`` (``cov_floor``), and the per-dimension ridge
-``diag(context_reg * diag(S_ss) + context_reg_abs * m)`` (``m_i`` the weighted mean
-square of context dimension i, a guard for a constant dimension; 1 for an all-zero
-one) is added to the context block (a ridge on the regression of w on s), then its
-eigenvalues are lifted to ``context_reg_abs`` in coordinates normalised per dimension
-(``u_i = diag(S_ss)_i``, or ``m_i`` for a constant dimension). Every term scales with
-its own dimension, so ``p(v | s)`` is equivariant under context units
-(``s -> diag(k) s`` gives ``K -> K diag(k)^-1``, the same prediction); the isotropic
-ridge ``context_reg * trace(S_ss) / c * I`` it replaces shrank the gain of the
-dimensions with the smaller spread (the gain of a context in km, next to one in m,
-fell to 0.68 of the m fit). Adding PSD blocks to the diagonal keeps the joint PSD.
+``diag(context_reg * diag(S_ss) + context_reg_abs * u)`` is added to the context block
+(a ridge on the regression of w on s), then its eigenvalues are lifted to
+``context_reg_abs`` in coordinates normalised by ``u``. ``u_i`` is the weighted
+variance of context dimension i (``diag(S_ss)_i``), or, only for a constant dimension
+(variance at most ``ROUNDOFF_VARIANCE`` of its mean square), its weighted mean square
+``m_i`` (1 for an all-zero one): the rule of ``fit_promp``'s floors. So every term is
+relative to the dimension's spread, not its offset: shifting the contexts
+(``s -> s + c``) changes nothing but ``mu_s`` (the ridge ``context_reg_abs * m_i`` it
+replaces grew with the offset: at 1e6 on contexts spread +-1 the gain fell to 0.28
+and the conditioned mean moved by 0.52), and ``p(v | s)`` is equivariant under
+context units (``s -> diag(k) s`` gives ``K -> K diag(k)^-1``, the same prediction;
+the isotropic ridge ``context_reg * trace(S_ss) / c * I`` before that shrank the gain
+of the dimensions with the smaller spread: a context in km, next to one in m, to 0.68
+of the m fit). Adding PSD blocks to the diagonal keeps the joint PSD.
 """
 
 from __future__ import annotations
@@ -195,9 +199,10 @@ def fit_contextual_promp(
     n_basis, weights, phases, basis, duration, ridge, cov_floor, cov_floor_abs
         As for :func:`~promplan.solvers.promp.fit_promp` (weights are the d_j).
     context_reg, context_reg_abs : float
-        Per-dimension ridges added to S_ss, relative to each dimension's variance and
-        to its mean square (module docstring): the fit of contexts in other units
-        (``s -> diag(k) s``) is the same model in those units.
+        Per-dimension ridges added to S_ss, both relative to each dimension's variance
+        (its mean square only for a constant dimension; module docstring): the fit of
+        contexts in other units (``s -> diag(k) s``) is the same model in those units,
+        and shifted contexts (``s -> s + c``) give the same model with ``mu_s + c``.
 
     Returns
     -------
@@ -231,14 +236,14 @@ def fit_contextual_promp(
     cs = s - mu_s
     cw = w - fit.promp.mean
     s_ss = symmetrize((cs * dj[:, None]).T @ cs / total)
-    # per dimension: its weighted mean square, the guard's scale (1 for an all-zero one),
-    # and its variance, the normalisation of the floor (the mean square if constant)
+    # per dimension: its variance, the scale of the ridge and the floor, or for a constant
+    # dimension its weighted mean square (1 for an all-zero one)
     mean_sq = dj @ (s * s) / total
     mean_sq = np.where(mean_sq > 0.0, mean_sq, 1.0)
     var = np.diag(s_ss).copy()
     norm = np.where(var > ROUNDOFF_VARIANCE * mean_sq, var, mean_sq)
-    level = context_reg * var + context_reg_abs * mean_sq
-    s_ss = s_ss + np.diag(np.maximum(level, 1e-300 * mean_sq))
+    level = context_reg * var + context_reg_abs * norm
+    s_ss = s_ss + np.diag(np.maximum(level, 1e-300 * norm))
     s_ss = floor_cov_scaled(s_ss, norm, COVARIANCE_FLOOR, context_reg_abs)
     s_ws = (cw * dj[:, None]).T @ cs / total
     model = ContextualProMP(fit.promp, mu_s, s_ss, s_ws)

@@ -65,3 +65,27 @@ def test_constant_context_dimension_stays_positive_definite() -> None:
     m = fit_contextual_promp(demos, ctx, 6).model
     np.linalg.cholesky(m.context_cov)
     assert np.abs(m.gain()[:, 2]).max() < 1e-6 * np.abs(m.gain()[:, :2]).max()
+
+
+@pytest.mark.parametrize("n", [8, 30])
+@pytest.mark.parametrize("offset", [1e4, 1e6])
+def test_shifting_the_contexts_changes_only_the_context_mean(n: int, offset: float) -> None:
+    """QA C t12: the ridge context_reg_abs * mean square grew with a context offset (at
+    1e6 on contexts spread +-1 the gain fell to 0.28, the conditioned mean moved by 0.52);
+    relative to each dimension's variance a shift changes nothing."""
+    rng = np.random.default_rng(5)
+    demos, ctx = planted(rng, n)
+    ctx = np.clip(ctx, -1.0, 1.0)
+    shift = offset * np.array([1.0, -3.0, 0.5])
+    a = fit_contextual_promp(demos, ctx, 6).model
+    b = fit_contextual_promp(demos, ctx + shift, 6).model
+    np.testing.assert_allclose(b.context_mean - shift, a.context_mean, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(b.gain(), a.gain(), rtol=1e-6, atol=1e-6 * np.abs(a.gain()).max())
+    np.testing.assert_allclose(b.context_cov, a.context_cov, rtol=1e-6)
+    np.testing.assert_allclose(b.cross_cov, a.cross_cov, rtol=1e-6,
+                               atol=1e-6 * np.abs(a.cross_cov).max())
+    x = np.linspace(0, 1, 9)
+    for query in (np.array([0.7, -0.2, 0.4]), np.zeros(3)):
+        pa, pb = a.condition_context(query), b.condition_context(query + shift)
+        np.testing.assert_allclose(pb.mean, pa.mean, rtol=1e-6, atol=1e-6 * np.abs(pa.mean).max())
+        np.testing.assert_allclose(pb.std_trajectory(x), pa.std_trajectory(x), rtol=1e-6)
