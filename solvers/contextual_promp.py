@@ -49,10 +49,71 @@ from promplan.solvers.promp.floors import ROUNDOFF_VARIANCE, floor_cov_scaled
 from promplan.solvers.records import check_record
 from promplan.validation import FloatArray, as_array, check_range, describe, freeze
 
-__all__ = ["FORMAT", "ContextualFitResult", "ContextualProMP", "fit_contextual_promp"]
+__all__ = ["FORMAT", "ContextualFitResult", "ContextualProMP", "check_joint_covariance",
+           "fit_contextual_promp"]
 
 #: ``type`` tag of :meth:`ContextualProMP.to_dict`.
 FORMAT = "promplan.contextual_promp"
+
+
+#: Relative round-off allowance of the joint covariance check (check_covariance's rtol).
+JOINT_RTOL = 1e-6
+#: Absolute allowance of the parameter block, times ``max|mu_v|^2 + max|Sigma_y|`` (the
+#: scale the service judges a ProMP's covariance on: an exactly conditioned one is
+#: round-off throughout, its own scale says nothing).
+JOINT_ATOL = 1e-10
+
+
+def check_joint_covariance(promp: ProMP, context_cov: FloatArray,
+                           cross_cov: FloatArray) -> None:
+    """Raise :class:`InvalidInputError` unless ``[[S_vv, S_vs], [S_sv, S_ss]]`` is a
+    covariance up to round-off.
+
+    The rule of :func:`promplan.validation.check_covariance`, per block: a Cholesky
+    factor of the joint plus ``diag(a I_M, JOINT_RTOL diag(S_ss))`` must exist, with
+    ``a = JOINT_RTOL trace(S_vv) / M + JOINT_ATOL (max|mu_v|^2 + max|Sigma_y|)`` (the
+    allowance the service grants a ProMP's ``cov``) and each context dimension judged
+    on its own variance (so the check does not depend on the context units). A fitted
+    model (PSD by construction) and one whose joint was conditioned exactly (round-off
+    eigenvalues) pass; a ``cross_cov`` whose conditioned covariance
+    ``S_vv - S_vs S_ss^-1 S_sv`` has an eigenvalue of the order of S_vv with the wrong
+    sign does not. O((M + c)^3 / 3).
+
+    Parameters
+    ----------
+    promp : ProMP
+        Carries S_vv = ``promp.cov`` (M, M).
+    context_cov : (c, c) array
+        S_ss, symmetric positive definite (checked before).
+    cross_cov : (M, c) array
+        S_vs.
+    """
+    s_vv = promp.cov
+    m = s_vv.shape[0]
+    diag_v = np.diag(s_vv)
+    atol = JOINT_ATOL * (float(np.max(np.abs(promp.mean), initial=0.0)) ** 2
+                         + float(np.max(np.abs(promp.noise_cov), initial=0.0)))
+    allow_v = JOINT_RTOL * max(float(diag_v.sum()) / m, 0.0) + max(atol, 1e-300)
+    try:
+        np.linalg.cholesky(s_vv + allow_v * np.eye(m))
+    except np.linalg.LinAlgError:
+        low = float(np.linalg.eigvalsh(s_vv)[0])
+        raise InvalidInputError("promp.cov", "a positive semi-definite parameter covariance "
+                                "(the S_vv block of the joint)",
+                                f"an indefinite matrix (eigenvalue {low:.3g})") from None
+    joint = np.block([[s_vv, cross_cov], [cross_cov.T, context_cov]])
+    allow = np.concatenate([np.full(m, allow_v), JOINT_RTOL * np.diag(context_cov)])
+    try:
+        np.linalg.cholesky(symmetrize(joint) + np.diag(allow))
+    except np.linalg.LinAlgError:
+        gain = cholesky(context_cov).solve(cross_cov.T).T
+        low = float(np.linalg.eigvalsh(symmetrize(s_vv - gain @ cross_cov.T))[0])
+        raise InvalidInputError(
+            "cross_cov", "a cross covariance S_vs that keeps the joint covariance "
+            "[[cov, cross_cov], [cross_cov^T, context_cov]] positive semi-definite "
+            "(S_vv - S_vs S_ss^-1 S_sv >= 0 up to round-off)",
+            f"a conditioned covariance with eigenvalue {low:.3g} (S_vv's largest "
+            f"{float(np.linalg.eigvalsh(s_vv)[-1]):.3g})") from None
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,7 +130,11 @@ class ContextualProMP:
     context_cov : (c, c) array
         S_ss (symmetric positive definite).
     cross_cov : (M, c) array
-        S_vs = Cov(v, s).
+        S_vs = Cov(v, s); with ``promp.cov`` and ``context_cov`` it must form a
+        positive semi-definite joint covariance up to round-off
+        (:func:`check_joint_covariance`): every ``condition_context`` result has the
+        covariance ``S_vv - S_vs S_ss^-1 S_sv``, which an inconsistent ``cross_cov``
+        makes indefinite.
     """
 
     promp: ProMP
@@ -93,6 +158,7 @@ class ContextualProMP:
             raise InvalidInputError("context_cov", "a positive definite matrix",
                                     "a matrix that is not positive definite") from exc
         s_vs = as_array("cross_cov", self.cross_cov, (self.promp.n_params, c), copy=True)
+        check_joint_covariance(self.promp, s_ss, s_vs)
         freeze(mu_s, s_ss, s_vs)
         object.__setattr__(self, "context_mean", mu_s)
         object.__setattr__(self, "context_cov", s_ss)

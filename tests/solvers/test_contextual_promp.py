@@ -132,3 +132,55 @@ def test_the_fit_of_scaled_demos_and_contexts_is_the_scaled_fit(a: float, c: flo
                                atol=1e-8 * (a / c) * np.abs(ref.gain()).max())
     np.testing.assert_allclose(got.promp.mean, a * ref.promp.mean, rtol=1e-8,
                                atol=1e-10 * a * np.abs(ref.promp.mean).max())
+
+
+def test_a_cross_cov_that_makes_the_joint_indefinite_is_refused() -> None:
+    """QA C t26: cov = I3, context_cov = [[1]], cross_cov = 3 (joint min eigenvalue -4.2)
+    was accepted and conditioning returned a covariance with eigenvalues [-18, 9, 9]."""
+    p = ProMP(GaussianBasis(3), 1, np.zeros(3), np.eye(3), 1e-4 * np.eye(1))
+    with pytest.raises(InvalidInputError, match="cross_cov") as info:
+        ContextualProMP(p, [0.0], [[1.0]], np.full((3, 1), 3.0))
+    assert info.value.argument == "cross_cov" and "-26" in str(info.value)
+    ContextualProMP(p, [0.0], [[1.0]], np.full((3, 1), 0.5))
+    # S_vv - S_vs S_ss^-1 S_sv = I - 3 c^2 / 3 ones: PSD for c <= 1/sqrt(3), singular at it
+    for ss in (1.0, 1e-8, 1e8):   # judged per context dimension: any context unit
+        edge = ContextualProMP(p, [0.0], [[ss]], np.full((3, 1), np.sqrt(ss / 3.0)))
+        cond = edge.condition_context([0.3 * np.sqrt(ss)])
+        assert np.linalg.eigvalsh(cond.cov).min() > -1e-12
+        with pytest.raises(InvalidInputError, match="cross_cov"):
+            ContextualProMP(p, [0.0], [[ss]], np.full((3, 1), np.sqrt(ss / 3.0) * 1.001))
+    # an indefinite parameter block is named as such (no cross_cov can fix it)
+    indefinite = np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    bad = ProMP(GaussianBasis(3), 1, np.zeros(3), indefinite, 1e-4 * np.eye(1))
+    with pytest.raises(InvalidInputError, match=r"promp\.cov") as info:
+        ContextualProMP(bad, [0.0], [[1.0]], np.zeros((3, 1)))
+    assert info.value.argument == "promp.cov"
+
+
+def test_fitted_and_exactly_conditioned_joints_keep_loading() -> None:
+    """The joint check accepts what the library produces: fits (few demos, a constant
+    or a duplicated context dimension; their JSON round trip) and joints conditioned
+    exactly on some or all parameter directions (round-off eigenvalues)."""
+    from promplan.solvers.gaussian import condition_gaussian
+
+    rng = np.random.default_rng(7)
+    for n, tweak in ((8, None), (60, None), (8, "constant"), (30, "duplicate")):
+        basis, _, _, s, demos, _ = linear_context_demos(rng, n)
+        s = np.array(s)
+        if tweak == "constant":
+            s[:, 1] = 3.0
+        elif tweak == "duplicate":
+            s[:, 1] = s[:, 0]
+        model = fit_contextual_promp(demos, s, basis=basis).model
+        back = ContextualProMP.from_dict(json.loads(json.dumps(model.to_dict())))
+        m = model.promp.n_params
+        mean, cov = model._joint()
+        for k in (3, m):   # exact observations of k parameter directions
+            h = np.zeros((k, m + 2))
+            h[:, :m] = rng.standard_normal((k, m)) if k < m else np.eye(m)
+            y = h @ mean + 0.1 * rng.standard_normal(k)
+            post = condition_gaussian(mean, cov, h, y, np.zeros((k, k)))
+            sub = ContextualProMP(back.promp.with_params(post.mean[:m], post.cov[:m, :m]),
+                                  post.mean[m:], post.cov[m:, m:], post.cov[:m, m:])
+            q = sub.condition_context(post.mean[m:] + 0.1)
+            np.testing.assert_allclose(h[:, :m] @ q.mean, y, atol=1e-6 * np.abs(y).max())
