@@ -27,6 +27,7 @@ from promplan.solvers.policy_search._common import (
     check_floor,
     check_returns,
     effective_sample_size,
+    scaled_difference,
 )
 from promplan.validation import FloatArray, as_array, check_range, freeze
 
@@ -56,14 +57,22 @@ class Pi2Result(NamedTuple):
 def pi2_weights(costs: Any, h: float = 10.0) -> Pi2Result:
     """PI2 / PI-BB weights of costs ``S (N,)`` (lower is better) at temperature h > 0.
 
-    Pass ``-returns`` for rewards. Equal costs give uniform weights.
+    Pass ``-returns`` for rewards. Equal costs give uniform weights. The weights
+    depend only on the differences ``S_i - min S``, which are formed before any
+    scaling, so a large common offset costs no precision (costs ``1e12 + [0, 1, 2, 3]``
+    give the weights of ``[0, 1, 2, 3]`` to round-off), and costs up to the float max
+    (+-1e308) do not overflow.
     """
     s = check_returns("costs", costs)
     h = check_range("h", h, 0.0, None, low_open=True)
     c = float(np.max(np.abs(s)))
-    u = s / c if c > 0 else s  # (overflow-free for costs up to the float max)
-    spread = float(np.max(u) - np.min(u))
-    logits = -h * (u - np.min(u)) / spread if spread > 0 else np.zeros_like(s)
+    # subtract first, then scale: (S - min S) is exact for costs sharing a large
+    # offset (dividing by max|S| first rounded it away: relative weight errors of
+    # 2.4e-4 at an offset of 1e12); scaled_difference keeps it overflow-free up to
+    # the float max (costs of +-1e308)
+    u = scaled_difference(s, float(np.min(s)), c) if c > 0 else np.zeros_like(s)
+    spread = float(np.max(u))
+    logits = -h * u / spread if spread > 0 else np.zeros_like(s)
     e = np.exp(logits)
     p = e / e.sum()
     freeze(p)

@@ -429,3 +429,21 @@ def test_pi2_costs_at_both_ends_of_the_float_range() -> None:
     np.testing.assert_allclose(w, pi2_weights([1.0, 0.0, -1.0]).weights, rtol=1e-12)
     s = solve_reps(np.array([1e308, 0.0, -1e308, 5e307]), 0.5)
     assert np.all(np.isfinite(s.weights)) and s.sample_kl == pytest.approx(0.5, abs=1e-9)
+
+
+@pytest.mark.parametrize("offset", [1e6, 1e9, 1e12, -1e12, 1e15])
+def test_pi2_costs_sharing_a_large_offset_lose_no_precision(offset: float) -> None:
+    # QA A finding 2: dividing by max|S| before subtracting min S rounded the offset
+    # away (relative weight errors 2.4e-10 / 2.4e-7 / 2.4e-4 at 1e6 / 1e9 / 1e12)
+    base = np.arange(4.0)
+    costs = offset + base
+    assert np.all(costs - offset == base)              # exactly representable
+    exact = np.exp(-10.0 * base / 3.0)
+    exact /= exact.sum()
+    np.testing.assert_allclose(pi2_weights(costs).weights, exact, rtol=1e-14)
+    # random costs: the weights of offset + s are those of the differences the floats
+    # hold ((offset + s) - offset is exact), to round-off
+    s = np.random.default_rng(7).normal(size=25)
+    held = (offset + s) - offset
+    np.testing.assert_allclose(pi2_weights(offset + s).weights, pi2_weights(held).weights,
+                               rtol=1e-13)
