@@ -41,7 +41,9 @@ match (to tol, in whitened units).
 Degenerate input: NaN returns/contexts and epsilon <= 0 raise
 :class:`~promplan.errors.InvalidInputError`; one rollout or equal returns give uniform
 weights (status ``"single_rollout"`` / ``"returns_equal"``); no varying feature makes
-the feature constraint trivial: the result is :func:`solve_reps`' (theta = 0).
+the feature constraint trivial: the result is :func:`solve_reps`' (theta = 0), an
+``"optimal"`` one tempered to the bound like the others (solve_reps stops at
+``|epsilon - KL| <= tol`` and may end above epsilon).
 """
 
 from __future__ import annotations
@@ -307,8 +309,19 @@ def solve_contextual_reps(
         # no feature varies over the used samples: the feature constraint is trivial
         ep = solve_reps(r, eps, importance_weights=importance_weights, solver=solver, tol=tol,
                         max_iter=max_iter)
-        return result(ep.eta, np.zeros(k), ep.weights, ep.dual_value, abs(ep.gradient),
-                      ep.iterations, ep.status)
+        if ep.status != "optimal" or ep.sample_kl <= eps:
+            return result(ep.eta, np.zeros(k), ep.weights, ep.dual_value, abs(ep.gradient),
+                          ep.iterations, ep.status)
+        # its KL may exceed epsilon by up to tol: temper to the bound as below
+        lbu = lb[used]
+        x = _temper_to_bound(ep.eta / scale, np.zeros(0), r_std, z, lbu, eps)
+        log_z, p_used = log_normalise(lbu + r_std / x)
+        p = np.zeros(n)
+        p[used] = p_used
+        eta = x * scale
+        g = eta * eps + float(np.max(r[used])) + eta * log_z
+        return result(eta, np.zeros(k), p, g, abs(eps - sample_kl(p, lb)), ep.iterations,
+                      ep.status)
     lbu = lb[used]
     x0 = 1.0 / np.sqrt(2.0 * eps)
     if solver == "casadi":

@@ -133,8 +133,10 @@ def test_constant_contexts_reduce_to_episodic_reps(features: str) -> None:
     else:
         res = solve_contextual_reps(r, ctx, 0.5, features=features)
     assert res.status == "optimal"
-    np.testing.assert_allclose(res.weights, ep.weights, rtol=1e-12, atol=1e-15)
-    assert res.eta == pytest.approx(ep.eta, rel=1e-12)
+    # solve_reps' answer tempered to KL <= epsilon (it stops at |eps - KL| <= tol)
+    np.testing.assert_allclose(res.weights, ep.weights, rtol=1e-8, atol=1e-15)
+    assert res.eta == pytest.approx(ep.eta, rel=1e-8) and res.eta >= ep.eta
+    assert res.sample_kl <= 0.5
     np.testing.assert_allclose(solve_reps(r, 0.5).weights, ep.weights, rtol=1e-7)
     np.testing.assert_array_equal(res.theta, 0.0)
 
@@ -163,3 +165,26 @@ def test_greedy_weights_are_the_limit_of_the_interior_solutions(seed: int) -> No
     near = solve_contextual_reps(r, s, g.sample_kl * (1 - 1e-7))
     assert near.status == "optimal"
     np.testing.assert_allclose(near.weights, g.weights, atol=1e-7)
+
+
+@pytest.mark.parametrize("tol", [1e-9, 1e-6, 1e-3])
+@pytest.mark.parametrize("importance", [False, True])
+def test_constant_contexts_hold_the_kl_bound_exactly(tol: float, importance: bool) -> None:
+    # QA A finding 5: the no-varying-feature branch returned solve_reps' result untempered
+    # (KL - epsilon +3.6e-9 at tol 1e-6, +7.1e-5 at tol 1e-3)
+    rng = np.random.default_rng(3)
+    n = 60
+    r = -(rng.normal(size=n) - rng.uniform(-1, 1, n)) ** 2
+    iw = rng.uniform(0.2, 2.0, n) if importance else None
+    res = solve_contextual_reps(r, np.ones((n, 2)), 0.5, tol=tol, importance_weights=iw)
+    ep = solve_reps(r, 0.5, tol=tol, importance_weights=iw)
+    assert res.status == "optimal"
+    assert res.sample_kl <= 0.5                         # exactly, not up to tol
+    assert res.sample_kl >= 0.5 - 10 * tol
+    assert res.eta >= ep.eta and res.eta == pytest.approx(ep.eta, rel=100 * tol)
+    np.testing.assert_allclose(res.weights, ep.weights, atol=10 * tol)
+    # the reported dual value is the dual at the reported temperature
+    q = np.ones(n) / n if iw is None else iw / iw.sum()
+    g = res.eta * 0.5 + r.max() + res.eta * np.log(q @ np.exp((r - r.max()) / res.eta))
+    assert res.dual_value == pytest.approx(g, rel=1e-12)
+    assert res.gradient_norm == pytest.approx(0.5 - res.sample_kl, abs=1e-15)
