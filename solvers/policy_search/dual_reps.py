@@ -303,6 +303,20 @@ def _newton_free(y0: FloatArray, free: np.ndarray, pr: _Problem, tol: float,
     return y, max_iter, False
 
 
+def _check_xi(xi: Any, k: int) -> FloatArray:
+    """Validate the repulsion bounds: a number >= 0 for every bad cluster (field ``xi``),
+    or a list of ``k`` of them (fields ``xi[j]``); returns ``(k,)`` [nats]."""
+    if isinstance(xi, (np.ndarray, np.generic)) and np.ndim(xi) == 0:
+        xi = xi.item()                         # plain Python numbers in messages
+    if np.ndim(xi) == 0:
+        return np.full(k, check_range("xi", xi, 0.0, None))
+    arr = as_array("xi", xi, (None,))
+    if arr.shape[0] != k:
+        raise InvalidInputError("xi", f"a number or {k} values (one per bad cluster of "
+                                "log_ratio_bad)", f"{arr.shape[0]} values")
+    return np.array([check_range(f"xi[{j}]", float(v), 0.0, None) for j, v in enumerate(arr)])
+
+
 def _as_rows(name: str, value: Any, n: int) -> FloatArray:
     arr = as_array(name, value)
     if arr.ndim == 1:
@@ -329,7 +343,7 @@ def dual_reps_dual(
         y[k + 1] = 0.0
     lg = np.zeros(n) if log_ratio_good is None else as_array("log_ratio_good",
                                                                 log_ratio_good, (n,))
-    xis = np.broadcast_to(np.asarray(xi, dtype=float), (k,))
+    xis = _check_xi(xi, k)
     pr = _Problem(r, np.vstack([lb_, lg]), np.r_[np.ones(k), -1.0],
                   np.r_[xis, float(epsilon_good)], check_log_base(importance_weights, n),
                   float(epsilon))
@@ -361,11 +375,13 @@ def solve_dual_reps(
         ``log q(theta_i) - log p_bad,k(theta_i)`` (:func:`dual_reps_log_ratios`); None
         drops the repulsive constraints.
     xi : float or (K,) array
-        Lower bounds on KL(pi || p_bad,k) >= 0 [nats].
+        Lower bounds on KL(pi || p_bad,k) >= 0 [nats]: one number for every cluster
+        (errors name ``xi``) or one per cluster (errors name ``xi[k]``).
     log_ratio_good : (N,) array, optional
         ``log q - log p_good`` for the attractive constraint.
     epsilon_good : float, optional
-        Upper bound on KL(pi || p_good) > 0 [nats] (required with ``log_ratio_good``).
+        Upper bound on KL(pi || p_good) > 0 [nats]: required with ``log_ratio_good``
+        and refused without it (it would have no constraint to bound).
     importance_weights : (N,) array, optional
     solver : {"numeric", "casadi"}
     tol : float
@@ -379,6 +395,9 @@ def solve_dual_reps(
 
     Raises
     ------
+    InvalidInputError
+        Invalid inputs, naming the field (``xi`` for a scalar bound, ``xi[k]`` for an
+        element of a list; ``epsilon_good`` without ``log_ratio_good`` or the reverse).
     NoSolutionFound
         If no active set gives a KKT point (the constraints cannot hold together).
     """
@@ -390,9 +409,11 @@ def solve_dual_reps(
     lb_ = np.zeros((0, n)) if log_ratio_bad is None else _as_rows("log_ratio_bad",
                                                                    log_ratio_bad, n)
     k = lb_.shape[0]
-    xis = np.array([check_range(f"xi[{j}]", v, 0.0, None)
-                    for j, v in enumerate(np.broadcast_to(np.asarray(xi, dtype=float), (k,)))])
+    xis = _check_xi(xi, k)
     have_good = log_ratio_good is not None
+    if not have_good and epsilon_good is not None:
+        raise InvalidInputError("epsilon_good", "None without log_ratio_good (the bound "
+                                "needs the good log-ratios)", repr(epsilon_good))
     if have_good:
         lg = as_array("log_ratio_good", log_ratio_good, (n,))
         if epsilon_good is None:
