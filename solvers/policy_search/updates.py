@@ -48,7 +48,6 @@ __all__ = [
     "LinearGaussianPolicy",
     "fit_linear_gaussian_policy",
     "gaussian_entropy",
-    "joint_space_omega",
     "kl_bounded_update",
     "latent_em_update",
     "two_way_gaussian_kl",
@@ -436,24 +435,6 @@ def fit_linear_gaussian_policy(
     return LinearGaussianPolicy(gain, cov)
 
 
-def joint_space_omega(model: Any) -> FloatArray | None:
-    """The (d, r) Omega of a joint-space reduced ProMP, or None for any other ProMP.
-
-    A ProMP is joint-space when its projection is exactly ``kron(Omega, I_{N_f})``
-    (as :func:`promplan.solvers.reduction.fit_joint_space_promp` returns it, and the
-    wire form keeps it): shape (d N_f, r N_f) with ``r <= d`` and every entry off the
-    ``kron`` pattern zero.
-    """
-    proj = model.projection
-    nf, d = model.basis.n_basis, model.n_dofs
-    if proj is None or proj.shape[1] % nf or proj.shape[1] // nf > d:
-        return None
-    omega = np.array(proj[::nf, ::nf])
-    if not np.array_equal(np.kron(omega, np.eye(nf)), proj):
-        return None
-    return omega
-
-
 def latent_em_update(trajectories: Any, weights: Any, model: Any, **kwargs: Any) -> Any:
     """Re-fit a reduced ProMP by the weighted latent EM with ``d_j = weights[j]``.
 
@@ -464,8 +445,9 @@ def latent_em_update(trajectories: Any, weights: Any, model: Any, **kwargs: Any)
     as they are). The EM keeps the model's structure:
 
     - a joint-space (synergy) ProMP, whose projection is ``kron(Omega, I_{N_f})`` with
-      Omega (d, r) (:func:`joint_space_omega`), is updated by the joint-space EM
-      :func:`promplan.solvers.reduction.fit_joint_space_promp` started from its Omega:
+      Omega (d, r) (:func:`promplan.solvers.reduction.joint_omega`), is updated by the
+      joint-space EM :func:`promplan.solvers.reduction.fit_joint_space_promp` started
+      from its Omega:
       the result is again joint-space, ``ReducedFit.omega`` (d, r) (the parameter-space
       EM turned it into a general (d N_f, r N_f) projection);
     - any other ProMP (parameter-space projection, or none: a full ProMP) by
@@ -492,11 +474,11 @@ def latent_em_update(trajectories: Any, weights: Any, model: Any, **kwargs: Any)
     Raises
     ------
     InvalidInputError
-        ``model`` neither a ProMP nor an int; an option the joint-space fit does not
-        have (``update_omega``, ``init``) for a joint-space model.
+        ``model`` neither a ProMP nor an int; ``update_omega`` for a joint-space model
+        (the joint-space fit has no such option).
     """
     from promplan.solvers.promp import ProMP
-    from promplan.solvers.reduction.joint_space_em import fit_joint_space_promp
+    from promplan.solvers.reduction.joint_space_em import fit_joint_space_promp, joint_omega
     from promplan.solvers.reduction.weighted_em import fit_reduced_promp
 
     d = as_array("weights", weights, (None,))
@@ -506,13 +488,12 @@ def latent_em_update(trajectories: Any, weights: Any, model: Any, **kwargs: Any)
         raise InvalidInputError("model", "a reduced ProMP or the latent size (int)",
                                 describe(model))
     opts: dict[str, Any] = {"basis": model.basis, "duration": model.duration}
-    joint = joint_space_omega(model)
+    joint = joint_omega(model)
     if joint is not None:
-        for name in ("update_omega", "init"):
-            if name in kwargs:
-                raise InvalidInputError(name, "not given for a joint-space model (the "
-                                        "joint-space EM always updates Omega (d, r) from "
-                                        "the model's own)", repr(kwargs[name]))
+        if "update_omega" in kwargs:
+            raise InvalidInputError("update_omega", "not given for a joint-space model (the "
+                                    "joint-space EM always updates Omega (d, r))",
+                                    repr(kwargs["update_omega"]))
         opts["omega_init"] = joint
         opts.update(kwargs)
         return fit_joint_space_promp(trajectories, joint.shape[1], weights=d, **opts)

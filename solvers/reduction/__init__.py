@@ -17,6 +17,7 @@ from promplan.solvers.reduction.dmp_pca import DMPPCAResult, ReducedDMP, fit_dmp
 from promplan.solvers.reduction.errors import LatentSizeError
 from promplan.solvers.reduction.joint_space_em import (
     fit_joint_space_promp,
+    joint_omega,
     projection_from_joint,
 )
 from promplan.solvers.reduction.latent_size import (
@@ -42,6 +43,7 @@ __all__ = [
     "fit_dmp_pca",
     "fit_joint_space_promp",
     "fit_reduced_promp",
+    "joint_omega",
     "projection_from_joint",
     "select_latent_size_em",
     "select_latent_size_pca",

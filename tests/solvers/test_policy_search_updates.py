@@ -232,8 +232,7 @@ def test_latent_em_update_keeps_a_joint_space_model_joint_space() -> None:
     """QA C t28: r = 2 synergies, N_f = 6, d = 3 came back as a general (18, 12)
     projection, no longer kron(Omega', I_6) (max deviation 2.48)."""
     from promplan.solvers.basis import GaussianBasis
-    from promplan.solvers.policy_search.updates import joint_space_omega
-    from promplan.solvers.reduction import fit_joint_space_promp, fit_reduced_promp
+    from promplan.solvers.reduction import fit_joint_space_promp, fit_reduced_promp, joint_omega
 
     rng = np.random.default_rng(6)
     t = np.linspace(0, 1, 30)
@@ -244,7 +243,7 @@ def test_latent_em_update_keeps_a_joint_space_model_joint_space() -> None:
              + 0.02 * rng.standard_normal((30, 3)) for _ in range(10)]
     basis = GaussianBasis(6, margin=0.1)
     syn = fit_joint_space_promp(demos, 2, basis=basis, duration=2.0, max_iter=50)
-    np.testing.assert_array_equal(joint_space_omega(syn.promp), syn.omega)
+    np.testing.assert_array_equal(joint_omega(syn.promp), syn.omega)
     w = np.exp(-np.arange(10) / 3.0)
     up = latent_em_update(demos, w, syn.promp, max_iter=20)
     assert up.omega.shape == (3, 2) and up.promp.n_params == 12
@@ -260,5 +259,5 @@ def test_latent_em_update_keeps_a_joint_space_model_joint_space() -> None:
         latent_em_update(demos, w, syn.promp, update_omega=False)
     # a parameter-space model stays parameter-space (its projection is no kron)
     par = fit_reduced_promp(demos, 4, basis=basis, max_iter=20)
-    assert joint_space_omega(par.promp) is None
+    assert joint_omega(par.promp) is None
     assert latent_em_update(demos, w, par.promp, max_iter=5).omega.shape == (18, 4)

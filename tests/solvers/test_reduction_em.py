@@ -554,3 +554,32 @@ def test_warm_start_uses_the_init_basis_and_duration() -> None:
 def same_functions(a: GaussianBasis, b: GaussianBasis) -> bool:
     return (np.array_equal(a.center_values, b.center_values)
             and np.array_equal(a.widths, b.widths))
+
+
+def test_joint_space_warm_start_continues_from_all_parameters() -> None:
+    """fit_joint_space_promp(init=...) (it had only omega_init): L[0] is the init's own
+    weighted log-likelihood on its basis and duration, the trace continues the EM."""
+    rng = np.random.default_rng(3)
+    t = np.linspace(0, 1, 30)
+    demos = [np.stack([np.sin(2 * np.pi * t + 0.2 * rng.normal()), np.cos(np.pi * t),
+                       0.5 * np.sin(2 * np.pi * t) + 0.1 * rng.normal()], 1)
+             + 0.02 * rng.standard_normal((30, 3)) for _ in range(8)]
+    b = GaussianBasis(6, margin=0.1, width_factor=0.8)
+    first = fit_joint_space_promp(demos, 2, basis=b, duration=3.0, tol=0, max_iter=10)
+    longer = fit_joint_space_promp(demos, 2, basis=b, duration=3.0, tol=0, max_iter=20)
+    for kw in ({}, {"basis": 6}, {"duration": 3.0}):
+        again = fit_joint_space_promp(demos, 2, init=first.promp, tol=0, max_iter=10, **kw)
+        np.testing.assert_allclose(again.log_likelihood, longer.log_likelihood[10:],
+                                   rtol=1e-10)
+        assert again.promp.duration == 3.0 and same_functions(again.promp.basis, b)
+    w = np.linspace(0.5, 1.5, 8)
+    warm = fit_joint_space_promp(demos, 2, init=first.promp, weights=w, max_iter=1)
+    assert warm.log_likelihood[0] == pytest.approx(
+        float(w @ compute_log_likelihood(first.promp, demos)), rel=1e-12)
+    for bad, kw in ((first.promp, {"basis": GaussianBasis(6)}),
+                    (first.promp, {"omega_init": first.omega}),
+                    (fit_reduced_promp(demos, 3, basis=b, max_iter=5).promp, {})):
+        with pytest.raises(InvalidInputError):
+            fit_joint_space_promp(demos, 2, init=bad, **kw)
+    with pytest.raises(InvalidInputError, match="init"):   # r must match the init's
+        fit_joint_space_promp(demos, 1, init=first.promp)
