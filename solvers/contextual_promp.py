@@ -94,18 +94,18 @@ def check_joint_covariance(promp: ProMP, context_cov: FloatArray,
     atol = JOINT_ATOL * (float(np.max(np.abs(promp.mean), initial=0.0)) ** 2
                          + float(np.max(np.abs(promp.noise_cov), initial=0.0)))
     allow_v = JOINT_RTOL * max(float(diag_v.sum()) / m, 0.0) + max(atol, 1e-300)
-    try:
-        np.linalg.cholesky(s_vv + allow_v * np.eye(m))
-    except np.linalg.LinAlgError:
-        low = float(np.linalg.eigvalsh(s_vv)[0])
-        raise InvalidInputError("promp.cov", "a positive semi-definite parameter covariance "
-                                "(the S_vv block of the joint)",
-                                f"an indefinite matrix (eigenvalue {low:.3g})") from None
     joint = np.block([[s_vv, cross_cov], [cross_cov.T, context_cov]])
     allow = np.concatenate([np.full(m, allow_v), JOINT_RTOL * np.diag(context_cov)])
     try:
         np.linalg.cholesky(symmetrize(joint) + np.diag(allow))
     except np.linalg.LinAlgError:
+        try:  # (only to name the culprit: no cross_cov makes an indefinite S_vv valid)
+            np.linalg.cholesky(s_vv + allow_v * np.eye(m))
+        except np.linalg.LinAlgError:
+            low = float(np.linalg.eigvalsh(s_vv)[0])
+            raise InvalidInputError("promp.cov", "a positive semi-definite parameter "
+                                    "covariance (the S_vv block of the joint)",
+                                    f"an indefinite matrix (eigenvalue {low:.3g})") from None
         gain = cholesky(context_cov).solve(cross_cov.T).T
         low = float(np.linalg.eigvalsh(symmetrize(s_vv - gain @ cross_cov.T))[0])
         raise InvalidInputError(
