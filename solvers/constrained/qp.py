@@ -57,7 +57,8 @@ class QPOptions(NamedTuple):
         measured here) or a qpsolvers backend ("osqp", "clarabel"; warm-started
         with the previous iterate, sparse matrices).
     tolerance : float
-        Allowed violation of a row after normalisation, in the row's units.
+        Allowed violation of a row (:meth:`WhitenedQP.violation`: in the row's units,
+        relative to its standard deviation where that exceeds one unit).
     eps : float
         Solver absolute/relative tolerance.
     margin : float
@@ -122,10 +123,22 @@ class WhitenedQP(NamedTuple):
         return WhitenedQP(Cn, lo / s, hi / s, np.where(big, norms, 0.0))
 
     def violation(self, z: FloatArray) -> FloatArray:
-        """Per-row violation ``max(lo - C z, C z - hi, 0)`` in the rows' original units."""
+        """Per-row violation ``max(lo - C z, C z - hi, 0)``, the measure every tolerance
+        of the QP and the SQP applies to: in the row's own units (rad, rad/s, m) where
+        the row's standard deviation ``scale`` is at most one unit, and in standard
+        deviations where it is larger, i.e. the original-unit violation divided by
+        ``max(1, scale)`` (fixed rows, scale 0: as they stand).
+
+        An absolute test alone is not scale-invariant: the same problem re-timed to a
+        short duration has acceleration rows of standard deviation ``3e7`` rad/s^2,
+        whose round-off ``1e-14`` in normalised units is ``3e-7`` rad/s^2, and the
+        QP's absolute ``1e-7`` called it violated ("solver_failed" at ``T = 1e-3`` s
+        while ``T = 2e-3`` s was solved; QA). A test in standard deviations alone would
+        be far too strict for rows of tiny variance (near exact via-points).
+        """
         r = self.C @ z
         v = np.maximum(np.maximum(self.lo - r, r - self.hi), 0.0)
-        return v * np.where(self.scale > 0, self.scale, 1.0)
+        return v * np.minimum(np.where(self.scale > 0, self.scale, 1.0), 1.0)
 
 
 class WhitenedSolution(NamedTuple):
@@ -238,7 +251,11 @@ def _refined(qp: WhitenedQP, rows: np.ndarray, x: FloatArray,
         return "solved", z, f"{text} (refined exactly on the working set)".strip()
     if viol <= 100 * options.tolerance:
         return "solved", x, text
-    return "solver_failed", x, text or msg
+    why = (f"QP backend {options.solver!r} returned a point violating its rows by "
+           f"{viol:.3g} (tolerance {options.tolerance:.3g}; the exact re-solve "
+           + (f"gave: {msg})" if msg else
+              f"violates them by {qp.violation(z)[rows].max(initial=0.0):.3g})"))
+    return "solver_failed", x, f"{text}: {why}" if text else why
 
 
 def _ldp_rows(C: FloatArray, lo: FloatArray, hi: FloatArray,
