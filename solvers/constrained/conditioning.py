@@ -11,8 +11,10 @@ alpha=...)`` does math.md's "Constrained conditioning (the QP)":
    equalities, joint position / velocity / acceleration limits and walls at every step
    of the phase grid, clearance and task-space via-points (nonlinear, re-linearised by
    the SQP). Task-space points are equalities of the SQP in Sigma''s metric, started
-   from the mode of the task conditioning (linearised and iterated), whose covariance
-   Sigma_t is the returned one and the one of the chance tightening;
+   from the mode of the task conditioning (linearised and iterated) and from IK
+   configurations (the better local optimum is kept); the returned covariance Sigma_t
+   is Sigma' conditioned on the task rows linearised at the returned mean, and the
+   chance tightening is re-solved until it is Sigma_t's;
 3. with an ``alpha`` in (0, 0.5), tighten every limit and clearance row by
    ``kappa sigma`` (``kappa = z_{1-alpha}``, ``sigma`` the row's standard deviation
    under the returned covariance; for clearance a function of the plan, linearised
@@ -33,7 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -49,7 +51,7 @@ from promplan.solvers.constrained.problem import (
 )
 from promplan.solvers.constrained.refinement import solve_with_refinement
 from promplan.solvers.constrained.result import ConstrainedResult, Timings, WarmStart
-from promplan.solvers.constrained.sqp import SQPOptions
+from promplan.solvers.constrained.sqp import SolveOutcome, SQPOptions
 from promplan.solvers.constrained.task_start import joint_targets
 from promplan.solvers.constrained.viapoints import (
     TaskViaPoint,
@@ -140,26 +142,21 @@ def _split_via_points(promp: Any, via_points: Any) -> tuple[list[Any], list[Task
     return joint, task
 
 
-def _within_range(promp: Any, v: FloatArray, limits: JointLimits, phase: FloatArray,
-                  tol: float) -> bool:
-    """The mean trajectory of parameters ``v`` within the position limits on ``phase``."""
-    Y = promp.with_params(v, promp.cov).mean_trajectory(phase)
-    lo, hi = limits.position_bounds(promp.n_dofs)
-    return bool(np.all(lo - tol <= Y) and np.all(hi + tol >= Y))
-
-
-def _start_from_ik(cond: Any, task: TaskViaPointConstraint, limits: JointLimits,
-                   mean_t: FloatArray, cov_t: FloatArray, deadline: Deadline | None
-                   ) -> tuple[FloatArray, FloatArray]:
-    """The mean conditioned on the task points' limit-aware IK configurations
-    (:func:`~promplan.solvers.constrained.task_start.joint_targets`) and the covariance
-    linearised there; ``(mean_t, cov_t)`` unchanged when the IK finds none."""
+def _start_from_ik(cond: Any, task: TaskViaPointConstraint, limits: JointLimits | None,
+                   guess: FloatArray, deadline: Deadline | None
+                   ) -> tuple[FloatArray, FloatArray] | None:
+    """The mean conditioned on the task points' IK configurations
+    (:func:`~promplan.solvers.constrained.task_start.joint_targets`: limit-aware with
+    ``limits``, unbounded without) and the covariance linearised there; None when the
+    IK finds none."""
     from promplan.solvers.promp import Observation
 
-    lo, hi = limits.position_bounds(cond.n_dofs)
-    Q = joint_targets(task, np.asarray(cond.mean), np.asarray(cond.cov), lo, hi, mean_t)
+    n = cond.n_dofs
+    lo, hi = ((np.full(n, -np.inf), np.full(n, np.inf)) if limits is None
+              else limits.position_bounds(n))
+    Q = joint_targets(task, np.asarray(cond.mean), np.asarray(cond.cov), lo, hi, guess)
     if Q is None:
-        return mean_t, cov_t
+        return None
     at_ik = cond.condition([Observation(pt.phase, q) for pt, q in zip(task.points, Q,
                                                                       strict=True)])
     v, cov, _ = condition_task_via_points(np.asarray(cond.mean), np.asarray(cond.cov), task,
@@ -167,6 +164,114 @@ def _start_from_ik(cond: Any, task: TaskViaPointConstraint, limits: JointLimits,
                                           deadline=deadline)
     return v, cov
 
+
+def _task_starts(cond: Any, task: TaskViaPointConstraint, limits: JointLimits | None,
+                 deadline: Deadline | None) -> list[tuple[FloatArray, FloatArray]]:
+    """Start candidates ``(v, Sigma_t)`` of the SQP with task via-points.
+
+    The mode of the task conditioning (Gauss-Newton from the joint-conditioned mean)
+    and the mean conditioned on IK configurations of the task points (limit-aware with
+    limits). The candidates are the same with and without limits (QA: without them
+    only the mode was tried, a local optimum 2.2 times worse, 722.04 against 324.02,
+    while the same request with non-binding position limits started from the IK and
+    found 324.02); the SQP runs from each and the better local optimum is kept.
+    """
+    mean, cov = np.asarray(cond.mean), np.asarray(cond.cov)
+    mode, cov_mode, _ = condition_task_via_points(mean, cov, task, deadline=deadline)
+    out = [(mode, cov_mode)]
+    ik = _start_from_ik(cond, task, limits, mode, deadline)
+    if ik is not None and not np.allclose(ik[0], mode, rtol=0.0,
+                                          atol=1e-9 * (1.0 + float(np.abs(mode).max()))):
+        out.append(ik)
+    return out
+
+
+def _task_covariance(cond: Any, task: TaskViaPointConstraint, v: FloatArray) -> FloatArray:
+    """The joint-conditioned covariance conditioned on the task rows linearised at v
+    (the returned mean): zero variance of the task points to first order there."""
+    _, cov, _ = condition_task_via_points(np.asarray(cond.mean), np.asarray(cond.cov), task,
+                                          iterations=1, start=v)
+    return cov
+
+
+#: Re-solves of the chance-tightened problem with the tightening of the covariance at
+#: the last solution (task via-points; the covariance depends on where it is linearised).
+TIGHTENING_ROUNDS = 5
+#: Change of a row's standard deviation accepted between the tightening solved with and
+#: the returned covariance's, relative to it (a violation probability off by at most
+#: ``phi(kappa) kappa TIGHTENING_RTOL``, below 2.5e-4 for every alpha).
+TIGHTENING_RTOL = 1e-3
+
+
+def _tightening_gap(problem: ConstrainedProblem, T: FloatArray, v: FloatArray) -> float:
+    """Largest change of a chance row's tightening ``kappa |a^T T|`` [its units] when
+    ``problem``'s tightening factor is replaced by ``T`` (linear rows, and the
+    nonlinear rows linearised at v), beyond ``TIGHTENING_RTOL`` of the new one."""
+    T0 = problem.tightening_factor
+    gap = 0.0
+    rows = [b.A for b in problem.blocks if b.chance]
+    for nl in problem.nonlinear:
+        if nl.chance:
+            rows.append(np.asarray(nl.evaluate(v).jacobian))
+    for A in rows:
+        if A.size:
+            new = np.linalg.norm(A @ T, axis=1)
+            d = np.abs(new - np.linalg.norm(A @ T0, axis=1)) - TIGHTENING_RTOL * new
+            gap = max(gap, float(d.max()))
+    return problem.kappa * gap
+
+
+def _better(out: SolveOutcome, than: SolveOutcome) -> bool:
+    """``out`` preferred to ``than``: solved over anything else, then the lower
+    objective ``|z|^2`` (the same metric for every start)."""
+    if (out.status == "solved") != (than.status == "solved"):
+        return out.status == "solved"
+    return out.status == "solved" and float(out.z @ out.z) < float(than.z @ than.z)
+
+
+def _retighten(problem: ConstrainedProblem, out: SolveOutcome, cond: Any,
+               task: TaskViaPointConstraint,
+               build: Callable[[tuple[FloatArray, FloatArray]], ConstrainedProblem],
+               reference: float, tol: float, options: SQPOptions | None,
+               deadline: Deadline | None
+               ) -> tuple[ConstrainedProblem, SolveOutcome, FloatArray, int, int]:
+    """The covariance conditioned on the task rows linearised at the solution, and the
+    chance tightening made consistent with it.
+
+    The task-conditioned covariance depends on where the task rows are linearised: the
+    one of the SQP's start is not the one of the returned mean (QA: a task point kept
+    an end-effector std of [4.4, 1.7, 10.3] mm there). With a chance level the
+    tightening of the rows depends on it in turn: the problem is re-solved,
+    warm-started, with the tightening of the covariance at the last solution until it
+    changes no chance row by more than ``tol`` + ``TIGHTENING_RTOL`` of its standard
+    deviation (at most ``TIGHTENING_ROUNDS``
+    re-solves; else "not_converged").
+
+    Returns
+    -------
+    problem, out, cov, iterations, qp_solves
+        The last problem solved, its outcome, the covariance at ``out.v`` and the
+        re-solves' counts.
+    """
+    iterations = qp_solves = 0
+    for round_ in range(TIGHTENING_ROUNDS + 1):
+        cov = _task_covariance(cond, task, out.v)
+        if problem.kappa == 0.0 or out.status != "solved":
+            break
+        gap = _tightening_gap(problem, whitening_factor(cov, reference=reference), out.v)
+        if gap <= tol:
+            break
+        if round_ == TIGHTENING_ROUNDS:
+            out = out._replace(status="not_converged", message=(
+                f"the chance tightening under the covariance at the solution still moves "
+                f"by {gap:.3g} after {TIGHTENING_ROUNDS} re-solves"))
+            break
+        check_deadline(deadline, f"task covariance round {round_ + 1}")
+        problem = build((np.asarray(out.v), cov))
+        out = solve_with_refinement(problem, options=options, warm_start=out.warm_start,
+                                    deadline=deadline)
+        iterations, qp_solves = iterations + out.iterations, qp_solves + out.qp_solves
+    return problem, out, cov, iterations, qp_solves
 
 def condition_constrained(
     promp: Any,
@@ -294,43 +399,62 @@ def condition_constrained(
     # variance, not to what is left of it) are dropped.
     reference = float(np.linalg.eigvalsh(promp.cov)[-1])
     factor = whitening_factor(cond.cov, reference=reference)
-    tightening = start = None
+    task: TaskViaPointConstraint | None = None
+    starts: list[tuple[FloatArray, FloatArray] | None] = [None]
+    tol = (options or SQPOptions()).feasibility_tolerance
     if task_vps:
         # The mean moves in the metric of the joint-conditioned covariance with the task
         # points as nonlinear equalities (re-linearised by the SQP), from the mode of the
-        # task conditioning; a covariance conditioned on one linearisation would tie the
-        # mean to that linearisation's tangent space (QA: limits then "infeasible" for
-        # reachable targets). The chance constraints and the returned covariance are the
-        # task-conditioned ones.
+        # task conditioning and from IK configurations (both, with or without limits:
+        # the better local optimum is kept); a covariance conditioned on one
+        # linearisation would tie the mean to that linearisation's tangent space (QA:
+        # limits then "infeasible" for reachable targets). The chance constraints and
+        # the returned covariance are the ones conditioned on the task rows linearised
+        # at the returned mean.
         task = TaskViaPointConstraint(promp, robot, task_vps)
-        tol = (options or SQPOptions()).feasibility_tolerance
-        mean_t, cov_t = mean, np.asarray(cond.cov)
+        starts = [(mean, np.asarray(cond.cov))]
         if not task.proven_conflicts(tol):  # (else the SQP reports them at once)
-            mean_t, cov_t, _ = condition_task_via_points(mean, cov_t, task,
-                                                         deadline=deadline)
-            if lims is not None and not _within_range(promp, mean_t, lims, phase, tol):
-                # That mode leaves the joint range: start from the limit-aware IK
-                # configurations instead (restoration from the mode can stall).
-                mean_t, cov_t = _start_from_ik(cond, task, lims, mean_t, cov_t, deadline)
-        cond = promp.with_params(mean_t, cov_t)
-        tightening = whitening_factor(cov_t, reference=reference)
-        start, *_ = np.linalg.lstsq(factor, mean_t - mean, rcond=None)
+            starts = list(_task_starts(cond, task, lims, deadline))
+            if warm_start is not None:  # (the warm start is where the SQP starts)
+                starts = starts[:1]
         nls = (*nls, task)
     blocks = [*via_point_blocks(promp, joint_vps)]
     if lims is not None:
         blocks += limit_blocks(promp, lims, phase)
     blocks += wall_blocks(promp, tuple(walls), phase)
     t1 = time.perf_counter()
-    problem = ConstrainedProblem(mean, factor, tuple(blocks), nls, kappa, tightening, start)
-    # Constraints that compute less when told the tightening (RobotClearance: distance
-    # Jacobians only for the pairs that can enter the QP).
-    problem = dataclasses.replace(problem, nonlinear=tuple(
-        nl.with_tightening(kappa, problem.tightening_factor)
-        if hasattr(nl, "with_tightening") else nl for nl in problem.nonlinear))
-    out = solve_with_refinement(problem, options=options, warm_start=warm_start,
-                                deadline=deadline)
+
+    def build(at: tuple[FloatArray, FloatArray] | None) -> ConstrainedProblem:
+        """The problem started at ``at = (v, Sigma_t)`` (tightened under Sigma_t)."""
+        tightening = start = None
+        if at is not None:
+            tightening = whitening_factor(at[1], reference=reference)
+            start, *_ = np.linalg.lstsq(factor, at[0] - mean, rcond=None)
+        problem = ConstrainedProblem(mean, factor, tuple(blocks), nls, kappa, tightening,
+                                     start)
+        # Constraints that compute less when told the tightening (RobotClearance:
+        # distance Jacobians only for the pairs that can enter the QP).
+        return dataclasses.replace(problem, nonlinear=tuple(
+            nl.with_tightening(kappa, problem.tightening_factor)
+            if hasattr(nl, "with_tightening") else nl for nl in problem.nonlinear))
+
+    iterations = qp_solves = 0
+    chosen: tuple[ConstrainedProblem, SolveOutcome, FloatArray | None] | None = None
+    for at in starts:
+        problem = build(at)
+        out = solve_with_refinement(problem, options=options, warm_start=warm_start,
+                                    deadline=deadline)
+        iterations, qp_solves = iterations + out.iterations, qp_solves + out.qp_solves
+        if chosen is None or _better(out, chosen[1]):
+            chosen = (problem, out, None if at is None else at[1])
+    if chosen is None:  # (starts is never empty)
+        raise RuntimeError("no start candidate")
+    problem, out, cov_t = chosen
+    if task is not None and out.status in ("solved", "not_converged"):
+        problem, out, cov_t, its, solves = _retighten(
+            problem, out, cond, task, build, reference, tol, options, deadline)
+        iterations, qp_solves = iterations + its, qp_solves + solves
     scale = 1.0
-    iterations, qp_solves = out.iterations, out.qp_solves
     if covariance == "scale" and kappa > 0 and out.status != "solved":
         # Largest s in (0, 1) for which the tightening kappa s sigma can be met; the
         # mean's objective is unchanged by s (a constant factor), only the tightening.
@@ -350,11 +474,17 @@ def condition_constrained(
                 hi = s
         if best is not None:
             out, scale = best, lo
+            if task is not None:
+                cov_t = _task_covariance(cond, task, out.v)
     if out.status == "infeasible":
-        # The unconstrained conditioned ProMP, as a new object also without via-points.
-        new = cond.with_params(cond.mean, cond.cov)
+        # The unconstrained conditioned ProMP (with task points: the first start), as a
+        # new object also without via-points.
+        first = starts[0]
+        new = (cond.with_params(cond.mean, cond.cov) if first is None
+               else cond.with_params(first[0], first[1]))
     else:
-        new = cond.with_params(out.v, cond.cov * scale**2 if scale != 1.0 else cond.cov)
+        cov = np.asarray(cond.cov) if cov_t is None else cov_t
+        new = cond.with_params(out.v, cov * scale**2 if scale != 1.0 else cov)
     t2 = time.perf_counter()
     # With task via-points |z|^2 is measured from the mean conditioned on the joint-space
     # via-points, in its metric (the task points are constraints, not conditioned on).

@@ -167,9 +167,10 @@ def joint_targets(constraint: Any, mean: FloatArray, cov: FloatArray, lower: Flo
     Q_bar = constraint.joints(mean)
     Q_guess = None if guess is None else constraint.joints(guess)
     finite = np.isfinite(lower) & np.isfinite(upper)
-    mid = np.where(finite, 0.5 * (lower + upper), 0.0)
+    lo, hi = np.where(finite, lower, 0.0), np.where(finite, upper, 0.0)  # (no inf - inf)
+    mid = 0.5 * (lo + hi)
     spread = np.random.default_rng(0).uniform(size=(N_SPREAD, mid.size))
-    spread = np.where(finite, lower + spread * (upper - lower), mid)
+    spread = lo + spread * (hi - lo)
     out = np.empty_like(Q_bar)
     for k, point in enumerate(constraint.points):
         S = H[k] @ cov @ H[k].T
