@@ -8,12 +8,14 @@ names the conflicting constraints (from the solver's Farkas certificate).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
 
 from promplan.deadline import Deadline
+from promplan.errors import InvalidInputError
 from promplan.service.errors import Infeasible
 from promplan.service.operations import Context, Operation
 from promplan.service.operations.promp import (
@@ -139,6 +141,45 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
+def _renamed(exc: InvalidInputError, prefix: str, path: str) -> InvalidInputError:
+    """``exc`` naming ``path`` (+ what followed ``prefix`` in its argument): the
+    library's argument names (``clearance.centers``, ``task_via_point.position``) are
+    no paths of the request."""
+    rest = exc.argument.removeprefix(prefix).lstrip(".") if exc.argument.startswith(
+        prefix) else exc.argument
+    return InvalidInputError(f"{path}.{rest}" if rest else path, exc.expected, exc.got)
+
+
+def check_robot_dofs(n_dofs: int, robot: Any, field: str, what: str = "the ProMP") -> None:
+    """``n_dofs`` must be the robot's joint count; else :class:`InvalidRequest` naming
+    ``field`` (the limits, clearance and task points are the robot's)."""
+    if n_dofs != robot.n_dofs:
+        from promplan.service.errors import InvalidRequest
+
+        raise InvalidRequest(f"{what} has {n_dofs} DoFs, the robot {robot.name!r} "
+                             f"{robot.n_dofs} joints: its limits, clearance and task points "
+                             f"need one DoF per joint", field=field)
+
+
+def task_via_points_from_models(models: list[TaskViaPointModel], robot: Any,
+                                field: str = "task_via_points") -> list[TaskViaPoint]:
+    """The library task via-points of a request's list; errors name ``field[i].<name>``
+    (a frame the robot does not have included, listing the valid ones)."""
+    out = []
+    for i, t in enumerate(models):
+        try:
+            point = TaskViaPoint(t.phase, t.position, t.frame)
+        except InvalidInputError as exc:
+            raise _renamed(exc, "task_via_point", f"{field}[{i}]") from exc
+        if t.frame is not None and robot is not None:
+            try:
+                robot.frame_id(t.frame)
+            except InvalidInputError as exc:
+                raise _renamed(exc, "frame", f"{field}[{i}].frame") from exc
+        out.append(point)
+    return out
+
+
 def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
                              deadline: Deadline | None = None,
                              warm_start: WarmStart | None = None) -> ConstrainedResult:
@@ -147,6 +188,9 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
     ``warm_start``: of an earlier result with the same limits, steps and via-points)."""
     prior = _promp(request.promp)
     limits = None
+    if robot is not None and (request.robot_limits or request.clearance is not None
+                              or request.task_via_points):
+        check_robot_dofs(prior.n_dofs, robot, "params.promp.n_dofs")
     if request.robot_limits:
         if robot is None:
             from promplan.service.errors import InvalidRequest
@@ -160,8 +204,11 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
     clearance: list[Any] = []
     if request.point_clearance is not None:
         pc = request.point_clearance
-        clearance.append(PointClearance(prior, pc.centers, pc.radii, phase_grid(request.steps),
-                                        pc.d_safe, dofs=pc.dofs))
+        try:
+            clearance.append(PointClearance(prior, pc.centers, pc.radii,
+                                            phase_grid(request.steps), pc.d_safe, dofs=pc.dofs))
+        except InvalidInputError as exc:
+            raise _renamed(exc, "clearance", "point_clearance") from exc
     if request.clearance is not None:
         from promplan.service.errors import InvalidRequest
         from promplan.service.operations.world import scene_from_params
@@ -178,7 +225,7 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
                                         activation=rc.activation, backend=rc.backend,
                                         self_collision=rc.self_collision))
     via: list[Any] = observations_from_models(request.via_points, "via_points")
-    via += [TaskViaPoint(t.phase, t.position, t.frame) for t in request.task_via_points]
+    via += task_via_points_from_models(request.task_via_points, robot)
     return condition_constrained(
         prior, via_points=via, limits=limits,
         walls=[Wall(w.normal, w.offset, w.name) for w in request.walls],
@@ -186,13 +233,20 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
         covariance=request.covariance, deadline=deadline, warm_start=warm_start)
 
 
-def reply_from_result(result: ConstrainedResult, n_steps: int) -> ConstrainedReply:
-    """The wire reply of a constrained result; ``infeasible`` raises :class:`Infeasible`."""
+def reply_from_result(result: ConstrainedResult, n_steps: int,
+                      conflict_names: Mapping[str, str] | None = None) -> ConstrainedReply:
+    """The wire reply of a constrained result; ``infeasible`` raises :class:`Infeasible`.
+
+    ``conflict_names`` renames conflicts (``{"via_point[2]": "goal"}``: ``plan`` adds
+    its ``start`` and ``goal`` to the via-points, and names them as its request does).
+    """
+    names_map = conflict_names or {}
+    renamed = [c._replace(name=names_map.get(c.name, c.name)) for c in result.conflicts]
     conflicts = [ConflictModel(name=c.name, side=c.side, item=int(c.item),
                                phases=[float(p) for p in c.phases], weight=float(c.weight))
-                 for c in result.conflicts]
+                 for c in renamed]
     if result.status == "infeasible":
-        names = "; ".join(str(c) for c in result.conflicts) or "unknown"
+        names = "; ".join(str(c) for c in renamed) or "unknown"
         raise Infeasible(f"the constraints cannot hold together; conflicting: {names}. "
                          f"{result.message}".strip())
     mean = std = None
@@ -209,11 +263,12 @@ def reply_from_result(result: ConstrainedResult, n_steps: int) -> ConstrainedRep
 
 
 def solve_request(request: ConstrainedRequest, context: Context,
-                  warm_start: WarmStart | None = None
+                  warm_start: WarmStart | None = None,
+                  conflict_names: Mapping[str, str] | None = None
                   ) -> tuple[ConstrainedReply, ConstrainedResult]:
     """The reply and the library result of a request (``warm_start``: of an earlier
-    result with the same limits, steps and via-points); ``infeasible`` raises
-    :class:`Infeasible`."""
+    result with the same limits, steps and via-points; ``conflict_names``: see
+    :func:`reply_from_result`); ``infeasible`` raises :class:`Infeasible`."""
     check_output_size("n_steps", request.n_steps * request.promp.n_dofs)
     robot = None
     if request.robot is not None:
@@ -222,7 +277,7 @@ def solve_request(request: ConstrainedRequest, context: Context,
         robot = robot_by_name(request.robot)
     context.check_deadline("condition_constrained")
     result = constrained_from_request(request, robot, context.solver_deadline, warm_start)
-    return reply_from_result(result, request.n_steps), result
+    return reply_from_result(result, request.n_steps, conflict_names), result
 
 
 def constrained(request: ConstrainedRequest, context: Context) -> ConstrainedReply:

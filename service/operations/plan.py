@@ -27,6 +27,7 @@ from promplan.service.operations.constrained import (
     ConstrainedRequest,
     RobotClearanceModel,
     TaskViaPointModel,
+    check_robot_dofs,
     solve_request,
 )
 from promplan.service.operations.promp import FitPrompRequest, ObservationModel, ProMPModel, fit
@@ -96,9 +97,19 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         t0 = now
         context.check_deadline(stage)
 
+    from promplan.service.operations.world import robot_by_name
+
+    robot = robot_by_name(request.robot)
     promp = request.promp
     duration = request.duration
     if request.demos is not None and promp is None:
+        # one column per joint of the robot (its limits, clearance and goal), checked
+        # before the fit
+        for j, demo in enumerate(request.demos):
+            if demo.ndim == 2 and demo.shape[1] != robot.n_dofs:
+                raise InvalidRequest(
+                    f"demos[{j}] has {demo.shape[1]} columns, the robot {request.robot!r} "
+                    f"{robot.n_dofs} joints: one column per joint", field="params.demos")
         promp = fit(FitPrompRequest(demos=request.demos, n_basis=request.n_basis,
                                     duration=duration), context).promp
         lap("fit")
@@ -108,6 +119,7 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         promp = promp.model_copy(update={"duration": duration})
     else:
         duration = promp.duration
+    check_robot_dofs(promp.n_dofs, robot, "params.promp.n_dofs")
     for name, value in (("start", request.start), ("goal", request.goal)):
         if value is not None and value.shape[0] != promp.n_dofs:
             raise InvalidRequest(f"{name} must hold one value per DoF ({promp.n_dofs}), "
@@ -116,10 +128,13 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         raise InvalidRequest("task_goal must be an end-effector position (3,) [m], got "
                              f"{request.task_goal.shape[0]} values", field="params.task_goal")
     via = list(request.via_points)
-    if request.start is not None:
-        via.append(ObservationModel(phase=0.0, value=request.start))
-    if request.goal is not None:
-        via.append(ObservationModel(phase=1.0, value=request.goal))
+    # the start and goal are via-points of the conditioning: conflicts name them as the
+    # request does
+    names: dict[str, str] = {}
+    for name, value, phase in (("start", request.start, 0.0), ("goal", request.goal, 1.0)):
+        if value is not None:
+            names[f"via_point[{len(via)}]"] = name
+            via.append(ObservationModel(phase=phase, value=value))
     task = [] if request.task_goal is None else [
         TaskViaPointModel(phase=1.0, position=request.task_goal)]
 
@@ -134,7 +149,7 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         # The re-conditioning with self-clearance starts from the first plan (the same
         # limits, steps and via-points: only the clearance rows differ), which already
         # holds the limits; from the prior's mean it restored them first.
-        reply, result = solve_request(sub, context, warm[0] if warm else None)
+        reply, result = solve_request(sub, context, warm[0] if warm else None, names)
         if result.warm_start is not None and not warm:
             warm.append(result.warm_start)
         lap(f"condition{again}")
