@@ -37,9 +37,11 @@ from promplan.solvers.constrained import (
     condition_constrained,
     phase_grid,
 )
+from promplan.validation import FloatArray
 
-__all__ = ["ConstrainedReply", "ConstrainedRequest", "constrained_from_request",
-           "solve_request"]
+__all__ = ["LIMIT_CHECK_STEPS", "LIMIT_ROUNDS", "LIMIT_STEPS", "ConstrainedReply",
+           "ConstrainedRequest", "constrained_from_request", "solve_request",
+           "solve_with_limits_along"]
 
 
 class LimitsModel(Model):
@@ -182,10 +184,12 @@ def task_via_points_from_models(models: list[TaskViaPointModel], robot: Any,
 
 def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
                              deadline: Deadline | None = None,
-                             warm_start: WarmStart | None = None) -> ConstrainedResult:
+                             warm_start: WarmStart | None = None,
+                             limit_phases: Any = None) -> ConstrainedResult:
     """Run ``condition_constrained`` for a request (``robot``: a loaded Robot or None;
     ``deadline``: checked in the solver's iterations, see ``condition_constrained``;
-    ``warm_start``: of an earlier result with the same limits, steps and via-points)."""
+    ``warm_start``: of an earlier result with the same limits, steps and via-points;
+    ``limit_phases`` (n,): the limit and wall grid instead of ``request.steps``)."""
     prior = _promp(request.promp)
     limits = None
     if robot is not None and (request.robot_limits or request.clearance is not None
@@ -229,7 +233,8 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
     return condition_constrained(
         prior, via_points=via, limits=limits,
         walls=[Wall(w.normal, w.offset, w.name) for w in request.walls],
-        clearance=clearance, alpha=request.alpha, steps=request.steps, robot=robot,
+        clearance=clearance, alpha=request.alpha,
+        steps=request.steps if limit_phases is None else limit_phases, robot=robot,
         covariance=request.covariance, deadline=deadline, warm_start=warm_start)
 
 
@@ -264,11 +269,13 @@ def reply_from_result(result: ConstrainedResult, n_steps: int,
 
 def solve_request(request: ConstrainedRequest, context: Context,
                   warm_start: WarmStart | None = None,
-                  conflict_names: Mapping[str, str] | None = None
+                  conflict_names: Mapping[str, str] | None = None,
+                  limit_phases: Any = None
                   ) -> tuple[ConstrainedReply, ConstrainedResult]:
     """The reply and the library result of a request (``warm_start``: of an earlier
     result with the same limits, steps and via-points; ``conflict_names``: see
-    :func:`reply_from_result`); ``infeasible`` raises :class:`Infeasible`."""
+    :func:`reply_from_result`; ``limit_phases``: see :func:`constrained_from_request`);
+    ``infeasible`` raises :class:`Infeasible`."""
     check_output_size("n_steps", request.n_steps * request.promp.n_dofs)
     robot = None
     if request.robot is not None:
@@ -276,8 +283,79 @@ def solve_request(request: ConstrainedRequest, context: Context,
 
         robot = robot_by_name(request.robot)
     context.check_deadline("condition_constrained")
-    result = constrained_from_request(request, robot, context.solver_deadline, warm_start)
+    result = constrained_from_request(request, robot, context.solver_deadline, warm_start,
+                                      limit_phases)
     return reply_from_result(result, request.n_steps, conflict_names), result
+
+
+LIMIT_STEPS = 200
+"""Phases of the first limit grid of :func:`solve_with_limits_along` (refined where the
+check between them finds an excess)."""
+
+LIMIT_CHECK_STEPS = 2000
+"""Phases (at least; 20 per basis function when more) at which
+:func:`solve_with_limits_along` checks the limits, besides the returned waypoints."""
+
+LIMIT_ROUNDS = 8
+"""Re-solves of :func:`solve_with_limits_along` with the phases of the excess added."""
+
+
+def solve_with_limits_along(request: ConstrainedRequest, context: Context,
+                            limits: JointLimits, grid: FloatArray,
+                            warm_start: WarmStart | None = None,
+                            conflict_names: Mapping[str, str] | None = None
+                            ) -> tuple[ConstrainedReply, ConstrainedResult, FloatArray]:
+    """:func:`solve_request` with ``limits`` holding along the whole movement.
+
+    Solved on the limit grid ``grid`` (phases), the returned ProMP's limits are
+    checked (:func:`~promplan.solvers.constrained.limits.check_limits`, chance-tightened
+    under the request's ``alpha``) at the returned waypoints (``request.n_steps``) and
+    on a dense grid (``LIMIT_CHECK_STEPS``), with each local maximum refined between
+    the samples; the phases of the maxima beyond ``LIMIT_TOLERANCE`` (relative to the
+    bound) are added to the grid and the problem is re-solved, warm-started, for at
+    most ``LIMIT_ROUNDS`` rounds. A plan still in excess is ``"not_converged"`` with a
+    message saying where. ``residuals["limit_excess"]`` is the largest relative
+    excess found (<= ``LIMIT_TOLERANCE`` when solved; negative: the margin).
+
+    Returns
+    -------
+    reply, result, grid
+        The final grid (the refined phases included) for a similar request.
+    """
+    from promplan.solvers.constrained.conditioning import kappa_from_alpha
+    from promplan.solvers.constrained.limits import check_limits
+
+    kappa = kappa_from_alpha(request.alpha)
+    lims = limits.validated(request.promp.n_dofs)
+    check_at: FloatArray | None = None
+    for round_ in range(LIMIT_ROUNDS + 1):
+        reply, result = solve_request(request, context, warm_start, conflict_names, grid)
+        if check_at is None:
+            n_check = max(LIMIT_CHECK_STEPS, 20 * int(result.promp.basis.n_basis))
+            check_at = np.union1d(np.linspace(0.0, 1.0, max(request.n_steps, 2)),
+                                  np.linspace(0.0, 1.0, n_check))
+        check = check_limits(result.promp, lims, check_at, kappa=kappa)
+        residuals = {**reply.residuals, "limit_excess": check.excess}
+        reply = reply.model_copy(update={"residuals": residuals})
+        if result.status != "solved" or check.ok:
+            break
+        # each maximum with two neighbours 1/20 of the first grid's spacing away: the
+        # re-solved maximum moves off a lone phase (QA's plans: excess x0.1..0.2 per
+        # round, 5 rounds), a close bracket holds it (2 to 3 rounds)
+        spread = 0.05 / (LIMIT_STEPS - 1)
+        new = np.setdiff1d(np.clip(np.concatenate(
+            [check.phases, check.phases - spread, check.phases + spread]), 0.0, 1.0), grid)
+        if round_ == LIMIT_ROUNDS or new.size == 0:
+            reply = reply.model_copy(update={
+                "status": "not_converged",
+                "message": (f"limits exceeded between the grid phases after {round_} "
+                            f"refinement rounds: {check.worst} by {check.excess:.3g} of "
+                            f"the bound (tolerance {check.tolerance:.3g})")})
+            break
+        context.check_deadline(f"limit refinement round {round_ + 1}")
+        grid = np.union1d(grid, new)
+        warm_start = result.warm_start
+    return reply, result, grid
 
 
 def constrained(request: ConstrainedRequest, context: Context) -> ConstrainedReply:

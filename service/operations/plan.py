@@ -17,24 +17,27 @@ import contextlib
 import time
 from typing import Any
 
+import numpy as np
 from pydantic import Field
 
 from promplan.service.errors import Infeasible, InvalidRequest
 from promplan.service.operations import Context, Operation
 from promplan.service.operations.collision import CollisionReply, CollisionRequest, check_collision
 from promplan.service.operations.constrained import (
+    LIMIT_STEPS,
     ConstrainedReply,
     ConstrainedRequest,
     RobotClearanceModel,
     TaskViaPointModel,
     check_robot_dofs,
-    solve_request,
+    solve_with_limits_along,
 )
 from promplan.service.operations.promp import FitPrompRequest, ObservationModel, ProMPModel, fit
 from promplan.service.operations.validation import ValidateReply, ValidateRequest, validate
 from promplan.service.operations.world import scene_from_params
 from promplan.service.schemas import Flag, Integer, Matrix, Model, Real, Vector
-from promplan.solvers.constrained import WarmStart
+from promplan.solvers.constrained import JointLimits, WarmStart
+from promplan.validation import FloatArray
 
 __all__ = ["PlanReply", "PlanRequest", "plan"]
 
@@ -139,17 +142,23 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         TaskViaPointModel(phase=1.0, position=request.task_goal)]
 
     warm: list[WarmStart] = []  # the first conditioning's, for the second
+    # The limit grid, whatever the output sampling (n_steps): LIMIT_STEPS phases, refined
+    # where the check along the movement finds an excess (solve_with_limits_along); the
+    # re-conditioning starts from the first one's refined grid.
+    grid: list[FloatArray] = [np.linspace(0.0, 1.0, LIMIT_STEPS)]
+    limits = JointLimits.from_robot(robot)
 
     def condition(clearance: RobotClearanceModel | None, again: str = ""
                   ) -> tuple[ConstrainedReply, CollisionReply]:
         sub = ConstrainedRequest(
             promp=promp, via_points=via, task_via_points=task, robot=request.robot,
             robot_limits=True, scene=request.scene, clearance=clearance,
-            alpha=request.alpha, steps=min(request.n_steps, 200), n_steps=request.n_steps)
+            alpha=request.alpha, steps=LIMIT_STEPS, n_steps=request.n_steps)
         # The re-conditioning with self-clearance starts from the first plan (the same
         # limits, steps and via-points: only the clearance rows differ), which already
         # holds the limits; from the prior's mean it restored them first.
-        reply, result = solve_request(sub, context, warm[0] if warm else None, names)
+        reply, result, grid[0] = solve_with_limits_along(
+            sub, context, limits, grid[0], warm[0] if warm else None, names)
         if result.warm_start is not None and not warm:
             warm.append(result.warm_start)
         lap(f"condition{again}")

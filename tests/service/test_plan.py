@@ -129,3 +129,50 @@ def test_links_closer_than_d_safe_at_the_start_give_a_plan_not_an_error(demos: A
     check = call("check_collision", {"Q": reply.Q, "self_collision": True, "scene": far})
     assert reply.collision.collision_free == check.collision_free
     assert reply.ok == (reply.conditioning.status == "solved" and check.collision_free)
+
+
+@pytest.mark.parametrize(("duration", "n_steps"), [(0.5, 5), (0.5, 10), (0.5, 1000)])
+def test_plan_limits_hold_along_the_movement_whatever_n_steps(
+        demos: Any, duration: float, n_steps: int) -> None:
+    # The limits were enforced on min(n_steps, 200) phases: n_steps=5 reached 2.28 v_max
+    # between them (ok true), n_steps=1000 1.0008 v_max at the returned waypoints.
+    from promplan.service.operations.promp import promp_from_model
+    from promplan.solvers.constrained.limits import LIMIT_TOLERANCE
+
+    ds, _ = demos
+    robot = load_robot("arm7")
+    reply = call("plan", {"demos": ds, "duration": duration, "n_steps": n_steps})
+    assert reply.ok and reply.conditioning.status == "solved"
+    promp = promp_from_model(reply.conditioning.promp)
+    allowed = robot.v_max * (1 + LIMIT_TOLERANCE)
+    waypoints = np.linspace(0, 1, n_steps)
+    assert np.all(np.abs(promp.mean_trajectory(waypoints, 1)) <= allowed)
+    dense = np.linspace(0, 1, 50_001)
+    assert np.all(np.abs(promp.mean_trajectory(dense, 1)) <= allowed)
+    Q = promp.mean_trajectory(dense)
+    assert max(np.max(Q - robot.q_max), np.max(robot.q_min - Q)) <= LIMIT_TOLERANCE
+    np.testing.assert_allclose(reply.Q, promp.mean_trajectory(waypoints), atol=1e-12)
+    assert reply.conditioning.residuals["limit_excess"] <= LIMIT_TOLERANCE
+
+
+def test_the_plan_does_not_depend_on_the_output_sampling(demos: Any) -> None:
+    ds, _ = demos
+    coarse, fine = (call("plan", {"demos": ds, "duration": 0.5, "n_steps": n})
+                    for n in (5, 400))
+    # (the same optimum up to the limit tolerance; this prior is far too fast for 0.5 s,
+    # |z|^2 = 1.8e7, so the plans themselves agree to about 2e-3 rad only)
+    np.testing.assert_allclose(coarse.conditioning.objective, fine.conditioning.objective,
+                               rtol=1e-6)
+    np.testing.assert_allclose(coarse.Q, np.asarray(fine.Q)[::99], atol=5e-3)
+
+
+def test_plan_says_where_limits_are_exceeded_when_the_rounds_run_out(
+        demos: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    import promplan.service.operations.constrained as constrained
+
+    monkeypatch.setattr(constrained, "LIMIT_ROUNDS", 0)
+    ds, _ = demos
+    reply = call("plan", {"demos": ds, "duration": 0.5, "n_steps": 5})
+    assert not reply.ok and reply.conditioning.status == "not_converged"
+    assert "velocity_limit" in reply.conditioning.message
+    assert reply.conditioning.residuals["limit_excess"] > 1e-6
