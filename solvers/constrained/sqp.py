@@ -466,9 +466,15 @@ def elastic_qp(qp: WhitenedQP, z: FloatArray, radius: float,
     is lowered so that ``|t0|`` stays of order ``rho_0``. A violation x costs
     ``rho^2 x^2``, so the step minimises the sum of squared violations of the
     linearisation within the trust region first (the quadratic-penalty form of the
-    elastic mode / feasibility restoration of SQP methods) and the objective after;
+    elastic mode / feasibility restoration of SQP methods) and ``|z'|^2`` after;
     the SQP keeps it when the same measure of the *true* constraints decreases
-    (:func:`violation_sum_squares`).
+    (:func:`violation_sum_squares`). The SQP passes the rows shifted to its iterate
+    (``lo - C z_k <= C y <= hi - C z_k``, ``z = 0``, the step ``y = z' - z_k``), so that
+    the restoration's regulariser is the step's length, not the plan's distance from
+    the prior: ``|z'|^2`` pulled each restoration step back towards the prior, and where
+    the feasible set is far (QA: velocity limits at 0.95 / 0.9 / 0.85 of the peak speed
+    and a sphere on the path, optimum ``|z|^2`` 4.4e4 to 4.2e5 at ``|z|`` 58) the
+    restoration stalled at a violating plan ("not_converged" after 100 iterations).
 
     Returns
     -------
@@ -649,7 +655,13 @@ def solve_constrained_problem(
                 sol = sol._replace(status="solved", z=z + direction, working=working)
                 restoring = True
             elif linear_feasible:
-                eqp, x0, ebox = elastic_qp(qp, z, radius)
+                # About the iterate: y = z' - z (|y|^2 regularises the step, the
+                # violation decides; |z'|^2 pulled the restoration back to the prior
+                # and stalled it short of a far feasible set, QA: 4 of 15 arm cases
+                # with binding velocity limits and spheres solved, now 15).
+                r_z = qp.C @ z
+                eqp, x0, ebox = elastic_qp(
+                    WhitenedQP(qp.C, qp.lo - r_z, qp.hi - r_z, qp.scale), np.zeros(n), radius)
                 rsol = solve_whitened_qp(eqp, z0=x0, box=ebox, options=qp_opts)
                 qp_solves += rsol.rounds
                 if rsol.status != "solved" and qp_opts.solver != "clarabel":
@@ -657,7 +669,8 @@ def solve_constrained_problem(
                     rsol = solve_whitened_qp(eqp, z0=x0, box=ebox,
                                              options=qp_opts._replace(solver="clarabel"))
                     qp_solves += rsol.rounds
-                target: FloatArray | None = rsol.z[:n] if rsol.status == "solved" else None
+                target: FloatArray | None = (z + rsol.z[:n] if rsol.status == "solved"
+                                             else None)
                 if target is None:
                     # Both backends failed on an ill-conditioned elastic QP (QA: rows of
                     # norm 88 at |z| = 8e3): the restoration only needs a point of lower
