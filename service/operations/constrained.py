@@ -8,7 +8,7 @@ names the conflicting constraints (from the solver's Farkas certificate).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, Literal
 
 import numpy as np
@@ -28,6 +28,7 @@ from promplan.service.operations.promp import (
 from promplan.service.operations.promp import promp_from_model as _promp
 from promplan.service.schemas import Flag, Integer, Matrix, Model, Real, Vector
 from promplan.solvers.constrained import (
+    Conflict,
     ConstrainedResult,
     JointLimits,
     PointClearance,
@@ -84,13 +85,31 @@ class RobotClearanceModel(Model):
     with ``self_collision`` from the robot's other non-adjacent links): signed distance
     >= ``d_safe`` [m] on ``linspace(0, 1, steps)`` (choose it denser than the execution
     steps), by sequential QPs on the linearised distances (pairs closer than ``d_safe +
-    activation`` [m] enter each QP); ``backend`` "coal" or "fcl"."""
+    activation`` [m] enter each QP); ``backend`` "coal" or "fcl".
+
+    The robot's own link pairs keep ``self_d_safe`` [m] apart, a margin of its own
+    (default: the smaller of ``d_safe`` and ``SELF_D_SAFE`` = 0.02 m): the robot's
+    geometry is exact, a margin for uncertain obstacles need not carry over, and some
+    link pairs cannot be far apart at all (arm7's link5 and link7: never more than
+    0.030 m, so a self margin above that is infeasible at every configuration)."""
 
     d_safe: Real = Field(default=0.02, ge=0)
     steps: Integer = Field(default=200, ge=2, le=10_000)
     activation: Real = Field(default=0.1, ge=0)
     backend: Literal["coal", "fcl"] = "coal"
     self_collision: Flag = False
+    self_d_safe: Real | None = Field(default=None, ge=0)
+
+    def self_margin(self) -> float:
+        """The self pairs' clearance [m]: ``self_d_safe``, else ``min(d_safe, SELF_D_SAFE)``."""
+        if self.self_d_safe is not None:
+            return float(self.self_d_safe)
+        return min(float(self.d_safe), SELF_D_SAFE)
+
+
+SELF_D_SAFE = 0.02
+"""Default largest self-clearance [m] of :class:`RobotClearanceModel` (its default
+``d_safe``, which the shipped robots' link pairs can all keep)."""
 
 
 class ConstrainedRequest(Model):
@@ -114,13 +133,15 @@ class ConstrainedRequest(Model):
 
 
 class ConflictModel(Model):
-    """One constraint of an infeasibility certificate."""
+    """One constraint of an infeasibility certificate (``pair``: the link/obstacle or
+    link/link pair of a robot clearance row)."""
 
     name: str
     side: str
     item: Integer
     phases: list[float]
     weight: Real
+    pair: str | None = None
 
 
 class ConstrainedReply(Model):
@@ -190,6 +211,26 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
     ``deadline``: checked in the solver's iterations, see ``condition_constrained``;
     ``warm_start``: of an earlier result with the same limits, steps and via-points;
     ``limit_phases`` (n,): the limit and wall grid instead of ``request.steps``)."""
+    return _conditioned(request, robot, deadline, warm_start, limit_phases)[0]
+
+
+def _pair_labels(clearance: list[Any]) -> Callable[[Conflict], str | None]:
+    """The pair (``"link5/link7"``, ``"link3/ball"``) of a robot clearance conflict."""
+    named = {nl.name: nl for nl in clearance if hasattr(nl, "pair_name")}
+
+    def label(conflict: Conflict) -> str | None:
+        nl = named.get(conflict.name)
+        if nl is None or not 0 <= conflict.item < len(nl.pair_names):
+            return None
+        return str(nl.pair_name(conflict.item))
+
+    return label
+
+
+def _conditioned(request: ConstrainedRequest, robot: Any, deadline: Deadline | None,
+                 warm_start: WarmStart | None, limit_phases: Any
+                 ) -> tuple[ConstrainedResult, Callable[[Conflict], str | None]]:
+    """:func:`constrained_from_request` and the pair labels of its conflicts."""
     prior = _promp(request.promp)
     limits = None
     if robot is not None and (request.robot_limits or request.clearance is not None
@@ -214,6 +255,7 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
         except InvalidInputError as exc:
             raise _renamed(exc, "clearance", "point_clearance") from exc
     if request.clearance is not None:
+        from promplan.geometry.scene import Scene
         from promplan.service.errors import InvalidRequest
         from promplan.service.operations.world import scene_from_params
         from promplan.solvers.constrained.robot_clearance import RobotClearance
@@ -224,34 +266,54 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
         if request.scene is None and not rc.self_collision:
             raise InvalidRequest("clearance needs a scene (or self_collision)",
                                  field="params.scene")
-        clearance.append(RobotClearance(prior, robot, scene_from_params(request.scene),
-                                        phase_grid(rc.steps), rc.d_safe,
-                                        activation=rc.activation, backend=rc.backend,
-                                        self_collision=rc.self_collision))
+        scene = scene_from_params(request.scene)
+        grid = phase_grid(rc.steps)
+        self_d = rc.self_margin()
+        if not rc.self_collision or self_d == rc.d_safe:  # one constraint, one margin
+            clearance.append(RobotClearance(prior, robot, scene, grid, rc.d_safe,
+                                            activation=rc.activation, backend=rc.backend,
+                                            self_collision=rc.self_collision))
+        else:  # the obstacles at d_safe, the robot's own pairs at their margin
+            if scene.obstacles:
+                clearance.append(RobotClearance(prior, robot, scene, grid, rc.d_safe,
+                                                activation=rc.activation,
+                                                backend=rc.backend))
+            own = RobotClearance(prior, robot, Scene(()), grid, self_d,
+                                 activation=rc.activation, backend=rc.backend,
+                                 self_collision=True)
+            own.name = "self_clearance"
+            clearance.append(own)
     via: list[Any] = observations_from_models(request.via_points, "via_points")
     via += task_via_points_from_models(request.task_via_points, robot)
-    return condition_constrained(
+    result = condition_constrained(
         prior, via_points=via, limits=limits,
         walls=[Wall(w.normal, w.offset, w.name) for w in request.walls],
         clearance=clearance, alpha=request.alpha,
         steps=request.steps if limit_phases is None else limit_phases, robot=robot,
         covariance=request.covariance, deadline=deadline, warm_start=warm_start)
+    return result, _pair_labels(clearance)
 
 
 def reply_from_result(result: ConstrainedResult, n_steps: int,
-                      conflict_names: Mapping[str, str] | None = None) -> ConstrainedReply:
+                      conflict_names: Mapping[str, str] | None = None,
+                      pair_labels: Callable[[Conflict], str | None] | None = None
+                      ) -> ConstrainedReply:
     """The wire reply of a constrained result; ``infeasible`` raises :class:`Infeasible`.
 
     ``conflict_names`` renames conflicts (``{"via_point[2]": "goal"}``: ``plan`` adds
-    its ``start`` and ``goal`` to the via-points, and names them as its request does).
+    its ``start`` and ``goal`` to the via-points, and names them as its request does);
+    ``pair_labels`` gives a clearance conflict's pair (in the message too).
     """
     names_map = conflict_names or {}
+    pairs = [pair_labels(c) if pair_labels is not None else None for c in result.conflicts]
     renamed = [c._replace(name=names_map.get(c.name, c.name)) for c in result.conflicts]
     conflicts = [ConflictModel(name=c.name, side=c.side, item=int(c.item),
-                               phases=[float(p) for p in c.phases], weight=float(c.weight))
-                 for c in renamed]
+                               phases=[float(p) for p in c.phases], weight=float(c.weight),
+                               pair=pair)
+                 for c, pair in zip(renamed, pairs, strict=True)]
     if result.status == "infeasible":
-        names = "; ".join(str(c) for c in renamed) or "unknown"
+        names = "; ".join(str(c) + (f" [{pair}]" if pair else "")
+                          for c, pair in zip(renamed, pairs, strict=True)) or "unknown"
         raise Infeasible(f"the constraints cannot hold together; conflicting: {names}. "
                          f"{result.message}".strip())
     mean = std = None
@@ -283,9 +345,9 @@ def solve_request(request: ConstrainedRequest, context: Context,
 
         robot = robot_by_name(request.robot)
     context.check_deadline("condition_constrained")
-    result = constrained_from_request(request, robot, context.solver_deadline, warm_start,
-                                      limit_phases)
-    return reply_from_result(result, request.n_steps, conflict_names), result
+    result, labels = _conditioned(request, robot, context.solver_deadline, warm_start,
+                                  limit_phases)
+    return reply_from_result(result, request.n_steps, conflict_names, labels), result
 
 
 LIMIT_STEPS = 200

@@ -13,7 +13,6 @@ stops inside the stage that runs out of time. ``timings_ms`` says where the time
 
 from __future__ import annotations
 
-import contextlib
 import time
 from typing import Any
 
@@ -52,8 +51,11 @@ class PlanRequest(Model):
     (a given one re-times the ProMP). With obstacles in the ``scene`` the conditioning
     keeps every link ``clearance.d_safe`` [m] from them (default
     :class:`RobotClearanceModel`: 0.02 m); a plan that collides with itself is
-    conditioned again keeping the robot's links that far apart too (unless
-    ``clearance.self_collision`` is given: true applies it from the start, false never).
+    conditioned again keeping the robot's links apart too (unless
+    ``clearance.self_collision`` is given: true applies it from the start, false never),
+    the link pairs ``clearance.self_d_safe`` apart (default ``min(d_safe, 0.02)`` m;
+    when that re-conditioning is infeasible the first plan stays, ``ok`` false, and
+    ``conditioning.message`` says why, naming the pairs).
     ``avoid_collisions`` false only checks (obstacles and self).
     """
 
@@ -179,12 +181,20 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
     conditioned, collision = condition(clearance)
     hits_itself = any(other not in obstacles for _, other in collision.colliding_pairs)
     if request.avoid_collisions and self_on_demand and hits_itself:
-        # it collides with itself: condition again, avoiding that too
-        # (infeasible, e.g. links closer than d_safe at a pinned start: the first plan
-        # stays, whose self-collision the reply reports, ok false)
-        with contextlib.suppress(Infeasible):
+        # it collides with itself: condition again, avoiding that too (the self pairs
+        # at clearance.self_d_safe, default min(d_safe, 0.02 m)). Infeasible, e.g. links
+        # closer than that at a pinned start: the first plan stays, whose self-collision
+        # the reply reports, ok false, and the conditioning's message says why.
+        stage = "condition with self-clearance"
+        try:
             conditioned, collision = condition(
                 base.model_copy(update={"self_collision": True}), " with self-clearance")
+        except Infeasible as exc:
+            lap(stage)
+            why = (f"{stage} (self_d_safe {base.self_margin():.3g} m) failed, the plan "
+                   f"above collides with itself: {exc}")
+            message = f"{conditioned.message}; {why}" if conditioned.message else why
+            conditioned = conditioned.model_copy(update={"message": message})
     Q, std = conditioned.mean, conditioned.std
     if Q is None or std is None:
         raise InvalidRequest("n_steps must be >= 2", field="params.n_steps")

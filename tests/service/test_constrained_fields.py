@@ -97,3 +97,17 @@ def test_an_infeasible_plan_names_its_goal_or_start(models: Any, name: str, phas
     assert err.code == "infeasible"
     assert f"{name} (equal, item 3, phase {phase:.3g})" in str(err)
     assert "via_point[" not in str(err)
+
+
+def test_a_clearance_conflict_names_its_link_pair(models: Any) -> None:
+    # self-clearance beyond what link5/link7 can reach (0.03 m), the goal pinned
+    goal = np.asarray(call("plan", {"promp": models["arm"], "n_steps": 2}).Q)[-1]
+    params = {"promp": models["arm"], "robot": "arm7", "robot_limits": True,
+              "via_points": [{"phase": 1.0, "value": goal.tolist()}],
+              "clearance": {"self_collision": True, "d_safe": 0.05, "self_d_safe": 0.05,
+                            "steps": 40}}
+    err = _error("condition_constrained", params)
+    assert err.code == "infeasible" and "[link5/link7]" in str(err)
+    # by default the self pairs keep min(d_safe, 0.02 m): feasible
+    del params["clearance"]["self_d_safe"]
+    assert call("condition_constrained", params).status == "solved"

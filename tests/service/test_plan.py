@@ -112,6 +112,11 @@ def test_a_given_clearance_also_avoids_self_collision_when_needed(demos: Any) ->
     reply = call("plan", params)  # the user's d_safe, the self pairs added on demand
     assert "condition with self-clearance" in reply.timings_ms and reply.ok
     check = call("check_collision", {"Q": reply.Q, "self_collision": True, "scene": far})
+    # the self pairs at their own margin, min(d_safe, 0.02 m) by default
+    assert check.collision_free and min(check.min_distance) >= 0.02 - 1e-4
+    own = call("plan", {**params, "clearance": {"d_safe": 0.03, "self_d_safe": 0.03}})
+    assert "condition with self-clearance" in own.timings_ms and own.ok
+    check = call("check_collision", {"Q": own.Q, "self_collision": True, "scene": far})
     assert check.collision_free and min(check.min_distance) >= 0.03 - 1e-4
     never = call("plan", {**params, "clearance": {"d_safe": 0.03, "self_collision": False}})
     assert "condition with self-clearance" not in never.timings_ms and not never.ok
@@ -176,3 +181,27 @@ def test_plan_says_where_limits_are_exceeded_when_the_rounds_run_out(
     assert not reply.ok and reply.conditioning.status == "not_converged"
     assert "velocity_limit" in reply.conditioning.message
     assert reply.conditioning.residuals["limit_excess"] > 1e-6
+
+
+def test_self_clearance_has_its_own_margin_below_a_large_d_safe(demos: Any) -> None:
+    # d_safe 0.04 for the obstacles: the self-clearance re-conditioning used it for the
+    # link pairs too, which arm7 can never meet (link5/link7 at most 0.03 m apart), and
+    # the self-colliding first plan was kept silently (ok false, message '')
+    ds, q0 = demos
+    params = {"demos": ds, "duration": 3.0, "start": q0.tolist()}
+    reply = call("plan", {**params, "clearance": {"d_safe": 0.04}})
+    assert "condition with self-clearance" in reply.timings_ms
+    assert reply.ok and reply.collision.collision_free
+    check = call("check_collision", {"Q": reply.Q, "self_collision": True})
+    assert min(check.min_distance) >= 0.02 - 1e-4  # min(d_safe, 0.02 m)
+
+
+def test_an_infeasible_self_clearance_says_why(demos: Any) -> None:
+    ds, q0 = demos
+    params = {"demos": ds, "duration": 3.0, "start": q0.tolist(),
+              "clearance": {"d_safe": 0.04, "self_d_safe": 0.04}}
+    reply = call("plan", params)
+    assert not reply.ok and not reply.collision.collision_free
+    assert "condition with self-clearance" in reply.timings_ms
+    assert reply.conditioning.message.startswith("condition with self-clearance")
+    assert "link5/link7" in reply.conditioning.message and "start" in reply.conditioning.message
