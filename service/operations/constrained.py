@@ -114,7 +114,10 @@ SELF_D_SAFE = 0.02
 
 class ConstrainedRequest(Model):
     """Prior ``promp`` plus constraints; ``robot`` (a shipped name) for task via-points and
-    ``robot_limits``; ``alpha`` the chance level; ``steps`` the limit phase grid."""
+    ``robot_limits``; ``alpha`` the chance level; ``steps`` the limit phase grid, refined
+    until the joint limits hold along the whole movement (at the ``n_steps`` returned
+    waypoints and between them, to ``LIMIT_TOLERANCE`` of the bound) unless
+    ``limits_along`` is false (then on the grid only: walls always are)."""
 
     promp: ProMPModel
     via_points: list[ObservationModel] = Field(default_factory=list, max_length=10_000)
@@ -130,6 +133,7 @@ class ConstrainedRequest(Model):
     steps: Integer = Field(default=100, ge=2, le=10_000)
     covariance: Literal["keep", "scale"] = "keep"
     n_steps: Integer = Field(default=0, ge=0, le=100_000)
+    limits_along: Flag = True
 
 
 class ConflictModel(Model):
@@ -214,6 +218,22 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
     return _conditioned(request, robot, deadline, warm_start, limit_phases)[0]
 
 
+def request_limits(request: ConstrainedRequest, robot: Any) -> JointLimits | None:
+    """The request's joint limits: ``limits`` if given, else the robot's with
+    ``robot_limits`` (None: no limits)."""
+    if request.limits is not None:
+        lm = request.limits
+        return JointLimits(lm.position_min, lm.position_max, lm.velocity_max,
+                           lm.acceleration_max)
+    if request.robot_limits:
+        if robot is None:
+            from promplan.service.errors import InvalidRequest
+
+            raise InvalidRequest("robot_limits needs a robot", field="params.robot")
+        return JointLimits.from_robot(robot)
+    return None
+
+
 def _pair_labels(clearance: list[Any]) -> Callable[[Conflict], str | None]:
     """The pair (``"link5/link7"``, ``"link3/ball"``) of a robot clearance conflict."""
     named = {nl.name: nl for nl in clearance if hasattr(nl, "pair_name")}
@@ -232,20 +252,10 @@ def _conditioned(request: ConstrainedRequest, robot: Any, deadline: Deadline | N
                  ) -> tuple[ConstrainedResult, Callable[[Conflict], str | None]]:
     """:func:`constrained_from_request` and the pair labels of its conflicts."""
     prior = _promp(request.promp)
-    limits = None
     if robot is not None and (request.robot_limits or request.clearance is not None
                               or request.task_via_points):
         check_robot_dofs(prior.n_dofs, robot, "params.promp.n_dofs")
-    if request.robot_limits:
-        if robot is None:
-            from promplan.service.errors import InvalidRequest
-
-            raise InvalidRequest("robot_limits needs a robot", field="params.robot")
-        limits = JointLimits.from_robot(robot)
-    if request.limits is not None:
-        lm = request.limits
-        limits = JointLimits(lm.position_min, lm.position_max, lm.velocity_max,
-                             lm.acceleration_max)
+    limits = request_limits(request, robot)
     clearance: list[Any] = []
     if request.point_clearance is not None:
         pc = request.point_clearance
@@ -363,11 +373,11 @@ LIMIT_ROUNDS = 8
 
 
 def solve_with_limits_along(request: ConstrainedRequest, context: Context,
-                            limits: JointLimits, grid: FloatArray,
-                            warm_start: WarmStart | None = None,
+                            grid: FloatArray, warm_start: WarmStart | None = None,
                             conflict_names: Mapping[str, str] | None = None
                             ) -> tuple[ConstrainedReply, ConstrainedResult, FloatArray]:
-    """:func:`solve_request` with ``limits`` holding along the whole movement.
+    """:func:`solve_request` with the request's joint limits (:func:`request_limits`)
+    holding along the whole movement.
 
     Solved on the limit grid ``grid`` (phases), the returned ProMP's limits are
     checked (:func:`~promplan.solvers.constrained.limits.check_limits`, chance-tightened
@@ -384,14 +394,19 @@ def solve_with_limits_along(request: ConstrainedRequest, context: Context,
     reply, result, grid
         The final grid (the refined phases included) for a similar request.
     """
+    from promplan.service.operations.world import robot_by_name
     from promplan.solvers.constrained.conditioning import kappa_from_alpha
     from promplan.solvers.constrained.limits import check_limits
 
     kappa = kappa_from_alpha(request.alpha)
-    lims = limits.validated(request.promp.n_dofs)
+    limits = request_limits(request, None if request.robot is None
+                            else robot_by_name(request.robot))
+    if limits is None:
+        return (*solve_request(request, context, warm_start, conflict_names, grid), grid)
     check_at: FloatArray | None = None
     for round_ in range(LIMIT_ROUNDS + 1):
         reply, result = solve_request(request, context, warm_start, conflict_names, grid)
+        lims = limits.validated(request.promp.n_dofs)  # (the solve validated them first)
         if check_at is None:
             n_check = max(LIMIT_CHECK_STEPS, 20 * int(result.promp.basis.n_basis))
             check_at = np.union1d(np.linspace(0.0, 1.0, max(request.n_steps, 2)),
@@ -401,9 +416,9 @@ def solve_with_limits_along(request: ConstrainedRequest, context: Context,
         reply = reply.model_copy(update={"residuals": residuals})
         if result.status != "solved" or check.ok:
             break
-        # each maximum with two neighbours 1/20 of the first grid's spacing away: the
-        # re-solved maximum moves off a lone phase (QA's plans: excess x0.1..0.2 per
-        # round, 5 rounds), a close bracket holds it (2 to 3 rounds)
+        # each maximum with two neighbours 2.5e-4 of phase away (1/20 of the spacing of
+        # LIMIT_STEPS): the re-solved maximum moves off a lone phase (QA's plans: excess
+        # x0.1..0.2 per round, 5 rounds), a close bracket holds it (2 to 3 rounds)
         spread = 0.05 / (LIMIT_STEPS - 1)
         new = np.setdiff1d(np.clip(np.concatenate(
             [check.phases, check.phases - spread, check.phases + spread]), 0.0, 1.0), grid)
@@ -421,7 +436,11 @@ def solve_with_limits_along(request: ConstrainedRequest, context: Context,
 
 
 def constrained(request: ConstrainedRequest, context: Context) -> ConstrainedReply:
-    """Constrained (chance-constrained, obstacle-aware) conditioning."""
+    """Constrained (chance-constrained, obstacle-aware) conditioning; with
+    ``limits_along`` the joint limits hold along the whole movement
+    (:func:`solve_with_limits_along`, ``steps`` the first grid)."""
+    if request.limits_along:
+        return solve_with_limits_along(request, context, phase_grid(request.steps))[0]
     return solve_request(request, context)[0]
 
 

@@ -35,7 +35,7 @@ from promplan.service.operations.promp import FitPrompRequest, ObservationModel,
 from promplan.service.operations.validation import ValidateReply, ValidateRequest, validate
 from promplan.service.operations.world import scene_from_params
 from promplan.service.schemas import Flag, Integer, Matrix, Model, Real, Vector
-from promplan.solvers.constrained import JointLimits, WarmStart
+from promplan.solvers.constrained import WarmStart
 from promplan.validation import FloatArray
 
 __all__ = ["PlanReply", "PlanRequest", "plan"]
@@ -148,7 +148,6 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
     # where the check along the movement finds an excess (solve_with_limits_along); the
     # re-conditioning starts from the first one's refined grid.
     grid: list[FloatArray] = [np.linspace(0.0, 1.0, LIMIT_STEPS)]
-    limits = JointLimits.from_robot(robot)
 
     def condition(clearance: RobotClearanceModel | None, again: str = ""
                   ) -> tuple[ConstrainedReply, CollisionReply]:
@@ -160,7 +159,7 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         # limits, steps and via-points: only the clearance rows differ), which already
         # holds the limits; from the prior's mean it restored them first.
         reply, result, grid[0] = solve_with_limits_along(
-            sub, context, limits, grid[0], warm[0] if warm else None, names)
+            sub, context, grid[0], warm[0] if warm else None, names)
         if result.warm_start is not None and not warm:
             warm.append(result.warm_start)
         lap(f"condition{again}")

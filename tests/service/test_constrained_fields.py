@@ -111,3 +111,24 @@ def test_a_clearance_conflict_names_its_link_pair(models: Any) -> None:
     # by default the self pairs keep min(d_safe, 0.02 m): feasible
     del params["clearance"]["self_d_safe"]
     assert call("condition_constrained", params).status == "solved"
+
+
+def test_condition_constrained_limits_hold_between_a_coarse_grid(models: Any) -> None:
+    # steps=10: 1.3 % above the velocity limit between the grid phases (the library's
+    # grid semantics); the operation refines the grid until they hold along the movement
+    from promplan.service.operations.promp import ProMPModel, promp_from_model
+    from promplan.solvers.constrained.limits import LIMIT_TOLERANCE
+
+    prior = promp_from_model(ProMPModel.model_validate(models["arm"]))
+    dense = np.linspace(0, 1, 20_001)
+    vmax = 0.8 * np.abs(prior.mean_trajectory(dense, 1)).max(0)
+    params = {"promp": models["arm"], "limits": {"velocity_max": vmax.tolist()},
+              "steps": 10, "n_steps": 60}
+    reply = call("condition_constrained", params)
+    assert reply.status == "solved", reply.message
+    v = promp_from_model(reply.promp).mean_trajectory(dense, 1)
+    assert np.all(np.abs(v) <= vmax + LIMIT_TOLERANCE * np.maximum(1, vmax))
+    assert reply.residuals["limit_excess"] <= LIMIT_TOLERANCE
+    grid_only = call("condition_constrained", {**params, "limits_along": False})
+    v = promp_from_model(grid_only.promp).mean_trajectory(dense, 1)
+    assert np.max(np.abs(v) / vmax) > 1 + 1e-4  # what the grid alone gives
