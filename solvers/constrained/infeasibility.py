@@ -34,7 +34,10 @@ spurious. Orthonormal coordinates also keep the LP well conditioned whatever the
 spread of Sigma''s eigenvalues (feasibility does not depend on the metric). If that
 system has no certificate (a fixed equality the mean itself does not meet, e.g. two
 exact via-points that contradict each other at one phase), the certificate of the
-whitened rows is used.
+rows on ``U`` alone is used. Every route works in orthonormal coordinates of the
+parameter space, never in whitened ones: the box is ``R`` in the parameters' units
+(in whitened coordinates it would be ``R`` standard deviations, and a prior of small
+variance would have "certificates" of rows that only the box makes infeasible).
 
 This is the exact counterpart of the elastic (slack) QP often used for the purpose:
 the elastic QP says which rows to relax, the certificate says which rows fight each
@@ -319,19 +322,25 @@ def find_conflicts(qp: WhitenedQP, blocks: Sequence[ConstraintBlock], factor: Fl
     # For fixed rows qp.lo, qp.hi are unscaled: lo - a^T mu' (the mean's residual).
     relax = np.full(qp.lo.shape, float(tolerance))
     relax[pinned] = np.minimum(tolerance, 2.0 * np.abs(qp.lo[pinned]) + 1e-12)
-    coordinates: list[FloatArray | None] = [None]
+    # The rows on an orthonormal basis of range(L) (+ range(Q), below): the box
+    # |u|_inf <= R is in the parameters' units, as R is (in whitened coordinates it was
+    # R standard deviations: QA, a prior of std 1e-6 whose plan lies 2e6 standard
+    # deviations out, 0.34 in the parameters, had a lone one-sided limit row as its
+    # "certificate"); well conditioned whatever the spread of Sigma''s eigenvalues
+    # (feasibility does not depend on the metric). A row the QP treats as fixed keeps
+    # no range(L) part, as there (the equalities conditioned away among them: H L = 0
+    # up to round-off).
+    U = range_basis(factor)
+    AU = A @ U
+    AU[fixed] = 0.0
+    # Round-off entries (a millionth of a millionth of the row) are exact zeros.
+    roundoff = 1e-12 * np.linalg.norm(A, axis=1)[:, None]
+    AU[np.abs(AU) <= roundoff] = 0.0
+    coordinates: list[FloatArray | None] = [AU]
     if pinned.size:
-        U = range_basis(factor)
         Q = conditioned_directions(A[pinned], U)
-        # The rows on an orthonormal basis of range(L) + range(Q) (well conditioned
-        # whatever the spread of Sigma''s eigenvalues; feasibility does not depend on
-        # the metric). A row the QP treats as fixed keeps no range(L) part, as there.
-        AU = A @ U
-        AU[fixed] = 0.0
-        AU[pinned] = 0.0  # H L = 0 up to round-off: conditioned away
         X = np.hstack([AU, A @ Q])
-        # Round-off entries (a millionth of a millionth of the row) are exact zeros.
-        X[np.abs(X) <= 1e-12 * np.linalg.norm(A, axis=1)[:, None]] = 0.0
+        X[np.abs(X) <= roundoff] = 0.0
         coordinates.insert(0, X)
     subsets: list[np.ndarray | None] = [None]
     if candidates is not None and candidates.shape == fixed.shape:

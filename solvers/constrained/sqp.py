@@ -29,7 +29,7 @@ from promplan.solvers.constrained.curvature import (
     lagrangian_curvature,
     solve_with_curvature,
 )
-from promplan.solvers.constrained.infeasibility import find_conflicts
+from promplan.solvers.constrained.infeasibility import BOX_FACTOR, find_conflicts
 from promplan.solvers.constrained.problem import (
     ConstrainedProblem,
     ConstraintBlock,
@@ -37,8 +37,10 @@ from promplan.solvers.constrained.problem import (
 )
 from promplan.solvers.constrained.qp import (
     FIXED_VIOLATED,
+    MAX_WHITENED_NORM,
     QPOptions,
     WhitenedQP,
+    WhitenedSolution,
     solve_whitened_qp,
 )
 from promplan.solvers.constrained.result import Conflict, Residuals, WarmStart
@@ -510,6 +512,52 @@ def elastic_qp(qp: WhitenedQP, z: FloatArray, radius: float,
     return eqp, np.concatenate([z, t0]), box
 
 
+RESCALE = 1e4
+"""Factor of the coordinates ``y = z / s`` in which a QP that a backend calls
+infeasible is solved once more, ``s = RESCALE max(1, b / MAX_WHITENED_NORM)`` with b
+the largest distance of a row's bound from the origin (:func:`_solve_qp`)."""
+
+
+def _solve_qp(qp: WhitenedQP, z0: FloatArray, working: np.ndarray, options: QPOptions,
+              tol: float, factor: FloatArray, radius: float) -> WhitenedSolution:
+    """:func:`solve_whitened_qp` (no trust region); when it says "infeasible", the same
+    QP once more in coordinates ``y = z / s`` (:data:`RESCALE`; rows ``lo / s <= C y <= hi / s``,
+    tolerances divided by s: the same feasible set and minimiser, ``z = s y``), kept
+    when it is solved, its ``z`` meets the rows within ``tol`` and the plan lies within
+    the box of the infeasibility certificates, ``|L z|_inf <= radius`` (``factor`` L;
+    :data:`~promplan.solvers.constrained.infeasibility.BOX_FACTOR` ``max(1, |mu'|)``:
+    parameters farther out are no plan, and the certificate proves the rest
+    infeasible within that box).
+
+    A backend's "infeasible" is no proof: LDP refuses solutions beyond
+    ``MAX_WHITENED_NORM`` standard deviations from the mean, and clarabel stops on
+    "primal infeasible" at such distances (QA: one demonstration fitted with
+    ``cov_floor_abs=1e-12``, a via-point 0.3 off the demo and a limit 0.01 above it:
+    feasible at ``|z| = 2.0e6``, "infeasible" from both). The SQP's proof of
+    infeasibility is the Farkas certificate, not this status.
+    """
+    sol = solve_whitened_qp(qp, z0=z0, working=working, options=options,
+                            fixed_tolerance=tol)
+    if sol.status != "infeasible":
+        return sol
+    # (the largest bound's distance from the origin is a lower bound on |z|)
+    moving = qp.scale > 0
+    bound = float(np.max(np.maximum(np.maximum(qp.lo[moving], -qp.hi[moving]), 0.0),
+                         initial=0.0))
+    s = RESCALE * max(1.0, bound / MAX_WHITENED_NORM)
+    scaled = WhitenedQP(qp.C, qp.lo / s, qp.hi / s, qp.scale)
+    again = solve_whitened_qp(scaled, z0=z0 / s, working=working,
+                              options=options._replace(tolerance=options.tolerance / s),
+                              fixed_tolerance=tol / s)
+    if again.status != "solved":
+        return sol._replace(rounds=sol.rounds + again.rounds)
+    z = s * again.z
+    if (float(qp.violation(z).max(initial=0.0)) > tol
+            or float(np.abs(factor @ z).max(initial=0.0)) > radius):
+        return sol._replace(rounds=sol.rounds + again.rounds)
+    return again._replace(z=z, rounds=sol.rounds + again.rounds)
+
+
 def solve_constrained_problem(
     problem: ConstrainedProblem,
     *,
@@ -556,6 +604,8 @@ def solve_constrained_problem(
             work_lin = prev.copy()
     tol = options.feasibility_tolerance
     qp_opts = options.qp._replace(tolerance=min(options.qp.tolerance, tol))
+    # Plans lie within the box of the infeasibility certificates (parameters' units).
+    box_radius = BOX_FACTOR * max(1.0, float(np.abs(problem.mean).max(initial=0.0)))
     has_nl = bool(problem.nonlinear)
     radius = options.trust_radius
     min_radius = 1e-3
@@ -608,6 +658,9 @@ def solve_constrained_problem(
             qp_solves += sol.rounds
             if sol.status != "solved":  # (the same rows: the plain QP says what is wrong)
                 sol, B = None, None
+        if sol is None and not has_nl:
+            sol = _solve_qp(qp, z, working, qp_opts, tol, L, box_radius)
+            qp_solves += sol.rounds
         if sol is None:
             sol = solve_whitened_qp(qp, z0=z, working=working, box=box, options=qp_opts,
                                     fixed_tolerance=tol)
@@ -621,8 +674,7 @@ def solve_constrained_problem(
             # about the nonlinear problem, unless the linear rows alone (via-points,
             # limits, walls) are infeasible: checked once, then a restoration step.
             if linear_feasible is None:
-                lin_sol = solve_whitened_qp(linear, z0=z, working=work_lin, options=qp_opts,
-                                            fixed_tolerance=tol)
+                lin_sol = _solve_qp(linear, z, work_lin, qp_opts, tol, L, box_radius)
                 qp_solves += lin_sol.rounds
                 linear_feasible = lin_sol.status == "solved"
                 if not linear_feasible:
