@@ -16,14 +16,16 @@ Weighted ML (ridge): ``w_j = (G_j^T G_j + lambda I)^-1 G_j^T Y_j`` per DoF,
 ``mu = sum d_j w_j / D``, ``Sigma = sum d_j (w_j - mu)(w_j - mu)^T / D``; Sigma_y is
 the weighted residual covariance.
 
-EM (estimating Sigma_y): information-form E-step
+EM (estimating Sigma_y): the information-form E-step
 ``Sigma_post = (Sigma^-1 + Sigma_y^-1 kron G^T G)^-1``,
-``mu_j = Sigma_post (Sigma^-1 mu + vec(Sigma_y^-1 Y_j^T G_j))``; weighted M-step
+``mu_j = Sigma_post (Sigma^-1 mu + vec(Sigma_y^-1 Y_j^T G_j))``, evaluated without
+Sigma^-1 through a square-root factor ``Sigma = L L^T`` (see :func:`_e_step`: exact for a
+singular Sigma, e.g. fewer demos than weights with the floors off); weighted M-step
 ``mu = sum d_j mu_j / D``, ``Sigma = sum d_j [Sigma_post + (mu_j - mu)(mu_j - mu)^T] / D``,
 ``Sigma_y = sum_j d_j sum_t [r r^T + Phi_t^T Sigma_post Phi_t] / sum_j d_j n_j``
 (A.11 with unequal lengths). The objective, logged every iteration, is the weighted
 marginal log-likelihood ``L = sum_j d_j log N(Y^j | Psi mu, Psi Sigma Psi^T + R)``
-by Woodbury and the determinant lemma; it never decreases.
+by Woodbury and the determinant lemma on ``Psi L``; it never decreases.
 
 The data are centred first: with the per-DoF weighted mean
 ``m = sum_j d_j sum_t y_t / sum_j d_j n_j`` (d,), the fit of ``Y_j - m`` plus
@@ -61,7 +63,6 @@ from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
-import scipy.linalg as sla
 
 from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
@@ -256,44 +257,66 @@ def log_likelihood(st: DemoStatistics, mean: FloatArray, cov: FloatArray,
     return _e_step(st, mean, cov, noise_cov)[2]
 
 
-def _inverse(chol: Any) -> FloatArray:
-    """Inverse of the factored SPD matrix from its lower Cholesky factor (LAPACK potri)."""
-    inv, info = sla.lapack.dpotri(chol.L, lower=1)
-    if info != 0:  # pragma: no cover - a valid factor always inverts
-        return symmetrize(chol.solve(np.eye(chol.L.shape[0])))
-    low = np.tril(inv)
-    out: FloatArray = low + np.tril(inv, -1).T
+def _sqrt_factor(cov: FloatArray) -> FloatArray:
+    """A square-root factor ``L (M, M)`` with ``L L^T = cov``, exact for a singular
+    covariance (which a Cholesky factor or an inverse of it is not).
+
+    ``cov = D C D`` with ``D = diag(sqrt(diag cov))`` and C its correlation matrix, and
+    ``L = D V sqrt(Lambda)`` from the eigendecomposition of C (round-off negative
+    eigenvalues clipped to 0): equilibrating first keeps the factor equivariant to the
+    units of each DoF (an eigendecomposition of cov itself mixes a DoF of 1e-3 with one
+    of 1e4 at the round-off of the larger).
+    """
+    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    sd = np.where(sd > 0.0, sd, 1.0)
+    lam, vec = np.linalg.eigh(symmetrize(cov / np.outer(sd, sd)))
+    out: FloatArray = sd[:, None] * (vec * np.sqrt(np.clip(lam, 0.0, None)))
     return out
 
 
 def _e_step(st: DemoStatistics, mean: FloatArray, cov: FloatArray, noise_cov: FloatArray,
             ) -> tuple[FloatArray, list[FloatArray], float]:
-    """Posterior means (N, M), posterior covariances per group, and L (current params)."""
+    """Posterior means (N, M), posterior covariances per group, and L (current params).
+
+    Never inverts Sigma_w (ill-conditioned, or singular with the floors off, although
+    the marginal covariance ``Psi Sigma_w Psi^T + R`` is well conditioned): with
+    ``Sigma_w = L L^T`` (:func:`_sqrt_factor`), ``F = Psi^T R^-1 Psi =
+    Sigma_y^-1 kron G^T G`` and ``P = I + L^T F L`` (eigenvalues >= 1),
+
+        posterior  mean mu + L P^-1 L^T b_j,   cov L P^-1 L^T,   b_j = Psi^T R^-1 (Y^j - Psi mu)
+        L_j = -1/2 [n_j d log 2 pi + n_j log|Sigma_y| + log|P|
+                    + e_j^T R^-1 e_j - (L^T b_j)^T P^-1 (L^T b_j)],   e_j = Y^j - Psi mu
+
+    (Woodbury and the determinant lemma on ``Psi L``: the same values as math.md's
+    information form, which needs ``Sigma_w^-1``).
+    """
     d = noise_cov.shape[0]
     nf = st.gty.shape[1]
-    cs = cholesky(cov, max_tries=14)
+    lf = _sqrt_factor(cov)
     cy = cholesky(noise_cov, max_tries=14)
     sy_inv = cy.solve(np.eye(d))
-    cov_inv = _inverse(cs)
-    prior_info = cov_inv @ mean
     m0 = mean.reshape(d, nf)
     means = np.empty((st.gty.shape[0], d * nf))
     posts: list[FloatArray] = []
     total = 0.0
+    eye = np.eye(d * nf)
     for gtg, idx in zip(st.gtg, st.members, strict=True):
-        p = cov_inv + np.kron(sy_inv, gtg)
-        cp = cholesky(p, max_tries=14)
-        # Psi^T R^-1 Y^j, DoF-major: (Sigma_y^-1 Y^T G) flattened (N_g, d N_f)
+        flf = np.kron(sy_inv, gtg) @ lf
+        cp = cholesky(eye + lf.T @ flf, max_tries=14)
+        # b_j = Psi^T R^-1 (Y^j - Psi mu), DoF-major: Sigma_y^-1 (Y - G M0^T)^T G flattened
         info = np.matmul(sy_inv, st.gty[idx].transpose(0, 2, 1)).reshape(len(idx), -1)
-        means[idx] = cp.solve((info + prior_info).T).T
-        posts.append(_inverse(cp))
+        b = info - (sy_inv @ m0 @ gtg).reshape(-1)
+        lb = b @ lf                                     # (N_g, M): (L^T b_j)^T
+        z = cp.solve(lb.T)                              # P^-1 L^T b_j  (M, N_g)
+        means[idx] = mean + (lf @ z).T
+        half = cp.solve_lower(lf.T)                     # C^-1 L^T, P = C C^T
+        posts.append(symmetrize(half.T @ half))
         # log-likelihood of the current parameters
         rr = _residual_scatter(st, idx, gtg, np.broadcast_to(m0, (len(idx), d, nf)))
         q1 = np.einsum("ab,jba->j", sy_inv, rr)
-        b = info - (sy_inv @ m0 @ gtg).reshape(-1)
-        q2 = np.einsum("ja,aj->j", b, cp.solve(b.T))
+        q2 = np.einsum("ja,aj->j", lb, z)
         nj = st.n_steps[idx]
-        logdet = nj * cy.logdet() + cs.logdet() + cp.logdet()
+        logdet = nj * cy.logdet() + cp.logdet()
         lj = -0.5 * (nj * d * _LOG_2PI + logdet + q1 - q2)
         total += float(st.weights[idx] @ lj)
     return means, posts, total

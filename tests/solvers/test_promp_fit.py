@@ -226,3 +226,48 @@ def test_ridge_zero_with_fewer_samples_than_basis_functions_is_least_norm(method
         np.testing.assert_allclose(res.demo_weights[0].reshape(2, 10) @ g.T, y.T, atol=1e-10)
     np.linalg.cholesky(res.promp.cov)
     assert np.all(np.isfinite(res.log_likelihood))
+
+
+def _singular_weighted_fit_data():  # type: ignore[no-untyped-def]
+    """8 weighted demos of a 2-DoF, 6-basis ProMP: the ML Sigma_w (12 x 12) is singular."""
+    rng = np.random.default_rng(0)
+    d, nf, nt, nd = 2, 6, 30, 8
+    basis = GaussianBasis(nf)
+    g = basis(np.linspace(0, 1, nt))
+    psi = np.einsum("ab,tf->tabf", np.eye(d), g).reshape(nt * d, d * nf)   # rows (t, dof)
+    w = rng.normal(size=(nd, d * nf)) + np.repeat([1.0, -2.0], nf)
+    demos = [(psi @ wj).reshape(nt, d) + 0.05 * rng.normal(size=(nt, d)) for wj in w]
+    return basis, psi, demos, rng.uniform(0.2, 3.0, nd)
+
+
+def _dense_log_likelihood(psi, demos, dj, promp) -> float:  # type: ignore[no-untyped-def]
+    nt = demos[0].shape[0]
+    c = psi @ promp.cov @ psi.T + np.kron(np.eye(nt), promp.noise_cov)
+    return float(sum(w * multivariate_normal(psi @ promp.mean, c, allow_singular=False)
+                     .logpdf(y.ravel()) for y, w in zip(demos, dj, strict=True)))
+
+
+@pytest.mark.parametrize("floors", [{}, {"cov_floor": 0.0, "cov_floor_abs": 1e-12},
+                                    {"cov_floor": 0.0, "cov_floor_abs": 1e-300}])
+def test_reported_likelihood_of_a_singular_prior_is_the_dense_one(floors: dict) -> None:
+    # QA A finding 3: the information form inverted a singular Sigma_w: reported - dense
+    # L was -7.3e-3 nats (cov_floor_abs 1e-12) and +9.44 nats (1e-300), L ~ 1152
+    basis, psi, demos, dj = _singular_weighted_fit_data()
+    res = fit_promp(demos, basis=basis, weights=dj, ridge=0.0, **floors)
+    if floors:
+        assert np.linalg.eigvalsh(res.promp.cov).min() < 1e-12 * np.trace(res.promp.cov)
+    dense = _dense_log_likelihood(psi, demos, dj, res.promp)
+    np.testing.assert_allclose(res.log_likelihood[-1], dense, rtol=1e-10)
+
+
+def test_em_from_a_singular_prior_is_monotone_and_reports_the_dense_likelihood() -> None:
+    # QA A finding 3: with the floors off EM showed an L decrease of -6.3e-4 at iteration
+    # 4 and stopped "converged" (the E-step's L was wrong for the singular Sigma_w)
+    basis, psi, demos, dj = _singular_weighted_fit_data()
+    res = fit_promp(demos, basis=basis, weights=dj, ridge=0.0, method="em", max_iter=40,
+                    tol=0.0, cov_floor=0.0, cov_floor_abs=1e-300)
+    trace = np.array(res.log_likelihood)
+    assert np.all(np.diff(trace) >= -1e-11 * np.abs(trace[1:]))
+    assert trace[-1] - trace[0] > 3.0                   # EM does improve on the ridge fit
+    np.testing.assert_allclose(trace[-1], _dense_log_likelihood(psi, demos, dj, res.promp),
+                               rtol=1e-10)
