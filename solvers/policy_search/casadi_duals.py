@@ -99,7 +99,7 @@ def casadi_dual_reps_dual(
     """Minimise the Dual REPS dual over ``(eta, mu_1..J)`` with IPOPT.
 
     ``g = eta eps - sum_j s_j mu_j b_j + c logsumexp(log q + B / c)``,
-    ``c = eta - sum_j s_j mu_j > 0``, ``B = r + sum_j s_j mu_j l_j``, ``mu_j >= 0``, with
+    ``c = eta - sum_j s_j mu_j > 0``, ``B = r + sum_j s_j mu_j l_j``, ``eta, mu_j >= 0``, with
     ``s_j = +1`` for a repulsive constraint (b_j = xi_k) and ``-1`` for the attractive
     one (b_j = epsilon_good), standardised units (see
     :mod:`promplan.solvers.policy_search.dual_reps`); r, l ``(J, N)`` and log q on the
@@ -111,6 +111,7 @@ def casadi_dual_reps_dual(
     sm = ca.DM(sign) * mu
     c = eta - ca.sum1(sm)
     b = ca.DM(r) + ca.mtimes(ca.DM(ell).T, sm)
+    opti.subject_to(eta >= 0)          # a KKT point needs eta >= 0 (was unconstrained)
     opti.subject_to(mu >= 0)
     opti.subject_to(c >= 1e-8)
     opti.set_initial(eta, 1.0 / np.sqrt(2.0 * epsilon))

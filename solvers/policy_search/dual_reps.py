@@ -26,14 +26,28 @@ The Lagrangian gives ``p_i ~ q_i exp(B_i / c)`` with
     dg/dkappa    = epsilon_good - KL(p || q) - sum p l_good = epsilon_good - KL(pi || p_good)
     Hessian      = Cov_p(Z) / c,  Z_i = [-u_i, l_bad,k,i + u_i, -l_good,i - u_i], u = B / c.
 
+This dual holds only for c > 0 (math.md does not say so): for c <= 0 the Lagrangian
+``B.p - c KL(p||q)`` is convex in p, its supremum over the simplex is at a vertex and
+the dual function is ``eta eps - sum lambda xi + kappa eps_g + max_i (B_i + c log q_i)``
+(:func:`~promplan.solvers.policy_search.dual_reps_primal.dual_function`). That happens
+when the KL(p||q) bound is slack at the optimum (eta* = 0) while a repulsion is active:
+c = -lambda < 0.
+
 The repulsive constraints are not convex in p, so strong duality is not guaranteed; but
-a KKT point of the bound-constrained dual (eta > 0, lambda, kappa >= 0, c > 0) is primal
-feasible with complementary slackness, hence optimal (Lagrangian sufficiency). The
-solver first tries lambda = kappa = 0 (episodic REPS, whose robust solver also covers
-the greedy and flat cases), then enumerates the active sets of the other multipliers by
-size, runs damped Newton on the free ones and returns the first KKT point. If none
-exists (xi unreachable within epsilon: the dual runs to c -> 0) it raises
-:class:`~promplan.errors.NoSolutionFound`.
+a KKT point of the bound-constrained dual (eta >= 0, lambda, kappa >= 0, c > 0) is
+primal feasible with complementary slackness, hence optimal (Lagrangian sufficiency).
+The solver first tries lambda = kappa = 0 (episodic REPS, whose robust solver also
+covers the greedy and flat cases), then enumerates the active sets of the other
+multipliers by size (eta > 0, then, with an attractor, eta = 0 and kappa > sum lambda),
+runs damped Newton on the free ones and returns the first KKT point (``"optimal"``).
+If there is none, the primal is solved in p
+(:mod:`~promplan.solvers.policy_search.dual_reps_primal`: a feasible start, IPOPT, and
+an upper bound from the dual over both signs of c): ``"optimal"`` when the bound
+certifies it, else ``"locally_optimal"`` (feasible, a KKT point of the primal,
+``dual_value`` the upper bound). Only when no feasible point is found does it raise
+:class:`~promplan.errors.NoSolutionFound`, naming the constraint that cannot be met
+and the closest value reached (certain with one repulsion and no attractor, or when the
+dual is unbounded below; otherwise the result of a local search, and said so).
 """
 
 from __future__ import annotations
@@ -56,6 +70,10 @@ from promplan.solvers.policy_search._common import (
     return_scale,
     sample_kl,
     scaled_difference,
+)
+from promplan.solvers.policy_search.dual_reps_primal import (
+    Infeasible,
+    solve_dual_reps_primal,
 )
 from promplan.solvers.policy_search.reps import solve_reps
 from promplan.validation import FloatArray, as_array, check_choice, check_int, check_range, freeze
@@ -83,15 +101,23 @@ class DualRepsResult(NamedTuple):
     kl_good : float
         Sample estimate of ``KL(pi || p_good)`` [nats] (<= epsilon_good); nan without.
     dual_value : float
+        The dual function at the multipliers [units of return]: an upper bound on the
+        optimal ``E_p[R]``, equal to it for ``"optimal"`` (and the REPS statuses); for
+        ``"locally_optimal"`` the smallest bound found, so ``dual_value - E_p[R]`` bounds
+        the loss to the (unknown) optimum.
     gradient : (K + 2,) array
         ``(dg/deta, dg/dlambda_1..K, dg/dkappa)`` at the solution (0 for absent terms).
     active : tuple of str
-        The multipliers allowed > 0: "lambda" (or "lambda[k]" for K > 1), "kappa".
+        The multipliers allowed > 0: "lambda" (or "lambda[k]" for K > 1), "kappa"; for a
+        primal solve, those of its KKT point that are > 0.
     iterations : int
-        Newton iterations over all tried active sets.
+        Newton iterations over all tried active sets (+ IPOPT's of a primal solve).
     status : str
-        ``"optimal"`` (a multiplier active), or the episodic REPS status when
-        lambda = kappa = 0 solves it (``"optimal"``, ``"greedy"``, ``"returns_equal"``).
+        ``"optimal"`` (a KKT point of the dual, or a primal solution reaching the dual
+        bound), ``"locally_optimal"`` (a feasible primal KKT point the bound does not
+        certify: the dual has no valid stationary point, e.g. eta* = 0 with an active
+        repulsion), or the episodic REPS status when lambda = kappa = 0 solves it
+        (``"optimal"``, ``"greedy"``, ``"returns_equal"``).
     solver : str
     effective_sample_size : float
     lams : (K,) array
@@ -256,7 +282,7 @@ def _terms(y: FloatArray, pr: _Problem
 
 def _newton_free(y0: FloatArray, free: np.ndarray, pr: _Problem, tol: float,
                  max_iter: int) -> tuple[FloatArray, int, bool]:
-    """Damped Newton on the free multipliers, keeping eta > 0 and c > 0.
+    """Damped Newton on the free multipliers, keeping eta > 0 (when free) and c > 0.
 
     The free multipliers may go negative on the way (the dual is defined there as long
     as c > 0); the caller rejects a stationary point with a negative multiplier.
@@ -284,7 +310,7 @@ def _newton_free(y0: FloatArray, free: np.ndarray, pr: _Problem, tol: float,
         dc, c = c_of(step), c_of(y)
         if c + dc <= 0:
             t = min(t, 0.9 * c / -dc)
-        if y[0] + step[0] <= 0:
+        if free[0] and y[0] + step[0] <= 0:
             t = min(t, 0.9 * y[0] / -step[0])
         tiny = -float(gf @ step_f) < 1e-13 * max(1.0, abs(g))   # below round-off of g
         while True:
@@ -298,7 +324,7 @@ def _newton_free(y0: FloatArray, free: np.ndarray, pr: _Problem, tol: float,
                 return y, it, bool(np.max(np.abs(gf)) <= np.sqrt(tol))
             t *= 0.5
         y, g, grad, hess = y_new, g_new, grad_new, hess_new
-        if c_of(y) < 1e-10 or y[0] < 1e-10:
+        if c_of(y) < 1e-10 or (free[0] and y[0] < 1e-10):
             return y, it, False
     return y, max_iter, False
 
@@ -399,7 +425,10 @@ def solve_dual_reps(
         Invalid inputs, naming the field (``xi`` for a scalar bound, ``xi[k]`` for an
         element of a list; ``epsilon_good`` without ``log_ratio_good`` or the reverse).
     NoSolutionFound
-        If no active set gives a KKT point (the constraints cannot hold together).
+        If no feasible weights are found: the message names the constraint that cannot
+        be met within ``KL(p||q) <= epsilon``, the closest value reached, and whether
+        that is certain (one repulsion without attractor: the exact largest reachable
+        ``KL(pi||p_bad)``; or a dual unbounded below) or the result of a local search.
     """
     r = check_returns("returns", returns)
     n = r.shape[0]
@@ -454,38 +483,80 @@ def solve_dual_reps(
 
         try:
             y, its = casadi_dual_reps_dual(pr.r, pr.ell, pr.sign, pr.bound, pr.log_base, eps)
-        except NoSolutionFound as exc:
-            raise NoSolutionFound(problem, exc.result, str(exc)) from exc
-        total += its
-        _, _, _, p_c, klq_c = _terms(y, pr)
-        if feasible(p_c, klq_c, 1e-6):
-            found = (y, tuple(nm for nm, v in zip(names, y[1:], strict=True) if v > 1e-9))
+        except NoSolutionFound as exc:     # e.g. c -> 0: no valid stationary point
+            total += int(exc.result.get("iter_count", 0)) if isinstance(exc.result,
+                                                                         dict) else 0
+        else:
+            total += its
+            _, _, _, p_c, klq_c = _terms(y, pr)
+            if feasible(p_c, klq_c, 1e-6):
+                found = (y, tuple(nm for nm, v in zip(names, y[1:], strict=True)
+                                  if v > 1e-9))
     else:
-        y0 = np.r_[1.0 / np.sqrt(2.0 * eps), np.zeros(len(sign))]
-        for size in range(1, len(sign) + 1):
-            for subset in combinations(range(len(sign)), size):
-                free = np.zeros(len(sign) + 1, dtype=bool)
-                free[0] = True
-                free[1 + np.array(subset)] = True
-                y, its, ok = _newton_free(y0, free, pr, tol, max_iter)
-                total += its
-                if not ok or np.any(y[1:] < -tol):      # free multipliers must be >= 0
-                    continue
-                _, grad, _, _, _ = _terms(y, pr)
-                if np.all(grad[1:][~free[1:]] >= -tol):  # inactive constraints hold
-                    found = (y, tuple(names[j] for j in subset))
+        x0 = 1.0 / np.sqrt(2.0 * eps)
+        # eta free (> 0) first; then eta = 0 (KL(p||q) <= eps slack), which needs c > 0
+        # from the attractor: kappa > sum lambda
+        for eta_free in (True, False) if have_good else (True,):
+            for size in range(1, len(sign) + 1):
+                for subset in combinations(range(len(sign)), size):
+                    if not eta_free and len(sign) - 1 not in subset:
+                        continue
+                    free = np.zeros(len(sign) + 1, dtype=bool)
+                    free[0] = eta_free
+                    free[1 + np.array(subset)] = True
+                    y0 = np.r_[x0, np.zeros(len(sign))]
+                    if not eta_free:
+                        y0[0], y0[-1] = 0.0, x0
+                    y, its, ok = _newton_free(y0, free, pr, tol, max_iter)
+                    total += its
+                    if not ok or np.any(y[1:] < -tol):      # free multipliers must be >= 0
+                        continue
+                    _, grad, _, _, _ = _terms(y, pr)
+                    if np.all(grad[~free] >= -tol):          # inactive constraints hold
+                        found = (y, tuple(names[j] for j in subset))
+                        break
+                if found is not None:
                     break
             if found is not None:
                 break
     if found is None:
-        raise NoSolutionFound(
-            problem, {"iterations": total},
-            "Dual REPS: no KKT point; KL(pi||p_bad) >= xi (and KL(pi||p_good) <= "
-            "epsilon_good) cannot hold within KL(p||q) <= epsilon on these rollouts")
+        # no stationary point of the smooth dual (valid for c > 0 only): the primal
+        reps_g = (reps.dual_value - r_max) / scale if np.isfinite(reps.dual_value) else 0.0
+        out = solve_dual_reps_primal(pr.r, pr.ell, pr.sign, pr.bound, pr.log_base, eps,
+                                     reps_g)
+        if isinstance(out, Infeasible):
+            raise NoSolutionFound(problem, {"iterations": total, "certain": out.certain},
+                                  _infeasible_message(out, names, pr, eps))
+        mult = out.multipliers
+        act = tuple(nm for nm, v in zip(names, mult[1:], strict=True) if v > 1e-9)
+        return _result(n, used, out.weights, mult[0] * scale, mult[1:] * scale, act,
+                       total + out.iterations,
+                       "optimal" if out.optimal else "locally_optimal", solver, pr, lbase,
+                       k, have_good, out.upper_bound * scale + r_max)
     y, act = found
     g_std, _, _, p_used, _ = _terms(y, pr)
     return _result(n, used, p_used, y[0] * scale, y[1:] * scale, act, total, "optimal",
                    solver, pr, lbase, k, have_good, g_std * scale + r_max)
+
+
+def _infeasible_message(out: Infeasible, names: list[str], pr: _Problem,
+                        eps: float) -> str:
+    """Which constraints cannot be met, and how close the search came."""
+    parts = []
+    for j, m in enumerate(out.margins):
+        if m >= 0:
+            continue
+        value = float(pr.bound[j] + pr.sign[j] * m)
+        if names[j] == "kappa":
+            parts.append(f"KL(pi||p_good) <= epsilon_good = {pr.bound[j]:g} (the smallest "
+                         f"reached is {value:.6g})")
+        else:
+            tag = "" if names[j] == "lambda" else names[j][len("lambda"):]
+            parts.append(f"KL(pi||p_bad{tag}) >= xi{tag} = {pr.bound[j]:g} (the largest "
+                         f"reached is {value:.6g})")
+    what = "; ".join(parts) or "the constraints on KL(pi||p_bad) and KL(pi||p_good)"
+    return (f"Dual REPS infeasible: {what} cannot be met within KL(p||q) <= "
+            f"epsilon = {eps:g}: {out.reason}")
 
 
 def _result(n: int, used: np.ndarray, p_used: FloatArray, eta: float, mult: FloatArray,
