@@ -81,9 +81,10 @@ class TaskViaPointModel(Model):
 
 
 class RobotClearanceModel(Model):
-    """Clearance of every robot link from every obstacle of the request's ``scene`` (and
-    with ``self_collision`` from the robot's other non-adjacent links): signed distance
-    >= ``d_safe`` [m] on ``linspace(0, 1, steps)`` (choose it denser than the execution
+    """Clearance of every robot link from every obstacle of the request's ``scene``:
+    signed distance >= ``d_safe`` [m] (with ``self_collision`` also from the robot's
+    other non-adjacent links, >= ``self_d_safe``) on ``linspace(0, 1, steps)`` (choose
+    it denser than the execution
     steps), by sequential QPs on the linearised distances (pairs closer than ``d_safe +
     activation`` [m] enter each QP); ``backend`` "coal" or "fcl".
 
@@ -387,7 +388,8 @@ def solve_with_limits_along(request: ConstrainedRequest, context: Context,
     bound) are added to the grid and the problem is re-solved, warm-started, for at
     most ``LIMIT_ROUNDS`` rounds. A plan still in excess is ``"not_converged"`` with a
     message saying where. ``residuals["limit_excess"]`` is the largest relative
-    excess found (<= ``LIMIT_TOLERANCE`` when solved; negative: the margin).
+    excess found (<= ``LIMIT_TOLERANCE`` when solved; negative: the margin);
+    ``iterations`` add up over the rounds.
 
     Returns
     -------
@@ -404,8 +406,10 @@ def solve_with_limits_along(request: ConstrainedRequest, context: Context,
     if limits is None:
         return (*solve_request(request, context, warm_start, conflict_names, grid), grid)
     check_at: FloatArray | None = None
+    iterations = 0
     for round_ in range(LIMIT_ROUNDS + 1):
         reply, result = solve_request(request, context, warm_start, conflict_names, grid)
+        iterations += reply.iterations
         lims = limits.validated(request.promp.n_dofs)  # (the solve validated them first)
         if check_at is None:
             n_check = max(LIMIT_CHECK_STEPS, 20 * int(result.promp.basis.n_basis))
@@ -413,7 +417,7 @@ def solve_with_limits_along(request: ConstrainedRequest, context: Context,
                                   np.linspace(0.0, 1.0, n_check))
         check = check_limits(result.promp, lims, check_at, kappa=kappa)
         residuals = {**reply.residuals, "limit_excess": check.excess}
-        reply = reply.model_copy(update={"residuals": residuals})
+        reply = reply.model_copy(update={"residuals": residuals, "iterations": iterations})
         if result.status != "solved" or check.ok:
             break
         # each maximum with two neighbours 2.5e-4 of phase away (1/20 of the spacing of
