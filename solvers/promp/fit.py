@@ -262,15 +262,22 @@ def _sqrt_factor(cov: FloatArray) -> FloatArray:
     covariance (which a Cholesky factor or an inverse of it is not).
 
     ``cov = D C D`` with ``D = diag(sqrt(diag cov))`` and C its correlation matrix, and
+    ``L = D chol(C)`` (no jitter: backward stable, ``L L^T = cov`` to round-off even when
+    nearly singular) or, when that Cholesky breaks down (singular to round-off),
     ``L = D V sqrt(Lambda)`` from the eigendecomposition of C (round-off negative
-    eigenvalues clipped to 0): equilibrating first keeps the factor equivariant to the
-    units of each DoF (an eigendecomposition of cov itself mixes a DoF of 1e-3 with one
-    of 1e4 at the round-off of the larger).
+    eigenvalues clipped to 0). Equilibrating first keeps the factor equivariant to the
+    units of each DoF (factoring cov itself would mix a DoF of 1e-3 with one of 1e4 at
+    the round-off of the larger).
     """
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     sd = np.where(sd > 0.0, sd, 1.0)
-    lam, vec = np.linalg.eigh(symmetrize(cov / np.outer(sd, sd)))
-    out: FloatArray = sd[:, None] * (vec * np.sqrt(np.clip(lam, 0.0, None)))
+    corr = symmetrize(cov / np.outer(sd, sd))
+    try:
+        root = np.linalg.cholesky(corr)
+    except np.linalg.LinAlgError:
+        lam, vec = np.linalg.eigh(corr)
+        root = vec * np.sqrt(np.clip(lam, 0.0, None))
+    out: FloatArray = sd[:, None] * root
     return out
 
 
@@ -300,8 +307,10 @@ def _e_step(st: DemoStatistics, mean: FloatArray, cov: FloatArray, noise_cov: Fl
     posts: list[FloatArray] = []
     total = 0.0
     eye = np.eye(d * nf)
+    lf_blocks = lf.reshape(d, nf, -1)                   # DoF-major rows of L
     for gtg, idx in zip(st.gtg, st.members, strict=True):
-        flf = np.kron(sy_inv, gtg) @ lf
+        # F L = (Sigma_y^-1 kron G^T G) L without forming the kron: d (N_f^2 M) work
+        flf = np.einsum("ab,bfm->afm", sy_inv, np.matmul(gtg, lf_blocks)).reshape(d * nf, -1)
         cp = cholesky(eye + lf.T @ flf, max_tries=14)
         # b_j = Psi^T R^-1 (Y^j - Psi mu), DoF-major: Sigma_y^-1 (Y - G M0^T)^T G flattened
         info = np.matmul(sy_inv, st.gty[idx].transpose(0, 2, 1)).reshape(len(idx), -1)
