@@ -168,57 +168,51 @@ def _candidates(ell: FloatArray, sign: FloatArray, log_base: FloatArray,
 
 
 class _Nlp:
-    """The primal (or its phase-1 problem) as a CasADi Opti NLP, solved from starts."""
+    """The primal (or its phase-1 problem) as a CasADi NLP solved by IPOPT from starts.
+
+    Variables ``x = (p (n), s)`` with p >= 0 as *variable bounds* (IPOPT's iterates stay
+    strictly inside them, so ``p log p`` is always defined); constraints
+    ``sum p = 1``, ``KL(p||q) <= eps - slack`` and ``margins - s >= 0`` (phase 1:
+    maximise s <= 1e-6) or ``margins >= slack`` with s = 0 (the primal: maximise r.p).
+    """
 
     def __init__(self, r: FloatArray | None, ell: FloatArray, sign: FloatArray,
                  bound: FloatArray, log_base: FloatArray, eps: float) -> None:
-        n = len(log_base)
-        self.n_con = len(sign)
-        self.opti = ca.Opti()
-        self.p = self.opti.variable(n)
-        self.s = self.opti.variable()
-        p = self.p
+        n, j = len(log_base), len(sign)
+        self.n, self.n_con, self.phase1 = n, j, r is None
+        x = ca.SX.sym("x", n + 1)
+        p, s = x[:n], x[n]
         kl = ca.sum1(p * (ca.log(p) - ca.DM(log_base)))
-        self.opti.subject_to(p >= 0)
-        self.opti.subject_to(ca.sum1(p) == 1)
-        self.c_kl = kl <= eps - _SLACK
-        self.opti.subject_to(self.c_kl)
         margins = ca.DM(sign) * (kl + ca.mtimes(ca.DM(ell), p) - ca.DM(bound))
-        self.phase1 = r is None
-        if r is None:                             # max the smallest margin, capped
-            self.opti.subject_to(margins >= self.s)
-            self.opti.subject_to(self.s <= 1e-6)
-            self.opti.minimize(-self.s)
-        else:
-            self.c_m = margins >= _SLACK
-            self.opti.subject_to(self.c_m)
-            self.opti.minimize(-ca.dot(ca.DM(r), p))
-        self.opti.solver("ipopt", _IPOPT)
+        g = ca.vertcat(ca.sum1(p), kl, margins - s)
+        f = -s if r is None else -ca.dot(ca.DM(r), p)
+        self.solver = ca.nlpsol("dual_reps_primal", "ipopt", {"x": x, "f": f, "g": g},
+                                _IPOPT)
+        s_hi = 1e-6 if r is None else 0.0
+        s_lo = -np.inf if r is None else 0.0
+        self.lbx = np.r_[np.zeros(n), s_lo]
+        self.ubx = np.r_[np.full(n, np.inf), s_hi]
+        self.lbg = np.r_[1.0, -np.inf, np.full(j, 0.0 if r is None else _SLACK)]
+        self.ubg = np.r_[1.0, eps - _SLACK, np.full(j, np.inf)]
 
     def solve(self, p0: FloatArray, q: FloatArray) -> tuple[FloatArray, FloatArray, int]:
         """``(p, (eta, mu), iterations)`` from ``p0`` (mixed 1e-9 with q to be
-        interior); the multipliers are 0 for the phase-1 problem or a failed solve."""
-        start = (1.0 - 1e-9) * p0 + 1e-9 * q
-        self.opti.set_initial(self.p, start)
-        self.opti.set_initial(self.s, 0.0)
-        j = 0 if self.phase1 else self.n_con
-        try:
-            sol = self.opti.solve()
-        except RuntimeError:                      # IPOPT's last iterate, if usable
-            dbg = self.opti.debug
-            p = np.maximum(np.asarray(dbg.value(self.p), dtype=float).ravel(), 0.0)
-            its = int(dbg.stats().get("iter_count", 0))
-            if not (np.all(np.isfinite(p)) and p.sum() > 0):
-                return p0, np.zeros(1 + j), its
-            return p / p.sum(), np.zeros(1 + j), its
-        p = np.maximum(np.asarray(sol.value(self.p), dtype=float).ravel(), 0.0)
-        its = int(sol.stats().get("iter_count", 0))
-        if self.phase1:
-            return p / p.sum(), np.zeros(1), its
-        eta = abs(float(sol.value(self.opti.dual(self.c_kl))))
-        mu = np.abs(np.atleast_1d(np.asarray(sol.value(self.opti.dual(self.c_m)),
-                                             dtype=float)))
-        return p / p.sum(), np.r_[eta, mu], its
+        interior); the multipliers are 0 for the phase-1 problem or a failed solve, and
+        a failed solve returns IPOPT's last iterate (the caller checks feasibility)."""
+        start = np.r_[(1.0 - 1e-9) * p0 + 1e-9 * q, 0.0]
+        sol = self.solver(x0=start, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg,
+                          ubg=self.ubg)
+        stats = self.solver.stats()
+        its = int(stats.get("iter_count", 0))
+        x = np.asarray(sol["x"], dtype=float).ravel()
+        p = np.maximum(x[:self.n], 0.0)
+        if not (np.all(np.isfinite(p)) and p.sum() > 0):
+            return p0, np.zeros(1 + self.n_con), its
+        p = p / p.sum()
+        if self.phase1 or not stats.get("success", False):
+            return p, np.zeros(1 + self.n_con), its
+        lam = np.abs(np.asarray(sol["lam_g"], dtype=float).ravel())
+        return p, np.r_[lam[1], lam[2:]], its
 
 
 def solve_dual_reps_primal(
