@@ -129,7 +129,8 @@ class UpdateRecord(NamedTuple):
         Entropy of the new search distribution [nats].
     effective_sample_size : float
     status : str
-        The dual's status, ``"fallback_reps"`` when Dual REPS had no KKT point,
+        The dual's status (Dual REPS: also ``"locally_optimal"``), ``"fallback_reps"``
+        when Dual REPS found no feasible weights (``NoSolutionFound``: episodic REPS used),
         ``"skipped_single_weight"`` when all weight fell on one rollout (no update), or
         ``"pi2"``.
     collapsed : bool
