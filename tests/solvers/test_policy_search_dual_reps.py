@@ -6,6 +6,8 @@ import re
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from promplan.errors import InvalidInputError, NoSolutionFound
 from promplan.service.codec import decode, encode
@@ -192,3 +194,28 @@ def test_attractor_with_slack_kl_bound_is_a_certified_kkt_point() -> None:
                          solver="casadi")
     assert ca.status == "optimal" and ca.eta >= 0.0
     np.testing.assert_allclose(ca.weights, res.weights, atol=1e-7)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), n_clusters=st.integers(1, 2), good=st.booleans(),
+       eps=st.sampled_from([0.5, 1.0, 2.0, 4.0]), xi=st.floats(0.3, 2.5))
+def test_every_result_is_feasible_and_bounded_by_its_dual_value(
+        seed: int, n_clusters: int, good: bool, eps: float, xi: float) -> None:
+    rng = np.random.default_rng(seed)
+    th = rng.normal(size=(20, 2))
+    r = -np.sum((th - rng.normal(size=2)) ** 2, axis=1)
+    lb, lg = dual_reps_log_ratios(th, r, np.zeros(2), np.eye(2), bad_fraction=0.5,
+                                  n_clusters=n_clusters, good_fraction=0.3 if good else None)
+    lb2 = np.atleast_2d(lb)
+    eg = float(rng.uniform(0.5, 3.0)) if good else None
+    try:
+        res = solve_dual_reps(r, eps, lb, xi, log_ratio_good=lg, epsilon_good=eg)
+    except NoSolutionFound as exc:
+        assert "cannot be met within KL(p||q) <= epsilon" in str(exc)
+        return
+    assert res.status in ("optimal", "locally_optimal", "greedy", "returns_equal")
+    k = lb2.shape[0]
+    ell = np.vstack([lb2, lg[None]]) if good else lb2
+    sign = np.r_[np.ones(k), -1.0] if good else np.ones(k)
+    bound = np.r_[np.full(k, xi), eg] if good else np.full(k, xi)
+    _primal_check(res, r, eps, ell, sign, bound)
