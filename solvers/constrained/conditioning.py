@@ -165,25 +165,39 @@ def _start_from_ik(cond: Any, task: TaskViaPointConstraint, limits: JointLimits 
     return v, cov
 
 
+def _within_range(promp: Any, v: FloatArray, limits: JointLimits, phase: FloatArray,
+                  tol: float) -> bool:
+    """The mean trajectory of parameters ``v`` within the position limits on ``phase``."""
+    Y = promp.with_params(v, promp.cov).mean_trajectory(phase)
+    lo, hi = limits.position_bounds(promp.n_dofs)
+    return bool(np.all(lo - tol <= Y) and np.all(hi + tol >= Y))
+
+
 def _task_starts(cond: Any, task: TaskViaPointConstraint, limits: JointLimits | None,
-                 deadline: Deadline | None) -> list[tuple[FloatArray, FloatArray]]:
+                 phase: FloatArray, tol: float, deadline: Deadline | None
+                 ) -> list[tuple[FloatArray, FloatArray]]:
     """Start candidates ``(v, Sigma_t)`` of the SQP with task via-points.
 
     The mode of the task conditioning (Gauss-Newton from the joint-conditioned mean)
     and the mean conditioned on IK configurations of the task points (limit-aware with
-    limits). The candidates are the same with and without limits (QA: without them
-    only the mode was tried, a local optimum 2.2 times worse, 722.04 against 324.02,
-    while the same request with non-binding position limits started from the IK and
-    found 324.02); the SQP runs from each and the better local optimum is kept.
+    limits, unbounded without); the SQP runs from each and the better local optimum is
+    kept. (QA: without limits only the mode was tried, a local optimum 2.2 times
+    worse, 722.04 against 324.02, while the same request with non-binding position
+    limits started from the IK and found 324.02.) A mode outside the position limits
+    is no candidate: the restoration from there stalls (11 of 12 reachable targets
+    "not_converged" from a narrow prior; 100 iterations each), and the IK start is its
+    limit-aware replacement.
     """
     mean, cov = np.asarray(cond.mean), np.asarray(cond.cov)
     mode, cov_mode, _ = condition_task_via_points(mean, cov, task, deadline=deadline)
-    out = [(mode, cov_mode)]
+    out = []
+    if limits is None or _within_range(cond, mode, limits, phase, tol):
+        out.append((mode, cov_mode))
     ik = _start_from_ik(cond, task, limits, mode, deadline)
-    if ik is not None and not np.allclose(ik[0], mode, rtol=0.0,
-                                          atol=1e-9 * (1.0 + float(np.abs(mode).max()))):
+    if ik is not None and not (out and np.allclose(
+            ik[0], mode, rtol=0.0, atol=1e-9 * (1.0 + float(np.abs(mode).max())))):
         out.append(ik)
-    return out
+    return out or [(mode, cov_mode)]
 
 
 def _task_covariance(cond: Any, task: TaskViaPointConstraint, v: FloatArray) -> FloatArray:
@@ -414,7 +428,7 @@ def condition_constrained(
         task = TaskViaPointConstraint(promp, robot, task_vps)
         starts = [(mean, np.asarray(cond.cov))]
         if not task.proven_conflicts(tol):  # (else the SQP reports them at once)
-            starts = list(_task_starts(cond, task, lims, deadline))
+            starts = list(_task_starts(cond, task, lims, phase, tol, deadline))
             if warm_start is not None:  # (the warm start is where the SQP starts)
                 starts = starts[:1]
         nls = (*nls, task)
