@@ -95,7 +95,9 @@ class DualRepsResult(NamedTuple):
     weights : (N,) array
         Normalised weights p_i.
     sample_kl : float
-        ``KL(p || q)`` [nats] (<= epsilon).
+        ``KL(p || q)`` [nats]: <= epsilon (to round-off at a dual KKT point, which is
+        polished beyond ``tol``; a lambda = kappa = 0 result is episodic REPS', whose KL
+        is epsilon to within its ``tol``).
     kl_bad : float
         ``min_k`` of the sample estimates of ``KL(pi || p_bad,k)`` [nats]; nan without.
     kl_good : float
@@ -513,6 +515,12 @@ def solve_dual_reps(
                         continue
                     _, grad, _, _, _ = _terms(y, pr)
                     if np.all(grad[~free] >= -tol):          # inactive constraints hold
+                        # polish: the active constraints hold to tol; a few more Newton
+                        # steps take them to round-off (KL over epsilon by up to 7e-11)
+                        y2, its2, ok2 = _newton_free(y, free, pr, 1e-14, 4)
+                        total += its2
+                        if ok2 and np.all(y2[1:] >= 0.0):
+                            y = y2
                         found = (y, tuple(names[j] for j in subset))
                         break
                 if found is not None:
