@@ -217,7 +217,7 @@ def main(quick: bool = False) -> None:
     text = _table(f"Task 1: 2D multimodal, 20 rollouts per update, {seeds} seeds",
                   ["method", "seeds reaching the best mode", "median rollouts",
                    "range", "seeds ending at the local mode",
-                   "updates without a Dual REPS KKT point (REPS fallback)"], rows1)
+                   "updates where Dual REPS found no feasible weights (REPS fallback)"], rows1)
     text += "\n" + _table(
         f"Task 2: 7-DoF ProMP via-points, REPS + KL-bounded M-step, 30 rollouts per update, "
         f"{seeds} seeds ({note2})",

@@ -212,10 +212,20 @@ def _reps_cost(request: RepsRequest) -> float:
     return _sample_cost(int(request.returns.shape[0]), request.solver)
 
 
+#: Multiply-add equivalents counted for Dual REPS's primal path (IPOPT on the weights
+#: when the dual has no valid KKT point, e.g. a slack KL(p||q) bound beside an active
+#: repulsion): 3-60 ms typically, up to 0.5 s on an infeasible problem, whatever N. It
+#: cannot be told in advance, so every Dual REPS request is costed with it (above
+#: ``Limits.inline_cost``): it runs on a worker, where its deadline is enforced.
+DUAL_REPS_PRIMAL_COST = 2.5e8
+
+
 def _dual_reps_cost(request: DualRepsRequest) -> float:
-    """:func:`_reps_cost` per KL term (the REPS bound, the bad and the good distribution)."""
+    """:func:`_reps_cost` per KL term (the REPS bound, the bad and the good distribution),
+    plus :data:`DUAL_REPS_PRIMAL_COST`."""
     terms = 2 if request.log_ratio_good is None else 3
-    return _sample_cost(int(request.returns.shape[0]), request.solver, terms)
+    return (_sample_cost(int(request.returns.shape[0]), request.solver, terms)
+            + DUAL_REPS_PRIMAL_COST)
 
 
 def _pi2_cost(request: Pi2Request) -> float:

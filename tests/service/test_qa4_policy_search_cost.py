@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from promplan.service.codec import decode, encode
-from promplan.service.dispatch import serve_inline
+from promplan.service.dispatch import serve_inline, serve_request
 from promplan.service.operations import Limits, call, get_operation
 from promplan.service.operations.policy_search import contextual_reps_cost, feature_count
 
@@ -61,9 +61,6 @@ def test_a_small_quadratic_contextual_reps_payload_with_huge_work_goes_to_a_work
     ("contextual_reps", {"returns": _integers((4000,)), "contexts": _integers((4000, 1), 3),
                          "epsilon": 0.5}),
     ("reps", {"returns": _integers((8000,)), "epsilon": 0.5}),
-    ("dual_reps", {"returns": _integers((4000,)), "epsilon": 0.5,
-                   "log_ratio_bad": (np.asarray(_integers((4000,), 4)) / 4 - 1).tolist(),
-                   "xi": 0.1}),
     ("pi2", {"costs": _integers((8000,))}),
 ])
 def test_small_policy_search_requests_stay_inline_and_are_answered_there(
@@ -72,6 +69,20 @@ def test_small_policy_search_requests_stay_inline_and_are_answered_there(
     assert reply is not None and reply.ok, reply
     got = decode(reply.payload, "json")["result"]
     np.testing.assert_allclose(got["weights"], call(op, params).weights,  # type: ignore[attr-defined]
+                               rtol=1e-12, atol=1e-15)
+
+
+def test_dual_reps_leaves_the_dispatch_threads_for_its_possible_primal_path() -> None:
+    # however small: when the dual has no valid KKT point it solves the primal with
+    # IPOPT (tens of ms, up to 0.5 s), which cannot be told before the work
+    params = {"returns": _integers((20,)), "epsilon": 0.5,
+              "log_ratio_bad": (np.asarray(_integers((20,), 4)) / 4 - 1).tolist(),
+              "xi": 0.1}
+    assert serve_inline("dual_reps", _payload(params), "json") is None
+    served = serve_request("dual_reps", _payload(params), "json")  # (as a worker does)
+    assert served.ok, served
+    np.testing.assert_allclose(decode(served.payload, "json")["result"]["weights"],
+                               call("dual_reps", params).weights,  # type: ignore[attr-defined]
                                rtol=1e-12, atol=1e-15)
 
 
