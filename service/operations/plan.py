@@ -31,7 +31,13 @@ from promplan.service.operations.constrained import (
     check_robot_dofs,
     solve_with_limits_along,
 )
-from promplan.service.operations.promp import FitPrompRequest, ObservationModel, ProMPModel, fit
+from promplan.service.operations.promp import (
+    FitPrompRequest,
+    ObservationModel,
+    ProMPModel,
+    fit,
+    promp_from_model,
+)
 from promplan.service.operations.validation import ValidateReply, ValidateRequest, validate
 from promplan.service.operations.world import scene_from_params
 from promplan.service.schemas import Flag, Integer, Matrix, Model, Real, Vector
@@ -199,13 +205,26 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         raise InvalidRequest("n_steps must be >= 2", field="params.n_steps")
     validation = None
     if request.validate_in_mujoco:
-        validation = validate(ValidateRequest(robot=request.robot, scene=request.scene, Q=Q,
-                                              duration=duration), context)
+        validation = validate(ValidateRequest(
+            robot=request.robot, scene=request.scene, Q=executed_path(conditioned, Q),
+            duration=duration), context)
         lap("validation")
     ok = (conditioned.status == "solved" and collision.collision_free
           and (validation is None or validation.success))
     return PlanReply(ok=ok, Q=Q, std=std, conditioning=conditioned, collision=collision,
                      validation=validation, timings_ms=timings)
+
+
+def executed_path(conditioned: ConstrainedReply, Q: FloatArray) -> FloatArray:
+    """The joint path MuJoCo executes: the returned waypoints ``Q (n_steps, d)`` [rad]
+    when there are at least :data:`LIMIT_STEPS`, else the plan's mean sampled at
+    ``LIMIT_STEPS`` phases. The plan is the conditioned ProMP, whose limits hold along
+    the whole movement; a spline through a few coarse waypoints overshoots them (5
+    waypoints of a 0.5 s plan: 1.64 rad/s over the velocity limit)."""
+    if Q.shape[0] >= LIMIT_STEPS:
+        return Q
+    posterior = promp_from_model(conditioned.promp, "conditioning.promp")
+    return posterior.mean_trajectory(np.linspace(0.0, 1.0, LIMIT_STEPS))
 
 
 OPERATIONS = (

@@ -76,6 +76,27 @@ def test_plan_validates_over_the_promp_duration_or_the_given_one(demos: Any) -> 
     assert retimed.conditioning.promp.duration == 4.0
 
 
+@pytest.mark.parametrize("n_steps", [5, 10])
+def test_a_coarsely_sampled_plan_is_validated_as_the_movement_it_is(
+        demos: Any, n_steps: int) -> None:
+    # MuJoCo executed a spline through the few returned waypoints, which overshot the
+    # velocity limit the plan holds (5 steps: by 1.64 rad/s): validation failed on a
+    # valid plan; it executes the plan's mean at LIMIT_STEPS phases now
+    from promplan.service.operations.constrained import LIMIT_STEPS
+    from promplan.service.operations.plan import executed_path
+
+    ds, _ = demos
+    reply = call("plan", {"demos": ds, "duration": 0.5, "n_steps": n_steps,
+                          "validate_in_mujoco": True})
+    assert reply.conditioning.status == "solved"
+    assert reply.validation is not None
+    assert reply.validation.success, reply.validation.reasons
+    assert reply.ok
+    path = executed_path(reply.conditioning, reply.Q)
+    assert path.shape == (LIMIT_STEPS, reply.Q.shape[1])
+    np.testing.assert_allclose(path[[0, -1]], reply.Q[[0, -1]], atol=1e-12)
+
+
 @pytest.mark.parametrize("operation", ["plan", "condition_constrained"])
 def test_a_chance_level_of_one_half_or_more_is_refused_on_params_alpha(
         operation: str) -> None:
