@@ -26,7 +26,8 @@ from promplan.service.schemas import (
 )
 from promplan.solvers.reduction import fit_joint_space_promp, fit_reduced_promp
 
-__all__ = ["ReducedFitReply", "ReducedFitRequest", "check_reply_size", "reply_sizes"]
+__all__ = ["ReducedFitReply", "ReducedFitRequest", "check_reply_size", "check_work_size",
+           "reply_sizes"]
 
 
 class ReducedFitRequest(Model):
@@ -100,9 +101,22 @@ def _reply(result: Any, kind: Literal["parameter", "joint"]) -> ReducedFitReply:
                            n_iter=int(result.n_iter), converged=bool(result.converged))
 
 
+def check_work_size(request: ReducedFitRequest) -> None:
+    """Refuse, before any work, a parameter-space fit whose start would form a weight
+    covariance ``(d N_f)^2`` over the array limit (its PCA start fits the full ProMP
+    first), naming ``params.n_basis``."""
+    n_w = int(request.demos[0].shape[1]) * request.n_basis
+    if n_w * n_w > MAX_ARRAY_ELEMENTS:
+        raise InvalidRequest(
+            f"the fit's start forms the (d N_f)^2 weight covariance of {n_w * n_w} "
+            f"elements (d N_f = {n_w}), over the limit {MAX_ARRAY_ELEMENTS}: lower n_basis",
+            field="params.n_basis")
+
+
 def fit_parameter_space(request: ReducedFitRequest, context: Context) -> ReducedFitReply:
     """Weighted EM in the weight space (seed A.4 to A.11, corrected)."""
     check_reply_size("parameter", request)
+    check_work_size(request)
     context.check_deadline("fit_reduced_promp")
     result = fit_reduced_promp(list(request.demos), request.n_latent, basis=request.n_basis,
                                weights=request.weights, duration=request.duration,

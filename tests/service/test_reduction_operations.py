@@ -52,6 +52,16 @@ def test_an_oversized_reply_is_refused_before_any_work(
     assert f"lower {field}" in str(info.value) and str(MAX_ARRAY_ELEMENTS) in str(info.value)
 
 
+def test_a_parameter_space_fit_whose_start_is_oversized_is_refused_before_any_work(
+        no_fit: None) -> None:
+    # every reply array fits (M_f = 1: a 1x1 cov, a 4900-element projection), but the
+    # PCA start's (d N_f)^2 = 4900^2 weight covariance would be 192 MB
+    params = {"demos": demos(7, n_steps=20), "n_basis": 700, "n_latent": 1, "max_iter": 1}
+    with pytest.raises(InvalidRequest, match=r"\(d N_f\)\^2 weight covariance") as info:
+        call("fit_reduced_promp", params)
+    assert info.value.field == "params.n_basis"
+
+
 def test_the_wire_reply_names_the_field(no_fit: None) -> None:
     payload = encode({"schema": 1, "id": "q", "params": {
         "demos": demos(3), "n_basis": 700, "n_latent": 3, "max_iter": 1}}, "json")
