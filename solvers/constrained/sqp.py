@@ -637,9 +637,9 @@ def solve_constrained_problem(
     for it in range(1, options.max_iterations + 1):
         if proven:
             it, status, conflicts = 0, "infeasible", proven
-            message = ("task via-points beyond the robot's reach (farther from the first "
-                       "fixed joint origin than the chain's link lengths add up to): "
-                       + "; ".join(f"point {c.item} by {c.weight:.3g} m" for c in proven))
+            message = "task via-points no configuration meets: " + "; ".join(
+                why for nl in problem.nonlinear if hasattr(nl, "explain_proven")
+                for why in [nl.explain_proven(tol)] if why)
             break
         check_deadline(deadline, f"SQP iteration {it}")
         if it > frozen_limit:

@@ -15,6 +15,7 @@ equality, re-linearised at each iterate (:class:`TaskViaPointConstraint`).
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -167,9 +168,22 @@ class TaskViaPointConstraint:
         return out
 
     def proven_conflicts(self, tolerance: float) -> tuple[Conflict, ...]:
-        """The points no configuration reaches (outside the frame's reach ball,
-        :func:`~promplan.geometry.kinematics.compute_reach`, by more than ``tolerance``
-        [m]): one conflict each, ``item`` the point's index, ``weight`` the excess [m]."""
+        """The points no configuration meets, ``item`` the point's index:
+
+        - a point outside its frame's reach ball
+          (:func:`~promplan.geometry.kinematics.compute_reach`) by more than
+          ``tolerance`` [m], ``weight`` the excess [m];
+        - two points of one frame at one phase more than ``2 tolerance`` apart (one
+          configuration puts the frame at one place), ``weight`` their distance [m].
+        """
+        first = {c.item: c for c, _ in reversed(self._proven(tolerance))}
+        return tuple(first[i] for i in sorted(first))
+
+    def explain_proven(self, tolerance: float) -> str:
+        """Why :meth:`proven_conflicts` holds, one clause a reason ("" if none)."""
+        return "; ".join(dict.fromkeys(why for _, why in self._proven(tolerance)))
+
+    def _proven(self, tolerance: float) -> list[tuple[Conflict, str]]:
         from promplan.geometry.kinematics import compute_reach
 
         if self._reach is None:  # (asked by the conditioning and by the SQP)
@@ -178,8 +192,20 @@ class TaskViaPointConstraint:
         for i, (pt, reach) in enumerate(zip(self.points, self._reach, strict=True)):
             excess = reach.excess(pt.position)
             if excess > tolerance:
-                out.append(Conflict(self.name, "equal", i, (pt.phase,), excess))
-        return tuple(out)
+                out.append((Conflict(self.name, "equal", i, (pt.phase,), excess),
+                            f"point {i} beyond the robot's reach by {excess:.3g} m (farther "
+                            "from the first fixed joint origin than the chain's link "
+                            "lengths add up to)"))
+        frames = [pt.frame or self.robot.end_effector for pt in self.points]
+        for i, j in itertools.combinations(range(len(self.points)), 2):
+            a, b = self.points[i], self.points[j]
+            gap = float(np.linalg.norm(a.position - b.position))
+            if a.phase == b.phase and frames[i] == frames[j] and gap > 2 * tolerance:
+                why = (f"points {i} and {j} put frame {frames[i]!r} {gap:.3g} m apart at "
+                       f"the same phase {a.phase:g}")
+                out.extend((Conflict(self.name, "equal", k, (a.phase,), gap), why)
+                           for k in (i, j))
+        return out
 
     def pinned_rows(self, factor: FloatArray) -> np.ndarray:
         """Rows (3 K,) of points whose configuration ``L`` cannot move (e.g. an exact

@@ -211,3 +211,27 @@ def test_elastic_qp_is_feasible_at_the_start_point(max_slacks: int | None) -> No
     assert sol.status == "solved"
     # The step reduces the violation of the original rows.
     assert qp.violation(sol.z[:3]).sum() < qp.violation(z).sum()
+
+
+def test_two_task_points_of_one_frame_at_one_phase_apart_are_proven_infeasible(
+        arm: ArmReaching) -> None:
+    """Two end-effector points 3 cm apart at phase 0.7: one configuration puts the
+    frame at one place. It came back "not_converged" after 113 iterations, no conflict
+    named (QA); now "infeasible" before any iteration, both points named. The same two
+    points at different phases, or equal points at one phase, are solved."""
+    q = arm.promp.mean_trajectory([0.7])[0]
+    p = frame_positions(arm.robot, q[None])[0]
+    apart = [TaskViaPoint(0.7, p + np.array([0.02, 0.02, 0.0])),
+             TaskViaPoint(0.7, p + np.array([0.05, 0.02, 0.0]))]
+    r = condition_constrained(arm.promp, via_points=apart, robot=arm.robot, steps=STEPS)
+    assert r.status == "infeasible" and r.iterations == 0, r.message
+    assert [(c.name, c.item, c.phases) for c in r.conflicts] == [
+        ("task_via_point", 0, (0.7,)), ("task_via_point", 1, (0.7,))]
+    assert r.conflicts[0].weight == pytest.approx(0.03)
+    assert "points 0 and 1" in r.message and "same phase 0.7" in r.message
+    same = [apart[0], TaskViaPoint(0.7, apart[0].position)]
+    assert condition_constrained(arm.promp, via_points=same, robot=arm.robot,
+                                 steps=STEPS).status == "solved"
+    staggered = [apart[0], TaskViaPoint(0.75, apart[1].position)]
+    assert condition_constrained(arm.promp, via_points=staggered, robot=arm.robot,
+                                 steps=STEPS).status == "solved"
