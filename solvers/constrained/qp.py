@@ -320,7 +320,8 @@ def _solve_ldp(C: FloatArray, lo: FloatArray, hi: FloatArray,
     z = -s * r[:n] / r[n]
     if float(np.linalg.norm(z)) > MAX_WHITENED_NORM:
         return "infeasible", np.zeros(n), (
-            f"primal infeasible within |z| <= {MAX_WHITENED_NORM:.0e} (LDP)")
+            f"no solution within |z| <= {MAX_WHITENED_NORM:.0e} standard deviations of "
+            "the mean (LDP; not a proof: one may lie farther out)")
     active = u > 0
     if active.any():
         GA, gA = Gm[active], gv[active]
