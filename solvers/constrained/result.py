@@ -79,7 +79,10 @@ class Residuals(NamedTuple):
     equality : float
         Largest |via-point residual| (joint and task space) [rad, m].
     inequality : float
-        Largest violation of a (tightened) linear limit, ``max(0, ...)``.
+        Largest violation of a (tightened) linear limit, ``max(0, ...)``, in the
+        measure of :meth:`~promplan.solvers.constrained.qp.WhitenedQP.violation`: the
+        row's own units where its standard deviation is at most one unit, standard
+        deviations where it is larger (scale-invariant).
     clearance : float
         Largest violation of a (tightened) nonlinear inequality (clearance).
     min_clearance : float
