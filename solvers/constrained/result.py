@@ -77,12 +77,14 @@ class Residuals(NamedTuple):
     Attributes
     ----------
     equality : float
-        Largest |via-point residual| (joint and task space) [rad, m].
+        Largest |via-point residual|: task-space points [m]; joint via-points, like
+        ``inequality``, in the measure of
+        :meth:`~promplan.solvers.constrained.qp.WhitenedQP.violation` (the row's own
+        units [rad, rad/s, ...] where its prior standard deviation is at most one unit,
+        standard deviations where it is larger: scale-invariant).
     inequality : float
-        Largest violation of a (tightened) linear limit, ``max(0, ...)``, in the
-        measure of :meth:`~promplan.solvers.constrained.qp.WhitenedQP.violation`: the
-        row's own units where its standard deviation is at most one unit, standard
-        deviations where it is larger (scale-invariant).
+        Largest violation of a (tightened) linear limit, ``max(0, ...)``, in that
+        measure.
     clearance : float
         Largest violation of a (tightened) nonlinear inequality (clearance).
     min_clearance : float
