@@ -80,8 +80,9 @@ class Residuals(NamedTuple):
         Largest |via-point residual|: task-space points [m]; joint via-points, like
         ``inequality``, in the measure of
         :meth:`~promplan.solvers.constrained.qp.WhitenedQP.violation` (the row's own
-        units [rad, rad/s, ...] where its prior standard deviation is at most one unit,
-        standard deviations where it is larger: scale-invariant).
+        units [rad, rad/s, ...] where its standard deviation under the conditioned
+        prior is at most one unit, standard deviations where it is larger:
+        scale-invariant).
     inequality : float
         Largest violation of a (tightened) linear limit, ``max(0, ...)``, in that
         measure.
