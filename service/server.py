@@ -79,10 +79,12 @@ __all__ = [
     "serve",
 ]
 
-#: Prefix of every public key.
-KEY_PREFIX = "promplan/v1"
 #: First chunk of every promplan key (the elected server answers strays under it).
-ROOT_KEY = KEY_PREFIX.split("/", 1)[0]
+ROOT_KEY = "promplan"
+#: The key version this server serves.
+KEY_VERSION = "v1"
+#: Prefix of every public key.
+KEY_PREFIX = f"{ROOT_KEY}/{KEY_VERSION}"
 #: The public keys, as a key expression.
 _PUBLIC = zenoh.KeyExpr(f"{KEY_PREFIX}/*")
 #: Liveliness key expression of the servers (one token ``promplan/v1/servers/<id>`` each).
@@ -154,10 +156,10 @@ def stray_key_error(key: str, operations: list[str]) -> ServiceError:
     key version (``unsupported_version``) or not one operation (``invalid_request``)."""
     chunks = key.split("/")
     valid = f"keys are {KEY_PREFIX}/<operation>, operations: " + ", ".join(operations)
-    version = chunks[1] if len(chunks) > 1 else KEY_PREFIX.split("/")[1]
-    if version != KEY_PREFIX.split("/")[1] and "*" not in version and "$" not in version:
+    version = chunks[1] if len(chunks) > 1 else KEY_VERSION
+    if version != KEY_VERSION and "*" not in version and "$" not in version:
         return UnsupportedVersion(f"key version {version!r} of {key!r} is not "
-                                  f"served; supported: {KEY_PREFIX.split('/')[1]}; {valid}",
+                                  f"served; supported: {KEY_VERSION}; {valid}",
                                   field="key")
     return InvalidRequest(f"the key must name one operation, got {key!r}; {valid}",
                           field="operation")
