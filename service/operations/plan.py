@@ -31,17 +31,12 @@ from promplan.service.operations.constrained import (
     check_robot_dofs,
     solve_with_limits_along,
 )
-from promplan.service.operations.promp import (
-    FitPrompRequest,
-    ObservationModel,
-    ProMPModel,
-    fit,
-    promp_from_model,
-)
+from promplan.service.operations.promp import FitPrompRequest, ObservationModel, ProMPModel, fit
 from promplan.service.operations.validation import ValidateReply, ValidateRequest, validate
 from promplan.service.operations.world import scene_from_params
 from promplan.service.schemas import Flag, Integer, Matrix, Model, Real, Vector
 from promplan.solvers.constrained import WarmStart
+from promplan.solvers.promp import ProMP
 from promplan.validation import FloatArray
 
 __all__ = ["PlanReply", "PlanRequest", "plan"]
@@ -156,7 +151,7 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
     grid: list[FloatArray] = [np.linspace(0.0, 1.0, LIMIT_STEPS)]
 
     def condition(clearance: RobotClearanceModel | None, again: str = ""
-                  ) -> tuple[ConstrainedReply, CollisionReply]:
+                  ) -> tuple[ConstrainedReply, CollisionReply, ProMP]:
         sub = ConstrainedRequest(
             promp=promp, via_points=via, task_via_points=task, robot=request.robot,
             robot_limits=True, scene=request.scene, clearance=clearance,
@@ -173,7 +168,7 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
             robot=request.robot, scene=request.scene, Q=reply.mean, self_collision=True),
             context)
         lap(f"collision{again}")
-        return reply, collision
+        return reply, collision, result.promp
 
     obstacles = {o.name for o in scene_from_params(request.scene).obstacles}
     base = request.clearance or RobotClearanceModel()
@@ -183,7 +178,7 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
     clearance = None
     if request.avoid_collisions and (obstacles or base.self_collision):
         clearance = base
-    conditioned, collision = condition(clearance)
+    conditioned, collision, posterior = condition(clearance)
     hits_itself = any(other not in obstacles for _, other in collision.colliding_pairs)
     if request.avoid_collisions and self_on_demand and hits_itself:
         # it collides with itself: condition again, avoiding that too (the self pairs
@@ -192,7 +187,7 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         # the reply reports, ok false, and the conditioning's message says why.
         stage = "condition with self-clearance"
         try:
-            conditioned, collision = condition(
+            conditioned, collision, posterior = condition(
                 base.model_copy(update={"self_collision": True}), " with self-clearance")
         except Infeasible as exc:
             lap(stage)
@@ -206,7 +201,7 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
     validation = None
     if request.validate_in_mujoco:
         validation = validate(ValidateRequest(
-            robot=request.robot, scene=request.scene, Q=executed_path(conditioned, Q),
+            robot=request.robot, scene=request.scene, Q=executed_path(posterior, Q),
             duration=duration), context)
         lap("validation")
     ok = (conditioned.status == "solved" and collision.collision_free
@@ -215,15 +210,15 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
                      validation=validation, timings_ms=timings)
 
 
-def executed_path(conditioned: ConstrainedReply, Q: FloatArray) -> FloatArray:
+def executed_path(posterior: ProMP, Q: FloatArray) -> FloatArray:
     """The joint path MuJoCo executes: the returned waypoints ``Q (n_steps, d)`` [rad]
     when there are at least :data:`LIMIT_STEPS`, else the plan's mean sampled at
-    ``LIMIT_STEPS`` phases. The plan is the conditioned ProMP, whose limits hold along
+    ``LIMIT_STEPS`` phases (of ``posterior``, the conditioned ProMP the waypoints
+    sample). The plan is the conditioned ProMP, whose limits hold along
     the whole movement; a spline through a few coarse waypoints overshoots them (5
     waypoints of a 0.5 s plan: 1.64 rad/s over the velocity limit)."""
     if Q.shape[0] >= LIMIT_STEPS:
         return Q
-    posterior = promp_from_model(conditioned.promp, "conditioning.promp")
     return posterior.mean_trajectory(np.linspace(0.0, 1.0, LIMIT_STEPS))
 
 

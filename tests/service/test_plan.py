@@ -84,6 +84,7 @@ def test_a_coarsely_sampled_plan_is_validated_as_the_movement_it_is(
     # valid plan; it executes the plan's mean at LIMIT_STEPS phases now
     from promplan.service.operations.constrained import LIMIT_STEPS
     from promplan.service.operations.plan import executed_path
+    from promplan.service.operations.promp import promp_from_model
 
     ds, _ = demos
     reply = call("plan", {"demos": ds, "duration": 0.5, "n_steps": n_steps,
@@ -92,7 +93,7 @@ def test_a_coarsely_sampled_plan_is_validated_as_the_movement_it_is(
     assert reply.validation is not None
     assert reply.validation.success, reply.validation.reasons
     assert reply.ok
-    path = executed_path(reply.conditioning, reply.Q)
+    path = executed_path(promp_from_model(reply.conditioning.promp), reply.Q)
     assert path.shape == (LIMIT_STEPS, reply.Q.shape[1])
     np.testing.assert_allclose(path[[0, -1]], reply.Q[[0, -1]], atol=1e-12)
 
