@@ -132,6 +132,19 @@ def _block(name: str, H: FloatArray, c: FloatArray, lo: FloatArray, hi: FloatArr
                            np.repeat(phase, d)[keep], np.tile(np.arange(d), n)[keep])
 
 
+def _bounds(limits: JointLimits, d: int) -> list[tuple[str, int, FloatArray, FloatArray]]:
+    """``(block name, derivative order, lower (d,), upper (d,))`` of every limit given."""
+    out = []
+    if limits.position_min is not None or limits.position_max is not None:
+        out.append(("position_limit", 0, *limits.position_bounds(d)))
+    for name, r, bound in (("velocity_limit", 1, limits.velocity_max),
+                           ("acceleration_limit", 2, limits.acceleration_max)):
+        if bound is not None:
+            b = np.asarray(bound, dtype=float)
+            out.append((name, r, -b, b))
+    return out
+
+
 def limit_blocks(promp: Any, limits: JointLimits, phase: FloatArray) -> list[ConstraintBlock]:
     """Rows of the joint limits at every phase (blocks "position_limit", "velocity_limit",
     "acceleration_limit").
@@ -147,18 +160,9 @@ def limit_blocks(promp: Any, limits: JointLimits, phase: FloatArray) -> list[Con
     """
     d = promp.n_dofs
     out: list[ConstraintBlock] = []
-    if limits.position_min is not None or limits.position_max is not None:
-        lo, hi = limits.position_bounds(d)
-        H, c = _rows(promp, phase, 0)
-        b = _block("position_limit", H, c, lo, hi, phase, d)
-        if b is not None:
-            out.append(b)
-    for name, r, bound in (("velocity_limit", 1, limits.velocity_max),
-                           ("acceleration_limit", 2, limits.acceleration_max)):
-        if bound is None:
-            continue
+    for name, r, lo, hi in _bounds(limits, d):
         H, c = _rows(promp, phase, r)
-        b = _block(name, H, c, -bound, bound, phase, d)
+        b = _block(name, H, c, lo, hi, phase, d)
         if b is not None:
             out.append(b)
     return out
@@ -292,15 +296,9 @@ def check_limits(promp: Any, limits: JointLimits, phase: Any, *, kappa: float = 
     """
     x = np.unique(np.clip(as_array("phase", phase, (None,)), 0.0, 1.0))
     d = promp.n_dofs
-    lo, hi = limits.position_bounds(d)
-    orders = [("position_limit", 0, lo, hi)]
-    orders += [(name, r, -np.asarray(b, float), np.asarray(b, float))
-               for name, r, b in (("velocity_limit", 1, limits.velocity_max),
-                                  ("acceleration_limit", 2, limits.acceleration_max))
-               if b is not None]
     worst, where = -np.inf, ""
     found: list[FloatArray] = []
-    for name, r, low, high in orders:
+    for name, r, low, high in _bounds(limits, d):
         if not (np.isfinite(low).any() or np.isfinite(high).any()):
             continue
         E = _excess(promp, x, r, low, high, kappa)
