@@ -38,11 +38,9 @@ from promplan.solvers.constrained import (
     condition_constrained,
     phase_grid,
 )
-from promplan.validation import FloatArray
 
-__all__ = ["LIMIT_CHECK_STEPS", "LIMIT_ROUNDS", "LIMIT_STEPS", "ConstrainedReply",
-           "ConstrainedRequest", "constrained_from_request", "solve_request",
-           "solve_with_limits_along"]
+__all__ = ["LIMIT_STEPS", "ConstrainedReply", "ConstrainedRequest",
+           "constrained_from_request", "solve_request"]
 
 
 class LimitsModel(Model):
@@ -117,8 +115,10 @@ class ConstrainedRequest(Model):
     """Prior ``promp`` plus constraints; ``robot`` (a shipped name) for task via-points and
     ``robot_limits``; ``alpha`` the chance level; ``steps`` the limit phase grid, refined
     until the joint limits hold along the whole movement (at the ``n_steps`` returned
-    waypoints and between them, to ``LIMIT_TOLERANCE`` of the bound) unless
-    ``limits_along`` is false (then on the grid only: walls always are)."""
+    waypoints and between them, to ``LIMIT_TOLERANCE`` of the bound: the library's
+    ``condition_constrained(limits_along=True)``; ``residuals["limit_excess"]`` the
+    largest relative excess) unless ``limits_along`` is false (then on the grid only:
+    walls always are)."""
 
     promp: ProMPModel
     via_points: list[ObservationModel] = Field(default_factory=list, max_length=10_000)
@@ -215,7 +215,8 @@ def constrained_from_request(request: ConstrainedRequest, robot: Any = None,
     """Run ``condition_constrained`` for a request (``robot``: a loaded Robot or None;
     ``deadline``: checked in the solver's iterations, see ``condition_constrained``;
     ``warm_start``: of an earlier result with the same limits, steps and via-points;
-    ``limit_phases`` (n,): the limit and wall grid instead of ``request.steps``)."""
+    ``limit_phases`` (n,): the (first, with ``limits_along``) limit and wall grid
+    instead of ``request.steps``; ``result.grid`` is the one solved on)."""
     return _conditioned(request, robot, deadline, warm_start, limit_phases)[0]
 
 
@@ -301,7 +302,9 @@ def _conditioned(request: ConstrainedRequest, robot: Any, deadline: Deadline | N
         walls=[Wall(w.normal, w.offset, w.name) for w in request.walls],
         clearance=clearance, alpha=request.alpha,
         steps=request.steps if limit_phases is None else limit_phases, robot=robot,
-        covariance=request.covariance, deadline=deadline, warm_start=warm_start)
+        covariance=request.covariance, deadline=deadline, warm_start=warm_start,
+        limits_along=request.limits_along,
+        limit_check_phases=np.linspace(0.0, 1.0, max(request.n_steps, 2)))
     return result, _pair_labels(clearance)
 
 
@@ -332,11 +335,13 @@ def reply_from_result(result: ConstrainedResult, n_steps: int,
         phase = np.linspace(0.0, 1.0, n_steps)
         mean = result.promp.mean_trajectory(phase)
         std = result.promp.std_trajectory(phase)
+    residuals = {k: _finite(float(v)) for k, v in result.residuals._asdict().items()}
+    if result.limit_excess is not None:  # (checked along the movement: limits_along)
+        residuals["limit_excess"] = float(result.limit_excess)
     return ConstrainedReply(
         status=result.status, promp=model_from_promp(result.promp),
         iterations=int(result.iterations), objective=_finite(float(result.objective)),
-        message=result.message, cov_scale=float(result.cov_scale),
-        residuals={k: _finite(float(v)) for k, v in result.residuals._asdict().items()},
+        message=result.message, cov_scale=float(result.cov_scale), residuals=residuals,
         conflicts=conflicts, mean=mean, std=std)
 
 
@@ -362,89 +367,14 @@ def solve_request(request: ConstrainedRequest, context: Context,
 
 
 LIMIT_STEPS = 200
-"""Phases of the first limit grid of :func:`solve_with_limits_along` (refined where the
-check between them finds an excess)."""
-
-LIMIT_CHECK_STEPS = 2000
-"""Phases (at least; 20 per basis function when more) at which
-:func:`solve_with_limits_along` checks the limits, besides the returned waypoints."""
-
-LIMIT_ROUNDS = 8
-"""Re-solves of :func:`solve_with_limits_along` with the phases of the excess added."""
-
-
-def solve_with_limits_along(request: ConstrainedRequest, context: Context,
-                            grid: FloatArray, warm_start: WarmStart | None = None,
-                            conflict_names: Mapping[str, str] | None = None
-                            ) -> tuple[ConstrainedReply, ConstrainedResult, FloatArray]:
-    """:func:`solve_request` with the request's joint limits (:func:`request_limits`)
-    holding along the whole movement.
-
-    Solved on the limit grid ``grid`` (phases), the returned ProMP's limits are
-    checked (:func:`~promplan.solvers.constrained.limits.check_limits`, chance-tightened
-    under the request's ``alpha``) at the returned waypoints (``request.n_steps``) and
-    on a dense grid (``LIMIT_CHECK_STEPS``), with each local maximum refined between
-    the samples; the phases of the maxima beyond ``LIMIT_TOLERANCE`` (relative to the
-    bound) are added to the grid and the problem is re-solved, warm-started, for at
-    most ``LIMIT_ROUNDS`` rounds. A plan still in excess is ``"not_converged"`` with a
-    message saying where. ``residuals["limit_excess"]`` is the largest relative
-    excess found (<= ``LIMIT_TOLERANCE`` when solved; negative: the margin);
-    ``iterations`` add up over the rounds.
-
-    Returns
-    -------
-    reply, result, grid
-        The final grid (the refined phases included) for a similar request.
-    """
-    from promplan.service.operations.world import robot_by_name
-    from promplan.solvers.constrained.conditioning import kappa_from_alpha
-    from promplan.solvers.constrained.limits import check_limits
-
-    kappa = kappa_from_alpha(request.alpha)
-    limits = request_limits(request, None if request.robot is None
-                            else robot_by_name(request.robot))
-    if limits is None:
-        return (*solve_request(request, context, warm_start, conflict_names, grid), grid)
-    check_at: FloatArray | None = None
-    iterations = 0
-    for round_ in range(LIMIT_ROUNDS + 1):
-        reply, result = solve_request(request, context, warm_start, conflict_names, grid)
-        iterations += reply.iterations
-        lims = limits.validated(request.promp.n_dofs)  # (the solve validated them first)
-        if check_at is None:
-            n_check = max(LIMIT_CHECK_STEPS, 20 * int(result.promp.basis.n_basis))
-            check_at = np.union1d(np.linspace(0.0, 1.0, max(request.n_steps, 2)),
-                                  np.linspace(0.0, 1.0, n_check))
-        check = check_limits(result.promp, lims, check_at, kappa=kappa)
-        residuals = {**reply.residuals, "limit_excess": check.excess}
-        reply = reply.model_copy(update={"residuals": residuals, "iterations": iterations})
-        if result.status != "solved" or check.ok:
-            break
-        # each maximum with two neighbours 2.5e-4 of phase away (1/20 of the spacing of
-        # LIMIT_STEPS): the re-solved maximum moves off a lone phase (QA's plans: excess
-        # x0.1..0.2 per round, 5 rounds), a close bracket holds it (2 to 3 rounds)
-        spread = 0.05 / (LIMIT_STEPS - 1)
-        new = np.setdiff1d(np.clip(np.concatenate(
-            [check.phases, check.phases - spread, check.phases + spread]), 0.0, 1.0), grid)
-        if round_ == LIMIT_ROUNDS or new.size == 0:
-            reply = reply.model_copy(update={
-                "status": "not_converged",
-                "message": (f"limits exceeded between the grid phases after {round_} "
-                            f"refinement rounds: {check.worst} by {check.excess:.3g} of "
-                            f"the bound (tolerance {check.tolerance:.3g})")})
-            break
-        context.check_deadline(f"limit refinement round {round_ + 1}")
-        grid = np.union1d(grid, new)
-        warm_start = result.warm_start
-    return reply, result, grid
+"""Phases of ``plan``'s first limit grid (refined where the check between them finds an
+excess: ``condition_constrained(limits_along=True)``)."""
 
 
 def constrained(request: ConstrainedRequest, context: Context) -> ConstrainedReply:
     """Constrained (chance-constrained, obstacle-aware) conditioning; with
-    ``limits_along`` the joint limits hold along the whole movement
-    (:func:`solve_with_limits_along`, ``steps`` the first grid)."""
-    if request.limits_along:
-        return solve_with_limits_along(request, context, phase_grid(request.steps))[0]
+    ``limits_along`` the joint limits hold along the whole movement (the library's
+    ``condition_constrained(limits_along=True)``, ``steps`` the first grid)."""
     return solve_request(request, context)[0]
 
 

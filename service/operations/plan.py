@@ -29,7 +29,7 @@ from promplan.service.operations.constrained import (
     RobotClearanceModel,
     TaskViaPointModel,
     check_robot_dofs,
-    solve_with_limits_along,
+    solve_request,
 )
 from promplan.service.operations.promp import FitPrompRequest, ObservationModel, ProMPModel, fit
 from promplan.service.operations.validation import ValidateReply, ValidateRequest, validate
@@ -146,8 +146,8 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
 
     warm: list[WarmStart] = []  # the first conditioning's, for the second
     # The limit grid, whatever the output sampling (n_steps): LIMIT_STEPS phases, refined
-    # where the check along the movement finds an excess (solve_with_limits_along); the
-    # re-conditioning starts from the first one's refined grid.
+    # where the check along the movement finds an excess (the library's limits_along);
+    # the re-conditioning starts from the first one's refined grid.
     grid: list[FloatArray] = [np.linspace(0.0, 1.0, LIMIT_STEPS)]
 
     def condition(clearance: RobotClearanceModel | None, again: str = ""
@@ -159,8 +159,9 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         # The re-conditioning with self-clearance starts from the first plan (the same
         # limits, steps and via-points: only the clearance rows differ), which already
         # holds the limits; from the prior's mean it restored them first.
-        reply, result, grid[0] = solve_with_limits_along(
-            sub, context, grid[0], warm[0] if warm else None, names)
+        reply, result = solve_request(sub, context, warm[0] if warm else None, names,
+                                      grid[0])
+        grid[0] = result.grid
         if result.warm_start is not None and not warm:
             warm.append(result.warm_start)
         lap(f"condition{again}")

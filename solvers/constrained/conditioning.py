@@ -43,9 +43,20 @@ from scipy.stats import norm
 
 from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
-from promplan.solvers.constrained.limits import JointLimits, Wall, limit_blocks, wall_blocks
+from promplan.solvers.constrained.limits import (
+    LIMIT_TOLERANCE,
+    JointLimits,
+    Wall,
+    limit_blocks,
+    wall_blocks,
+)
+from promplan.solvers.constrained.limits_along import (
+    limit_check_grid,
+    solve_with_limits_along,
+)
 from promplan.solvers.constrained.problem import (
     ConstrainedProblem,
+    ConstraintBlock,
     NonlinearConstraint,
     whitening_factor,
 )
@@ -65,6 +76,7 @@ from promplan.validation import (
     check_choice,
     check_int,
     describe,
+    freeze,
 )
 
 __all__ = ["condition_constrained", "kappa_from_alpha", "phase_grid"]
@@ -287,6 +299,132 @@ def _retighten(problem: ConstrainedProblem, out: SolveOutcome, cond: Any,
         iterations, qp_solves = iterations + out.iterations, qp_solves + out.qp_solves
     return problem, out, cov, iterations, qp_solves
 
+@dataclasses.dataclass(frozen=True)
+class _Setup:
+    """What the solves on every limit grid share (:func:`_solve_on_grid`)."""
+
+    promp: Any  # the prior
+    cond: Any  # conditioned on the joint-space via-points
+    mean: FloatArray  # cond's mean
+    factor: FloatArray  # whitening factor of cond's covariance
+    reference: float  # largest prior variance: the round-off scale
+    via_blocks: tuple[ConstraintBlock, ...]
+    nonlinear: tuple[NonlinearConstraint, ...]  # clearance (+ the task points)
+    task: TaskViaPointConstraint | None
+    via_phases: FloatArray  # (k,): the limits also hold there
+    limits: JointLimits | None
+    walls: tuple[Wall, ...]
+    kappa: float
+    tolerance: float
+    options: SQPOptions | None
+    covariance: str
+    scale_steps: int
+    deadline: Deadline | None
+
+
+def _solve_on_grid(s: _Setup, grid: FloatArray, warm_start: WarmStart | None
+                   ) -> ConstrainedResult:
+    """The constrained conditioning with the limits and walls on ``grid`` (and the
+    via-point phases): the steps 2 to 4 of the module docstring."""
+    t0 = time.perf_counter()
+    # Limits also hold at the via-point phases (an exact via-point outside a limit is then
+    # an infeasibility, not a plan that violates between two grid steps).
+    phase = np.union1d(grid, s.via_phases) if s.via_phases.size else grid
+    cond, mean, reference, deadline = s.cond, s.mean, s.reference, s.deadline
+    starts: list[tuple[FloatArray, FloatArray] | None] = [None]
+    if s.task is not None:
+        # The mean moves in the metric of the joint-conditioned covariance with the task
+        # points as nonlinear equalities (re-linearised by the SQP), from the mode of the
+        # task conditioning and from IK configurations (both, with or without limits:
+        # the better local optimum is kept); a covariance conditioned on one
+        # linearisation would tie the mean to that linearisation's tangent space (QA:
+        # limits then "infeasible" for reachable targets). The chance constraints and
+        # the returned covariance are the ones conditioned on the task rows linearised
+        # at the returned mean.
+        starts = [(mean, np.asarray(cond.cov))]
+        if not s.task.proven_conflicts(s.tolerance):  # (else the SQP reports them at once)
+            starts = list(_task_starts(cond, s.task, s.limits, phase, s.tolerance, deadline))
+            if warm_start is not None:  # (the warm start is where the SQP starts)
+                starts = starts[:1]
+    blocks = [*s.via_blocks]
+    if s.limits is not None:
+        blocks += limit_blocks(s.promp, s.limits, phase)
+    blocks += wall_blocks(s.promp, s.walls, phase)
+    kappa, options = s.kappa, s.options
+    t1 = time.perf_counter()
+
+    def build(at: tuple[FloatArray, FloatArray] | None) -> ConstrainedProblem:
+        """The problem started at ``at = (v, Sigma_t)`` (tightened under Sigma_t)."""
+        tightening = start = None
+        if at is not None:
+            tightening = whitening_factor(at[1], reference=reference)
+            start, *_ = np.linalg.lstsq(s.factor, at[0] - mean, rcond=None)
+        problem = ConstrainedProblem(mean, s.factor, tuple(blocks), s.nonlinear, kappa,
+                                     tightening, start)
+        # Constraints that compute less when told the tightening (RobotClearance:
+        # distance Jacobians only for the pairs that can enter the QP).
+        return dataclasses.replace(problem, nonlinear=tuple(
+            nl.with_tightening(kappa, problem.tightening_factor)
+            if hasattr(nl, "with_tightening") else nl for nl in problem.nonlinear))
+
+    iterations = qp_solves = 0
+    chosen: tuple[ConstrainedProblem, SolveOutcome, FloatArray | None] | None = None
+    for at in starts:
+        problem = build(at)
+        out = solve_with_refinement(problem, options=options, warm_start=warm_start,
+                                    deadline=deadline)
+        iterations, qp_solves = iterations + out.iterations, qp_solves + out.qp_solves
+        if chosen is None or _better(out, chosen[1]):
+            chosen = (problem, out, None if at is None else at[1])
+    if chosen is None:  # (starts is never empty)
+        raise RuntimeError("no start candidate")
+    problem, out, cov_t = chosen
+    if s.task is not None and out.status in ("solved", "not_converged"):
+        problem, out, cov_t, its, solves = _retighten(
+            problem, out, cond, s.task, build, reference, s.tolerance, options, deadline)
+        iterations, qp_solves = iterations + its, qp_solves + solves
+    scale = 1.0
+    if s.covariance == "scale" and kappa > 0 and out.status != "solved":
+        # Largest s in (0, 1) for which the tightening kappa s sigma can be met; the
+        # mean's objective is unchanged by s (a constant factor), only the tightening.
+        lo, hi, best = 0.0, 1.0, None
+        for step in range(1, s.scale_steps + 1):
+            check_deadline(deadline, f"covariance scale step {step}")
+            mid = 0.5 * (lo + hi)
+            trial = solve_with_refinement(
+                dataclasses.replace(problem, kappa=kappa * mid),
+                options=options, warm_start=out.warm_start if best is None else best.warm_start,
+                deadline=deadline)
+            iterations += trial.iterations
+            qp_solves += trial.qp_solves
+            if trial.status == "solved":
+                lo, best = mid, trial
+            else:
+                hi = mid
+        if best is not None:
+            out, scale = best, lo
+            if s.task is not None:
+                cov_t = _task_covariance(cond, s.task, out.v)
+    if out.status == "infeasible":
+        # The unconstrained conditioned ProMP (with task points: the first start), as a
+        # new object also without via-points.
+        first = starts[0]
+        new = (cond.with_params(cond.mean, cond.cov) if first is None
+               else cond.with_params(first[0], first[1]))
+    else:
+        cov = np.asarray(cond.cov) if cov_t is None else cov_t
+        new = cond.with_params(out.v, cov * scale**2 if scale != 1.0 else cov)
+    t2 = time.perf_counter()
+    # With task via-points |z|^2 is measured from the mean conditioned on the joint-space
+    # via-points, in its metric (the task points are constraints, not conditioned on).
+    objective = float(out.z @ out.z) if out.status != "infeasible" else 0.0
+    solved_on = np.array(phase, dtype=float)
+    freeze(solved_on)
+    return ConstrainedResult(out.status, new, iterations, qp_solves, out.residuals,
+                             Timings(t1 - t0, t2 - t1, t2 - t0), out.conflicts,
+                             objective, out.warm_start, out.message, scale, solved_on)
+
+
 def condition_constrained(
     promp: Any,
     *,
@@ -302,6 +440,9 @@ def condition_constrained(
     covariance: str = "keep",
     scale_steps: int = 8,
     deadline: Deadline | None = None,
+    limits_along: bool = True,
+    limit_check_phases: Any = None,
+    limit_rounds: int | None = None,
 ) -> ConstrainedResult:
     """Most likely ProMP under via-points, limits, walls and clearance (math.md QP).
 
@@ -326,12 +467,15 @@ def condition_constrained(
         under the returned ProMP (None: constraints on the mean only; alpha >= 0.5
         is refused, see :func:`kappa_from_alpha`).
     steps : int or (n,) array
-        Phase grid of the limits (int n: ``linspace(0, 1, n)``).
+        Phase grid of the limits and walls (int n: ``linspace(0, 1, n)``); with
+        ``limits_along`` the first one, refined where the limits are exceeded between
+        its phases (``result.grid`` is the grid solved on).
     robot : Robot, optional
         For task-space via-points.
     options : SQPOptions
     warm_start : WarmStart, optional
-        ``result.warm_start`` of a similar earlier request (same limits and steps).
+        ``result.warm_start`` of a similar earlier request (same limits and steps); with
+        ``limits_along`` it carries the limit phases that request added.
     covariance : {"keep", "scale"}
         "keep" returns the conditioned Sigma'. "scale" (only matters with an alpha):
         when the chance constraints cannot be met with Sigma', shrink it to
@@ -343,8 +487,26 @@ def condition_constrained(
     deadline : Deadline, optional
         Wall-clock budget (:class:`promplan.deadline.Deadline`, absolute ``time.time()``
         [s]), checked in every task via-point iteration, every SQP iteration, before
-        every clearance refinement round and every ``covariance="scale"`` bisection
-        step (one clock read each). None (default): no budget.
+        every clearance and limit refinement round and every ``covariance="scale"``
+        bisection step (one clock read each). None (default): no budget.
+    limits_along : bool
+        True (default): the joint limits hold along the whole movement, not only on
+        the grid (:func:`~promplan.solvers.constrained.limits_along.solve_with_limits_along`):
+        the returned ProMP's limits are checked (chance-tightened under ``alpha``) on
+        ``LIMIT_CHECK_STEPS`` phases (20 per basis function when more) and
+        ``limit_check_phases``, every local maximum refined between them; the phases
+        of the maxima beyond ``LIMIT_TOLERANCE`` of the bound (relative to
+        ``max(1, |bound|)``; ``options.feasibility_tolerance`` when larger, the excess
+        the solver allows a row) are added to the grid
+        and the problem re-solved, warm-started, for at most ``limit_rounds`` rounds; a
+        plan still in excess is "not_converged". ``result.limit_excess`` is the
+        largest relative excess. False: the limits hold on the grid only. Walls and
+        clearance are not checked by it (walls are enforced on the refined grid too).
+    limit_check_phases : (k,) array, optional
+        Phases in [0, 1] where the limits are checked besides the dense grid (the
+        waypoints the plan will be sampled at).
+    limit_rounds : int, optional
+        Re-solves of ``limits_along`` at most (0 to 100; None: ``LIMIT_ROUNDS`` = 8).
 
     Returns
     -------
@@ -354,11 +516,12 @@ def condition_constrained(
     Raises
     ------
     InvalidInputError
-        NaN via-point, unknown DoF, alpha outside (0, 0.5), malformed limits.
+        NaN via-point, unknown DoF, alpha outside (0, 0.5), malformed limits, a
+        ``limits_along`` that is no bool, ``limit_check_phases`` outside [0, 1].
     DeadlineReached
         ``deadline`` passed; ``stage`` says where (``"SQP iteration 3"``, ``"clearance
-        refinement round 1"``, ``"covariance scale step 2"``, ``"task via-point
-        iteration 4"``).
+        refinement round 1"``, ``"limit refinement round 1"``, ``"covariance scale step
+        2"``, ``"task via-point iteration 4"``).
     """
     t0 = time.perf_counter()
     from promplan.solvers.promp import ProMP
@@ -368,6 +531,16 @@ def condition_constrained(
     kappa = kappa_from_alpha(alpha)
     check_choice("covariance", covariance, ("keep", "scale"))
     scale_steps = check_int("scale_steps", scale_steps, low=1, high=30)
+    if not isinstance(limits_along, (bool, np.bool_)):
+        raise InvalidInputError("limits_along", "True or False", describe(limits_along))
+    if limit_rounds is not None:
+        limit_rounds = check_int("limit_rounds", limit_rounds, low=0, high=100)
+    check_extra = None
+    if limit_check_phases is not None:
+        check_extra = as_array("limit_check_phases", limit_check_phases, (None,))
+        if check_extra.size and (check_extra.min() < 0 or check_extra.max() > 1):
+            raise InvalidInputError("limit_check_phases", "phases in [0, 1]",
+                                    describe(limit_check_phases))
     phase = phase_grid(steps)
     joint_vps, task_vps = _split_via_points(promp, via_points)
     if task_vps and robot is None:
@@ -402,107 +575,31 @@ def condition_constrained(
             raise InvalidInputError(f"clearance[{i}]", "a NonlinearConstraint (PointClearance, "
                                     "RobotClearance)", describe(nl))
 
-    # Limits also hold at the via-point phases (an exact via-point outside a limit is then
-    # an infeasibility, not a plan that violates between two grid steps).
-    extra = [vp.phase for vp in joint_vps] + [vp.phase for vp in task_vps]
-    if extra:
-        phase = np.union1d(phase, np.asarray(extra, dtype=float))
     cond = promp.condition(joint_vps).promp if joint_vps else promp
-    mean = np.array(cond.mean)
     # Directions at the round-off level of the conditioning (relative to the prior's
     # variance, not to what is left of it) are dropped.
     reference = float(np.linalg.eigvalsh(promp.cov)[-1])
-    factor = whitening_factor(cond.cov, reference=reference)
-    task: TaskViaPointConstraint | None = None
-    starts: list[tuple[FloatArray, FloatArray] | None] = [None]
-    tol = (options or SQPOptions()).feasibility_tolerance
-    if task_vps:
-        # The mean moves in the metric of the joint-conditioned covariance with the task
-        # points as nonlinear equalities (re-linearised by the SQP), from the mode of the
-        # task conditioning and from IK configurations (both, with or without limits:
-        # the better local optimum is kept); a covariance conditioned on one
-        # linearisation would tie the mean to that linearisation's tangent space (QA:
-        # limits then "infeasible" for reachable targets). The chance constraints and
-        # the returned covariance are the ones conditioned on the task rows linearised
-        # at the returned mean.
-        task = TaskViaPointConstraint(promp, robot, task_vps)
-        starts = [(mean, np.asarray(cond.cov))]
-        if not task.proven_conflicts(tol):  # (else the SQP reports them at once)
-            starts = list(_task_starts(cond, task, lims, phase, tol, deadline))
-            if warm_start is not None:  # (the warm start is where the SQP starts)
-                starts = starts[:1]
-        nls = (*nls, task)
-    blocks = [*via_point_blocks(promp, joint_vps)]
-    if lims is not None:
-        blocks += limit_blocks(promp, lims, phase)
-    blocks += wall_blocks(promp, tuple(walls), phase)
+    task = TaskViaPointConstraint(promp, robot, task_vps) if task_vps else None
+    setup = _Setup(
+        promp, cond, np.array(cond.mean), whitening_factor(cond.cov, reference=reference),
+        reference, tuple(via_point_blocks(promp, joint_vps)),
+        nls if task is None else (*nls, task), task,
+        np.asarray([vp.phase for vp in (*joint_vps, *task_vps)], dtype=float), lims,
+        tuple(walls), kappa, (options or SQPOptions()).feasibility_tolerance, options,
+        covariance, scale_steps, deadline)
     t1 = time.perf_counter()
 
-    def build(at: tuple[FloatArray, FloatArray] | None) -> ConstrainedProblem:
-        """The problem started at ``at = (v, Sigma_t)`` (tightened under Sigma_t)."""
-        tightening = start = None
-        if at is not None:
-            tightening = whitening_factor(at[1], reference=reference)
-            start, *_ = np.linalg.lstsq(factor, at[0] - mean, rcond=None)
-        problem = ConstrainedProblem(mean, factor, tuple(blocks), nls, kappa, tightening,
-                                     start)
-        # Constraints that compute less when told the tightening (RobotClearance:
-        # distance Jacobians only for the pairs that can enter the QP).
-        return dataclasses.replace(problem, nonlinear=tuple(
-            nl.with_tightening(kappa, problem.tightening_factor)
-            if hasattr(nl, "with_tightening") else nl for nl in problem.nonlinear))
+    def solve(grid: FloatArray, warm: WarmStart | None) -> ConstrainedResult:
+        return _solve_on_grid(setup, grid, warm)
 
-    iterations = qp_solves = 0
-    chosen: tuple[ConstrainedProblem, SolveOutcome, FloatArray | None] | None = None
-    for at in starts:
-        problem = build(at)
-        out = solve_with_refinement(problem, options=options, warm_start=warm_start,
-                                    deadline=deadline)
-        iterations, qp_solves = iterations + out.iterations, qp_solves + out.qp_solves
-        if chosen is None or _better(out, chosen[1]):
-            chosen = (problem, out, None if at is None else at[1])
-    if chosen is None:  # (starts is never empty)
-        raise RuntimeError("no start candidate")
-    problem, out, cov_t = chosen
-    if task is not None and out.status in ("solved", "not_converged"):
-        problem, out, cov_t, its, solves = _retighten(
-            problem, out, cond, task, build, reference, tol, options, deadline)
-        iterations, qp_solves = iterations + its, qp_solves + solves
-    scale = 1.0
-    if covariance == "scale" and kappa > 0 and out.status != "solved":
-        # Largest s in (0, 1) for which the tightening kappa s sigma can be met; the
-        # mean's objective is unchanged by s (a constant factor), only the tightening.
-        lo, hi, best = 0.0, 1.0, None
-        for step in range(1, scale_steps + 1):
-            check_deadline(deadline, f"covariance scale step {step}")
-            s = 0.5 * (lo + hi)
-            trial = solve_with_refinement(
-                dataclasses.replace(problem, kappa=kappa * s),
-                options=options, warm_start=out.warm_start if best is None else best.warm_start,
-                deadline=deadline)
-            iterations += trial.iterations
-            qp_solves += trial.qp_solves
-            if trial.status == "solved":
-                lo, best = s, trial
-            else:
-                hi = s
-        if best is not None:
-            out, scale = best, lo
-            if task is not None:
-                cov_t = _task_covariance(cond, task, out.v)
-    if out.status == "infeasible":
-        # The unconstrained conditioned ProMP (with task points: the first start), as a
-        # new object also without via-points.
-        first = starts[0]
-        new = (cond.with_params(cond.mean, cond.cov) if first is None
-               else cond.with_params(first[0], first[1]))
+    if limits_along and lims is not None:
+        result = solve_with_limits_along(
+            solve, phase, lims, limit_check_grid(promp.basis.n_basis, check_extra),
+            kappa=kappa, tolerance=max(LIMIT_TOLERANCE, setup.tolerance),
+            warm_start=warm_start, rounds=limit_rounds, deadline=deadline)
     else:
-        cov = np.asarray(cond.cov) if cov_t is None else cov_t
-        new = cond.with_params(out.v, cov * scale**2 if scale != 1.0 else cov)
-    t2 = time.perf_counter()
-    # With task via-points |z|^2 is measured from the mean conditioned on the joint-space
-    # via-points, in its metric (the task points are constraints, not conditioned on).
-    objective = float(out.z @ out.z) if out.status != "infeasible" else 0.0
-    return ConstrainedResult(out.status, new, iterations, qp_solves, out.residuals,
-                             Timings(t1 - t0, t2 - t1, t2 - t0), out.conflicts,
-                             objective, out.warm_start, out.message, scale)
+        result = solve(phase, warm_start)
+    # (the validation and the joint conditioning are setup too)
+    tm = result.timings
+    return result._replace(timings=Timings(tm.setup + (t1 - t0), tm.solve,
+                                           time.perf_counter() - t0))

@@ -19,8 +19,10 @@ Statuses (the documented set, :data:`STATUSES`):
 - ``"not_converged"``: the SQP hit its iteration limit, or it is locally infeasible
   (the restoration steps cannot reduce the constraint violation: the message says
   "locally infeasible"; e.g. an unreachable task-space point), or the clearance still
-  dips below ``d_safe`` between the grid phases after the refinement rounds; ``promp``
-  is the last iterate and ``residuals`` say by how much it violates.
+  dips below ``d_safe`` between the grid phases after the refinement rounds, or the
+  joint limits are still exceeded between the limit grid's phases after its refinement
+  rounds (``limits_along``; ``limit_excess`` says by how much, the message where);
+  ``promp`` is the last iterate and ``residuals`` say by how much it violates.
 - ``"solver_failed"``: the QP backend failed (message in ``message``).
 """
 
@@ -142,7 +144,9 @@ class WarmStart:
         Whitened solution (a read-only copy of what was passed).
     active : Mapping
         ``"linear"``: the rows (bool array) that were in the QP working set;
-        ``"refined_phases"``: constraint index -> phases added to its clearance grid.
+        ``"refined_phases"``: constraint index -> phases added to its clearance grid;
+        ``"limit_phases"``: phases added to the limit grid (``limits_along``; only when
+        some were).
         A read-only view (``MappingProxyType``, arrays read-only, copies of the input).
     """
 
@@ -179,6 +183,18 @@ class ConstrainedResult(NamedTuple):
     message : str
     cov_scale : float
         s with covariance ``s^2 Sigma'`` (1 unless ``covariance="scale"`` shrank it).
+    grid : (n,) array
+        The phases the joint limits and walls were enforced on (read-only): ``steps``,
+        the via-point phases and, with ``limits_along``, the phases the limit check
+        added (pass it as ``steps=`` to a similar request to start from it).
+    limit_excess : float or None
+        With ``limits_along`` and limits: the largest excess of a (chance-tightened)
+        limit of the returned ProMP along the whole movement, relative to the bound
+        (:class:`~promplan.solvers.constrained.limits.LimitCheck`; <= ``LIMIT_TOLERANCE``
+        when solved, negative: the margin). None when not checked.
+    limit_worst : str
+        Where that excess is (``"velocity_limit (upper) DoF 2 at phase 0.4973"``; ""
+        when not checked).
     """
 
     status: str
@@ -192,6 +208,9 @@ class ConstrainedResult(NamedTuple):
     warm_start: WarmStart | None
     message: str = ""
     cov_scale: float = 1.0
+    grid: FloatArray = _frozen(np.zeros(0))
+    limit_excess: float | None = None
+    limit_worst: str = ""
 
     @property
     def ok(self) -> bool:

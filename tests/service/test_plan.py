@@ -195,9 +195,9 @@ def test_the_plan_does_not_depend_on_the_output_sampling(demos: Any) -> None:
 
 def test_plan_says_where_limits_are_exceeded_when_the_rounds_run_out(
         demos: Any, monkeypatch: pytest.MonkeyPatch) -> None:
-    import promplan.service.operations.constrained as constrained
+    import promplan.solvers.constrained.limits_along as limits_along
 
-    monkeypatch.setattr(constrained, "LIMIT_ROUNDS", 0)
+    monkeypatch.setattr(limits_along, "LIMIT_ROUNDS", 0)
     ds, _ = demos
     reply = call("plan", {"demos": ds, "duration": 0.5, "n_steps": 5})
     assert not reply.ok and reply.conditioning.status == "not_converged"

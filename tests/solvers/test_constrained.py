@@ -85,7 +85,9 @@ def test_every_limit_holds_at_every_step(arm_promp: ProMP) -> None:
     lim = lim._replace(position_max=q_max, acceleration_max=0.9 * acc_prior)
     cond = arm_promp.condition([via]).promp
     assert np.any(cond.mean_trajectory(phase) > q_max)  # the test can fail
-    r = condition_constrained(arm_promp, via_points=[via], limits=lim, steps=STEPS)
+    # (limits_along=False: the grid's semantics, the limits active at grid phases)
+    r = condition_constrained(arm_promp, via_points=[via], limits=lim, steps=STEPS,
+                              limits_along=False)
     assert r.status == "solved"
     q = r.promp.mean_trajectory(phase)
     qd = r.promp.mean_trajectory(phase, 1)

@@ -65,7 +65,10 @@ def test_narrow_prior_plan_scales_with_the_prior(sd: float) -> None:
 
     def solve(s: float) -> object:
         p = ProMP(base.basis, 2, np.array(base.mean), C0 * s**2, np.array(base.noise_cov))
-        return condition_constrained(p, via_points=via, limits=limits, steps=STEPS)
+        # (limits_along=False: the grid's QP, whose plan scales exactly; the phases a
+        # refinement adds are golden-section maxima, placed to round-off)
+        return condition_constrained(p, via_points=via, limits=limits, steps=STEPS,
+                                     limits_along=False)
 
     ref, r = solve(1e-3), solve(sd)
     assert ref.status == r.status == "solved", r.message  # type: ignore[attr-defined]

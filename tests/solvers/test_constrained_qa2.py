@@ -108,7 +108,8 @@ def test_side_choice_result_is_a_local_optimum(side_case: tuple) -> None:
                               alpha=0.1, steps=51)
     assert r.status == "solved"
     cond = prior.condition(vps).promp
-    phase = np.union1d(phase_grid(51), [0.85])
+    phase = r.grid  # (phase_grid(51), 0.85 and the phases limits_along added)
+    assert set(np.union1d(phase_grid(51), [0.85])) <= set(phase)
     blocks = (*via_point_blocks(prior, vps), *limit_blocks(prior, lims.validated(2), phase))
     L = whitening_factor(cond.cov, reference=float(np.linalg.eigvalsh(prior.cov)[-1]))
     prob = ConstrainedProblem(np.array(cond.mean), L, blocks, (clear,),
@@ -159,8 +160,8 @@ def test_restoration_through_overlapping_circles_reaches_a_local_optimum(seed: i
     assert r.residuals.min_clearance >= -1e-6
     cond = prior.condition(vps).promp
     L = whitening_factor(cond.cov, reference=float(np.linalg.eigvalsh(prior.cov)[-1]))
-    blocks = (*via_point_blocks(prior, vps),
-              *limit_blocks(prior, lims.validated(2), np.union1d(ph, [0.85])))
+    blocks = (*via_point_blocks(prior, vps),  # (on the grid solved on: r.grid)
+              *limit_blocks(prior, lims.validated(2), r.grid))
     prob = ConstrainedProblem(np.array(cond.mean), L, blocks, (clear,),
                               kappa=float(norm.ppf(0.9)))
     ip = solve_ipopt(prob, z0=np.array(r.warm_start.z))

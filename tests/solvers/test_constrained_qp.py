@@ -128,7 +128,9 @@ def test_backends_agree_with_chance_velocity_limits(solver: str, shrink: float) 
     goal = Observation(1.0, promp.mean_trajectory([1.0])[0] + 0.05)
     vel = np.abs(promp.condition([goal]).promp.mean_trajectory(phase, 1)).max(axis=0)
     lim = JointLimits(np.full(7, -2.5), np.full(7, 2.5), velocity_max=shrink * vel)
-    kw = dict(via_points=[goal], limits=lim, alpha=0.3, steps=60)
+    # (limits_along=False: the backends on one QP, the grid's; a refined grid depends
+    # on where each backend's plan peaks, to round-off)
+    kw = dict(via_points=[goal], limits=lim, alpha=0.3, steps=60, limits_along=False)
     ref = condition_constrained(promp, **kw)
     got = condition_constrained(promp, options=SQPOptions(qp=QPOptions(solver=solver)), **kw)
     assert ref.status == got.status == "solved", got.message

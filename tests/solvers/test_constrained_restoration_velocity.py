@@ -42,11 +42,13 @@ def test_binding_velocity_limits_and_a_sphere_reach_ipopts_optimum(arm: ArmReach
     grid = np.union1d(phase, [arm.goal.phase])
     assert np.all(np.abs(r.promp.mean_trajectory(grid, 1)) <= v_max + 1e-6)
     assert r.residuals.min_clearance >= -1e-6
-    # IPOPT (exact kinematics, capsule-sphere distances) on the same problem and grid.
+    # IPOPT (exact kinematics, capsule-sphere distances) on the same problem and grid
+    # (the limit grid solved on: STEPS phases, the goal's and those limits_along added).
     refined = r.warm_start.active.get("refined_phases", {}).get(0)
     lims = limits.validated(arm.promp.n_dofs)
     blocks = (*via_point_blocks(arm.promp, [arm.goal]),
-              *limit_blocks(arm.promp, lims, np.union1d(phase_grid(STEPS), [arm.goal.phase])))
+              *limit_blocks(arm.promp, lims, r.grid))
+    assert set(np.union1d(phase_grid(STEPS), [arm.goal.phase])) <= set(r.grid)
     reference = float(np.linalg.eigvalsh(arm.promp.cov)[-1])
     problem = ConstrainedProblem(np.array(cond.mean),
                                  whitening_factor(cond.cov, reference=reference), blocks,
