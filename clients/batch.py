@@ -188,6 +188,10 @@ def _run_one(client: Client, request: BatchRequest) -> dict[str, Any]:
         return {"id": request.id, "operation": request.operation, "ok": False,
                 "error": {"code": type(exc).__name__, "message": str(exc)},
                 "_transient": True}
+    except Exception as exc:  # a bug on this side: recorded, never the end of the batch
+        return {"id": request.id, "operation": request.operation, "ok": False,
+                "error": {"code": "internal", "message": f"client side: "
+                          f"{type(exc).__name__}: {exc}"}, "_transient": False}
     return {"id": request.id, "operation": request.operation, "ok": True,
             "server": doc.get("server"), "result": doc.get("result")}
 

@@ -30,7 +30,13 @@ import zenoh
 from pydantic import BaseModel
 
 from promplan.errors import PromplanError
-from promplan.service.codec import BINARY_ENCODING, JSON_ENCODING, Format, decode, encode
+from promplan.service.codec import (
+    BINARY_ENCODING,
+    JSON_ENCODING,
+    Format,
+    decode,
+    encode_request,
+)
 from promplan.service.errors import ServiceError, error_from_code
 from promplan.service.lifecycle import close_before_exit
 from promplan.service.operations import get_operation, registry
@@ -316,9 +322,10 @@ class Client:
             if left <= 0:
                 break
             chosen = server if server is not None else self._choose(tried)
-            payload = encode({"schema": SCHEMA_VERSION, "id": rid,
-                              "deadline_ms": left * 1e3, "params": body}, self.format)
             try:
+                payload = encode_request({"schema": SCHEMA_VERSION, "id": rid,
+                                          "deadline_ms": left * 1e3, "params": body},
+                                         self.format, request_id=rid)
                 return self._once(operation, payload, chosen, left)
             except (ServiceError, ClientError) as exc:
                 if not getattr(exc, "retryable", False) or attempt == attempts - 1:
@@ -353,7 +360,10 @@ class Client:
         budget = self.timeout if timeout is None else float(timeout)
         chosen = server if server is not None else self._choose(set())
         try:
-            return self._once(operation, encode(dict(envelope), self.format), chosen, budget)
+            rid = envelope.get("id")
+            payload = encode_request(dict(envelope), self.format,
+                                     request_id=rid if isinstance(rid, str) else None)
+            return self._once(operation, payload, chosen, budget)
         finally:
             if server is None:
                 self._release(chosen)

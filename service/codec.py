@@ -42,6 +42,7 @@ __all__ = [
     "encode_binary",
     "encode_json",
     "encode_message",
+    "encode_request",
     "encode_value",
     "format_from_encoding",
 ]
@@ -350,6 +351,52 @@ def _array_from_spec(view: memoryview, start: int, spec: Any, i: int) -> np.ndar
 def encode(message: Any, fmt: Format) -> bytes:
     """Encode ``message`` in ``fmt`` ("json" or "binary")."""
     return encode_binary(message) if fmt == "binary" else encode_json(message)
+
+
+def _unencodable_at(message: Any) -> tuple[tuple[int | str, ...], str] | None:
+    """Where ``message`` holds the first value no encoding can carry, and what it is: a
+    non-finite float (also in a numpy array or scalar) or an object of another type than
+    dicts, lists, tuples, strings, numbers, booleans, null, numpy arrays and models."""
+    stack: list[tuple[tuple[int | str, ...], Any]] = [((), message)]
+    while stack:
+        path, value = stack.pop()
+        if value is None or isinstance(value, (str, bool, int, np.bool_, np.integer)):
+            continue
+        if isinstance(value, (float, np.floating)):
+            if not math.isfinite(value):
+                return path, repr(float(value))
+        elif isinstance(value, np.ndarray):
+            if value.dtype.kind in "fc" and not np.isfinite(value).all():
+                return path, "an array holding NaN or inf"
+        elif isinstance(value, dict):
+            stack.extend(((*path, str(k)), v) for k, v in reversed(value.items()))
+        elif isinstance(value, (list, tuple)):
+            stack.extend(((*path, i), v) for i, v in reversed(list(enumerate(value))))
+        elif isinstance(value, BaseModel):
+            stack.extend(((*path, k), v) for k, v in reversed(value.__dict__.items()))
+        else:
+            return path, f"a {type(value).__name__}"
+    return None
+
+
+def encode_request(message: Any, fmt: Format, request_id: str | None = None) -> bytes:
+    """:func:`encode` for a message built from a caller's values: a value no encoding
+    can carry (NaN, inf, a set, an object) is an :class:`InvalidRequest` naming its path
+    (``params.returns[1]``), as the server would name it, instead of the encoder's
+    ``ValueError``/``TypeError``; ``request_id`` is the error's request id."""
+    try:
+        return encode(message, fmt)
+    except (TypeError, ValueError) as exc:
+        found = _unencodable_at(message)
+        if found is None:
+            raise InvalidRequest(f"the request cannot be encoded: {exc}", field="payload",
+                                 request_id=request_id) from exc
+        path, what = found
+        field = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in path)
+        raise InvalidRequest(f"expected finite numbers, arrays, strings, booleans, "
+                             f"null, lists and objects, got {what}",
+                             field=field.lstrip(".") or "payload",
+                             request_id=request_id) from exc
 
 
 def decode(payload: bytes, fmt: Format) -> Any:

@@ -27,7 +27,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
 from promplan.deadline import Deadline
 from promplan.service.errors import DeadlineExceeded, InvalidRequest
@@ -259,8 +259,17 @@ def call(name: str, params: BaseModel | Mapping[str, Any],
          context: Context | None = None) -> BaseModel:
     """Run operation ``name`` in-process (no Zenoh): validate ``params``, call, return the reply.
 
-    Validation errors are pydantic ``ValidationError``; library errors are promplan errors.
+    Invalid ``params`` raise :class:`~promplan.service.errors.InvalidRequest` naming the
+    field as a server would (``params.returns[1]``); library errors are promplan errors.
     """
     op = get_operation(name)
-    request = params if isinstance(params, op.request) else op.request.model_validate(params)
+    if isinstance(params, op.request):
+        request = params
+    else:
+        try:
+            request = op.request.model_validate(params)
+        except ValidationError as exc:
+            from promplan.service.dispatch import service_error_from
+
+            raise service_error_from(exc) from exc
     return op.func(request, context or Context())
