@@ -22,7 +22,11 @@ alpha=...)`` does math.md's "Constrained conditioning (the QP)":
 4. solve the whitened QP / SQP; return a **new** ProMP with the mean moved to the
    solution and the covariance Sigma' kept, so that each (linear) limit holds with
    probability >= 1 - alpha under the returned distribution (exactly for linear rows;
-   to first order for clearance).
+   to first order for clearance);
+5. with ``limits_along`` (the default), check the returned ProMP's limits between the
+   grid phases, add the phases where they are exceeded to the grid and re-solve
+   (:mod:`~promplan.solvers.constrained.limits_along`), so that they hold along the
+   whole movement, not only on the grid.
 
 Covariance choice: the conditioned Sigma' is kept, not shrunk (Frank et al. also
 optimise a Cholesky factor of the covariance; see ``promplan.solvers.constrained.ipopt``
