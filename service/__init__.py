@@ -15,3 +15,13 @@ server, router, config
 
 See docs/service.md.
 """
+
+from promplan.exports import lazy_exports
+
+__getattr__, __dir__, __all__ = lazy_exports(__name__, {
+    "server": ("Server", "attach", "serve"),
+    "router": ("open_router",),
+    "operations": ("Context", "Limits", "call", "get_operation", "registry"),
+    "errors": ("ServiceError",),
+    "schemas": ("SCHEMA_VERSION",),
+})
