@@ -15,7 +15,8 @@ from promplan.solvers.constrained.conditioning import (
 )
 from promplan.solvers.constrained.contextual import condition_contextual_constrained
 from promplan.solvers.constrained.evaluation import ViolationReport, estimate_violation_rate
-from promplan.solvers.constrained.limits import JointLimits, Wall
+from promplan.solvers.constrained.limits import LIMIT_TOLERANCE, JointLimits, Wall
+from promplan.solvers.constrained.limits_along import LIMIT_CHECK_STEPS, LIMIT_ROUNDS
 from promplan.solvers.constrained.problem import (
     ConstrainedProblem,
     ConstraintBlock,
@@ -35,6 +36,9 @@ from promplan.solvers.constrained.sqp import SQPOptions, solve_constrained_probl
 from promplan.solvers.constrained.viapoints import TaskViaPoint
 
 __all__ = [
+    "LIMIT_CHECK_STEPS",
+    "LIMIT_ROUNDS",
+    "LIMIT_TOLERANCE",
     "STATUSES",
     "Conflict",
     "ConstrainedProblem",

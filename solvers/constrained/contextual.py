@@ -44,7 +44,9 @@ def condition_contextual_constrained(
     **kwargs
         Every other argument of :func:`condition_constrained` (via_points, limits,
         walls, alpha, steps, robot, options, warm_start, covariance, deadline: a
-        :class:`~promplan.deadline.Deadline` checked in the solver's iterations).
+        :class:`~promplan.deadline.Deadline` checked in the solver's iterations,
+        limits_along, limit_check_phases, limit_rounds: the joint limits checked and
+        refined along the whole movement, on by default).
 
     Returns
     -------
