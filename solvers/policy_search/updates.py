@@ -397,8 +397,12 @@ def fit_linear_gaussian_policy(
 ) -> LinearGaussianPolicy:
     """Weighted ridge fit of ``theta ~ N(W^T phi(s), Sigma)`` (contextual REPS' M-step).
 
-    ``W = (Phi^T D Phi + lambda I)^{-1} Phi^T D Theta`` (Cholesky solve, never an
+    ``W = (Phi^T D Phi + lambda' I)^{-1} Phi^T D Theta`` (Cholesky solve, never an
     inverse); ``Sigma`` the weighted residual covariance with the unbiased normaliser.
+    math.md's lambda is absolute; here it is relative, ``lambda' = ridge *
+    trace(Phi^T D Phi) / k``, so that scaling the features or the weights changes
+    nothing (``ridge=0`` is math.md's fit exactly; math.md's absolute lambda is
+    ``ridge = lambda k / trace(Phi^T D Phi)``).
 
     Parameters
     ----------
@@ -409,7 +413,7 @@ def fit_linear_gaussian_policy(
     weights : (N,) array
         d_i >= 0 (e.g. ``ContextualRepsResult.weights``).
     ridge : float
-        lambda >= 0, relative to ``trace(Phi^T D Phi) / k``.
+        >= 0, relative to ``trace(Phi^T D Phi) / k`` (see above).
     floor : float
         Relative eigenvalue floor of Sigma, in (0, 1].
 

@@ -325,7 +325,10 @@ class ProMP:
         rng : numpy.random.Generator
         derivative : {0, 1, 2}
         include_noise : bool
-            Add eps ~ N(0, Sigma_y) per step (positions only).
+            Add eps ~ N(0, Sigma_y) per step (positions only). Off by default: the
+            samples are of the weight distribution, so their covariance converges to
+            ``cov_trajectory(phase, include_noise=False)`` (:meth:`cov_trajectory` and
+            :meth:`std_trajectory` include Sigma_y by default).
         """
         g = self._basis(phase, derivative)
         v = self.sample_params(n_samples, rng)
