@@ -98,8 +98,11 @@ class ServiceError(PromplanError):
         return self.code in RETRYABLE_CODES
 
 
-class InvalidRequest(ServiceError):
-    """The request is malformed or fails validation; ``field`` names the offending field."""
+class InvalidRequest(ServiceError, ValueError):
+    """The request is malformed or fails validation; ``field`` names the offending field.
+
+    Also a ``ValueError``, as :class:`~promplan.errors.InvalidInputError` (and pydantic's
+    ``ValidationError``, which the in-process ``operations.call`` raised before)."""
 
     code = "invalid_request"
 

@@ -59,7 +59,7 @@ def test_encode_request_encodes_valid_messages_as_encode_does() -> None:
 def test_in_process_call_raises_invalid_request_with_the_wire_field() -> None:
     with pytest.raises(InvalidRequest) as info:
         call("reps", {"returns": [1.0, math.nan], "epsilon": 0.5})
-    assert isinstance(info.value, PromplanError)
+    assert isinstance(info.value, PromplanError) and isinstance(info.value, ValueError)
     assert info.value.field == "params.returns"
     with pytest.raises(InvalidRequest) as info:
         call("reps", {"returns": [1.0, 2.0], "epsilon": "half"})
