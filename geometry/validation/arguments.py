@@ -1,5 +1,5 @@
-"""Boundary checks of the validation API's numbers: like :mod:`promplan.validation`, but
-a bool is no number.
+"""Boundary checks of the validation API's arguments: numbers like :mod:`promplan.validation`,
+but a bool is no number; the scene a Scene (or its dict) or None.
 
 ``promplan.validation.check_range`` reads ``True`` as 1.0 and ``as_array`` turns a bool
 array into ones and zeros, so ``validate_trajectory(robot, None, Q, True)`` would run a
@@ -8,14 +8,17 @@ array into ones and zeros, so ``validate_trajectory(robot, None, Q, True)`` woul
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from os import PathLike
 from typing import Any
 
 import numpy as np
 
 from promplan.errors import InvalidInputError
+from promplan.geometry.scene import Scene
 from promplan.validation import FloatArray, ShapeSpec, as_array, check_range, describe
 
-__all__ = ["check_real", "check_real_array"]
+__all__ = ["check_real", "check_real_array", "check_scene"]
 
 
 def check_real(name: str, value: Any, low: float | None = None, high: float | None = None,
@@ -37,3 +40,34 @@ def check_real_array(name: str, value: Any, shape: ShapeSpec | None = None, *,
     if is_bool:
         raise InvalidInputError(name, "real numbers (not bools)", describe(value))
     return as_array(name, value, shape, sizes=sizes, finite=finite)
+
+
+def check_scene(scene: Any, *, allow_dict: bool = False) -> Scene | None:
+    """``scene`` as a :class:`~promplan.geometry.scene.Scene` or None.
+
+    Parameters
+    ----------
+    scene : Scene, dict or None
+        A dict (the JSON scene format, read by ``Scene.from_dict``) only with
+        ``allow_dict``.
+
+    Raises
+    ------
+    InvalidInputError
+        ``scene`` is of another type (a list of obstacles, a file name, a number): the
+        message names the accepted types and the type that came.
+    SceneError
+        A dict that is not a valid scene.
+    """
+    if scene is None or isinstance(scene, Scene):
+        return scene
+    if allow_dict and isinstance(scene, Mapping):
+        return Scene.from_dict(scene)
+    accepted = ("a promplan.geometry.scene.Scene, a dict of the scene format "
+                "(Scene.from_dict) or None" if allow_dict
+                else "a promplan.geometry.scene.Scene or None")
+    shown = repr(scene)
+    if len(shown) > 60:
+        shown = shown[:57] + "..."
+    hint = " (a scene file: read it with Scene.load)" if isinstance(scene, (str, PathLike)) else ""
+    raise InvalidInputError("scene", accepted, f"{type(scene).__name__} {shown}{hint}")

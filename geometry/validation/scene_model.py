@@ -35,7 +35,7 @@ import pinocchio as pin
 from promplan.errors import ModelError, SceneError, SolverError
 from promplan.geometry.robot import Robot
 from promplan.geometry.scene import Scene
-from promplan.geometry.validation.arguments import check_real, check_real_array
+from promplan.geometry.validation.arguments import check_real, check_real_array, check_scene
 from promplan.validation import FloatArray, check_choice, freeze
 
 __all__ = [
@@ -417,6 +417,7 @@ def _enable_validation_options(spec: Any) -> tuple[str, ...]:
 def _build_spec(robot: Robot, scene: Scene | None, controller: str, sim_dt: float
                 ) -> tuple[Any, tuple[str, ...], tuple[str, ...]]:
     """:func:`spec_from_robot_and_scene`, plus the notes of the options it overrode."""
+    scene = check_scene(scene)
     path = getattr(robot, "mjcf_path", None)
     if path is None:
         raise ModelError(f"robot {getattr(robot, 'name', '?')!r} has no MJCF model "
@@ -432,11 +433,8 @@ def _build_spec(robot: Robot, scene: Scene | None, controller: str, sim_dt: floa
     _add_adjacent_excludes(spec, robot)
     _add_actuators(spec, robot, controller)
     non_convex: list[str] = []
-    obstacles = () if scene is None else tuple(getattr(scene, "obstacles", scene))
-    names = [getattr(o, "name", None) for o in obstacles]
+    obstacles = () if scene is None else scene.obstacles  # (unique names: Scene checks)
     for i, obstacle in enumerate(obstacles):
-        if names.index(names[i]) != i:
-            raise SceneError(f"scene.obstacles[{i}].name", f"duplicate obstacle name {names[i]!r}")
         if _add_obstacle(spec, obstacle, i):
             non_convex.append(str(obstacle.name))
     # Obstacles collide with whatever the robot's geoms collide with.

@@ -24,7 +24,7 @@ from promplan.deadline import Deadline, check_deadline
 from promplan.errors import InvalidInputError
 from promplan.geometry.robot import Robot
 from promplan.geometry.scene import Scene
-from promplan.geometry.validation.arguments import check_real, check_real_array
+from promplan.geometry.validation.arguments import check_real, check_real_array, check_scene
 from promplan.geometry.validation.checks import (
     compute_tracking_error,
     find_limit_violations,
@@ -159,7 +159,8 @@ def validate_trajectory(
     Raises
     ------
     InvalidInputError
-        Bad shapes, NaN, unknown controller (valid ones listed), bad options.
+        Bad shapes, NaN, unknown controller (valid ones listed), bad options, a ``scene``
+        that is not a Scene, a dict or None.
     ModelError
         The robot has no usable MJCF.
     SceneError
@@ -171,6 +172,7 @@ def validate_trajectory(
         k"`` or ``"clearance pair p of P"``.
     """
     robot = _check_robot(robot)
+    scene = check_scene(scene, allow_dict=True)
     controller = check_choice("controller", controller, CONTROLLERS)
     n = len(robot.joint_names)
     sizes: dict[str, int] = {}
@@ -202,8 +204,6 @@ def validate_trajectory(
     velocity_tolerance = check_real("velocity_tolerance", velocity_tolerance, 0.0)
     contact_tolerance = check_real("contact_tolerance", contact_tolerance, 0.0)
 
-    if isinstance(scene, Mapping):
-        scene = Scene.from_dict(scene)
     check_deadline(deadline, "MuJoCo model build")
     sim = build_simulation_model(robot, scene, controller=controller, sim_dt=sim_dt,
                                  q0=Q_arr[0], servo_frequency=frequency,

@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from promplan.errors import SceneError
+from promplan.errors import InvalidInputError, SceneError
 from promplan.geometry.robot import load_robot
 from promplan.geometry.scene import Obstacle, Scene
 from promplan.geometry.validation import build_simulation_model, validate_trajectory
@@ -151,8 +151,13 @@ def test_duplicate_obstacle_names_are_rejected(arm) -> None:
     class Loose:  # a scene-like object that skipped Scene's own validation
         obstacles = (obstacle_at("sphere", 0.2), obstacle_at("box", 0.2))
 
+    with pytest.raises(InvalidInputError, match="Loose") as err:
+        build_simulation_model(arm, Loose())  # only a Scene (or None) is a scene
+    assert err.value.argument == "scene"
+    twins = Scene((obstacle_at("sphere", 0.2),)).to_dict(inline_meshes=True)
+    twins["obstacles"] = twins["obstacles"] * 2
     with pytest.raises(SceneError, match="duplicate obstacle name"):
-        build_simulation_model(arm, Loose())
+        validate_trajectory(arm, twins, Q_UP, 0.05)
 
 
 def test_flat_mesh_is_a_scene_error(arm) -> None:
