@@ -206,7 +206,8 @@ def load_robot_from_file(
     Raises
     ------
     ModelError
-        The file is missing, malformed, or uses an unsupported feature (named).
+        The file is missing, malformed, uses an unsupported feature (named), or a joint's
+        lower position limit exceeds its upper one (joint and values named).
     InvalidInputError
         ``end_effector`` is not a frame of the model (valid names listed).
     """
@@ -491,10 +492,26 @@ def compute_adjacent_pairs(model: Any, geom: Any) -> tuple[tuple[str, str], ...]
     return tuple(pairs)
 
 
+def _check_position_limits(path: Path, joint_names: tuple[str, ...], q_min: FloatArray,
+                           q_max: FloatArray) -> None:
+    """Raise ModelError naming every joint whose lower limit exceeds its upper one (or is
+    NaN): URDF readers accept ``lower > upper``, and nothing built on the limits (the
+    mid-range configuration, random configurations, limit checks) would mean anything.
+    MuJoCo refuses such a ``range`` itself (``range[0] should be smaller than
+    range[1]``), so this fires for URDF files."""
+    bad = np.flatnonzero(~(q_min <= q_max))
+    if bad.size:
+        listed = "; ".join(f"joint {joint_names[j]!r}: lower {q_min[j]:g} > upper "
+                           f"{q_max[j]:g}" for j in bad)
+        raise ModelError(f"{path.name}: inverted position limits ({listed}); the lower "
+                         "limit must not exceed the upper one: swap them")
+
+
 def _make_robot(name: str, model: Any, geom: Any, mjcf: Path | None, source: Path,
                 limits: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
                 end_effector: str | None, end_effectors: tuple[str, ...]) -> Robot:
     q_min, q_max, v_max, tau_max = (np.array(x, dtype=float) for x in limits)
+    _check_position_limits(source, tuple(model.names[1:]), q_min, q_max)
     model.lowerPositionLimit = q_min
     model.upperPositionLimit = q_max
     model.velocityLimit = v_max
