@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -37,11 +38,57 @@ from promplan.geometry.models import available_robots, model_path
 from promplan.validation import FloatArray, as_array, check_choice, check_int, freeze
 
 __all__ = [
+    "FRAME_KINDS",
     "Robot",
     "available_robots",
     "load_robot",
     "load_robot_from_file",
 ]
+
+FRAME_KINDS: dict[str, Any] = {
+    "site": pin.FrameType.OP_FRAME,
+    "body": pin.FrameType.BODY,
+    "joint": pin.FrameType.JOINT,
+    "fixed_joint": pin.FrameType.FIXED_JOINT,
+    "sensor": pin.FrameType.SENSOR,
+}
+"""Frame types by name, in the order :meth:`Robot.frame_id` prefers them when frames of
+several types share a name (an MJCF ``<site>`` is an ``OP_FRAME``, a ``<body>`` or URDF
+``<link>`` a ``BODY``)."""
+
+
+def _frame_indices_by_name(model: Any) -> dict[str, list[int]]:
+    """Frame indices of every frame name of a ``pinocchio.Model``, in model order."""
+    out: dict[str, list[int]] = {}
+    for i, f in enumerate(model.frames):
+        out.setdefault(str(f.name), []).append(i)
+    return out
+
+
+def _pick_frame(model: Any, frame: str, candidates: list[int], kind: str | None,
+                argument: str = "frame") -> int:
+    """The frame among ``candidates`` (indices of the frames named ``frame``) of the most
+    preferred type (:data:`FRAME_KINDS`, or only ``kind``); InvalidInputError if several
+    of that type share the name or none is of ``kind``."""
+    types = [FRAME_KINDS[kind]] if kind is not None else list(FRAME_KINDS.values())
+    for frame_type in types:
+        ids = [i for i in candidates if model.frames[i].type == frame_type]
+        if len(ids) == 1:
+            return ids[0]
+        if ids:
+            raise InvalidInputError(
+                argument, f"a frame name unique among the {_kind_of(frame_type)} frames",
+                f"{frame!r}, the name of frames {ids}")
+    have = sorted({_kind_of(model.frames[i].type) for i in candidates})
+    raise InvalidInputError("kind", f"one of {have} for frame {frame!r}", repr(kind))
+
+
+def _kind_of(frame_type: Any) -> str:
+    """The :data:`FRAME_KINDS` name of a Pinocchio frame type."""
+    for kind, value in FRAME_KINDS.items():
+        if value == frame_type:
+            return kind
+    return str(frame_type)
 
 _UNIT_TOL = 1e-9
 _VELOCITY_PREFIX = "velocity_limit/"
@@ -121,7 +168,8 @@ class Robot:
 
     @property
     def frame_names(self) -> tuple[str, ...]:
-        """Names of all Pinocchio frames (bodies, joints, sites), in model order."""
+        """Names of all Pinocchio frames (bodies, joints, sites), in model order (a body and
+        a joint may share a name: :meth:`frame_id` resolves it)."""
         return tuple(f.name for f in self.model.frames)
 
     @property
@@ -129,19 +177,43 @@ class Robot:
         """Names of the collision geometry objects (one per link)."""
         return tuple(g.name for g in self.collision_model.geometryObjects)
 
-    def frame_id(self, frame: str) -> int:
+    def frame_id(self, frame: str, kind: str | None = None) -> int:
         """Index of frame ``frame`` in ``model.frames``.
+
+        Pinocchio keeps one frame per body, joint, fixed joint and site, and MJCF and URDF
+        name bodies and joints in separate namespaces, so a body and its joint may share
+        a name (``<body name="wrist"><joint name="wrist"/>``). A name is resolved by the
+        frame-type preference :data:`FRAME_KINDS`: a site (``OP_FRAME``), then a body
+        (link), then a joint, then a fixed joint, then a sensor; ``kind`` picks a type
+        explicitly.
+
+        Parameters
+        ----------
+        frame : str
+            Frame name (``robot.frame_names``).
+        kind : str, optional
+            One of :data:`FRAME_KINDS` (``"site"``, ``"body"``, ``"joint"``,
+            ``"fixed_joint"``, ``"sensor"``): only frames of that type match.
 
         Raises
         ------
         InvalidInputError
-            If no frame has that name; the message lists the valid names.
+            No frame has that name (or none of that ``kind``; the valid names or kinds are
+            listed), an unknown ``kind``, or several frames of the chosen type share the
+            name (their indices listed).
         """
-        if not isinstance(frame, str) or not self.model.existFrame(frame):
-            raise InvalidInputError(
-                "frame", "one of " + ", ".join(repr(n) for n in self.frame_names), repr(frame)
-            )
-        return int(self.model.getFrameId(frame))
+        if kind is not None:
+            check_choice("kind", kind, tuple(FRAME_KINDS))
+        candidates = self._frames_by_name.get(frame) if isinstance(frame, str) else None
+        if not candidates:
+            names = dict.fromkeys(self.frame_names)
+            raise InvalidInputError("frame", "one of " + ", ".join(repr(n) for n in names),
+                                    repr(frame))
+        return _pick_frame(self.model, frame, candidates, kind)
+
+    @cached_property
+    def _frames_by_name(self) -> dict[str, list[int]]:
+        return _frame_indices_by_name(self.model)
 
     def check_configurations(self, Q: Any, name: str = "Q") -> FloatArray:
         """Validate a joint trajectory: finite, shape ``(N, n_dofs)``; returns it as float64."""
@@ -507,6 +579,21 @@ def _check_position_limits(path: Path, joint_names: tuple[str, ...], q_min: Floa
                          "limit must not exceed the upper one: swap them")
 
 
+def _last_frame_name(model: Any) -> str:
+    """Name of the last frame of the model that its name resolves to (:meth:`Robot.frame_id`):
+    the default end effector, so that it names exactly that frame (a joint named like
+    its body resolves to the body)."""
+    by_name = _frame_indices_by_name(model)
+    for i in range(len(model.frames) - 1, -1, -1):
+        name = model.frames[i].name
+        try:
+            if _pick_frame(model, name, by_name[name], None) == i:
+                return str(name)
+        except InvalidInputError:
+            continue
+    return str(model.frames[len(model.frames) - 1].name)
+
+
 def _make_robot(name: str, model: Any, geom: Any, mjcf: Path | None, source: Path,
                 limits: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
                 end_effector: str | None, end_effectors: tuple[str, ...]) -> Robot:
@@ -519,11 +606,14 @@ def _make_robot(name: str, model: Any, geom: Any, mjcf: Path | None, source: Pat
     freeze(q_min, q_max, v_max, tau_max)
     frames = tuple(f.name for f in model.frames)
     if end_effector is None:
-        end_effector = end_effectors[0] if end_effectors else frames[-1]
+        end_effector = end_effectors[0] if end_effectors else _last_frame_name(model)
     elif end_effector not in frames:
         raise InvalidInputError(
-            "end_effector", "one of " + ", ".join(repr(f) for f in frames), repr(end_effector)
-        )
+            "end_effector", "one of " + ", ".join(repr(f) for f in dict.fromkeys(frames)),
+            repr(end_effector))
+    else:  # (several frames of one type with that name: named in the error)
+        _pick_frame(model, end_effector, _frame_indices_by_name(model)[end_effector], None,
+                    "end_effector")
     base = tuple(g.name for g in geom.geometryObjects if g.parentJoint == 0)
     return Robot(
         name=name,
