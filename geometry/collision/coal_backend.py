@@ -44,7 +44,7 @@ from promplan.validation import FloatArray
 if TYPE_CHECKING:
     from promplan.geometry.robot import Robot
 
-__all__ = ["CoalBackend", "build_geometry_model", "request_contacts"]
+__all__ = ["CoalBackend", "build_geometry_model", "distance_request", "request_contacts"]
 
 N_THREADS = 1
 """Threads for the batched yes/no query (the machines here share 2 cores)."""
@@ -64,6 +64,13 @@ def build_geometry_model(robot: Robot, scene: Scene, pairs: PairTable) -> Any:
     for i, j in zip(pairs.first, pairs.second, strict=True):
         gm.addCollisionPair(pin.CollisionPair(int(i), int(j)))
     return gm
+
+
+def distance_request() -> Any:
+    """A ``coal.DistanceRequest`` for the queries made outside Pinocchio's pair loop."""
+    import coal
+
+    return coal.DistanceRequest()
 
 
 def request_contacts(gdata: Any) -> None:

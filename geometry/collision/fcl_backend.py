@@ -7,10 +7,20 @@ ever seen). The yes/no fast path culls obstacle pairs with FCL's dynamic AABB tr
 manager; half-spaces stay out of that manager (their infinite AABB makes python-fcl 0.7's
 ``DynamicAABBTreeCollisionManager.setup()`` segfault as soon as a second obstacle is
 registered) and are tested pair by pair. Measured limits (architecture.md): GJK
-distance errors up to about 2e-3 m; penetration involving a mesh gives an inexact depth
-and no normal (NaN); python-fcl 0.7 crashes on distance queries with half-spaces, so those raise
-:class:`~promplan.errors.InvalidInputError` on ``backend`` (a request error: the
-combination is unsupported; collision flags with half-spaces work).
+distance errors up to about 2e-3 m; python-fcl 0.7 crashes on distance queries with
+half-spaces, so those raise :class:`~promplan.errors.InvalidInputError` on ``backend``
+(a request error: the combination is unsupported; collision flags with half-spaces work).
+
+A robot **sphere** against a non-convex mesh (a BVH) is queried as its centre point (a
+zero-radius sphere): python-fcl 0.7's sphere-vs-BVH distance returns a denormal
+(``8e-323``) instead of a negative value when they intersect, and the nearest points in
+the two objects' LOCAL frames when apart (measured: witnesses 2.7 m off, no normal). The
+point's distance ``d0`` to the triangles is exact, and its nearest point (given in the
+mesh's frame, mapped to the world) is checked against ``d0``; then ``d = d0 - r``,
+``normal = (c - p_mesh) / d0``, ``p_robot = c - r normal``, exact whether the sphere is
+apart or crosses the surface (the deepest per-triangle depth). A point query that fails
+that check (the centre exactly on the surface, where python-fcl 0.7 returns ``6e-323``)
+goes to coal (below).
 """
 
 from __future__ import annotations
@@ -22,9 +32,14 @@ import numpy.typing as npt
 
 from promplan.errors import InvalidInputError
 from promplan.geometry.collision.backend import CollisionBackend, register_backend
+from promplan.geometry.collision.coal_backend import distance_request
 from promplan.geometry.collision.pairs import PairTable
 from promplan.geometry.collision.results import DistanceArrays
-from promplan.geometry.collision.shapes import fcl_geometry, fcl_geometry_from_coal
+from promplan.geometry.collision.shapes import (
+    coal_geometry,
+    fcl_geometry,
+    fcl_geometry_from_coal,
+)
 from promplan.geometry.scene import Scene
 from promplan.validation import FloatArray
 
@@ -37,6 +52,9 @@ __all__ = ["SHALLOW", "FclBackend"]
 #: signed-distance EPA aborts the process at depths around 1e-9 m; measured: no abort
 #: from 2e-8 m on).
 SHALLOW = 1e-6
+
+_NO_NORMAL = np.full(3, np.nan)
+"""The normal of an entry whose normal comes from its witness points (or is undefined)."""
 
 
 @register_backend
@@ -67,6 +85,29 @@ class FclBackend(CollisionBackend):
         self._mesh_second = np.array(
             [j >= G and scene.obstacles[j - G].shape == "mesh"
              and not scene.obstacles[j - G].convex for j in pairs.second], dtype=bool)
+        import coal
+
+        # a robot sphere against a non-convex mesh: queried as its centre point (module text)
+        self._sphere_mesh = np.array(
+            [bool(m) and isinstance(objs[int(i)].geometry, coal.Sphere)
+             for i, m in zip(pairs.first, self._mesh_second, strict=True)], dtype=bool)
+        self._points: dict[int, Any] = {
+            int(i): fcl.CollisionObject(fcl.Sphere(0.0))
+            for i in np.unique(pairs.first[self._sphere_mesh])}
+        self._robot_radius = {i: float(objs[i].geometry.radius) for i in self._points}
+        # coal's exact BVH query, where python-fcl has no correct one (module text)
+        self._coal = coal
+        self._coal_request = distance_request()
+        self._coal_robot = {i: objs[i].geometry for i in self._used}
+        self._coal_mesh: dict[int, tuple[Any, Any]] = {}
+        self._mesh_pose: dict[int, tuple[FloatArray, FloatArray]] = {}
+        for j in np.unique(pairs.second[self._mesh_second]):
+            ob = scene.obstacles[int(j) - G]
+            rotation = np.array(ob.pose[:3, :3], dtype=float)
+            translation = np.array(ob.pose[:3, 3], dtype=float)
+            self._coal_mesh[int(j)] = (coal_geometry(ob),
+                                       coal.Transform3s(rotation, translation))
+            self._mesh_pose[int(j)] = (rotation, translation)
         # pairs whose penetration depth FCL's contact query gives exactly (a sphere
         # obstacle), where its signed-distance EPA is slow or wrong deep inside
         self._sphere_second = np.array(
@@ -113,6 +154,8 @@ class FclBackend(CollisionBackend):
         for i in self._used:
             M = oMg[i]
             self._objects[i].setTransform(fcl.Transform(M.rotation, M.translation))
+        for i, point in self._points.items():
+            point.setTransform(fcl.Transform(oMg[i].translation))
 
     def _waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N,) flags: AABB-tree culling for bounded obstacles, a pair loop for
@@ -194,55 +237,103 @@ class FclBackend(CollisionBackend):
                 "backend", "'coal' for distances to half-space obstacles (python-fcl 0.7 "
                 "crashes on them; its yes/no check works), or a large box in their place",
                 f"'fcl' with half-spaces {sorted(set(self._halfspace))}")
-        fcl = self._fcl
         N, P = Q.shape[0], len(self.pairs)
         dist = np.empty((N, P))
         p1 = np.empty((N, P, 3))
         p2 = np.empty((N, P, 3))
-        # unsigned (GJK) distance first. For a penetrating pair, python-fcl's signed-
-        # distance EPA aborts the process (an uncaught C++ std::logic_error) on
-        # nanometre penetrations and takes seconds (or crashes) deep inside large
-        # spheres; its contact query is fast there, exact for spheres, but overstates
-        # other depths by up to 40%. So: the contact query first; its depth is kept for
-        # sphere obstacles and depths below SHALLOW, else the signed-distance EPA runs.
-        req = fcl.DistanceRequest(enable_nearest_points=True)
-        signed = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
-        swap = self._mesh_second
-        contact_normal = np.full((N, P, 3), np.nan)  # -n of the contact (other -> robot)
+        given = np.full((N, P, 3), np.nan)  # normals (other -> robot) known from the query
         for i, q in enumerate(Q):
             self._place(q)
             for k, (a, b) in enumerate(self._pair_list):
-                res = fcl.DistanceResult()
-                fcl.distance(self._objects[a], self._objects[b], req, res)
-                if res.min_distance > 0.0:
-                    dist[i, k] = res.min_distance
-                    p1[i, k], p2[i, k] = res.nearest_points
-                    if swap[k]:  # shape-vs-BVH points come back swapped (python-fcl 0.7)
-                        p1[i, k], p2[i, k] = p2[i, k].copy(), p1[i, k].copy()
-                    continue
-                dist[i, k], p1[i, k], p2[i, k], contact_normal[i, k] = self._penetration(
-                    a, b, res)
-                if self._sphere_second[k]:
-                    self._sphere_witnesses(k, dist[i, k], contact_normal[i, k], p1[i, k],
-                                           p2[i, k])
-                    continue
-                if -dist[i, k] < SHALLOW:
-                    continue
-                res = fcl.DistanceResult()
-                fcl.distance(self._objects[a], self._objects[b], signed, res)
-                dist[i, k] = res.min_distance
-                p1[i, k], p2[i, k] = res.nearest_points
-                if swap[k]:
-                    p1[i, k], p2[i, k] = p2[i, k].copy(), p1[i, k].copy()
-                contact_normal[i, k] = np.nan  # from the witnesses below
+                dist[i, k], p1[i, k], p2[i, k], given[i, k] = self._pair_distance(k, a, b)
         if not witnesses:
             return DistanceArrays(dist, None, None, None)
-        # normal from the other geometry to the robot: (p_robot - p_other) / d when apart,
-        # minus the contact normal when touching or penetrating
-        with np.errstate(divide="ignore", invalid="ignore"):
+        # normal from the other geometry to the robot: (p_robot - p_other) / d when apart
+        # (a NaN where the witnesses do not give it), unless the query gave it
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             gap = p1 - p2
             normal = gap / dist[..., None]
             norm = np.linalg.norm(normal, axis=-1, keepdims=True)
             normal = np.where(np.abs(norm - 1.0) < 1e-3, normal / norm, np.nan)
-        normal = np.where(np.isfinite(contact_normal), contact_normal, normal)
+        normal = np.where(np.isfinite(given), given, normal)
         return DistanceArrays(dist, p1, p2, normal)
+
+    def _pair_distance(self, k: int, a: int, b: int
+                       ) -> tuple[float, FloatArray, FloatArray, FloatArray]:
+        """``(distance, p_robot, p_other, normal)`` of pair column ``k`` (geometries
+        ``a``, ``b``) at the placed configuration; a NaN normal: from the witnesses.
+
+        The unsigned (GJK) distance first. For a penetrating pair, python-fcl's signed-
+        distance EPA aborts the process (an uncaught C++ std::logic_error) on nanometre
+        penetrations and takes seconds (or crashes) deep inside large spheres; its contact
+        query is fast there, exact for spheres, but overstates other depths by up to 40%.
+        So: the contact query first; its depth is kept for sphere obstacles and depths
+        below SHALLOW, else the signed-distance EPA runs. Robot spheres against
+        non-convex meshes: the centre-point query (module text).
+        """
+        fcl = self._fcl
+        if self._sphere_mesh[k]:
+            out = self._sphere_mesh_distance(a, b)
+            return out if out is not None else self._coal_distance(a, b)
+        res = fcl.DistanceResult()
+        fcl.distance(self._objects[a], self._objects[b],
+                     fcl.DistanceRequest(enable_nearest_points=True), res)
+        if res.min_distance > 0.0:
+            p_a, p_b = (np.array(p, dtype=float) for p in res.nearest_points)
+            if self._mesh_second[k]:  # shape-vs-BVH points come back swapped (python-fcl 0.7)
+                p_a, p_b = p_b, p_a
+            return float(res.min_distance), p_a, p_b, _NO_NORMAL
+        d, p_robot, p_other, normal = self._penetration(a, b, res)
+        if self._sphere_second[k]:
+            self._sphere_witnesses(k, d, normal, p_robot, p_other)
+            return d, p_robot, p_other, normal
+        if -d < SHALLOW:
+            return d, p_robot, p_other, normal
+        res = fcl.DistanceResult()
+        fcl.distance(self._objects[a], self._objects[b],
+                     fcl.DistanceRequest(enable_nearest_points=True,
+                                         enable_signed_distance=True), res)
+        p_a, p_b = (np.array(p, dtype=float) for p in res.nearest_points)
+        if self._mesh_second[k]:
+            p_a, p_b = p_b, p_a
+        return float(res.min_distance), p_a, p_b, _NO_NORMAL
+
+    def _sphere_mesh_distance(self, a: int, b: int
+                              ) -> tuple[float, FloatArray, FloatArray, FloatArray] | None:
+        """Robot sphere ``a`` against non-convex mesh ``b`` from its centre point's
+        distance ``d0`` to the triangles (module text); None when python-fcl's answer
+        fails the check ``|p_mesh - c| = d0`` (then coal answers)."""
+        fcl = self._fcl
+        res = fcl.DistanceResult()
+        fcl.distance(self._points[a], self._objects[b],
+                     fcl.DistanceRequest(enable_nearest_points=True), res)
+        d0 = float(res.min_distance)
+        if not d0 > 0.0:
+            return None
+        centre = np.array(self._gdata.oMg[a].translation, dtype=float)
+        rotation, translation = self._mesh_pose[b]
+        tol = 1e-9 * (1.0 + d0)
+        for raw in res.nearest_points:  # python-fcl 0.7: the first, in the mesh's frame
+            raw = np.asarray(raw, dtype=float)
+            for near in (rotation @ raw + translation, raw):
+                if abs(float(np.linalg.norm(near - centre)) - d0) <= tol:
+                    normal = (centre - near) / d0
+                    r = self._robot_radius[a]
+                    return d0 - r, centre - r * normal, near, normal
+        return None
+
+    def _coal_distance(self, a: int, b: int
+                       ) -> tuple[float, FloatArray, FloatArray, FloatArray]:
+        """Robot geometry ``a`` against non-convex mesh ``b`` by coal's BVH query (the
+        coal backend's answer: exact apart, a per-triangle depth in penetration; a fresh
+        result, no warm start)."""
+        coal = self._coal
+        M = self._gdata.oMg[a]
+        mesh, pose = self._coal_mesh[b]
+        res = coal.DistanceResult()
+        coal.distance(self._coal_robot[a], coal.Transform3s(M.rotation, M.translation), mesh,
+                      pose, self._coal_request, res)
+        d = float(res.min_distance)
+        normal = -np.array(res.normal, dtype=float)  # coal's points robot -> other
+        p_robot = np.array(res.getNearestPoint1(), dtype=float)
+        return d, p_robot, p_robot - d * normal, normal

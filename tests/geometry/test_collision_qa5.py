@@ -1,0 +1,126 @@
+"""Regression tests of the QA5b collision findings, against independent references
+(closed-form distances to a box, coal, dense sampling)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from promplan.geometry.collision import (
+    CollisionChecker,
+    check_trajectory,
+    trajectory_in_collision,
+)
+from promplan.geometry.robot import load_robot_from_file
+from promplan.geometry.scene import Obstacle, Scene, pose_from_position_quaternion
+
+_PROBE = """<mujoco model="probe"><compiler angle="radian"/>
+<worldbody><body name="base">
+ <body name="bx"><joint name="x" type="slide" axis="1 0 0" range="-3 3"/>
+  <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
+ <body name="by"><joint name="y" type="slide" axis="0 1 0" range="-3 3"/>
+  <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
+ <body name="bz"><joint name="z" type="slide" axis="0 0 1" range="-3 3"/>
+  <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
+ <body name="r1"><joint name="a" type="hinge" axis="0 0 1" range="-3.1 3.1"/>
+  <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
+ <body name="r2"><joint name="b" type="hinge" axis="0 1 0" range="-3.1 3.1"/>
+  <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
+ <body name="tool"><joint name="c" type="hinge" axis="1 0 0" range="-3.1 3.1"/>
+  <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
+  <geom name="probe" GEOM/><site name="ee"/>
+ </body></body></body></body></body></body>
+</body></worldbody></mujoco>"""
+
+HALF = np.array([0.3, 0.25, 0.2])  # the mesh box's half extents [m]
+BOX_POSE = pose_from_position_quaternion([1.0, 2.0, 0.5], [0.9, 0.1, 0.2, 0.3])
+
+
+def _probe(tmp_path: Path, geom: str) -> object:
+    """A 6-DoF probe (x, y, z slides, then three hinges) carrying one geometry."""
+    path = tmp_path / "probe.xml"
+    path.write_text(_PROBE.replace("GEOM", geom))
+    return load_robot_from_file(path)
+
+
+def _box_mesh_scene() -> Scene:
+    box = trimesh.creation.box(extents=2 * HALF)  # closed, non-convex model (a BVH)
+    return Scene((Obstacle.mesh("m", box.vertices, box.faces, BOX_POSE),))
+
+
+def _surface_point(local: np.ndarray) -> np.ndarray:
+    """Closest point of the box's SURFACE to ``local`` (box frame), inside or out."""
+    out = np.clip(local, -HALF, HALF)
+    if np.all(np.abs(local) < HALF):  # inside: project onto the nearest face
+        i = int(np.argmin(HALF - np.abs(local)))
+        out[i] = np.sign(local[i]) * HALF[i]
+    return out
+
+
+# -- 1: fcl, a robot sphere against a non-convex mesh ------------------------------------
+
+@pytest.fixture(scope="module")
+def sphere_probe(tmp_path_factory: pytest.TempPathFactory) -> object:
+    return _probe(tmp_path_factory.mktemp("probe"), 'type="sphere" size="0.1"')
+
+
+def _sphere_centres(n: int, seed: int) -> np.ndarray:
+    """World centres whose r = 0.1 sphere is apart from the box or crosses its surface
+    (not wholly inside: that is the containment's case)."""
+    rng = np.random.default_rng(seed)
+    local = rng.uniform(-(HALF + 0.2), HALF + 0.2, size=(4 * n, 3))
+    inside_depth = np.min(HALF - np.abs(local), axis=1)
+    local = local[inside_depth < 0.08][:n]
+    return local @ BOX_POSE[:3, :3].T + BOX_POSE[:3, 3]
+
+
+def test_fcl_sphere_against_a_mesh_is_the_exact_distance(sphere_probe) -> None:
+    """python-fcl 0.7's sphere-vs-BVH distance gave 8e-323 in penetration (free, while
+    the yes/no path said collision) and nearest points in local frames when apart (2.7 m
+    off, NaN normal, zero Jacobian). The fcl backend now gives the closed-form distance
+    ``|c - surface| - r``, its witnesses and normal, and the yes/no paths agree."""
+    scene = _box_mesh_scene()
+    centres = _sphere_centres(60, seed=5)
+    Q = np.zeros((len(centres), 6))
+    Q[:, :3] = centres
+    Q[:, 3:] = np.random.default_rng(1).uniform(-3, 3, size=(len(Q), 3))  # the hinges
+    checker = CollisionChecker(sphere_probe, scene, backend="fcl")
+    rep = checker.check(Q)
+    R, t = BOX_POSE[:3, :3], BOX_POSE[:3, 3]
+    surface = np.array([R @ _surface_point(R.T @ (c - t)) + t for c in centres])
+    gap = np.linalg.norm(centres - surface, axis=1)
+    normal = (centres - surface) / gap[:, None]
+    truth = gap - 0.1
+    crossing = truth < 0
+    assert crossing.sum() > 10 and (~crossing).sum() > 10
+    np.testing.assert_allclose(rep.distance[:, 0], truth, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rep.normal[:, 0], normal, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(rep.point_other[:, 0], surface, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rep.point_robot[:, 0], centres - 0.1 * normal, rtol=0,
+                               atol=1e-12)
+    # the yes/no paths equal distance <= 0
+    assert np.array_equal(rep.in_collision, crossing)
+    assert np.array_equal(checker.waypoint_collisions(Q), crossing)
+    assert np.array_equal(checker.check(Q, distances=False).in_collision, crossing)
+    assert [checker.in_collision(q[None]) for q in Q] == crossing.tolist()
+    # d distance / d(x, y, z) is the normal (the slides translate the sphere)
+    jac = checker.distance_jacobians(Q).jacobian[:, 0]
+    np.testing.assert_allclose(jac[:, :3], normal, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(jac[:, 3:], 0.0, atol=1e-12)  # hinges turn it in place
+
+
+def test_fcl_sphere_centred_on_a_mesh_vertex_is_a_penetration(sphere_probe) -> None:
+    """A centre exactly on a vertex (python-fcl 0.7's point query returns 6e-323 there):
+    a penetration of depth r with a finite normal, as on coal."""
+    scene = _box_mesh_scene()
+    q = np.zeros((1, 6))
+    q[0, :3] = BOX_POSE[:3, :3] @ HALF + BOX_POSE[:3, 3]
+    for backend in ("coal", "fcl"):
+        rep = check_trajectory(sphere_probe, scene, q, backend=backend)
+        assert rep.distance[0, 0] == pytest.approx(-0.1, abs=1e-3), backend
+        assert rep.in_collision[0] and trajectory_in_collision(sphere_probe, scene, q,
+                                                               backend=backend)
+        assert np.all(np.isfinite(rep.normal)), backend
