@@ -88,8 +88,17 @@ def as_array(
     Raises
     ------
     InvalidInputError
-        If the value is not numeric, has the wrong shape, or holds NaN/inf.
+        If the value is not numeric (booleans and complex values, which numpy would
+        convert, included), has the wrong shape, or holds NaN/inf.
     """
+    kind = value.dtype.kind if isinstance(value, (np.ndarray, np.generic)) else (
+        "b" if isinstance(value, bool) else "c" if isinstance(value, complex) else "")
+    if kind in ("b", "c") and np.dtype(dtype).kind == "f":  # (numpy: True -> 1.0, a
+        # complex array's imaginary part dropped with a warning)
+        of_shape = "" if shape is None else " of shape " + _shape_text(shape)
+        raise InvalidInputError(
+            name, f"a real numeric array{of_shape}",
+            f"{'booleans' if kind == 'b' else 'complex values'} ({describe(value)})")
     try:
         if value is None:  # numpy would make it a NaN
             raise TypeError("None")

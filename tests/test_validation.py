@@ -59,3 +59,18 @@ def test_check_range_refuses_booleans() -> None:
     for flag in (True, np.bool_(False)):
         with pytest.raises(InvalidInputError, match="x: expected a real number"):
             check_range("x", flag)
+
+
+@pytest.mark.parametrize("value", [np.array([[0.1 + 1j, 0.2]]), np.array([[True, False]]),
+                                   True, np.bool_(False), 2j])
+def test_as_array_refuses_booleans_and_complex_values(value: object) -> None:
+    # numpy reads True as 1.0 and drops an imaginary part with only a warning
+    with pytest.raises(InvalidInputError, match="real numeric array") as info:
+        as_array("Q", value)
+    assert info.value.argument == "Q"
+    assert ("booleans" if np.asarray(value).dtype.kind == "b" else "complex") in str(info.value)
+
+
+def test_as_array_keeps_integers_and_a_requested_boolean_dtype() -> None:
+    assert as_array("x", np.arange(3)).dtype == np.float64
+    assert as_array("mask", np.array([True, False]), dtype=bool).tolist() == [True, False]
