@@ -21,6 +21,16 @@ mesh's frame, mapped to the world) is checked against ``d0``; then ``d = d0 - r`
 apart or crosses the surface (the deepest per-triangle depth). A point query that fails
 that check (the centre exactly on the surface, where python-fcl 0.7 returns ``6e-323``)
 goes to coal (below).
+
+Any other robot geometry **penetrating** a non-convex mesh gets coal's BVH query (the
+coal backend's signed distance, witness points and normal): python-fcl 0.7 has no
+correct shape-vs-BVH penetration. Its signed-distance EPA returns two equal witness
+points (no normal: 127 of 150 penetrating arm7 entries had a NaN normal and a zero
+Jacobian) and a depth that was a triangle's own depth for only 18 of 39 penetrating
+pairs (the others up to 0.15 m deeper than every triangle's); its contact query's
+per-triangle depths (libccd's MPR) differed from the triangles' by up to 0.28 m with
+normals up to 1.4 off (GST_INDEP: negative depths), and its contact normal for
+shape-vs-BVH points the wrong way (from the mesh to the shape).
 """
 
 from __future__ import annotations
@@ -269,7 +279,8 @@ class FclBackend(CollisionBackend):
         query is fast there, exact for spheres, but overstates other depths by up to 40%.
         So: the contact query first; its depth is kept for sphere obstacles and depths
         below SHALLOW, else the signed-distance EPA runs. Robot spheres against
-        non-convex meshes: the centre-point query (module text).
+        non-convex meshes: the centre-point query; other robot geometries penetrating a
+        non-convex mesh: coal's BVH query (module text).
         """
         fcl = self._fcl
         if self._sphere_mesh[k]:
@@ -283,6 +294,8 @@ class FclBackend(CollisionBackend):
             if self._mesh_second[k]:  # shape-vs-BVH points come back swapped (python-fcl 0.7)
                 p_a, p_b = p_b, p_a
             return float(res.min_distance), p_a, p_b, _NO_NORMAL
+        if self._mesh_second[k]:  # python-fcl has no correct shape-vs-BVH penetration
+            return self._coal_distance(a, b)
         d, p_robot, p_other, normal = self._penetration(a, b, res)
         if self._sphere_second[k]:
             self._sphere_witnesses(k, d, normal, p_robot, p_other)

@@ -105,7 +105,9 @@ def point_distance_gradients(robot: Robot, Q: FloatArray, pairs: PairTable,
 
     ``arrays`` must hold witness points and normals (``witnesses=True``).
     ``computed (N, K)`` bool (None: every entry): the entries whose gradient is
-    computed; the others are exactly 0.
+    computed; the others are exactly 0. A computed entry whose normal is undefined (NaN:
+    on ``"fcl"`` an exactly touching pair without a contact point) gets a NaN row, never
+    a silent zero.
 
     With the WORLD-frame tree Jacobian (linear rows J_0: velocity of the point at the
     world origin, angular rows J_w), the velocity of a point p on joint j's body is
@@ -140,7 +142,7 @@ def point_distance_gradients(robot: Robot, Q: FloatArray, pairs: PairTable,
     waypoints, at = np.unique(row, return_inverse=True)
     J = _world_jacobians(robot, Q, waypoints)  # (m, 6, n), one per waypoint
     J_rows = [np.ascontiguousarray(J[:, c]) for c in range(6)]  # (m, n) each
-    n = np.nan_to_num(arrays.normal[row, col])  # (k, 3)
+    n = arrays.normal[row, col]  # (k, 3); a NaN (undefined) normal gives a NaN gradient
 
     def grad(point: FloatArray, normal: FloatArray, at: npt.NDArray[np.int64],
              joint: npt.NDArray[np.int64]) -> FloatArray:

@@ -321,8 +321,8 @@ def test_arm_through_a_closed_ring_all_paths_agree(arm, backend: str) -> None:
     assert contained.any()
     cols = interiors.columns
     assert np.all(rep.distance[:, cols][contained] < 0)
-    finite = np.all(np.isfinite(rep.normal), axis=-1)  # fcl: NaN for mesh contacts
-    assert finite.all() or backend == "fcl"
+    finite = np.all(np.isfinite(rep.normal), axis=-1)
+    assert finite.all()  # (fcl had NaN normals for mesh contacts before QA5b)
     np.testing.assert_allclose(rep.point_other[finite], (rep.point_robot - rep.distance[
         ..., None] * rep.normal)[finite], atol=1e-6)
     assert np.array_equal(checker.waypoint_collisions(Q), rep.in_collision)

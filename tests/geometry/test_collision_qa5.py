@@ -14,7 +14,9 @@ from promplan.geometry.collision import (
     check_trajectory,
     trajectory_in_collision,
 )
-from promplan.geometry.robot import load_robot_from_file
+from promplan.geometry.collision.jacobians import point_distance_gradients
+from promplan.geometry.collision.results import DistanceArrays
+from promplan.geometry.robot import load_robot, load_robot_from_file
 from promplan.geometry.scene import Obstacle, Scene, pose_from_position_quaternion
 
 _PROBE = """<mujoco model="probe"><compiler angle="radian"/>
@@ -58,6 +60,11 @@ def _surface_point(local: np.ndarray) -> np.ndarray:
         i = int(np.argmin(HALF - np.abs(local)))
         out[i] = np.sign(local[i]) * HALF[i]
     return out
+
+
+@pytest.fixture(scope="module")
+def arm() -> object:
+    return load_robot("arm7")
 
 
 # -- 1: fcl, a robot sphere against a non-convex mesh ------------------------------------
@@ -124,3 +131,61 @@ def test_fcl_sphere_centred_on_a_mesh_vertex_is_a_penetration(sphere_probe) -> N
         assert rep.in_collision[0] and trajectory_in_collision(sphere_probe, scene, q,
                                                                backend=backend)
         assert np.all(np.isfinite(rep.normal)), backend
+
+
+# -- 1b: fcl, arm7 capsules penetrating a non-convex mesh --------------------------------
+
+def test_fcl_capsules_penetrating_a_mesh_have_normals_and_gradients(arm) -> None:
+    """127 of 150 penetrating entries had a NaN normal and an all-zero Jacobian row
+    (python-fcl's signed-distance EPA returns two equal witness points against a BVH).
+    Now every penetrating entry has a unit normal, consistent witnesses, coal's distance,
+    and (links crossing the surface) a Jacobian equal to central differences."""
+    box = trimesh.creation.box(extents=[0.6, 0.5, 0.4])
+    scene = Scene((Obstacle.mesh("m", box.vertices, box.faces, pose_from_position_quaternion(
+        [0.5, 0.1, 0.5], [0.9, 0.1, 0.2, 0.3])),))
+    Q = arm.random_configurations(40, np.random.default_rng(1))
+    checker = CollisionChecker(arm, scene, backend="fcl")
+    rep = checker.check(Q)
+    pen = rep.distance < 0
+    assert pen.sum() > 20
+    normal = rep.normal[pen]
+    assert np.all(np.isfinite(normal))
+    np.testing.assert_allclose(np.linalg.norm(normal, axis=-1), 1.0, atol=1e-9)
+    np.testing.assert_allclose(rep.point_other[pen], rep.point_robot[pen]
+                               - rep.distance[pen][:, None] * normal, atol=1e-12)
+    coal = check_trajectory(arm, scene, Q, witnesses=False)
+    np.testing.assert_allclose(rep.distance[pen], coal.distance[pen], rtol=0, atol=1e-9)
+    jac = checker.distance_jacobians(Q, select="all").jacobian
+    assert not np.any(np.all(jac[pen] == 0.0, axis=-1))
+    interiors = checker.backend.interiors
+    assert interiors is not None
+    crossing = pen.copy()
+    crossing[:, interiors.columns] &= ~interiors.contained(Q)
+    rng = np.random.default_rng(0)
+    h = 1e-5
+    for i, k in zip(*np.nonzero(crossing), strict=True):
+        v = rng.normal(size=7)
+        v /= np.linalg.norm(v)
+        ends = checker.check(np.array([Q[i] + h * v, Q[i] - h * v]), witnesses=False)
+        slope = (ends.distance[0, k] - ends.distance[1, k]) / (2 * h)
+        assert jac[i, k] @ v == pytest.approx(slope, abs=1e-4), (i, k)
+
+
+def test_an_undefined_normal_gives_a_nan_gradient_not_zero(arm) -> None:
+    """A NaN normal (fcl: an exactly touching pair without a contact point) was turned
+    into a zero gradient by nan_to_num; it is now a NaN row, the others unchanged."""
+    q = np.zeros((1, 7))
+    rep = check_trajectory(arm, Scene((Obstacle.sphere("s", 0.1, pose_from_position_quaternion(
+        [0.4, 0.0, 0.6])),)), q)
+    cols = np.arange(len(rep.pairs))[None, :]
+    normal = np.array(rep.normal)
+    normal[0, 2] = np.nan
+    arrays = DistanceArrays(rep.distance, rep.point_robot, rep.point_other, normal)
+    grad = point_distance_gradients(arm, q, rep.pairs, arrays, cols)
+    good = point_distance_gradients(arm, q, rep.pairs, DistanceArrays(
+        rep.distance, rep.point_robot, rep.point_other, rep.normal), cols)
+    moved = np.flatnonzero(np.any(good[0] != 0.0, axis=-1))
+    assert 2 in moved  # (link3's gradient is not trivially zero)
+    assert np.all(np.isnan(grad[0, 2, good[0, 2] != 0.0]))
+    keep = np.arange(len(rep.pairs)) != 2
+    assert np.array_equal(grad[0, keep], good[0, keep])
