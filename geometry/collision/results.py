@@ -120,8 +120,21 @@ class TrajectoryCollisionReport:
 
     @property
     def closest_pair(self) -> npt.NDArray[np.int64]:
-        """(N,) column of the closest pair per waypoint."""
+        """(N,) column of the closest pair per waypoint.
+
+        Raises
+        ------
+        InvalidInputError
+            On ``pairs``: the report has no pairs (no obstacle and no self pair), so
+            there is no closest one (``min_distance`` is +inf then).
+        """
         d = self._need_distance()
+        if d.shape[1] == 0:
+            from promplan.errors import InvalidInputError
+
+            raise InvalidInputError(
+                "pairs", "a report with at least one checked pair (a scene obstacle, or "
+                "self_collision=True) to have a closest pair", "a report with no pairs")
         out: npt.NDArray[np.int64] = np.argmin(d, axis=1)
         return out
 

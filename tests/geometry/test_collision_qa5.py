@@ -189,3 +189,18 @@ def test_an_undefined_normal_gives_a_nan_gradient_not_zero(arm) -> None:
     assert np.all(np.isnan(grad[0, 2, good[0, 2] != 0.0]))
     keep = np.arange(len(rep.pairs)) != 2
     assert np.array_equal(grad[0, keep], good[0, keep])
+
+
+# -- 10: closest_pair of a report without pairs -----------------------------------------
+
+@pytest.mark.parametrize("backend", ["coal", "fcl"])
+def test_closest_pair_without_pairs_is_a_promplan_error(arm, backend: str) -> None:
+    """It raised numpy's ``argmin of an empty sequence`` ValueError."""
+    from promplan.errors import InvalidInputError
+
+    rep = check_trajectory(arm, Scene(), np.zeros((3, 7)), backend=backend)
+    assert len(rep.pairs) == 0
+    assert np.all(rep.min_distance == np.inf)
+    with pytest.raises(InvalidInputError, match="no pairs") as err:
+        _ = rep.closest_pair
+    assert err.value.argument == "pairs"
