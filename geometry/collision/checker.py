@@ -225,8 +225,10 @@ class CollisionChecker:
         ----------
         Q : (N, n) [rad]
         select : str or (N, P) bool array
-            ``"closest"`` (K = 1 pair per waypoint), ``"per_geometry"`` (the closest pair
-            of each moving robot geometry), ``"all"`` (K = P), or a boolean mask
+            ``"closest"`` (K = 1 pair per waypoint), ``"per_geometry"`` (for each moving
+            robot geometry ``pairs.per_geometry[c]``, the closest of all the pairs it
+            belongs to, obstacle or self, either side; geometries fixed to the world get
+            no entry), ``"all"`` (K = P), or a boolean mask
             ``(N, P)`` over (waypoint, pair) (``(P,)`` for a single configuration):
             K = P, the distances of every pair, the Jacobians of the True entries only
             and exactly 0 at the False ones. An entry's distance and Jacobian are

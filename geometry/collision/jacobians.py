@@ -49,7 +49,9 @@ SELECTIONS: tuple[str, ...] = ("closest", "per_geometry", "all")
 
 
 def select_pairs(distance: FloatArray, pairs: PairTable, select: str) -> npt.NDArray[np.int64]:
-    """Pair columns ``(N, K)``: the closest pair (K=1), the closest per robot geometry, or all."""
+    """Pair columns ``(N, K)``: the closest pair (K=1), all (K=P), or per geometry: for
+    each moving robot geometry ``pairs.per_geometry[c]``, the closest of every pair it
+    belongs to, obstacle or self pair, on either side (K = len(pairs.per_geometry))."""
     N, P = distance.shape
     if select == "all":
         out: npt.NDArray[np.int64] = np.broadcast_to(np.arange(P), (N, P)).copy()
@@ -57,10 +59,10 @@ def select_pairs(distance: FloatArray, pairs: PairTable, select: str) -> npt.NDA
     if select == "closest":
         return np.argmin(distance, axis=1)[:, None].astype(np.int64) if P else \
             np.zeros((N, 0), np.int64)
-    owners = np.unique(pairs.first)
+    owners = pairs.per_geometry
     cols = np.empty((N, len(owners)), dtype=np.int64)
     for c, g in enumerate(owners):
-        members = np.flatnonzero(pairs.first == g)
+        members = pairs.member_columns(int(g))
         cols[:, c] = members[np.argmin(distance[:, members], axis=1)]
     return cols
 

@@ -14,7 +14,7 @@ pairs of two fixed geometries.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -45,6 +45,9 @@ class PairTable:
         G, number of robot geometries.
     n_obstacle_pairs : int
         Number of leading obstacle pairs.
+    moving : (M,) int
+        The robot geometries that move (not fixed to the world nor a base link), in
+        index order (None: every robot geometry of a pair).
     """
 
     names: tuple[tuple[str, str], ...]
@@ -53,9 +56,27 @@ class PairTable:
     is_self: npt.NDArray[np.bool_]
     n_robot_geoms: int
     n_obstacle_pairs: int
+    moving: npt.NDArray[np.int64] | None = field(default=None)
 
     def __len__(self) -> int:
         return len(self.names)
+
+    def member_columns(self, geometry: int) -> npt.NDArray[np.int64]:
+        """Columns of every pair robot geometry ``geometry`` belongs to (either side)."""
+        out: npt.NDArray[np.int64] = np.flatnonzero(
+            (self.first == geometry) | (self.is_self & (self.second == geometry)))
+        return out
+
+    @property
+    def per_geometry(self) -> npt.NDArray[np.int64]:
+        """(K,) the moving robot geometries that belong to at least one pair, in index
+        order: the entries of ``select="per_geometry"`` (geometries fixed to the world get
+        none; their pairs count for the moving geometry on the other side)."""
+        used = np.union1d(self.first, self.second[self.is_self])
+        if self.moving is not None:
+            used = np.intersect1d(used, self.moving)
+        out: npt.NDArray[np.int64] = used.astype(np.int64)
+        return out
 
     def index(self, first: str, second: str) -> int:
         """Column of the pair ``(first, second)`` (either order); KeyError if not checked."""
@@ -95,5 +116,6 @@ def build_pairs(robot: Robot, scene: Scene, *, self_collision: bool) -> PairTabl
     f = np.asarray(first, dtype=np.int64)
     s = np.asarray(second, dtype=np.int64)
     is_self = np.arange(len(names)) >= n_obs
-    freeze(f, s, is_self)
-    return PairTable(tuple(names), f, s, is_self, G, n_obs)
+    moving_index = np.asarray(moving, dtype=np.int64)
+    freeze(f, s, is_self, moving_index)
+    return PairTable(tuple(names), f, s, is_self, G, n_obs, moving_index)

@@ -204,3 +204,33 @@ def test_closest_pair_without_pairs_is_a_promplan_error(arm, backend: str) -> No
     with pytest.raises(InvalidInputError, match="no pairs") as err:
         _ = rep.closest_pair
     assert err.value.argument == "pairs"
+
+
+# -- 6: select="per_geometry" with self pairs --------------------------------------------
+
+def test_per_geometry_is_each_moving_geometrys_closest_pair_with_self_pairs() -> None:
+    """Grouped by ``pairs.first`` only, 12 moving bimanual14 geometries got a wrong pair
+    (their closest self pair had them second) and the fixed torso / link0s got entries.
+    Reference: the minimum over every pair naming the geometry, from the distances."""
+    bim = load_robot("bimanual14")
+    scene = Scene((Obstacle.sphere("s", 0.1, pose_from_position_quaternion([0.5, 0.2, 2.5])),))
+    checker = CollisionChecker(bim, scene, self_collision=True)
+    Q = bim.random_configurations(20, np.random.default_rng(0))
+    checker.check(Q, witnesses=False)
+    every = checker.distance_jacobians(Q, select="all")
+    checker.check(Q, witnesses=False)  # (the same preceding query: bitwise entries)
+    per = checker.distance_jacobians(Q, select="per_geometry")
+    names = [o.name for o in bim.collision_model.geometryObjects]
+    fixed = set(bim.base_links) | {o.name for o in bim.collision_model.geometryObjects
+                                   if int(o.parentJoint) == 0}
+    owners = [names[int(g)] for g in checker.pairs.per_geometry]
+    assert fixed and not set(owners) & fixed
+    assert set(owners) == {n for n in names if n not in fixed}
+    assert per.distance.shape == (20, len(owners))
+    for c, name in enumerate(owners):
+        member = [k for k, pair in enumerate(checker.pairs.names) if name in pair]
+        truth = every.distance[:, member].min(axis=1)
+        assert np.array_equal(per.distance[:, c], truth), name
+        chosen = per.pair_index[:, c]
+        assert all(name in checker.pairs.names[k] for k in chosen), name
+        np.testing.assert_array_equal(per.jacobian[:, c], every.jacobian[np.arange(20), chosen])
