@@ -35,6 +35,7 @@ import pinocchio as pin
 
 from promplan.errors import InvalidInputError, ModelError
 from promplan.geometry.models import available_robots, model_path
+from promplan.geometry.robot_geometry import mjcf_filtered_pairs
 from promplan.validation import FloatArray, as_array, check_choice, check_int, freeze
 
 __all__ = [
@@ -127,15 +128,21 @@ class Robot:
     end_effector : str
         Default end-effector frame name.
     adjacent_pairs : tuple of (str, str)
-        Collision geometry name pairs to exclude: geometries on the same joint, or on a
-        joint and its parent joint (parent-child links; all links welded to the world,
-        the ``base_links``, are one rigid group adjacent to the first moving links).
+        Collision geometry name pairs never checked: geometries on the same joint, or on
+        a joint and its parent joint (parent-child links; all links welded to the world,
+        the ``base_links``, are one rigid group adjacent to the first moving links), and
+        the ``filtered_pairs``.
     base_links : tuple of str
         Collision geometry names fixed to the world (never move).
     end_effectors : tuple of str
         All end-effector frames (``("left_ee", "right_ee")`` for the bimanual model).
     source_path : Path | None
         The file the robot was loaded from (MJCF or URDF).
+    filtered_pairs : tuple of (str, str)
+        The pairs an MJCF's own contact filtering never lets MuJoCo collide (bodies in
+        ``<contact><exclude>``, disjoint ``contype``/``conaffinity`` bits, no explicit
+        ``<pair>``): part of ``adjacent_pairs``, so the checker skips them as the MuJoCo
+        validation does (:func:`promplan.geometry.robot_geometry.mjcf_filtered_pairs`).
     """
 
     name: str
@@ -153,6 +160,7 @@ class Robot:
     base_links: tuple[str, ...]
     end_effectors: tuple[str, ...] = ()
     source_path: Path | None = None
+    filtered_pairs: tuple[tuple[str, str], ...] = ()
 
     def new_data(self) -> tuple[Any, Any]:
         """Fresh ``(pinocchio.Data, pinocchio.GeometryData)`` work buffers for this robot."""
@@ -466,8 +474,9 @@ def _load_mjcf(path: Path, root: ET.Element, name: str | None,
         f.name for f in model.frames
         if f.type == pin.FrameType.OP_FRAME and f.name.endswith("ee")
     )
+    filtered = mjcf_filtered_pairs(model, geom, mj, path)
     return _make_robot(name or root.get("model") or path.stem, model, geom, path, path,
-                       limits, end_effector, sites)
+                       limits, end_effector, sites, filtered)
 
 
 def _check_placements_agree(model: Any, mj: Any, path: Path,
@@ -596,7 +605,8 @@ def _last_frame_name(model: Any) -> str:
 
 def _make_robot(name: str, model: Any, geom: Any, mjcf: Path | None, source: Path,
                 limits: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
-                end_effector: str | None, end_effectors: tuple[str, ...]) -> Robot:
+                end_effector: str | None, end_effectors: tuple[str, ...],
+                filtered: tuple[tuple[str, str], ...] = ()) -> Robot:
     q_min, q_max, v_max, tau_max = (np.array(x, dtype=float) for x in limits)
     _check_position_limits(source, tuple(model.names[1:]), q_min, q_max)
     model.lowerPositionLimit = q_min
@@ -627,8 +637,9 @@ def _make_robot(name: str, model: Any, geom: Any, mjcf: Path | None, source: Pat
         v_max=v_max,
         tau_max=tau_max,
         end_effector=end_effector,
-        adjacent_pairs=compute_adjacent_pairs(model, geom),
+        adjacent_pairs=tuple(dict.fromkeys(compute_adjacent_pairs(model, geom) + filtered)),
         base_links=base,
         end_effectors=end_effectors or (end_effector,),
         source_path=source,
+        filtered_pairs=filtered,
     )

@@ -33,7 +33,8 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from promplan.errors import ModelError, SceneError, SolverError
-from promplan.geometry.robot import Robot
+from promplan.geometry.robot import Robot, compute_adjacent_pairs
+from promplan.geometry.robot_geometry import body_frame
 from promplan.geometry.scene import Scene
 from promplan.geometry.validation.arguments import check_real, check_real_array, check_scene
 from promplan.validation import FloatArray, check_choice, freeze
@@ -237,18 +238,6 @@ def _robot_collision_bits(spec: Any) -> tuple[int, int]:
     return contype, conaffinity
 
 
-def _body_frame(model: Any, frame: int) -> int:
-    """The BODY frame a Pinocchio frame hangs from (itself if it is one), -1 if none."""
-    while 0 <= frame < len(model.frames):
-        if model.frames[frame].type == pin.FrameType.BODY:
-            return frame
-        parent = int(model.frames[frame].parentFrame)
-        if parent == frame:
-            break
-        frame = parent
-    return -1
-
-
 def _spec_bodies_of_geometries(spec: Any, robot: Robot) -> dict[str, Any]:
     """The MjSpec body carrying each of the robot's collision geometry objects, by name.
 
@@ -281,7 +270,7 @@ def _spec_bodies_of_geometries(spec: Any, robot: Robot) -> dict[str, Any]:
             spec_of_frame = {i: by_name[model.frames[i].name] for i in body_frames
                              if model.frames[i].name in by_name}
         for obj in geometry.geometryObjects:
-            body = spec_of_frame.get(_body_frame(model, int(obj.parentFrame)))
+            body = spec_of_frame.get(body_frame(model, int(obj.parentFrame)))
             if body is not None and body.name:
                 out[obj.name] = body
     for body in bodies:  # robots without Pinocchio models: MJCF geom and body names
@@ -294,7 +283,8 @@ def _spec_bodies_of_geometries(spec: Any, robot: Robot) -> dict[str, Any]:
 
 
 def _add_adjacent_excludes(spec: Any, robot: Robot) -> None:
-    """``<exclude>`` for the robot's adjacent geometry pairs on two bodies, if missing.
+    """``<exclude>`` for the robot's adjacent geometry pairs on two bodies, if missing
+    (not for the pairs only the MJCF's contact filters rule out, ``Robot.filtered_pairs``).
 
     MuJoCo filters parent-child contacts only between moving bodies (not when the parent
     is welded to the world), so a base link and the first link would collide from the
@@ -303,7 +293,14 @@ def _add_adjacent_excludes(spec: Any, robot: Robot) -> None:
     """
     body_of = _spec_bodies_of_geometries(spec, robot)
     existing = {frozenset((e.bodyname1, e.bodyname2)) for e in spec.excludes}
+    # Pairs only the MJCF's own filters rule out (not adjacent): MuJoCo filters them
+    # itself, and an <exclude> of their bodies would drop their other geoms' contacts.
+    filtered = set(getattr(robot, "filtered_pairs", ()))
+    if filtered and hasattr(robot, "model") and hasattr(robot, "collision_model"):
+        filtered -= set(compute_adjacent_pairs(robot.model, robot.collision_model))
     for a, b in getattr(robot, "adjacent_pairs", ()):
+        if (a, b) in filtered:
+            continue
         body_a, body_b = body_of.get(a), body_of.get(b)
         if body_a is None or body_b is None:
             continue

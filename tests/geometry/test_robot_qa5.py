@@ -152,3 +152,103 @@ def test_urdf_link_and_joint_with_one_name(tmp_path: Path) -> None:
     np.testing.assert_allclose(frame_positions(robot, q, "j1")[0], [0, 0, 0], atol=1e-12)
     np.testing.assert_allclose(frame_positions(robot, q)[0],
                                [0.4 * np.cos(0.5), 0.4 * np.sin(0.5), 0.0], atol=1e-12)
+
+
+# --- #5: the MJCF's own contact filtering -----------------------------------------------
+
+# At q = 0 every geom overlaps every other (spheres of 0.12 m at most 0.22 m apart). The
+# author filtered: bodies a and c (<exclude>), g0 and gd1 by bits disjoint from all
+# others, except the explicit <pair> gb-gd1; c's and d's second geom are unnamed.
+FILTERS = """<mujoco model="filters"><worldbody>
+ <body name="base"><geom name="g0" type="sphere" size="0.12" contype="4" conaffinity="4"/>
+  <body name="a" pos="0 0 0.1"><joint name="ja" axis="0 0 1" range="-90 90"/>
+   <geom name="ga" type="sphere" size="0.12" mass="1"/>
+   <body name="b" pos="0.2 0 0"><joint name="jb" axis="0 1 0" range="-90 90"/>
+    <geom name="gb" type="sphere" size="0.12" mass="1"/>
+    <body name="c" pos="-0.2 0 0"><joint name="jc" axis="0 1 0" range="-90 90"/>
+     <geom type="sphere" size="0.12" mass="1"/>
+     <body name="d" pos="0.2 0 0"><joint name="jd" axis="0 1 0" range="-90 90"/>
+      <geom name="gd1" type="sphere" size="0.12" contype="2" conaffinity="2" mass="1"/>
+      <geom type="capsule" fromto="0 0 0 0 0 0.05" size="0.1" mass="1"/>
+      <site name="ee"/>
+     </body></body></body></body></body></worldbody>
+ <contact><exclude body1="a" body2="c"/><pair geom1="gb" geom2="gd1"/></contact>
+</mujoco>"""
+
+
+def _mujoco_contact_pairs(robot: object, sim: object, q: np.ndarray) -> set[frozenset[str]]:
+    """Geometry-name pairs in contact in MuJoCo's validation model at ``q``."""
+    from promplan.geometry.robot_geometry import mujoco_geom_ids
+
+    m = sim.model
+    d = mujoco.MjData(m)
+    d.qpos[sim.qpos_index] = q
+    mujoco.mj_forward(m, d)
+    name_of = {}
+    for name, g in zip(robot.link_names, mujoco_geom_ids(robot.model, robot.collision_model,
+                                                         robot.mujoco_model()), strict=True):
+        name_of[g] = name  # (the robot's geoms keep their ids in the validation model)
+    return {frozenset((name_of[int(c.geom[0])], name_of[int(c.geom[1])]))
+            for c in d.contact[:d.ncon] if c.dist < 0}
+
+
+def test_checker_skips_exactly_the_pairs_the_mjcf_filters(tmp_path: Path) -> None:
+    from promplan.geometry.collision import check_trajectory
+    from promplan.geometry.scene import Scene
+    from promplan.geometry.validation import build_simulation_model
+
+    path = tmp_path / "filters.xml"
+    path.write_text(FILTERS)
+    robot = load_robot_from_file(path)
+    assert robot.link_names == ("g0", "ga", "gb", "cGeom_0", "gd1", "dGeom_1")
+    sim = build_simulation_model(robot, None)
+    Q = np.vstack([np.zeros(4), robot.random_configurations(12, np.random.default_rng(3))])
+    report = check_trajectory(robot, Scene(), Q, self_collision=True)
+    for k, q in enumerate(Q):
+        ours = {frozenset(p) for p, d in zip(report.pairs.names, report.distance[k],
+                                             strict=True) if d < 0}
+        assert ours == _mujoco_contact_pairs(robot, sim, q), k
+    # at q = 0 every pair overlaps: MuJoCo collides only these three (not adjacent, not
+    # filtered or explicitly paired), and they are all the checker checks
+    assert {frozenset(p) for p in report.pairs.names} == {
+        frozenset(p) for p in (("ga", "dGeom_1"), ("gb", "gd1"), ("gb", "dGeom_1"))}
+    assert set(robot.filtered_pairs) <= set(robot.adjacent_pairs)
+    assert ("gb", "gd1") not in robot.filtered_pairs
+
+
+def test_bit_filtered_pair_adds_no_body_exclude_in_the_validation(tmp_path: Path) -> None:
+    """Filtering gd1 by its bits must not hide d's other geom: the validation adds
+    <exclude>s for adjacent pairs only (a guard on the fix: a body <exclude> for a
+    bit-filtered pair would drop the contacts of the bodies' other geoms)."""
+    from promplan.geometry.validation import build_simulation_model
+
+    path = tmp_path / "filters.xml"
+    path.write_text(FILTERS)
+    robot = load_robot_from_file(path)
+    m = build_simulation_model(robot, None).model
+    bodies = {frozenset((mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, s >> 16),
+                         mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, s & 0xFFFF)))
+              for s in m.exclude_signature}
+    assert frozenset(("b", "d")) not in bodies and frozenset(("a", "d")) not in bodies
+    assert frozenset(("a", "c")) in bodies and frozenset(("a", "b")) in bodies
+
+
+def test_filters_on_a_geom_mujoco_fused_away_are_a_model_error(tmp_path: Path) -> None:
+    """fusestatic moves an unnamed geom of a jointless body into its parent: which MuJoCo
+    geom it is is unknown, so the filters cannot be applied (named geoms still match)."""
+    tip = '<site name="ee"/><body name="tip" pos="0.1 0 0"><geom {} type="sphere" ' \
+          'size="0.02" mass="0.1"/></body>'
+    fused = FILTERS.replace('<mujoco model="filters">',
+                            '<mujoco model="filters"><compiler fusestatic="true"/>')
+    path = tmp_path / "fused.xml"
+    path.write_text(fused.replace('<site name="ee"/>', tip.format("")))
+    with pytest.raises(ModelError, match=r"\['tipGeom_0'\] matches no MuJoCo geom"):
+        load_robot_from_file(path)
+    path.write_text(fused.replace('<site name="ee"/>', tip.format('name="gt"')))
+    robot = load_robot_from_file(path)
+    mj = robot.mujoco_model()
+    assert mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_BODY,
+                             mj.geom_bodyid[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM,
+                                                              "gt")]) == "d"
+    assert ("g0", "gt") in robot.filtered_pairs  # g0's bits
+    assert ("gb", "gt") not in robot.adjacent_pairs
