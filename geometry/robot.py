@@ -35,7 +35,11 @@ import pinocchio as pin
 
 from promplan.errors import InvalidInputError, ModelError
 from promplan.geometry.models import available_robots, model_path
-from promplan.geometry.robot_geometry import mjcf_filtered_pairs
+from promplan.geometry.robot_geometry import (
+    check_mesh_hulls_agree,
+    convex_mesh_geometries,
+    mjcf_filtered_pairs,
+)
 from promplan.validation import FloatArray, as_array, check_choice, check_int, freeze
 
 __all__ = [
@@ -470,6 +474,8 @@ def _load_mjcf(path: Path, root: ET.Element, name: str | None,
     joint_names = tuple(model.names[1:])
     limits = _mujoco_limits(mj, joint_names, path)
     _check_placements_agree(model, mj, path, limits)
+    convex_mesh_geometries(geom, path)
+    check_mesh_hulls_agree(model, geom, mj, path)
     sites = tuple(
         f.name for f in model.frames
         if f.type == pin.FrameType.OP_FRAME and f.name.endswith("ee")
@@ -536,6 +542,7 @@ def _load_urdf(path: Path, root: ET.Element, name: str | None, end_effector: str
     except (RuntimeError, ValueError) as exc:
         raise ModelError(f"{path.name}: Pinocchio cannot read the model: {exc}") from exc
     _check_joints(model, path)
+    convex_mesh_geometries(geom, path)
     limits = (
         np.array(model.lowerPositionLimit, dtype=float),
         np.array(model.upperPositionLimit, dtype=float),

@@ -14,7 +14,8 @@ see the same robot:
 - **Meshes** (:func:`convex_mesh_geometries`): MuJoCo collides a mesh geom as its convex
   hull (always; MuJoCo has no concave mesh collision); Pinocchio loads it as a triangle
   surface (coal ``BVHModelOBBRSS``), hollow for the checker. The robot's mesh geometry
-  is replaced by the convex hull of its vertices (coal ``Convex``, built by qhull).
+  is replaced by the convex hull of its vertices (coal ``Convex``, built by qhull), and
+  :func:`check_mesh_hulls_agree` compares it with MuJoCo's own hull in the world.
 """
 
 from __future__ import annotations
@@ -29,7 +30,12 @@ import pinocchio as pin
 
 from promplan.errors import ModelError
 
-__all__ = ["body_frame", "convex_mesh_geometries", "mjcf_filtered_pairs", "mujoco_geom_ids"]
+__all__ = ["body_frame", "check_mesh_hulls_agree", "convex_mesh_geometries",
+           "mjcf_filtered_pairs", "mujoco_geom_ids"]
+
+HULL_TOLERANCE = 1e-5
+"""[m] Largest difference between the support functions of MuJoCo's and the checker's
+convex hull of a robot mesh accepted at load (meshes are float32: about 1e-7 relative)."""
 
 
 def body_frame(model: Any, frame: int) -> int:
@@ -161,7 +167,7 @@ def mjcf_filtered_pairs(model: Any, geometry: Any, mj: Any, path: Path
     return tuple(pairs)
 
 
-def convex_mesh_geometries(geometry: Any) -> tuple[str, ...]:
+def convex_mesh_geometries(geometry: Any, path: Path) -> tuple[str, ...]:
     """Replace every mesh geometry object's triangle surface by its convex hull, in place.
 
     A coal ``BVHModel`` (Pinocchio's mesh, scale applied, in the geometry object's frame)
@@ -181,14 +187,79 @@ def convex_mesh_geometries(geometry: Any) -> tuple[str, ...]:
         mesh = obj.geometry
         if not isinstance(mesh, coal.BVHModelBase):
             continue
-        V = np.asarray(mesh.vertices(), dtype=float)
+        V = np.asarray(mesh.vertices(), dtype=float).reshape(-1, 3)
         spread = V - V.mean(axis=0) if len(V) else V
         scale = float(np.abs(spread).max()) if spread.size else 0.0
         if len(V) < 4 or np.linalg.matrix_rank(spread, tol=1e-9 * max(scale, 1e-300)) < 3:
-            raise ModelError(f"collision mesh of {obj.name!r} is flat (fewer than 4 "
+            raise ModelError(f"{path.name}: collision mesh {obj.name!r} is flat (fewer than 4 "
                              "non-coplanar vertices): MuJoCo collides a mesh as its convex "
                              "hull, which needs a volume")
         mesh.buildConvexHull(True, "Qt")
         obj.geometry = mesh.convex
         replaced.append(str(obj.name))
     return tuple(replaced)
+
+
+def _directions(n: int = 96) -> Any:
+    """(n, 3) unit vectors spread over the sphere (Fibonacci lattice)."""
+    i = np.arange(n) + 0.5
+    polar = np.arccos(1.0 - 2.0 * i / n)
+    azimuth = np.pi * (1.0 + 5.0**0.5) * i
+    return np.column_stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar),
+                            np.cos(polar)])
+
+
+def _mujoco_hull_points(mj: Any, d: Any, gid: int) -> Any:
+    """(M, 3) world points of MuJoCo's convex hull of mesh geom ``gid`` (its hull vertices
+    from ``mesh_graph``, or all of the mesh's vertices when it stores no hull)."""
+    mesh = int(mj.geom_dataid[gid])
+    start, count = int(mj.mesh_vertadr[mesh]), int(mj.mesh_vertnum[mesh])
+    V = np.asarray(mj.mesh_vert[start:start + count], dtype=float)
+    adr = int(mj.mesh_graphadr[mesh])
+    if adr >= 0:
+        n = int(mj.mesh_graph[adr])
+        V = V[np.asarray(mj.mesh_graph[adr + 2 + n:adr + 2 + 2 * n], dtype=int)]
+    points: Any = d.geom_xpos[gid] + V @ d.geom_xmat[gid].reshape(3, 3).T
+    return points
+
+
+def check_mesh_hulls_agree(model: Any, geometry: Any, mj: Any, path: Path) -> None:
+    """Raise ModelError unless each robot mesh's convex hull (after
+    :func:`convex_mesh_geometries`) is MuJoCo's, in the world at the reference
+    configuration: the support functions ``h(u) = max_p u . p`` of the two point sets
+    must agree within :data:`HULL_TOLERANCE` along 96 directions. MuJoCo re-centres a
+    mesh (its vertices in its inertial frame, the geom pose compensating) and may reduce
+    its hull (``maxhullvert``); only the world solid has to agree. Meshes without a
+    matching MuJoCo geom are not checked."""
+    import coal
+
+    meshes = [k for k, obj in enumerate(geometry.geometryObjects)
+              if isinstance(obj.geometry, coal.ConvexBase)]
+    if not meshes:
+        return
+    ids = mujoco_geom_ids(model, geometry, mj)
+    data = model.createData()
+    gdata = pin.GeometryData(geometry)
+    q0 = np.array(mj.qpos0, dtype=float)
+    pin.forwardKinematics(model, data, q0)
+    pin.updateGeometryPlacements(model, data, geometry, gdata)
+    d = mujoco.MjData(mj)
+    d.qpos[:] = q0
+    mujoco.mj_kinematics(mj, d)
+    U = _directions()
+    for k in meshes:
+        gid = ids[k]
+        if gid < 0 or int(mj.geom_type[gid]) != int(mujoco.mjtGeom.mjGEOM_MESH):
+            continue
+        placement = gdata.oMg[k]
+        ours = (np.asarray(geometry.geometryObjects[k].geometry.points(), dtype=float)
+                @ np.asarray(placement.rotation).T + np.asarray(placement.translation))
+        theirs = _mujoco_hull_points(mj, d, gid)
+        gap = float(np.abs((ours @ U.T).max(axis=0) - (theirs @ U.T).max(axis=0)).max())
+        if gap > HULL_TOLERANCE:
+            name = geometry.geometryObjects[k].name
+            raise ModelError(
+                f"{path.name}: the convex hull of mesh geom {name!r} differs from MuJoCo's "
+                f"by up to {gap:.3g} m (support function, at the reference configuration): "
+                "the collision checker and the MuJoCo validation would collide different "
+                "solids (a <mesh maxhullvert> reduces MuJoCo's hull; remove it)")

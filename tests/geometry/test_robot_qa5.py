@@ -9,11 +9,16 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
+import trimesh
 
 from promplan.errors import InvalidInputError, ModelError
 from promplan.geometry.clik import solve_clik
+from promplan.geometry.collision import check_trajectory
 from promplan.geometry.kinematics import frame_jacobians, frame_poses, frame_positions
 from promplan.geometry.robot import load_robot_from_file
+from promplan.geometry.robot_geometry import mujoco_geom_ids
+from promplan.geometry.scene import Obstacle, Scene, pose_from_position_quaternion
+from promplan.geometry.validation import build_simulation_model
 
 INERTIAL = ('<inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" '
             'ixz="0" iyz="0"/></inertial>')
@@ -178,8 +183,6 @@ FILTERS = """<mujoco model="filters"><worldbody>
 
 def _mujoco_contact_pairs(robot: object, sim: object, q: np.ndarray) -> set[frozenset[str]]:
     """Geometry-name pairs in contact in MuJoCo's validation model at ``q``."""
-    from promplan.geometry.robot_geometry import mujoco_geom_ids
-
     m = sim.model
     d = mujoco.MjData(m)
     d.qpos[sim.qpos_index] = q
@@ -193,10 +196,6 @@ def _mujoco_contact_pairs(robot: object, sim: object, q: np.ndarray) -> set[froz
 
 
 def test_checker_skips_exactly_the_pairs_the_mjcf_filters(tmp_path: Path) -> None:
-    from promplan.geometry.collision import check_trajectory
-    from promplan.geometry.scene import Scene
-    from promplan.geometry.validation import build_simulation_model
-
     path = tmp_path / "filters.xml"
     path.write_text(FILTERS)
     robot = load_robot_from_file(path)
@@ -220,8 +219,6 @@ def test_bit_filtered_pair_adds_no_body_exclude_in_the_validation(tmp_path: Path
     """Filtering gd1 by its bits must not hide d's other geom: the validation adds
     <exclude>s for adjacent pairs only (a guard on the fix: a body <exclude> for a
     bit-filtered pair would drop the contacts of the bodies' other geoms)."""
-    from promplan.geometry.validation import build_simulation_model
-
     path = tmp_path / "filters.xml"
     path.write_text(FILTERS)
     robot = load_robot_from_file(path)
@@ -252,3 +249,102 @@ def test_filters_on_a_geom_mujoco_fused_away_are_a_model_error(tmp_path: Path) -
                                                               "gt")]) == "d"
     assert ("g0", "gt") in robot.filtered_pairs  # g0's bits
     assert ("gb", "gt") not in robot.adjacent_pairs
+
+
+# --- #3: mesh links collide as their convex hull, as in MuJoCo ---------------------------
+
+def _mesh_robot(tmp_path: Path, mesh: object, *, extra: str = "") -> object:
+    """One hinge link (axis z through (0, 0, 0.1)) whose collision geometry is ``mesh``."""
+    mesh.export(tmp_path / "link.stl")
+    path = tmp_path / "meshbot.xml"
+    path.write_text(f"""<mujoco model="meshbot"><asset><mesh name="lm" file="link.stl" {extra}/>
+</asset><worldbody><body name="base"><geom type="sphere" size="0.05"/>
+ <body name="l1" pos="0 0 0.1"><joint name="j1" axis="0 0 1" range="-3 3"/>
+  <geom name="g1" type="mesh" mesh="lm" mass="1"/><site name="ee" pos="0.3 0 0"/></body>
+</body></worldbody></mujoco>""")
+    return load_robot_from_file(path)
+
+
+def _checker_and_mujoco(robot: object, ball: object, q: np.ndarray) -> tuple[float, float]:
+    """Signed distance link-ball from the collision checker and MuJoCo's mj_geomDistance."""
+    scene = Scene((ball,))
+    ours = float(check_trajectory(robot, scene, q[None]).distance[0, 0])
+    sim = build_simulation_model(robot, scene)
+    m = sim.model
+    d = mujoco.MjData(m)
+    d.qpos[sim.qpos_index] = q
+    mujoco.mj_forward(m, d)
+    link = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "g1")
+    other = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "scene/" + ball.name)
+    theirs = float(mujoco.mj_geomDistance(m, d, link, other, 1.0, None))
+    return ours, theirs
+
+
+def test_ball_inside_a_mesh_link_penetrates_as_in_mujoco(tmp_path: Path) -> None:
+    """A 1 cm ball wholly inside a 0.3 x 0.05 x 0.05 box link: depth 0.025 + 0.01 m."""
+    box = trimesh.creation.box(extents=[0.3, 0.05, 0.05]).apply_translation([0.15, 0, 0])
+    robot = _mesh_robot(tmp_path, box)
+    assert type(robot.collision_model.geometryObjects[1].geometry).__name__ == "Convex"
+    for q, x in ((0.0, 0.2), (0.8, 0.1)):
+        centre = [x * np.cos(q), x * np.sin(q), 0.1]
+        pebble = Obstacle.sphere("pebble", 0.01, pose_from_position_quaternion(centre))
+        ours, theirs = _checker_and_mujoco(robot, pebble, np.array([q]))
+        assert ours == pytest.approx(-0.035, abs=1e-6)
+        assert theirs == pytest.approx(-0.035, abs=1e-6)
+
+
+def test_non_convex_mesh_link_is_its_hull_for_checker_and_mujoco(tmp_path: Path) -> None:
+    """An L-shaped link: a ball in the notch of the L (outside the surface, inside the
+    hull) penetrates the hull; a ball beyond the hull is at the hull distance, for both."""
+    arm = trimesh.creation.box(extents=[0.3, 0.05, 0.05]).apply_translation([0.15, 0, 0])
+    leg = trimesh.creation.box(extents=[0.05, 0.2, 0.05]).apply_translation([0.275, 0.125, 0])
+    L = trimesh.util.concatenate([arm, leg])
+    robot = _mesh_robot(tmp_path, L)
+    q = np.array([0.0])
+    # notch point (0.2, 0.06): 0.035 m from the arm's surface, inside the hull
+    notch = Obstacle.sphere("notch", 0.005, pose_from_position_quaternion([0.2, 0.06, 0.1]))
+    ours, theirs = _checker_and_mujoco(robot, notch, q)
+    assert ours < 0 and theirs < 0
+    assert ours == pytest.approx(theirs, abs=1e-6)
+    # beyond the hull's top face z = 0.025 (link frame): 0.05 - 0.025 - 0.01 = 0.015
+    above = Obstacle.sphere("above", 0.01, pose_from_position_quaternion([0.2, 0.06, 0.15]))
+    ours, theirs = _checker_and_mujoco(robot, above, q)
+    assert ours == pytest.approx(0.015, abs=1e-6) and theirs == pytest.approx(0.015, abs=1e-6)
+
+
+def test_mesh_hull_that_mujoco_reduces_is_a_model_error(tmp_path: Path) -> None:
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
+    assert len(_mesh_robot(tmp_path, ball).collision_model.geometryObjects[1].geometry
+               .points()) == len(ball.vertices)  # a sphere's vertices are all on its hull
+    with pytest.raises(ModelError, match="maxhullvert"):
+        _mesh_robot(tmp_path, ball, extra='maxhullvert="8"')
+
+
+def test_urdf_mesh_link_is_its_convex_hull(tmp_path: Path) -> None:
+    trimesh.creation.box(extents=[0.3, 0.05, 0.05]).apply_translation([0.15, 0, 0]).export(
+        tmp_path / "link.stl")
+    text = _urdf([(-1.0, 1.0)]).replace(
+        f'<link name="l1">{INERTIAL}</link>',
+        f'<link name="l1">{INERTIAL}<collision><geometry><mesh filename="'
+        f'{tmp_path / "link.stl"}"/></geometry></collision></link>')
+    path = tmp_path / "mesh.urdf"
+    path.write_text(text)
+    robot = load_robot_from_file(path)
+    assert type(robot.collision_model.geometryObjects[0].geometry).__name__ == "Convex"
+    pebble = Obstacle.sphere("pebble", 0.01, pose_from_position_quaternion([0.0, 0.2, 0.0]))
+    d = check_trajectory(robot, Scene((pebble,)), np.array([[np.pi / 2]])).distance[0, 0]
+    assert d == pytest.approx(-0.035, abs=1e-6)
+
+
+def test_flat_urdf_mesh_link_is_a_model_error(tmp_path: Path) -> None:
+    sheet = trimesh.Trimesh([[0, 0, 0], [0.2, 0, 0], [0, 0.2, 0], [0.2, 0.2, 0]],
+                            [[0, 1, 2], [1, 3, 2]], process=False)
+    sheet.export(tmp_path / "sheet.stl")
+    text = _urdf([(-1.0, 1.0)]).replace(
+        f'<link name="l1">{INERTIAL}</link>',
+        f'<link name="l1">{INERTIAL}<collision><geometry><mesh filename="'
+        f'{tmp_path / "sheet.stl"}"/></geometry></collision></link>')
+    path = tmp_path / "flat.urdf"
+    path.write_text(text)
+    with pytest.raises(ModelError, match="flat"):
+        load_robot_from_file(path)
