@@ -80,6 +80,9 @@ class FclBackend(CollisionBackend):
 
         self._fcl = fcl
         self._pin = pin
+        self._unsigned = fcl.DistanceRequest(enable_nearest_points=True)
+        self._signed = fcl.DistanceRequest(enable_nearest_points=True,
+                                           enable_signed_distance=True)
         G = pairs.n_robot_geoms
         objs = list(robot.collision_model.geometryObjects)
         self._used = sorted({int(i) for i in pairs.first} | {int(j) for j in pairs.second
@@ -252,9 +255,21 @@ class FclBackend(CollisionBackend):
         p1 = np.empty((N, P, 3))
         p2 = np.empty((N, P, 3))
         given = np.full((N, P, 3), np.nan)  # normals (other -> robot) known from the query
+        fcl, objects, req = self._fcl, self._objects, self._unsigned
+        swap, special = self._mesh_second.tolist(), self._sphere_mesh.tolist()
         for i, q in enumerate(Q):
             self._place(q)
             for k, (a, b) in enumerate(self._pair_list):
+                if not special[k]:  # the common case inline (one Python call per pair)
+                    res = fcl.DistanceResult()
+                    fcl.distance(objects[a], objects[b], req, res)
+                    if res.min_distance > 0.0:
+                        dist[i, k] = res.min_distance
+                        if swap[k]:  # shape-vs-BVH points come back swapped (python-fcl 0.7)
+                            p2[i, k], p1[i, k] = res.nearest_points
+                        else:
+                            p1[i, k], p2[i, k] = res.nearest_points
+                        continue
                 dist[i, k], p1[i, k], p2[i, k], given[i, k] = self._pair_distance(k, a, b)
         if not witnesses:
             return DistanceArrays(dist, None, None, None)
@@ -272,6 +287,7 @@ class FclBackend(CollisionBackend):
                        ) -> tuple[float, FloatArray, FloatArray, FloatArray]:
         """``(distance, p_robot, p_other, normal)`` of pair column ``k`` (geometries
         ``a``, ``b``) at the placed configuration; a NaN normal: from the witnesses.
+        (:meth:`_distances` answers separated ordinary pairs itself, the same way.)
 
         The unsigned (GJK) distance first. For a penetrating pair, python-fcl's signed-
         distance EPA aborts the process (an uncaught C++ std::logic_error) on nanometre
@@ -287,8 +303,7 @@ class FclBackend(CollisionBackend):
             out = self._sphere_mesh_distance(a, b)
             return out if out is not None else self._coal_distance(a, b)
         res = fcl.DistanceResult()
-        fcl.distance(self._objects[a], self._objects[b],
-                     fcl.DistanceRequest(enable_nearest_points=True), res)
+        fcl.distance(self._objects[a], self._objects[b], self._unsigned, res)
         if res.min_distance > 0.0:
             p_a, p_b = (np.array(p, dtype=float) for p in res.nearest_points)
             if self._mesh_second[k]:  # shape-vs-BVH points come back swapped (python-fcl 0.7)
@@ -303,9 +318,7 @@ class FclBackend(CollisionBackend):
         if -d < SHALLOW:
             return d, p_robot, p_other, normal
         res = fcl.DistanceResult()
-        fcl.distance(self._objects[a], self._objects[b],
-                     fcl.DistanceRequest(enable_nearest_points=True,
-                                         enable_signed_distance=True), res)
+        fcl.distance(self._objects[a], self._objects[b], self._signed, res)
         p_a, p_b = (np.array(p, dtype=float) for p in res.nearest_points)
         if self._mesh_second[k]:
             p_a, p_b = p_b, p_a
@@ -318,8 +331,7 @@ class FclBackend(CollisionBackend):
         fails the check ``|p_mesh - c| = d0`` (then coal answers)."""
         fcl = self._fcl
         res = fcl.DistanceResult()
-        fcl.distance(self._points[a], self._objects[b],
-                     fcl.DistanceRequest(enable_nearest_points=True), res)
+        fcl.distance(self._points[a], self._objects[b], self._unsigned, res)
         d0 = float(res.min_distance)
         if not d0 > 0.0:
             return None
