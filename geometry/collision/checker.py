@@ -36,11 +36,12 @@ from promplan.geometry.collision.results import (
     TrajectoryCollisionReport,
 )
 from promplan.geometry.collision.swept import (
+    MotionBound,
     SweptResolution,
     advance_conservatively,
     check_swept,
     interior_configurations,
-    motion_bound_matrix,
+    motion_bounds,
 )
 from promplan.geometry.scene import Scene
 from promplan.validation import FloatArray, as_array, check_choice, freeze
@@ -92,7 +93,7 @@ class CollisionChecker:
         self.self_collision = bool(self_collision)
         self.pairs: PairTable = build_pairs(robot, scene, self_collision=self.self_collision)
         self.backend: CollisionBackend = make_backend(backend, robot, scene, self.pairs)
-        self._bound: FloatArray | None = None
+        self._bound: MotionBound | None = None
 
     @property
     def backend_name(self) -> str:
@@ -107,11 +108,11 @@ class CollisionChecker:
             as_array("Q", arr, (None, int(self.robot.n_dofs))))
         return out
 
-    def _motion_bound(self, resolution: SweptResolution) -> FloatArray | None:
+    def _motion_bound(self, resolution: SweptResolution) -> MotionBound | None:
         if resolution.mode == "joint":
             return None
         if self._bound is None:
-            self._bound = motion_bound_matrix(self.robot)
+            self._bound = motion_bounds(self.robot)
         return self._bound
 
     # -- queries ------------------------------------------------------------------

@@ -5,8 +5,12 @@ s in [0, 1]. Each segment is cut into ``n_k`` equal sub-steps, with either
 
 - ``max_joint_step`` [rad]: ``n_k = ceil(max_j |dq_j| / step)``, or
 - ``max_cartesian_step`` [m]: ``n_k = ceil(B_k / step)`` with the motion bound
-  ``B_k = max_g sum_j R[g, j] |dq_j|`` (:func:`motion_bound_matrix`), an upper bound on
-  the displacement of ANY point of ANY robot geometry along the segment.
+  ``B_k = max_g sum_j R_k[g, j] |dq_j|`` (:class:`MotionBound`), an upper bound on
+  the displacement of ANY point of ANY robot geometry along the segment. The lever arm
+  ``R_k[g, j]`` of a revolute joint includes the extension ``max(|q_k,p|, |q_k+1,p|)`` of
+  every prismatic joint p between it and geometry g on THIS segment (|q_p| is convex in
+  s, so its largest value on the segment is at an end), not the joint limits: an
+  unlimited slide, or a waypoint beyond a slide's limit, cannot make it an under-estimate.
 
 With the Cartesian mode, no robot point moves more than ``step`` between two checked
 configurations; a robot geometry of radius r crossing a wall of thickness t must move at
@@ -15,7 +19,7 @@ relative to each other by at most twice the step).
 
 The third mode, ``contact_tolerance`` [m], is conservative advancement (continuous
 collision detection): at s the signed distance d_p of every pair is known and pair p
-approaches contact at most at rate ``B_p = sum_j R[a, j] |dq_j|`` per unit s (self pairs:
+approaches contact at most at rate ``B_p = sum_j R_k[a, j] |dq_j|`` per unit s (self pairs:
 only the joints not shared by both chains, :func:`pair_rate_matrix`), so the segment is
 free up to ``s + min_p d_p / B_p``. The check advances by that step (all segments in one
 batch per iteration) and reports a contact where some d_p <= ``contact_tolerance``; that
@@ -40,19 +44,22 @@ from promplan.geometry.collision.backend import CollisionBackend
 from promplan.geometry.collision.batching import join_arrays, map_chunks
 from promplan.geometry.collision.results import SweptReport
 from promplan.geometry.collision.shapes import geometry_extent
-from promplan.validation import FloatArray, check_range, freeze
+from promplan.validation import FloatArray, as_array, check_range, freeze
 
 if TYPE_CHECKING:
     from promplan.geometry.robot import Robot
 
 __all__ = [
     "MAX_SWEPT_SAMPLES",
+    "MotionBound",
     "SweptResolution",
     "advance_conservatively",
     "check_swept",
     "interior_configurations",
     "motion_bound_matrix",
+    "motion_bounds",
     "pair_rate_matrix",
+    "segment_levers",
     "segment_samples",
 ]
 
@@ -122,14 +129,47 @@ class SweptResolution:
         return cls(max_joint_step=check_range("swept_resolution", value, 0.0, low_open=True))
 
 
-def motion_bound_matrix(robot: Robot) -> FloatArray:
-    """Lever arms ``R (G, n)`` [m per rad or m per m] of every robot geometry.
+@dataclass(frozen=True)
+class MotionBound:
+    """Lever arms of every robot geometry, as a function of the prismatic extensions.
 
-    The displacement of any point of geometry g when the joints change by dq is at most
-    ``sum_j R[g, j] |dq_j|``: for a revolute joint j upstream of g, R is the sum of the
-    joint-placement lengths from j down to g's joint, plus g's placement offset and extent
-    (triangle inequality; configuration independent); a prismatic joint contributes 1
-    (and its travel lengthens the lever of revolute joints above it).
+    The displacement of any point of geometry g when the joints change by dq, at
+    configurations whose prismatic joints satisfy ``|q_p| <= e_p``, is at most
+    ``sum_j R[g, j] |dq_j|`` with ``R = lever + sum_p prismatic[:, :, p] e_p``: for a
+    revolute joint j upstream of g, the sum of the joint-placement lengths from j down to
+    g's joint, plus g's placement offset and extent, plus the extension of every
+    prismatic joint in between (triangle inequality); a prismatic joint contributes 1.
+
+    Attributes
+    ----------
+    lever : (G, n) [m per rad or m per m]
+        R with every prismatic joint at q = 0.
+    prismatic : (G, n, n)
+        ``[g, j, p] = 1`` where prismatic joint p lies between revolute joint j and g.
+    names : tuple of str
+        Joint name per velocity index (for messages).
+    """
+
+    lever: FloatArray
+    prismatic: FloatArray
+    names: tuple[str, ...]
+
+    def matrix(self, extension: FloatArray) -> FloatArray:
+        """``R (..., G, n)`` for prismatic extensions ``extension (..., n)`` [m] (the
+        entries of revolute joints are ignored)."""
+        out: FloatArray = self.lever + np.einsum("gjp,...p->...gj", self.prismatic,
+                                                 np.abs(extension))
+        return out
+
+    def for_segments(self, Q: FloatArray) -> FloatArray:
+        """``R_k (N-1, G, n)`` of every segment of ``Q (N, n)``: the extension of a
+        prismatic joint is its largest ``|q|`` at the segment's two ends."""
+        A = np.abs(Q)
+        return self.matrix(np.maximum(A[:-1], A[1:]))
+
+
+def motion_bounds(robot: Robot) -> MotionBound:
+    """The :class:`MotionBound` of ``robot`` (configuration free).
 
     Raises
     ------
@@ -138,33 +178,83 @@ def motion_bound_matrix(robot: Robot) -> FloatArray:
     """
     model = robot.model
     objs = list(robot.collision_model.geometryObjects)
-    R = np.zeros((len(objs), int(model.nv)))
+    n = int(model.nv)
+    lever = np.zeros((len(objs), n))
+    prismatic = np.zeros((len(objs), n, n))
     kinds = [j.shortname() for j in model.joints]
     for jid in range(1, model.njoints):
         if kinds[jid] not in _REVOLUTE + _PRISMATIC:
             raise ModelError(f"joint {model.names[jid]!r} is a {kinds[jid]}; the Cartesian "
                              "motion bound supports 1-DoF revolute and prismatic joints")
-    travel = np.maximum(np.abs(np.nan_to_num(robot.q_min, posinf=0, neginf=0)),
-                        np.abs(np.nan_to_num(robot.q_max, posinf=0, neginf=0)))
+    names = [""] * n
     for g, obj in enumerate(objs):
-        lever = float(np.linalg.norm(obj.placement.translation)) + geometry_extent(obj.geometry)
+        arm = float(np.linalg.norm(obj.placement.translation)) + geometry_extent(obj.geometry)
+        below: list[int] = []  # prismatic joints between the current joint and g
         jid = int(obj.parentJoint)
         while jid > 0:
             iv = int(model.idx_vs[jid])
+            names[iv] = str(model.names[jid])
             if kinds[jid] in _REVOLUTE:
-                R[g, iv] = lever
+                lever[g, iv] = arm
+                prismatic[g, iv, below] = 1.0
             else:
-                R[g, iv] = 1.0
-                lever += float(travel[iv])
-            lever += float(np.linalg.norm(model.jointPlacements[jid].translation))
+                lever[g, iv] = 1.0
+                below.append(iv)
+            arm += float(np.linalg.norm(model.jointPlacements[jid].translation))
             jid = int(model.parents[jid])
-    freeze(R)
-    return R
+    freeze(lever, prismatic)
+    return MotionBound(lever, prismatic, tuple(names))
+
+
+def motion_bound_matrix(robot: Robot, Q: Any = None) -> FloatArray:
+    """Lever arms ``R (G, n)`` [m per rad or m per m] of every robot geometry
+    (:class:`MotionBound`), for configurations ``Q (M, n)`` or the joint limits.
+
+    With ``Q``: the bound holds on every segment between rows of ``Q`` (the extension of
+    a prismatic joint is its largest ``|q|`` there). Without: at every configuration
+    within the joint limits (the swept checks use the segment's own configurations).
+
+    Raises
+    ------
+    ModelError
+        Joints other than 1-DoF revolute or prismatic; without ``Q``, a prismatic joint
+        without a finite limit below a revolute one (its lever arm is unbounded).
+    """
+    bound = motion_bounds(robot)
+    if Q is not None:
+        Qa = as_array("Q", np.atleast_2d(as_array("Q", Q)), (None, int(robot.model.nv)))
+        out = bound.matrix(np.abs(Qa).max(axis=0, initial=0.0))
+    else:
+        reach = np.maximum(np.abs(np.asarray(robot.q_min, dtype=float)),
+                           np.abs(np.asarray(robot.q_max, dtype=float)))
+        used = bound.prismatic.any(axis=(0, 1))
+        open_ended = np.flatnonzero(used & ~np.isfinite(reach))
+        if open_ended.size:
+            raise ModelError(
+                f"prismatic joint(s) {[bound.names[i] for i in open_ended]} of robot "
+                f"{robot.name!r} have no finite limit, so the lever arm of the revolute "
+                "joints above them is unbounded; pass the configurations: "
+                "motion_bound_matrix(robot, Q)")
+        out = bound.matrix(np.where(used, reach, 0.0))
+    freeze(out)
+    return out
+
+
+def segment_levers(bound: MotionBound | FloatArray, Q: FloatArray) -> FloatArray:
+    """``R_k (N-1, G, n)`` per segment of ``Q (N, n)``: a :class:`MotionBound` evaluated
+    on each segment, or a fixed ``(G, n)`` matrix (from :func:`motion_bound_matrix`,
+    valid for these configurations) repeated."""
+    if isinstance(bound, MotionBound):
+        return bound.for_segments(Q)
+    R = np.asarray(bound, dtype=float)
+    out: FloatArray = np.broadcast_to(R, (max(Q.shape[0] - 1, 0), *R.shape))
+    return out
 
 
 def segment_samples(Q: FloatArray, resolution: SweptResolution,
-                    bound: FloatArray | None) -> npt.NDArray[np.int64]:
-    """(N-1,) sub-steps per segment for ``resolution`` (``bound``: motion_bound_matrix)."""
+                    bound: MotionBound | FloatArray | None) -> npt.NDArray[np.int64]:
+    """(N-1,) sub-steps per segment for ``resolution`` (``bound``: :func:`motion_bounds`,
+    or a :func:`motion_bound_matrix` valid for ``Q``)."""
     if resolution.mode == "conservative":
         raise InvalidInputError("swept_resolution", "a joint or Cartesian step for fixed "
                                 "subdivision", "the conservative mode")
@@ -175,13 +265,15 @@ def segment_samples(Q: FloatArray, resolution: SweptResolution,
         if bound is None:
             raise InvalidInputError("bound", "motion_bound_matrix(robot) (G, n) for the "
                                     "Cartesian mode", "None")
-        motion = (dQ @ bound.T).max(axis=1) if bound.size else np.zeros(len(dQ))
+        R = segment_levers(bound, Q)  # (N-1, G, n)
+        motion = np.einsum("kgj,kj->kg", R, dQ).max(axis=1) if R.shape[1] else \
+            np.zeros(len(dQ))
     n = np.maximum(1, np.ceil(motion / resolution.step - 1e-12)).astype(np.int64)
     return n
 
 
 def interior_configurations(
-    Q: FloatArray, resolution: SweptResolution, bound: FloatArray | None
+    Q: FloatArray, resolution: SweptResolution, bound: MotionBound | FloatArray | None
 ) -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray, npt.NDArray[np.int64]]:
     """Interior configurations of all segments of ``Q (N, n)``.
 
@@ -210,7 +302,8 @@ def interior_configurations(
 
 
 def check_swept(backend: CollisionBackend, Q: FloatArray, resolution: SweptResolution,
-                waypoint_pairs: npt.NDArray[np.bool_], bound: FloatArray | None, *,
+                waypoint_pairs: npt.NDArray[np.bool_],
+                bound: MotionBound | FloatArray | None, *,
                 deadline: Deadline | None = None) -> SweptReport:
     """Swept check of every segment of ``Q (N, n)``.
 
@@ -250,21 +343,23 @@ def check_swept(backend: CollisionBackend, Q: FloatArray, resolution: SweptResol
 def pair_rate_matrix(bound: FloatArray, first: npt.NDArray[np.int64],
                      second: npt.NDArray[np.int64], is_self: npt.NDArray[np.bool_],
                      n_robot_geoms: int) -> FloatArray:
-    """(P, n) bound on how fast each pair's distance can shrink per unit joint motion.
+    """(..., P, n) bound on how fast each pair's distance can shrink per unit joint
+    motion, from lever arms ``bound (..., G, n)``.
 
     Obstacle pair: ``R[a]``. Self pair: joints shared by both chains move the two
     geometries rigidly together (the distance does not change), so only the others count:
     ``R[a] * [j not in chain(b)] + R[b] * [j not in chain(a)]`` (``R > 0`` marks a chain).
     """
-    Ra = bound[first]
-    Rb = bound[np.where(is_self, second, 0).clip(max=n_robot_geoms - 1)]
+    Ra = bound[..., first, :]
+    Rb = bound[..., np.where(is_self, second, 0).clip(max=n_robot_geoms - 1), :]
     own = np.where(Rb > 0, 0.0, Ra) + np.where(Ra > 0, 0.0, Rb)
     out: FloatArray = np.where(is_self[:, None], own, Ra)
     return out
 
 
 def advance_conservatively(
-    backend: CollisionBackend, Q: FloatArray, tolerance: float, bound: FloatArray, *,
+    backend: CollisionBackend, Q: FloatArray, tolerance: float,
+    bound: MotionBound | FloatArray, *,
     stop_at_first: bool = False, max_iterations: int = 100_000,
     deadline: Deadline | None = None,
 ) -> tuple[npt.NDArray[np.int64], FloatArray, npt.NDArray[np.bool_]]:
@@ -291,8 +386,9 @@ def advance_conservatively(
     if n_seg == 0 or P == 0:
         return steps, first, contact
     dQ = np.diff(Q, axis=0)
-    rate = np.abs(dQ) @ pair_rate_matrix(bound, pairs.first, pairs.second,
-                                         pairs.is_self, G).T  # (S, P) per unit s
+    rate = np.einsum("kpj,kj->kp", pair_rate_matrix(
+        segment_levers(bound, Q), pairs.first, pairs.second, pairs.is_self, G),
+        np.abs(dQ))  # (S, P) per unit s
     s = np.zeros(n_seg)
     pending = rate > 0  # pairs whose status on the segment is still open
     active = np.flatnonzero(pending.any(axis=1))

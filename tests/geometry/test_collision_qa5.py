@@ -234,3 +234,82 @@ def test_per_geometry_is_each_moving_geometrys_closest_pair_with_self_pairs() ->
         chosen = per.pair_index[:, c]
         assert all(name in checker.pairs.names[k] for k in chosen), name
         np.testing.assert_array_equal(per.jacobian[:, c], every.jacobian[np.arange(20), chosen])
+
+
+# -- 2: swept checks with an unlimited (or overrun) prismatic joint -----------------------
+
+_TELESCOPE = """<mujoco model="tele"><compiler angle="radian" autolimits="true"/>
+<worldbody><body name="base">
+ <body name="turn"><joint name="yaw" type="hinge" axis="0 0 1" range="-3 3"/>
+  <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
+  <body name="ext"><joint name="reach" type="slide" axis="1 0 0" LIMIT/>
+   <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
+   <geom name="tip" type="sphere" size="0.05"/><site name="ee"/>
+  </body></body></body></worldbody></mujoco>"""
+
+
+@pytest.mark.parametrize(("limit", "reach"), [("", 2.0), ('range="-1 1"', 3.0)])
+def test_swept_checks_do_not_tunnel_with_an_unlimited_or_overrun_slide(
+        tmp_path: Path, limit: str, reach: float) -> None:
+    """A hinge carrying a slide at ``reach`` swings the r = 0.05 tip through a 4 mm wall
+    at x = reach. The bound took an unlimited slide's travel as 0 (and a limited one's
+    as its limit, below ``reach``): the Cartesian check took 2 sub-steps for a 1.56 m
+    swing and missed the wall, and conservative advancement stopped after 1 step."""
+    from promplan.geometry.collision import SweptResolution
+    from promplan.geometry.collision.swept import motion_bounds, segment_levers
+
+    path = tmp_path / "tele.xml"
+    path.write_text(_TELESCOPE.replace("LIMIT", limit))
+    robot = load_robot_from_file(path)
+    wall = Scene((Obstacle.box("wall", [0.5, 0.002, 0.5],
+                               pose_from_position_quaternion([reach, 0.0, 0.0])),))
+    Q = np.array([[-0.3, reach], [0.5, reach]])
+    dense = check_trajectory(robot, wall, Q, distances=False,
+                             swept_resolution=SweptResolution(max_joint_step=1e-4))
+    assert dense.swept is not None and dense.swept.collision[0]  # the reference
+    assert not check_trajectory(robot, wall, Q).in_collision.any()  # waypoints are free
+    for res in (SweptResolution(max_cartesian_step=0.05),
+                SweptResolution(contact_tolerance=1e-4)):
+        for backend in ("coal", "fcl"):
+            rep = check_trajectory(robot, wall, Q, backend=backend, swept_resolution=res)
+            assert rep.swept is not None and rep.swept.collision[0], (res, backend)
+            assert trajectory_in_collision(robot, wall, Q, backend=backend,
+                                           swept_resolution=res), (res, backend)
+    # the bound holds on random segments: the path of the tip's surface points (dense FK)
+    import pinocchio as pin
+
+    rng = np.random.default_rng(2)
+    bound = motion_bounds(robot)
+    data = robot.model.createData()
+    gdata = pin.GeometryData(robot.collision_model)
+    surface = rng.normal(size=(20, 3))
+    surface *= 0.05 / np.linalg.norm(surface, axis=1, keepdims=True)
+    for _ in range(10):
+        seg = np.column_stack([rng.uniform(-3, 3, 2), rng.uniform(-4, 4, 2)])
+        pts = []
+        for s in np.linspace(0, 1, 400):
+            pin.updateGeometryPlacements(robot.model, data, robot.collision_model, gdata,
+                                         seg[0] + s * (seg[1] - seg[0]))
+            M = gdata.oMg[0]
+            pts.append(surface @ M.rotation.T + M.translation)
+        length = np.linalg.norm(np.diff(np.array(pts), axis=0), axis=-1).sum(axis=0).max()
+        B = segment_levers(bound, seg)[0, 0] @ np.abs(seg[1] - seg[0])
+        assert length <= B * (1 + 1e-9)
+
+
+def test_motion_bound_matrix_needs_configurations_for_an_unlimited_slide(
+        tmp_path: Path) -> None:
+    """Without configurations there is no finite bound: a ModelError naming the joint
+    (it was silently 0 travel); with them, the bound covers their extension."""
+    from promplan.errors import ModelError
+    from promplan.geometry.collision import motion_bound_matrix
+
+    path = tmp_path / "tele.xml"
+    path.write_text(_TELESCOPE.replace("LIMIT", ""))
+    robot = load_robot_from_file(path)
+    with pytest.raises(ModelError, match="'reach'"):
+        motion_bound_matrix(robot)
+    R = motion_bound_matrix(robot, [[0.0, -2.5], [1.0, 1.0]])
+    assert R[0, 1] == 1.0
+    at_zero = motion_bound_matrix(robot, np.zeros((1, 2)))
+    assert R[0, 0] - at_zero[0, 0] == pytest.approx(2.5)  # + the largest |q_reach|
