@@ -320,16 +320,20 @@ def test_mesh_hull_that_mujoco_reduces_is_a_model_error(tmp_path: Path) -> None:
         _mesh_robot(tmp_path, ball, extra='maxhullvert="8"')
 
 
-def test_urdf_mesh_link_is_its_convex_hull(tmp_path: Path) -> None:
-    trimesh.creation.box(extents=[0.3, 0.05, 0.05]).apply_translation([0.15, 0, 0]).export(
-        tmp_path / "link.stl")
-    text = _urdf([(-1.0, 1.0)]).replace(
+def _urdf_mesh_robot_file(tmp_path: Path, mesh: object) -> Path:
+    """A one-revolute-joint URDF whose link l1 collides as ``mesh`` (an STL file)."""
+    mesh.export(tmp_path / "link.stl")
+    path = tmp_path / "mesh.urdf"
+    path.write_text(_urdf([(-1.0, 1.0)]).replace(
         f'<link name="l1">{INERTIAL}</link>',
         f'<link name="l1">{INERTIAL}<collision><geometry><mesh filename="'
-        f'{tmp_path / "link.stl"}"/></geometry></collision></link>')
-    path = tmp_path / "mesh.urdf"
-    path.write_text(text)
-    robot = load_robot_from_file(path)
+        f'{tmp_path / "link.stl"}"/></geometry></collision></link>'))
+    return path
+
+
+def test_urdf_mesh_link_is_its_convex_hull(tmp_path: Path) -> None:
+    box = trimesh.creation.box(extents=[0.3, 0.05, 0.05]).apply_translation([0.15, 0, 0])
+    robot = load_robot_from_file(_urdf_mesh_robot_file(tmp_path, box))
     assert type(robot.collision_model.geometryObjects[0].geometry).__name__ == "Convex"
     pebble = Obstacle.sphere("pebble", 0.01, pose_from_position_quaternion([0.0, 0.2, 0.0]))
     d = check_trajectory(robot, Scene((pebble,)), np.array([[np.pi / 2]])).distance[0, 0]
@@ -339,12 +343,5 @@ def test_urdf_mesh_link_is_its_convex_hull(tmp_path: Path) -> None:
 def test_flat_urdf_mesh_link_is_a_model_error(tmp_path: Path) -> None:
     sheet = trimesh.Trimesh([[0, 0, 0], [0.2, 0, 0], [0, 0.2, 0], [0.2, 0.2, 0]],
                             [[0, 1, 2], [1, 3, 2]], process=False)
-    sheet.export(tmp_path / "sheet.stl")
-    text = _urdf([(-1.0, 1.0)]).replace(
-        f'<link name="l1">{INERTIAL}</link>',
-        f'<link name="l1">{INERTIAL}<collision><geometry><mesh filename="'
-        f'{tmp_path / "sheet.stl"}"/></geometry></collision></link>')
-    path = tmp_path / "flat.urdf"
-    path.write_text(text)
     with pytest.raises(ModelError, match="flat"):
-        load_robot_from_file(path)
+        load_robot_from_file(_urdf_mesh_robot_file(tmp_path, sheet))
