@@ -48,9 +48,6 @@ __all__ = [
     "run_batch",
 ]
 
-_TRANSIENT = frozenset({"overloaded", "internal"})
-
-
 @dataclass(frozen=True)
 class BatchRequest:
     """One line of the requests file."""
@@ -181,7 +178,7 @@ def _run_one(client: Client, request: BatchRequest) -> dict[str, Any]:
     try:
         doc = client.request_raw(request.operation, request.params, request_id=request.id)
     except ServiceError as exc:
-        transient = exc.code in _TRANSIENT
+        transient = exc.retryable  # (overloaded, a crashed worker's internal)
         return {"id": request.id, "operation": request.operation, "ok": False,
                 "server": exc.server, "error": exc.to_dict(), "_transient": transient}
     except ClientError as exc:

@@ -42,6 +42,7 @@ from promplan.service.lifecycle import close_before_exit
 from promplan.service.operations import get_operation, registry
 from promplan.service.schemas import SCHEMA_VERSION, Model
 from promplan.service.server import KEY_PREFIX, SERVERS_KEY, private_prefix
+from promplan.validation import check_int, check_range
 
 __all__ = [
     "Client",
@@ -118,6 +119,15 @@ def _replies(handler: Any, poll: float) -> Iterator[zenoh.Reply]:
     yield from handler
 
 
+#: Longest time budget of a request [s] (a finite deadline_ms; about 31 years).
+MAX_TIMEOUT = 1e9
+
+
+def _duration(name: str, value: Any) -> float:
+    """A request time budget [s]: finite, > 0 and at most :data:`MAX_TIMEOUT`."""
+    return check_range(name, value, 0.0, MAX_TIMEOUT, low_open=True)
+
+
 class Client:
     """Client of the promplan service.
 
@@ -161,6 +171,9 @@ class Client:
 
         if encoding not in ("json", "binary"):
             raise ClientError(f"encoding must be 'json' or 'binary', got {encoding!r}")
+        timeout = _duration("timeout", timeout)
+        discovery_timeout = check_range("discovery_timeout", discovery_timeout, 0.0, 1e9)
+        retries = check_int("retries", retries, 0)
         if session is None:
             conf = config if isinstance(config, zenoh.Config) else client_config(
                 config, connect=connect, mode=mode)
@@ -172,10 +185,10 @@ class Client:
         else:
             self._owns_session = False
         self.session = session
-        self.timeout = float(timeout)
+        self.timeout = timeout
         self.format: Format = encoding
-        self.retries = int(retries)
-        self.discovery_timeout = float(discovery_timeout)
+        self.retries = retries
+        self.discovery_timeout = discovery_timeout
         if not poll >= 0:
             raise ClientError(f"poll must be a duration >= 0 [s], got {poll!r}")
         self.poll = float(poll)
@@ -284,7 +297,7 @@ class Client:
             err = doc["error"]
             raise error_from_code(str(err.get("code")), str(err.get("message")),
                                   field=err.get("field"), request_id=doc.get("id"),
-                                  server=doc.get("server"))
+                                  server=doc.get("server"), retryable=err.get("retryable"))
         where = f"server {server}" if server else "any server"
         raise NoResponder(f"{operation}: no reply from {where} (no server running, an "
                           "access-control denial, a refused TLS handshake or login, or the "
@@ -300,7 +313,7 @@ class Client:
         """
         if self._closed:
             raise ClientError("the client is closed")
-        budget = self.timeout if timeout is None else float(timeout)
+        budget = self.timeout if timeout is None else _duration("timeout", timeout)
         body: Any  # a schema model is encoded as it is (the codec reads its fields)
         if isinstance(params, Model):
             body = params
@@ -357,7 +370,7 @@ class Client:
         """
         if self._closed:
             raise ClientError("the client is closed")
-        budget = self.timeout if timeout is None else float(timeout)
+        budget = self.timeout if timeout is None else _duration("timeout", timeout)
         chosen = server if server is not None else self._choose(set())
         try:
             rid = envelope.get("id")

@@ -191,6 +191,21 @@ def freeze(*arrays: npt.NDArray[Any]) -> None:
         a.setflags(write=False)
 
 
+#: Largest magnitude of data values whose second moments are formed (demonstrations):
+#: squares summed over a million samples stay finite in float64 (1.8e308).
+MAX_DATA_MAGNITUDE = 1e150
+
+
+def check_magnitude(name: str, value: FloatArray, limit: float = MAX_DATA_MAGNITUDE) -> None:
+    """Raise :class:`InvalidInputError` if a value of ``value`` exceeds ``limit`` in
+    magnitude (their squares and sums of squares would overflow float64)."""
+    top = float(np.max(np.abs(value), initial=0.0))
+    if top > limit:
+        raise InvalidInputError(name, f"values of magnitude at most {limit:.3g} (their "
+                                "second moments must stay finite in float64)",
+                                f"a value of magnitude {top:.3g}")
+
+
 def check_covariance(name: str, value: FloatArray, rtol: float = 1e-6,
                      atol: float = 0.0) -> None:
     """Raise :class:`InvalidInputError` unless ``value (n, n)`` is a covariance: symmetric
@@ -215,7 +230,11 @@ def check_covariance(name: str, value: FloatArray, rtol: float = 1e-6,
     if float(diag.min()) < -(rtol * max(float(diag.max()), 0.0) + atol):
         raise InvalidInputError(name, "a positive semi-definite covariance",
                                 f"a negative variance {float(diag.min()):.3g}")
-    shifted = value + (rtol * max(float(diag.sum()) / n, 1e-300) + atol) * np.eye(n)
+    # (added to the diagonal: inf * eye would put NaN off it; a tolerance beyond float64,
+    # from the scale of huge values, is the largest float)
+    shift = min(rtol * max(float(diag.sum()) / n, 1e-300) + atol, float(np.finfo(float).max))
+    shifted = value.copy()
+    shifted[np.diag_indices(n)] += shift
     try:
         np.linalg.cholesky(shifted)
     except np.linalg.LinAlgError:

@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
+import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from promplan.errors import (
@@ -115,9 +116,9 @@ def service_error_from(exc: BaseException, prefix: str = "params") -> ServiceErr
         from promplan.service.errors import Infeasible
 
         return Infeasible(str(exc))
-    if isinstance(exc, SolverError):
-        return InternalError(f"solver failure: {exc}")
-    return InternalError(f"{type(exc).__name__}: {exc}")
+    if isinstance(exc, SolverError):  # (the same values would fail the same way again)
+        return InternalError(f"solver failure: {exc}", retryable=False)
+    return InternalError(f"{type(exc).__name__}: {exc}", retryable=False)
 
 
 def _envelope(request_id: str | None, operation: str, server_id: str) -> dict[str, Any]:
@@ -320,14 +321,35 @@ def _run_encoded(op: Operation, envelope: RequestEnvelope, context: Context,
     if inline and op.cost is not None and op.cost(request) > context.limits.inline_cost:
         raise _Offload
     try:
-        reply = op.func(request, context)
+        # (float64 overflow and NaN are judged on the result: a non-finite one is an
+        # invalid request, whether or not numpy warnings are errors in this process)
+        with np.errstate(all="ignore"):
+            reply = op.func(request, context)
     except ValidationError as exc:  # the operation's reply (never the request) failed
+        if _non_finite_error(exc):
+            raise _non_finite_result(op.name) from exc
         raise InternalError(f"{op.name} built an invalid reply: "
-                            f"{service_error_from(exc, prefix='result')}") from exc
+                            f"{service_error_from(exc, prefix='result')}",
+                            retryable=False) from exc
     try:
         return encode_value(reply, fmt)
     except (TypeError, ValueError) as exc:
-        raise InternalError(f"result could not be encoded: {exc}") from exc
+        if "must be finite" in str(exc):
+            raise _non_finite_result(op.name) from exc
+        raise InternalError(f"result could not be encoded: {exc}", retryable=False) from exc
+
+
+def _non_finite_error(exc: ValidationError) -> bool:
+    """Whether a reply model failed only on NaN/inf values."""
+    return all(e["type"] == "finite_number" or "finite" in str(e.get("msg", ""))
+               for e in exc.errors(include_url=False))
+
+
+def _non_finite_result(operation: str) -> InvalidRequest:
+    """The error of a result that overflowed or underflowed float64 from finite inputs."""
+    return InvalidRequest(f"{operation}'s result is not finite (NaN or inf): the request's "
+                          "values are beyond what float64 arithmetic can carry (too large "
+                          "or too small); rescale them", field="params")
 
 
 def _serve(operation: str, payload: bytes, fmt: Format, received_at: float | None,

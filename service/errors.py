@@ -17,7 +17,9 @@ protocol (schema version 1); clients branch on them, never on message text.
 ``overloaded``
     The server's admission queue is full; retry later or on another server.
 ``internal``
-    A bug or a crashed worker; the request may be retried (operations are idempotent).
+    A crashed worker (the request may be retried: operations are idempotent), a bug, or
+    a solver failing on the request's values; the last two carry ``"retryable": false``
+    (the same request would fail again).
 """
 
 from __future__ import annotations
@@ -66,6 +68,12 @@ class ServiceError(PromplanError):
         The id of the request this error answers.
     server : str, optional
         Id of the server that produced the error.
+    retryable : bool, optional
+        Whether retrying the request may succeed; None: by its code
+        (:data:`RETRYABLE_CODES`). An ``internal`` error from the request's own values
+        (a solver failing on them, a bug they trigger) is ``False``: it would fail the
+        same way again; a crashed worker's is retryable. Sent as the error object's
+        ``retryable`` only when it differs from the code's default.
     """
 
     code: ClassVar[str] = "internal"
@@ -77,11 +85,13 @@ class ServiceError(PromplanError):
         field: str | None = None,
         request_id: str | None = None,
         server: str | None = None,
+        retryable: bool | None = None,
     ) -> None:
         self.message = message
         self.field = field
         self.request_id = request_id
         self.server = server
+        self._retryable = retryable
         where = f" (field {field})" if field else ""
         super().__init__(f"{self.code}: {message}{where}")
 
@@ -90,12 +100,14 @@ class ServiceError(PromplanError):
         out: dict[str, Any] = {"code": self.code, "message": self.message}
         if self.field is not None:
             out["field"] = self.field
+        if self.retryable != (self.code in RETRYABLE_CODES):
+            out["retryable"] = self.retryable
         return out
 
     @property
     def retryable(self) -> bool:
         """Whether an idempotent request failing with this error may be retried."""
-        return self.code in RETRYABLE_CODES
+        return self.code in RETRYABLE_CODES if self._retryable is None else self._retryable
 
 
 class InvalidRequest(ServiceError, ValueError):
@@ -151,9 +163,12 @@ def error_from_code(
     field: str | None = None,
     request_id: str | None = None,
     server: str | None = None,
+    retryable: bool | None = None,
 ) -> ServiceError:
-    """Rebuild the :class:`ServiceError` subclass of a wire error (unknown codes -> internal)."""
+    """Rebuild the :class:`ServiceError` subclass of a wire error (unknown codes -> internal;
+    ``retryable`` the error object's, when it has a boolean one)."""
     cls = _BY_CODE.get(code, InternalError)
     if cls is InternalError and code != "internal":
         message = f"[{code}] {message}"
-    return cls(message, field=field, request_id=request_id, server=server)
+    return cls(message, field=field, request_id=request_id, server=server,
+               retryable=retryable if isinstance(retryable, bool) else None)

@@ -246,3 +246,4 @@ class ErrorBody(Model):
     code: str
     message: str
     field: str | None = None
+    retryable: bool | None = None

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import queue
 import sys
 import threading
@@ -341,12 +342,15 @@ class Server:
 
     def _guard(self, query: Any, received_at: float) -> float:
         """When to stop a worker serving ``query``: its deadline if the client sent it in
-        the attachment (``deadline_ms`` as text), else the largest deadline allowed."""
+        the attachment (``deadline_ms`` as text, a finite number), else the largest
+        deadline allowed."""
         budget = self.limits.max_deadline_ms
         attachment = query.attachment
         if attachment is not None:
             with contextlib.suppress(ValueError, UnicodeDecodeError):
-                budget = min(max(float(attachment.to_bytes().decode()), 0.0), budget)
+                sent = float(attachment.to_bytes().decode())
+                if math.isfinite(sent):  # (NaN would disable the guard: min(nan, x) = nan)
+                    budget = min(max(sent, 0.0), budget)
         return received_at + budget / 1e3
 
     def close(self) -> None:

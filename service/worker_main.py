@@ -14,6 +14,8 @@ import pickle
 import signal
 import struct
 import sys
+import threading
+import time
 from typing import IO, Any
 
 __all__ = ["STOP_SIGNALS", "main", "read_frame", "write_frame"]
@@ -72,10 +74,27 @@ def main(argv: list[str]) -> int:
         return 0
 
 
+#: How often a worker checks that its server process is still its parent [s].
+WATCH_PERIOD = 0.2
+
+
+def watch_server(parent: int, period: float = WATCH_PERIOD) -> None:
+    """End this process as soon as its server (``parent``) is gone, even in the middle of
+    a request (its pipe's EOF is only read between requests, and a long one would run on
+    with nothing to stop it: the server's deadline guard died with it). Run on a daemon
+    thread: a killed server's workers are re-parented, which ``os.getppid`` shows."""
+    while True:
+        time.sleep(period)
+        if os.getppid() != parent:
+            os._exit(0)
+
+
 def _serve(argv: list[str], out: IO[bytes]) -> int:
     from promplan.service.dispatch import serve_request
     from promplan.service.operations import Limits, registry
 
+    threading.Thread(target=watch_server, args=(os.getppid(),), name="promplan-watch",
+                     daemon=True).start()
     server_id = argv[0]
     limits = Limits(**json.loads(argv[1]))
     registry()

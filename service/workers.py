@@ -35,6 +35,7 @@ import functools
 import heapq
 import itertools
 import json
+import math
 import os
 import select
 import signal
@@ -254,7 +255,9 @@ class _Slot:
                 continue
             if message[0] == "deadline" and job is not None:
                 # the request's own deadline (a raw Zenoh client sends no attachment)
-                job.guard = min(job.guard, float(message[1]))
+                own = float(message[1])
+                if math.isfinite(own):
+                    job.guard = min(job.guard, own)
             elif message[0] == "reply" and job is not None:
                 self.finish(job, Reply(*message[1:]))
 

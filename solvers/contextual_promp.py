@@ -91,8 +91,8 @@ def check_joint_covariance(promp: ProMP, context_cov: FloatArray,
     s_vv = promp.cov
     m = s_vv.shape[0]
     diag_v = np.diag(s_vv)
-    atol = JOINT_ATOL * (float(np.max(np.abs(promp.mean), initial=0.0)) ** 2
-                         + float(np.max(np.abs(promp.noise_cov), initial=0.0)))
+    m_max = float(np.max(np.abs(promp.mean), initial=0.0))  # (m_max ** 2 may raise)
+    atol = JOINT_ATOL * (m_max * m_max + float(np.max(np.abs(promp.noise_cov), initial=0.0)))
     allow_v = JOINT_RTOL * max(float(diag_v.sum()) / m, 0.0) + max(atol, 1e-300)
     joint = np.block([[s_vv, cross_cov], [cross_cov.T, context_cov]])
     allow = np.concatenate([np.full(m, allow_v), JOINT_RTOL * np.diag(context_cov)])

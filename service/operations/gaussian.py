@@ -51,8 +51,9 @@ def condition(request: ConditionGaussianRequest, context: Context) -> ConditionG
     # whose every direction was observed exactly is round-off throughout
     h_max = float(np.max(np.abs(H), initial=0.0))
     y_max = float(np.max(np.abs(y), initial=0.0))
-    scale = float(np.max(np.abs(mean), initial=0.0)) ** 2 + (
-        (y_max / h_max) ** 2 if h_max > 0 else 0.0)
+    m_max = float(np.max(np.abs(mean), initial=0.0))
+    x_max = y_max / h_max if h_max > 0 else 0.0  # (products: a float ** 2 overflow raises)
+    scale = m_max * m_max + x_max * x_max
     check_covariance("cov", cov, atol=1e-10 * scale)
     check_covariance("noise_cov", noise)
     post = condition_gaussian(mean, cov, H, y, noise)

@@ -129,8 +129,8 @@ def promp_from_model(m: ProMPModel, field: str = "promp") -> ProMP:
         built = ProMP.from_dict(data)
         # once per distinct prior (it is cached); round-off is judged on the scale of the
         # mean and the noise, which exact conditioning leaves (it zeroes the covariance)
-        atol = 1e-10 * (float(np.max(np.abs(built.mean), initial=0.0)) ** 2
-                        + float(np.max(np.abs(built.noise_cov), initial=0.0)))
+        m_max = float(np.max(np.abs(built.mean), initial=0.0))  # (m_max ** 2 may raise)
+        atol = 1e-10 * (m_max * m_max + float(np.max(np.abs(built.noise_cov), initial=0.0)))
         check_covariance("cov", built.cov, atol=atol)
         check_covariance("noise_cov", built.noise_cov)
     with _BUILT_LOCK:

@@ -160,7 +160,7 @@ def _factor_with_floor(cov: FloatArray, floor: float) -> tuple[FloatArray, Float
     level = floor * float(np.trace(cov)) / cov.shape[0]
     try:
         factor = np.linalg.cholesky(cov)
-        if float(np.min(np.diag(factor))) ** 2 >= level:
+        if float(np.min(np.diag(factor))) >= np.sqrt(level):
             return cov, factor, False
     except np.linalg.LinAlgError:
         pass
@@ -291,7 +291,8 @@ class _WhitenedFamily:
         v = inv * dv
         tr_inv = (1.0 + nu) * (float(np.sum(inv)) - c * float(v @ v) / (1.0 + c * q))
         e = dv / (1.0 + nu)                            # whitened mu - mu0 (rotated)
-        quad = (1.0 + nu) * (float(e @ (inv * e)) - c * float(v @ e) ** 2 / (1.0 + c * q))
+        ve = float(v @ e)  # (a float ** 2 overflow raises; a product gives inf)
+        quad = (1.0 + nu) * (float(e @ (inv * e)) - c * ve * ve / (1.0 + c * q))
         return 0.5 * (tr_inv + quad - m + logdet)
 
 

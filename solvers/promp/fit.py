@@ -75,6 +75,7 @@ from promplan.validation import (
     as_array,
     check_choice,
     check_int,
+    check_magnitude,
     check_range,
     freeze,
 )
@@ -155,6 +156,8 @@ def _validate_demos(demos: Any, phases: Any) -> tuple[list[FloatArray], list[Flo
         raise InvalidInputError("demos", "at least one demonstration", "zero demonstrations")
     sizes: dict[str, int] = {}
     ys = [as_array(f"demos[{j}]", y, (None, "d"), sizes=sizes) for j, y in enumerate(demos)]
+    for j, y in enumerate(ys):
+        check_magnitude(f"demos[{j}]", y)
     if sizes["d"] < 1:
         raise InvalidInputError("demos[0]", "shape (n_j, d) with d >= 1", f"shape {ys[0].shape}")
     xs: list[FloatArray]

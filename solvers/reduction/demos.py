@@ -23,7 +23,7 @@ import numpy as np
 from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.promp.floors import dof_scales, weighted_mean_square
-from promplan.validation import FloatArray, as_array, describe
+from promplan.validation import FloatArray, as_array, check_magnitude, describe
 
 __all__ = [
     "DemoStats",
@@ -158,6 +158,7 @@ def compute_demo_stats(
     for j, y in enumerate(ys):
         if y.shape[0] < 1 or y.shape[1] < 1:
             raise InvalidInputError(f"demos[{j}]", "shape (n_j >= 1, d >= 1)", f"shape {y.shape}")
+        check_magnitude(f"demos[{j}]", y)
     n_d = len(ys)
     if phases is not None:
         if len(phases) != n_d:
