@@ -228,9 +228,9 @@ def check_mesh_hulls_agree(model: Any, geometry: Any, mj: Any, path: Path) -> No
     :func:`convex_mesh_geometries`) is MuJoCo's, in the world at the reference
     configuration: the support functions ``h(u) = max_p u . p`` of the two point sets
     must agree within :data:`HULL_TOLERANCE` along 96 directions. MuJoCo re-centres a
-    mesh (its vertices in its inertial frame, the geom pose compensating) and may reduce
-    its hull (``maxhullvert``); only the world solid has to agree. Meshes without a
-    matching MuJoCo geom are not checked."""
+    mesh (its vertices in its inertial frame, the geom pose compensating), may reduce its
+    hull (``maxhullvert``) and applies ``refpos``/``refquat`` (Pinocchio does not); only
+    the world solid has to agree. Meshes without a matching MuJoCo geom are not checked."""
     import coal
 
     meshes = [k for k, obj in enumerate(geometry.geometryObjects)
@@ -262,4 +262,5 @@ def check_mesh_hulls_agree(model: Any, geometry: Any, mj: Any, path: Path) -> No
                 f"{path.name}: the convex hull of mesh geom {name!r} differs from MuJoCo's "
                 f"by up to {gap:.3g} m (support function, at the reference configuration): "
                 "the collision checker and the MuJoCo validation would collide different "
-                "solids (a <mesh maxhullvert> reduces MuJoCo's hull; remove it)")
+                "solids (MuJoCo reduces a hull to <mesh maxhullvert> vertices and applies a "
+                "<mesh refpos/refquat>, which Pinocchio ignores: remove them)")

@@ -312,12 +312,14 @@ def test_non_convex_mesh_link_is_its_hull_for_checker_and_mujoco(tmp_path: Path)
     assert ours == pytest.approx(0.015, abs=1e-6) and theirs == pytest.approx(0.015, abs=1e-6)
 
 
-def test_mesh_hull_that_mujoco_reduces_is_a_model_error(tmp_path: Path) -> None:
+def test_mesh_hull_unlike_mujocos_is_a_model_error(tmp_path: Path) -> None:
     ball = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
     assert len(_mesh_robot(tmp_path, ball).collision_model.geometryObjects[1].geometry
                .points()) == len(ball.vertices)  # a sphere's vertices are all on its hull
     with pytest.raises(ModelError, match="maxhullvert"):
         _mesh_robot(tmp_path, ball, extra='maxhullvert="8"')
+    with pytest.raises(ModelError, match="refpos"):  # Pinocchio ignores it, MuJoCo not
+        _mesh_robot(tmp_path, ball, extra='refpos="0.02 0 0"')
 
 
 def _urdf_mesh_robot_file(tmp_path: Path, mesh: object) -> Path:
