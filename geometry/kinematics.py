@@ -3,7 +3,9 @@
 Every function takes a joint trajectory ``Q : (N, n)`` (N waypoints, n = ``robot.n_dofs``),
 validates it once (shape, finite values) and returns one result per waypoint. Frames are
 named (``robot.frame_names``: bodies, joints, sites such as ``"ee"``); an unknown name is an
-:class:`~promplan.errors.InvalidInputError` listing the valid ones.
+:class:`~promplan.errors.InvalidInputError` listing the valid ones, and a name several frames
+share (a body and its joint) is resolved by :meth:`~promplan.geometry.robot.Robot.frame_id`
+(site, then body, then joint, then fixed joint).
 
 Jacobians map joint velocities to the frame's spatial velocity, linear rows first:
 ``[v; omega] = J(q) qdot`` with ``J : (6, n)``. ``reference`` picks the frame the velocity is
