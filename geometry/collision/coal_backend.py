@@ -20,6 +20,11 @@ NO collision for a capsule deep inside a box when the capsule's axis lies within
 at 1e-9 to 1e-6 m off it, a 0.11 m deep penetration), so the yes/no answer disagreed with
 the signed distance. With the contact request, coal runs the full GJK/EPA and the flags
 equal ``distance <= 0``.
+
+Every request (collision and distance, here, in the containment module and the fcl
+backend's coal queries) has ``gjk_tolerance = GJK_TOLERANCE`` and ``epa_tolerance =
+EPA_TOLERANCE`` (1e-9): with coal's default 1e-6 a distance depended on the pair's
+previous query (GJK's warm start) by up to 9.3e-7 m.
 """
 
 from __future__ import annotations
@@ -44,10 +49,28 @@ from promplan.validation import FloatArray
 if TYPE_CHECKING:
     from promplan.geometry.robot import Robot
 
-__all__ = ["CoalBackend", "build_geometry_model", "distance_request", "request_contacts"]
+__all__ = [
+    "EPA_TOLERANCE",
+    "GJK_TOLERANCE",
+    "CoalBackend",
+    "build_geometry_model",
+    "distance_request",
+    "request_contacts",
+    "tighten",
+]
 
 N_THREADS = 1
 """Threads for the batched yes/no query (the machines here share 2 cores)."""
+
+GJK_TOLERANCE = 1e-9
+"""coal's GJK tolerance for every request (coal's default 1e-6 made a distance depend on
+the query before it, GJK's warm start, by up to 9.3e-7 m; at 1e-9 a capsule-box,
+box-box, box-capsule or convex-mesh distance equals the cold query to 3e-16 m, at no
+measurable cost; 1e-10 costs about 35% more, 1e-12 three times)."""
+
+EPA_TOLERANCE = 1e-9
+"""coal's EPA tolerance (penetration depths; the default 1e-6 left cylinder pairs
+1e-6 m apart between warm and cold queries, 1e-9 m with this)."""
 
 
 def build_geometry_model(robot: Robot, scene: Scene, pairs: PairTable) -> Any:
@@ -67,14 +90,25 @@ def build_geometry_model(robot: Robot, scene: Scene, pairs: PairTable) -> Any:
 
 
 def distance_request() -> Any:
-    """A ``coal.DistanceRequest`` for the queries made outside Pinocchio's pair loop."""
+    """A ``coal.DistanceRequest`` (with :data:`GJK_TOLERANCE`, :data:`EPA_TOLERANCE`) for
+    the queries made outside Pinocchio's pair loop."""
     import coal
 
-    return coal.DistanceRequest()
+    request = coal.DistanceRequest()
+    tighten(request)
+    return request
+
+
+def tighten(request: Any) -> None:
+    """Set :data:`GJK_TOLERANCE` and :data:`EPA_TOLERANCE` on a coal request (distance
+    or collision)."""
+    request.gjk_tolerance = GJK_TOLERANCE
+    request.epa_tolerance = EPA_TOLERANCE
 
 
 def request_contacts(gdata: Any) -> None:
-    """Set ``enable_contact = True`` on every collision request of a ``GeometryData``.
+    """Set ``enable_contact = True`` on every collision request of a ``GeometryData``,
+    and :func:`tighten` its collision and distance requests.
 
     coal 3.0.3's boolean-only collision (``enable_contact = False``, Pinocchio's default)
     misses deep capsule-box penetrations when the capsule's axis is near the box's centre
@@ -82,6 +116,9 @@ def request_contacts(gdata: Any) -> None:
     """
     for request in gdata.collisionRequests:
         request.enable_contact = True
+        tighten(request)
+    for request in gdata.distanceRequests:
+        tighten(request)
 
 
 @register_backend

@@ -306,7 +306,9 @@ class MeshInteriors:
         gap = np.empty(len(rows))
         near_other = np.empty((len(rows), 3))
         u = np.empty((len(rows), 3))  # coal's normal: robot -> surface, the way out
-        request = coal.DistanceRequest()
+        from promplan.geometry.collision.coal_backend import distance_request
+
+        request = distance_request()
         for m, c in enumerate(cs):
             solid = self._solids[int(self._solid[c])]
             res = coal.DistanceResult()

@@ -19,6 +19,8 @@ from promplan.geometry.collision.results import DistanceArrays
 from promplan.geometry.robot import load_robot, load_robot_from_file
 from promplan.geometry.scene import Obstacle, Scene, pose_from_position_quaternion
 
+from .collision_helpers import capsule_segments, segment_box
+
 _PROBE = """<mujoco model="probe"><compiler angle="radian"/>
 <worldbody><body name="base">
  <body name="bx"><joint name="x" type="slide" axis="1 0 0" range="-3 3"/>
@@ -313,3 +315,38 @@ def test_motion_bound_matrix_needs_configurations_for_an_unlimited_slide(
     assert R[0, 1] == 1.0
     at_zero = motion_bound_matrix(robot, np.zeros((1, 2)))
     assert R[0, 0] - at_zero[0, 0] == pytest.approx(2.5)  # + the largest |q_reach|
+
+
+# -- 7: coal's GJK tolerance: a distance does not depend on the query before it ----------
+
+_TORUS = trimesh.creation.torus(major_radius=0.25, minor_radius=0.06)
+
+@pytest.mark.parametrize("obstacle", [
+    Obstacle.box("o", [0.4, 0.3, 0.02], pose_from_position_quaternion(
+        [0.6, 0.0, 0.3], [0.95, 0.1, 0.2, 0.0])),
+    Obstacle.mesh("o", _TORUS.vertices, _TORUS.faces,
+                  pose_from_position_quaternion([0.4, 0.1, 0.6], [0.9, 0.1, 0.2, 0.3]),
+                  convex=True),
+])
+def test_coal_distance_is_the_same_after_a_nearby_query(arm, obstacle: Obstacle) -> None:
+    """With coal's default gjk_tolerance 1e-6, the distance at q after a query 1e-6 rad
+    away (GJK's warm start) differed from a cold query by up to 6.6e-7 m (arm7 vs a
+    box); now to round-off. Separated capsule-box distances also equal the closed form."""
+    scene = Scene((obstacle,))
+    warm = CollisionChecker(arm, scene)
+    rng = np.random.default_rng(0)
+    for q in arm.random_configurations(40, rng):
+        cold = CollisionChecker(arm, scene).check(q, witnesses=False).distance[0]
+        for j in range(7):
+            e = np.zeros(7)
+            e[j] = 1e-6
+            warm.check(q + e, witnesses=False)
+            again = warm.check(q, witnesses=False).distance[0]
+            np.testing.assert_allclose(again, cold, rtol=0, atol=1e-13)
+        if obstacle.shape == "box":
+            segs = capsule_segments(arm, q)
+            for k, (link, _) in enumerate(warm.pairs.names):
+                a, b, r = segs[link]
+                truth = segment_box(a, b, obstacle.pose, np.asarray(obstacle.half_extents)) - r
+                if truth > 1e-3:
+                    assert cold[k] == pytest.approx(truth, abs=1e-9)
