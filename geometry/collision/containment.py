@@ -25,9 +25,13 @@ geometry is on and, when inside, turns the pair into a penetration.
   the shortest way out (a sphere in a thick slab or washer); in a convex solid that plane
   supports the solid, so it is a way out and never shallower than the true depth; in a
   non-convex one an estimate either way. Normal ``u`` (moving the robot along it increases d, so
-  ``d distance / dq = u^T J_p`` pushes it out), ``point_other`` the closest surface point
-  and ``point_robot = point_other + d u`` (on the geometry's far side along u;
-  ``point_other = point_robot - d normal`` as everywhere).
+  ``d distance / dq = u^T J_p`` pushes it out). ``d = u . (x_far - p_s)`` with ``p_s`` the
+  closest surface point and ``x_far`` the geometry's support point along ``-u`` (its
+  deepest point, the last to leave), so ``point_robot = x_far`` (primitives; the
+  Jacobian's lever, exact while ``u`` is a face normal) and ``point_other = point_robot -
+  d u``, on the exit plane through ``p_s`` (``point_other = point_robot - d normal`` as
+  everywhere). (Before QA5b ``point_robot`` was ``p_s + d u``, off the geometry by up to
+  0.08 m, and the Jacobian's rotation part up to 0.06 off central differences.)
 - A geometry that crosses the surface keeps the backend's (per-triangle) depth; a mesh
   that is not closed has no inside and stays a surface.
 """
@@ -51,7 +55,8 @@ from promplan.validation import FloatArray
 if TYPE_CHECKING:
     from promplan.geometry.robot import Robot
 
-__all__ = ["MeshInteriors", "is_closed_mesh", "support_width", "winding_numbers"]
+__all__ = ["MeshInteriors", "is_closed_mesh", "support_points", "support_width",
+           "winding_numbers"]
 
 _WORK = 400_000
 """Point-triangle evaluations per numpy block of the winding number (memory bound)."""
@@ -111,6 +116,38 @@ def support_width(geometry: Any, rotation: FloatArray, direction: FloatArray) ->
         geometry.aabb_local.min_, dtype=float)
     bound: FloatArray = np.abs(v) @ extent
     return bound
+
+
+def support_points(geometry: Any, rotation: FloatArray, translation: FloatArray,
+                   direction: FloatArray) -> FloatArray | None:
+    """World support points ``(M, 3)`` [m] (the point farthest along ``direction (M, 3)``,
+    unit, world) of a coal primitive at ``rotation (M, 3, 3)``, ``translation (M, 3)``;
+    None for other geometry types. A tie (a face or edge normal to the direction) gives
+    the middle of the tied face or edge."""
+    import coal
+
+    v = np.einsum("mji,mj->mi", rotation, direction)  # direction in the geometry frame
+    if isinstance(geometry, coal.Sphere):
+        local = float(geometry.radius) * v
+    elif isinstance(geometry, (coal.Capsule, coal.Cylinder)):
+        local = np.zeros_like(v)
+        local[:, 2] = float(geometry.halfLength) * np.sign(v[:, 2])
+        if isinstance(geometry, coal.Capsule):
+            local += float(geometry.radius) * v
+        else:
+            radial = np.hypot(v[:, 0], v[:, 1])
+            with np.errstate(invalid="ignore", divide="ignore"):
+                scale = np.where(radial > 0, float(geometry.radius) / radial, 0.0)
+            local[:, :2] += scale[:, None] * v[:, :2]
+    elif isinstance(geometry, coal.Box):
+        local = np.sign(v) * np.asarray(geometry.halfSide, dtype=float)
+    elif isinstance(geometry, coal.Ellipsoid):
+        radii = np.asarray(geometry.radii, dtype=float)
+        local = radii ** 2 * v / np.linalg.norm(radii * v, axis=1, keepdims=True)
+    else:
+        return None
+    out: FloatArray = translation + np.einsum("mij,mj->mi", rotation, local)
+    return out
 
 
 def _probe_point(geometry: Any) -> FloatArray:
@@ -322,7 +359,12 @@ class MeshInteriors:
         d = -(gap + width)
         dist[rows, cols[cs]] = d
         if p_robot is not None and p_other is not None and normal is not None:
-            p_other[rows, cols[cs]] = near_other
-            p_robot[rows, cols[cs]] = near_other + d[:, None] * u
+            deepest = near_other + d[:, None] * u  # on the exit plane's far side
+            for m, c in enumerate(cs):
+                far = support_points(self._geometry[c], R[m:m + 1], t[m:m + 1], -u[m:m + 1])
+                if far is not None:
+                    deepest[m] = far[0]
+            p_robot[rows, cols[cs]] = deepest
+            p_other[rows, cols[cs]] = deepest - d[:, None] * u
             normal[rows, cols[cs]] = u
         return DistanceArrays(dist, p_robot, p_other, normal)

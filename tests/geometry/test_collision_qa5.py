@@ -19,7 +19,7 @@ from promplan.geometry.collision.results import DistanceArrays
 from promplan.geometry.robot import load_robot, load_robot_from_file
 from promplan.geometry.scene import Obstacle, Scene, pose_from_position_quaternion
 
-from .collision_helpers import capsule_segments, segment_box
+from .collision_helpers import capsule_segments, point_segment, segment_box
 
 _PROBE = """<mujoco model="probe"><compiler angle="radian"/>
 <worldbody><body name="base">
@@ -159,18 +159,39 @@ def test_fcl_capsules_penetrating_a_mesh_have_normals_and_gradients(arm) -> None
     np.testing.assert_allclose(rep.distance[pen], coal.distance[pen], rtol=0, atol=1e-9)
     jac = checker.distance_jacobians(Q, select="all").jacobian
     assert not np.any(np.all(jac[pen] == 0.0, axis=-1))
+
+
+@pytest.mark.parametrize("backend", ["coal", "fcl"])
+def test_penetration_jacobians_in_a_closed_mesh_match_central_differences(
+        arm, backend: str) -> None:
+    """Links crossing a closed box mesh and links wholly inside it (the containment's
+    depth -(g + w_u)): the Jacobian equals central differences of the distance. The
+    contained links' witness point was p_s + d u, off the link by up to 0.08 m, and
+    their Jacobians up to 0.06 off; it is now the link's deepest point (its support
+    point along -u), on the capsule's surface."""
+    box = trimesh.creation.box(extents=[0.6, 0.5, 0.4])
+    scene = Scene((Obstacle.mesh("m", box.vertices, box.faces, pose_from_position_quaternion(
+        [0.5, 0.1, 0.5], [0.9, 0.1, 0.2, 0.3])),))
+    Q = arm.random_configurations(40, np.random.default_rng(1))
+    checker = CollisionChecker(arm, scene, backend=backend)
+    rep = checker.check(Q)
+    jac = checker.distance_jacobians(Q, select="all").jacobian
+    pen = rep.distance < 0
     interiors = checker.backend.interiors
     assert interiors is not None
-    crossing = pen.copy()
-    crossing[:, interiors.columns] &= ~interiors.contained(Q)
+    contained = np.zeros_like(pen)
+    contained[:, interiors.columns] = interiors.contained(Q)
+    assert (pen & contained).sum() >= 10 and (pen & ~contained).sum() >= 10
     rng = np.random.default_rng(0)
     h = 1e-5
-    for i, k in zip(*np.nonzero(crossing), strict=True):
+    for i, k in zip(*np.nonzero(pen), strict=True):
+        a, b, r = capsule_segments(arm, Q[i])[rep.pair_names[k][0]]
+        assert point_segment(rep.point_robot[i, k], a, b)[0] == pytest.approx(r, abs=1e-6)
         v = rng.normal(size=7)
         v /= np.linalg.norm(v)
         ends = checker.check(np.array([Q[i] + h * v, Q[i] - h * v]), witnesses=False)
         slope = (ends.distance[0, k] - ends.distance[1, k]) / (2 * h)
-        assert jac[i, k] @ v == pytest.approx(slope, abs=1e-4), (i, k)
+        assert jac[i, k] @ v == pytest.approx(slope, abs=1e-6), (i, k, contained[i, k])
 
 
 def test_an_undefined_normal_gives_a_nan_gradient_not_zero(arm) -> None:
