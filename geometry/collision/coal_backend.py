@@ -21,6 +21,12 @@ at 1e-9 to 1e-6 m off it, a 0.11 m deep penetration), so the yes/no answer disag
 the signed distance. With the contact request, coal runs the full GJK/EPA and the flags
 equal ``distance <= 0``.
 
+A robot sphere penetrating a non-convex mesh is redone from its centre point: coal's
+sphere-vs-BVH depth was off by up to 4.2e-4 m at 1e-3 m depth (its normal by 0.06 at
+0.02 m), while the centre's distance ``d0`` to the triangles is exact (3.8e-16 m):
+``d = d0 - r``, ``normal = (c - p_mesh) / d0``, ``p_robot = c - r normal`` (the sign was
+already right, so the yes/no paths still agree).
+
 Every request (collision and distance, here, in the containment module and the fcl
 backend's coal queries) has ``gjk_tolerance = GJK_TOLERANCE`` and ``epa_tolerance =
 EPA_TOLERANCE`` (1e-9): with coal's default 1e-6 a distance depended on the pair's
@@ -106,6 +112,42 @@ def tighten(request: Any) -> None:
     request.epa_tolerance = EPA_TOLERANCE
 
 
+def sphere_from_centre(centre: FloatArray, near: FloatArray, d0: float, radius: float
+                       ) -> tuple[float, FloatArray, FloatArray, FloatArray]:
+    """``(distance, p_robot, p_other, normal)`` of a sphere (``centre (3,)``, ``radius``
+    [m]) from its centre's distance ``d0 > 0`` to a surface and nearest point ``near
+    (3,)`` on it: ``d0 - r``, ``c - r n``, ``near``, ``n = (c - near) / d0`` (other ->
+    robot), exact apart or crossing the surface."""
+    n = (centre - near) / d0
+    return d0 - radius, centre - radius * n, near, n
+
+
+def centre_point_distance(centre: FloatArray, radius: float, mesh: Any, pose: Any,
+                          request: Any) -> tuple[float, FloatArray, FloatArray,
+                                                 FloatArray] | None:
+    """A robot sphere against a coal BVH ``mesh`` at ``pose`` (``coal.Transform3s``)
+    from its centre point's exact distance (:func:`sphere_from_centre`); None when the
+    centre is on the surface (no direction)."""
+    import coal
+
+    res = coal.DistanceResult()
+    coal.distance(_POINT, coal.Transform3s(np.eye(3), centre), mesh, pose, request, res)
+    d0 = float(res.min_distance)
+    if not d0 > 0.0:
+        return None
+    return sphere_from_centre(centre, np.array(res.getNearestPoint2(), dtype=float), d0,
+                              radius)
+
+
+def _point() -> Any:
+    import coal
+
+    return coal.Sphere(0.0)
+
+
+_POINT = _point()
+
+
 def request_contacts(gdata: Any) -> None:
     """Set ``enable_contact = True`` on every collision request of a ``GeometryData``,
     and :func:`tighten` its collision and distance requests.
@@ -142,6 +184,25 @@ class CoalBackend(CollisionBackend):
         self._dres = list(self._gdata.distanceResults)
         self._cres = list(self._gdata.collisionResults)
         self._pools: dict[bool, Any] = {}
+        # robot spheres against non-convex meshes: coal's sphere-vs-BVH depth is off by up
+        # to 4e-4 m at 1e-3 m depth (its sign is right), so a penetrating one is redone
+        # from the centre point's exact distance (module text)
+        import coal
+
+        objs = list(robot.collision_model.geometryObjects)
+        G = pairs.n_robot_geoms
+        self._sphere_mesh: list[tuple[int, int, float, Any, Any]] = []
+        for k in range(pairs.n_obstacle_pairs):
+            i, j = int(pairs.first[k]), int(pairs.second[k])
+            ob = scene.obstacles[j - G]
+            if ob.shape == "mesh" and not ob.convex and isinstance(objs[i].geometry,
+                                                                   coal.Sphere):
+                placed = self.geometry_model.geometryObjects[j]
+                self._sphere_mesh.append((k, i, float(objs[i].geometry.radius),
+                                          placed.geometry, coal.Transform3s(
+                                              placed.placement.rotation,
+                                              placed.placement.translation)))
+        self._request = distance_request()
 
     def _waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N,) any-pair collision per configuration, the whole batch in one C++ call."""
@@ -207,6 +268,7 @@ class CoalBackend(CollisionBackend):
         normal = coal.DistanceResult.normal.fget
         p1: list[Any] = []
         nrm: list[Any] = []
+        redone: list[tuple[int, int, FloatArray, FloatArray]] = []
         try:
             for i, q in enumerate(Q):
                 pin.computeDistances(m, d, gm, gd, q)
@@ -214,9 +276,20 @@ class CoalBackend(CollisionBackend):
                 if witnesses:  # concatenate copies now (the results are reused)
                     p1.append(np.concatenate(list(map(point1, res))))
                     nrm.append(np.concatenate(list(map(normal, res))))
+                for k, g, radius, mesh, pose in self._sphere_mesh:
+                    if dist[i, k] <= 0.0:
+                        exact = centre_point_distance(np.array(gd.oMg[g].translation),
+                                                      radius, mesh, pose, self._request)
+                        if exact is not None:  # (<= 0: coal's yes/no said contact)
+                            dist[i, k] = min(exact[0], 0.0)
+                            redone.append((i, k, exact[1], exact[3]))
         except RuntimeError as exc:
             raise SolverError(f"coal distance computation failed: {exc}") from exc
         if not witnesses:
             return DistanceArrays(dist, None, None, None)
-        return witness_arrays(dist, np.stack(p1).reshape(N, P, 3),
-                              np.stack(nrm).reshape(N, P, 3))
+        points = np.stack(p1).reshape(N, P, 3)
+        normals = np.stack(nrm).reshape(N, P, 3)
+        for i, k, p_robot, n in redone:
+            points[i, k] = p_robot
+            normals[i, k] = -n  # coal's convention: robot -> other
+        return witness_arrays(dist, points, normals)

@@ -20,7 +20,8 @@ mesh's frame, mapped to the world) is checked against ``d0``; then ``d = d0 - r`
 ``normal = (c - p_mesh) / d0``, ``p_robot = c - r normal``, exact whether the sphere is
 apart or crosses the surface (the deepest per-triangle depth). A point query that fails
 that check (the centre exactly on the surface, where python-fcl 0.7 returns ``6e-323``)
-goes to coal (below).
+goes to coal's centre-point query, and if that has no direction either (d0 = 0), to
+coal's sphere query (below).
 
 Any other robot geometry **penetrating** a non-convex mesh gets coal's BVH query (the
 coal backend's signed distance, witness points and normal): python-fcl 0.7 has no
@@ -42,7 +43,11 @@ import numpy.typing as npt
 
 from promplan.errors import InvalidInputError
 from promplan.geometry.collision.backend import CollisionBackend, register_backend
-from promplan.geometry.collision.coal_backend import distance_request
+from promplan.geometry.collision.coal_backend import (
+    centre_point_distance,
+    distance_request,
+    sphere_from_centre,
+)
 from promplan.geometry.collision.pairs import PairTable
 from promplan.geometry.collision.results import DistanceArrays
 from promplan.geometry.collision.shapes import (
@@ -301,6 +306,11 @@ class FclBackend(CollisionBackend):
         fcl = self._fcl
         if self._sphere_mesh[k]:
             out = self._sphere_mesh_distance(a, b)
+            if out is None:  # coal's centre-point query, else its sphere query
+                mesh, pose = self._coal_mesh[b]
+                out = centre_point_distance(np.array(self._gdata.oMg[a].translation),
+                                            self._robot_radius[a], mesh, pose,
+                                            self._coal_request)
             return out if out is not None else self._coal_distance(a, b)
         res = fcl.DistanceResult()
         fcl.distance(self._objects[a], self._objects[b], self._unsigned, res)
@@ -342,9 +352,7 @@ class FclBackend(CollisionBackend):
             raw = np.asarray(raw, dtype=float)
             for near in (rotation @ raw + translation, raw):
                 if abs(float(np.linalg.norm(near - centre)) - d0) <= tol:
-                    normal = (centre - near) / d0
-                    r = self._robot_radius[a]
-                    return d0 - r, centre - r * normal, near, normal
+                    return sphere_from_centre(centre, near, d0, self._robot_radius[a])
         return None
 
     def _coal_distance(self, a: int, b: int

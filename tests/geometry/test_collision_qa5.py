@@ -86,17 +86,19 @@ def _sphere_centres(n: int, seed: int) -> np.ndarray:
     return local @ BOX_POSE[:3, :3].T + BOX_POSE[:3, 3]
 
 
-def test_fcl_sphere_against_a_mesh_is_the_exact_distance(sphere_probe) -> None:
+@pytest.mark.parametrize("backend", ["coal", "fcl"])
+def test_sphere_against_a_mesh_is_the_exact_distance(sphere_probe, backend: str) -> None:
     """python-fcl 0.7's sphere-vs-BVH distance gave 8e-323 in penetration (free, while
     the yes/no path said collision) and nearest points in local frames when apart (2.7 m
-    off, NaN normal, zero Jacobian). The fcl backend now gives the closed-form distance
-    ``|c - surface| - r``, its witnesses and normal, and the yes/no paths agree."""
+    off, NaN normal, zero Jacobian); coal's penetration depth was up to 4e-4 m off.
+    Both backends now give the closed-form distance ``|c - surface| - r``, its
+    witnesses and normal, and the yes/no paths agree."""
     scene = _box_mesh_scene()
     centres = _sphere_centres(60, seed=5)
     Q = np.zeros((len(centres), 6))
     Q[:, :3] = centres
     Q[:, 3:] = np.random.default_rng(1).uniform(-3, 3, size=(len(Q), 3))  # the hinges
-    checker = CollisionChecker(sphere_probe, scene, backend="fcl")
+    checker = CollisionChecker(sphere_probe, scene, backend=backend)
     rep = checker.check(Q)
     R, t = BOX_POSE[:3, :3], BOX_POSE[:3, 3]
     surface = np.array([R @ _surface_point(R.T @ (c - t)) + t for c in centres])
