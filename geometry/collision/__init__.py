@@ -28,13 +28,19 @@ from promplan.geometry.collision.results import (
     SweptReport,
     TrajectoryCollisionReport,
 )
-from promplan.geometry.collision.swept import SweptResolution, motion_bound_matrix
+from promplan.geometry.collision.swept import (
+    MotionBound,
+    SweptResolution,
+    motion_bound_matrix,
+    motion_bounds,
+)
 
 __all__ = [
     "CollisionBackend",
     "CollisionChecker",
     "DistanceArrays",
     "DistanceJacobians",
+    "MotionBound",
     "PairTable",
     "SweptReport",
     "SweptResolution",
@@ -46,6 +52,7 @@ __all__ = [
     "get_checker",
     "make_backend",
     "motion_bound_matrix",
+    "motion_bounds",
     "register_backend",
     "trajectory_in_collision",
 ]
