@@ -320,7 +320,10 @@ class FclBackend(CollisionBackend):
                 p_a, p_b = p_b, p_a
             return float(res.min_distance), p_a, p_b, _NO_NORMAL
         if self._mesh_second[k]:  # python-fcl has no correct shape-vs-BVH penetration
-            return self._coal_distance(a, b)
+            d, p_robot, p_other, normal = self._coal_distance(a, b)
+            # (fcl found contact: a coal distance above 0 is within the GJK tolerances;
+            # kept at 0 so the flags stay those of fcl's yes/no path)
+            return min(d, 0.0), p_robot, p_other, normal
         d, p_robot, p_other, normal = self._penetration(a, b, res)
         if self._sphere_second[k]:
             self._sphere_witnesses(k, d, normal, p_robot, p_other)
