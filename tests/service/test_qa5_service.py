@@ -45,10 +45,11 @@ def test_huge_finite_values_are_served_not_an_overflow(y: float) -> None:
 
 
 def test_a_huge_promp_mean_is_conditioned_not_an_overflow() -> None:
-    from benchmarks.zenoh_floor import small_promp
     from promplan.service.operations.promp import model_from_promp
+    from promplan.solvers.promp import fit_promp
 
-    model = model_from_promp(small_promp()).model_dump(mode="json")
+    prior = fit_promp([np.asarray(d) for d in _demos(1.0)], 5).promp
+    model = model_from_promp(prior).model_dump(mode="json")
     model["mean"] = [1e160] * len(model["mean"])
     doc = _serve("condition_promp", {"promp": model, "observations": [
         {"phase": 1.0, "value": [0.3, 0.2]}]})
