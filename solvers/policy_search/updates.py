@@ -456,7 +456,13 @@ def latent_em_update(trajectories: Any, weights: Any, model: Any, **kwargs: Any)
       the result is again joint-space, ``ReducedFit.omega`` (d, r) (the parameter-space
       EM turned it into a general (d N_f, r N_f) projection);
     - any other ProMP (parameter-space projection, or none: a full ProMP) by
-      :func:`promplan.solvers.reduction.fit_reduced_promp` started from its projection.
+      :func:`promplan.solvers.reduction.fit_reduced_promp` started from its projection;
+    - a model with an offset b (``w = Omega v + b``) keeps b, held fixed: the EM runs
+      on ``y_t^j - Phi_t^T b``, which under ``y_t = Phi_t^T (Omega v + b) + eps`` is
+      exactly the offset-free model of math.md (a translation of every Y^j leaves each
+      E- and M-step and L unchanged), and the result carries ``offset = b``. b is not
+      re-estimated: its component in span(Omega) is not identifiable (it trades with
+      mu_v), and a moved mean inside the span is taken up by mu_v, outside it by Omega.
 
     Parameters
     ----------
@@ -475,6 +481,7 @@ def latent_em_update(trajectories: Any, weights: Any, model: Any, **kwargs: Any)
     Returns
     -------
     promplan.solvers.reduction.results.ReducedFit
+        ``log_likelihood`` is L of the data under the model with the offset.
 
     Raises
     ------
@@ -493,6 +500,8 @@ def latent_em_update(trajectories: Any, weights: Any, model: Any, **kwargs: Any)
         raise InvalidInputError("model", "a reduced ProMP or the latent size (int)",
                                 describe(model))
     opts: dict[str, Any] = {"basis": model.basis, "duration": model.duration}
+    if model.offset is not None:
+        trajectories = _remove_offset(trajectories, kwargs.get("phases"), model)
     joint = joint_omega(model)
     if joint is not None:
         if "update_omega" in kwargs:
@@ -501,8 +510,46 @@ def latent_em_update(trajectories: Any, weights: Any, model: Any, **kwargs: Any)
                                     repr(kwargs["update_omega"]))
         opts["omega_init"] = joint
         opts.update(kwargs)
-        return fit_joint_space_promp(trajectories, joint.shape[1], weights=d, **opts)
-    if model.projection is not None:
-        opts["omega_init"] = model.projection
-    opts.update(kwargs)
-    return fit_reduced_promp(trajectories, model.n_params, weights=d, **opts)
+        fit = fit_joint_space_promp(trajectories, joint.shape[1], weights=d, **opts)
+    else:
+        if model.projection is not None:
+            opts["omega_init"] = model.projection
+        opts.update(kwargs)
+        fit = fit_reduced_promp(trajectories, model.n_params, weights=d, **opts)
+    if model.offset is None:
+        return fit
+    new = fit.promp
+    return fit._replace(promp=ProMP(new.basis, new.n_dofs, new.mean, new.cov, new.noise_cov,
+                                    projection=new.projection, offset=model.offset,
+                                    duration=new.duration))
+
+
+def _remove_offset(trajectories: Any, phases: Any, model: Any) -> list[FloatArray]:
+    """``y_t^j - Phi_t^T b`` for every rollout: the data of the offset-free model.
+
+    ``y_t = Phi_t^T (Omega v + b) + eps`` is ``y_t - Phi_t^T b = Phi_t^T Omega v + eps``,
+    a translation of each Y^j by a fixed vector, so every term of the weighted marginal
+    log-likelihood (and every E- and M-step of math.md's EM) is the same on the shifted
+    data with the offset-free model: the EM with b held fixed is exact.
+    """
+    if isinstance(trajectories, np.ndarray) and trajectories.ndim == 3:
+        trajectories = list(trajectories)
+    if not isinstance(trajectories, (list, tuple)) or len(trajectories) == 0:
+        raise InvalidInputError("trajectories", "a non-empty sequence of (n_j, d) arrays",
+                                describe(trajectories))
+    ys = [as_array(f"trajectories[{j}]", y, (None, model.n_dofs))
+          for j, y in enumerate(trajectories)]
+    if phases is not None and (not isinstance(phases, (list, tuple, np.ndarray))
+                               or len(phases) != len(ys)):
+        raise InvalidInputError("phases", f"a sequence of {len(ys)} phase arrays",
+                                describe(phases))
+    b = np.asarray(model.offset).reshape(model.n_dofs, -1)
+    out = []
+    for j, y in enumerate(ys):
+        x = (np.linspace(0.0, 1.0, y.shape[0]) if phases is None
+             else as_array(f"phases[{j}]", phases[j], (y.shape[0],)))
+        if x.size and (x.min() < 0.0 or x.max() > 1.0):
+            raise InvalidInputError(f"phases[{j}]", "values in [0, 1]",
+                                    f"range [{x.min():.6g}, {x.max():.6g}]")
+        out.append(y - model.basis(x, check=False) @ b.T)
+    return out

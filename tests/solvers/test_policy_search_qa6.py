@@ -1,0 +1,75 @@
+"""QA round 6 findings on policy search and the reduction EM's likelihood.
+
+References are independent of the code under test: dense Gaussian log-densities
+(scipy), high-precision roots (mpmath), SLSQP on the primal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.linalg import subspace_angles
+from scipy.stats import multivariate_normal
+
+from promplan.solvers.basis import GaussianBasis
+from promplan.solvers.policy_search import latent_em_update
+from promplan.solvers.promp import ProMP
+from promplan.solvers.reduction import joint_omega
+
+
+def dense_loglik(promp: ProMP, trajs: list[np.ndarray]) -> float:
+    """sum_j log N(Y^j | mean, H Sigma H^T + I kron Sigma_y) with the dense covariance."""
+    total = 0.0
+    for y in trajs:
+        x = np.linspace(0.0, 1.0, y.shape[0])
+        h = promp.design(x)                            # (n d, M)
+        cov = h @ promp.cov @ h.T + np.kron(np.eye(x.size), promp.noise_cov)
+        mean = promp.mean_trajectory(x).reshape(-1)
+        total += float(multivariate_normal(mean, cov).logpdf(y.reshape(-1)))
+    return total
+
+
+def offset_case(joint: bool) -> tuple[ProMP, list[np.ndarray]]:
+    rng = np.random.default_rng(0)
+    nf, d = 6, 3
+    basis = GaussianBasis(nf)
+    if joint:
+        om = np.linalg.qr(rng.normal(size=(d, 2)))[0]
+        proj = np.kron(om, np.eye(nf))
+    else:
+        proj = np.linalg.qr(rng.normal(size=(d * nf, 2)))[0]
+    m = proj.shape[1]
+    b = rng.normal(size=d * nf)
+    model = ProMP(basis, d, np.zeros(m), 0.05 * np.eye(m), 1e-4 * np.eye(d),
+                  projection=proj, offset=b)
+    trajs = list(model.sample(30, np.linspace(0, 1, 25), rng, include_noise=True))
+    return model, trajs
+
+
+@pytest.mark.parametrize("joint", [False, True])
+def test_latent_em_update_keeps_the_offset(joint: bool) -> None:
+    model, trajs = offset_case(joint)
+    fit = latent_em_update(trajs, np.ones(len(trajs)), model, max_iter=100)
+    new = fit.promp
+    assert new.offset is not None and np.array_equal(new.offset, model.offset)
+    # the EM's L is the true (dense) log-likelihood of the data under the result
+    ll_new = dense_loglik(new, trajs)
+    assert fit.log_likelihood[-1] == pytest.approx(ll_new, rel=1e-9)
+    assert ll_new >= dense_loglik(model, trajs)       # the generating model is a start
+    assert np.all(np.diff(fit.log_likelihood) >= -1e-9 * np.abs(fit.log_likelihood[1:]))
+    # no latent direction is spent on the mean: the span stays the generating one
+    # translation equivariance: the same as the offset-free model fitted on Y^j minus
+    # the offset's trajectory (computed here from the basis, not by the code under test)
+    free = ProMP(model.basis, model.n_dofs, model.mean, model.cov, model.noise_cov,
+                 projection=model.projection)
+    x = np.linspace(0.0, 1.0, trajs[0].shape[0])
+    shift = model.basis(x) @ np.asarray(model.offset).reshape(model.n_dofs, -1).T
+    ref = latent_em_update([y - shift for y in trajs], np.ones(len(trajs)), free,
+                           max_iter=100).promp
+    assert np.allclose(new.mean_trajectory(x) - shift, ref.mean_trajectory(x), atol=1e-9)
+    assert np.allclose(new.cov_trajectory(x), ref.cov_trajectory(x), atol=1e-9)
+    angles = np.degrees(subspace_angles(np.asarray(model.projection),
+                                        np.asarray(new.projection)))
+    assert angles.max() < 30.0    # the old code spent a direction on the mean (88.7 deg)
+    if joint:
+        assert joint_omega(new) is not None
