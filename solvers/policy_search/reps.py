@@ -89,15 +89,52 @@ class RepsResult(NamedTuple):
     effective_sample_size: float
 
 
+_E2_COEF = np.array([1.0 / float(np.prod(np.arange(1, k + 3))) for k in range(20)])
+
+
+def _expm1_minus_x(x: FloatArray) -> FloatArray:
+    """``expm1(x) - x = x^2 sum_k x^k / (k + 2)!`` for ``|x| <= 1``, to relative round-off
+    (the difference ``expm1(x) - x`` itself cancels for small x)."""
+    acc = np.full_like(x, _E2_COEF[-1])
+    for coef in _E2_COEF[-2::-1]:
+        acc = acc * x + coef
+    out: FloatArray = x * x * acc
+    return out
+
+
 def _dual_terms(
     x: float, a: FloatArray, log_base: FloatArray
-) -> tuple[float, FloatArray, float, float]:
-    """At standardised temperature x: (log sum q exp(a/x), p, E_p[a/x], Var_p[a/x])."""
+) -> tuple[float, FloatArray, float, float, float]:
+    """At standardised temperature x: (log sum q exp(a/x), p, E_p[a/x], Var_p[a/x],
+    KL(p || q)).
+
+    ``g' = eps - KL`` with ``KL = E_p[u] - log sum q e^u``. Near q (a small epsilon,
+    large x) that difference of O(sqrt eps) terms loses everything below ~1e-16 nats
+    (relative 1e-8 at eps = 1e-8, 1e-4 at 1e-12), so there it is evaluated centred at
+    ``c = E_q[u]``: with ``u' = u - c``, ``S = E_q[expm1 u']``, ``T = E_q[u' expm1 u']``
+    (``E_q[u'] = 0``), ``log sum q e^u = c + log1p(S)`` and ``KL = T / (1 + S) -
+    log1p(S)``, every term O(eps). ``E_q[u']`` is dropped from S and T (it is 0 but
+    its float value, the rounding of c, is O(1e-16 |u|), as large as S at eps = 1e-16;
+    its first-order effects on the two terms cancel), i.e. ``S = E_q[e2(u')]``,
+    ``T = E_q[u' (u' + e2(u'))]`` with ``e2(x) = expm1(x) - x`` by its series: exact
+    to relative round-off.
+    """
     u = a / x
     log_z, p = log_normalise(log_base + u)
     mean_u = float(p @ u)
     du = u - mean_u
-    return log_z, p, mean_u, float(p @ (du * du))
+    var_u = float(p @ (du * du))
+    q = np.exp(log_base)
+    c = float(q @ u)
+    uc = u - c
+    if float(np.max(np.abs(uc))) <= 1.0:
+        e2 = _expm1_minus_x(uc)
+        s_q = float(q @ e2)
+        kl = float(q @ (uc * (uc + e2))) / (1.0 + s_q) - float(np.log1p(s_q))
+        log_z = c + float(np.log1p(s_q))
+    else:
+        kl = mean_u - log_z
+    return log_z, p, mean_u, var_u, max(kl, 0.0)
 
 
 def reps_dual(
@@ -127,21 +164,31 @@ def reps_dual(
     lb = check_log_base(importance_weights, r.shape[0])
     r_max = float(np.max(r[np.isfinite(lb)]))
     a = r - r_max
-    log_z, _p, mean_u, var_u = _dual_terms(eta, a, lb)
+    log_z, _p, _mean_u, var_u, kl = _dual_terms(eta, a, lb)
     g = eta * eps + r_max + eta * log_z
-    return float(g), eps + log_z - mean_u, var_u / eta
+    return float(g), eps - kl, var_u / eta
+
+
+#: Relative tolerance on ``|epsilon - KL|`` held on top of the absolute ``tol``, so that
+#: a tiny epsilon is met relative to itself (an absolute 1e-10 allowed KL = 100 eps at
+#: eps = 1e-12); eta's relative error is about half of it (KL ~ 1 / (2 eta^2)).
+KL_RTOL = 1e-9
 
 
 def _solve_standardised(
-    a: FloatArray, log_base: FloatArray, eps: float, tol: float, max_iter: int
+    a: FloatArray, log_base: FloatArray, eps: float, tol: float, max_iter: int,
+    start: float | None = None,
 ) -> tuple[float, int]:
-    """Root of ``eps - KL(p(x) || q)`` in x > 0 by safeguarded Newton in log x."""
-    s = -0.5 * np.log(2.0 * eps)
+    """Root of ``eps - KL(p(x) || q)`` in x > 0 by safeguarded Newton in log x, to
+    ``|eps - KL| <= min(tol, KL_RTOL eps)``, from ``start`` (default the small-eps
+    asymptote ``x = 1 / sqrt(2 eps)``)."""
+    s = -0.5 * np.log(2.0 * eps) if start is None else float(np.log(start))
+    tol = min(tol, KL_RTOL * eps)
     lo, hi = -np.inf, np.inf
     for it in range(1, max_iter + 1):
         x = float(np.exp(s))
-        log_z, _, mean_u, var_u = _dual_terms(x, a, log_base)
-        f = eps + log_z - mean_u
+        _, _, _, var_u, kl = _dual_terms(x, a, log_base)
+        f = eps - kl
         if abs(f) <= tol:
             return x, it
         if f > 0:
@@ -220,11 +267,16 @@ def solve_reps(
         from promplan.solvers.policy_search.casadi_duals import casadi_reps_eta
 
         x, its = casadi_reps_eta(a, lb, eps)
+        # IPOPT's tolerances are absolute: at a small epsilon its eta can break the
+        # bound (KL 1.9 eps at eps = 1e-12, 82 eps at 1e-14); check the KL at its eta
+        # and polish the root to the same relative tolerance as "numeric"
+        x, more = _solve_standardised(a, lb, eps, tol, max_iter, start=x)
+        its += more - 1
     else:
         x, its = _solve_standardised(a, lb, eps, tol, max_iter)
-    _, p, _, _ = _dual_terms(x, a, lb)
+    _, p, _, _, kl = _dual_terms(x, a, lb)
     p = np.where(used, p, 0.0)
-    return _result(x * scale, p, eps, lb, r_max, its, "optimal", solver, r)
+    return _result(x * scale, p, eps, lb, r_max, its, "optimal", solver, r, kl)
 
 
 def _result(
@@ -237,8 +289,9 @@ def _result(
     status: str,
     solver: str,
     returns: FloatArray | None = None,
+    kl: float | None = None,
 ) -> RepsResult:
-    kl = sample_kl(p, lb)
+    kl = sample_kl(p, lb) if kl is None else kl
     if returns is not None and 0.0 < eta < np.inf:
         used = np.isfinite(lb)
         a = scaled_difference(returns[used], r_max, eta)

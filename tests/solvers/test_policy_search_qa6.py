@@ -6,13 +6,15 @@ References are independent of the code under test: dense Gaussian log-densities
 
 from __future__ import annotations
 
+from decimal import Decimal, getcontext
+
 import numpy as np
 import pytest
 from scipy.linalg import subspace_angles
 from scipy.stats import multivariate_normal
 
 from promplan.solvers.basis import GaussianBasis
-from promplan.solvers.policy_search import latent_em_update
+from promplan.solvers.policy_search import latent_em_update, solve_reps
 from promplan.solvers.promp import ProMP
 from promplan.solvers.reduction import joint_omega
 
@@ -73,3 +75,43 @@ def test_latent_em_update_keeps_the_offset(joint: bool) -> None:
     assert angles.max() < 30.0    # the old code spent a direction on the mean (88.7 deg)
     if joint:
         assert joint_omega(new) is not None
+
+
+# ---------------------------------------------------------------- 4: REPS at a tiny epsilon
+def decimal_kl(returns: np.ndarray, eta: Decimal) -> Decimal:
+    """Sample KL(p || uniform) of p ~ exp((R - R_max) / eta) in 50-digit arithmetic."""
+    rd = [Decimal(float(r)) for r in returns]
+    r_max = max(rd)
+    w = [((r - r_max) / eta).exp() for r in rd]
+    z = sum(w)
+    n = Decimal(len(rd))
+    return sum((x / z) * ((x / z) * n).ln() for x in w)
+
+
+def decimal_eta(returns: np.ndarray, eps: float, guess: float) -> float:
+    """Root of KL(eta) = eps (KL decreasing in eta) by bisection in 50 digits."""
+    lo, hi = Decimal(guess) / 2, Decimal(guess) * 2
+    assert decimal_kl(returns, lo) > Decimal(eps) > decimal_kl(returns, hi)
+    for _ in range(90):
+        mid = (lo + hi) / 2
+        if decimal_kl(returns, mid) > Decimal(eps):
+            lo = mid
+        else:
+            hi = mid
+    return float((lo + hi) / 2)
+
+
+@pytest.mark.parametrize("eps", [1e-4, 1e-8, 1e-12, 1e-14])
+def test_reps_tiny_epsilon_both_solvers_hold_the_bound(eps: float) -> None:
+    getcontext().prec = 50
+    returns = np.random.default_rng(1).normal(size=30)
+    num = solve_reps(returns, eps)
+    cas = solve_reps(returns, eps, solver="casadi")
+    ref = decimal_eta(returns, eps, num.eta)
+    for res in (num, cas):
+        assert res.status == "optimal"
+        assert abs(res.eta - ref) <= 1e-6 * ref
+        exact_kl = float(decimal_kl(returns, Decimal(res.eta)))
+        assert exact_kl <= eps * (1.0 + 1e-8)
+        assert res.sample_kl == pytest.approx(exact_kl, rel=1e-8)
+    assert abs(num.eta - cas.eta) <= 1e-6 * num.eta
