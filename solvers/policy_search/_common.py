@@ -146,3 +146,41 @@ def gaussian_logpdf(x: FloatArray, mean: FloatArray, cov: FloatArray) -> FloatAr
     z = ch.solve_lower((x - mean).T)
     m = x.shape[1]
     return -0.5 * (np.sum(z * z, axis=0) + m * np.log(2.0 * np.pi) + ch.logdet())
+
+
+_E2_COEF = np.array([1.0 / float(np.prod(np.arange(1, k + 3))) for k in range(20)])
+
+
+def _expm1_minus_x(x: FloatArray) -> FloatArray:
+    """``expm1(x) - x = x^2 sum_k x^k / (k + 2)!`` for ``|x| <= 1``, to relative round-off
+    (the difference ``expm1(x) - x`` itself cancels for small x)."""
+    acc = np.full_like(x, _E2_COEF[-1])
+    for coef in _E2_COEF[-2::-1]:
+        acc = acc * x + coef
+    out: FloatArray = x * x * acc
+    return out
+
+
+def tilted_kl(u: FloatArray, log_base: FloatArray, p: FloatArray,
+              log_z: float) -> tuple[float, float]:
+    """``(log sum q e^u, KL(p || q))`` for the tilted weights ``p ~ q e^u`` [nats].
+
+    ``p`` and ``log_z`` are those of ``log_normalise(log_base + u)``. The plain
+    ``KL = E_p[u] - log sum q e^u`` is a difference of O(|u|) terms and loses everything
+    below ~1e-16 nats (relative 1e-8 at KL = 1e-8, 1e-4 at 1e-12). Near q (``|u - c|
+    <= 1``, ``c = E_q[u]``) it is evaluated centred instead: with ``u' = u - c``,
+    ``e2(x) = expm1(x) - x`` (by its series), ``S = E_q[e2(u')]`` and ``T = E_q[u' (u' +
+    e2(u'))]``: ``log sum q e^u = c + log1p(S)``, ``KL = T / (1 + S) - log1p(S)``, every
+    term O(KL), exact to relative round-off. (``E_q[u']`` is 0 and dropped: its float
+    value is the rounding of c, O(1e-16 |u|); its first-order effects on the two terms
+    cancel.) Unused samples have ``log_base = -inf`` (q = 0).
+    """
+    q = np.exp(log_base)
+    c = float(q @ np.where(q > 0, u, 0.0))
+    uc = np.where(q > 0, u - c, 0.0)
+    if float(np.max(np.abs(uc))) > 1.0:
+        return log_z, max(0.0, float(p @ np.where(q > 0, u, 0.0)) - log_z)
+    e2 = _expm1_minus_x(uc)
+    s_q = float(q @ e2)
+    kl = float(q @ (uc * (uc + e2))) / (1.0 + s_q) - float(np.log1p(s_q))
+    return c + float(np.log1p(s_q)), max(kl, 0.0)

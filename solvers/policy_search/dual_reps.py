@@ -16,6 +16,12 @@ sample estimates
 
     KL(pi || p_x) ~ KL(p || q) + sum_i p_i l_x,i,     l_x,i = log q(theta_i) - log p_x(theta_i).
 
+The repulsive constraints take that estimate's positive part (not in math.md): the true
+KL(pi || p_bad) is >= 0, so ``xi = 0`` cannot bind, but the estimate can be negative
+(at p = q it is the Monte-Carlo mean of l_bad), and used raw it made ``xi = 0`` bind or
+be infeasible. ``max(0, e) >= xi_k`` always holds for ``xi_k = 0`` (the constraint is
+dropped; xi = 0 is episodic REPS) and is ``e >= xi_k`` for ``xi_k > 0`` (unchanged).
+
 The Lagrangian gives ``p_i ~ q_i exp(B_i / c)`` with
 ``B = R + sum_k lambda_k l_bad,k - kappa l_good`` and ``c = eta - sum_k lambda_k + kappa
 > 0``, and the dual (convex in the multipliers: a supremum of affine functions)
@@ -70,6 +76,7 @@ from promplan.solvers.policy_search._common import (
     return_scale,
     sample_kl,
     scaled_difference,
+    tilted_kl,
 )
 from promplan.solvers.policy_search.dual_reps_primal import (
     Infeasible,
@@ -274,7 +281,7 @@ def _terms(y: FloatArray, pr: _Problem
     b = pr.r + sm @ pr.ell
     u = b / c
     log_z, p = log_normalise(pr.log_base + u)
-    klq = float(p @ u) - log_z
+    log_z, klq = tilted_kl(u, pr.log_base, p, log_z)
     g = eta * pr.eps - float(sm @ pr.bound) + c * log_z
     grad = np.concatenate([[pr.eps - klq], pr.sign * (klq + pr.ell @ p - pr.bound)])
     zmat = np.vstack([-u, pr.sign[:, None] * (pr.ell + u)]).T
@@ -282,9 +289,11 @@ def _terms(y: FloatArray, pr: _Problem
     return g, grad, (cen * p[:, None]).T @ cen / c, p, klq
 
 
-def _newton_free(y0: FloatArray, free: np.ndarray, pr: _Problem, tol: float,
+def _newton_free(y0: FloatArray, free: np.ndarray, pr: _Problem, tol: float | FloatArray,
                  max_iter: int) -> tuple[FloatArray, int, bool]:
     """Damped Newton on the free multipliers, keeping eta > 0 (when free) and c > 0.
+
+    ``tol``: on every free gradient component, or per component ``(1 + J,)``.
 
     The free multipliers may go negative on the way (the dual is defined there as long
     as c > 0); the caller rejects a stationary point with a negative multiplier.
@@ -295,14 +304,21 @@ def _newton_free(y0: FloatArray, free: np.ndarray, pr: _Problem, tol: float,
     def c_of(v: FloatArray) -> float:
         return float(v[0] - pr.sign @ v[1:])
 
+    tol_f = np.broadcast_to(np.asarray(tol, dtype=float), y.shape)[free]
     for it in range(1, max_iter + 1):
         gf = grad[free]
-        if np.max(np.abs(gf)) <= tol:
+        if np.all(np.abs(gf) <= tol_f):
             return y, it, True
         hf = hess[np.ix_(free, free)]
         try:
-            step_f = -np.linalg.solve(hf + 1e-14 * np.eye(hf.shape[0]), gf)
+            # ridge relative to the Hessian's scale (which is O(eps / eta) at a small
+            # epsilon: an absolute 1e-14 swamped it at eps = 1e-10)
+            scale_h = float(np.trace(hf)) / hf.shape[0]
+            ridge = 1e-14 * (min(1.0, scale_h) if scale_h > 1e-200 else 1.0)
+            step_f = -np.linalg.solve(hf + ridge * np.eye(hf.shape[0]), gf)
         except np.linalg.LinAlgError:
+            step_f = -gf
+        if not np.all(np.isfinite(step_f)):
             step_f = -gf
         if gf @ step_f >= 0:
             step_f = -gf
@@ -323,7 +339,7 @@ def _newton_free(y0: FloatArray, free: np.ndarray, pr: _Problem, tol: float,
             if tiny or g_new <= g + 1e-4 * t * float(gf @ step_f):
                 break
             if t < 1e-14:                  # round-off floor: accept a near-stationary point
-                return y, it, bool(np.max(np.abs(gf)) <= np.sqrt(tol))
+                return y, it, bool(np.all(np.abs(gf) <= np.sqrt(tol_f)))
             t *= 0.5
         y, g, grad, hess = y_new, g_new, grad_new, hess_new
         if c_of(y) < 1e-10 or (free[0] and y[0] < 1e-10):
@@ -457,13 +473,17 @@ def solve_dual_reps(
                                 f"{int(used.sum())}")
     scale = return_scale(r, lbase) or 1.0
     r_max = float(np.max(r[used]))
-    ell = np.vstack([lb_, lg[None, :]]) if have_good else lb_
-    sign = np.r_[np.ones(k), -1.0] if have_good else np.ones(k)
-    bound = np.r_[xis, eg] if have_good else xis
+    # the estimate of KL(pi||p_bad,k) is taken at its positive part (module docstring):
+    # a bound xi_k = 0 then always holds and its constraint is dropped
+    kept = np.flatnonzero(xis > 0.0)
+    ell = np.vstack([lb_[kept], lg[None, :]]) if have_good else lb_[kept]
+    sign = np.r_[np.ones(kept.size), -1.0] if have_good else np.ones(kept.size)
+    bound = np.r_[xis[kept], eg] if have_good else xis[kept]
     pr = _Problem(scaled_difference(r[used], r_max, scale), ell[:, used], sign, bound,
                   lbase[used], eps)
-    names = ["lambda"] if k == 1 else [f"lambda[{j}]" for j in range(k)]
+    names = ["lambda" if k == 1 else f"lambda[{j}]" for j in kept]
     names += ["kappa"] if have_good else []
+    bads = _Bads(lb_[:, used], xis, kept)
     problem = {"epsilon": eps, "xi": xis.tolist(), "epsilon_good": eg if have_good else None}
 
     def feasible(p: FloatArray, klq: float, tol_kl: float) -> bool:
@@ -477,7 +497,7 @@ def solve_dual_reps(
         e_r = float(p_reps @ r[used])
         g = e_r + reps.eta * (eps - reps.sample_kl) if np.isfinite(reps.eta) else e_r
         return _result(n, used, p_reps, reps.eta, np.zeros(len(sign)), (), reps.iterations,
-                       reps.status, solver, pr, lbase, k, have_good, g)
+                       reps.status, solver, pr, lbase, bads, have_good, g, reps.sample_kl)
     total = reps.iterations
     found: tuple[FloatArray, tuple[str, ...]] | None = None
     if solver == "casadi":
@@ -516,8 +536,11 @@ def solve_dual_reps(
                     _, grad, _, _, _ = _terms(y, pr)
                     if np.all(grad[~free] >= -tol):          # inactive constraints hold
                         # polish: the active constraints hold to tol; a few more Newton
-                        # steps take them to round-off (KL over epsilon by up to 7e-11)
-                        y2, its2, ok2 = _newton_free(y, free, pr, 1e-14, 4)
+                        # steps take them to round-off (KL over epsilon by up to 7e-11),
+                        # KL(p||q) to 1e-9 relative to epsilon (tiny epsilon)
+                        polish = np.full(len(sign) + 1, 1e-14)
+                        polish[0] = min(1e-14, 1e-9 * eps)
+                        y2, its2, ok2 = _newton_free(y, free, pr, polish, 30)
                         total += its2
                         if ok2 and np.all(y2[1:] >= 0.0):
                             y = y2
@@ -540,11 +563,11 @@ def solve_dual_reps(
         return _result(n, used, out.weights, mult[0] * scale, mult[1:] * scale, act,
                        total + out.iterations,
                        "optimal" if out.optimal else "locally_optimal", solver, pr, lbase,
-                       k, have_good, out.upper_bound * scale + r_max)
+                       bads, have_good, out.upper_bound * scale + r_max)
     y, act = found
-    g_std, _, _, p_used, _ = _terms(y, pr)
+    g_std, _, _, p_used, klq = _terms(y, pr)
     return _result(n, used, p_used, y[0] * scale, y[1:] * scale, act, total, "optimal",
-                   solver, pr, lbase, k, have_good, g_std * scale + r_max)
+                   solver, pr, lbase, bads, have_good, g_std * scale + r_max, klq)
 
 
 def _infeasible_message(out: Infeasible, names: list[str], pr: _Problem,
@@ -567,25 +590,37 @@ def _infeasible_message(out: Infeasible, names: list[str], pr: _Problem,
             f"epsilon = {eps:g}: {out.reason}")
 
 
+class _Bads(NamedTuple):
+    """Every repulsive constraint: log-ratios ``(K, n_used)``, bounds ``(K,)`` and the
+    indices kept in the problem (those with xi_k > 0)."""
+
+    ell: FloatArray
+    xi: FloatArray
+    kept: np.ndarray
+
+
 def _result(n: int, used: np.ndarray, p_used: FloatArray, eta: float, mult: FloatArray,
             act: tuple[str, ...], its: int, status: str, solver: str, pr: _Problem,
-            lbase: FloatArray, k: int, have_good: bool, g: float) -> DualRepsResult:
+            lbase: FloatArray, bads: _Bads, have_good: bool, g: float,
+            klq: float | None = None) -> DualRepsResult:
     p = np.zeros(n)
     p[used] = p_used
-    klq = sample_kl(p, lbase)
-    kl_x = klq + pr.ell @ p_used
-    kl_bads = np.array(kl_x[:k])
-    lams = np.array(mult[:k])
+    klq = sample_kl(p, lbase) if klq is None else klq     # the tilted form's when known
+    k, nk = bads.xi.shape[0], bads.kept.size
+    kl_bads = np.maximum(klq + bads.ell @ p_used, 0.0)   # the estimate's positive part
+    lams = np.zeros(k)
+    lams[bads.kept] = mult[:nk]
     grad = np.zeros(k + 2)
     grad[0] = pr.eps - klq
-    grad[1:k + 1] = kl_bads - pr.bound[:k]
+    grad[1:k + 1] = kl_bads - bads.xi
+    kl_good = float(klq + pr.ell[nk] @ p_used) if have_good else float("nan")
     if have_good:
-        grad[k + 1] = pr.bound[k] - kl_x[k]
+        grad[k + 1] = pr.bound[nk] - kl_good
     freeze(p, grad, lams, kl_bads)
     return DualRepsResult(
-        eta=float(eta), lam=float(np.sum(lams)), kappa=float(mult[k]) if have_good else 0.0,
+        eta=float(eta), lam=float(np.sum(lams)), kappa=float(mult[nk]) if have_good else 0.0,
         weights=p, sample_kl=klq, kl_bad=float(np.min(kl_bads)) if k else float("nan"),
-        kl_good=float(kl_x[k]) if have_good else float("nan"), dual_value=float(g),
+        kl_good=kl_good, dual_value=float(g),
         gradient=grad, active=act, iterations=its, status=status, solver=solver,
         effective_sample_size=effective_sample_size(p), lams=lams, kl_bads=kl_bads,
     )

@@ -72,6 +72,12 @@ _SLACK = 1e-9
 _FEAS_TOL = 1e-9
 
 
+def kl_slack(eps: float) -> float:
+    """The slack [nats] kept inside ``KL(p||q) <= eps``: ``_SLACK``, or ``1e-6 eps`` when
+    that is smaller, so that any ``eps > 0`` leaves a non-empty ball."""
+    return min(_SLACK, 1e-6 * eps)
+
+
 class PrimalOutcome(NamedTuple):
     """Result of :func:`solve_dual_reps_primal` (standardised units).
 
@@ -154,7 +160,8 @@ def _candidates(ell: FloatArray, sign: FloatArray, log_base: FloatArray,
     out += [np.eye(n)[i] for i in inside]
     exact = len(sign) == 1 and sign[0] > 0
     # REPS holds its KL to within its tol of the bound: aim a little inside the ball
-    inner = eps - 10.0 * _SLACK
+    # (relative to eps: an absolute margin left nothing of a ball of eps <= 1e-8)
+    inner = eps - 10.0 * kl_slack(eps)
     for lj, sj in zip(ell, sign, strict=True):
         if sj > 0:                               # maximise KL + l.p: sphere or vertex
             res = solve_reps(lj, inner, importance_weights=q)
@@ -193,7 +200,7 @@ class _Nlp:
         self.lbx = np.r_[np.zeros(n), s_lo]
         self.ubx = np.r_[np.full(n, np.inf), s_hi]
         self.lbg = np.r_[1.0, -np.inf, np.full(j, 0.0 if r is None else _SLACK)]
-        self.ubg = np.r_[1.0, eps - _SLACK, np.full(j, np.inf)]
+        self.ubg = np.r_[1.0, eps - kl_slack(eps), np.full(j, np.inf)]
 
     def solve(self, p0: FloatArray, q: FloatArray) -> tuple[FloatArray, FloatArray, int]:
         """``(p, (eta, mu), iterations)`` from ``p0`` (mixed 1e-9 with q to be

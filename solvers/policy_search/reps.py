@@ -45,6 +45,7 @@ from promplan.solvers.policy_search._common import (
     sample_kl,
     scaled_difference,
     softmax_from_log,
+    tilted_kl,
 )
 from promplan.validation import FloatArray, check_choice, check_range, freeze
 
@@ -89,52 +90,17 @@ class RepsResult(NamedTuple):
     effective_sample_size: float
 
 
-_E2_COEF = np.array([1.0 / float(np.prod(np.arange(1, k + 3))) for k in range(20)])
-
-
-def _expm1_minus_x(x: FloatArray) -> FloatArray:
-    """``expm1(x) - x = x^2 sum_k x^k / (k + 2)!`` for ``|x| <= 1``, to relative round-off
-    (the difference ``expm1(x) - x`` itself cancels for small x)."""
-    acc = np.full_like(x, _E2_COEF[-1])
-    for coef in _E2_COEF[-2::-1]:
-        acc = acc * x + coef
-    out: FloatArray = x * x * acc
-    return out
-
-
 def _dual_terms(
     x: float, a: FloatArray, log_base: FloatArray
 ) -> tuple[float, FloatArray, float, float, float]:
     """At standardised temperature x: (log sum q exp(a/x), p, E_p[a/x], Var_p[a/x],
-    KL(p || q)).
-
-    ``g' = eps - KL`` with ``KL = E_p[u] - log sum q e^u``. Near q (a small epsilon,
-    large x) that difference of O(sqrt eps) terms loses everything below ~1e-16 nats
-    (relative 1e-8 at eps = 1e-8, 1e-4 at 1e-12), so there it is evaluated centred at
-    ``c = E_q[u]``: with ``u' = u - c``, ``S = E_q[expm1 u']``, ``T = E_q[u' expm1 u']``
-    (``E_q[u'] = 0``), ``log sum q e^u = c + log1p(S)`` and ``KL = T / (1 + S) -
-    log1p(S)``, every term O(eps). ``E_q[u']`` is dropped from S and T (it is 0 but
-    its float value, the rounding of c, is O(1e-16 |u|), as large as S at eps = 1e-16;
-    its first-order effects on the two terms cancel), i.e. ``S = E_q[e2(u')]``,
-    ``T = E_q[u' (u' + e2(u'))]`` with ``e2(x) = expm1(x) - x`` by its series: exact
-    to relative round-off.
-    """
+    KL(p || q)), the KL to relative round-off (:func:`._common.tilted_kl`)."""
     u = a / x
     log_z, p = log_normalise(log_base + u)
     mean_u = float(p @ u)
     du = u - mean_u
-    var_u = float(p @ (du * du))
-    q = np.exp(log_base)
-    c = float(q @ u)
-    uc = u - c
-    if float(np.max(np.abs(uc))) <= 1.0:
-        e2 = _expm1_minus_x(uc)
-        s_q = float(q @ e2)
-        kl = float(q @ (uc * (uc + e2))) / (1.0 + s_q) - float(np.log1p(s_q))
-        log_z = c + float(np.log1p(s_q))
-    else:
-        kl = mean_u - log_z
-    return log_z, p, mean_u, var_u, max(kl, 0.0)
+    log_z, kl = tilted_kl(u, log_base, p, log_z)
+    return log_z, p, mean_u, float(p @ (du * du)), kl
 
 
 def reps_dual(

@@ -14,7 +14,13 @@ from scipy.linalg import subspace_angles
 from scipy.stats import multivariate_normal
 
 from promplan.solvers.basis import GaussianBasis
-from promplan.solvers.policy_search import latent_em_update, solve_reps
+from promplan.solvers.policy_search import (
+    PolicySearchOptimizer,
+    dual_reps_log_ratios,
+    latent_em_update,
+    solve_dual_reps,
+    solve_reps,
+)
 from promplan.solvers.promp import ProMP
 from promplan.solvers.reduction import joint_omega
 
@@ -115,3 +121,55 @@ def test_reps_tiny_epsilon_both_solvers_hold_the_bound(eps: float) -> None:
         assert exact_kl <= eps * (1.0 + 1e-8)
         assert res.sample_kl == pytest.approx(exact_kl, rel=1e-8)
     assert abs(num.eta - cas.eta) <= 1e-6 * num.eta
+
+
+# ------------------------------------------- 2, 3: Dual REPS at xi = 0 and at a tiny epsilon
+def xi0_case() -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(1)
+    returns = rng.normal(size=30)
+    rng.uniform(-1, 1, size=(30, 2))
+    theta = rng.normal(size=(30, 2))
+    lb, _ = dual_reps_log_ratios(theta, returns, np.zeros(2), np.eye(2), bad_fraction=0.3)
+    return returns, lb
+
+
+@pytest.mark.parametrize("eps", [0.5, 1e-2, 1e-4, 1e-8, 1e-12])
+def test_dual_reps_xi_zero_is_reps(eps: float) -> None:
+    """KL(pi||p_bad) >= 0 always holds: xi = 0 must never bind, also for the estimate,
+    whose raw value at p = q (mean l_bad) is negative here."""
+    returns, lb = xi0_case()
+    assert lb.mean() < -0.05
+    d = solve_dual_reps(returns, eps, lb, 0.0)
+    r = solve_reps(returns, eps)
+    assert d.lam == 0.0 and d.kl_bad >= 0.0
+    assert np.allclose(d.weights, r.weights, rtol=0, atol=1e-12)
+    # with a second cluster bound xi > 0 the zero-bound one still adds nothing
+    two = solve_dual_reps(returns, eps, np.vstack([lb, lb]), [0.0, 0.0])
+    assert np.allclose(two.weights, r.weights, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("eps", [1e-6, 1e-8, 1e-10])
+def test_dual_reps_tiny_epsilon_active_repulsion(eps: float) -> None:
+    """A repulsion that binds inside a tiny ball: feasible, no error, the KL ball held."""
+    returns, lb = xi0_case()
+    ell = lb - lb.mean() + 1e-3                     # estimate 1e-3 at p = q
+    reach = float(solve_reps(ell, eps).weights @ ell)   # max of l.p on the sphere
+    xi = 1e-3 + 0.5 * (reach - 1e-3)
+    d = solve_dual_reps(returns, eps, ell, xi)
+    assert d.status in ("optimal", "locally_optimal")
+    assert d.sample_kl <= eps * (1 + 1e-6)
+    assert d.kl_bad >= xi - 1e-9
+    assert d.dual_value >= float(d.weights @ returns) - 1e-9 * np.abs(returns).max()
+    # against the REPS optimum (an upper bound: the repulsion only removes points)
+    assert float(d.weights @ returns) <= float(solve_reps(returns, eps).weights @ returns) + 1e-12
+
+
+def test_optimizer_dual_reps_tiny_epsilon_tells() -> None:
+    def f(t: np.ndarray) -> np.ndarray:
+        return -np.sum((t - 1.0) ** 2, axis=1)
+
+    for seed in range(5):
+        opt = PolicySearchOptimizer(np.zeros(2), np.eye(2), method="dual_reps", epsilon=1e-8,
+                                    xi=0.5, n_samples=20, seed=seed, on_collapse="ignore")
+        hist = opt.run(f, 3)
+        assert len(hist) == 3
