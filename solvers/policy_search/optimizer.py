@@ -25,9 +25,11 @@ the record has ``collapsed=True``, ``opt.collapsed`` is set and, depending on
 solver failure, the collapse error) the optimizer is as before the call; the collapse
 error carries the rejected step (``update``, ``record``).
 
-When the REPS-family weights put all mass on one rollout (the dual is greedy:
-``epsilon >= -log q`` of the unique best, i.e. ``epsilon >= log n`` without reuse) no
-Gaussian can be fitted: the distribution is kept and the record says
+When the weights of any method put all mass on one rollout (a single rollout told,
+with every method; or a greedy REPS dual: ``epsilon >= -log q`` of the unique best,
+i.e. ``epsilon >= log n`` without reuse) no Gaussian can be fitted (PI2-CMA's
+covariance around the old mean would be rank one: it collapsed to eigenvalues 1.5e-11
+in one step): the distribution is kept and the record says
 ``status="skipped_single_weight"`` (Gaussian KLs 0, ESS 1), as
 :class:`~promplan.solvers.policy_search.contextual_optimizer.ContextualPolicySearchOptimizer`
 does. Choose ``epsilon < log n_samples`` for a step every time.
@@ -131,8 +133,8 @@ class UpdateRecord(NamedTuple):
     status : str
         The dual's status (Dual REPS: also ``"locally_optimal"``), ``"fallback_reps"``
         when Dual REPS found no feasible weights (``NoSolutionFound``: episodic REPS used),
-        ``"skipped_single_weight"`` when all weight fell on one rollout (no update), or
-        ``"pi2"``.
+        ``"skipped_single_weight"`` when all weight fell on one rollout (no update; every
+        method), or ``"pi2"``.
     collapsed : bool
         Entropy collapse detected at this update.
     """
@@ -165,9 +167,12 @@ class PolicySearchOptimizer:
     epsilon : float
         Sample-KL bound of the REPS duals [nats].
     update : {"ml", "kl_bounded"}
-        M-step of the REPS family.
+        M-step of the REPS family (``"reps"``, ``"dual_reps"``). The PI2 methods have
+        their own M-steps (PI-BB: the mean only; PI2-CMA: the covariance around the old
+        mean), so ``"kl_bounded"`` with them raises :class:`InvalidInputError`.
     kl_bound : float, optional
-        Gaussian-KL bound of ``"kl_bounded"`` (default ``epsilon``) [nats].
+        Gaussian-KL bound of ``"kl_bounded"`` (default ``epsilon``) [nats]; refused
+        with ``update="ml"`` (it would be ignored).
     n_samples : int, optional
         Rollouts per ``ask`` (default ``max(10, 2 floor(4 + 3 ln M))``: twice CMA-ES' rule).
     seed : int or numpy.random.Generator, optional
@@ -223,6 +228,16 @@ class PolicySearchOptimizer:
         self.method = check_choice("method", method, METHODS)
         self.update = check_choice("update", update, UPDATES)
         self.epsilon = check_range("epsilon", epsilon, 0.0, None, low_open=True)
+        if self.update == "kl_bounded" and self.method in ("pi2", "pi2_cma"):
+            raise InvalidInputError(
+                "update", "'ml' with method 'pi2' or 'pi2_cma' (their own M-steps: PI-BB "
+                "moves the mean only, PI2-CMA takes the covariance around the old mean; "
+                "update='kl_bounded' is the REPS family's M-step, for methods 'reps' and "
+                "'dual_reps'); choices: 'ml', 'kl_bounded'", repr(update))
+        if kl_bound is not None and self.update != "kl_bounded":
+            raise InvalidInputError("kl_bound", "None unless update='kl_bounded' (it bounds "
+                                    "that M-step only)", f"{kl_bound!r} with update="
+                                    f"{self.update!r}")
         self.kl_bound = self.epsilon if kl_bound is None else check_range(
             "kl_bound", kl_bound, 0.0, None, low_open=True)
         default_n = max(10, 2 * int(4 + 3 * np.log(m)))
@@ -317,27 +332,30 @@ class PolicySearchOptimizer:
             pool_t, pool_r, iw = theta, r, None
         eta = float("nan")
         status = "pi2"
-        if self.method in ("pi2", "pi2_cma"):
+        pi2 = self.method in ("pi2", "pi2_cma")
+        if pi2:
             res = pi2_weights(-pool_r, self.h)
             p = res.weights if iw is None else res.weights * iw / np.sum(res.weights * iw)
             # KL of the weights used to the base q = W / sum W (uniform without reuse),
             # as the REPS records define it
             skl = sample_kl(p, check_log_base(iw, pool_r.shape[0]))
+        else:
+            p, eta, skl, status = self._reps_weights(pool_t, pool_r, iw, old_mean, old_cov)
+        if carries_one_rollout(p):
+            # all weight on one rollout (a single rollout told, or a greedy REPS dual):
+            # no Gaussian can be fitted (PI2-CMA's covariance around the old mean would
+            # be rank one); keep the distribution, as the contextual optimizer does
+            upd = GaussianUpdate(self.mean, self.cov, 0.0, 0.0,
+                                 gaussian_entropy(old_cov), 0.0, False, 1.0)
+            status = "skipped_single_weight"
+        elif pi2:
             if self.method == "pi2_cma":
                 new_mean, new_cov = pi2_cma_update(pool_t, p, old_mean)
             else:
                 new_mean, new_cov = p @ pool_t, old_cov
             upd = self._report(new_mean, new_cov, old_mean, old_cov, p)
         else:
-            p, eta, skl, status = self._reps_weights(pool_t, pool_r, iw, old_mean, old_cov)
-            if carries_one_rollout(p):
-                # all weight on one rollout (epsilon >= -log q of the best: a greedy dual):
-                # no Gaussian can be fitted; keep the distribution, as the contextual
-                # optimizer does
-                upd = GaussianUpdate(self.mean, self.cov, 0.0, 0.0,
-                                     gaussian_entropy(old_cov), 0.0, False, 1.0)
-                status = "skipped_single_weight"
-            elif self.update == "kl_bounded":
+            if self.update == "kl_bounded":
                 upd = kl_bounded_update(pool_t, p, old_mean, old_cov, self.kl_bound)
             else:
                 upd = weighted_ml_update(pool_t, p, old_mean, old_cov)

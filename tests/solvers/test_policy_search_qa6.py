@@ -13,6 +13,7 @@ import pytest
 from scipy.linalg import subspace_angles
 from scipy.stats import multivariate_normal
 
+from promplan.errors import InvalidInputError
 from promplan.solvers.basis import GaussianBasis
 from promplan.solvers.policy_search import (
     PolicySearchOptimizer,
@@ -173,3 +174,53 @@ def test_optimizer_dual_reps_tiny_epsilon_tells() -> None:
                                     xi=0.5, n_samples=20, seed=seed, on_collapse="ignore")
         hist = opt.run(f, 3)
         assert len(hist) == 3
+
+
+# ------------------------------------------------ 5, 6: PI2 options and a single rollout
+@pytest.mark.parametrize("method", ["pi2", "pi2_cma"])
+def test_pi2_refuses_the_kl_bounded_update(method: str) -> None:
+    with pytest.raises(InvalidInputError) as info:
+        PolicySearchOptimizer(np.zeros(3), np.eye(3), method=method, update="kl_bounded")
+    assert info.value.argument == "update" and "'ml'" in str(info.value)
+    assert "'reps'" in str(info.value) and "'dual_reps'" in str(info.value)
+
+
+@pytest.mark.parametrize("method", ["reps", "pi2", "pi2_cma"])
+def test_kl_bound_without_the_kl_bounded_update_is_refused(method: str) -> None:
+    with pytest.raises(InvalidInputError) as info:
+        PolicySearchOptimizer(np.zeros(3), np.eye(3), method=method, kl_bound=0.1)
+    assert info.value.argument == "kl_bound"
+
+
+@pytest.mark.parametrize("method", ["reps", "dual_reps", "pi2", "pi2_cma"])
+def test_one_rollout_keeps_the_distribution(method: str) -> None:
+    """One rollout: the documented safe result, or (Dual REPS, which needs a bad set of
+    two rollouts) a clear error that leaves the optimizer as it was."""
+    mean, cov = np.array([0.5, -1.0, 2.0]), np.diag([1.0, 2.0, 0.5])
+    opt = PolicySearchOptimizer(mean, cov, method=method, seed=0)
+    if method == "dual_reps":
+        with pytest.raises(InvalidInputError) as info:
+            opt.tell(opt.ask(1), [1.0])
+        assert info.value.argument == "bad_fraction"
+        assert np.array_equal(opt.mean, mean) and opt.history == ()
+        return
+    rec = opt.tell(opt.ask(1), [1.0])
+    assert rec.status == "skipped_single_weight"
+    assert np.array_equal(opt.mean, mean) and np.array_equal(opt.cov, cov)
+    assert rec.gaussian_kl == 0.0 and not rec.collapsed
+
+
+def test_pi2_cma_two_rollouts_is_the_formula() -> None:
+    """With two rollouts PI2-CMA still updates: math.md's weights and rank-mu covariance."""
+    mean, cov = np.zeros(2), np.eye(2)
+    opt = PolicySearchOptimizer(mean, cov, method="pi2_cma", seed=0, on_collapse="ignore")
+    theta = np.array([[1.0, 0.0], [0.0, 2.0]])
+    returns = np.array([1.0, 0.0])
+    rec = opt.tell(theta, returns)
+    cost = -returns
+    d = np.exp(-10.0 * (cost - cost.min()) / (cost.max() - cost.min()))
+    p = d / d.sum()
+    assert rec.status == "pi2"
+    np.testing.assert_allclose(opt.mean, p @ theta, rtol=1e-12)
+    ref = (theta * p[:, None]).T @ theta       # around the old mean 0
+    np.testing.assert_allclose(opt.cov, ref, rtol=1e-6, atol=1e-10 * np.trace(ref))
