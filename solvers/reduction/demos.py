@@ -54,6 +54,15 @@ class DemoStats(NamedTuple):
         ``K`` of every distinct phase grid.
     groups : tuple of (n_g,) int arrays
         Demo indices of every group (same order as ``grams``).
+    ref : (d, N_f) array, optional
+        A reference weight matrix W_ref (the least-squares fit of all demos pooled).
+    C_ref, Q_ref : (N_d, d, N_f), (N_d, d, d) arrays, optional
+        ``E_j^T g_j`` and ``E_j^T E_j`` of the residuals ``E_j = Y_j - g_j W_ref^T``,
+        computed from the data: the E-step evaluates the likelihood's quadratic forms
+        around W_ref from them, which avoids the cancellation of the uncentred ``Q_j``
+        against the model's mean (``tr(Sigma_y^-1 Q_j)`` is ~1e11 per demo for unit-size
+        motion with Sigma_y ~ 5e-9, so its round-off alone moved L by ~1e-4, 3e-9 of L,
+        and made EM steps look like decreases).
     """
 
     n_dofs: int
@@ -64,6 +73,9 @@ class DemoStats(NamedTuple):
     Q: FloatArray
     grams: FloatArray
     groups: tuple[np.ndarray, ...]
+    ref: FloatArray | None = None
+    C_ref: FloatArray | None = None
+    Q_ref: FloatArray | None = None
 
     @property
     def weighted_C(self) -> FloatArray:
@@ -191,11 +203,22 @@ def compute_demo_stats(
         members[keys[key]].append(j)
         C[j] = y.T @ g
         Q[j] = y.T @ y
+    # the pooled least-squares weights: the reference the likelihood is centred at
+    k_tot = sum(len(m) * k for m, k in zip(members, grams, strict=True))
+    ref = np.linalg.lstsq(k_tot, C.sum(axis=0).T, rcond=None)[0].T      # (d, N_f)
+    c_ref = np.empty_like(C)
+    q_ref = np.empty_like(Q)
+    for j, (y, x) in enumerate(zip(ys, xs, strict=True)):
+        g = cache[x.tobytes()]
+        e = y - g @ ref.T
+        c_ref[j] = e.T @ g
+        q_ref[j] = e.T @ e
     return DemoStats(
         n_dofs=d, n_basis=nf, weights=w,
         lengths=np.array([y.shape[0] for y in ys]),
         C=C, Q=Q, grams=np.array(grams),
         groups=tuple(np.array(m, dtype=int) for m in members),
+        ref=ref, C_ref=c_ref, Q_ref=q_ref,
     )
 
 

@@ -115,8 +115,14 @@ def weighted_scatter(stats: DemoStats, mw: FloatArray, weights: FloatArray) -> F
     -------
     (d, d) array
     """
-    cm = pair_sum(weights[:, None, None] * stats.C, mw)
-    out = np.tensordot(weights, stats.Q, axes=1) - cm - cm.T + mean_outer(stats, mw, weights)
+    c_stat, q_stat = stats.C, stats.Q
+    if stats.ref is not None and stats.C_ref is not None and stats.Q_ref is not None:
+        # around W_ref (as in e_step): the residual scatter without the cancellation
+        # of the uncentred Q_j (~1e-10 of it for near-noise-free data)
+        mw = mw - stats.ref
+        c_stat, q_stat = stats.C_ref, stats.Q_ref
+    cm = pair_sum(weights[:, None, None] * c_stat, mw)
+    out = np.tensordot(weights, q_stat, axes=1) - cm - cm.T + mean_outer(stats, mw, weights)
     return 0.5 * (out + out.T)
 
 
@@ -139,13 +145,22 @@ def e_step(stats: DemoStats, model: LatentModel) -> EStep:
         mean_w = mean_w + model.offset
     mw = mean_w.reshape(d, nf)
     omega3 = omega.reshape(d, nf, m)
+    # quadratic forms around the reference W_ref when the statistics carry it (they are
+    # the same, with C_j - M_w K = C_ref,j - (M_w - W_ref) K and Q_j - 2 C_j M_w^T +
+    # M_w K M_w^T = Q_ref,j - 2 C_ref,j D^T + D K D^T, D = M_w - W_ref), without the
+    # cancellation of the uncentred Q_j
+    c_stat, q_stat = stats.C, stats.Q
+    if stats.ref is not None and stats.C_ref is not None and stats.Q_ref is not None:
+        mw = mw - stats.ref
+        mean_w = mw.reshape(-1)
+        c_stat, q_stat = stats.C_ref, stats.Q_ref
 
     post_mean = np.empty((n_d, m))
     post_cov = np.empty((len(stats.groups), m, m))
     loglik = np.empty(n_d)
-    c_flat = stats.C.reshape(n_d, d * nf)
+    c_flat = c_stat.reshape(n_d, d * nf)
     sy_mw = sy_inv @ mw
-    tr_q = stats.Q.reshape(n_d, d * d) @ sy_inv.reshape(-1)  # tr(Sy^-1 Q_j)
+    tr_q = q_stat.reshape(n_d, d * d) @ sy_inv.reshape(-1)  # tr(Sy^-1 Q_j)
     tr_c = c_flat @ sy_mw.reshape(-1)  # tr(Sy^-1 C_j M_w^T)
     eye = np.eye(m)
     omega_s = (sy_inv @ omega3.reshape(d, nf * m)).reshape(d * nf, m)  # (Sy^-1 kron I) Omega
@@ -159,7 +174,11 @@ def e_step(stats: DemoStats, model: LatentModel) -> EStep:
         rows = c_flat if members.size == n_d else c_flat[members]
         b = rows @ omega_s - sy_mwk @ omega
         c = b @ lv
-        u = sla.cho_solve(cf, c.T, check_finite=False).T  # F^-1 c
+        # c^T F^-1 c as |L_F^-1 c|^2 (a sum of squares: its round-off grows with
+        # sqrt(cond F), not cond F as c . (F^-1 c) did: on near-noise-free data, Sigma_y
+        # 5e-9 against Sigma_v 0.2, that was 3e-9 of L and made EM steps look like drops)
+        z = sla.solve_triangular(cf[0], c.T, lower=True, check_finite=False)
+        u = sla.solve_triangular(cf[0], z, lower=True, trans="T", check_finite=False).T
         post_mean[members] = model.mean + u @ lv.T
         lf = sla.cho_solve(cf, lv.T, check_finite=False)  # F^-1 L^T
         pc = lv @ lf
@@ -169,6 +188,6 @@ def e_step(stats: DemoStats, model: LatentModel) -> EStep:
             sy_mwk @ mean_w)
         n_j = stats.lengths if whole else stats.lengths[members]
         loglik[members] = -0.5 * (
-            n_j * (d * LOG_2PI + sy_logdet) + logdet_f + tr_e - np.sum(c * u, axis=1)
+            n_j * (d * LOG_2PI + sy_logdet) + logdet_f + tr_e - np.sum(z * z, axis=0)
         )
     return EStep(post_mean, post_cov, loglik)
