@@ -79,7 +79,11 @@ class PlanRequest(Model):
 
 class PlanReply(Model):
     """``ok`` (conditioning solved, collision free, and validated if asked), the
-    trajectory ``Q (n_steps, n_dofs)`` [rad] with its ``std``, and each stage's reply."""
+    trajectory ``Q (n_steps, n_dofs)`` [rad] with its ``std``, and each stage's reply.
+
+    ``collision`` checks the path MuJoCo executes (:func:`executed_path`: ``Q``, or the
+    plan's mean at :data:`LIMIT_STEPS` phases when ``n_steps`` is smaller), self pairs
+    included and swept between its waypoints (:data:`SWEPT_RESOLUTION`)."""
 
     ok: Flag
     Q: Matrix
@@ -165,9 +169,12 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
         if result.warm_start is not None and not warm:
             warm.append(result.warm_start)
         lap(f"condition{again}")
+        # the path MuJoCo executes (the plan's mean at LIMIT_STEPS phases when n_steps is
+        # coarser), swept between its waypoints: a self-collision between 4 coarse
+        # waypoints went unseen (QA6a: -4.7 mm at n_steps 4, ok true)
         collision = check_collision(CollisionRequest(
-            robot=request.robot, scene=request.scene, Q=reply.mean, self_collision=True),
-            context)
+            robot=request.robot, scene=request.scene, Q=executed_path(result.promp, reply.mean),
+            self_collision=True, swept_resolution=SWEPT_RESOLUTION), context)
         lap(f"collision{again}")
         return reply, collision, result.promp
 
@@ -211,14 +218,18 @@ def plan(request: PlanRequest, context: Context) -> PlanReply:
                      validation=validation, timings_ms=timings)
 
 
-def executed_path(posterior: ProMP, Q: FloatArray) -> FloatArray:
+#: Cartesian step [m] of the collision check between the executed path's waypoints.
+SWEPT_RESOLUTION = 0.01
+
+
+def executed_path(posterior: ProMP, Q: FloatArray | None) -> FloatArray:
     """The joint path MuJoCo executes: the returned waypoints ``Q (n_steps, d)`` [rad]
     when there are at least :data:`LIMIT_STEPS`, else the plan's mean sampled at
     ``LIMIT_STEPS`` phases (of ``posterior``, the conditioned ProMP the waypoints
     sample). The plan is the conditioned ProMP, whose limits hold along
     the whole movement; a spline through a few coarse waypoints overshoots them (5
     waypoints of a 0.5 s plan: 1.64 rad/s over the velocity limit)."""
-    if Q.shape[0] >= LIMIT_STEPS:
+    if Q is not None and Q.shape[0] >= LIMIT_STEPS:
         return Q
     return posterior.mean_trajectory(np.linspace(0.0, 1.0, LIMIT_STEPS))
 

@@ -46,7 +46,7 @@ def test_plan_keeps_every_link_clear_of_an_obstacle_on_its_path(demos: Any) -> N
 def test_plan_avoids_a_self_collision_and_reports_it_when_only_checking(demos: Any) -> None:
     ds, q0 = demos
     params = {"demos": ds, "duration": 3.0, "start": q0.tolist()}
-    checked = call("plan", {**params, "avoid_collisions": False})
+    checked = call("plan", {**params, "avoid_collisions": False, "n_steps": 200})
     check = call("check_collision", {"Q": checked.Q, "self_collision": True})
     assert not check.collision_free  # this start bends link2 into link4 at the end
     assert not checked.collision.collision_free and not checked.ok
