@@ -173,13 +173,17 @@ def tilted_kl(u: FloatArray, log_base: FloatArray, p: FloatArray,
     e2(u'))]``: ``log sum q e^u = c + log1p(S)``, ``KL = T / (1 + S) - log1p(S)``, every
     term O(KL), exact to relative round-off. (``E_q[u']`` is 0 and dropped: its float
     value is the rounding of c, O(1e-16 |u|); its first-order effects on the two terms
-    cancel.) Unused samples have ``log_base = -inf`` (q = 0).
+    cancel.) Above 1e-6 nats the plain form is used (its round-off is then below 1e-10
+    relative). Unused samples have ``log_base = -inf`` (q = 0).
     """
     q = np.exp(log_base)
+    plain = float(p @ np.where(q > 0, u, 0.0)) - log_z
+    if plain > 1e-6:            # its ~1e-16 nats of round-off are < 1e-10 relative
+        return log_z, plain
     c = float(q @ np.where(q > 0, u, 0.0))
     uc = np.where(q > 0, u - c, 0.0)
     if float(np.max(np.abs(uc))) > 1.0:
-        return log_z, max(0.0, float(p @ np.where(q > 0, u, 0.0)) - log_z)
+        return log_z, max(0.0, plain)
     e2 = _expm1_minus_x(uc)
     s_q = float(q @ e2)
     kl = float(q @ (uc * (uc + e2))) / (1.0 + s_q) - float(np.log1p(s_q))
