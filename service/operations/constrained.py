@@ -281,31 +281,54 @@ def _conditioned(request: ConstrainedRequest, robot: Any, deadline: Deadline | N
         scene = scene_from_params(request.scene)
         grid = phase_grid(rc.steps)
         self_d = rc.self_margin()
-        if not rc.self_collision or self_d == rc.d_safe:  # one constraint, one margin
-            clearance.append(RobotClearance(prior, robot, scene, grid, rc.d_safe,
-                                            activation=rc.activation, backend=rc.backend,
-                                            self_collision=rc.self_collision))
-        else:  # the obstacles at d_safe, the robot's own pairs at their margin
-            if scene.obstacles:
+        try:
+            if not rc.self_collision or self_d == rc.d_safe:  # one constraint, one margin
                 clearance.append(RobotClearance(prior, robot, scene, grid, rc.d_safe,
                                                 activation=rc.activation,
-                                                backend=rc.backend))
-            own = RobotClearance(prior, robot, Scene(()), grid, self_d,
-                                 activation=rc.activation, backend=rc.backend,
-                                 self_collision=True)
-            own.name = "self_clearance"
-            clearance.append(own)
+                                                backend=rc.backend,
+                                                self_collision=rc.self_collision))
+            else:  # the obstacles at d_safe, the robot's own pairs at their margin
+                if scene.obstacles:
+                    clearance.append(RobotClearance(prior, robot, scene, grid, rc.d_safe,
+                                                    activation=rc.activation,
+                                                    backend=rc.backend))
+                own = RobotClearance(prior, robot, Scene(()), grid, self_d,
+                                     activation=rc.activation, backend=rc.backend,
+                                     self_collision=True)
+                own.name = "self_clearance"
+                clearance.append(own)
+        except InvalidInputError as exc:
+            if not _is_clearance_argument(exc):
+                raise
+            raise _renamed(exc, "", "clearance") from exc
     via: list[Any] = observations_from_models(request.via_points, "via_points")
     via += task_via_points_from_models(request.task_via_points, robot)
-    result = condition_constrained(
-        prior, via_points=via, limits=limits,
-        walls=[Wall(w.normal, w.offset, w.name) for w in request.walls],
-        clearance=clearance, alpha=request.alpha,
-        steps=request.steps if limit_phases is None else limit_phases, robot=robot,
-        covariance=request.covariance, deadline=deadline, warm_start=warm_start,
-        limits_along=request.limits_along,
-        limit_check_phases=np.linspace(0.0, 1.0, max(request.n_steps, 2)))
+    try:
+        result = condition_constrained(
+            prior, via_points=via, limits=limits,
+            walls=[Wall(w.normal, w.offset, w.name) for w in request.walls],
+            clearance=clearance, alpha=request.alpha,
+            steps=request.steps if limit_phases is None else limit_phases, robot=robot,
+            covariance=request.covariance, deadline=deadline, warm_start=warm_start,
+            limits_along=request.limits_along,
+            limit_check_phases=np.linspace(0.0, 1.0, max(request.n_steps, 2)))
+    except InvalidInputError as exc:  # (a backend refuses a shape at the first check)
+        if request.clearance is None or not _is_clearance_argument(exc):
+            raise
+        raise _renamed(exc, "", "clearance") from exc
     return result, _pair_labels(clearance)
+
+
+#: Library arguments of the robot clearance that are fields of the request's
+#: ``clearance`` (``steps`` is left alone: the request's own ``steps`` shares the name).
+_CLEARANCE_ARGUMENTS = frozenset({"backend", "activation", "d_safe", "self_collision",
+                                  "self_d_safe"})
+
+
+def _is_clearance_argument(exc: InvalidInputError) -> bool:
+    """Whether ``exc`` names a clearance option, to be renamed ``clearance.<argument>``
+    (QA6a: fcl refusing a half-space named ``params.backend``)."""
+    return exc.argument.split(".")[0] in _CLEARANCE_ARGUMENTS
 
 
 def reply_from_result(result: ConstrainedResult, n_steps: int,

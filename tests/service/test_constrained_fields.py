@@ -132,3 +132,14 @@ def test_condition_constrained_limits_hold_between_a_coarse_grid(models: Any) ->
     grid_only = call("condition_constrained", {**params, "limits_along": False})
     v = promp_from_model(grid_only.promp).mean_trajectory(dense, 1)
     assert np.max(np.abs(v) / vmax) > 1 + 1e-4  # what the grid alone gives
+
+
+def test_a_clearance_option_the_backend_refuses_names_the_clearance_field(
+        models: dict[str, Any]) -> None:
+    # (QA6a #8: fcl has no half-space; the error named params.backend, no request field)
+    scene = {"obstacles": [{"name": "floor", "shape": "halfspace",
+                            "pose": {"position": [0.0, 0.0, 0.0]}}]}
+    err = _error("condition_constrained", {"promp": models["arm"], "robot": "arm7",
+                                           "scene": scene, "clearance": {"backend": "fcl"}})
+    assert (err.code, err.field) == ("invalid_request", "params.clearance.backend")
+    assert "halfspace" in str(err).lower() or "half-space" in str(err).lower()
