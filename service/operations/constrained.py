@@ -94,7 +94,7 @@ class RobotClearanceModel(Model):
 
     d_safe: Real = Field(default=0.02, ge=0)
     steps: Integer = Field(default=200, ge=2, le=10_000)
-    activation: Real = Field(default=0.1, ge=0)
+    activation: Real = Field(default=0.1, gt=0)
     backend: Literal["coal", "fcl"] = "coal"
     self_collision: Flag = False
     self_d_safe: Real | None = Field(default=None, ge=0)

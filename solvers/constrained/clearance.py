@@ -81,7 +81,7 @@ class PointClearance:
     dofs : sequence of int, optional
         DoFs of the point (default: all, p = d).
     activation : float, optional
-        ``linearize`` keeps only rows with distance below ``d_safe + activation``
+        ``linearize`` keeps only rows with distance below ``d_safe + activation``, > 0
         (default: all rows).
     chance : bool
         Tighten by ``kappa |J L|`` under an alpha (linearised variance of the distance).
@@ -104,7 +104,7 @@ class PointClearance:
             raise InvalidInputError("clearance.radii", "positive radii", repr(r))
         self.d_safe = check_range("clearance.d_safe", d_safe, low=0.0)
         self.activation = None if activation is None else check_range(
-            "clearance.activation", activation, low=0.0)
+            "clearance.activation", activation, low=0.0, low_open=True)
         self.chance = bool(chance)
         self.centers, self.radii, self.phase = c, r, np.asarray(phase, dtype=float)
         # Per obstacle: the side a path through it is pushed to is the opposite of the

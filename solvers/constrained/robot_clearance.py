@@ -46,7 +46,8 @@ class RobotClearance:
     d_safe : float
         Required clearance [m].
     activation : float
-        ``linearize`` keeps pairs with distance below ``d_safe + activation`` [m].
+        ``linearize`` keeps pairs with distance below ``d_safe + activation`` [m]; > 0
+        (the QPs must see the rows about to become active).
     backend : str
         Collision backend ("coal" default).
     chance : bool
@@ -86,7 +87,10 @@ class RobotClearance:
             raise InvalidInputError("promp.n_dofs", f"{robot.n_dofs} (the robot's joints)",
                                     str(promp.n_dofs))
         self.d_safe = check_range("clearance.d_safe", d_safe, low=0.0)
-        self.activation = check_range("clearance.activation", activation, low=0.0)
+        # > 0: with no band the QPs see a row only once it is violated, and the SQP
+        # zig-zags across d_safe (QA6a: 0 ended not_converged where 1e-4 solved in 21)
+        self.activation = check_range("clearance.activation", activation, low=0.0,
+                                      low_open=True)
         self.chance = bool(chance)
         self.phase = np.asarray(phase, dtype=float)
         self.checker = CollisionChecker(robot, scene, backend=backend,

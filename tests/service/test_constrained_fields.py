@@ -143,3 +143,15 @@ def test_a_clearance_option_the_backend_refuses_names_the_clearance_field(
                                            "scene": scene, "clearance": {"backend": "fcl"}})
     assert (err.code, err.field) == ("invalid_request", "params.clearance.backend")
     assert "halfspace" in str(err).lower() or "half-space" in str(err).lower()
+
+
+@pytest.mark.parametrize("activation", [0.0, -0.1])
+def test_a_clearance_without_an_activation_band_is_refused(
+        models: dict[str, Any], activation: float) -> None:
+    # (QA6a #7: 0 was accepted and ended not_converged on a problem 1e-4 m solves)
+    scene = {"obstacles": [{"name": "ball", "shape": "sphere", "radius": 0.05,
+                            "pose": {"position": [0.4, 0.0, 0.6]}}]}
+    err = _error("condition_constrained", {"promp": models["arm"], "robot": "arm7",
+                                           "scene": scene,
+                                           "clearance": {"activation": activation}})
+    assert (err.code, err.field) == ("invalid_request", "params.clearance.activation")

@@ -154,3 +154,16 @@ def test_contextual_chance_clearance_converges() -> None:
                         pr, c[None], [radius], phase, d_safe=0.05))
                 assert r.status == "solved", (sv, off, radius, r.message)
                 assert r.residuals.clearance <= 1e-6
+
+
+def test_clearance_activation_must_be_positive() -> None:
+    # (QA6a #7: with no band the SQP only sees violated rows and zig-zags)
+    from promplan.errors import InvalidInputError
+    from promplan.solvers.constrained import PointClearance
+    from promplan.solvers.constrained.scenarios import point_demos
+    from promplan.solvers.promp import fit_promp
+
+    prior = fit_promp(point_demos(n_demos=10, n_steps=40), 8).promp
+    with pytest.raises(InvalidInputError, match="activation"):
+        PointClearance(prior, [[0.5, 0.5]], [0.1], np.linspace(0, 1, 20), 0.02,
+                       activation=0.0)
