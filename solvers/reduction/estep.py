@@ -29,6 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg as sla
+from scipy.linalg.lapack import dtrtrs as _trtrs
 
 from promplan.solvers.linalg import cholesky
 from promplan.solvers.reduction.demos import DemoStats
@@ -126,6 +127,19 @@ def weighted_scatter(stats: DemoStats, mw: FloatArray, weights: FloatArray) -> F
     return 0.5 * (out + out.T)
 
 
+def _whitened_solve(lower: FloatArray, rhs: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``z = L^-1 rhs`` and ``F^-1 rhs = L^-T z`` for ``F = L L^T`` (``lower`` holds L in
+    its lower triangle), by LAPACK's trtrs directly (scipy's wrapper costs more than the
+    solves at these sizes); solve_triangular when it reports a problem."""
+    z, info = _trtrs(lower, rhs, lower=1)
+    if info == 0:
+        x, info = _trtrs(lower, z, lower=1, trans=1)
+        if info == 0:
+            return np.asarray(z), np.asarray(x)
+    z = sla.solve_triangular(lower, rhs, lower=True, check_finite=False)
+    return z, sla.solve_triangular(lower, z, lower=True, trans="T", check_finite=False)
+
+
 def e_step(stats: DemoStats, model: LatentModel) -> EStep:
     """Posterior of v for every demo and the marginal log-likelihoods (module docstring).
 
@@ -177,8 +191,8 @@ def e_step(stats: DemoStats, model: LatentModel) -> EStep:
         # c^T F^-1 c as |L_F^-1 c|^2 (a sum of squares: its round-off grows with
         # sqrt(cond F), not cond F as c . (F^-1 c) did: on near-noise-free data, Sigma_y
         # 5e-9 against Sigma_v 0.2, that was 3e-9 of L and made EM steps look like drops)
-        z = sla.solve_triangular(cf[0], c.T, lower=True, check_finite=False)
-        u = sla.solve_triangular(cf[0], z, lower=True, trans="T", check_finite=False).T
+        z, u = _whitened_solve(cf[0], c.T)
+        u = u.T
         post_mean[members] = model.mean + u @ lv.T
         lf = sla.cho_solve(cf, lv.T, check_finite=False)  # F^-1 L^T
         pc = lv @ lf
