@@ -35,6 +35,8 @@ __all__ = [
     "JSON_ENCODING",
     "EncodedValue",
     "Format",
+    "NonFiniteValue",
+    "Unencodable",
     "decode",
     "decode_binary",
     "decode_json",
@@ -44,6 +46,7 @@ __all__ = [
     "encode_message",
     "encode_request",
     "encode_value",
+    "find_unencodable",
     "format_from_encoding",
 ]
 
@@ -72,7 +75,8 @@ def format_from_encoding(encoding: str | None) -> Format:
 
 def _check_finite(value: np.ndarray) -> None:
     if value.dtype.kind in "fc" and not np.isfinite(value).all():
-        raise ValueError("cannot encode an array holding NaN or inf (values must be finite)")
+        raise NonFiniteValue("cannot encode an array holding NaN or inf (values must be "
+                             "finite)")
 
 
 def _to_jsonable(value: Any) -> Any:
@@ -86,33 +90,55 @@ def _to_jsonable(value: Any) -> Any:
     if isinstance(value, (np.floating, np.integer, np.bool_)):
         item = value.item()
         if isinstance(item, float) and not math.isfinite(item):
-            raise ValueError(f"cannot encode {item!r} (values must be finite)")
+            raise NonFiniteValue(f"cannot encode {item!r} (values must be finite)")
         return item
     raise TypeError(f"cannot encode {type(value).__name__} as JSON")
 
 
-def _non_finite_float(message: Any, into_models: bool = True,
-                      arrays: bool = False) -> float | None:
-    """The first non-finite float in ``message`` (dicts, lists, tuples, models), else None.
+class NonFiniteValue(ValueError):
+    """A value to encode is NaN or inf (JSON has neither; the schemas refuse both)."""
+
+
+class Unencodable(NamedTuple):
+    """Where a message holds a value it cannot carry (:func:`find_unencodable`)."""
+
+    path: tuple[int | str, ...]
+    #: The non-finite float (the first one of an array), or None for a foreign object.
+    value: float | None
+    what: str
+
+
+def find_unencodable(message: Any, *, into_models: bool = True, arrays: bool = True,
+                     foreign: bool = True) -> Unencodable | None:
+    """The first value of ``message`` (dicts, lists, tuples, models) no encoding can
+    carry, in document order, else None: a non-finite float, and with ``foreign`` an
+    object of another type than dicts, lists, tuples, strings, numbers, booleans, null,
+    numpy arrays and models.
 
     Schema :class:`Model` instances are skipped unless ``into_models`` (the JSON encoder
     checks each one where it serialises it, :func:`_to_json_fragment`); numpy arrays and
     scalars only with ``arrays`` (elsewhere they are checked where they are encoded)."""
-    stack = [message]
+    stack: list[tuple[tuple[int | str, ...], Any]] = [((), message)]
     while stack:
-        value = stack.pop()
-        if type(value) is float or (arrays and isinstance(value, np.floating)):
-            if not math.isfinite(value):
-                return float(value)
-        elif arrays and isinstance(value, np.ndarray):
-            if value.dtype.kind in "fc" and not np.isfinite(value).all():
-                return float(value[~np.isfinite(value)].flat[0].real)
+        path, value = stack.pop()
+        if value is None or isinstance(value, (str, bool, int, np.bool_, np.integer)):
+            continue
+        if isinstance(value, (float, np.floating)):
+            if (arrays or type(value) is float) and not math.isfinite(value):
+                return Unencodable(path, float(value), repr(float(value)))
+        elif isinstance(value, np.ndarray):
+            if arrays and value.dtype.kind in "fc" and not np.isfinite(value).all():
+                bad = float(value[~np.isfinite(value)].flat[0].real)
+                return Unencodable(path, bad, "an array holding NaN or inf")
         elif isinstance(value, dict):
-            stack.extend(value.values())
+            stack.extend(((*path, str(k)), v) for k, v in reversed(value.items()))
         elif isinstance(value, (list, tuple)):
-            stack.extend(value)
-        elif isinstance(value, BaseModel) and (into_models or not isinstance(value, Model)):
-            stack.extend(value.__dict__.values())  # ``Any`` fields are not validated finite
+            stack.extend(((*path, i), v) for i, v in reversed(list(enumerate(value))))
+        elif isinstance(value, BaseModel):
+            if into_models or not isinstance(value, Model):  # (``Any`` fields: unchecked)
+                stack.extend(((*path, k), v) for k, v in reversed(value.__dict__.items()))
+        elif foreign:
+            return Unencodable(path, None, f"a {type(value).__name__}")
     return None
 
 
@@ -120,8 +146,8 @@ def _dumps(message: Any, default: Any, into_models: bool) -> bytes:
     """orjson's compact UTF-8 JSON; ``default`` handles arrays, models and numpy scalars.
 
     orjson writes a non-finite float as ``null``: when the output holds a ``null``, the
-    message is searched for one (:func:`_non_finite_float`), which raises ``ValueError``
-    (JSON has no NaN or inf).
+    message is searched for one (:func:`find_unencodable`), which raises
+    :class:`NonFiniteValue` (JSON has no NaN or inf).
     """
     try:
         out = orjson.dumps(message, default=default)
@@ -131,17 +157,18 @@ def _dumps(message: Any, default: Any, into_models: bool) -> bytes:
             raise cause from None
         raise TypeError(str(exc)) from exc
     if b"null" in out:
-        bad = _non_finite_float(message, into_models)
+        bad = find_unencodable(message, into_models=into_models, arrays=False,
+                               foreign=False)
         if bad is not None:
-            raise ValueError(f"cannot encode {bad!r} (values must be finite)")
+            raise NonFiniteValue(f"cannot encode {bad.value!r} (values must be finite)")
     return out
 
 
 def _check_model_finite(model: BaseModel) -> None:
-    bad = _non_finite_float(model, arrays=True)
+    bad = find_unencodable(model, foreign=False)
     if bad is not None:
-        raise ValueError(f"cannot encode {bad!r} in a {type(model).__name__} (values must "
-                         "be finite)")
+        raise NonFiniteValue(f"cannot encode {bad.value!r} in a {type(model).__name__} "
+                             "(values must be finite)")
 
 
 def _model_json(model: Model) -> bytes | None:
@@ -353,32 +380,6 @@ def encode(message: Any, fmt: Format) -> bytes:
     return encode_binary(message) if fmt == "binary" else encode_json(message)
 
 
-def _unencodable_at(message: Any) -> tuple[tuple[int | str, ...], str] | None:
-    """Where ``message`` holds the first value no encoding can carry, and what it is: a
-    non-finite float (also in a numpy array or scalar) or an object of another type than
-    dicts, lists, tuples, strings, numbers, booleans, null, numpy arrays and models."""
-    stack: list[tuple[tuple[int | str, ...], Any]] = [((), message)]
-    while stack:
-        path, value = stack.pop()
-        if value is None or isinstance(value, (str, bool, int, np.bool_, np.integer)):
-            continue
-        if isinstance(value, (float, np.floating)):
-            if not math.isfinite(value):
-                return path, repr(float(value))
-        elif isinstance(value, np.ndarray):
-            if value.dtype.kind in "fc" and not np.isfinite(value).all():
-                return path, "an array holding NaN or inf"
-        elif isinstance(value, dict):
-            stack.extend(((*path, str(k)), v) for k, v in reversed(value.items()))
-        elif isinstance(value, (list, tuple)):
-            stack.extend(((*path, i), v) for i, v in reversed(list(enumerate(value))))
-        elif isinstance(value, BaseModel):
-            stack.extend(((*path, k), v) for k, v in reversed(value.__dict__.items()))
-        else:
-            return path, f"a {type(value).__name__}"
-    return None
-
-
 def encode_request(message: Any, fmt: Format, request_id: str | None = None) -> bytes:
     """:func:`encode` for a message built from a caller's values: a value no encoding
     can carry (NaN, inf, a set, an object) is an :class:`InvalidRequest` naming its path
@@ -387,14 +388,13 @@ def encode_request(message: Any, fmt: Format, request_id: str | None = None) -> 
     try:
         return encode(message, fmt)
     except (TypeError, ValueError) as exc:
-        found = _unencodable_at(message)
+        found = find_unencodable(message)
         if found is None:
             raise InvalidRequest(f"the request cannot be encoded: {exc}", field="payload",
                                  request_id=request_id) from exc
-        path, what = found
-        field = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in path)
+        field = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in found.path)
         raise InvalidRequest(f"expected finite numbers, arrays, strings, booleans, "
-                             f"null, lists and objects, got {what}",
+                             f"null, lists and objects, got {found.what}",
                              field=field.lstrip(".") or "payload",
                              request_id=request_id) from exc
 

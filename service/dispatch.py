@@ -32,6 +32,7 @@ from promplan.service.codec import (
     JSON_ENCODING,
     EncodedValue,
     Format,
+    NonFiniteValue,
     decode,
     encode,
     encode_message,
@@ -333,9 +334,9 @@ def _run_encoded(op: Operation, envelope: RequestEnvelope, context: Context,
                             retryable=False) from exc
     try:
         return encode_value(reply, fmt)
+    except NonFiniteValue as exc:
+        raise _non_finite_result(op.name) from exc
     except (TypeError, ValueError) as exc:
-        if "must be finite" in str(exc):
-            raise _non_finite_result(op.name) from exc
         raise InternalError(f"result could not be encoded: {exc}", retryable=False) from exc
 
 
