@@ -7,8 +7,9 @@ names the conflicting constraints (from the solver's Farkas certificate).
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any, Literal
 
 import numpy as np
@@ -281,7 +282,7 @@ def _conditioned(request: ConstrainedRequest, robot: Any, deadline: Deadline | N
         scene = scene_from_params(request.scene)
         grid = phase_grid(rc.steps)
         self_d = rc.self_margin()
-        try:
+        with _clearance_fields(True):
             if not rc.self_collision or self_d == rc.d_safe:  # one constraint, one margin
                 clearance.append(RobotClearance(prior, robot, scene, grid, rc.d_safe,
                                                 activation=rc.activation,
@@ -297,13 +298,10 @@ def _conditioned(request: ConstrainedRequest, robot: Any, deadline: Deadline | N
                                      self_collision=True)
                 own.name = "self_clearance"
                 clearance.append(own)
-        except InvalidInputError as exc:
-            if not _is_clearance_argument(exc):
-                raise
-            raise _renamed(exc, "", "clearance") from exc
     via: list[Any] = observations_from_models(request.via_points, "via_points")
     via += task_via_points_from_models(request.task_via_points, robot)
-    try:
+    # (a backend refuses a shape at its first check, inside the conditioning)
+    with _clearance_fields(request.clearance is not None):
         result = condition_constrained(
             prior, via_points=via, limits=limits,
             walls=[Wall(w.normal, w.offset, w.name) for w in request.walls],
@@ -312,10 +310,6 @@ def _conditioned(request: ConstrainedRequest, robot: Any, deadline: Deadline | N
             covariance=request.covariance, deadline=deadline, warm_start=warm_start,
             limits_along=request.limits_along,
             limit_check_phases=np.linspace(0.0, 1.0, max(request.n_steps, 2)))
-    except InvalidInputError as exc:  # (a backend refuses a shape at the first check)
-        if request.clearance is None or not _is_clearance_argument(exc):
-            raise
-        raise _renamed(exc, "", "clearance") from exc
     return result, _pair_labels(clearance)
 
 
@@ -325,10 +319,17 @@ _CLEARANCE_ARGUMENTS = frozenset({"backend", "activation", "d_safe", "self_colli
                                   "self_d_safe"})
 
 
-def _is_clearance_argument(exc: InvalidInputError) -> bool:
-    """Whether ``exc`` names a clearance option, to be renamed ``clearance.<argument>``
-    (QA6a: fcl refusing a half-space named ``params.backend``)."""
-    return exc.argument.split(".")[0] in _CLEARANCE_ARGUMENTS
+@contextlib.contextmanager
+def _clearance_fields(active: bool) -> Iterator[None]:
+    """With ``active``, re-raise a library ``InvalidInputError`` naming a clearance option
+    as ``clearance.<argument>`` (QA6a: fcl refusing a half-space named
+    ``params.backend``, which is no request field)."""
+    try:
+        yield
+    except InvalidInputError as exc:
+        if not active or exc.argument.split(".")[0] not in _CLEARANCE_ARGUMENTS:
+            raise
+        raise _renamed(exc, "", "clearance") from exc
 
 
 def reply_from_result(result: ConstrainedResult, n_steps: int,
