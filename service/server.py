@@ -53,6 +53,7 @@ from promplan.service.codec import (
     format_from_encoding,
 )
 from promplan.service.config import server_config
+from promplan.service.cpu_latency import CpuLatency
 from promplan.service.dispatch import (
     Reply,
     encode_error,
@@ -190,11 +191,16 @@ class Server:
         Close the session on :meth:`close`.
     log : callable, optional
         Receives one-line events; default stderr.
+    cpu_latency : {"off", "auto", "burst", "hold"} or CpuLatency
+        When to hold a PM QoS CPU-latency request that keeps idle CPUs polling
+        (:mod:`promplan.service.cpu_latency`; system-wide), or the request itself; it
+        is released on :meth:`close`.
     """
 
     def __init__(self, session: zenoh.Session, *, workers: int | None = None,
                  limits: Limits | None = None, owns_session: bool = False,
-                 log: Callable[[str], None] | None = None) -> None:
+                 log: Callable[[str], None] | None = None,
+                 cpu_latency: str | CpuLatency = "off") -> None:
         n_workers = default_workers() if workers is None else int(workers)
         if n_workers < 1:
             raise InvalidRequest(f"workers must be >= 1, got {n_workers}", field="workers")
@@ -203,6 +209,8 @@ class Server:
         self.server_id = str(session.zid())
         self.owns_session = owns_session
         self.log = log or _stderr
+        self.cpu_latency = (cpu_latency if isinstance(cpu_latency, CpuLatency)
+                            else CpuLatency(cpu_latency, log=self.log))
         self.operations = registry()
         self.pool = WorkerPool(n_workers, self.server_id, self.limits, log=self.log)
         self.served = 0
@@ -250,6 +258,7 @@ class Server:
     def _on_query(self, query: Any) -> None:
         """Zenoh's callback: queue the query, or refuse it at once if the backlog is full."""
         received_at = time.time()
+        self.cpu_latency.touch()
         with self._pending_lock:  # waiting (not yet on a dispatch thread) <= max_queue
             full = self._pending >= max(self.limits.max_queue, 1) + INTAKE_THREADS
             if not full:
@@ -381,6 +390,7 @@ class Server:
                 with contextlib.suppress(Exception):
                     self._refuse(item[0], Overloaded("the server is shutting down"))
         self.pool.close()
+        self.cpu_latency.close()
         if self.owns_session:
             self.session.close()
 
@@ -393,20 +403,27 @@ class Server:
 
 def attach(session: zenoh.Session, *, workers: int | None = None,
            limits: Limits | None = None,
-           log: Callable[[str], None] | None = None) -> Server:
+           log: Callable[[str], None] | None = None,
+           cpu_latency: str | CpuLatency = "off") -> Server:
     """Serve promplan on a session another part of the process owns.
 
     The caller keeps the session: :meth:`Server.close` undeclares and stops the workers
-    but leaves the session open.
+    but leaves the session open. ``cpu_latency`` is off unless asked for (the process
+    is not promplan's to tune; see :class:`Server`).
     """
-    return Server(session, workers=workers, limits=limits, owns_session=False, log=log)
+    return Server(session, workers=workers, limits=limits, owns_session=False, log=log,
+                  cpu_latency=cpu_latency)
 
 
 def serve(config: zenoh.Config | str | Path | None = None, *, workers: int | None = None,
           limits: Limits | None = None,
-          log: Callable[[str], None] | None = None) -> Server:
+          log: Callable[[str], None] | None = None,
+          cpu_latency: str | CpuLatency = "auto") -> Server:
     """Open a session (``config``: a zenoh.Config, a JSON5 file, or None for the
-    embedded default) and serve on it; :meth:`Server.close` closes the session too."""
+    embedded default) and serve on it; :meth:`Server.close` closes the session too.
+
+    ``cpu_latency`` defaults to ``"auto"``: idle CPUs poll while requests flow when the
+    process may ask for it (:mod:`promplan.service.cpu_latency`)."""
     conf = config if isinstance(config, zenoh.Config) else server_config(config)
     try:
         session = zenoh.open(conf)
@@ -414,7 +431,8 @@ def serve(config: zenoh.Config | str | Path | None = None, *, workers: int | Non
         raise InvalidInputError("config", "a Zenoh configuration this process can open",
                                 str(exc)) from exc
     try:
-        return Server(session, workers=workers, limits=limits, owns_session=True, log=log)
+        return Server(session, workers=workers, limits=limits, owns_session=True, log=log,
+                      cpu_latency=cpu_latency)
     except Exception:
         session.close()
         raise

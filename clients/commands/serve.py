@@ -15,6 +15,7 @@ HELP = "run a promplan server (Zenoh queryables on promplan/v1/<operation>)"
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the server's options."""
     from promplan.service.config import DEFAULT_ENDPOINT
+    from promplan.service.cpu_latency import CPU_LATENCY_DEVICE, CPU_LATENCY_MODES
 
     parser.add_argument("--config", help="Zenoh JSON5 configuration file (client/peer mode, "
                         "endpoints, TLS, ACL, user/password); default: a peer listening on "
@@ -41,6 +42,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--default-deadline-ms", type=positive_float, default=60_000.0,
                         help="deadline of a request that sends none [ms], > 0 (default "
                         "60000)")
+    parser.add_argument("--cpu-latency", choices=list(CPU_LATENCY_MODES), default="auto",
+                        help="keep idle CPUs polling (a system-wide PM QoS request on "
+                        f"{CPU_LATENCY_DEVICE}): 'burst' while requests flow, 'hold' "
+                        "always, 'off' never; 'auto' (default): 'burst' when this process "
+                        "may open the device, else 'off'")
     parser.add_argument("--max-deadline-ms", type=positive_float, default=600_000.0,
                         help="longest deadline granted [ms], > 0 and >= "
                         "--default-deadline-ms (default 600000)")
@@ -85,11 +91,12 @@ def run(args: argparse.Namespace) -> int:
                     max_deadline_ms=args.max_deadline_ms)
     conf = server_config(args.config, mode=args.mode, listen=args.listen,
                          connect=args.connect)
-    server = serve(conf, workers=args.workers, limits=limits)
+    server = serve(conf, workers=args.workers, limits=limits, cpu_latency=args.cpu_latency)
     try:
         ops = ", ".join(sorted(server.operations))
         print(f"promplan server {server.server_id} ready: {server.limits.workers} workers, "
-              f"operations: {ops}", file=sys.stderr, flush=True)
+              f"cpu latency {server.cpu_latency.mode}, operations: {ops}", file=sys.stderr,
+              flush=True)
         stop.wait()
     finally:
         server.close()
