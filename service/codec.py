@@ -143,25 +143,73 @@ def find_unencodable(message: Any, *, into_models: bool = True, arrays: bool = T
 
 
 def _dumps(message: Any, default: Any, into_models: bool) -> bytes:
-    """orjson's compact UTF-8 JSON; ``default`` handles arrays, models and numpy scalars.
+    """orjson's compact UTF-8 JSON; ``default`` handles arrays, models and numpy scalars
+    (a ``bytes`` it returns is a JSON fragment spliced in as it is).
 
-    orjson writes a non-finite float as ``null``: when the output holds a ``null``, the
-    message is searched for one (:func:`find_unencodable`), which raises
-    :class:`NonFiniteValue` (JSON has no NaN or inf).
+    orjson writes a non-finite float as ``null``: when the output holds more ``null``
+    tokens than the hook's outputs account for (the fragments' own, whose floats their
+    serialiser checked; none from numeric arrays, scalars and array references), or the
+    hook returned a container orjson walks (a model's fields), the message is searched
+    (:func:`find_unencodable`), which raises :class:`NonFiniteValue` (JSON has no NaN
+    or inf). A request's own ``null`` fields no longer cost that search.
     """
+    known = 0  # "null" tokens the hook put in, none of them a non-finite float
+    opaque = False  # the hook returned a container whose nulls are unknown
+
+    def hook(obj: Any) -> Any:
+        nonlocal known, opaque
+        out = default(obj)
+        if type(out) is bytes:
+            known += out.count(b"null")
+            return orjson.Fragment(out)
+        if isinstance(obj, Model) and out is obj.__dict__:
+            nulls = _count_plain_nulls(out.values())
+            if nulls is None:
+                opaque = True
+            else:
+                known += nulls
+        elif not (isinstance(obj, np.generic) or (isinstance(obj, np.ndarray) and (
+                obj.dtype.kind in "fciub" or type(out) is dict))):
+            opaque = True
+        return out
+
     try:
-        out = orjson.dumps(message, default=default)
+        out = orjson.dumps(message, default=hook)
     except orjson.JSONEncodeError as exc:  # a TypeError; keep the hook's own error
         cause = exc.__cause__
         if isinstance(cause, (TypeError, ValueError)):
             raise cause from None
         raise TypeError(str(exc)) from exc
-    if b"null" in out:
+    if b"null" in out and (opaque or out.count(b"null") > known):
         bad = find_unencodable(message, into_models=into_models, arrays=False,
                                foreign=False)
         if bad is not None:
             raise NonFiniteValue(f"cannot encode {bad.value!r} (values must be finite)")
     return out
+
+
+def _count_plain_nulls(values: Any, depth: int = 0) -> int | None:
+    """The ``null`` tokens orjson writes for ``values`` (a model's fields, or the items of
+    one of its lists) itself: one per None; a non-finite float raises
+    :class:`NonFiniteValue`; arrays and models are the hook's (none of theirs counted).
+    None (unknown: search the message) for anything else: a dict, a list in a list, a
+    string holding ``null``."""
+    nulls = 0
+    for v in values:
+        if v is None:
+            nulls += 1
+        elif type(v) is float:
+            if not math.isfinite(v):
+                raise NonFiniteValue(f"cannot encode {v!r} (values must be finite)")
+        elif isinstance(v, (list, tuple)) and depth == 0:
+            inner = _count_plain_nulls(v, 1)
+            if inner is None:
+                return None
+            nulls += inner
+        elif not (isinstance(v, (bool, int, np.ndarray, np.generic, BaseModel)) or (
+                type(v) is str and "null" not in v)):
+            return None
+    return nulls
 
 
 def _check_model_finite(model: BaseModel) -> None:
@@ -187,12 +235,12 @@ def _model_json(model: Model) -> bytes | None:
 
 def _to_json_fragment(value: Any) -> Any:
     """``default`` of JSON messages: a schema :class:`Model` is serialised by pydantic's
-    own JSON serializer in one call (:func:`_model_json`); anything else as
-    :func:`_to_jsonable`."""
+    own JSON serializer in one call (:func:`_model_json`; its JSON bytes, spliced in by
+    :func:`_dumps`); anything else as :func:`_to_jsonable`."""
     if isinstance(value, Model):
         text = _model_json(value)
         if text is not None:
-            return orjson.Fragment(text)
+            return text
         _check_model_finite(value)  # its floats are not searched later
     return _to_jsonable(value)
 

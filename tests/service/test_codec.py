@@ -151,6 +151,42 @@ def test_nan_text_in_a_string_field_is_not_a_non_finite_value(fmt: Format) -> No
     assert doc["m"] is None
 
 
+class _Loose(Model):
+    label: str
+    xs: list[float]
+    nested: list[list[float]]
+    note: str | None = None
+
+
+@pytest.mark.parametrize("message", [
+    # a model's own nulls (None fields) beside a plain NaN elsewhere in the message
+    {"model": _Result.model_construct(label="x", value=1.0, rows=[], m=None),
+     "plain": [1.0, float("nan")]},
+    # a NaN in a model's list of floats, in a list in a list, beside a string "null"
+    {"model": _Loose.model_construct(label="null", xs=[1.0, float("inf")], nested=[])},
+    {"model": _Loose.model_construct(label="x", xs=[], nested=[[0.0, float("nan")]])},
+    {"model": _Loose.model_construct(label="null", xs=[], nested=[], note=None),
+     "plain": {"deadline": None, "v": float("-inf")}},
+])
+@pytest.mark.parametrize("fmt", ["json", "binary"])
+def test_a_non_finite_float_is_found_whatever_nulls_surround_it(
+        message: dict[str, Any], fmt: Format) -> None:
+    """orjson writes NaN as ``null``: the nulls a message's models and None values put in
+    the output never hide one (``_dumps`` counts the nulls it can account for)."""
+    with pytest.raises(ValueError, match="finite"):
+        encode_value(message, fmt)
+
+
+@pytest.mark.parametrize("fmt", ["json", "binary"])
+def test_nulls_of_models_and_none_values_encode(fmt: Format) -> None:
+    message = {"id": None, "model": _Loose.model_construct(
+        label="null", xs=[1.0], nested=[[2.0]], note=None)}
+    doc = decode(encode_message({"schema": 1}, "result", encode_value(message, fmt), fmt),
+                 fmt)["result"]
+    assert doc == {"id": None, "model": {"label": "null", "xs": [1.0], "nested": [[2.0]],
+                                         "note": None}}
+
+
 def test_request_arrays_may_carry_nan_in_binary_for_the_server_to_refuse() -> None:
     out = decode_binary(encode_binary({"y": np.array([np.nan, 1.0])}))
     assert np.isnan(out["y"][0]) and out["y"][1] == 1.0
