@@ -17,17 +17,21 @@ Accepted dtypes: :data:`BINARY_DTYPES`.
 
 from __future__ import annotations
 
+import collections.abc
+import functools
 import math
 import struct
-from typing import Any, Literal, NamedTuple
+import types
+from collections.abc import Sequence
+from typing import Annotated, Any, Literal, NamedTuple, Union, get_args, get_origin
 
 import numpy as np
 import orjson
-from pydantic import BaseModel
+from pydantic import BaseModel, PlainSerializer, WrapSerializer
 from pydantic_core import PydanticSerializationError
 
 from promplan.service.errors import InvalidRequest
-from promplan.service.schemas import Model
+from promplan.service.schemas import Model, array_serializer
 
 __all__ = [
     "BINARY_DTYPES",
@@ -142,7 +146,8 @@ def find_unencodable(message: Any, *, into_models: bool = True, arrays: bool = T
     return None
 
 
-def _dumps(message: Any, default: Any, into_models: bool) -> bytes:
+def _dumps(message: Any, default: Any, into_models: bool, native_arrays: bool = False
+           ) -> bytes:
     """orjson's compact UTF-8 JSON; ``default`` handles arrays, models and numpy scalars
     (a ``bytes`` it returns is a JSON fragment spliced in as it is).
 
@@ -152,6 +157,10 @@ def _dumps(message: Any, default: Any, into_models: bool) -> bytes:
     hook returned a container orjson walks (a model's fields), the message is searched
     (:func:`find_unencodable`), which raises :class:`NonFiniteValue` (JSON has no NaN
     or inf). A request's own ``null`` fields no longer cost that search.
+
+    With ``native_arrays``, orjson writes C-contiguous numpy arrays itself (the hook
+    sees the others); their NaN/inf become unaccounted ``null`` tokens, so the search
+    then also looks into arrays and models.
     """
     known = 0  # "null" tokens the hook put in, none of them a non-finite float
     opaque = False  # the hook returned a container whose nulls are unknown
@@ -174,18 +183,64 @@ def _dumps(message: Any, default: Any, into_models: bool) -> bytes:
         return out
 
     try:
-        out = orjson.dumps(message, default=hook)
+        out = orjson.dumps(message, default=hook,
+                           option=orjson.OPT_SERIALIZE_NUMPY if native_arrays else None)
     except orjson.JSONEncodeError as exc:  # a TypeError; keep the hook's own error
         cause = exc.__cause__
         if isinstance(cause, (TypeError, ValueError)):
             raise cause from None
         raise TypeError(str(exc)) from exc
     if b"null" in out and (opaque or out.count(b"null") > known):
-        bad = find_unencodable(message, into_models=into_models, arrays=False,
-                               foreign=False)
+        bad = find_unencodable(message, into_models=into_models or native_arrays,
+                               arrays=native_arrays, foreign=False)
         if bad is not None:
             raise NonFiniteValue(f"cannot encode {bad.value!r} (values must be finite)")
     return out
+
+
+#: Field types orjson writes exactly as pydantic does (with numpy arrays native).
+_PLAIN_TYPES: frozenset[Any] = frozenset({float, int, str, bool, type(None), np.ndarray,
+                                          Any})
+_CONTAINERS: frozenset[Any] = frozenset({list, tuple, dict, Union, types.UnionType,
+                                         collections.abc.Sequence,
+                                         collections.abc.Mapping})
+
+
+def _plain_annotation(tp: Any, metadata: Sequence[Any] = ()) -> bool:
+    """Whether orjson writes a value of type ``tp`` (with pydantic ``metadata``) as
+    pydantic would: the plain types, schema models (each judged by its own class where
+    it is written), literals of plain values, containers of those; a serializer only if
+    it is the array type's own."""
+    for item in metadata:
+        if isinstance(item, (PlainSerializer, WrapSerializer)) and item.func is not (
+                array_serializer):
+            return False
+    if tp in _PLAIN_TYPES or (isinstance(tp, type) and issubclass(tp, Model)):
+        return True
+    origin = get_origin(tp)
+    args = get_args(tp)
+    if origin is Annotated:
+        return _plain_annotation(args[0], args[1:])
+    if origin is Literal:
+        return all(type(a) in (str, int, bool, type(None)) for a in args)
+    if origin in _CONTAINERS:
+        return all(a is Ellipsis or _plain_annotation(a) for a in args)
+    return False
+
+
+@functools.cache
+def plain_json_model(cls: type[BaseModel]) -> bool:
+    """Whether orjson writing a ``cls`` instance's ``__dict__`` (numpy arrays natively)
+    gives pydantic's JSON of it: no aliases, exclusions, computed fields or serializers
+    of its own, only :func:`_plain_annotation` field types (orjson's float and string
+    output is pydantic's)."""
+    decorators = cls.__pydantic_decorators__
+    if (decorators.field_serializers or decorators.model_serializers
+            or cls.__pydantic_computed_fields__ or cls.model_config.get("extra") == "allow"):
+        return False
+    return all(field.alias in (None, name) and field.serialization_alias in (None, name)
+               and not field.exclude and _plain_annotation(field.annotation, field.metadata)
+               for name, field in cls.__pydantic_fields__.items())
 
 
 def _count_plain_nulls(values: Any, depth: int = 0) -> int | None:
@@ -196,20 +251,29 @@ def _count_plain_nulls(values: Any, depth: int = 0) -> int | None:
     string holding ``null``."""
     nulls = 0
     for v in values:
+        t = type(v)
         if v is None:
             nulls += 1
-        elif type(v) is float:
+        elif t is float:
             if not math.isfinite(v):
                 raise NonFiniteValue(f"cannot encode {v!r} (values must be finite)")
-        elif isinstance(v, (list, tuple)) and depth == 0:
-            inner = _count_plain_nulls(v, 1)
+        elif t in _NO_NULLS:
+            continue
+        elif t is str:
+            if "null" in v:
+                return None
+        elif t is list or t is tuple:
+            inner = _count_plain_nulls(v, 1) if depth == 0 else None
             if inner is None:
                 return None
             nulls += inner
-        elif not (isinstance(v, (bool, int, np.ndarray, np.generic, BaseModel)) or (
-                type(v) is str and "null" not in v)):
+        elif not isinstance(v, (bool, int, np.ndarray, np.generic, BaseModel)):
             return None
     return nulls
+
+
+#: Exact types that write no ``null`` of their own (:func:`_count_plain_nulls`).
+_NO_NULLS: frozenset[type] = frozenset({bool, int, np.ndarray})
 
 
 def _check_model_finite(model: BaseModel) -> None:
@@ -238,6 +302,8 @@ def _to_json_fragment(value: Any) -> Any:
     own JSON serializer in one call (:func:`_model_json`; its JSON bytes, spliced in by
     :func:`_dumps`); anything else as :func:`_to_jsonable`."""
     if isinstance(value, Model):
+        if plain_json_model(type(value)):
+            return value.__dict__  # (written by orjson: _dumps accounts for its floats)
         text = _model_json(value)
         if text is not None:
             return text
@@ -248,11 +314,11 @@ def _to_json_fragment(value: Any) -> Any:
 def encode_json(message: Any) -> bytes:
     """Encode a message (dicts, lists, numbers, strings, numpy arrays, schema models)
     as compact JSON; non-finite numbers raise ``ValueError``."""
-    if isinstance(message, Model):
+    if isinstance(message, Model) and not plain_json_model(type(message)):
         text = _model_json(message)
         if text is not None:
             return text
-    return _dumps(message, _to_json_fragment, into_models=False)
+    return _dumps(message, _to_json_fragment, into_models=False, native_arrays=True)
 
 
 def decode_json(payload: bytes) -> Any:

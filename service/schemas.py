@@ -57,6 +57,7 @@ __all__ = [
     "RecordVersion",
     "RequestEnvelope",
     "Vector",
+    "array_serializer",
     "array_type",
     "construct",
     "refuse_non_number",
@@ -192,7 +193,8 @@ def _validator(ndim: int | None) -> Any:
     return to_array
 
 
-def _serialize(arr: FloatArray, info: SerializationInfo) -> Any:
+def array_serializer(arr: FloatArray, info: SerializationInfo) -> Any:
+    """The array type's serializer: nested lists in JSON, the array itself in Python."""
     return arr.tolist() if info.mode_is_json() else arr
 
 
@@ -214,7 +216,7 @@ def array_type(ndim: int | None = None) -> Any:
     return Annotated[
         np.ndarray,
         PlainValidator(_validator(ndim)),
-        PlainSerializer(_serialize, when_used="always"),
+        PlainSerializer(array_serializer, when_used="always"),
         WithJsonSchema(_json_schema(ndim)),
     ]
 

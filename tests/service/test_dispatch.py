@@ -276,3 +276,46 @@ def test_module_of_names_every_operations_module_in_registry_order() -> None:
     for name, module in MODULE_OF.items():
         mod = importlib.import_module(f"promplan.service.operations.{module}")
         assert name in [op.name for op in mod.OPERATIONS], (name, module)
+
+
+def test_json_replies_are_pydantic_json_byte_for_byte() -> None:
+    """The codec writes plain schema models with orjson (numpy arrays natively): every
+    operation's reply comes out exactly as pydantic's own JSON serializer writes it, and
+    a request model as pydantic's JSON too."""
+    from promplan.service.codec import encode_json, plain_json_model
+    from promplan.service.operations import get_operation
+
+    examples = promplan_op_examples.examples()
+    for name in registry():
+        op = get_operation(name)
+        request = op.request.model_validate(examples[name])
+        reply = call(name, request)
+        assert plain_json_model(type(reply)), name
+        assert encode_json(reply) == type(reply).__pydantic_serializer__.to_json(reply), name
+        assert encode_json({"r": reply}) == b'{"r":' + reply.model_dump_json().encode() + b"}"
+        assert encode_json(request) == request.model_dump_json().encode(), name
+
+
+def test_models_with_their_own_serialisation_are_written_by_pydantic() -> None:
+    from pydantic import Field, field_serializer
+
+    from promplan.service.codec import encode_json, plain_json_model
+    from promplan.service.schemas import Model, RequestEnvelope
+
+    class Renamed(Model):
+        value: float = Field(serialization_alias="v")
+
+    class Custom(Model):
+        value: float
+
+        @field_serializer("value")
+        def _twice(self, v: float) -> float:
+            return 2 * v
+
+    class Raw(Model):
+        blob: bytes
+
+    for model in (Renamed(value=1.0), Custom(value=1.0), Raw(blob=b"\x00a")):
+        assert not plain_json_model(type(model))
+        assert encode_json(model) == type(model).__pydantic_serializer__.to_json(model)
+    assert not plain_json_model(RequestEnvelope)  # (an alias: schema_ is "schema")
