@@ -8,7 +8,9 @@ machine with 2 or more CPUs) with the client pinned to one CPU and the server to
 as latency benchmarks usually run, so the two processes never wait for each other's CPU.
 A first table gives the machine's own wake-up cost (a loopback TCP ping-pong between two
 threads, and on a KVM guest its ``haltpoll`` idle polling): every round trip pays it
-several times.
+several times. Servers run as ``promplan serve`` does by default (``--cpu-latency auto``:
+a PM QoS request keeps idle CPUs polling while requests flow, when the process may make
+it); one row repeats the JSON conditioning with ``--cpu-latency off``.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import numpy as np
 import promplan
 from benchmarks.common import median_time, print_table
 from benchmarks.zenoh_floor import small_promp
+from promplan.service.cpu_latency import CPU_LATENCY_DEVICE
 
 _ROOT = str(Path(promplan.__file__).resolve().parent.parent)
 
@@ -57,13 +60,14 @@ def _pin_to(cpu: int | None) -> Any:
     return lambda: os.sched_setaffinity(0, {cpu})
 
 
-def _start_server(workers: int, inline_bytes: int = 65_536, cpu: int | None = None
-                  ) -> tuple[subprocess.Popen[str], str]:
+def _start_server(workers: int, inline_bytes: int = 65_536, cpu: int | None = None,
+                  cpu_latency: str = "auto") -> tuple[subprocess.Popen[str], str]:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     env = _server_env()
     proc = subprocess.Popen([sys.executable, "-m", "promplan", "serve", "--workers",
                              str(workers), "--listen", endpoint, "--max-queue", "256",
-                             "--inline-bytes", str(inline_bytes)],
+                             "--inline-bytes", str(inline_bytes), "--cpu-latency",
+                             cpu_latency],
                             stderr=subprocess.PIPE, text=True, env=env,
                             preexec_fn=_pin_to(cpu))
     _wait_ready(proc)
@@ -158,10 +162,14 @@ def _round_trips(quick: bool, server_cpu: int | None = None) -> None:
     rows = [[label, lib, "", srv, "", added, mean]  # (already in ms)
             for label, lib, srv, added, mean in _floor_round_trips(number, cond_lib,
                                                                    server_cpu)]
-    for path, inline_bytes in (("dispatch thread", 65_536), ("worker process", 0)):
-        proc, endpoint = _start_server(1, inline_bytes, server_cpu)
+    for path, inline_bytes, cpu_latency in (("dispatch thread", 65_536, "auto"),
+                                            ("worker process", 0, "auto"),
+                                            ("dispatch thread, --cpu-latency off", 65_536,
+                                             "off")):
+        proc, endpoint = _start_server(1, inline_bytes, server_cpu, cpu_latency)
         try:
-            encodings: tuple[Literal["json", "binary"], ...] = ("json", "binary")
+            encodings: tuple[Literal["json", "binary"], ...] = (
+                ("json", "binary") if cpu_latency == "auto" else ("json",))
             for encoding in encodings:
                 with Client(connect=[endpoint], encoding=encoding) as c:
                     c.servers(wait=5)
@@ -276,6 +284,9 @@ def _machine() -> None:
         ["KVM guest halt polling, guest_halt_poll_ns (0: every idle wait halts the vCPU)",
          _read_sys("/sys/module/haltpoll/parameters/guest_halt_poll_ns")],
         ["CPUs", len(os.sched_getaffinity(0))],
+        ["PM QoS CPU-latency request (`promplan serve --cpu-latency auto`: idle CPUs poll "
+         "while requests flow)", "burst" if os.access(CPU_LATENCY_DEVICE, os.W_OK)
+         else f"off ({CPU_LATENCY_DEVICE} not writable)"],
     ]
     print_table("This machine's wake-up cost", ["quantity", "value"], rows)
 
