@@ -138,8 +138,13 @@ class RobotClearance:
             dj = self.checker.distance_jacobians(Q[steps], select=near[steps])
             dist[steps] = dj.distance
             dq[steps] = dj.jacobian
-        jac = np.einsum("npd,ndk->npk", dq, self._H)
-        lin = Linearization(dist.ravel(), jac.reshape(n * P, -1),
+        # dd/dv = dd/dq H_t for the rows with a gradient (far pairs have none: with 300
+        # far spheres the dense product was 1.1 s of a 1.7 s solve)
+        flat = dq.reshape(n * P, -1)
+        rows = np.flatnonzero(np.any(flat != 0.0, axis=1))
+        jac = np.zeros((n * P, self._H.shape[2]))
+        jac[rows] = np.einsum("kd,kdm->km", flat[rows], self._H[rows // P])
+        lin = Linearization(dist.ravel(), jac,
                             np.full(n * P, self.d_safe), np.repeat(self.phase, P),
                             np.tile(np.arange(P, dtype=np.int64), n))
         self._last = (v.copy(), lin, dq)

@@ -118,3 +118,35 @@ def test_goal_inside_an_obstacle_is_infeasible(arm: ArmReaching) -> None:
     assert "clearance" in names and "via_point[0]" in names
     pair = next(c for c in r.conflicts if c.name == "clearance")
     assert cl.pair_name(pair.item).endswith("/at_goal")
+
+
+def _far_spheres(n: int) -> list[Obstacle]:
+    rng = np.random.default_rng(3)
+    out = []
+    for i in range(n):
+        pose = np.eye(4)
+        c = rng.normal(size=3)
+        pose[:3, 3] = c / np.linalg.norm(c) * rng.uniform(3.0, 5.0)
+        out.append(Obstacle.sphere(f"far{i}", 0.05, pose))
+    return out
+
+
+def test_far_obstacles_change_nothing(arm: ArmReaching, solved: tuple) -> None:
+    """Obstacles metres away never enter the QPs: the same solution, and the rows'
+    parameter Jacobians (computed only where a pair has a gradient) are the chain rule
+    ``dd/dq H_t`` of every row."""
+    r, _ = solved
+    scene = Scene((*arm.scene.obstacles, *_far_spheres(40)))
+    phase = np.linspace(0, 1, STEPS)
+    cl = RobotClearance(arm.promp, arm.robot, scene, phase, d_safe=D_SAFE)
+    far = condition_constrained(arm.promp, via_points=[arm.goal],
+                                limits=JointLimits.from_robot(arm.robot), clearance=cl,
+                                steps=STEPS)
+    assert far.status == r.status == "solved" and far.iterations == r.iterations
+    np.testing.assert_allclose(far.promp.mean, r.promp.mean, atol=1e-9)
+    lin, dq = cl._evaluated(far.promp.mean)
+    n, P = dq.shape[:2]
+    dense = np.einsum("npd,ndk->npk", dq, cl._H).reshape(n * P, -1)
+    np.testing.assert_array_equal(lin.jacobian != 0, dense != 0)
+    np.testing.assert_allclose(lin.jacobian, dense, rtol=1e-12, atol=1e-15)
+    assert np.count_nonzero(np.any(dense != 0, axis=1)) > 0  # near pairs have rows
