@@ -61,6 +61,7 @@ __all__ = [
     "CoalBackend",
     "build_geometry_model",
     "distance_request",
+    "point_distance",
     "request_contacts",
     "tighten",
 ]
@@ -146,6 +147,18 @@ def _point() -> Any:
 
 
 _POINT = _point()
+
+
+def point_distance(point: FloatArray, geometry: Any, pose: Any) -> float:
+    """coal's signed distance [m] from ``point (3,)`` to ``geometry`` placed at ``pose``
+    (a ``coal.Transform3s``): exact on primitives and convex meshes; from inside a
+    mesh surface (a BVH) the distance to the surface, positive."""
+    import coal
+
+    res = coal.DistanceResult()
+    coal.distance(_POINT, coal.Transform3s(np.eye(3), np.asarray(point, dtype=float)),
+                  geometry, pose, distance_request(), res)
+    return float(res.min_distance)
 
 
 def request_contacts(gdata: Any) -> None:

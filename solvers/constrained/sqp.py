@@ -44,6 +44,7 @@ from promplan.solvers.constrained.qp import (
     solve_whitened_qp,
 )
 from promplan.solvers.constrained.result import Conflict, Residuals, WarmStart
+from promplan.solvers.constrained.task_clearance import proven_task_clearance_conflicts
 from promplan.validation import FloatArray, freeze
 
 __all__ = ["RESTORATION_WEIGHT", "SQPOptions", "SolveOutcome", "checked_rows", "elastic_qp",
@@ -629,6 +630,13 @@ def solve_constrained_problem(
     # robot's reach): infeasible, the SQP does not start.
     proven = tuple(c for nl in problem.nonlinear if hasattr(nl, "proven_conflicts")
                    for c in nl.proven_conflicts(tol))
+    if proven:
+        proven_why = "task via-points no configuration meets: " + "; ".join(
+            why for nl in problem.nonlinear if hasattr(nl, "explain_proven")
+            for why in [nl.explain_proven(tol)] if why)
+    else:  # (a task point the obstacle clearance forbids)
+        proven, why = proven_task_clearance_conflicts(problem.nonlinear, tol)
+        proven_why = f"task via-points the obstacle clearance forbids: {why}"
     # Constraints with second derivatives (task points) add them to the QP's model,
     # with the multipliers of the previous QP (none at the first iteration).
     curved = any(hasattr(nl, "curvature") for nl in problem.nonlinear)
@@ -636,10 +644,7 @@ def solve_constrained_problem(
     it = 0
     for it in range(1, options.max_iterations + 1):
         if proven:
-            it, status, conflicts = 0, "infeasible", proven
-            message = "task via-points no configuration meets: " + "; ".join(
-                why for nl in problem.nonlinear if hasattr(nl, "explain_proven")
-                for why in [nl.explain_proven(tol)] if why)
+            it, status, conflicts, message = 0, "infeasible", proven, proven_why
             break
         check_deadline(deadline, f"SQP iteration {it}")
         if it > frozen_limit:
