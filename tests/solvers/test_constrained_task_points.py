@@ -177,3 +177,23 @@ def test_pinned_violation_names_the_pinned_row_and_its_via_point(arm: ArmReachin
     pinning = [c for c in r.conflicts if c.name == "via_point[0]"]
     assert sorted(c.item for c in pinning) == list(range(7))
     assert all(c.phases == (1.0,) for c in pinning)
+
+
+@pytest.mark.parametrize("target", [[0.6658, -0.3241, 0.5113], [0.0229, 0.9361, 0.4281]])
+def test_far_reachable_goal_under_velocity_limits_is_solved(arm: ArmReaching,
+                                                            target: list[float]) -> None:
+    """Goals at 80 % and 99 % of the arm's reach, 1.5-1.75 rad of joint travel from the
+    prior's end in its 2 s: the starts from the task mode and the IK configuration
+    ended ``not_converged`` (100-200 iterations of restoration with the velocity limits
+    binding); the fallback start through the IK configuration under the limits (a QP)
+    solves them, the plan exact at the goal and within every limit along the path."""
+    goal = np.array(target)
+    robot = arm.robot
+    r = condition_constrained(arm.promp, via_points=[TaskViaPoint(1.0, goal)], robot=robot,
+                              limits=JointLimits.from_robot(robot), steps=STEPS)
+    assert r.status == "solved", (r.status, r.iterations, r.message)
+    x = np.linspace(0, 1, 4001)
+    Q, V = r.promp.mean_trajectory(x), r.promp.mean_trajectory(x, 1)
+    np.testing.assert_allclose(frame_positions(robot, Q[-1:])[0], goal, atol=1e-6)
+    assert np.all(Q <= robot.q_max + 1e-6) and np.all(Q >= robot.q_min - 1e-6)
+    assert np.all(np.abs(V) <= robot.v_max * (1 + 1e-6) + 1e-6)
