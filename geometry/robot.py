@@ -38,6 +38,7 @@ from promplan.geometry.models import available_robots, model_path
 from promplan.geometry.robot_geometry import (
     check_mesh_hulls_agree,
     convex_mesh_geometries,
+    mjcf_explicit_pairs,
     mjcf_filtered_pairs,
 )
 from promplan.validation import FloatArray, as_array, check_choice, check_int, freeze
@@ -135,7 +136,9 @@ class Robot:
         Collision geometry name pairs never checked: geometries on the same joint, or on
         a joint and its parent joint (parent-child links; all links welded to the world,
         the ``base_links``, are one rigid group adjacent to the first moving links), and
-        the ``filtered_pairs``.
+        the ``filtered_pairs``; an MJCF's explicit ``<contact><pair>`` of geoms on two
+        bodies is never in it (MuJoCo collides those whatever the adjacency:
+        :func:`promplan.geometry.robot_geometry.mjcf_explicit_pairs`).
     base_links : tuple of str
         Collision geometry names fixed to the world (never move).
     end_effectors : tuple of str
@@ -482,7 +485,8 @@ def _load_mjcf(path: Path, root: ET.Element, name: str | None,
     )
     filtered = mjcf_filtered_pairs(model, geom, mj, path)
     return _make_robot(name or root.get("model") or path.stem, model, geom, path, path,
-                       limits, end_effector, sites, filtered)
+                       limits, end_effector, sites, filtered,
+                       mjcf_explicit_pairs(model, geom, mj))
 
 
 def _check_placements_agree(model: Any, mj: Any, path: Path,
@@ -613,7 +617,8 @@ def _last_frame_name(model: Any) -> str:
 def _make_robot(name: str, model: Any, geom: Any, mjcf: Path | None, source: Path,
                 limits: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
                 end_effector: str | None, end_effectors: tuple[str, ...],
-                filtered: tuple[tuple[str, str], ...] = ()) -> Robot:
+                filtered: tuple[tuple[str, str], ...] = (),
+                explicit: tuple[tuple[str, str], ...] = ()) -> Robot:
     q_min, q_max, v_max, tau_max = (np.array(x, dtype=float) for x in limits)
     _check_position_limits(source, tuple(model.names[1:]), q_min, q_max)
     model.lowerPositionLimit = q_min
@@ -644,7 +649,9 @@ def _make_robot(name: str, model: Any, geom: Any, mjcf: Path | None, source: Pat
         v_max=v_max,
         tau_max=tau_max,
         end_effector=end_effector,
-        adjacent_pairs=tuple(dict.fromkeys(compute_adjacent_pairs(model, geom) + filtered)),
+        adjacent_pairs=tuple(p for p in dict.fromkeys(compute_adjacent_pairs(model, geom)
+                                                      + filtered)
+                             if frozenset(p) not in {frozenset(e) for e in explicit}),
         base_links=base,
         end_effectors=end_effectors or (end_effector,),
         source_path=source,

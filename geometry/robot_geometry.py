@@ -31,7 +31,7 @@ import pinocchio as pin
 from promplan.errors import ModelError
 
 __all__ = ["body_frame", "check_mesh_hulls_agree", "convex_mesh_geometries",
-           "mjcf_filtered_pairs", "mujoco_geom_ids"]
+           "mjcf_explicit_pairs", "mjcf_filtered_pairs", "mujoco_geom_ids"]
 
 HULL_TOLERANCE = 1e-5
 """[m] Largest difference between the support functions of MuJoCo's and the checker's
@@ -165,6 +165,27 @@ def mjcf_filtered_pairs(model: Any, geometry: Any, mj: Any, path: Path
             if frozenset((b1, b2)) in excluded or not _bits_collide(mj, g1, g2):
                 pairs.append((str(objects[a].name), str(objects[b].name)))
     return tuple(pairs)
+
+
+def mjcf_explicit_pairs(model: Any, geometry: Any, mj: Any) -> tuple[tuple[str, str], ...]:
+    """Geometry-object name pairs an MJCF's explicit ``<contact><pair>`` makes MuJoCo
+    collide, whatever its filters: parent-child bodies too (MuJoCo's default filter of
+    adjacent bodies applies to the automatic pairs only). Pairs of two geometry objects
+    on different bodies that match MuJoCo geoms (:func:`mujoco_geom_ids`), each once,
+    in the MJCF's order."""
+    if mj.npair == 0:
+        return ()
+    ids = mujoco_geom_ids(model, geometry, mj)
+    index = {g: k for k, g in enumerate(ids) if g >= 0}
+    objects = geometry.geometryObjects
+    out = []
+    for g1, g2 in zip(mj.pair_geom1, mj.pair_geom2, strict=True):
+        a, b = index.get(int(g1)), index.get(int(g2))
+        if a is None or b is None or int(mj.geom_bodyid[g1]) == int(mj.geom_bodyid[g2]):
+            continue
+        a, b = min(a, b), max(a, b)
+        out.append((str(objects[a].name), str(objects[b].name)))
+    return tuple(dict.fromkeys(out))
 
 
 def convex_mesh_geometries(geometry: Any, path: Path) -> tuple[str, ...]:

@@ -347,3 +347,24 @@ def test_flat_urdf_mesh_link_is_a_model_error(tmp_path: Path) -> None:
                             [[0, 1, 2], [1, 3, 2]], process=False)
     with pytest.raises(ModelError, match="flat"):
         load_robot_from_file(_urdf_mesh_robot_file(tmp_path, sheet))
+
+
+def test_an_explicit_pair_of_parent_and_child_bodies_is_checked(tmp_path: Path) -> None:
+    """MuJoCo collides an explicit <pair> whatever the adjacency (its parent-child
+    filter is for the automatic pairs): the checker checks it too, and its colliding
+    pairs equal MuJoCo's contacts (before, ga-gb, parent and child, was skipped)."""
+    path = tmp_path / "explicit.xml"
+    path.write_text(FILTERS.replace('<pair geom1="gb" geom2="gd1"/>',
+                                    '<pair geom1="gb" geom2="gd1"/><pair geom1="ga" '
+                                    'geom2="gb"/>'))
+    robot = load_robot_from_file(path)
+    assert ("ga", "gb") not in robot.adjacent_pairs
+    sim = build_simulation_model(robot, None)
+    Q = np.vstack([np.zeros(4), robot.random_configurations(12, np.random.default_rng(3))])
+    report = check_trajectory(robot, Scene(), Q, self_collision=True)
+    assert frozenset(("ga", "gb")) in {frozenset(p) for p in report.pairs.names}
+    for k, q in enumerate(Q):
+        ours = {frozenset(p) for p, d in zip(report.pairs.names, report.distance[k],
+                                             strict=True) if d < 0}
+        assert ours == _mujoco_contact_pairs(robot, sim, q), k
+    assert frozenset(("ga", "gb")) in _mujoco_contact_pairs(robot, sim, np.zeros(4))

@@ -195,5 +195,5 @@ def test_far_reachable_goal_under_velocity_limits_is_solved(arm: ArmReaching,
     x = np.linspace(0, 1, 4001)
     Q, V = r.promp.mean_trajectory(x), r.promp.mean_trajectory(x, 1)
     np.testing.assert_allclose(frame_positions(robot, Q[-1:])[0], goal, atol=1e-6)
-    assert np.all(Q <= robot.q_max + 1e-6) and np.all(Q >= robot.q_min - 1e-6)
+    assert (robot.q_max - Q).min() >= -1e-6 and (Q - robot.q_min).min() >= -1e-6
     assert np.all(np.abs(V) <= robot.v_max * (1 + 1e-6) + 1e-6)
