@@ -150,16 +150,40 @@ class RobotClearance:
         self._last = (v.copy(), lin, dq)
         return lin, dq
 
-    def _pair_rates(self) -> FloatArray:
-        """(P, d) bound on ``|dd/dq_j|`` per pair and joint [m/rad] (lever arms)."""
-        if self._rate is None:
-            from promplan.geometry.collision.swept import motion_bound_matrix, pair_rate_matrix
+    def _pair_rates(self) -> FloatArray | None:
+        """(P, d) bound on ``|dd/dq_j|`` per pair and joint [m/rad] (lever arms) at every
+        configuration within the joint limits; None when that is unbounded (a prismatic
+        joint without a finite limit below a revolute one)."""
+        from promplan.errors import ModelError
+        from promplan.geometry.collision.swept import motion_bound_matrix
 
-            pairs = self.checker.pairs
-            self._rate = pair_rate_matrix(motion_bound_matrix(self.checker.robot),
-                                          pairs.first, pairs.second, pairs.is_self,
-                                          pairs.n_robot_geoms)
-        return self._rate
+        if self._rate is None:
+            try:
+                self._rate = self._rates_of(motion_bound_matrix(self.checker.robot))
+            except ModelError:
+                self._rate = np.full((len(self.pair_names), self.checker.robot.n_dofs),
+                                     np.inf)
+        return self._rate if np.all(np.isfinite(self._rate)) else None
+
+    def _path_rates(self, v: FloatArray) -> FloatArray:
+        """:meth:`_pair_rates`, or where the joint limits bound no lever arm, the bound
+        along the mean path of parameters v: the basis is normalised, so ``|q_j(x)| <=
+        max_i |W_ji|`` at every phase."""
+        from promplan.geometry.collision.swept import motion_bound_matrix
+
+        rates = self._pair_rates()
+        if rates is not None:
+            return rates
+        extent = np.abs(self._weights(v)).max(axis=1)  # (d,) bound on |q_j| on the path
+        return self._rates_of(motion_bound_matrix(self.checker.robot, extent[None]))
+
+    def _rates_of(self, levers: FloatArray) -> FloatArray:
+        """Pair rates (P, d) of geometry lever arms ``(G, d)``."""
+        from promplan.geometry.collision.swept import pair_rate_matrix
+
+        pairs = self.checker.pairs
+        return np.asarray(pair_rate_matrix(levers, pairs.first, pairs.second,
+                                           pairs.is_self, pairs.n_robot_geoms))
 
     def with_tightening(self, kappa: float, factor: FloatArray) -> RobotClearance:
         """The same clearance, told the chance tightening ``kappa |(dd/dq) H_t T|`` it
@@ -202,7 +226,11 @@ class RobotClearance:
             return self._margin
         HT = self._H @ T  # (n, d, r)
         std = np.sqrt(np.einsum("ndr,ndr->nd", HT, HT))  # (n, d) joint std [rad]
-        bound = kappa * std @ self._pair_rates().T  # (n, P) [m]
+        rates = self._pair_rates()
+        if rates is None:  # (unbounded lever arms: the cap, chance_margin, everywhere)
+            self._margin = np.full((self.phase.size, P), self.chance_margin)
+            return self._margin
+        bound = kappa * std @ rates.T  # (n, P) [m]
         self._margin = np.minimum(bound, self.chance_margin)
         return self._margin
 
@@ -327,7 +355,7 @@ class RobotClearance:
         if (self._last_check is not None and self._last_check[0].shape == v.shape
                 and np.array_equal(self._last_check[0], v)):
             return self._last_check[1]
-        rate = self._pair_rates()
+        rate = self._path_rates(v)
 
         def distances(Q: FloatArray) -> FloatArray:
             return np.asarray(self.checker.check(Q, witnesses=False).distance)
