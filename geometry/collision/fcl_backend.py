@@ -32,6 +32,11 @@ pairs (the others up to 0.15 m deeper than every triangle's); its contact query'
 per-triangle depths (libccd's MPR) differed from the triangles' by up to 0.28 m with
 normals up to 1.4 off (GST_INDEP: negative depths), and its contact normal for
 shape-vs-BVH points the wrong way (from the mesh to the shape).
+
+A robot **mesh link** (loaded as its convex hull, a coal ``Convex``) is an
+``fcl.Convex`` of the same hull: apart, python-fcl's GJK distance; in penetration, coal's
+query (python-fcl's contact depth of a 1 cm ball inside a box link was 0.044-0.10 m
+against the true 0.035 m).
 """
 
 from __future__ import annotations
@@ -126,6 +131,17 @@ class FclBackend(CollisionBackend):
             self._coal_mesh[int(j)] = (coal_geometry(ob),
                                        coal.Transform3s(rotation, translation))
             self._mesh_pose[int(j)] = (rotation, translation)
+        # pairs with a convex mesh robot link: coal's query in penetration (module text)
+        self._convex_pair = np.array(
+            [isinstance(objs[int(i)].geometry, coal.ConvexBase)
+             or (int(j) < G and isinstance(objs[int(j)].geometry, coal.ConvexBase))
+             for i, j in zip(pairs.first, pairs.second, strict=True)], dtype=bool)
+        for j in np.unique(pairs.second[self._convex_pair]):
+            if j >= G and int(j) not in self._coal_mesh:
+                ob = scene.obstacles[int(j) - G]
+                self._coal_mesh[int(j)] = (coal_geometry(ob), coal.Transform3s(
+                    np.array(ob.pose[:3, :3], dtype=float),
+                    np.array(ob.pose[:3, 3], dtype=float)))
         # pairs whose penetration depth FCL's contact query gives exactly (a sphere
         # obstacle), where its signed-distance EPA is slow or wrong deep inside
         self._sphere_second = np.array(
@@ -324,6 +340,9 @@ class FclBackend(CollisionBackend):
             # (fcl found contact: a coal distance above 0 is within the GJK tolerances;
             # kept at 0 so the flags stay those of fcl's yes/no path)
             return min(d, 0.0), p_robot, p_other, normal
+        if self._convex_pair[k]:  # python-fcl's convex penetration depths are wrong
+            d, p_robot, p_other, normal = self._coal_distance(a, b)
+            return min(d, 0.0), p_robot, p_other, normal
         d, p_robot, p_other, normal = self._penetration(a, b, res)
         if self._sphere_second[k]:
             self._sphere_witnesses(k, d, normal, p_robot, p_other)
@@ -360,12 +379,17 @@ class FclBackend(CollisionBackend):
 
     def _coal_distance(self, a: int, b: int
                        ) -> tuple[float, FloatArray, FloatArray, FloatArray]:
-        """Robot geometry ``a`` against non-convex mesh ``b`` by coal's BVH query (the
-        coal backend's answer: exact apart, a per-triangle depth in penetration; a fresh
-        result, no warm start)."""
+        """Robot geometry ``a`` against ``b`` (a non-convex mesh: coal's BVH query, exact
+        apart, a per-triangle depth in penetration; an obstacle or another robot
+        geometry of a pair with a convex mesh link: coal's GJK/EPA) by coal, the coal
+        backend's answer (a fresh result, no warm start)."""
         coal = self._coal
         M = self._gdata.oMg[a]
-        mesh, pose = self._coal_mesh[b]
+        if b in self._coal_mesh:
+            mesh, pose = self._coal_mesh[b]
+        else:  # (another robot geometry, at its placement)
+            B = self._gdata.oMg[b]
+            mesh, pose = self._coal_robot[b], coal.Transform3s(B.rotation, B.translation)
         res = coal.DistanceResult()
         coal.distance(self._coal_robot[a], coal.Transform3s(M.rotation, M.translation), mesh,
                       pose, self._coal_request, res)

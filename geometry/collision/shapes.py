@@ -80,7 +80,9 @@ def fcl_geometry(obstacle: Obstacle) -> Any:
 
 
 def fcl_geometry_from_coal(name: str, geometry: Any) -> Any:
-    """python-fcl twin of a robot's coal primitive (capsule, sphere, box, cylinder)."""
+    """python-fcl twin of a robot's coal geometry: a primitive (capsule, sphere, box,
+    cylinder) or a convex mesh link (``Convex``, the hull a mesh link is loaded as:
+    the same solid, its vertices' convex hull as an ``fcl.Convex``)."""
     import coal
     import fcl
 
@@ -92,9 +94,17 @@ def fcl_geometry_from_coal(name: str, geometry: Any) -> Any:
         return fcl.Box(*(2.0 * np.asarray(geometry.halfSide, dtype=float)))
     if isinstance(geometry, coal.Cylinder):
         return fcl.Cylinder(float(geometry.radius), 2.0 * float(geometry.halfLength))
+    if isinstance(geometry, coal.ConvexBase):
+        import trimesh
+
+        hull = trimesh.convex.convex_hull(np.asarray(geometry.points(), dtype=float))
+        V = np.asarray(hull.vertices, dtype=float)
+        F = np.asarray(hull.faces, dtype=np.int64)
+        return fcl.Convex(V, len(F), np.column_stack([np.full(len(F), 3), F]).ravel())
     raise ModelError(
         f"robot collision geometry {name!r} is a {type(geometry).__name__}; the 'fcl' backend "
-        "supports Capsule, Sphere, Box and Cylinder robot geometry (use backend='coal')"
+        "supports Capsule, Sphere, Box, Cylinder and convex mesh robot geometry (use "
+        "backend='coal')"
     )
 
 

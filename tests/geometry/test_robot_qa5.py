@@ -312,6 +312,26 @@ def test_non_convex_mesh_link_is_its_hull_for_checker_and_mujoco(tmp_path: Path)
     assert ours == pytest.approx(0.015, abs=1e-6) and theirs == pytest.approx(0.015, abs=1e-6)
 
 
+def test_fcl_backend_checks_a_mesh_link_as_its_hull_like_coal(tmp_path: Path) -> None:
+    """The 'fcl' backend takes a mesh link as the same convex hull (an ``fcl.Convex``):
+    its distances and yes/no answers equal coal's, apart and in penetration (it refused
+    mesh links before)."""
+    arm = trimesh.creation.box(extents=[0.3, 0.05, 0.05]).apply_translation([0.15, 0, 0])
+    leg = trimesh.creation.box(extents=[0.05, 0.2, 0.05]).apply_translation([0.275, 0.125, 0])
+    robot = _mesh_robot(tmp_path, trimesh.util.concatenate([arm, leg]))
+    balls = [Obstacle.sphere(f"b{i}", 0.01, pose_from_position_quaternion(c)) for i, c in
+             enumerate(([0.2, 0.06, 0.1], [0.2, 0.06, 0.15], [0.1, 0.0, 0.1],
+                        [0.5, 0.3, 0.1], [-0.2, 0.1, 0.12]))]
+    box = Obstacle.box("box", [0.05, 0.05, 0.05], pose_from_position_quaternion([0.3, 0.2, 0.1]))
+    scene = Scene((*balls, box))
+    Q = np.linspace(-1.5, 1.5, 13)[:, None]
+    coal_rep = check_trajectory(robot, scene, Q)
+    fcl_rep = check_trajectory(robot, scene, Q, backend="fcl")
+    assert (coal_rep.distance < 0).any() and (coal_rep.distance > 0).any()
+    np.testing.assert_allclose(fcl_rep.distance, coal_rep.distance, atol=2e-3)
+    np.testing.assert_array_equal(fcl_rep.in_collision, coal_rep.in_collision)
+
+
 def test_mesh_hull_unlike_mujocos_is_a_model_error(tmp_path: Path) -> None:
     ball = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
     assert len(_mesh_robot(tmp_path, ball).collision_model.geometryObjects[1].geometry
