@@ -37,6 +37,7 @@ from promplan.service.codec import (
     decode,
     encode_request,
 )
+from promplan.service.cpu_latency import CpuLatency
 from promplan.service.errors import ServiceError, error_from_code
 from promplan.service.lifecycle import close_before_exit
 from promplan.service.operations import get_operation, registry
@@ -128,6 +129,11 @@ def _duration(name: str, value: Any) -> float:
     return check_range(name, value, 0.0, MAX_TIMEOUT, low_open=True)
 
 
+def _cpu_latency(mode: str | CpuLatency) -> CpuLatency:
+    """A client's CPU-latency request: the one given, or one of ``mode``."""
+    return mode if isinstance(mode, CpuLatency) else CpuLatency(mode)
+
+
 class Client:
     """Client of the promplan service.
 
@@ -155,6 +161,11 @@ class Client:
         its reply (yielding the CPU to any other runnable thread) before it blocks; 0
         always blocks. A blocked thread's wake-up costs 0.1-0.25 ms a round trip on a
         VM whose idle vCPUs halt; polling costs at most this much CPU time a request.
+    cpu_latency : {"off", "auto", "burst", "hold"} or CpuLatency
+        A PM QoS CPU-latency request of this client's process, held while its requests
+        flow (:mod:`promplan.service.cpu_latency`; system-wide): for a client on another
+        machine than its servers (a server holds one for its own machine). Default
+        ``"off"``.
 
     Every operation has a method (``client.condition_promp(promp=..., observations=...)``)
     taking the request model positionally or its fields as keywords, plus ``timeout=``
@@ -166,7 +177,7 @@ class Client:
                  session: zenoh.Session | None = None, connect: list[str] | None = None,
                  mode: str | None = None, timeout: float = 30.0, encoding: Format = "json",
                  retries: int = 3, discovery_timeout: float = 2.0,
-                 poll: float = DEFAULT_POLL) -> None:
+                 poll: float = DEFAULT_POLL, cpu_latency: str | CpuLatency = "off") -> None:
         from promplan.service.config import client_config
 
         if encoding not in ("json", "binary"):
@@ -174,23 +185,26 @@ class Client:
         timeout = _duration("timeout", timeout)
         discovery_timeout = check_range("discovery_timeout", discovery_timeout, 0.0, 1e9)
         retries = check_int("retries", retries, 0)
+        if not poll >= 0:
+            raise ClientError(f"poll must be a duration >= 0 [s], got {poll!r}")
         if session is None:
             conf = config if isinstance(config, zenoh.Config) else client_config(
                 config, connect=connect, mode=mode)
+            self.cpu_latency = _cpu_latency(cpu_latency)
             try:
                 session = zenoh.open(conf)
             except zenoh.ZError as exc:
+                self.cpu_latency.close()
                 raise ClientError(f"cannot open the Zenoh session: {exc}") from exc
             self._owns_session = True
         else:
+            self.cpu_latency = _cpu_latency(cpu_latency)
             self._owns_session = False
         self.session = session
         self.timeout = timeout
         self.format: Format = encoding
         self.retries = retries
         self.discovery_timeout = discovery_timeout
-        if not poll >= 0:
-            raise ClientError(f"poll must be a duration >= 0 [s], got {poll!r}")
         self.poll = float(poll)
         self._in_flight = 0
         self._lock = threading.Condition()
@@ -257,6 +271,7 @@ class Client:
 
     def _once(self, operation: str, payload: bytes, server: str | None,
               timeout: float) -> dict[str, Any]:
+        self.cpu_latency.touch()
         with self._lock:
             self._in_flight += 1
             lone = self._in_flight == 1
@@ -511,6 +526,7 @@ class Client:
             return
         self._closed = True
         self._subscriber.undeclare()
+        self.cpu_latency.close()
         if self._owns_session:
             self.session.close()
 

@@ -144,3 +144,24 @@ def test_server_refuses_an_unknown_mode() -> None:
     with pytest.raises(InvalidInputError, match="cpu_latency"):
         serve(server_config(listen=[zh.endpoint(zh.free_port())]), workers=1,
               log=lambda _m: None, cpu_latency="always")
+
+
+def test_client_holds_its_own_request_while_its_requests_flow(tmp_path: Path) -> None:
+    device = tmp_path / "client-device"
+    device.touch()
+    ep = zh.endpoint(zh.free_port())
+    server = serve(server_config(listen=[ep]), workers=1, log=lambda _m: None,
+                   cpu_latency="off")
+    try:
+        request = CpuLatency("burst", window_s=30.0, device=str(device))
+        with Client(connect=[ep], cpu_latency=request) as client:
+            assert not request.engaged
+            assert client.info().version
+            assert request.engaged and _written(device) == 0
+        assert not request.engaged  # released with the client
+        with Client(connect=[ep]) as plain:  # the default: none
+            assert plain.cpu_latency.mode == "off"
+        with pytest.raises(InvalidInputError, match="cpu_latency"):
+            Client(connect=[ep], cpu_latency="fast")
+    finally:
+        server.close()
