@@ -4,8 +4,8 @@ Between two messages of a round trip a CPU is idle for a fraction of a milliseco
 the kernel's cpuidle governor halts it; waking it costs every message. On a KVM guest
 whose halt polling is off (``/sys/module/haltpoll/parameters/guest_halt_poll_ns`` = 0,
 as on the machine the benchmarks run on) a zenoh-python echo round trip measured
-0.265 ms halting and 0.115 ms polling, and a small promplan conditioning 0.67-0.76 ms
-against 0.3-0.4 ms (``python -m benchmarks service``).
+0.265 ms halting and 0.115 ms polling, and the service benchmark's small conditioning
+0.76-0.92 ms with the server's request off and 0.60-0.68 ms with it (interleaved runs).
 
 Linux's PM QoS interface (``Documentation/power/pm_qos_interface.rst``) lets a process
 ask for it: while a process holds ``/dev/cpu_dma_latency`` open with an s32 value
