@@ -227,3 +227,21 @@ def test_an_infeasible_self_clearance_says_why(demos: Any) -> None:
     assert "condition with self-clearance" in reply.timings_ms
     assert reply.conditioning.message.startswith("condition with self-clearance")
     assert "link5/link7" in reply.conditioning.message and "start" in reply.conditioning.message
+
+
+def test_a_task_goal_inside_an_obstacle_is_infeasible_naming_the_pair(demos: Any) -> None:
+    """The hand cannot be at the centre of a ball that every link must clear: an
+    ``infeasible`` error at once, naming the task point and the link/obstacle pair
+    (before: the SQP's 100 iterations, then ``not_converged``)."""
+    from promplan.service.errors import Infeasible
+
+    ds, _ = demos
+    free = call("plan", {"demos": ds, "duration": 3.0, "n_steps": 60})
+    goal = frame_positions(load_robot("arm7"), free.Q[-1][None])[0]
+    scene = {"obstacles": [{"name": "ball", "shape": "sphere", "radius": 0.05,
+                            "pose": {"position": goal.tolist()}}]}
+    with pytest.raises(Infeasible) as info:
+        call("plan", {"demos": ds, "duration": 3.0, "n_steps": 60, "scene": scene,
+                      "task_goal": goal.tolist()})
+    text = str(info.value)
+    assert "task_via_point" in text and "/ball" in text and "clearance" in text
