@@ -78,7 +78,6 @@ def _closest_pair_bound(clearance: Any, frame: str | None, target: Any, toleranc
     import coal
 
     from promplan.geometry.collision.coal_backend import point_distance
-    from promplan.geometry.collision.shapes import coal_geometry
 
     checker = clearance.checker
     robot, pairs = checker.robot, checker.pairs
@@ -101,8 +100,28 @@ def _closest_pair_bound(clearance: Any, frame: str | None, target: Any, toleranc
                                     np.array(placement.translation))
             offset[g] = max(0.0, point_distance(np.array(f.placement.translation),
                                                 geoms[g].geometry, pose))
-        pose = coal.Transform3s(np.array(ob.pose[:3, :3]), np.array(ob.pose[:3, 3]))
-        bound = point_distance(target, coal_geometry(ob), pose) + tolerance + offset[g]
+        bound = point_distance(target, *_placed(ob)) + tolerance + offset[g]
         if best is None or bound < best[1]:
             best = (k, bound)
     return best
+
+
+#: coal geometry and pose per obstacle (by identity; the obstacle kept with them).
+_PLACED: dict[int, tuple[Any, Any, Any]] = {}
+
+
+def _placed(obstacle: Any) -> tuple[Any, Any]:
+    """coal geometry and pose of an obstacle (immutable: a convex mesh's hull is built
+    once, not at every solve; the last 256 obstacles are kept)."""
+    import coal
+
+    from promplan.geometry.collision.shapes import coal_geometry
+
+    entry = _PLACED.get(id(obstacle))
+    if entry is None or entry[0] is not obstacle:
+        if len(_PLACED) >= 256:
+            _PLACED.clear()
+        entry = (obstacle, coal_geometry(obstacle), coal.Transform3s(
+            np.array(obstacle.pose[:3, :3]), np.array(obstacle.pose[:3, 3])))
+        _PLACED[id(obstacle)] = entry
+    return entry[1], entry[2]
