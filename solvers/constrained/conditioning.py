@@ -420,7 +420,6 @@ def _solve_on_grid(s: _Setup, grid: FloatArray, warm_start: WarmStart | None
             and chosen[1].status == "not_converged"):
         at = _start_within_limits(cond, s.task, s.limits, phase, deadline)
         if at is not None:
-            starts.append(at)
             problem = build(at)
             out = solve_with_refinement(problem, options=options, deadline=deadline)
             iterations, qp_solves = iterations + out.iterations, qp_solves + out.qp_solves
