@@ -204,3 +204,60 @@ def test_binary_array_specs_numpy_cannot_build_are_invalid_request(
     with pytest.raises(InvalidRequest) as info:
         decode_binary(head + b"\0" * (-len(head) % 8) + b"\0" * 8)
     assert info.value.field == "payload.arrays[0]"
+
+
+class _Mixed(Model):
+    label: str
+    x: float
+    v: Vector
+    rows: list[Vector]
+    note: str | None = None
+    m: Matrix | None = None
+
+
+_finite = st.floats(-1e6, 1e6)
+_any_float = st.one_of(_finite, st.sampled_from([float("nan"), float("inf"), -float("inf")]))
+_arrays = st.one_of(
+    hnp.arrays(np.float64, st.integers(0, 4), elements=_finite),
+    hnp.arrays(np.float64, st.integers(1, 4), elements=_any_float))
+_leaves = st.one_of(st.none(), st.booleans(), st.integers(-5, 5), _any_float,
+                    st.sampled_from(["null", "a null b", "NaN", "x"]), _arrays)
+_models = st.builds(
+    lambda label, x, v, rows, note, m: _Mixed.model_construct(
+        label=label, x=x, v=v, rows=rows, note=note, m=m),
+    st.sampled_from(["null", "ok", "Infinity"]), _any_float, _arrays,
+    st.lists(_arrays, max_size=2), st.one_of(st.none(), st.just("null")),
+    st.one_of(st.none(), hnp.arrays(np.float64, (2, 2), elements=_any_float)))
+_messages = st.recursive(st.one_of(_leaves, _models),
+                         lambda inner: st.one_of(st.lists(inner, max_size=3),
+                                                 st.dictionaries(st.text(max_size=3), inner,
+                                                                 max_size=3)),
+                         max_leaves=8)
+
+
+def _has_non_finite(value: Any) -> bool:
+    if isinstance(value, float):
+        return not np.isfinite(value)
+    if isinstance(value, np.ndarray):
+        return bool(value.size) and not bool(np.isfinite(value).all())
+    if isinstance(value, Model):
+        return any(_has_non_finite(v) for v in value.__dict__.values())
+    if isinstance(value, dict):
+        return any(_has_non_finite(v) for v in value.values())
+    if isinstance(value, list):
+        return any(_has_non_finite(v) for v in value)
+    return False
+
+
+@pytest.mark.parametrize("fmt", ["json", "binary"])
+@settings(max_examples=300, deadline=None)
+@given(message=_messages)
+def test_result_encoding_refuses_exactly_the_messages_holding_a_non_finite_float(
+        fmt: Format, message: Any) -> None:
+    """Whatever the nulls around it (None values, models' None fields, strings saying
+    "null"), a NaN or inf anywhere in a result is refused, and nothing else is."""
+    if _has_non_finite(message):
+        with pytest.raises(ValueError, match="finite"):
+            encode_value(message, fmt)
+    else:  # (a valid message, decoded again)
+        decode(encode_message({"schema": 1}, "result", encode_value(message, fmt), fmt), fmt)
