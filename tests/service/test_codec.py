@@ -261,3 +261,27 @@ def test_result_encoding_refuses_exactly_the_messages_holding_a_non_finite_float
             encode_value(message, fmt)
     else:  # (a valid message, decoded again)
         decode(encode_message({"schema": 1}, "result", encode_value(message, fmt), fmt), fmt)
+
+
+_any_finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(label=st.text(max_size=8), x=_any_finite,
+       v=hnp.arrays(np.float64, st.integers(0, 5), elements=_any_finite),
+       rows=st.lists(hnp.arrays(np.float64, st.integers(1, 3), elements=_any_finite),
+                     max_size=3),
+       note=st.one_of(st.none(), st.text(max_size=5)),
+       m=st.one_of(st.none(), hnp.arrays(np.float64, (2, 3), elements=_any_finite)))
+def test_plain_models_are_written_as_pydantic_writes_them(
+        label: str, x: float, v: np.ndarray, rows: list[np.ndarray], note: str | None,
+        m: np.ndarray | None) -> None:
+    """orjson with native arrays gives pydantic's JSON byte for byte: any finite float
+    (subnormal, -0.0, 1e308), any string (escapes, non-ASCII), empty arrays."""
+    from promplan.service.codec import plain_json_model
+
+    model = _Mixed.model_construct(label=label, x=x, v=v, rows=rows, note=note, m=m)
+    assert plain_json_model(_Mixed)
+    assert encode_json(model) == _Mixed.__pydantic_serializer__.to_json(model)
+    assert encode_json({"r": [model]}) == (
+        b'{"r":[' + _Mixed.__pydantic_serializer__.to_json(model) + b"]}")
