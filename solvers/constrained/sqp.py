@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from promplan.deadline import Deadline, check_deadline
 from promplan.errors import SolverError
@@ -199,6 +200,36 @@ def _nonlinear_blocks(problem: ConstrainedProblem, v: FloatArray,
         lin = _evaluate(nl, v) if evaluate else checked_rows(nl, nl.linearize(v), "linearize")
         out.append(lin.block(nl.name, v, nl.chance))
     return out
+
+
+def second_order_correction(problem: ConstrainedProblem, cand: FloatArray,
+                            blocks: Sequence[ConstraintBlock]
+                            ) -> npt.NDArray[np.float64] | None:
+    """``cand`` moved back onto the nonlinear equality rows (task via-points) of
+    ``blocks``, their linearisation at the iterate: ``cand + q`` with the least-norm
+    ``q`` (whitened) such that ``A L q = -r``, ``r`` the rows' true residuals at
+    ``cand``, ``A`` their Jacobian (the classic second-order correction of an SQP step
+    against the Maratos effect, Nocedal and Wright, section 18.3). None without equality
+    rows.
+
+    Full steps along a curved equality break it by its curvature (steps of 1-3 whitened
+    units left 1e-5 to 1e-4 m at an arm's end effector) and were halved, with the trust
+    region, every other iteration (measured: an arm7 goal at 99 % of its reach crept
+    from |z|^2 = 2.16e6 to 1.93e6 in 100 iterations, "not_converged"; with the
+    correction, solved).
+    """
+    eq = [(b, nl) for b, nl in zip(blocks, problem.nonlinear, strict=True)
+          if b.A.shape[0] and np.array_equal(b.lower, b.upper)]
+    if not eq:
+        return None
+    v = problem.params_from_whitened(cand)
+    A = np.vstack([b.A for b, _ in eq]) @ problem.factor
+    true = [nl.evaluate(v) for _, nl in eq]  # (rows of the linearisation: the same ones)
+    r = np.concatenate([np.asarray(lin.values) - np.asarray(lin.lower) for lin in true])
+    if A.shape[0] != r.shape[0] or not np.all(np.isfinite(r)):
+        return None
+    q, *_ = np.linalg.lstsq(A, -r, rcond=None)
+    return np.asarray(cand + q, dtype=np.float64)
 
 
 def evaluate_residuals(problem: ConstrainedProblem, z: FloatArray,
@@ -793,7 +824,7 @@ def solve_constrained_problem(
         accepted = False
         merit_old = (violation_sum_squares(problem, z, linear) if restoring and not stalled
                      else 0.0)
-        for _ in range(0 if stalled else 8):
+        for trial in range(0 if stalled else 8):
             cand = z + tau * step
             res_c = evaluate_residuals(problem, cand, linear)
             viol_c = _violation(res_c)
@@ -803,6 +834,15 @@ def solve_constrained_problem(
                     if restoring else viol_c <= max(options.accept_violation, viol_old):
                 accepted = True
                 break
+            if not restoring and trial == 0:
+                # The full step broke the nonlinear equalities by their curvature (the
+                # Maratos effect): corrected back onto their linearisation at z, once.
+                corrected = second_order_correction(problem, cand, nl_blocks)
+                if corrected is not None:
+                    res_s = evaluate_residuals(problem, corrected, linear)
+                    if _violation(res_s) <= max(options.accept_violation, viol_old):
+                        cand, res_c, accepted = corrected, res_s, True
+                        break
             tau *= 0.5
         if restoring and not accepted:
             # No reduction along the step: shrink the trust region and re-linearise here.

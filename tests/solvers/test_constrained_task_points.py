@@ -197,3 +197,20 @@ def test_far_reachable_goal_under_velocity_limits_is_solved(arm: ArmReaching,
     np.testing.assert_allclose(frame_positions(robot, Q[-1:])[0], goal, atol=1e-6)
     assert (robot.q_max - Q).min() >= -1e-6 and (Q - robot.q_min).min() >= -1e-6
     assert np.all(np.abs(V) <= robot.v_max * (1 + 1e-6) + 1e-6)
+
+
+def test_second_order_correction_lets_a_curved_task_row_take_full_steps(
+        arm: ArmReaching) -> None:
+    """An arm7 goal at 99 % of its reach under velocity limits: from the limit-feasible
+    start the full steps broke the end-effector row by its curvature and were halved
+    every other iteration, 100 iterations short of the optimum ("not_converged"); the
+    second-order correction keeps the full steps and the request is solved."""
+    goal = np.array([0.5392, -0.3143, 1.0436])
+    robot = arm.robot
+    r = condition_constrained(arm.promp, via_points=[TaskViaPoint(1.0, goal)], robot=robot,
+                              limits=JointLimits.from_robot(robot), steps=STEPS)
+    assert r.status == "solved", (r.status, r.iterations, r.message)
+    x = np.linspace(0, 1, 4001)
+    Q, V = r.promp.mean_trajectory(x), r.promp.mean_trajectory(x, 1)
+    np.testing.assert_allclose(frame_positions(robot, Q[-1:])[0], goal, atol=1e-6)
+    assert np.all(np.abs(V) <= robot.v_max * (1 + 1e-6) + 1e-6)
