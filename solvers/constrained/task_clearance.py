@@ -12,7 +12,8 @@ point has
 
 When that bound is below ``d_safe - max(tau, swept_tolerance)`` (what the clearance
 accepts on and between its grid phases), no configuration meets both the point and the
-clearance of the pair (g, O): the request is infeasible, and the SQP says so at once
+clearance of the pair (g, O) (at a phase its grid spans: the clearance holds on and
+between its grid phases): the request is infeasible, and the SQP says so at once
 (QA6a: a goal inside an obstacle ended ``not_converged`` after 100 iterations).
 ``sd(p*, O)`` is coal's point distance (exact on primitives and convex meshes); pairs
 with a non-convex mesh obstacle are left to the SQP (coal's mesh penetration depth is
@@ -54,7 +55,10 @@ def proven_task_clearance_conflicts(nonlinear: Sequence[Any], tolerance: float
             if clearance.checker.robot is not task.robot:
                 continue
             accepted = clearance.d_safe - max(tolerance, clearance.swept_tolerance)
+            lo, hi = float(np.min(clearance.phase)), float(np.max(clearance.phase))
             for i, point in enumerate(task.points):
+                if not lo <= point.phase <= hi:  # (the clearance holds on [lo, hi] only)
+                    continue
                 found = _closest_pair_bound(clearance, point.frame, point.position,
                                             tolerance)
                 if found is None or not found[1] < accepted:

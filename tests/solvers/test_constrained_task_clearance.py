@@ -113,3 +113,17 @@ def test_non_convex_mesh_obstacles_prove_nothing(arm: ArmReaching) -> None:
                         d_safe=D_SAFE)
     task = TaskViaPointConstraint(arm.promp, arm.robot, [TaskViaPoint(1.0, goal)])
     assert proven_task_clearance_conflicts([task, cl], 1e-6) == ((), "")
+
+
+def test_a_goal_outside_the_clearance_grid_is_left_to_the_sqp(arm: ArmReaching) -> None:
+    """A clearance enforced on phases [0, 0.9] says nothing at phase 1: no proof there
+    (the goal inside the ball is then the SQP's to judge, not an infeasibility)."""
+    goal = _goal(arm)
+    pose = np.eye(4)
+    pose[:3, 3] = goal
+    scene = Scene((Obstacle.sphere("ball", RADIUS, pose),))
+    cl = RobotClearance(arm.promp, arm.robot, scene, np.linspace(0, 0.9, 10), d_safe=D_SAFE)
+    task = TaskViaPointConstraint(arm.promp, arm.robot, [TaskViaPoint(1.0, goal)])
+    assert proven_task_clearance_conflicts([task, cl], 1e-6) == ((), "")
+    inside = TaskViaPointConstraint(arm.promp, arm.robot, [TaskViaPoint(0.9, goal)])
+    assert proven_task_clearance_conflicts([inside, cl], 1e-6)[0]
