@@ -18,6 +18,7 @@ Accepted dtypes: :data:`BINARY_DTYPES`.
 from __future__ import annotations
 
 import collections.abc
+import dataclasses
 import functools
 import math
 import struct
@@ -77,8 +78,23 @@ def format_from_encoding(encoding: str | None) -> Format:
     return "json"
 
 
+def _non_finite_element(value: np.ndarray) -> float | None:
+    """The first NaN or inf of a float, complex or object array (its real part), else
+    None."""
+    kind = value.dtype.kind
+    if kind in "fc":
+        if np.isfinite(value).all():
+            return None
+        return float(value[~np.isfinite(value)].flat[0].real)
+    if kind == "O":
+        for x in value.ravel().tolist():
+            if isinstance(x, (float, complex, np.number)) and not np.isfinite(x):
+                return float(np.real(x))
+    return None
+
+
 def _check_finite(value: np.ndarray) -> None:
-    if value.dtype.kind in "fc" and not np.isfinite(value).all():
+    if value.dtype.kind in "fcO" and _non_finite_element(value) is not None:
         raise NonFiniteValue("cannot encode an array holding NaN or inf (values must be "
                              "finite)")
 
@@ -93,6 +109,8 @@ def _to_jsonable(value: Any) -> Any:
         return value.model_dump(mode="python")
     if isinstance(value, (np.floating, np.integer, np.bool_)):
         item = value.item()
+        if isinstance(item, np.generic):  # (a longdouble's item() is itself)
+            item = float(item)
         if isinstance(item, float) and not math.isfinite(item):
             raise NonFiniteValue(f"cannot encode {item!r} (values must be finite)")
         return item
@@ -128,19 +146,26 @@ def find_unencodable(message: Any, *, into_models: bool = True, arrays: bool = T
         if value is None or isinstance(value, (str, bool, int, np.bool_, np.integer)):
             continue
         if isinstance(value, (float, np.floating)):
-            if (arrays or type(value) is float) and not math.isfinite(value):
+            # (a float subclass orjson writes itself, e.g. a float Enum: always checked)
+            if (arrays or not isinstance(value, np.generic)) and not math.isfinite(value):
                 return Unencodable(path, float(value), repr(float(value)))
         elif isinstance(value, np.ndarray):
-            if arrays and value.dtype.kind in "fc" and not np.isfinite(value).all():
-                bad = float(value[~np.isfinite(value)].flat[0].real)
-                return Unencodable(path, bad, "an array holding NaN or inf")
+            bad_value = _non_finite_element(value) if arrays else None
+            if bad_value is not None:
+                return Unencodable(path, bad_value, "an array holding NaN or inf")
         elif isinstance(value, dict):
             stack.extend(((*path, str(k)), v) for k, v in reversed(value.items()))
         elif isinstance(value, (list, tuple)):
             stack.extend(((*path, i), v) for i, v in reversed(list(enumerate(value))))
-        elif isinstance(value, BaseModel):
-            if into_models or not isinstance(value, Model):  # (``Any`` fields: unchecked)
+        elif isinstance(value, Model):
+            if into_models:  # (elsewhere checked where it is serialised)
                 stack.extend(((*path, k), v) for k, v in reversed(value.__dict__.items()))
+        elif isinstance(value, BaseModel):  # what it serialises: computed fields, extras
+            stack.extend(((*path, k), v) for k, v in
+                         reversed(value.model_dump(mode="python").items()))
+        elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+            stack.extend(((*path, f.name), getattr(value, f.name))
+                         for f in reversed(dataclasses.fields(value)))
         elif foreign:
             return Unencodable(path, None, f"a {type(value).__name__}")
     return None
@@ -173,6 +198,9 @@ def _dumps(message: Any, default: Any, into_models: bool, native_arrays: bool = 
             return orjson.Fragment(out)
         if isinstance(obj, Model) and out is obj.__dict__:
             nulls = _count_plain_nulls(out.values())
+            if nulls is None:  # (an array orjson writes unlike pydantic: from tolist())
+                out = _listed_arrays(out)
+                nulls = _count_plain_nulls(out.values())
             if nulls is None:
                 opaque = True
             else:
@@ -259,6 +287,9 @@ def _count_plain_nulls(values: Any, depth: int = 0) -> int | None:
                 raise NonFiniteValue(f"cannot encode {v!r} (values must be finite)")
         elif t in _NO_NULLS:
             continue
+        elif t is np.ndarray:
+            if not _orjson_writes_alike(v):
+                return None
         elif t is str:
             if "null" in v:
                 return None
@@ -273,7 +304,32 @@ def _count_plain_nulls(values: Any, depth: int = 0) -> int | None:
 
 
 #: Exact types that write no ``null`` of their own (:func:`_count_plain_nulls`).
-_NO_NULLS: frozenset[type] = frozenset({bool, int, np.ndarray})
+_NO_NULLS: frozenset[type] = frozenset({bool, int})
+
+
+def _orjson_writes_alike(arr: np.ndarray) -> bool:
+    """Whether orjson's own numpy output of ``arr`` is pydantic's of ``arr.tolist()``: a
+    native float64, integer or boolean array (orjson writes float32 in float32's
+    shortest form, and refuses other byte orders)."""
+    dtype = arr.dtype
+    return dtype.isnative and (dtype.kind in "biu" or dtype == _NATIVE_F8)
+
+
+#: The float dtype orjson and pydantic write alike.
+_NATIVE_F8 = np.dtype("=f8")
+
+
+def _listed_arrays(fields: dict[str, Any]) -> dict[str, Any]:
+    """A model's fields with every array orjson writes unlike pydantic (and such arrays
+    in a list) as ``tolist()``, checked finite first."""
+    def listed(v: Any) -> Any:
+        if type(v) is np.ndarray and not _orjson_writes_alike(v):
+            return _to_jsonable(v)
+        if type(v) is list:
+            return [listed(a) for a in v]
+        return v
+
+    return {k: listed(v) for k, v in fields.items()}
 
 
 def _check_model_finite(model: BaseModel) -> None:
@@ -298,12 +354,20 @@ def _model_json(model: Model) -> bytes | None:
 
 
 def _to_json_fragment(value: Any) -> Any:
-    """``default`` of JSON messages: a schema :class:`Model` is serialised by pydantic's
-    own JSON serializer in one call (:func:`_model_json`; its JSON bytes, spliced in by
-    :func:`_dumps`); anything else as :func:`_to_jsonable`."""
+    """``default`` of JSON messages: a plain schema :class:`Model`
+    (:func:`plain_json_model`) as its fields, for orjson to write (``_dumps`` accounts for
+    its floats and lists the arrays orjson writes unlike pydantic); anything else as
+    :func:`_pydantic_fragment`."""
+    if isinstance(value, Model) and plain_json_model(type(value)):
+        return value.__dict__
+    return _pydantic_fragment(value)
+
+
+def _pydantic_fragment(value: Any) -> Any:
+    """``default`` of JSON messages as before plain models went to orjson: a schema
+    :class:`Model` by pydantic's JSON serializer in one call (:func:`_model_json`; its
+    JSON bytes, spliced in by :func:`_dumps`); anything else as :func:`_to_jsonable`."""
     if isinstance(value, Model):
-        if plain_json_model(type(value)):
-            return value.__dict__  # (written by orjson: _dumps accounts for its floats)
         text = _model_json(value)
         if text is not None:
             return text
@@ -313,12 +377,29 @@ def _to_json_fragment(value: Any) -> Any:
 
 def encode_json(message: Any) -> bytes:
     """Encode a message (dicts, lists, numbers, strings, numpy arrays, schema models)
-    as compact JSON; non-finite numbers raise ``ValueError``."""
+    as compact JSON; non-finite numbers raise ``ValueError``.
+
+    numpy arrays and scalars are written by orjson (``OPT_SERIALIZE_NUMPY``): a float32
+    value in float32's shortest form (``0.1``, where ``tolist()`` gives
+    ``0.10000000149011612``: the same float32). Plain schema models' fields too, with
+    the arrays orjson writes unlike pydantic (float32, other byte orders) from
+    ``tolist()``: a model is pydantic's JSON byte for byte. A message orjson cannot
+    write (an integer beyond 64 bits, a set in an ``Any`` field, a non-native byte
+    order outside a model) is written as before, arrays from ``tolist()``, schema
+    models by pydantic."""
     if isinstance(message, Model) and not plain_json_model(type(message)):
         text = _model_json(message)
         if text is not None:
             return text
-    return _dumps(message, _to_json_fragment, into_models=False, native_arrays=True)
+    try:
+        return _dumps(message, _to_json_fragment, into_models=False, native_arrays=True)
+    except NonFiniteValue:
+        raise
+    except (TypeError, ValueError):
+        # what orjson cannot write itself (a non-native byte order, an integer beyond
+        # 64 bits, a set in an Any field): written as before plain models went to
+        # orjson, arrays from tolist(), schema models by pydantic
+        return _dumps(message, _pydantic_fragment, into_models=False)
 
 
 def decode_json(payload: bytes) -> Any:

@@ -285,3 +285,63 @@ def test_plain_models_are_written_as_pydantic_writes_them(
     assert encode_json(model) == _Mixed.__pydantic_serializer__.to_json(model)
     assert encode_json({"r": [model]}) == (
         b'{"r":[' + _Mixed.__pydantic_serializer__.to_json(model) + b"]}")
+
+
+class _Wide(Model):
+    a: Vector
+    rows: list[Vector]
+    seed: int = 0
+    extra: Any = None
+
+
+@pytest.mark.parametrize("arr", [np.array([0.1, 2.5], dtype=">f8"),
+                                 np.array([0.1, 2.5], dtype=np.float32),
+                                 np.array([0.1, 2.5], dtype=np.float16),
+                                 np.arange(6.0)[::2]])
+def test_arrays_orjson_writes_unlike_pydantic_keep_pydantics_output(arr: np.ndarray) -> None:
+    """A model's big-endian, float32/16 or strided array is written from tolist(), as
+    pydantic does (orjson refused the byte order and writes float32 shorter); a plain
+    message's big-endian array is written too (orjson refused it)."""
+    for model in (_Wide.model_construct(a=arr, rows=[arr], seed=3, extra=None),
+                  _Wide.model_construct(a=arr, rows=[arr], seed=2**64, extra={"tags": {1}})):
+        assert encode_json(model) == _Wide.__pydantic_serializer__.to_json(model)
+    big = np.array([[0.0, 0.5], [1.0, 2.0]], dtype=">f8")
+    assert encode_json({"x": big}) == b'{"x":[[0.0,0.5],[1.0,2.0]]}'
+
+
+def test_non_finite_values_of_foreign_types_are_refused() -> None:
+    """NaN/inf in an object array, a dataclass, a non-schema model's computed field,
+    extra field or serializer, or a float Enum: refused in both formats, and a request
+    holding one names its path (they slipped out as ``null`` before)."""
+    import dataclasses
+    import enum
+
+    import pydantic
+
+    from promplan.service.codec import encode_request
+
+    @dataclasses.dataclass
+    class Point:
+        x: float
+
+    class Computed(pydantic.BaseModel):
+        @pydantic.computed_field  # type: ignore[prop-decorator]
+        @property
+        def y(self) -> float:
+            return float("nan")
+
+    class Extra(pydantic.BaseModel, extra="allow"):
+        pass
+
+    class Level(float, enum.Enum):
+        BAD = float("nan")
+
+    for bad in (np.array([1.0, np.nan], dtype=object), Point(float("inf")), Computed(),
+                Extra(y=float("nan")), Level.BAD):
+        for fmt in ("json", "binary"):
+            with pytest.raises(ValueError, match="finite"):
+                encode_value({"v": bad}, fmt)
+    with pytest.raises(InvalidRequest) as info:
+        encode_request({"params": {"d": Point(float("inf"))}}, "json")
+    assert info.value.field == "params.d.x"
+    assert decode_json(encode_json({"v": np.longdouble(1.5)})) == {"v": 1.5}
