@@ -213,8 +213,12 @@ class Client:
         self._counter = itertools.count()
         self._prefix = uuid.uuid4().hex[:8]
         self._closed = False
-        self._subscriber = session.liveliness().declare_subscriber(
-            f"{SERVERS_KEY}/*", self._on_token, history=True)
+        try:
+            self._subscriber = session.liveliness().declare_subscriber(
+                f"{SERVERS_KEY}/*", self._on_token, history=True)
+        except BaseException:
+            self.cpu_latency.close()
+            raise
         close_before_exit(self)  # its callback thread would block the interpreter's exit
 
     # -- discovery --------------------------------------------------------------------

@@ -31,6 +31,7 @@ not promplan's to tune).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import struct
@@ -174,5 +175,10 @@ class CpuLatency:
                 idle = time.monotonic() - self._last
                 if idle >= self.window_s:
                     self._release()
+                    # a touch that saw the request still held while it was released
+                    # (it reads the fd without the lock): hold it again for that one
+                    if time.monotonic() - self._last < self.window_s:
+                        with contextlib.suppress(OSError):  # (latency, not correctness)
+                            self._open()
                 else:
                     self._wake.wait(self.window_s - idle)

@@ -53,7 +53,7 @@ from promplan.service.codec import (
     format_from_encoding,
 )
 from promplan.service.config import server_config
-from promplan.service.cpu_latency import CpuLatency
+from promplan.service.cpu_latency import CPU_LATENCY_MODES, CpuLatency
 from promplan.service.dispatch import (
     Reply,
     encode_error,
@@ -71,6 +71,7 @@ from promplan.service.errors import (
 from promplan.service.lifecycle import close_before_exit
 from promplan.service.operations import Limits, registry
 from promplan.service.workers import Job, WorkerPool, default_workers
+from promplan.validation import check_choice
 
 __all__ = [
     "KEY_PREFIX",
@@ -209,8 +210,8 @@ class Server:
         self.server_id = str(session.zid())
         self.owns_session = owns_session
         self.log = log or _stderr
-        self.cpu_latency = (cpu_latency if isinstance(cpu_latency, CpuLatency)
-                            else CpuLatency(cpu_latency, log=self.log))
+        if not isinstance(cpu_latency, CpuLatency):  # (validated first, held below)
+            check_choice("cpu_latency", cpu_latency, CPU_LATENCY_MODES)
         self.operations = registry()
         self.pool = WorkerPool(n_workers, self.server_id, self.limits, log=self.log)
         self.served = 0
@@ -224,11 +225,19 @@ class Server:
                                           daemon=True) for i in range(INTAKE_THREADS)]
         for thread in self._threads:
             thread.start()
-        self._declared.append(session.declare_queryable(
-            f"{private_prefix(self.server_id)}/*", self._on_query, complete=True))
-        self.token = session.liveliness().declare_token(f"{SERVERS_KEY}/{self.server_id}")
-        self.election = Election(session, self.server_id, SERVERS_KEY,
-                                 self._declare_public, self.log)
+        # (held from here: the queryables' callbacks touch it; released if they fail)
+        self.cpu_latency = (cpu_latency if isinstance(cpu_latency, CpuLatency)
+                            else CpuLatency(cpu_latency, log=self.log))
+        try:
+            self._declared.append(session.declare_queryable(
+                f"{private_prefix(self.server_id)}/*", self._on_query, complete=True))
+            self.token = session.liveliness().declare_token(
+                f"{SERVERS_KEY}/{self.server_id}")
+            self.election = Election(session, self.server_id, SERVERS_KEY,
+                                     self._declare_public, self.log)
+        except BaseException:
+            self.cpu_latency.close()
+            raise
         close_before_exit(self)  # the callback thread would block the interpreter's exit
 
     def _declare_public(self) -> _Queryables:
@@ -389,8 +398,10 @@ class Server:
             if item is not None:
                 with contextlib.suppress(Exception):
                     self._refuse(item[0], Overloaded("the server is shutting down"))
-        self.pool.close()
-        self.cpu_latency.close()
+        try:
+            self.pool.close()
+        finally:
+            self.cpu_latency.close()
         if self.owns_session:
             self.session.close()
 

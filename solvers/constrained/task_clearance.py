@@ -1,6 +1,7 @@
 """Task via-points the obstacle clearance makes impossible, proven before the SQP.
 
-A task via-point puts frame f at ``p*`` (within the tolerance ``tau`` [m]) at phase
+A task via-point puts frame f at ``p*`` (each coordinate within the tolerance, so
+within ``tau = sqrt(3)`` times it [m]) at phase
 ``x_i``. A collision geometry g on f's own joint keeps, whatever the configuration, its
 distance ``e = max(0, d(p_f, g))`` from the frame's point (measured once, in the joint's
 frame). Signed distances are 1-Lipschitz in a point, and a set is no farther from an
@@ -59,8 +60,9 @@ def proven_task_clearance_conflicts(nonlinear: Sequence[Any], tolerance: float
             for i, point in enumerate(task.points):
                 if not lo <= point.phase <= hi:  # (the clearance holds on [lo, hi] only)
                     continue
+                # (the SQP meets each coordinate within the tolerance: a ball of sqrt(3))
                 found = _closest_pair_bound(clearance, point.frame, point.position,
-                                            tolerance)
+                                            float(np.sqrt(3.0)) * tolerance)
                 if found is None or not found[1] < accepted:
                     continue
                 pair, bound = found

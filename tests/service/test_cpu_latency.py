@@ -165,3 +165,23 @@ def test_client_holds_its_own_request_while_its_requests_flow(tmp_path: Path) ->
             Client(connect=[ep], cpu_latency="fast")
     finally:
         server.close()
+
+
+def test_a_server_that_fails_to_start_releases_its_request(tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch
+                                                            ) -> None:
+    """QA8: a failure after the request was taken (the worker pool, the queryables)
+    left it held; it is released with the failure."""
+    import promplan.service.server as server_module
+
+    def broken(*_a: object, **_k: object) -> None:
+        raise RuntimeError("the queryable could not be declared")
+
+    device = tmp_path / "device"
+    device.touch()
+    request = CpuLatency("hold", device=str(device))
+    monkeypatch.setattr(server_module, "Election", broken)
+    with pytest.raises(RuntimeError, match="queryable"):
+        serve(server_config(listen=[zh.endpoint(zh.free_port())]), workers=1,
+              log=lambda _m: None, cpu_latency=request)
+    assert not request.engaged
