@@ -59,6 +59,7 @@ __all__ = [
     "field_path",
     "peek_deadline",
     "peek_request_id",
+    "reply_error",
     "serve_inline",
     "serve_request",
     "service_error_from",
@@ -327,17 +328,22 @@ def _run_encoded(op: Operation, envelope: RequestEnvelope, context: Context,
         with np.errstate(all="ignore"):
             reply = op.func(request, context)
     except ValidationError as exc:  # the operation's reply (never the request) failed
-        if _non_finite_error(exc):
-            raise _non_finite_result(op.name) from exc
-        raise InternalError(f"{op.name} built an invalid reply: "
-                            f"{service_error_from(exc, prefix='result')}",
-                            retryable=False) from exc
+        raise reply_error(op.name, exc) from exc
     try:
         return encode_value(reply, fmt)
     except NonFiniteValue as exc:
         raise _non_finite_result(op.name) from exc
     except (TypeError, ValueError) as exc:
         raise InternalError(f"result could not be encoded: {exc}", retryable=False) from exc
+
+
+def reply_error(operation: str, exc: ValidationError) -> ServiceError:
+    """The error of an operation whose reply model failed validation: a result that
+    overflowed float64 is an invalid request (rescale), anything else a bug."""
+    if _non_finite_error(exc):
+        return _non_finite_result(operation)
+    return InternalError(f"{operation} built an invalid reply: "
+                         f"{service_error_from(exc, prefix='result')}", retryable=False)
 
 
 def _non_finite_error(exc: ValidationError) -> bool:

@@ -27,6 +27,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from promplan.deadline import Deadline
@@ -272,4 +273,10 @@ def call(name: str, params: BaseModel | Mapping[str, Any],
             from promplan.service.dispatch import service_error_from
 
             raise service_error_from(exc) from exc
-    return op.func(request, context or Context())
+    try:
+        with np.errstate(all="ignore"):  # (judged on the result, as the server does)
+            return op.func(request, context or Context())
+    except ValidationError as exc:  # the operation's reply (never the request) failed
+        from promplan.service.dispatch import reply_error
+
+        raise reply_error(name, exc) from exc

@@ -75,6 +75,18 @@ def test_a_result_beyond_float64_is_an_invalid_request() -> None:
     assert "not finite" in str(error["message"]) and "rescale" in str(error["message"])
 
 
+def test_a_result_beyond_float64_in_process_is_the_same_invalid_request() -> None:
+    """QA8: operations.call raised pydantic's ValidationError of the reply model; now the
+    server's error, naming params and saying to rescale."""
+    from promplan.service.errors import InvalidRequest
+    from promplan.service.operations import call
+
+    with pytest.raises(InvalidRequest, match="rescale") as info:
+        call("condition_gaussian", {"mean": [0.0], "cov": [[1e300]], "H": [[1e10]],
+                                    "y": [1.0]})
+    assert info.value.field == "params"
+
+
 def test_a_solver_failure_is_internal_but_not_retryable() -> None:
     # (a solver failing on the request's values fails the same way on every retry)
     error = service_error_from(SolverError("Cholesky factorisation failed"))
