@@ -181,13 +181,6 @@ def _start_from_ik(cond: Any, task: TaskViaPointConstraint, limits: JointLimits 
     return v, cov
 
 
-#: The message of a plan solved from :func:`_start_within_limits` only.
-FALLBACK_MESSAGE = (
-    "solved from the start through the task points' IK configurations under the limits "
-    "(the other starts ended not_converged): a local optimum, possibly far from the best "
-    "(compare its objective)")
-
-
 def _start_within_limits(cond: Any, task: TaskViaPointConstraint, limits: JointLimits,
                          phase: FloatArray, deadline: Deadline | None
                          ) -> tuple[FloatArray, FloatArray] | None:
@@ -431,8 +424,6 @@ def _solve_on_grid(s: _Setup, grid: FloatArray, warm_start: WarmStart | None
             out = solve_with_refinement(problem, options=options, deadline=deadline)
             iterations, qp_solves = iterations + out.iterations, qp_solves + out.qp_solves
             if _better(out, chosen[1]):
-                if out.status == "solved":  # (say so: the plan's objective is its own)
-                    out = out._replace(message=FALLBACK_MESSAGE)
                 chosen = (problem, out, at[1])
     problem, out, cov_t = chosen
     if s.task is not None and out.status in ("solved", "not_converged"):

@@ -210,7 +210,6 @@ def test_second_order_correction_lets_a_curved_task_row_take_full_steps(
     r = condition_constrained(arm.promp, via_points=[TaskViaPoint(1.0, goal)], robot=robot,
                               limits=JointLimits.from_robot(robot), steps=STEPS)
     assert r.status == "solved", (r.status, r.iterations, r.message)
-    assert "under the limits" in r.message  # (the fallback start's plan says so)
     x = np.linspace(0, 1, 4001)
     Q, V = r.promp.mean_trajectory(x), r.promp.mean_trajectory(x, 1)
     np.testing.assert_allclose(frame_positions(robot, Q[-1:])[0], goal, atol=1e-6)
