@@ -179,14 +179,9 @@ def test_pinned_violation_names_the_pinned_row_and_its_via_point(arm: ArmReachin
     assert all(c.phases == (1.0,) for c in pinning)
 
 
-@pytest.mark.parametrize("target", [[0.6658, -0.3241, 0.5113], [0.0229, 0.9361, 0.4281]])
-def test_far_reachable_goal_under_velocity_limits_is_solved(arm: ArmReaching,
-                                                            target: list[float]) -> None:
-    """Goals at 80 % and 99 % of the arm's reach, 1.5-1.75 rad of joint travel from the
-    prior's end in its 2 s: the starts from the task mode and the IK configuration
-    ended ``not_converged`` (100-200 iterations of restoration with the velocity limits
-    binding); the fallback start through the IK configuration under the limits (a QP)
-    solves them, the plan exact at the goal and within every limit along the path."""
+def _solves_within_limits(arm: ArmReaching, target: list[float]) -> None:
+    """The request of a task goal at phase 1 with the robot's limits: solved, exact at
+    the goal, within the position and velocity limits on 4001 phases."""
     goal = np.array(target)
     robot = arm.robot
     r = condition_constrained(arm.promp, via_points=[TaskViaPoint(1.0, goal)], robot=robot,
@@ -199,18 +194,21 @@ def test_far_reachable_goal_under_velocity_limits_is_solved(arm: ArmReaching,
     assert np.all(np.abs(V) <= robot.v_max * (1 + 1e-6) + 1e-6)
 
 
+@pytest.mark.parametrize("target", [[0.6658, -0.3241, 0.5113], [0.0229, 0.9361, 0.4281]])
+def test_far_reachable_goal_under_velocity_limits_is_solved(arm: ArmReaching,
+                                                            target: list[float]) -> None:
+    """Goals at 80 % and 99 % of the arm's reach, 1.5-1.75 rad of joint travel from the
+    prior's end in its 2 s: the starts from the task mode and the IK configuration
+    ended ``not_converged`` (100-200 iterations of restoration with the velocity limits
+    binding); the fallback start through the IK configuration under the limits (a QP)
+    solves them, the plan exact at the goal and within every limit along the path."""
+    _solves_within_limits(arm, target)
+
+
 def test_second_order_correction_lets_a_curved_task_row_take_full_steps(
         arm: ArmReaching) -> None:
     """An arm7 goal at 99 % of its reach under velocity limits: from the limit-feasible
     start the full steps broke the end-effector row by its curvature and were halved
     every other iteration, 100 iterations short of the optimum ("not_converged"); the
     second-order correction keeps the full steps and the request is solved."""
-    goal = np.array([0.5392, -0.3143, 1.0436])
-    robot = arm.robot
-    r = condition_constrained(arm.promp, via_points=[TaskViaPoint(1.0, goal)], robot=robot,
-                              limits=JointLimits.from_robot(robot), steps=STEPS)
-    assert r.status == "solved", (r.status, r.iterations, r.message)
-    x = np.linspace(0, 1, 4001)
-    Q, V = r.promp.mean_trajectory(x), r.promp.mean_trajectory(x, 1)
-    np.testing.assert_allclose(frame_positions(robot, Q[-1:])[0], goal, atol=1e-6)
-    assert np.all(np.abs(V) <= robot.v_max * (1 + 1e-6) + 1e-6)
+    _solves_within_limits(arm, [0.5392, -0.3143, 1.0436])
