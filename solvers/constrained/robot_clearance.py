@@ -111,6 +111,7 @@ class RobotClearance:
         self._rate: FloatArray | None = None
         self._last: tuple[FloatArray, Linearization, FloatArray] | None = None
         self._last_check: tuple[FloatArray, SweptCheck] | None = None
+        self._subs: dict[tuple[int, ...], tuple[Any, np.ndarray]] = {}
 
     def joints(self, v: FloatArray) -> FloatArray:
         """Joint trajectory (n, d) on the clearance grid for parameters v."""
@@ -135,9 +136,11 @@ class RobotClearance:
         near = dist <= self.d_safe + self.activation + self._jacobian_margin()
         steps = np.flatnonzero(near.any(axis=1))
         if steps.size:  # Jacobians of the near (phase, pair) entries only (0 elsewhere)
-            dj = self.checker.distance_jacobians(Q[steps], select=near[steps])
-            dist[steps] = dj.distance
-            dq[steps] = dj.jacobian
+            d_near, j_near, computed = self._selected_jacobians(Q[steps], near[steps])
+            part = dist[steps]
+            part[:, computed] = d_near[:, computed]
+            dist[steps] = part
+            dq[steps] = j_near
         # dd/dv = dd/dq H_t for the rows with a gradient (far pairs have none: with 300
         # far spheres the dense product was 1.1 s of a 1.7 s solve)
         flat = dq.reshape(n * P, -1)
@@ -149,6 +152,64 @@ class RobotClearance:
                             np.tile(np.arange(P, dtype=np.int64), n))
         self._last = (v.copy(), lin, dq)
         return lin, dq
+
+    def _selected_jacobians(self, Q: FloatArray, select: np.ndarray
+                            ) -> tuple[FloatArray, FloatArray, np.ndarray]:
+        """Distances ``(N, P)`` and ``dd/dq`` ``(N, P, d)`` of the selected (waypoint,
+        pair) entries of ``Q`` (Jacobians 0 elsewhere), and the ``(P,)`` mask of the
+        pairs whose distances were computed (the others NaN).
+
+        When the selected pairs involve at most half of the scene's obstacles, by a
+        checker of the robot against those only (:meth:`_sub_checker`): far obstacles
+        then cost no distance query at all (QA8: 200 far obstacles took a chance-
+        tightened request from 0.24 s to 11.4 s, most of it in the queries of the
+        shifted configurations of :meth:`linearize_tightened`)."""
+        pairs = self.checker.pairs
+        P = len(self.pair_names)
+        wanted = np.flatnonzero(select.any(axis=0))
+        obstacle_cols = wanted[~pairs.is_self[wanted]]
+        obstacles = np.unique(pairs.second[obstacle_cols] - pairs.n_robot_geoms)
+        if 2 * obstacles.size > len(self.checker.scene.obstacles):
+            dj = self.checker.distance_jacobians(Q, select=select)
+            return np.asarray(dj.distance), np.asarray(dj.jacobian), np.ones(P, bool)
+        sub, cols = self._sub_checker(tuple(int(o) for o in obstacles))
+        dj = sub.distance_jacobians(Q, select=select[:, cols])
+        dist = np.full((Q.shape[0], P), np.nan)
+        jac = np.zeros((Q.shape[0], P, Q.shape[1]))
+        dist[:, cols] = dj.distance
+        jac[:, cols] = dj.jacobian
+        computed = np.zeros(P, bool)
+        computed[cols] = True
+        return dist, jac, computed
+
+    def _sub_checker(self, obstacles: tuple[int, ...]) -> tuple[Any, np.ndarray]:
+        """A checker of the robot against the scene's ``obstacles`` (indices; the same
+        backend and self pairs) and the column in this clearance's pairs of each of its
+        pairs; the last few kept (shared by this clearance's copies)."""
+        from promplan.geometry.collision import CollisionChecker
+        from promplan.geometry.scene import Scene
+
+        cached = self._subs.get(obstacles)
+        if cached is None:
+            full = self.checker
+            scene = Scene(tuple(full.scene.obstacles[i] for i in obstacles))
+            sub = CollisionChecker(full.robot, scene, backend=full.backend_name,
+                                   self_collision=full.self_collision)
+
+            def keys(pairs: Any, obstacle_of: Any) -> list[tuple[Any, ...]]:
+                G = pairs.n_robot_geoms
+                return [("self", int(a), int(b)) if is_self else
+                        ("obstacle", int(a), obstacle_of(int(b) - G))
+                        for a, b, is_self in zip(pairs.first, pairs.second, pairs.is_self,
+                                                 strict=True)]
+
+            column = {k: j for j, k in enumerate(keys(full.pairs, lambda o: o))}
+            cols = np.array([column[k] for k in keys(sub.pairs, lambda o: obstacles[o])],
+                            dtype=np.int64)
+            if len(self._subs) >= 8:
+                self._subs.clear()
+            cached = self._subs[obstacles] = (sub, cols)
+        return cached
 
     def _pair_rates(self) -> FloatArray | None:
         """(P, d) bound on ``|dd/dq_j|`` per pair and joint [m/rad] (lever arms) at every
@@ -285,8 +346,8 @@ class RobotClearance:
             rows = np.arange(m)
             wanted = np.zeros((2 * m, P), bool)  # each shifted q: its own row's pair only
             wanted[np.concatenate([rows, m + rows]), np.tile(pair[live], 2)] = True
-            dj = self.checker.distance_jacobians(shifted, select=wanted)
-            plus, minus = dj.jacobian[rows, pair[live]], dj.jacobian[m + rows, pair[live]]
+            jac_w = self._selected_jacobians(shifted, wanted)[1]
+            plus, minus = jac_w[rows, pair[live]], jac_w[m + rows, pair[live]]
             Hu = (plus - minus) / (2.0 * h[:, None])  # (k, d): Hessian of d times u
             dsig[live] = np.einsum("kd,kdm->km", Hu, H[live])
         return Linearization(lin.values[keep] - kappa * sigma,

@@ -150,3 +150,21 @@ def test_far_obstacles_change_nothing(arm: ArmReaching, solved: tuple) -> None:
     np.testing.assert_array_equal(lin.jacobian != 0, dense != 0)
     np.testing.assert_allclose(lin.jacobian, dense, rtol=1e-12, atol=1e-15)
     assert np.count_nonzero(np.any(dense != 0, axis=1)) > 0  # near pairs have rows
+
+
+def test_far_obstacles_cost_no_queries_of_the_chance_tightened_rows(arm: ArmReaching) -> None:
+    """QA8: the chance-tightened rows' Jacobian queries (and the near rows') ran over
+    every pair; they now run against the near obstacles only (a checker of those): the
+    same plan as without the far spheres."""
+    phase = np.linspace(0, 1, STEPS)
+    results = []
+    for extra in ((), tuple(_far_spheres(30))):
+        scene = Scene((*arm.scene.obstacles, *extra))
+        cl = RobotClearance(arm.promp, arm.robot, scene, phase, d_safe=D_SAFE)
+        results.append((condition_constrained(
+            arm.promp, via_points=[arm.goal], limits=JointLimits.from_robot(arm.robot),
+            clearance=cl, steps=STEPS, alpha=0.1), cl))
+    (near, _), (far, cl_far) = results
+    assert near.status == far.status == "solved" and near.iterations == far.iterations
+    np.testing.assert_allclose(far.promp.mean, near.promp.mean, atol=1e-7)
+    assert cl_far._subs  # (the near obstacles' checker was used)
