@@ -21,23 +21,21 @@ from promplan.geometry.scene import Obstacle, Scene, pose_from_position_quaterni
 
 from .collision_helpers import capsule_segments, point_segment, segment_box
 
-_PROBE = """<mujoco model="probe"><compiler angle="radian"/>
+#: The probe's chain: (body, joint, type, axis, range).
+_PROBE_JOINTS = (("bx", "x", "slide", "1 0 0", "-3 3"), ("by", "y", "slide", "0 1 0", "-3 3"),
+                 ("bz", "z", "slide", "0 0 1", "-3 3"),
+                 ("r1", "a", "hinge", "0 0 1", "-3.1 3.1"),
+                 ("r2", "b", "hinge", "0 1 0", "-3.1 3.1"),
+                 ("tool", "c", "hinge", "1 0 0", "-3.1 3.1"))
+_PROBE = ("""<mujoco model="probe"><compiler angle="radian"/>
 <worldbody><body name="base">
- <body name="bx"><joint name="x" type="slide" axis="1 0 0" range="-3 3"/>
-  <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
- <body name="by"><joint name="y" type="slide" axis="0 1 0" range="-3 3"/>
-  <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
- <body name="bz"><joint name="z" type="slide" axis="0 0 1" range="-3 3"/>
-  <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
- <body name="r1"><joint name="a" type="hinge" axis="0 0 1" range="-3.1 3.1"/>
-  <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
- <body name="r2"><joint name="b" type="hinge" axis="0 1 0" range="-3.1 3.1"/>
-  <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
- <body name="tool"><joint name="c" type="hinge" axis="1 0 0" range="-3.1 3.1"/>
-  <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
+""" + "\n".join(
+    f' <body name="{body}"><joint name="{joint}" type="{kind}" axis="{axis}" range="{rng}"/>'
+    '\n  <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>'
+    for body, joint, kind, axis, rng in _PROBE_JOINTS) + """
   <geom name="probe" GEOM/><site name="ee"/>
  </body></body></body></body></body></body>
-</body></worldbody></mujoco>"""
+</body></worldbody></mujoco>""")
 
 HALF = np.array([0.3, 0.25, 0.2])  # the mesh box's half extents [m]
 BOX_POSE = pose_from_position_quaternion([1.0, 2.0, 0.5], [0.9, 0.1, 0.2, 0.3])
