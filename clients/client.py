@@ -37,7 +37,7 @@ from promplan.service.codec import (
     decode,
     encode_request,
 )
-from promplan.service.cpu_latency import CpuLatency
+from promplan.service.cpu_latency import CpuLatency, cpu_latency_from
 from promplan.service.errors import ServiceError, error_from_code
 from promplan.service.lifecycle import close_before_exit
 from promplan.service.operations import get_operation, registry
@@ -129,11 +129,6 @@ def _duration(name: str, value: Any) -> float:
     return check_range(name, value, 0.0, MAX_TIMEOUT, low_open=True)
 
 
-def _cpu_latency(mode: str | CpuLatency) -> CpuLatency:
-    """A client's CPU-latency request: the one given, or one of ``mode``."""
-    return mode if isinstance(mode, CpuLatency) else CpuLatency(mode)
-
-
 class Client:
     """Client of the promplan service.
 
@@ -190,7 +185,7 @@ class Client:
         if session is None:
             conf = config if isinstance(config, zenoh.Config) else client_config(
                 config, connect=connect, mode=mode)
-            self.cpu_latency = _cpu_latency(cpu_latency)
+            self.cpu_latency = cpu_latency_from(cpu_latency)
             try:
                 session = zenoh.open(conf)
             except zenoh.ZError as exc:
@@ -198,7 +193,7 @@ class Client:
                 raise ClientError(f"cannot open the Zenoh session: {exc}") from exc
             self._owns_session = True
         else:
-            self.cpu_latency = _cpu_latency(cpu_latency)
+            self.cpu_latency = cpu_latency_from(cpu_latency)
             self._owns_session = False
         self.session = session
         self.timeout = timeout

@@ -48,6 +48,7 @@ __all__ = [
     "CPU_LATENCY_MODES",
     "CpuLatency",
     "CpuLatencyMode",
+    "cpu_latency_from",
 ]
 
 #: The PM QoS CPU-latency device of Linux.
@@ -182,3 +183,10 @@ class CpuLatency:
                             self._open()
                 else:
                     self._wake.wait(self.window_s - idle)
+
+
+def cpu_latency_from(request: str | CpuLatency,
+                     log: Callable[[str], None] | None = None) -> CpuLatency:
+    """The request given, or a :class:`CpuLatency` of that mode (a server's or client's
+    ``cpu_latency`` argument)."""
+    return request if isinstance(request, CpuLatency) else CpuLatency(request, log=log)

@@ -53,7 +53,7 @@ from promplan.service.codec import (
     format_from_encoding,
 )
 from promplan.service.config import server_config
-from promplan.service.cpu_latency import CPU_LATENCY_MODES, CpuLatency
+from promplan.service.cpu_latency import CPU_LATENCY_MODES, CpuLatency, cpu_latency_from
 from promplan.service.dispatch import (
     Reply,
     encode_error,
@@ -226,8 +226,7 @@ class Server:
         for thread in self._threads:
             thread.start()
         # (held from here: the queryables' callbacks touch it; released if they fail)
-        self.cpu_latency = (cpu_latency if isinstance(cpu_latency, CpuLatency)
-                            else CpuLatency(cpu_latency, log=self.log))
+        self.cpu_latency = cpu_latency_from(cpu_latency, self.log)
         try:
             self._declared.append(session.declare_queryable(
                 f"{private_prefix(self.server_id)}/*", self._on_query, complete=True))
