@@ -18,6 +18,13 @@ Pinocchio's MJCF reader has gotchas (architecture.md) which are turned into a
 :class:`~promplan.errors.ModelError` naming the unsupported element: several top-level
 bodies, ``<frame>``, ``<replicate>``, ``<include>``, a non-unit joint axis or
 ``axisangle`` axis, free and ball joints (and any joint that is not a 1-DoF hinge/slide).
+
+A URDF ``<mimic joint="primary" multiplier="m" offset="o">`` joint is no DoF of its own:
+it is a Pinocchio ``JointModelMimic`` that follows ``q_mimic = m q_primary + o``
+(:class:`MimicJoint`), so the robot's configuration holds the independent joints only and
+forward kinematics, frame Jacobians (the mimic's motion in the primary's column) and the
+collision geometry follow the rule. The primary's position and velocity limits are
+narrowed so that every joint mimicking it stays within its own limits.
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import mujoco
 import numpy as np
@@ -45,6 +52,7 @@ from promplan.validation import FloatArray, as_array, check_choice, check_int, f
 
 __all__ = [
     "FRAME_KINDS",
+    "MimicJoint",
     "Robot",
     "available_robots",
     "load_robot",
@@ -104,9 +112,48 @@ _INPUT_BOUNDED_BY_CTRL = (int(mujoco.mjtDyn.mjDYN_NONE), int(mujoco.mjtDyn.mjDYN
                           int(mujoco.mjtDyn.mjDYN_FILTEREXACT))
 
 
+class MimicJoint(NamedTuple):
+    """A URDF ``<mimic>`` joint: ``q = multiplier * q[primary_index] + offset``.
+
+    Attributes
+    ----------
+    name : str
+        The mimicking joint (no DoF of the robot: not in ``robot.joint_names``).
+    primary : str
+        The joint it follows (an independent joint, ``robot.joint_names[primary_index]``).
+    primary_index : int
+        Index of the primary in the robot's configuration vector.
+    multiplier : float
+        ``m`` [rad/rad, m/m, rad/m or m/rad as the two joints' types are].
+    offset : float
+        ``o`` [rad or m, the mimic joint's unit].
+    kind : str
+        The mimic joint's own type, ``"revolute"`` or ``"prismatic"``.
+    q_min, q_max : float
+        The mimic joint's own position limits in the file [rad or m] (the primary's
+        limits are narrowed so that ``m q_primary + o`` stays within them).
+    """
+
+    name: str
+    primary: str
+    primary_index: int
+    multiplier: float
+    offset: float
+    kind: str
+    q_min: float
+    q_max: float
+
+    def positions(self, Q: Any) -> FloatArray:
+        """Mimic joint positions ``(N,)`` [rad or m] along a trajectory ``Q (N, n)``."""
+        q: FloatArray = (self.multiplier * np.asarray(Q, dtype=float)[..., self.primary_index]
+                         + self.offset)
+        return q
+
+
 @dataclass(frozen=True, eq=False)
 class Robot:
-    """A fixed-base robot with 1-DoF joints (nq = nv = ``n_dofs``).
+    """A fixed-base robot with 1-DoF joints (nq = nv = ``n_dofs``), possibly with URDF
+    mimic joints that follow them (no DoFs of their own: ``mimic_joints``).
 
     Attributes
     ----------
@@ -121,9 +168,9 @@ class Robot:
     mjcf_path : Path | None
         The MJCF source (also loadable by MuJoCo), None for a URDF robot.
     n_dofs : int
-        Number of joints n.
+        Number of independent joints n (mimic joints are not counted).
     joint_names : tuple of str
-        Joint names in configuration order.
+        Independent joint names in configuration order.
     q_min, q_max : (n,) [rad or m]
         Position limits (``-inf`` / ``inf`` for an unlimited joint).
     v_max : (n,) [rad/s or m/s]
@@ -150,6 +197,9 @@ class Robot:
         ``<contact><exclude>``, disjoint ``contype``/``conaffinity`` bits, no explicit
         ``<pair>``): part of ``adjacent_pairs``, so the checker skips them as the MuJoCo
         validation does (:func:`promplan.geometry.robot_geometry.mjcf_filtered_pairs`).
+    mimic_joints : tuple of MimicJoint
+        The URDF ``<mimic>`` joints, in model order (Pinocchio ``JointModelMimic`` joints
+        of ``model``, with no configuration coordinate of their own).
     """
 
     name: str
@@ -168,6 +218,7 @@ class Robot:
     end_effectors: tuple[str, ...] = ()
     source_path: Path | None = None
     filtered_pairs: tuple[tuple[str, str], ...] = ()
+    mimic_joints: tuple[MimicJoint, ...] = ()
 
     def new_data(self) -> tuple[Any, Any]:
         """Fresh ``(pinocchio.Data, pinocchio.GeometryData)`` work buffers for this robot."""
@@ -474,7 +525,7 @@ def _load_mjcf(path: Path, root: ET.Element, name: str | None,
     except (RuntimeError, ValueError) as exc:
         raise ModelError(f"{path.name}: Pinocchio cannot read the model: {exc}") from exc
     _check_joints(model, path)
-    joint_names = tuple(model.names[1:])
+    joint_names = _independent_joint_names(model)
     limits = _mujoco_limits(mj, joint_names, path)
     _check_placements_agree(model, mj, path, limits)
     convex_mesh_geometries(geom, path)
@@ -529,41 +580,234 @@ def _check_placements_agree(model: Any, mj: Any, path: Path,
 
 # --- URDF ----------------------------------------------------------------------------
 
-def _load_urdf(path: Path, root: ET.Element, name: str | None, end_effector: str | None,
-               package_dirs: tuple[str, ...]) -> Robot:
-    for joint in root.iter("joint"):
+_URDF_MOVING = ("revolute", "prismatic")
+_CLIP_TOL = 1e-12  # [rad or m] a mimic range exceeded by less than this is not clipped
+
+
+class _MimicTag(NamedTuple):
+    """A parsed ``<mimic>`` element (before Pinocchio builds the model)."""
+
+    name: str
+    primary: str
+    multiplier: float
+    offset: float
+    kind: str
+
+
+def _mimic_number(path: Path, joint: str, element: ET.Element, attribute: str,
+                  default: float) -> float:
+    text = element.get(attribute)
+    if text is None:
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise ModelError(f"{path.name}: joint {joint!r} <mimic {attribute}={text!r}> must be a "
+                         "finite number")
+    return value
+
+
+def _parse_urdf_joints(path: Path, root: ET.Element) -> dict[str, _MimicTag]:
+    """Check the URDF's joint types and parse its ``<mimic>`` elements (by mimic name).
+
+    Only the ``<joint>`` children of ``<robot>`` are joints (a ``<transmission>`` names
+    its joints with ``<joint>`` elements too).
+
+    Raises
+    ------
+    ModelError
+        A joint type other than revolute, prismatic, fixed; a ``<mimic>`` on a fixed
+        joint, without a ``joint`` attribute, naming an unknown or fixed joint, or
+        naming a joint that is itself a mimic (a chain of mimics); a non-numeric
+        ``multiplier`` / ``offset``.
+    """
+    kinds: dict[str, str] = {}
+    tags: dict[str, _MimicTag] = {}
+    for joint in root.findall("joint"):
+        name = joint.get("name", "<unnamed>")
         kind = joint.get("type", "")
-        if kind not in ("revolute", "prismatic", "fixed"):
+        if kind not in (*_URDF_MOVING, "fixed"):
             raise ModelError(
-                f"{path.name}: joint {joint.get('name', '<unnamed>')!r} has type {kind!r}; "
+                f"{path.name}: joint {name!r} has type {kind!r}; "
                 "only 'revolute', 'prismatic' and 'fixed' joints are supported "
                 "(no continuous, floating or planar joints)"
             )
+        kinds[name] = kind
+        mimic = joint.find("mimic")
+        if mimic is None:
+            continue
+        if kind == "fixed":
+            raise ModelError(f"{path.name}: fixed joint {name!r} has a <mimic>: a fixed "
+                             "joint has no position to follow another joint with; remove it")
+        primary = mimic.get("joint")
+        if not primary:
+            raise ModelError(f"{path.name}: joint {name!r} has a <mimic> without a 'joint' "
+                             "attribute (the joint it follows)")
+        tags[name] = _MimicTag(name, primary, _mimic_number(path, name, mimic, "multiplier", 1.0),
+                               _mimic_number(path, name, mimic, "offset", 0.0), kind)
+    for tag in tags.values():
+        if tag.primary not in kinds:
+            raise ModelError(
+                f"{path.name}: joint {tag.name!r} mimics joint {tag.primary!r}, which is not "
+                "a joint of the model; joints: " + ", ".join(repr(k) for k in kinds))
+        if kinds[tag.primary] not in _URDF_MOVING:
+            raise ModelError(f"{path.name}: joint {tag.name!r} mimics the fixed joint "
+                             f"{tag.primary!r}; a mimic must follow a revolute or prismatic "
+                             "joint")
+        if tag.primary in tags:
+            root_tag = tags[tag.primary]
+            raise ModelError(
+                f"{path.name}: joint {tag.name!r} mimics joint {tag.primary!r}, which itself "
+                f"mimics {root_tag.primary!r}: chains of mimic joints are not supported "
+                f"(Pinocchio); let {tag.name!r} mimic {root_tag.primary!r} directly with "
+                f"multiplier {tag.multiplier * root_tag.multiplier:g} and offset "
+                f"{tag.multiplier * root_tag.offset + tag.offset:g}")
+    return tags
+
+
+def _build_urdf_model(path: Path, tags: dict[str, _MimicTag]) -> tuple[Any, Any]:
+    """``(model, plain)``: the Pinocchio model with mimic joints, and the model without
+    them (every joint independent, with its own limits as Pinocchio read them)."""
     try:
-        model = pin.buildModelFromUrdf(str(path))
+        plain = pin.buildModelFromUrdf(str(path))
+    except (RuntimeError, ValueError) as exc:
+        raise ModelError(f"{path.name}: Pinocchio cannot read the model: {exc}") from exc
+    if not tags:
+        return plain, plain
+    for tag in tags.values():
+        # (Pinocchio adds joints depth first; a mimic needs its primary added before it)
+        if plain.getJointId(tag.primary) > plain.getJointId(tag.name):
+            raise ModelError(
+                f"{path.name}: mimic joint {tag.name!r} comes before its primary "
+                f"{tag.primary!r} in Pinocchio's joint order (depth first, a link's child "
+                "joints by name), and Pinocchio needs the primary first: make "
+                f"{tag.primary!r} precede {tag.name!r} (e.g. rename the joints)")
+    try:
+        model = pin.buildModelFromUrdf(str(path), mimic=True)
+    except (RuntimeError, ValueError) as exc:
+        raise ModelError(f"{path.name}: Pinocchio cannot read the mimic joints: {exc}") from exc
+    return model, plain
+
+
+def _mimic_joints(path: Path, model: Any, plain: Any, tags: dict[str, _MimicTag],
+                  joint_names: tuple[str, ...]) -> tuple[MimicJoint, ...]:
+    """The :class:`MimicJoint` records of a model built with mimic joints, checked against
+    the file (each is a ``JointModelMimic`` with the file's multiplier and offset)."""
+    out = []
+    for j in range(1, model.njoints):
+        name = str(model.names[j])
+        joint = model.joints[j]
+        is_mimic = joint.shortname() == "JointModelMimic"
+        if is_mimic != (name in tags):
+            raise ModelError(f"{path.name}: Pinocchio made joint {name!r} a "
+                             f"{joint.shortname()}, the file {'a' if name in tags else 'no'} "
+                             "mimic joint")
+        if not is_mimic:
+            continue
+        tag = tags[name]
+        mimic = joint.extract()
+        if (abs(float(mimic.scaling) - tag.multiplier) > 1e-12 * (1 + abs(tag.multiplier))
+                or abs(float(mimic.offset) - tag.offset) > 1e-12 * (1 + abs(tag.offset))):
+            raise ModelError(f"{path.name}: Pinocchio read mimic joint {name!r} as multiplier "
+                             f"{mimic.scaling:g}, offset {mimic.offset:g}; the file says "
+                             f"{tag.multiplier:g}, {tag.offset:g}")
+        iq = int(plain.joints[plain.getJointId(name)].idx_q)
+        out.append(MimicJoint(name, tag.primary, joint_names.index(tag.primary),
+                              tag.multiplier, tag.offset, tag.kind,
+                              float(plain.lowerPositionLimit[iq]),
+                              float(plain.upperPositionLimit[iq])))
+    return tuple(out)
+
+
+def _limits_with_mimics(path: Path, limits: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+                        mimics: tuple[MimicJoint, ...], plain: Any,
+                        joint_names: tuple[str, ...]) -> tuple[
+                            FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The primaries' limits narrowed so that every mimic joint stays within its own.
+
+    With ``q_m = m q_p + o`` and the mimic's limits ``[lo_m, hi_m]``, the primary is
+    restricted to ``[(lo_m - o) / m, (hi_m - o) / m]`` (ends swapped for ``m < 0``)
+    intersected with its own range (a mimic range exceeded by less than 1e-12 is left
+    alone), and its velocity limit to ``v_m / |m|``. The torque limit stays the primary
+    joint's own.
+
+    Raises
+    ------
+    ModelError
+        No primary position keeps a mimic within its limits (the ranges are disjoint, or
+        ``m = 0`` and the offset is outside them): both joints and ranges named.
+    """
+    q_min, q_max, v_max, tau_max = (np.array(x, dtype=float) for x in limits)
+    for mimic in mimics:
+        i, m, o = mimic.primary_index, mimic.multiplier, mimic.offset
+        lo_m, hi_m = mimic.q_min, mimic.q_max
+        if m != 0.0:
+            ends = sorted(((lo_m - o) / m, (hi_m - o) / m))
+            slack = _CLIP_TOL / abs(m)
+            if ends[0] > q_min[i] + slack:
+                q_min[i] = ends[0]
+            if ends[1] < q_max[i] - slack:
+                q_max[i] = ends[1]
+            v_m = float(plain.velocityLimit[plain.joints[plain.getJointId(mimic.name)].idx_v])
+            if v_m > 0:
+                v_max[i] = min(v_max[i], v_m / abs(m))
+        if (m == 0.0 and not lo_m - _CLIP_TOL <= o <= hi_m + _CLIP_TOL) or q_min[i] > q_max[i]:
+            raise ModelError(
+                f"{path.name}: mimic joint {mimic.name!r} (limits [{lo_m:g}, {hi_m:g}]) "
+                f"follows {m:g} * {joint_names[i]!r} + {o:g}, and no position of "
+                f"{joint_names[i]!r} within its limits [{limits[0][i]:g}, {limits[1][i]:g}] "
+                f"keeps {mimic.name!r} within its own: fix the limits, multiplier or offset")
+    return q_min, q_max, v_max, tau_max
+
+
+def _load_urdf(path: Path, root: ET.Element, name: str | None, end_effector: str | None,
+               package_dirs: tuple[str, ...]) -> Robot:
+    tags = _parse_urdf_joints(path, root)
+    model, plain = _build_urdf_model(path, tags)
+    try:
         geom = pin.buildGeomFromUrdf(model, str(path), pin.GeometryType.COLLISION,
                                      package_dirs=list(package_dirs))
     except (RuntimeError, ValueError) as exc:
         raise ModelError(f"{path.name}: Pinocchio cannot read the model: {exc}") from exc
     _check_joints(model, path)
     convex_mesh_geometries(geom, path)
+    joint_names = _independent_joint_names(model)
     limits = (
         np.array(model.lowerPositionLimit, dtype=float),
         np.array(model.upperPositionLimit, dtype=float),
         np.where(model.velocityLimit > 0, model.velocityLimit, np.inf),
         np.where(model.effortLimit > 0, model.effortLimit, np.inf),
     )
+    _check_position_limits(path, joint_names, limits[0], limits[1])
+    mimics = _mimic_joints(path, model, plain, tags, joint_names)
+    if mimics:
+        _check_position_limits(path, tuple(mj.name for mj in mimics),
+                               np.array([mj.q_min for mj in mimics]),
+                               np.array([mj.q_max for mj in mimics]))
+        limits = _limits_with_mimics(path, limits, mimics, plain, joint_names)
     return _make_robot(name or root.get("name") or path.stem, model, geom, None, path,
-                       limits, end_effector, ())
+                       limits, end_effector, (), mimics=mimics)
 
 
 # --- common --------------------------------------------------------------------------
 
+def _independent_joint_names(model: Any) -> tuple[str, ...]:
+    """Names of the joints of a Pinocchio model that have configuration coordinates, in
+    configuration order (a mimic joint has none)."""
+    return tuple(str(model.names[j]) for j in range(1, model.njoints) if model.joints[j].nq > 0)
+
+
 def _check_joints(model: Any, path: Path) -> None:
-    if model.njoints < 2:
+    """Raise ModelError unless every joint is 1-DoF (nq = nv = 1) or a mimic joint (nq =
+    nv = 0, following a 1-DoF joint), and at least one joint is independent."""
+    if model.nq < 1:
         raise ModelError(f"{path.name}: the model has no joints")
     for j in range(1, model.njoints):
         joint = model.joints[j]
+        if joint.shortname() == "JointModelMimic" and joint.nq == 0 and joint.nv == 0:
+            continue
         if joint.nq != 1 or joint.nv != 1:
             raise ModelError(
                 f"{path.name}: joint {model.names[j]!r} ({joint.shortname()}) has nq="
@@ -618,9 +862,11 @@ def _make_robot(name: str, model: Any, geom: Any, mjcf: Path | None, source: Pat
                 limits: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
                 end_effector: str | None, end_effectors: tuple[str, ...],
                 filtered: tuple[tuple[str, str], ...] = (),
-                explicit: tuple[tuple[str, str], ...] = ()) -> Robot:
+                explicit: tuple[tuple[str, str], ...] = (), *,
+                mimics: tuple[MimicJoint, ...] = ()) -> Robot:
     q_min, q_max, v_max, tau_max = (np.array(x, dtype=float) for x in limits)
-    _check_position_limits(source, tuple(model.names[1:]), q_min, q_max)
+    joint_names = _independent_joint_names(model)
+    _check_position_limits(source, joint_names, q_min, q_max)
     model.lowerPositionLimit = q_min
     model.upperPositionLimit = q_max
     model.velocityLimit = v_max
@@ -643,7 +889,7 @@ def _make_robot(name: str, model: Any, geom: Any, mjcf: Path | None, source: Pat
         collision_model=geom,
         mjcf_path=mjcf,
         n_dofs=int(model.nv),
-        joint_names=tuple(model.names[1:]),
+        joint_names=joint_names,
         q_min=q_min,
         q_max=q_max,
         v_max=v_max,
@@ -656,4 +902,5 @@ def _make_robot(name: str, model: Any, geom: Any, mjcf: Path | None, source: Pat
         end_effectors=end_effectors or (end_effector,),
         source_path=source,
         filtered_pairs=filtered,
+        mimic_joints=mimics,
     )
