@@ -67,7 +67,10 @@ from promplan.solvers.constrained.problem import (
 from promplan.solvers.constrained.refinement import solve_with_refinement
 from promplan.solvers.constrained.result import ConstrainedResult, Timings, WarmStart
 from promplan.solvers.constrained.sqp import SolveOutcome, SQPOptions
-from promplan.solvers.constrained.task_start import joint_targets
+from promplan.solvers.constrained.task_start import (
+    joint_target_candidates,
+    joint_targets,
+)
 from promplan.solvers.constrained.viapoints import (
     TaskViaPoint,
     TaskViaPointConstraint,
@@ -181,38 +184,110 @@ def _start_from_ik(cond: Any, task: TaskViaPointConstraint, limits: JointLimits 
     return v, cov
 
 
-def _start_within_limits(cond: Any, task: TaskViaPointConstraint, limits: JointLimits,
-                         phase: FloatArray, deadline: Deadline | None
-                         ) -> tuple[FloatArray, FloatArray] | None:
-    """A start that meets every limit on ``phase`` and every task point: the most likely
-    mean through the task points' limit-aware IK configurations under the limits (the
-    linear constrained conditioning, a QP), with the covariance linearised there; None
-    when the IK finds none or that QP is not solved.
+#: Limit-feasible starts of the fallback (one per IK branch) the SQP runs from at most:
+#: the default of ``condition_constrained(fallback_starts=...)``.
+FALLBACK_STARTS = 4
 
-    The fallback of a task request whose other starts end ``not_converged``: the IK
-    start conditions on the configurations without the limits, and with velocity
-    limits its restoration can stall although the request is feasible (measured: 4 of
-    5 such reachable targets on the arm at 80-99 % of its reach now end solved, the
-    same 25 solved before keep their plans).
+
+def _budget_before(deadline: Deadline | None, reserve: float) -> Deadline | None:
+    """``deadline`` moved ``reserve`` [s] earlier (the time kept for the work after an
+    optional step), the same kind of deadline; None stays None."""
+    return None if deadline is None else dataclasses.replace(deadline, at=deadline.at - reserve)
+
+
+def _starts_within_limits(cond: Any, task: TaskViaPointConstraint, limits: JointLimits,
+                          phase: FloatArray, mode: FloatArray, factor: FloatArray,
+                          deadline: Deadline | None, reserve: float
+                          ) -> list[tuple[float, FloatArray]]:
+    """Starts that meet every limit on ``phase`` and every task point, one per IK
+    branch: the most likely mean through the branch's configurations of the task
+    points (:func:`~promplan.solvers.constrained.task_start.joint_target_candidates`,
+    limit-aware, the first seeded with the task ``mode``) under the limits (the linear
+    constrained conditioning, a QP).
+
+    Returns ``(|z|^2, v)`` by increasing ``|z|^2``, the start's objective in the SQP's
+    whitened coordinates (``v = mean + factor z``: the cost of the configurations and
+    of meeting the limits through them); the branches whose QP is not solved are left
+    out (empty when the IK finds none). The first branch's QP runs under ``deadline``
+    (a DeadlineReached propagates); the others under it moved ``reserve`` [s] earlier,
+    and the screening stops when that passes.
     """
+    from promplan.errors import DeadlineReached
     from promplan.solvers.promp import Observation
 
     mean, cov = np.asarray(cond.mean), np.asarray(cond.cov)
-    mode, _, _ = condition_task_via_points(mean, cov, task, deadline=deadline)
     lo, hi = limits.position_bounds(cond.n_dofs)
-    Q = joint_targets(task, mean, cov, lo, hi, mode)
-    if Q is None:
-        return None
-    through = condition_constrained(
-        cond, via_points=[Observation(pt.phase, q) for pt, q in zip(task.points, Q,
-                                                                   strict=True)],
-        limits=limits, steps=phase, deadline=deadline)
-    if through.status != "solved":
-        return None
-    v = np.asarray(through.promp.mean)
-    _, cov_v, _ = condition_task_via_points(mean, cov, task, iterations=1, start=v,
-                                            deadline=deadline)
-    return v, cov_v
+    out = []
+    for j, Q in enumerate(joint_target_candidates(task, mean, cov, lo, hi, mode)):
+        budget = deadline if j == 0 else _budget_before(deadline, reserve)
+        try:
+            through = condition_constrained(
+                cond, via_points=[Observation(pt.phase, q) for pt, q in zip(task.points, Q,
+                                                                           strict=True)],
+                limits=limits, steps=phase, deadline=budget, limits_along=False)
+        except DeadlineReached:
+            if j == 0:
+                raise
+            break
+        if through.status == "solved":
+            v = np.asarray(through.promp.mean)
+            z, *_ = np.linalg.lstsq(factor, v - mean, rcond=None)
+            out.append((float(z @ z), v))
+    return sorted(out, key=lambda item: item[0])
+
+
+def _solve_from_limits(s: _Setup, cond: Any, task: TaskViaPointConstraint,
+                       limits: JointLimits, phase: FloatArray, mode: FloatArray,
+                       build: Callable[[tuple[FloatArray, FloatArray]], ConstrainedProblem],
+                       reserve: float
+                       ) -> tuple[tuple[ConstrainedProblem, SolveOutcome, FloatArray] | None,
+                                  int, int]:
+    """The fallback of a task request whose other starts end ``not_converged``: the
+    SQP from the limit-feasible starts of :func:`_starts_within_limits`, the cheapest
+    first, at most ``s.fallback_starts`` of them; the best outcome (:func:`_better`:
+    solved first, then the lower objective) with its problem and start covariance
+    (the covariance linearised at the start), or None without a start; and the SQP's
+    iteration and QP counts.
+
+    The IK start conditions on configurations without the limits, and with velocity
+    limits its restoration can stall although the request is feasible (measured: 4 of
+    5 such reachable targets on the arm at 80-99 % of its reach end solved from here).
+    One IK branch is not enough: the closest configuration to the prior can be far
+    the dearest to reach within the velocity limits (arm7, a goal at 31 % of its reach:
+    43030 from the closest branch, 1159 from another). A start whose own objective is
+    no lower than a solved plan's is not run (the SQP from a feasible start ends no
+    higher than it, to first order). Deadline: the first start runs under
+    ``s.deadline``; the others under it ``reserve`` [s] earlier (at least the longest
+    solve so far: the time kept for what follows), and they stop when it passes, so
+    that the starts tried last never turn a plan into a DeadlineReached.
+    """
+    from promplan.errors import DeadlineReached
+
+    mean, cov = np.asarray(cond.mean), np.asarray(cond.cov)
+    starts = _starts_within_limits(cond, task, limits, phase, mode, s.factor, s.deadline,
+                                   reserve)
+    best: tuple[ConstrainedProblem, SolveOutcome, FloatArray] | None = None
+    iterations = qp_solves = 0
+    for j, (cost, v) in enumerate(starts[:s.fallback_starts]):
+        if best is not None and best[1].status == "solved" and cost >= float(
+                best[1].z @ best[1].z):
+            break
+        budget = s.deadline if j == 0 else _budget_before(s.deadline, reserve)
+        t = time.perf_counter()
+        try:
+            _, cov_v, _ = condition_task_via_points(mean, cov, task, iterations=1, start=v,
+                                                    deadline=budget)
+            problem = build((v, cov_v))
+            out = solve_with_refinement(problem, options=s.options, deadline=budget)
+        except DeadlineReached:
+            if j == 0:
+                raise
+            break
+        reserve = max(reserve, time.perf_counter() - t)
+        iterations, qp_solves = iterations + out.iterations, qp_solves + out.qp_solves
+        if best is None or _better(out, best[1]):
+            best = (problem, out, cov_v)
+    return best, iterations, qp_solves
 
 
 def _within_range(promp: Any, v: FloatArray, limits: JointLimits, phase: FloatArray,
@@ -225,8 +300,9 @@ def _within_range(promp: Any, v: FloatArray, limits: JointLimits, phase: FloatAr
 
 def _task_starts(cond: Any, task: TaskViaPointConstraint, limits: JointLimits | None,
                  phase: FloatArray, tol: float, deadline: Deadline | None
-                 ) -> list[tuple[FloatArray, FloatArray]]:
-    """Start candidates ``(v, Sigma_t)`` of the SQP with task via-points.
+                 ) -> tuple[list[tuple[FloatArray, FloatArray]], FloatArray]:
+    """Start candidates ``(v, Sigma_t)`` of the SQP with task via-points, and the mode
+    of the task conditioning (the fallback's IK seed, :func:`_solve_from_limits`).
 
     The mode of the task conditioning (Gauss-Newton from the joint-conditioned mean)
     and the mean conditioned on IK configurations of the task points (limit-aware with
@@ -247,7 +323,7 @@ def _task_starts(cond: Any, task: TaskViaPointConstraint, limits: JointLimits | 
     if ik is not None and not (out and np.allclose(
             ik[0], mode, rtol=0.0, atol=1e-9 * (1.0 + float(np.abs(mode).max())))):
         out.append(ik)
-    return out or [(mode, cov_mode)]
+    return out or [(mode, cov_mode)], mode
 
 
 def _task_covariance(cond: Any, task: TaskViaPointConstraint, v: FloatArray) -> FloatArray:
@@ -358,6 +434,7 @@ class _Setup:
     covariance: str
     scale_steps: int
     deadline: Deadline | None
+    fallback_starts: int  # (condition_constrained's)
 
 
 def _solve_on_grid(s: _Setup, grid: FloatArray, warm_start: WarmStart | None
@@ -370,6 +447,7 @@ def _solve_on_grid(s: _Setup, grid: FloatArray, warm_start: WarmStart | None
     phase = np.union1d(grid, s.via_phases) if s.via_phases.size else grid
     cond, mean, reference, deadline = s.cond, s.mean, s.reference, s.deadline
     starts: list[tuple[FloatArray, FloatArray] | None] = [None]
+    mode: FloatArray | None = None  # (of the task conditioning, when computed)
     if s.task is not None:
         # The mean moves in the metric of the joint-conditioned covariance with the task
         # points as nonlinear equalities (re-linearised by the SQP), from the mode of the
@@ -381,7 +459,9 @@ def _solve_on_grid(s: _Setup, grid: FloatArray, warm_start: WarmStart | None
         # at the returned mean.
         starts = [(mean, np.asarray(cond.cov))]
         if not s.task.proven_conflicts(s.tolerance):  # (else the SQP reports them at once)
-            starts = list(_task_starts(cond, s.task, s.limits, phase, s.tolerance, deadline))
+            task_starts, mode = _task_starts(cond, s.task, s.limits, phase, s.tolerance,
+                                             deadline)
+            starts = list(task_starts)
             if warm_start is not None:  # (the warm start is where the SQP starts)
                 starts = starts[:1]
     blocks = [*s.via_blocks]
@@ -417,14 +497,16 @@ def _solve_on_grid(s: _Setup, grid: FloatArray, warm_start: WarmStart | None
     if chosen is None:  # (starts is never empty)
         raise RuntimeError("no start candidate")
     if (s.task is not None and s.limits is not None and warm_start is None
-            and chosen[1].status == "not_converged"):
-        at = _start_within_limits(cond, s.task, s.limits, phase, deadline)
-        if at is not None:
-            problem = build(at)
-            out = solve_with_refinement(problem, options=options, deadline=deadline)
-            iterations, qp_solves = iterations + out.iterations, qp_solves + out.qp_solves
-            if _better(out, chosen[1]):
-                chosen = (problem, out, at[1])
+            and s.fallback_starts > 0 and chosen[1].status == "not_converged"):
+        if mode is None:
+            mode, _, _ = condition_task_via_points(mean, np.asarray(cond.cov), s.task,
+                                                   deadline=deadline)
+        fallback, its, solves = _solve_from_limits(
+            s, cond, s.task, s.limits, phase, mode, build,
+            (time.perf_counter() - t1) / len(starts))  # (one regular start's solve)
+        iterations, qp_solves = iterations + its, qp_solves + solves
+        if fallback is not None and _better(fallback[1], chosen[1]):
+            chosen = fallback
     problem, out, cov_t = chosen
     if s.task is not None and out.status in ("solved", "not_converged"):
         problem, out, cov_t, its, solves = _retighten(
@@ -490,6 +572,7 @@ def condition_constrained(
     limits_along: bool = True,
     limit_check_phases: Any = None,
     limit_rounds: int | None = None,
+    fallback_starts: int = FALLBACK_STARTS,
 ) -> ConstrainedResult:
     """Most likely ProMP under via-points, limits, walls and clearance (math.md QP).
 
@@ -554,6 +637,12 @@ def condition_constrained(
         waypoints the plan will be sampled at).
     limit_rounds : int, optional
         Re-solves of ``limits_along`` at most (0 to 100; None: ``LIMIT_ROUNDS`` = 8).
+    fallback_starts : int
+        Task via-points under limits, when the SQP from every regular start ends
+        "not_converged": the SQP is run from at most this many starts that meet the
+        limits and the task points, one per IK branch of the task points, the cheapest
+        first, and the best plan kept (0 to 16; 0: no fallback; default
+        ``FALLBACK_STARTS`` = 4). Requests solved from a regular start never run it.
 
     Returns
     -------
@@ -582,6 +671,7 @@ def condition_constrained(
         raise InvalidInputError("limits_along", "True or False", describe(limits_along))
     if limit_rounds is not None:
         limit_rounds = check_int("limit_rounds", limit_rounds, low=0, high=100)
+    fallback_starts = check_int("fallback_starts", fallback_starts, low=0, high=16)
     check_extra = None
     if limit_check_phases is not None:
         check_extra = as_array("limit_check_phases", limit_check_phases, (None,))
@@ -633,7 +723,7 @@ def condition_constrained(
         nls if task is None else (*nls, task), task,
         np.asarray([vp.phase for vp in (*joint_vps, *task_vps)], dtype=float), lims,
         tuple(walls), kappa, (options or SQPOptions()).feasibility_tolerance, options,
-        covariance, scale_steps, deadline)
+        covariance, scale_steps, deadline, fallback_starts)
     t1 = time.perf_counter()
 
     def solve(grid: FloatArray, warm: WarmStart | None) -> ConstrainedResult:

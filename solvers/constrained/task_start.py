@@ -42,7 +42,7 @@ from scipy.linalg import solve_triangular
 from promplan.solvers.linalg import cholesky
 from promplan.validation import FloatArray
 
-__all__ = ["joint_targets"]
+__all__ = ["joint_target_candidates", "joint_targets"]
 
 #: Accepted distance of the frame from its point [m] (the SQP's tolerance is 1e-6).
 POSITION_TOLERANCE = 1e-9
@@ -50,6 +50,9 @@ POSITION_TOLERANCE = 1e-9
 PENALTY_WEIGHTS = tuple(10.0 ** np.arange(0, 13, 2))
 #: Seeded starts spread uniformly over the (finite) joint range, per point.
 N_SPREAD = 5
+#: Configurations of a point closer than this to a closer-to-the-marginal one (largest
+#: joint difference [rad]) are the same IK branch (:func:`joint_target_candidates`).
+BRANCH_TOLERANCE = 0.05
 
 Residual = Callable[[FloatArray], tuple[FloatArray, FloatArray]]
 
@@ -106,21 +109,22 @@ def _bounded_least_squares(fun: Residual, q: FloatArray, lower: FloatArray,
     return q
 
 
-def _solve_point(frame: _Frame, q_bar: FloatArray, L: FloatArray, lower: FloatArray,
-                 upper: FloatArray, starts: Sequence[FloatArray]) -> FloatArray | None:
-    """Least-cost configuration on the point over two candidates per start (module
-    docstring); None when no start reaches the point."""
+def _point_solutions(frame: _Frame, q_bar: FloatArray, L: FloatArray, lower: FloatArray,
+                     upper: FloatArray, starts: Sequence[FloatArray]
+                     ) -> list[tuple[float, FloatArray]]:
+    """The configurations on the point over two candidates per start (module
+    docstring), ``(|L^-1 (q - q_bar)|^2, q)`` by increasing cost (stable: among equal
+    costs the first found first), those within ``BRANCH_TOLERANCE`` of a cheaper one
+    dropped; empty when no start reaches the point."""
     L_inv = solve_triangular(L, np.eye(L.shape[0]), lower=True)
-    best: tuple[float, FloatArray] | None = None
+    found: list[tuple[float, FloatArray]] = []
 
     def project(q: FloatArray) -> None:
-        nonlocal best
         q = _bounded_least_squares(frame, q, lower, upper, 100, 1e-12)
         if not np.all(np.isfinite(q)) or np.abs(frame(q)[0]).max() > POSITION_TOLERANCE:
             return
         u = L_inv @ (q - q_bar)
-        if best is None or float(u @ u) < best[0]:
-            best = (float(u @ u), q)
+        found.append((float(u @ u), q))
 
     for q0 in starts:
         project(q0)
@@ -135,7 +139,39 @@ def _solve_point(frame: _Frame, q_bar: FloatArray, L: FloatArray, lower: FloatAr
 
             q = _bounded_least_squares(penalised, q, lower, upper, 30, 0.0)
         project(q)
-    return None if best is None else best[1]
+    distinct: list[tuple[float, FloatArray]] = []
+    for cost, q in sorted(found, key=lambda item: item[0]):
+        if all(np.abs(q - other).max() > BRANCH_TOLERANCE for _, other in distinct):
+            distinct.append((cost, q))
+    return distinct
+
+
+def _configurations(constraint: Any, mean: FloatArray, cov: FloatArray, lower: FloatArray,
+                    upper: FloatArray, guess: FloatArray | None
+                    ) -> list[list[FloatArray]] | None:
+    """Per task point, its distinct configurations on the point in the range, the
+    closest to the marginal first (:func:`_point_solutions` over the starts of the
+    module docstring); None when no start reaches one point."""
+    H = constraint.design  # (K, n, M)
+    Q_bar = constraint.joints(mean)
+    Q_guess = None if guess is None else constraint.joints(guess)
+    finite = np.isfinite(lower) & np.isfinite(upper)
+    lo, hi = np.where(finite, lower, 0.0), np.where(finite, upper, 0.0)  # (no inf - inf)
+    mid = 0.5 * (lo + hi)
+    spread = np.random.default_rng(0).uniform(size=(N_SPREAD, mid.size))
+    spread = lo + spread * (hi - lo)
+    out = []
+    for k, point in enumerate(constraint.points):
+        S = H[k] @ cov @ H[k].T
+        L = cholesky(S).L  # (jittered when an exact joint via-point pins the phase)
+        first = () if Q_guess is None else (Q_guess[k],)
+        starts = [np.clip(q, lower, upper) for q in (*first, Q_bar[k], mid, *spread)]
+        frame = _Frame(constraint.robot, point.frame, np.asarray(point.position))
+        solutions = _point_solutions(frame, Q_bar[k], L, lower, upper, starts)
+        if not solutions:
+            return None
+        out.append([q for _, q in solutions])
+    return out
 
 
 def joint_targets(constraint: Any, mean: FloatArray, cov: FloatArray, lower: FloatArray,
@@ -163,23 +199,36 @@ def joint_targets(constraint: Any, mean: FloatArray, cov: FloatArray, lower: Flo
         (Mahalanobis; the best over the starts, the problem is not convex) that puts
         the frame on the point within the range; None when no start reaches one point.
     """
-    H = constraint.design  # (K, n, M)
-    Q_bar = constraint.joints(mean)
-    Q_guess = None if guess is None else constraint.joints(guess)
-    finite = np.isfinite(lower) & np.isfinite(upper)
-    lo, hi = np.where(finite, lower, 0.0), np.where(finite, upper, 0.0)  # (no inf - inf)
-    mid = 0.5 * (lo + hi)
-    spread = np.random.default_rng(0).uniform(size=(N_SPREAD, mid.size))
-    spread = lo + spread * (hi - lo)
-    out = np.empty_like(Q_bar)
-    for k, point in enumerate(constraint.points):
-        S = H[k] @ cov @ H[k].T
-        L = cholesky(S).L  # (jittered when an exact joint via-point pins the phase)
-        first = () if Q_guess is None else (Q_guess[k],)
-        starts = [np.clip(q, lower, upper) for q in (*first, Q_bar[k], mid, *spread)]
-        frame = _Frame(constraint.robot, point.frame, np.asarray(point.position))
-        q = _solve_point(frame, Q_bar[k], L, lower, upper, starts)
-        if q is None:
-            return None
-        out[k] = q
-    return out
+    per_point = _configurations(constraint, mean, cov, lower, upper, guess)
+    return None if per_point is None else np.array([qs[0] for qs in per_point])
+
+
+def joint_target_candidates(constraint: Any, mean: FloatArray, cov: FloatArray,
+                            lower: FloatArray, upper: FloatArray,
+                            guess: FloatArray | None = None) -> list[FloatArray]:
+    """Configurations at the task points' phases on distinct IK branches.
+
+    The configurations :func:`joint_targets` chooses among (every start's local
+    minimiser on the point within the range), those within ``BRANCH_TOLERANCE`` [rad]
+    of a closer one dropped: other IK solutions of the same task points (the elbow or
+    the shoulder turned the other way), which a plan that must also meet velocity
+    limits can find far cheaper to reach than the closest one.
+
+    Parameters
+    ----------
+    constraint, mean, cov, lower, upper, guess
+        As for :func:`joint_targets`.
+
+    Returns
+    -------
+    list of (K, n) arrays [rad]
+        Candidate j holds, for every point, its j-th closest configuration (Mahalanobis,
+        as in :func:`joint_targets`; the last one of a point with fewer), so the first
+        is :func:`joint_targets`' answer. At most ``2 (N_SPREAD + 3)`` candidates (two
+        per start); empty when no start reaches one point.
+    """
+    per_point = _configurations(constraint, mean, cov, lower, upper, guess)
+    if per_point is None:
+        return []
+    count = max(len(qs) for qs in per_point)
+    return [np.array([qs[min(j, len(qs) - 1)] for qs in per_point]) for j in range(count)]
