@@ -174,6 +174,9 @@ def compute_reach(robot: Robot, frame: str | None = None) -> Reach:
     frame : str, optional
         Frame name (default ``robot.end_effector``).
 
+    A URDF mimic joint counts as its own type (a prismatic one with its largest
+    ``|m q_primary + o|`` within the primary's limits).
+
     Returns
     -------
     Reach
@@ -200,10 +203,19 @@ def compute_reach(robot: Robot, frame: str | None = None) -> Reach:
             break
         fixed += 1
     radius = float(np.linalg.norm(f.placement.translation))
+    mimics = {mj.name: mj for mj in robot.mimic_joints}
     for k in range(fixed, len(chain)):
         if k > fixed:
             radius += float(np.linalg.norm(model.jointPlacements[chain[k]].translation))
-        if kinds[k] in _PRISMATIC:
+        mimic = mimics.get(str(model.names[chain[k]]))
+        if mimic is not None:  # (q = m q_primary + o: its largest |q| within the limits)
+            if mimic.kind == "prismatic":
+                i = mimic.primary_index
+                radius += max(abs(mimic.multiplier * float(model.lowerPositionLimit[i])
+                                  + mimic.offset),
+                              abs(mimic.multiplier * float(model.upperPositionLimit[i])
+                                  + mimic.offset))
+        elif kinds[k] in _PRISMATIC:
             i = model.joints[chain[k]].idx_q
             radius += max(abs(float(model.lowerPositionLimit[i])),
                           abs(float(model.upperPositionLimit[i])))  # (inf: no bound)

@@ -68,30 +68,51 @@ def select_pairs(distance: FloatArray, pairs: PairTable, select: str) -> npt.NDA
 
 
 def _support_columns(robot: Robot) -> FloatArray:
-    """(njoints, n) 1.0 where velocity column c belongs to a joint on the path from the
-    universe to joint j (``model.supports[j]``), else 0.0; row 0 (the universe) is 0."""
+    """(njoints, n_ext) 1.0 where column c of the tree Jacobian (:func:`_world_jacobians`)
+    belongs to a joint on the path from the universe to joint j (``model.supports[j]``),
+    else 0.0; row 0 (the universe) is 0."""
     model = robot.model
-    out = np.zeros((int(model.njoints), int(model.nv)))
+    out = np.zeros((int(model.njoints), int(model.nvExtended)))
     for j in range(1, int(model.njoints)):
         for i in model.supports[j]:
             if i > 0:
                 joint = model.joints[i]
-                out[j, joint.idx_v:joint.idx_v + joint.nv] = 1.0
+                out[j, joint.idx_vExtended:joint.idx_vExtended + joint.nvExtended] = 1.0
+    return out
+
+
+def _velocity_columns(robot: Robot) -> npt.NDArray[np.int64] | None:
+    """(n_ext,) velocity index of each tree-Jacobian column, None when they are the same.
+
+    A mimic joint (URDF ``<mimic>``, Pinocchio ``JointModelMimic``) has a tree-Jacobian
+    column of its own (``idx_vExtended``: its motion axis times the multiplier) but no
+    velocity: its column adds to its primary's (``idx_v``), the chain rule of
+    ``q_mimic = m q_primary + o``.
+    """
+    model = robot.model
+    if int(model.nvExtended) == int(model.nv):
+        return None
+    out = np.empty(int(model.nvExtended), dtype=np.int64)
+    for j in range(1, int(model.njoints)):
+        joint = model.joints[j]
+        out[joint.idx_vExtended:joint.idx_vExtended + joint.nvExtended] = (
+            joint.idx_v + np.arange(joint.nvExtended))
     return out
 
 
 def _world_jacobians(robot: Robot, Q: FloatArray, rows: npt.NDArray[np.int64]) -> FloatArray:
-    """(m, 6, n) WORLD-frame Jacobians of the whole kinematic tree at ``Q[rows[k]]``.
+    """(m, 6, n_ext) WORLD-frame Jacobians of the whole kinematic tree at ``Q[rows[k]]``.
 
     Pinocchio's ``computeJointJacobians`` fills every joint's columns at once: column c
     is joint c's motion axis as a spatial velocity at the WORLD origin (linear rows:
-    velocity of the point at the origin, angular rows: angular velocity).
+    velocity of the point at the origin, angular rows: angular velocity). A mimic joint
+    has a column of its own (n_ext = ``model.nvExtended`` > n; :func:`_velocity_columns`).
     """
     import pinocchio as pin
 
     model = robot.model
     data = model.createData()
-    J = np.empty((rows.size, 6, int(model.nv)))
+    J = np.empty((rows.size, 6, int(model.nvExtended)))
     shape = J.shape[1:]
     for k, i in enumerate(rows):
         # (a 1-DoF model's 6 x 1 Jacobian comes back as a (6,) vector)
@@ -148,7 +169,7 @@ def point_distance_gradients(robot: Robot, Q: FloatArray, pairs: PairTable,
 
     def grad(point: FloatArray, normal: FloatArray, at: npt.NDArray[np.int64],
              joint: npt.NDArray[np.int64]) -> FloatArray:
-        """``(n^T J_0 + (p x n)^T J_w) S_j`` per entry (k, n): elementwise products
+        """``(n^T J_0 + (p x n)^T J_w) S_j`` per entry (k, n_ext): elementwise products
         summed in a fixed order (no gather of whole (6, n) Jacobians, and an entry's
         result does not depend on the batch)."""
         u = np.concatenate([normal.T, np.cross(point, normal).T])  # (6, k)
@@ -163,5 +184,11 @@ def point_distance_gradients(robot: Robot, Q: FloatArray, pairs: PairTable,
     if moving.size:  # (an obstacle's witness point does not move)
         g[moving] -= grad(arrays.point_other[row[moving], col[moving]], n[moving],
                           at[moving], jb[moving])
+    columns_v = _velocity_columns(robot)
+    if columns_v is not None:  # (mimic joints: fold their columns into their primaries')
+        folded = np.zeros((g.shape[0], out.shape[2]))
+        for c, v in enumerate(columns_v):
+            folded[:, v] += g[:, c]
+        g = folded
     out[row, entry] = g
     return out

@@ -55,6 +55,7 @@ __all__ = [
     "SweptResolution",
     "advance_conservatively",
     "check_swept",
+    "coupled_columns",
     "interior_configurations",
     "motion_bound_matrix",
     "motion_bounds",
@@ -148,11 +149,19 @@ class MotionBound:
         ``[g, j, p] = 1`` where prismatic joint p lies between revolute joint j and g.
     names : tuple of str
         Joint name per velocity index (for messages).
+    coupled : (n,) bool | None
+        Velocity indices that move several joints (a URDF mimic joint's primary:
+        :func:`coupled_columns`), None if none does.
+
+    A mimic joint (``q_m = m q_p + o``) counts in its primary's column p with ``|m|`` times
+    its own lever arm; as a prismatic joint below a revolute one its extension is at
+    most ``|m| e_p + |o|``.
     """
 
     lever: FloatArray
     prismatic: FloatArray
     names: tuple[str, ...]
+    coupled: npt.NDArray[np.bool_] | None = None
 
     def matrix(self, extension: FloatArray) -> FloatArray:
         """``R (..., G, n)`` for prismatic extensions ``extension (..., n)`` [m] (the
@@ -182,28 +191,50 @@ def motion_bounds(robot: Robot) -> MotionBound:
     lever = np.zeros((len(objs), n))
     prismatic = np.zeros((len(objs), n, n))
     kinds = [j.shortname() for j in model.joints]
+    mimics = {mj.name: mj for mj in getattr(robot, "mimic_joints", ())}
     for jid in range(1, model.njoints):
-        if kinds[jid] not in _REVOLUTE + _PRISMATIC:
+        if kinds[jid] not in _REVOLUTE + _PRISMATIC and str(model.names[jid]) not in mimics:
             raise ModelError(f"joint {model.names[jid]!r} is a {kinds[jid]}; the Cartesian "
                              "motion bound supports 1-DoF revolute and prismatic joints")
     names = [""] * n
     for g, obj in enumerate(objs):
         arm = float(np.linalg.norm(obj.placement.translation)) + geometry_extent(obj.geometry)
-        below: list[int] = []  # prismatic joints between the current joint and g
+        # prismatic joints between the current joint and g: (column, |m|, |o|) with
+        # |q_joint| <= |m| |q_column| + |o| (1, 0 for an independent joint)
+        below: list[tuple[int, float, float]] = []
         jid = int(obj.parentJoint)
         while jid > 0:
             iv = int(model.idx_vs[jid])
-            names[iv] = str(model.names[jid])
-            if kinds[jid] in _REVOLUTE:
-                lever[g, iv] = arm
-                prismatic[g, iv, below] = 1.0
+            mimic = mimics.get(str(model.names[jid]))
+            scale = 1.0 if mimic is None else abs(mimic.multiplier)
+            names[iv] = str(model.names[jid]) if mimic is None else mimic.primary
+            if (kinds[jid] in _REVOLUTE if mimic is None else mimic.kind == "revolute"):
+                lever[g, iv] += scale * arm
+                for p, coefficient, constant in below:
+                    prismatic[g, iv, p] += scale * coefficient
+                    lever[g, iv] += scale * constant
             else:
-                lever[g, iv] = 1.0
-                below.append(iv)
+                lever[g, iv] += scale
+                below.append((iv, scale, 0.0 if mimic is None else abs(mimic.offset)))
             arm += float(np.linalg.norm(model.jointPlacements[jid].translation))
             jid = int(model.parents[jid])
+    coupled = coupled_columns(robot)
     freeze(lever, prismatic)
-    return MotionBound(lever, prismatic, tuple(names))
+    return MotionBound(lever, prismatic, tuple(names), coupled)
+
+
+def coupled_columns(robot: Robot) -> npt.NDArray[np.bool_] | None:
+    """(n,) True at the velocity indices that move several joints (the primary of a URDF
+    mimic joint, :attr:`~promplan.geometry.robot.Robot.mimic_joints`), None if there is
+    none: a self pair's geometries can move apart through such a column even when both
+    chains contain it (:func:`pair_rate_matrix`)."""
+    mimics = getattr(robot, "mimic_joints", ())
+    if not mimics:
+        return None
+    out = np.zeros(int(robot.n_dofs), dtype=bool)
+    out[[mj.primary_index for mj in mimics]] = True
+    freeze(out)
+    return out
 
 
 def motion_bound_matrix(robot: Robot, Q: Any = None) -> FloatArray:
@@ -342,17 +373,22 @@ def check_swept(backend: CollisionBackend, Q: FloatArray, resolution: SweptResol
 
 def pair_rate_matrix(bound: FloatArray, first: npt.NDArray[np.int64],
                      second: npt.NDArray[np.int64], is_self: npt.NDArray[np.bool_],
-                     n_robot_geoms: int) -> FloatArray:
+                     n_robot_geoms: int,
+                     coupled: npt.NDArray[np.bool_] | None = None) -> FloatArray:
     """(..., P, n) bound on how fast each pair's distance can shrink per unit joint
     motion, from lever arms ``bound (..., G, n)``.
 
     Obstacle pair: ``R[a]``. Self pair: joints shared by both chains move the two
     geometries rigidly together (the distance does not change), so only the others count:
     ``R[a] * [j not in chain(b)] + R[b] * [j not in chain(a)]`` (``R > 0`` marks a chain).
+    A ``coupled`` column (``(n,)`` bool, :func:`coupled_columns`: it also drives mimic
+    joints, possibly on one chain only) counts ``R[a] + R[b]`` (triangle inequality).
     """
     Ra = bound[..., first, :]
     Rb = bound[..., np.where(is_self, second, 0).clip(max=n_robot_geoms - 1), :]
     own = np.where(Rb > 0, 0.0, Ra) + np.where(Ra > 0, 0.0, Rb)
+    if coupled is not None:
+        own = np.where(coupled, Ra + Rb, own)
     out: FloatArray = np.where(is_self[:, None], own, Ra)
     return out
 
@@ -386,8 +422,10 @@ def advance_conservatively(
     if n_seg == 0 or P == 0:
         return steps, first, contact
     dQ = np.diff(Q, axis=0)
+    coupled = bound.coupled if isinstance(bound, MotionBound) else coupled_columns(
+        backend.robot)
     rate = np.einsum("kpj,kj->kp", pair_rate_matrix(
-        segment_levers(bound, Q), pairs.first, pairs.second, pairs.is_self, G),
+        segment_levers(bound, Q), pairs.first, pairs.second, pairs.is_self, G, coupled),
         np.abs(dQ))  # (S, P) per unit s
     s = np.zeros(n_seg)
     pending = rate > 0  # pairs whose status on the segment is still open
