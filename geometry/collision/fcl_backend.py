@@ -33,6 +33,29 @@ per-triangle depths (libccd's MPR) differed from the triangles' by up to 0.28 m 
 normals up to 1.4 off (GST_INDEP: negative depths), and its contact normal for
 shape-vs-BVH points the wrong way (from the mesh to the shape).
 
+A robot **cylinder** penetrating a non-convex mesh keeps coal's triangle (the first
+penetrating triangle of its BVH traversal, the one whose depth the coal backend reports)
+but not coal's depth: coal 3.0.3's cylinder-vs-triangle EPA failed on 34 of 2194
+penetrating poses against a torus (EPA ``FallBack``: the distance ``-DBL_MAX`` =
+-1.8e308, NaN witnesses) and silently overstated the depth on 14 of 223 more (a push
+along the cylinder's axis, up to 0.34 m for a 0.007 m overlap), while its capsule and
+box depths were right. The cylinder-triangle signed distance is computed here
+(:func:`cylinder_triangle_distance`): ``d = -min_u h(u)`` over unit directions ``u``
+with ``h(u) = u.c + l |u.a| + r |u - (u.a) a| - min_i u.v_i`` (the support function of
+the Minkowski difference cylinder - triangle: the overlap along ``u``; its minimum is
+the penetration depth, minus the distance when apart). ``h`` is smooth but on the
+great circles ``u.a = 0`` and ``u . e_k = 0`` (edge ``e_k``) and at ``+-a``, so its
+minimum is one of the closed-form stationary points (the axis, the triangle normal,
+``a x e_k``, the rim points facing the origin, the side stationary points on
+``u.a = 0``) or a 1-D minimum on one of the three great circles ``u . e_k = 0``
+(sampled, then golden-section refined); every candidate is a real separating
+direction, so the answer is never shallower than the true depth and equals it to the
+refinement's 1e-12 m.
+
+Every coal distance the backend uses is checked: a non-finite value or coal's failure
+sentinel (``-DBL_MAX``) raises :class:`~promplan.errors.SolverError` naming the pair
+(never returned as a distance).
+
 A robot **mesh link** (loaded as its convex hull, a coal ``Convex``) is an
 ``fcl.Convex`` of the same hull: apart, python-fcl's GJK distance; in penetration, coal's
 query (python-fcl's contact depth of a 1 cm ball inside a box link was 0.044-0.10 m
@@ -46,7 +69,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from promplan.errors import InvalidInputError
+from promplan.errors import InvalidInputError, SolverError
 from promplan.geometry.collision.backend import CollisionBackend, register_backend
 from promplan.geometry.collision.coal_backend import (
     centre_point_distance,
@@ -66,7 +89,7 @@ from promplan.validation import FloatArray
 if TYPE_CHECKING:
     from promplan.geometry.robot import Robot
 
-__all__ = ["SHALLOW", "FclBackend"]
+__all__ = ["SHALLOW", "FclBackend", "cylinder_triangle_distance"]
 
 #: Penetration depth [m] below which the contact query's depth is kept (python-fcl's
 #: signed-distance EPA aborts the process at depths around 1e-9 m; measured: no abort
@@ -75,6 +98,170 @@ SHALLOW = 1e-6
 
 _NO_NORMAL = np.full(3, np.nan)
 """The normal of an entry whose normal comes from its witness points (or is undefined)."""
+
+_FAILED = 1e300
+"""A coal distance below ``-_FAILED`` [m] is its GJK/EPA failure sentinel (``-DBL_MAX``;
+scenes are refused beyond 1e6 m, so no real distance comes near)."""
+
+_CIRCLE_SAMPLES = 1024
+"""Samples per great circle ``u . e_k = 0`` of :func:`cylinder_triangle_distance`."""
+
+_GOLDEN_STEPS = 48
+"""Golden-section steps refining a sampled minimum (bracket 2 pi / 512 -> 2e-12 rad)."""
+
+_INV_PHI = (np.sqrt(5.0) - 1.0) / 2.0
+_TIE = 1e-12
+"""Relative tolerance [-] below which two support values tie (a face or edge)."""
+
+
+def _unit_rows(X: FloatArray) -> FloatArray:
+    """The rows of ``X (M, 3)`` of norm above 1e-12, normalised (the others dropped)."""
+    norm = np.linalg.norm(X, axis=-1)
+    keep = norm > 1e-12
+    out: FloatArray = X[keep] / norm[keep, None]
+    return out
+
+
+def _overlap(U: FloatArray, centre: FloatArray, axis: FloatArray, radius: float,
+             half_length: float, triangle: FloatArray) -> FloatArray:
+    """``h(u)`` [m] of :func:`cylinder_triangle_distance` for unit ``U (..., 3)``: how far
+    the cylinder reaches past the triangle along ``u`` (its support value along ``u``
+    minus the triangle's lowest vertex along ``u``)."""
+    ua = U @ axis
+    radial = np.linalg.norm(U - ua[..., None] * axis, axis=-1)
+    out: FloatArray = (U @ centre + half_length * np.abs(ua) + radius * radial
+                       - np.min(U @ triangle.T, axis=-1))
+    return out
+
+
+def _stationary_directions(centre: FloatArray, a: FloatArray, radius: float,
+                           half_length: float, triangle: FloatArray,
+                           edges: FloatArray) -> FloatArray:
+    """The closed-form candidate minimisers (M, 3) of ``h`` (unit; module text): the
+    points where two of its kink sets cross (``+-a``, ``+-`` the triangle normal,
+    ``+-a x e_k``), the stationary points inside a smooth region (for vertex ``v_i``
+    and cap ``s = +-1``, ``w = c + s l a - v_i``: ``+-(w +- r w_perp / |w_perp|)``,
+    the rim points whose radius is along ``w``'s part normal to the axis) and those on
+    ``u.a = 0`` (``+-(c - v_i)_perp``)."""
+    rows = [a[None], -a[None], np.cross(edges[0], edges[1])[None], np.cross(a, edges)]
+    radial_any = np.cross(a, np.eye(3)[int(np.argmin(np.abs(a)))])
+    radial_any /= np.linalg.norm(radial_any)
+    for s in (1.0, -1.0):
+        w = centre + s * half_length * a - triangle  # (3, 3)
+        w_perp = w - np.outer(w @ a, a)
+        norm = np.linalg.norm(w_perp, axis=1, keepdims=True)
+        e = np.where(norm > 1e-12, w_perp / np.maximum(norm, 1e-300), radial_any)
+        rows += [w + radius * e, w - radius * e]
+    side = centre - triangle
+    rows.append(side - np.outer(side @ a, a))
+    U = np.concatenate(rows)
+    return _unit_rows(np.concatenate([U, -U]))
+
+
+def _circle_minimum(centre: FloatArray, a: FloatArray, radius: float, half_length: float,
+                    triangle: FloatArray, edges: FloatArray, bound: float
+                    ) -> tuple[float, FloatArray] | None:
+    """The smallest ``h`` [m] and its direction (3,) on the great circles ``u . e_k = 0``
+    (sampled, each sampled local minimum within the sampling error of ``bound`` refined
+    by golden section), None if none is below ``bound``."""
+    E = _unit_rows(edges)
+    if len(E) == 0:
+        return None
+    B1 = _unit_rows(np.cross(E, np.eye(3)[np.argmin(np.abs(E), axis=1)]))
+    B2 = np.cross(E, B1)
+    step = 2.0 * np.pi / _CIRCLE_SAMPLES
+    theta = np.arange(_CIRCLE_SAMPLES) * step
+    U = (np.cos(theta)[None, :, None] * B1[:, None] + np.sin(theta)[None, :, None]
+         * B2[:, None])
+    sampled = _overlap(U, centre, a, radius, half_length, triangle)  # (k, S)
+    # |grad h| <= the largest |x| of the Minkowski difference: a sample is within
+    # lipschitz * step / 2 of its basin's minimum
+    lipschitz = float(np.max(np.linalg.norm(centre - triangle, axis=1))) + half_length + radius
+    ceiling = min(bound, float(sampled.min())) + lipschitz * step
+    local = ((sampled <= np.roll(sampled, 1, axis=1))
+             & (sampled <= np.roll(sampled, -1, axis=1)) & (sampled < ceiling))
+    k, j = np.nonzero(local)
+    if len(k) == 0:
+        return None
+    b1, b2 = B1[k], B2[k]
+
+    def h(t: FloatArray) -> FloatArray:
+        return _overlap(np.cos(t)[:, None] * b1 + np.sin(t)[:, None] * b2, centre, a, radius,
+                        half_length, triangle)
+
+    lo, hi = theta[j] - step, theta[j] + step
+    x1, x2 = hi - _INV_PHI * (hi - lo), lo + _INV_PHI * (hi - lo)
+    h1, h2 = h(x1), h(x2)
+    for _ in range(_GOLDEN_STEPS):
+        left = h1 < h2  # the minimum is in [lo, x2]
+        hi, lo = np.where(left, x2, hi), np.where(left, lo, x1)
+        new = np.where(left, hi - _INV_PHI * (hi - lo), lo + _INV_PHI * (hi - lo))
+        h_new = h(new)
+        x2, h2, x1, h1 = (np.where(left, x1, new), np.where(left, h1, h_new),
+                          np.where(left, new, x2), np.where(left, h_new, h2))
+    t = np.where(h1 < h2, x1, x2)
+    values = np.minimum(h1, h2)
+    i = int(np.argmin(values))
+    return float(values[i]), np.cos(t[i]) * b1[i] + np.sin(t[i]) * b2[i]
+
+
+def cylinder_triangle_distance(centre: FloatArray, axis: FloatArray, radius: float,
+                               half_length: float, triangle: FloatArray
+                               ) -> tuple[float, FloatArray, FloatArray, FloatArray]:
+    """Signed distance of a cylinder and a triangle (exact; module text).
+
+    Parameters
+    ----------
+    centre : (3,) [m]
+        The cylinder's centre.
+    axis : (3,)
+        Its axis direction (normalised here).
+    radius, half_length : float [m]
+        Its radius and HALF length along the axis.
+    triangle : (3, 3) [m]
+        The triangle's vertices (rows), in the same frame.
+
+    Returns
+    -------
+    distance : float [m]
+        ``-min_u h(u)``: minus the penetration depth (the shortest translation that
+        separates them) when they overlap, their distance when apart.
+    p_cylinder, p_triangle : (3,) [m]
+        Witness points: the cylinder's support point along ``u*`` (the minimiser) and
+        ``p_cylinder + distance * u*`` (on the triangle's support plane); when the
+        cylinder's support is a face or edge (``u*`` along or normal to the axis) and the
+        triangle's a unique vertex, that vertex and ``p_triangle - distance * u*``.
+    normal : (3,)
+        ``-u*``, from the triangle to the cylinder (moving the cylinder along it
+        increases the distance).
+    """
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    c = np.asarray(centre, dtype=float)
+    T = np.asarray(triangle, dtype=float)
+    edges = np.roll(T, -1, axis=0) - T
+    U = _stationary_directions(c, a, radius, half_length, T, edges)
+    values = _overlap(U, c, a, radius, half_length, T)
+    best = int(np.argmin(values))
+    value, u = float(values[best]), U[best]
+    on_circle = _circle_minimum(c, a, radius, half_length, T, edges, value)
+    if on_circle is not None and on_circle[0] < value:
+        value, u = on_circle
+    distance = -value
+    scale = _TIE * (1.0 + float(np.max(np.abs(T))) + float(np.max(np.abs(c))))
+    ua = float(u @ a)
+    radial = u - ua * a
+    radial_norm = float(np.linalg.norm(radial))
+    p_cyl = c + half_length * np.sign(ua) * a  # (the cap's centre for a tie along the axis)
+    if radial_norm > _TIE:
+        p_cyl = p_cyl + radius * radial / radial_norm
+    heights = T @ u
+    lowest = int(np.argmin(heights))
+    unique_triangle = bool(np.sum(heights <= heights[lowest] + scale) == 1)
+    if (abs(ua) <= _TIE or radial_norm <= _TIE) and unique_triangle:
+        p_tri = T[lowest].copy()
+        return distance, p_tri - distance * u, p_tri, -u
+    return distance, p_cyl, p_cyl + distance * u, -u
 
 
 @register_backend
@@ -131,6 +318,22 @@ class FclBackend(CollisionBackend):
             self._coal_mesh[int(j)] = (coal_geometry(ob),
                                        coal.Transform3s(rotation, translation))
             self._mesh_pose[int(j)] = (rotation, translation)
+        # robot cylinders against non-convex meshes: coal's triangle, the depth computed
+        # here (module text); the meshes' triangles (F, 3, 3) in the world
+        self._cylinder_mesh = np.array(
+            [bool(m) and isinstance(objs[int(i)].geometry, coal.Cylinder)
+             for i, m in zip(pairs.first, self._mesh_second, strict=True)], dtype=bool)
+        self._cylinders = {int(i): (float(objs[int(i)].geometry.radius),
+                                    float(objs[int(i)].geometry.halfLength))
+                           for i in np.unique(pairs.first[self._cylinder_mesh])}
+        self._triangles: dict[int, FloatArray] = {}
+        for j in np.unique(pairs.second[self._cylinder_mesh]):
+            ob = scene.obstacles[int(j) - G]
+            rotation, translation = self._mesh_pose[int(j)]
+            V = np.asarray(ob.vertices, dtype=float) @ rotation.T + translation
+            self._triangles[int(j)] = V[np.asarray(ob.faces, dtype=np.int64)]
+        self._names = [obj.name for obj in objs] + [f"obstacle/{ob.name}"
+                                                      for ob in scene.obstacles]
         # pairs with a convex mesh robot link: coal's query in penetration (module text)
         self._convex_pair = np.array(
             [isinstance(objs[int(i)].geometry, coal.ConvexBase)
@@ -336,7 +539,8 @@ class FclBackend(CollisionBackend):
                 p_a, p_b = p_b, p_a
             return float(res.min_distance), p_a, p_b, _NO_NORMAL
         if self._mesh_second[k]:  # python-fcl has no correct shape-vs-BVH penetration
-            d, p_robot, p_other, normal = self._coal_distance(a, b)
+            d, p_robot, p_other, normal = self._coal_distance(
+                a, b, cylinder=bool(self._cylinder_mesh[k]))
             # (fcl found contact: a coal distance above 0 is within the GJK tolerances;
             # kept at 0 so the flags stay those of fcl's yes/no path)
             return min(d, 0.0), p_robot, p_other, normal
@@ -377,12 +581,15 @@ class FclBackend(CollisionBackend):
                     return sphere_from_centre(centre, near, d0, self._robot_radius[a])
         return None
 
-    def _coal_distance(self, a: int, b: int
+    def _coal_distance(self, a: int, b: int, *, cylinder: bool = False
                        ) -> tuple[float, FloatArray, FloatArray, FloatArray]:
         """Robot geometry ``a`` against ``b`` (a non-convex mesh: coal's BVH query, exact
         apart, a per-triangle depth in penetration; an obstacle or another robot
         geometry of a pair with a convex mesh link: coal's GJK/EPA) by coal, the coal
-        backend's answer (a fresh result, no warm start)."""
+        backend's answer (a fresh result, no warm start). A robot ``cylinder`` against a
+        non-convex mesh in penetration: the depth of coal's triangle computed by
+        :func:`cylinder_triangle_distance` (module text). SolverError, naming the pair,
+        for a non-finite distance or coal's failure sentinel."""
         coal = self._coal
         M = self._gdata.oMg[a]
         if b in self._coal_mesh:
@@ -394,6 +601,27 @@ class FclBackend(CollisionBackend):
         coal.distance(self._coal_robot[a], coal.Transform3s(M.rotation, M.translation), mesh,
                       pose, self._coal_request, res)
         d = float(res.min_distance)
+        if cylinder and not d > 0.0:  # (apart: coal's GJK distance is exact)
+            return self._cylinder_penetration(a, b, int(res.b1))
+        if not -_FAILED < d < np.inf:
+            raise SolverError(
+                f"coal distance between {self._names[a]!r} and {self._names[b]!r} failed "
+                f"(coal returned {d!r}: its GJK/EPA failure value, not a distance)")
         normal = -np.array(res.normal, dtype=float)  # coal's points robot -> other
         p_robot = np.array(res.getNearestPoint1(), dtype=float)
         return d, p_robot, p_robot - d * normal, normal
+
+    def _cylinder_penetration(self, a: int, b: int, triangle: int
+                              ) -> tuple[float, FloatArray, FloatArray, FloatArray]:
+        """Robot cylinder ``a`` against triangle ``triangle`` of non-convex mesh ``b``
+        (coal's first penetrating one) by :func:`cylinder_triangle_distance`."""
+        triangles = self._triangles[b]
+        if not 0 <= triangle < len(triangles):
+            raise SolverError(
+                f"coal distance between {self._names[a]!r} and {self._names[b]!r} named "
+                f"no triangle of the mesh (index {triangle} of {len(triangles)})")
+        M = self._gdata.oMg[a]
+        radius, half_length = self._cylinders[a]
+        return cylinder_triangle_distance(np.array(M.translation, dtype=float),
+                                          np.array(M.rotation[:, 2], dtype=float), radius,
+                                          half_length, triangles[triangle])
