@@ -341,11 +341,18 @@ def load_robot_from_file(
     package_dirs : tuple of str
         Where URDF ``package://`` mesh paths are resolved.
 
+    A URDF ``<mimic>`` joint is no DoF of the robot (:class:`MimicJoint`,
+    ``Robot.mimic_joints``): its primary's position and velocity limits are narrowed so
+    that ``multiplier * q_primary + offset`` stays within the mimic's own limits.
+
     Raises
     ------
     ModelError
         The file is missing, malformed, uses an unsupported feature (named), or a joint's
-        lower position limit exceeds its upper one (joint and values named).
+        lower position limit exceeds its upper one (joint and values named); a URDF mimic
+        joint that follows a mimic, an unknown or a fixed joint, comes before its primary
+        in Pinocchio's joint order, sits on a fixed joint, or whose limits no position of
+        its primary satisfies (both joints named).
     InvalidInputError
         ``end_effector`` is not a frame of the model (valid names listed).
     """

@@ -406,3 +406,25 @@ def test_transmission_joint_elements_are_not_joints(tmp_path: Path) -> None:
                     'EffortJointInterface</hardwareInterface></joint></transmission>')
     robot = _load(tmp_path, gripper_urdf(extra=transmission))
     assert robot.n_dofs == 3
+
+
+def test_revolute_mimic_of_a_prismatic_primary(tmp_path: Path) -> None:
+    """A hinge turning by ``-20 q + 0.3`` [rad] with a slide's q [m]: its own type counts
+    (a revolute lever arm in the motion bound), its Jacobian column is the chain rule."""
+    text = gripper_urdf(mimic=(
+        '<mimic joint="finger_joint1" multiplier="-20" offset="0.3"/>'), mimic_limits=(-1, 1))
+    text = text.replace('type="prismatic"><parent link="hand"/>\n    <child link="finger_right"/>',
+                        'type="revolute"><parent link="hand"/>\n    <child link="finger_right"/>')
+    robot = _load(tmp_path, text)
+    assert robot.mimic_joints[0].kind == "revolute"
+    np.testing.assert_allclose([robot.q_min[2], robot.q_max[2]], [0.0, 0.04])  # |-0.5| <= 1
+    Q = robot.random_configurations(3, np.random.default_rng(8))
+    J = frame_jacobians(robot, Q, "finger_right")
+    for k, q in enumerate(Q):
+        np.testing.assert_allclose(J[k], _finite_difference_jacobian(robot, q, "finger_right"),
+                                   atol=1e-7)
+        assert np.linalg.norm(J[k, 3:, 2]) == pytest.approx(20.0, abs=1e-9)
+    R = motion_bound_matrix(robot, Q)
+    finger = robot.link_names.index("finger_right_0")
+    extent = np.linalg.norm(np.array(FINGER) / 2)  # the box's corner from its centre
+    assert R[finger, 2] >= 20.0 * extent
