@@ -46,6 +46,7 @@ from promplan.service.errors import (
     UnsupportedVersion,
 )
 from promplan.service.operations import Context, Limits, Operation, get_operation
+from promplan.service.reuse import JSON_DECODED
 from promplan.service.schemas import (
     SCHEMA_VERSION,
     SUPPORTED_VERSIONS,
@@ -317,7 +318,8 @@ def _run_encoded(op: Operation, envelope: RequestEnvelope, context: Context,
     ``Limits.inline_cost`` raises :class:`_Offload` before any work.
     """
     context.check_deadline("start")
-    request = op.request.model_validate(envelope.params)
+    request = op.request.model_validate(
+        envelope.params, context=JSON_DECODED if fmt == "json" else None)
     if op.constant:
         return _constant_result(op, request, context, fmt)
     if inline and op.cost is not None and op.cost(request) > context.limits.inline_cost:
