@@ -221,6 +221,7 @@ def _starts_within_limits(cond: Any, task: TaskViaPointConstraint, limits: Joint
     for j, Q in enumerate(joint_target_candidates(task, mean, cov, lo, hi, mode)):
         budget = deadline if j == 0 else _budget_before(deadline, reserve)
         try:
+            check_deadline(budget, f"fallback screening {j + 1}")
             through = condition_constrained(
                 cond, via_points=[Observation(pt.phase, q) for pt, q in zip(task.points, Q,
                                                                            strict=True)],
@@ -275,6 +276,7 @@ def _solve_from_limits(s: _Setup, cond: Any, task: TaskViaPointConstraint,
         budget = s.deadline if j == 0 else _budget_before(s.deadline, reserve)
         t = time.perf_counter()
         try:
+            check_deadline(budget, f"fallback start {j + 1}")
             _, cov_v, _ = condition_task_via_points(mean, cov, task, iterations=1, start=v,
                                                     deadline=budget)
             problem = build((v, cov_v))
@@ -617,8 +619,9 @@ def condition_constrained(
     deadline : Deadline, optional
         Wall-clock budget (:class:`promplan.deadline.Deadline`, absolute ``time.time()``
         [s]), checked in every task via-point iteration, every SQP iteration, before
-        every clearance and limit refinement round and every ``covariance="scale"``
-        bisection step (one clock read each). None (default): no budget.
+        every clearance and limit refinement round, every ``covariance="scale"``
+        bisection step and every IK branch and start of the fallback
+        (``fallback_starts``; one clock read each). None (default): no budget.
     limits_along : bool
         True (default): the joint limits hold along the whole movement, not only on
         the grid (:func:`~promplan.solvers.constrained.limits_along.solve_with_limits_along`):
@@ -643,6 +646,8 @@ def condition_constrained(
         limits and the task points, one per IK branch of the task points, the cheapest
         first, and the best plan kept (0 to 16; 0: no fallback; default
         ``FALLBACK_STARTS`` = 4). Requests solved from a regular start never run it.
+        With a ``deadline``, the branches and starts after the first run under it
+        moved earlier by the longest solve so far and are skipped once that passes.
 
     Returns
     -------
@@ -657,7 +662,9 @@ def condition_constrained(
     DeadlineReached
         ``deadline`` passed; ``stage`` says where (``"SQP iteration 3"``, ``"clearance
         refinement round 1"``, ``"limit refinement round 1"``, ``"covariance scale step
-        2"``, ``"task via-point iteration 4"``).
+        2"``, ``"task via-point iteration 4"``, the fallback's ``"fallback screening 2"``
+        and ``"fallback start 1"``: only its first branch and start raise it, the later
+        ones stop there, see ``fallback_starts``).
     """
     t0 = time.perf_counter()
     from promplan.solvers.promp import ProMP
