@@ -239,12 +239,14 @@ class RobotClearance:
         return self._rates_of(motion_bound_matrix(self.checker.robot, extent[None]))
 
     def _rates_of(self, levers: FloatArray) -> FloatArray:
-        """Pair rates (P, d) of geometry lever arms ``(G, d)``."""
-        from promplan.geometry.collision.swept import pair_rate_matrix
+        """Pair rates (P, d) of geometry lever arms ``(G, d)`` (a mimic joint's primary
+        counts for both geometries of a self pair)."""
+        from promplan.geometry.collision.swept import coupled_columns, pair_rate_matrix
 
         pairs = self.checker.pairs
         return np.asarray(pair_rate_matrix(levers, pairs.first, pairs.second,
-                                           pairs.is_self, pairs.n_robot_geoms))
+                                           pairs.is_self, pairs.n_robot_geoms,
+                                           coupled_columns(self.checker.robot)))
 
     def with_tightening(self, kappa: float, factor: FloatArray) -> RobotClearance:
         """The same clearance, told the chance tightening ``kappa |(dd/dq) H_t T|`` it

@@ -353,6 +353,34 @@ def test_conservative_advancement_finds_fingers_passing_through_each_other(
         assert low - 1e-9 <= report.swept.first_contact[0] <= high + 1e-9
 
 
+def test_robot_clearance_counts_the_primary_for_a_finger_pair(tmp_path: Path) -> None:
+    """The constrained planner's clearance rows bound a pair's approach rate as the swept
+    checks do: the primary's column moves both fingers (one through the mimic rule), so
+    it counts for the finger pair (a zero rate would certify a grid whose fingers pass
+    through each other between phases)."""
+    from promplan.solvers.constrained.robot_clearance import RobotClearance
+    from promplan.solvers.promp import fit_promp
+
+    robot = _load(tmp_path, gripper_urdf(multiplier=-3.0, offset=0.0,
+                                         mimic_limits=(-0.2, 0.2), mimic_velocity=1.0))
+    t = np.linspace(0.0, 1.0, 30)
+    demos = [np.stack([0.1 * np.sin(t + k), 0.2 * t, 0.01 + 0.001 * k * t], 1)
+             for k in range(5)]
+    promp = fit_promp(demos, 4).promp
+    clearance = RobotClearance(promp, robot, Scene(()), np.linspace(0.0, 1.0, 8),
+                               self_collision=True)
+    names = [tuple(sorted(pair)) for pair in clearance.pair_names]
+    row = names.index(tuple(sorted(("finger_left_0", "finger_right_0"))))
+    rates = clearance._pair_rates()
+    assert rates is not None
+    levers = motion_bound_matrix(robot)
+    geoms = [g.name for g in robot.collision_model.geometryObjects]
+    a, b = geoms.index("finger_left_0"), geoms.index("finger_right_0")
+    finger = robot.joint_names.index("finger_joint1")
+    assert rates[row, finger] == pytest.approx(levers[a, finger] + levers[b, finger])
+    assert rates[row, finger] > 0
+
+
 # --- errors and file handling -------------------------------------------------------------
 
 @pytest.mark.parametrize(("mimic", "message"), [
