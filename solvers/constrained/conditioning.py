@@ -46,7 +46,7 @@ import numpy as np
 from scipy.stats import norm
 
 from promplan.deadline import Deadline, check_deadline
-from promplan.errors import InvalidInputError
+from promplan.errors import DeadlineReached, InvalidInputError
 from promplan.solvers.constrained.limits import (
     LIMIT_TOLERANCE,
     JointLimits,
@@ -212,7 +212,6 @@ def _starts_within_limits(cond: Any, task: TaskViaPointConstraint, limits: Joint
     (a DeadlineReached propagates); the others under it moved ``reserve`` [s] earlier,
     and the screening stops when that passes.
     """
-    from promplan.errors import DeadlineReached
     from promplan.solvers.promp import Observation
 
     mean, cov = np.asarray(cond.mean), np.asarray(cond.cov)
@@ -253,17 +252,16 @@ def _solve_from_limits(s: _Setup, cond: Any, task: TaskViaPointConstraint,
     The IK start conditions on configurations without the limits, and with velocity
     limits its restoration can stall although the request is feasible (measured: 4 of
     5 such reachable targets on the arm at 80-99 % of its reach end solved from here).
-    One IK branch is not enough: the closest configuration to the prior can be far
-    the dearest to reach within the velocity limits (arm7, a goal at 31 % of its reach:
-    43030 from the closest branch, 1159 from another). A start whose own objective is
-    no lower than a solved plan's is not run (the SQP from a feasible start ends no
-    higher than it, to first order). Deadline: the first start runs under
+    One IK branch is not enough: the configuration closest to the prior can be by far
+    the dearest to reach within the velocity limits (arm7, a goal at 31 % of its
+    reach: 43030 through the closest configuration, 1158.7 through another branch;
+    at 99 %: 1.80e6 -> 1052.9 and 118834 -> 1236.5). A start whose own objective is
+    no lower than a solved plan's is not run (a heuristic: the SQP from a feasible
+    start ended below it in every measured case). Deadline: the first start runs under
     ``s.deadline``; the others under it ``reserve`` [s] earlier (at least the longest
     solve so far: the time kept for what follows), and they stop when it passes, so
     that the starts tried last never turn a plan into a DeadlineReached.
     """
-    from promplan.errors import DeadlineReached
-
     mean, cov = np.asarray(cond.mean), np.asarray(cond.cov)
     starts = _starts_within_limits(cond, task, limits, phase, mode, s.factor, s.deadline,
                                    reserve)

@@ -29,6 +29,13 @@ observations) gives a mean that holds every task point inside the range at its
 phase: the SQP starts there. (scipy's SLSQP fails on narrow marginals, "positive
 directional derivative for linesearch", and its bounded least squares costs 0.3 ms an
 iteration in Python overhead.)
+
+:func:`joint_target_candidates` returns the configurations of every start, one per
+IK branch (those closer than ``BRANCH_TOLERANCE`` to a configuration closer to the
+marginal dropped), for the fallback of the constrained conditioning: the closest
+configuration to the marginal need not be the cheapest to reach under velocity
+limits (measured on arm7: a plan 37 times dearer through it than through another
+branch).
 """
 
 from __future__ import annotations
