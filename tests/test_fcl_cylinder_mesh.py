@@ -1,0 +1,336 @@
+"""A robot cylinder against a non-convex mesh on the fcl backend (QA: 1 of 48 penetrating
+entries was -1.8e308, coal's GJK/EPA failure value).
+
+coal 3.0.3's cylinder-vs-triangle EPA fails (``-DBL_MAX``) or overstates the depth on a
+few percent of penetrating poses; the fcl backend takes coal's triangle and computes
+the cylinder-triangle depth itself (``cylinder_triangle_distance``). The references
+here are independent of that computation: a brute-force minimisation of the overlap
+over directions (``-min_u h(u)``, a Fibonacci sphere then Nelder-Mead), coal's GJK
+distance after translating the cylinder out along the returned normal, and the coal
+backend wherever its own depth is right.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.optimize import minimize
+from scipy.spatial.transform import Rotation
+
+from promplan.geometry.collision import CollisionChecker
+from promplan.geometry.collision.coal_backend import distance_request
+from promplan.geometry.collision.fcl_backend import cylinder_triangle_distance
+from promplan.geometry.collision.shapes import coal_geometry
+from promplan.geometry.robot import load_robot_from_file
+from promplan.geometry.scene import Obstacle, Scene
+
+RADIUS, HALF = 0.05, 0.15  # the probe cylinder [m] (MuJoCo size: radius, half length)
+GEOMS = {"cylinder": f'type="cylinder" size="{RADIUS} {HALF}"',
+         "capsule": f'type="capsule" size="{RADIUS} {HALF}"',
+         "box": 'type="box" size="0.05 0.06 0.15"'}
+FAILED = -1e300  # below: coal's failure sentinel (-DBL_MAX)
+
+
+def _probe_xml(geom: str) -> str:
+    """A 6-DoF probe: x, y, z slides, then hinges about z, y, x, carrying one geom."""
+    joints = [("slide", "1 0 0"), ("slide", "0 1 0"), ("slide", "0 0 1"),
+              ("hinge", "0 0 1"), ("hinge", "0 1 0"), ("hinge", "1 0 0")]
+    body = f'<geom name="probe" {geom}/>'
+    for k, (kind, axis) in reversed(list(enumerate(joints))):
+        body = (f'<body name="b{k}"><joint name="j{k}" type="{kind}" axis="{axis}" '
+                'range="-4 4"/><inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>'
+                f"{body}</body>")
+    return f'<mujoco model="probe"><worldbody>{body}</worldbody></mujoco>'
+
+
+@pytest.fixture(scope="module")
+def probes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+    folder = tmp_path_factory.mktemp("probes")
+    out = {}
+    for name, geom in GEOMS.items():
+        path = folder / f"{name}.xml"
+        path.write_text(_probe_xml(geom))
+        out[name] = load_robot_from_file(Path(path))
+    return out
+
+
+TORUS = trimesh.creation.torus(0.4, 0.15)  # closed and non-convex (a BVH surface)
+
+
+def _torus_scene() -> Scene:
+    return Scene((Obstacle.mesh("torus", TORUS.vertices, TORUS.faces),))
+
+
+def _poses(n: int, seed: int) -> np.ndarray:
+    """Probe configurations over the torus' bounding box (most cross its surface)."""
+    rng = np.random.default_rng(seed)
+    Q = np.zeros((n, 6))
+    Q[:, :3] = rng.uniform(TORUS.bounds[0] - 0.1, TORUS.bounds[1] + 0.1, size=(n, 3))
+    Q[:, 3:] = rng.uniform(-3, 3, size=(n, 3))
+    return Q
+
+
+def _placement(robot: object, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World rotation and translation of the probe's geometry at q."""
+    data = robot.model.createData()
+    gdata = pin.GeometryData(robot.collision_model)
+    pin.forwardKinematics(robot.model, data, q)
+    pin.updateGeometryPlacements(robot.model, data, robot.collision_model, gdata)
+    M = gdata.oMg[0]
+    return np.array(M.rotation), np.array(M.translation)
+
+
+def _fresh_coal(geometry: object, R: np.ndarray, t: np.ndarray, other: object
+                ) -> coal.DistanceResult:
+    """A fresh coal distance query of ``geometry`` at (R, t) against ``other`` (the
+    query the fcl backend made before the fix)."""
+    res = coal.DistanceResult()
+    coal.distance(geometry, coal.Transform3s(R, t), other, coal.Transform3s(),
+                  distance_request(), res)
+    return res
+
+
+def _triangle_bvh(triangle: np.ndarray) -> coal.BVHModelOBBRSS:
+    bvh = coal.BVHModelOBBRSS()
+    bvh.beginModel(1, 3)
+    bvh.addVertices(np.ascontiguousarray(triangle, dtype=float))
+    bvh.addTriangles(np.array([[0, 1, 2]], dtype=np.int32))
+    bvh.endModel()
+    return bvh
+
+
+def _fibonacci(n: int) -> np.ndarray:
+    i = np.arange(n) + 0.5
+    polar = np.arccos(1 - 2 * i / n)
+    azimuth = np.pi * (1 + 5 ** 0.5) * i
+    return np.stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar),
+                     np.cos(polar)], axis=1)
+
+
+DIRECTIONS = _fibonacci(20000)
+
+
+def _brute_force(centre: np.ndarray, axis: np.ndarray, triangle: np.ndarray) -> float:
+    """Reference signed distance: ``-min_u`` of the overlap along u (the cylinder's
+    support value minus the triangle's lowest vertex), over a Fibonacci sphere, then
+    Nelder-Mead from its four best directions."""
+    def overlap(U: np.ndarray) -> np.ndarray:
+        ua = U @ axis
+        return (U @ centre + HALF * np.abs(ua) + RADIUS * np.sqrt(np.clip(1 - ua ** 2, 0, 1))
+                - np.min(U @ triangle.T, axis=-1))
+
+    values = overlap(DIRECTIONS)
+    best = float(values.min())
+    for k in np.argsort(values)[:4]:
+        u0 = DIRECTIONS[k]
+        t1 = np.cross(u0, [1.0, 0, 0] if abs(u0[0]) < 0.9 else [0, 1.0, 0])
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(u0, t1)
+
+        def along(x: np.ndarray, u0: np.ndarray = u0, t1: np.ndarray = t1,
+                  t2: np.ndarray = t2) -> float:
+            u = u0 + x[0] * t1 + x[1] * t2
+            return float(overlap((u / np.linalg.norm(u))[None])[0])
+
+        res = minimize(along, np.zeros(2), method="Nelder-Mead",
+                       options={"xatol": 1e-12, "fatol": 1e-15, "maxiter": 3000})
+        best = min(best, float(res.fun))
+    return -best
+
+
+def _separated_after_shift(centre: np.ndarray, R: np.ndarray, triangle: np.ndarray,
+                           distance: float, normal: np.ndarray, eps: float) -> float:
+    """coal's GJK distance between the cylinder moved by ``(-distance + eps) normal``
+    and the triangle (positive: the returned depth is a real way out)."""
+    cylinder = coal.Cylinder(RADIUS, 2 * HALF)
+    return float(_fresh_coal(cylinder, R, centre + (-distance + eps) * normal,
+                             _triangle_bvh(triangle)).min_distance)
+
+
+# -- the backend --------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def torus_reports(probes: dict[str, object]) -> dict[str, object]:
+    """fcl and coal reports of the cylinder probe over torus poses, with coal's triangle
+    and the fresh coal query's own distance (the old fcl answer) per pose: every pose of
+    1500 where that query fails, then the first others (150 in all)."""
+    robot, scene, candidates = probes["cylinder"], _torus_scene(), _poses(1500, seed=1)
+    bvh = coal_geometry(scene.obstacles[0])
+    cylinder = robot.collision_model.geometryObjects[0].geometry
+    fresh = np.empty(len(candidates))
+    triangle = np.empty(len(candidates), dtype=int)
+    placements = []
+    for i, q in enumerate(candidates):
+        R, t = _placement(robot, q)
+        res = _fresh_coal(cylinder, R, t, bvh)
+        fresh[i], triangle[i] = res.min_distance, res.b1
+        placements.append((R, t))
+    failing = np.flatnonzero(fresh < FAILED)
+    keep = np.concatenate([failing, np.setdiff1d(np.arange(len(candidates)),
+                                                 failing)[:150 - len(failing)]])
+    Q = candidates[keep]
+    checker = CollisionChecker(robot, scene, backend="fcl")
+    return {"Q": Q, "fcl": checker.check(Q),
+            "coal": CollisionChecker(robot, scene, backend="coal").check(Q),
+            "fresh": fresh[keep], "triangle": triangle[keep],
+            "placements": [placements[i] for i in keep], "checker": checker}
+
+
+def _crossing(data: dict) -> np.ndarray:
+    """Poses where the cylinder crosses the torus surface (coal's BVH query <= 0; the
+    others are apart or wholly inside, the containment module's case)."""
+    return np.flatnonzero(data["fresh"] <= 0.0)
+
+
+def test_every_cylinder_distance_is_finite_with_a_unit_normal(torus_reports) -> None:
+    """Before the fix the fcl backend returned coal's -1.8e308 on the poses where the
+    fresh coal query fails (this scene has such poses: asserted)."""
+    fcl_rep, fresh = torus_reports["fcl"], torus_reports["fresh"]
+    failing = fresh < FAILED
+    assert failing.sum() >= 10, "coal no longer fails here: the scene tests nothing"
+    d = fcl_rep.distance[:, 0]
+    assert np.all(np.isfinite(d)) and np.all(d > -2 * (RADIUS + HALF))
+    pen = d < 0
+    assert pen.sum() >= 60 and np.all(pen[failing])
+    normal = fcl_rep.normal[pen, 0]
+    np.testing.assert_allclose(np.linalg.norm(normal, axis=-1), 1.0, atol=1e-9)
+    np.testing.assert_allclose(fcl_rep.point_other[pen, 0], fcl_rep.point_robot[pen, 0]
+                               - d[pen, None] * normal, atol=1e-12)
+
+
+def test_crossing_depths_are_exact_for_coals_triangle(torus_reports) -> None:
+    """The depth is the brute-force minimum for coal's triangle (1e-8 m), the witness
+    witnesses are on the cylinder's surface and on the triangle, and moving the
+    cylinder out along the normal by the depth + 1e-6 m separates it from the triangle,
+    1e-5 m short of it does not (coal's GJK distance; near contact with the cylinder's
+    curved side it was off by up to 1e-7 m)."""
+    fcl_rep = torus_reports["fcl"]
+    crossing = _crossing(torus_reports)
+    assert len(crossing) >= 60
+    for i in crossing:
+        R, t = torus_reports["placements"][i]
+        triangle = TORUS.vertices[TORUS.faces[torus_reports["triangle"][i]]]
+        d = float(fcl_rep.distance[i, 0])
+        assert d == pytest.approx(_brute_force(t, R[:, 2], triangle), abs=1e-8), i
+        local = R.T @ (fcl_rep.point_robot[i, 0] - t)  # the witness on the cylinder
+        assert abs(local[2]) <= HALF + 1e-9 and np.hypot(*local[:2]) <= RADIUS + 1e-9
+        assert max(abs(local[2]) - HALF, np.hypot(*local[:2]) - RADIUS) > -1e-9
+        on_triangle = trimesh.triangles.closest_point(triangle[None],
+                                                      fcl_rep.point_other[i, 0][None])[0]
+        assert np.linalg.norm(on_triangle - fcl_rep.point_other[i, 0]) < 1e-8, i
+        normal = fcl_rep.normal[i, 0]
+        assert _separated_after_shift(t, R, triangle, d, normal, 1e-6) > 0.0, i
+        assert _separated_after_shift(t, R, triangle, d, normal, -1e-5) < 0.0, i
+
+
+def test_flags_and_depths_agree_with_the_coal_backend_where_coal_is_right(
+        torus_reports) -> None:
+    """Flags agree everywhere; the crossing depths agree with the coal backend to 1e-8 m
+    wherever coal's own depth is right (most poses); elsewhere coal's is its failure
+    value or deeper than a real way out (coal_backend, not changed here)."""
+    fcl_rep, coal_rep = torus_reports["fcl"], torus_reports["coal"]
+    assert np.array_equal(fcl_rep.pair_collision, coal_rep.pair_collision)
+    assert np.array_equal(fcl_rep.in_collision, coal_rep.in_collision)
+    assert np.array_equal(torus_reports["checker"].waypoint_collisions(torus_reports["Q"]),
+                          fcl_rep.in_collision)
+    crossing = _crossing(torus_reports)
+    df, dc = fcl_rep.distance[crossing, 0], coal_rep.distance[crossing, 0]
+    agree = np.abs(df - dc) <= 1e-8
+    assert agree.mean() > 0.85
+    assert np.all((dc[~agree] < FAILED) | (dc[~agree] < df[~agree] - 1e-6))
+
+
+def test_jacobians_match_central_differences(torus_reports) -> None:
+    """d distance / dq = normal^T J(p_robot) for crossing poses where the distance is
+    locally smooth (two step sizes give the same slope)."""
+    checker, Q = torus_reports["checker"], torus_reports["Q"]
+    crossing = _crossing(torus_reports)[:30]
+    jac = checker.distance_jacobians(Q[crossing], select="all").jacobian[:, 0]
+    rng = np.random.default_rng(4)
+    checked = 0
+    for row, i in enumerate(crossing):
+        v = rng.normal(size=6)
+        v /= np.linalg.norm(v)
+        slopes = []
+        for h in (1e-6, 2e-6):
+            ends = checker.check(np.array([Q[i] + h * v, Q[i] - h * v]), witnesses=False)
+            slopes.append((ends.distance[0, 0] - ends.distance[1, 0]) / (2 * h))
+        if abs(slopes[0] - slopes[1]) < 1e-6:
+            checked += 1
+            assert jac[row] @ v == pytest.approx(slopes[0], abs=1e-5), i
+    assert checked >= 20
+
+
+@pytest.mark.parametrize("link", ["capsule", "box"])
+def test_capsule_and_box_links_are_unchanged(probes, link: str) -> None:
+    """The other link types keep coal's depth (which is right for them: checked against
+    the translation-out test) and the coal backend's flags."""
+    robot, scene, Q = probes[link], _torus_scene(), _poses(60, seed=2)
+    fcl_rep = CollisionChecker(robot, scene, backend="fcl").check(Q)
+    coal_rep = CollisionChecker(robot, scene, backend="coal").check(Q)
+    assert np.array_equal(fcl_rep.pair_collision, coal_rep.pair_collision)
+    bvh = coal_geometry(scene.obstacles[0])
+    geometry = robot.collision_model.geometryObjects[0].geometry
+    crossing = 0
+    for i, q in enumerate(Q):
+        R, t = _placement(robot, q)
+        if _fresh_coal(geometry, R, t, bvh).min_distance > 0.0:
+            continue
+        crossing += 1
+        assert fcl_rep.distance[i, 0] == pytest.approx(coal_rep.distance[i, 0], abs=1e-8)
+    assert crossing >= 25
+
+
+# -- the cylinder-triangle distance ---------------------------------------------------------
+
+def _random_case(seed: int, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    axis = Rotation.random(random_state=seed).as_matrix()[:, 2]
+    centre = rng.normal(size=3) * 0.05
+    triangle = rng.normal(size=(3, 3)) * 0.15
+    if kind == "axis along the normal":  # a cap parallel to the triangle
+        axis, triangle[:, 2] = np.array([0.0, 0.0, 1.0]), 0.03
+    elif kind == "axis in the plane":  # the side parallel to the triangle
+        axis, triangle[:, 2], centre[2] = np.array([1.0, 0.0, 0.0]), 0.0, 0.02
+    elif kind == "apart":
+        triangle += 0.4 * rng.normal(size=3)
+    return centre, axis, triangle
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000),
+       kind=st.sampled_from(["general", "axis along the normal", "axis in the plane",
+                             "apart"]))
+def test_cylinder_triangle_distance_is_the_brute_force_minimum(seed: int, kind: str) -> None:
+    """The signed distance equals the brute-force minimum (1e-8 m) in penetration and
+    apart, the witnesses are on the two shapes' support planes along the normal, and
+    ``p_triangle = p_cylinder - distance * normal``."""
+    centre, axis, triangle = _random_case(seed, kind)
+    d, p_cyl, p_tri, normal = cylinder_triangle_distance(centre, axis, RADIUS, HALF,
+                                                         triangle)
+    assert d == pytest.approx(_brute_force(centre, axis, triangle), abs=1e-8)
+    assert np.linalg.norm(normal) == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_allclose(p_tri, p_cyl - d * normal, atol=1e-12)
+    u = -normal  # from the cylinder to the triangle
+    ua = float(u @ axis)
+    support = centre @ u + HALF * abs(ua) + RADIUS * np.sqrt(max(1 - ua ** 2, 0.0))
+    assert float(p_cyl @ u) == pytest.approx(support, abs=1e-9)
+    assert float(p_tri @ u) == pytest.approx(float(np.min(triangle @ u)), abs=1e-9)
+
+
+def test_a_triangle_through_the_cylinders_middle() -> None:
+    """A large triangle in the plane z = 0.04 through an upright cylinder: the way out
+    is along z, 0.15 - 0.04 = 0.11 m (closed form)."""
+    triangle = np.array([[-1.0, -1.0, 0.04], [2.0, -1.0, 0.04], [-1.0, 2.0, 0.04]])
+    d, p_cyl, p_tri, normal = cylinder_triangle_distance(np.zeros(3), np.array([0, 0, 2.0]),
+                                                         RADIUS, HALF, triangle)
+    assert d == pytest.approx(-0.11, abs=1e-12)
+    np.testing.assert_allclose(normal, [0.0, 0.0, -1.0], atol=1e-12)
+    assert p_cyl[2] == pytest.approx(HALF) and p_tri[2] == pytest.approx(0.04)
