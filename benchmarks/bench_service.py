@@ -22,6 +22,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from pathlib import Path
@@ -35,6 +36,9 @@ from benchmarks.zenoh_floor import small_promp
 from promplan.service.cpu_latency import CPU_LATENCY_DEVICE
 
 _ROOT = str(Path(promplan.__file__).resolve().parent.parent)
+#: Rounds of the round-trip measurements (each with fresh servers): run to run, the
+#: medians on this VM vary by 10-30 %.
+ROUNDS = 3
 
 
 def _free_port() -> int:
@@ -102,14 +106,19 @@ def _call_times(fn: Any, n: int, warmup: int = 50) -> tuple[float, float]:
     return statistics.median(samples), statistics.fmean(samples)
 
 
+#: A row's numbers in one round: library call, operation in-process, service median and
+#: mean [s] (None where the row has no such baseline).
+_Sample = tuple[float | None, float | None, float, float]
+
+
 def _floor_round_trips(number: int, cond_lib: float, cpu: int | None = None
-                       ) -> list[list[Any]]:
+                       ) -> list[tuple[str, _Sample]]:
     """Rows of the zenoh-python reference servers (:mod:`benchmarks.zenoh_floor`)."""
     import zenoh
 
     from promplan.service.config import client_config
 
-    rows = []
+    rows: list[tuple[str, _Sample]] = []
     for mode, label, in_process in (
             ("echo", "zenoh-python floor: a queryable replying 1.5 kB, no work", 0.0),
             ("condition", "zenoh-python + ProMP.condition, no promplan envelope or "
@@ -131,8 +140,7 @@ def _floor_round_trips(number: int, cond_lib: float, cpu: int | None = None
 
                 time.sleep(0.3)  # the connection is up
                 median, mean = _call_times(once, number)
-            rows.append([label, in_process * 1e3, median * 1e3,
-                         (median - in_process) * 1e3, mean * 1e3])
+            rows.append((label, (in_process, None, median, mean)))
         finally:
             assert proc.stdin is not None
             proc.stdin.close()
@@ -140,12 +148,8 @@ def _floor_round_trips(number: int, cond_lib: float, cpu: int | None = None
     return rows
 
 
-def _round_trips(quick: bool, server_cpu: int | None = None) -> None:
-    """Round trips of ``info`` and a small ``condition_promp``, against two in-process
-    baselines: the same operation called in-process (``operations.call``: what a process
-    embedding promplan runs, request validation and typed reply included) and the bare
-    library call (``ProMP.condition`` on a fresh observation). Servers run on
-    ``server_cpu`` when given (the caller pins this process elsewhere)."""
+def _round(number: int, server_cpu: int | None) -> list[tuple[str, _Sample]]:
+    """One round of every round-trip row, its in-process baselines measured first."""
     from promplan.clients.client import Client
     from promplan.service.operations import call
     from promplan.service.operations.promp import model_from_promp
@@ -154,14 +158,11 @@ def _round_trips(quick: bool, server_cpu: int | None = None) -> None:
     promp = small_promp()
     params: dict[str, Any] = {"promp": model_from_promp(promp),
                               "observations": [{"phase": 1.0, "value": [0.3, 0.2]}]}
-    number = 300 if quick else 1500
     info_op = _call_times(lambda: call("info", {}), number)[0]
     cond_lib = _call_times(lambda: promp.condition([Observation(1.0, np.array([0.3, 0.2]))]),
                            number)[0]
     cond_op = _call_times(lambda: call("condition_promp", params), number)[0]
-    rows = [[label, lib, "", srv, "", added, mean]  # (already in ms)
-            for label, lib, srv, added, mean in _floor_round_trips(number, cond_lib,
-                                                                   server_cpu)]
+    rows = _floor_round_trips(number, cond_lib, server_cpu)
     for path, inline_bytes, cpu_latency in (("dispatch thread", 65_536, "auto"),
                                             ("worker process", 0, "auto"),
                                             ("dispatch thread, --cpu-latency off", 65_536,
@@ -177,20 +178,49 @@ def _round_trips(quick: bool, server_cpu: int | None = None) -> None:
                     cond_srv, cond_mean = _call_times(partial(c.condition_promp, **params),
                                                       number)
                 if path == "dispatch thread":
-                    rows.append([f"info ({encoding})", "", info_op * 1e3, info_srv * 1e3,
-                                 (info_srv - info_op) * 1e3, "", info_mean * 1e3])
-                rows.append([f"condition_promp, 2 DoF x 5 basis, 1 via-point ({encoding}, "
-                             f"{path})", cond_lib * 1e3, cond_op * 1e3, cond_srv * 1e3,
-                             (cond_srv - cond_op) * 1e3, (cond_srv - cond_lib) * 1e3,
-                             cond_mean * 1e3])
+                    rows.append((f"info ({encoding})", (None, info_op, info_srv, info_mean)))
+                rows.append((f"condition_promp, 2 DoF x 5 basis, 1 via-point ({encoding}, "
+                             f"{path})", (cond_lib, cond_op, cond_srv, cond_mean)))
         finally:
             _stop(proc)
+    return rows
+
+
+def _round_trips(quick: bool, server_cpu: int | None = None) -> None:
+    """Round trips of ``info`` and a small ``condition_promp``, against two in-process
+    baselines: the same operation called in-process (``operations.call``: what a process
+    embedding promplan runs, request validation and typed reply included) and the bare
+    library call (``ProMP.condition`` on a fresh observation). Servers run on
+    ``server_cpu`` when given (the caller pins this process elsewhere).
+
+    Every row is measured in :data:`ROUNDS` rounds (1 with ``quick``), each with fresh
+    servers and its own in-process baselines; a row's figures are the medians over the
+    rounds of the rounds' medians, and the last column lists each round's "added"."""
+    number = 300 if quick else 1500
+    rounds: dict[str, list[_Sample]] = {}
+    for _ in range(1 if quick else ROUNDS):
+        for label, sample in _round(number, server_cpu):
+            rounds.setdefault(label, []).append(sample)
+
+    def ms(values: Sequence[float | None]) -> float | str:
+        given = [v for v in values if v is not None]
+        return statistics.median(given) * 1e3 if given else ""
+
+    rows = []
+    for label, samples in rounds.items():
+        lib, op, srv, mean = (ms([x[k] for x in samples]) for k in range(4))
+        base = [x[1] if x[1] is not None else x[0] for x in samples]
+        added = [x[2] - b for x, b in zip(samples, base, strict=True) if b is not None]
+        rows.append([label, lib, op, srv, ms(added) if op != "" else "",
+                     ms([x[2] - x[0] for x in samples if x[0] is not None]), mean,
+                     " / ".join(f"{a * 1e3:.3f}" for a in added)])
     placement = ("default CPU placement" if server_cpu is None else
                  f"client pinned to CPU {_CLIENT_CPU}, server to CPU {server_cpu}")
     print_table("Round trip through the service (client and server processes, peer-to-peer "
                 f"on loopback, {placement}) vs in-process, median of single calls",
                 ["call", "library call [ms]", "operation in-process [ms]", "service [ms]",
-                 "added vs operation [ms]", "added vs library [ms]", "service mean [ms]"],
+                 "added vs operation [ms]", "added vs library [ms]", "service mean [ms]",
+                 "added per round [ms]"],
                 rows)
 
 
