@@ -48,7 +48,7 @@ great circles ``u.a = 0`` and ``u . e_k = 0`` (edge ``e_k``) and at ``+-a``, so 
 minimum is one of the closed-form stationary points (the axis, the triangle normal,
 ``a x e_k``, the rim points facing the origin, the side stationary points on
 ``u.a = 0``) or a 1-D minimum on one of the three great circles ``u . e_k = 0``
-(sampled, then golden-section refined); every candidate is a real separating
+(sampled, then refined on nested grids); every candidate is a real separating
 direction, so the answer is never shallower than the true depth and equals it to the
 refinement's 1e-12 m (measured against a brute-force
 minimisation: 1e-14 m).
@@ -107,12 +107,13 @@ scenes are refused beyond 1e6 m, so no real distance comes near)."""
 _CIRCLE_SAMPLES = 1024
 """Samples per great circle ``u . e_k = 0`` of :func:`cylinder_triangle_distance`."""
 
-_GOLDEN_STEPS = 32
-"""Golden-section steps refining a sampled minimum (its bracket 2 pi / 512 -> 2.5e-9
-rad; the minimum is smooth there, the kinks being candidates of their own, so ``h``
-is then within about 1e-17 m of it)."""
+_REFINE_LEVELS = 7
+"""Levels of the grid refining a sampled minimum: each samples its bracket at
+:data:`_REFINE_SAMPLES` points and keeps one spacing either side of the best (16 times
+narrower), so 7 levels take the bracket 2 pi / 512 to 2e-11 rad; the minimum is smooth
+there (the kinks are candidates of their own), so ``h`` is then exact to round-off."""
 
-_INV_PHI = (np.sqrt(5.0) - 1.0) / 2.0
+_REFINE_SAMPLES = 33
 _TIE = 1e-12
 """Relative tolerance [-] below which two support values tie (a face or edge)."""
 
@@ -166,7 +167,7 @@ def _circle_minimum(centre: FloatArray, a: FloatArray, radius: float, half_lengt
                     ) -> tuple[float, FloatArray] | None:
     """The smallest ``h`` [m] and its direction (3,) on the great circles ``u . e_k = 0``
     (sampled, each sampled local minimum within the sampling error of ``bound`` refined
-    by golden section), None if none is below ``bound``."""
+    on a grid of :data:`_REFINE_LEVELS` levels), None if none is below ``bound``."""
     E = _unit_rows(edges)
     if len(E) == 0:
         return None
@@ -187,25 +188,19 @@ def _circle_minimum(centre: FloatArray, a: FloatArray, radius: float, half_lengt
     if len(k) == 0:
         return None
     b1, b2 = B1[k], B2[k]
-
-    def h(t: FloatArray) -> FloatArray:
-        return _overlap(np.cos(t)[:, None] * b1 + np.sin(t)[:, None] * b2, centre, a, radius,
-                        half_length, triangle)
-
-    lo, hi = theta[j] - step, theta[j] + step
-    x1, x2 = hi - _INV_PHI * (hi - lo), lo + _INV_PHI * (hi - lo)
-    h1, h2 = h(x1), h(x2)
-    for _ in range(_GOLDEN_STEPS):
-        left = h1 < h2  # the minimum is in [lo, x2]
-        hi, lo = np.where(left, x2, hi), np.where(left, lo, x1)
-        new = np.where(left, hi - _INV_PHI * (hi - lo), lo + _INV_PHI * (hi - lo))
-        h_new = h(new)
-        x2, h2, x1, h1 = (np.where(left, x1, new), np.where(left, h1, h_new),
-                          np.where(left, new, x2), np.where(left, h_new, h2))
-    t = np.where(h1 < h2, x1, x2)
-    values = np.minimum(h1, h2)
+    centre_t, half_width = theta[j], step
+    grid = np.linspace(-1.0, 1.0, _REFINE_SAMPLES)
+    values = sampled[k, j]
+    for _ in range(_REFINE_LEVELS):
+        t = centre_t[:, None] + half_width * grid  # (brackets, samples)
+        u = np.cos(t)[..., None] * b1[:, None] + np.sin(t)[..., None] * b2[:, None]
+        grid_values = _overlap(u, centre, a, radius, half_length, triangle)
+        best = np.argmin(grid_values, axis=1)
+        rows = np.arange(len(best))
+        centre_t, values = t[rows, best], grid_values[rows, best]
+        half_width = half_width * 2.0 / (_REFINE_SAMPLES - 1)
     i = int(np.argmin(values))
-    return float(values[i]), np.cos(t[i]) * b1[i] + np.sin(t[i]) * b2[i]
+    return float(values[i]), np.cos(centre_t[i]) * b1[i] + np.sin(centre_t[i]) * b2[i]
 
 
 def cylinder_triangle_distance(centre: FloatArray, axis: FloatArray, radius: float,
