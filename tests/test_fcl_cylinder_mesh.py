@@ -29,7 +29,7 @@ from promplan.geometry.collision.coal_backend import distance_request
 from promplan.geometry.collision.fcl_backend import cylinder_triangle_distance
 from promplan.geometry.collision.shapes import coal_geometry
 from promplan.geometry.robot import load_robot_from_file
-from promplan.geometry.scene import Obstacle, Scene
+from promplan.geometry.scene import Obstacle, Scene, pose_from_position_quaternion
 
 RADIUS, HALF = 0.05, 0.15  # the probe cylinder [m] (MuJoCo size: radius, half length)
 GEOMS = {"cylinder": f'type="cylinder" size="{RADIUS} {HALF}"',
@@ -117,13 +117,14 @@ def _fibonacci(n: int) -> np.ndarray:
 DIRECTIONS = _fibonacci(20000)
 
 
-def _brute_force(centre: np.ndarray, axis: np.ndarray, triangle: np.ndarray) -> float:
+def _brute_force(centre: np.ndarray, axis: np.ndarray, triangle: np.ndarray,
+                 radius: float = RADIUS, half: float = HALF) -> float:
     """Reference signed distance: ``-min_u`` of the overlap along u (the cylinder's
     support value minus the triangle's lowest vertex), over a Fibonacci sphere, then
     Nelder-Mead from its four best directions."""
     def overlap(U: np.ndarray) -> np.ndarray:
         ua = U @ axis
-        return (U @ centre + HALF * np.abs(ua) + RADIUS * np.sqrt(np.clip(1 - ua ** 2, 0, 1))
+        return (U @ centre + half * np.abs(ua) + radius * np.sqrt(np.clip(1 - ua ** 2, 0, 1))
                 - np.min(U @ triangle.T, axis=-1))
 
     values = overlap(DIRECTIONS)
@@ -266,6 +267,58 @@ def test_jacobians_match_central_differences(torus_reports) -> None:
             checked += 1
             assert jac[row] @ v == pytest.approx(slopes[0], abs=1e-5), i
     assert checked >= 20
+
+
+def test_arm7_with_cylinder_links_in_two_closed_meshes(tmp_path: Path) -> None:
+    """QA's setting: arm7 with cylinder links among a box mesh and a torus. Every
+    distance finite, flags equal to the coal backend's; where the depths differ from
+    the coal backend's, the fcl depth is the brute-force one for coal's triangle and
+    coal's is its failure value or deeper (before the fix: 2 of 369 penetrating
+    entries were -1.8e308)."""
+    import promplan.geometry.models as models
+
+    source = Path(models.__file__).with_name("arm7.xml").read_text()
+    path = tmp_path / "arm7_cylinders.xml"
+    path.write_text(source.replace('type="capsule"', 'type="cylinder"'))
+    robot = load_robot_from_file(path)
+    box = trimesh.creation.box(extents=[0.6, 0.5, 0.4])
+    torus = trimesh.creation.torus(0.3, 0.1)
+    obstacles = (Obstacle.mesh("box", box.vertices, box.faces, pose_from_position_quaternion(
+                     [0.5, 0.1, 0.5], [0.9, 0.1, 0.2, 0.3])),
+                 Obstacle.mesh("torus", torus.vertices, torus.faces,
+                               pose_from_position_quaternion([-0.3, 0.3, 0.6], [1, 0, 0, 0])))
+    scene = Scene(obstacles)
+    Q = robot.random_configurations(200, np.random.default_rng(1))
+    fcl_rep = CollisionChecker(robot, scene, backend="fcl").check(Q)
+    coal_rep = CollisionChecker(robot, scene, backend="coal").check(Q)
+    assert np.all(np.isfinite(fcl_rep.distance)) and np.all(fcl_rep.distance > -1.0)
+    assert np.array_equal(fcl_rep.pair_collision, coal_rep.pair_collision)
+    pen = fcl_rep.distance < 0
+    assert pen.sum() > 300 and np.all(np.isfinite(fcl_rep.normal[pen]))
+    names = [obj.name for obj in robot.collision_model.geometryObjects]
+    differ = np.argwhere(pen & (np.abs(fcl_rep.distance - coal_rep.distance) > 1e-8))
+    assert 1 <= len(differ) < 0.1 * pen.sum()
+    for i, k in differ:
+        robot_name, other = fcl_rep.pair_names[k]
+        mesh = next(ob for ob in obstacles if other in (ob.name, f"obstacle/{ob.name}"))
+        g = names.index(robot_name)
+        data = robot.model.createData()
+        gdata = pin.GeometryData(robot.collision_model)
+        pin.forwardKinematics(robot.model, data, Q[i])
+        pin.updateGeometryPlacements(robot.model, data, robot.collision_model, gdata)
+        M = gdata.oMg[g]
+        geometry = robot.collision_model.geometryObjects[g].geometry
+        res = coal.DistanceResult()
+        coal.distance(geometry, coal.Transform3s(M.rotation, M.translation), coal_geometry(mesh),
+                      coal.Transform3s(mesh.pose[:3, :3], mesh.pose[:3, 3]), distance_request(),
+                      res)
+        world = mesh.vertices @ mesh.pose[:3, :3].T + mesh.pose[:3, 3]
+        triangle = world[mesh.faces[res.b1]]
+        exact = _brute_force(M.translation, M.rotation[:, 2], triangle,
+                             float(geometry.radius), float(geometry.halfLength))
+        assert fcl_rep.distance[i, k] == pytest.approx(exact, abs=1e-8)
+        d_coal = coal_rep.distance[i, k]
+        assert d_coal < FAILED or d_coal < exact - 1e-6
 
 
 @pytest.mark.parametrize("link", ["capsule", "box"])

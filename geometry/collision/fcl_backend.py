@@ -49,9 +49,10 @@ minimum is one of the closed-form stationary points (the axis, the triangle norm
 ``a x e_k``, the rim points facing the origin, the side stationary points on
 ``u.a = 0``) or a 1-D minimum on one of the three great circles ``u . e_k = 0``
 (sampled, then refined on nested grids); every candidate is a real separating
-direction, so the answer is never shallower than the true depth and equals it to the
-refinement's 1e-12 m (measured against a brute-force
-minimisation: 1e-14 m).
+direction, so the answer is never shallower than the true depth, and it equals a
+brute-force minimisation to 1e-14 m (1 ms per penetrating entry; coal's answer is kept
+apart, where its GJK distance is exact). The coal backend still reports coal's own
+depth (the same triangle: equal wherever coal's EPA is right).
 
 Every coal distance the backend uses is checked: a non-finite value or coal's failure
 sentinel (``-DBL_MAX``) raises :class:`~promplan.errors.SolverError` naming the pair
@@ -114,6 +115,8 @@ narrower), so 7 levels take the bracket 2 pi / 512 to 2e-11 rad; the minimum is 
 there (the kinks are candidates of their own), so ``h`` is then exact to round-off."""
 
 _REFINE_SAMPLES = 33
+"""Samples per level of that grid (odd: the bracket's centre is one)."""
+
 _TIE = 1e-12
 """Relative tolerance [-] below which two support values tie (a face or edge)."""
 
