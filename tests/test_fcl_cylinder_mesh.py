@@ -13,6 +13,7 @@ backend wherever its own depth is right.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import coal
 import numpy as np
@@ -38,8 +39,9 @@ GEOMS = {"cylinder": f'type="cylinder" size="{RADIUS} {HALF}"',
 FAILED = -1e300  # below: coal's failure sentinel (-DBL_MAX)
 
 
-def _probe_xml(geom: str) -> str:
-    """A 6-DoF probe: x, y, z slides, then hinges about z, y, x, carrying one geom."""
+def _probe_xml(geom: str, asset: str = "") -> str:
+    """A 6-DoF probe: x, y, z slides, then hinges about z, y, x, carrying one geom
+    (``asset``: the MJCF's asset elements)."""
     joints = [("slide", "1 0 0"), ("slide", "0 1 0"), ("slide", "0 0 1"),
               ("hinge", "0 0 1"), ("hinge", "0 1 0"), ("hinge", "1 0 0")]
     body = f'<geom name="probe" {geom}/>'
@@ -47,7 +49,7 @@ def _probe_xml(geom: str) -> str:
         body = (f'<body name="b{k}"><joint name="j{k}" type="{kind}" axis="{axis}" '
                 'range="-4 4"/><inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>'
                 f"{body}</body>")
-    return f'<mujoco model="probe"><worldbody>{body}</worldbody></mujoco>'
+    return f'<mujoco model="probe"><asset>{asset}</asset><worldbody>{body}</worldbody></mujoco>'
 
 
 @pytest.fixture(scope="module")
@@ -117,16 +119,9 @@ def _fibonacci(n: int) -> np.ndarray:
 DIRECTIONS = _fibonacci(20000)
 
 
-def _brute_force(centre: np.ndarray, axis: np.ndarray, triangle: np.ndarray,
-                 radius: float = RADIUS, half: float = HALF) -> float:
-    """Reference signed distance: ``-min_u`` of the overlap along u (the cylinder's
-    support value minus the triangle's lowest vertex), over a Fibonacci sphere, then
-    Nelder-Mead from its four best directions."""
-    def overlap(U: np.ndarray) -> np.ndarray:
-        ua = U @ axis
-        return (U @ centre + half * np.abs(ua) + radius * np.sqrt(np.clip(1 - ua ** 2, 0, 1))
-                - np.min(U @ triangle.T, axis=-1))
-
+def _minimise_overlap(overlap: Any) -> float:
+    """``-min_u overlap(u)`` over unit u: a Fibonacci sphere, then Nelder-Mead from its
+    four best directions."""
     values = overlap(DIRECTIONS)
     best = float(values.min())
     for k in np.argsort(values)[:4]:
@@ -144,6 +139,18 @@ def _brute_force(centre: np.ndarray, axis: np.ndarray, triangle: np.ndarray,
                        options={"xatol": 1e-12, "fatol": 1e-15, "maxiter": 3000})
         best = min(best, float(res.fun))
     return -best
+
+
+def _brute_force(centre: np.ndarray, axis: np.ndarray, triangle: np.ndarray,
+                 radius: float = RADIUS, half: float = HALF) -> float:
+    """Reference signed distance of a cylinder and a triangle: ``-min_u`` of the overlap
+    along u (the cylinder's support value minus the triangle's lowest vertex)."""
+    def overlap(U: np.ndarray) -> np.ndarray:
+        ua = U @ axis
+        return (U @ centre + half * np.abs(ua) + radius * np.sqrt(np.clip(1 - ua ** 2, 0, 1))
+                - np.min(U @ triangle.T, axis=-1))
+
+    return _minimise_overlap(overlap)
 
 
 def _separated_after_shift(centre: np.ndarray, R: np.ndarray, triangle: np.ndarray,
@@ -319,6 +326,55 @@ def test_arm7_with_cylinder_links_in_two_closed_meshes(tmp_path: Path) -> None:
         assert fcl_rep.distance[i, k] == pytest.approx(exact, abs=1e-8)
         d_coal = coal_rep.distance[i, k]
         assert d_coal < FAILED or d_coal < exact - 1e-6
+
+
+def test_a_mesh_link_against_a_cylinder_obstacle(tmp_path: Path) -> None:
+    """A box mesh link (its hull, a coal Convex) against a cylinder obstacle: coal's EPA
+    returns -1.8e308 on about 2% of the penetrating poses (the fcl backend's query for
+    mesh links before; then a SolverError); python-fcl's signed distance is used now,
+    equal to the brute-force depth (2e-6 m) on every penetrating pose, flags equal the
+    coal backend's."""
+    link = trimesh.creation.box(extents=[0.3, 0.05, 0.05])
+    link.export(tmp_path / "link.stl")
+    path = tmp_path / "mesh_probe.xml"
+    path.write_text(_probe_xml('type="mesh" mesh="link"',
+                               f'<mesh name="link" file="{tmp_path / "link.stl"}"/>'))
+    robot = load_robot_from_file(path)
+    scene = Scene((Obstacle.cylinder("post", RADIUS, 2 * HALF),))
+    rng = np.random.default_rng(0)
+    candidates = np.zeros((1500, 6))
+    candidates[:, :3] = rng.uniform(-0.2, 0.2, size=(1500, 3))
+    candidates[:, 3:] = rng.uniform(-3, 3, size=(1500, 3))
+    hull = robot.collision_model.geometryObjects[0].geometry
+    post = coal.Cylinder(RADIUS, 2 * HALF)
+    fresh = np.array([_fresh_coal(hull, *_placement(robot, q), post).min_distance
+                      for q in candidates])
+    failing = np.flatnonzero(fresh < FAILED)
+    assert len(failing) >= 5, "coal no longer fails here: the test tests nothing"
+    crossing = np.flatnonzero((fresh > FAILED) & (fresh < 0))[:30]
+    Q = candidates[np.concatenate([failing, crossing, np.flatnonzero(fresh > 0)[:20]])]
+    fcl_rep = CollisionChecker(robot, scene, backend="fcl").check(Q)
+    coal_rep = CollisionChecker(robot, scene, backend="coal").check(Q)
+    assert np.array_equal(fcl_rep.pair_collision, coal_rep.pair_collision)
+    vertices = np.asarray(link.vertices, dtype=float)
+    pen = np.flatnonzero(fcl_rep.distance[:, 0] < 0)
+    assert len(pen) >= 25
+    for i in pen:
+        R, t = _placement(robot, Q[i])
+        exact = _brute_force_polytope(vertices @ R.T + t)
+        assert fcl_rep.distance[i, 0] == pytest.approx(exact, abs=2e-6), i
+
+
+def _brute_force_polytope(vertices: np.ndarray) -> float:
+    """Reference signed distance of the convex hull of ``vertices (M, 3)`` and the
+    probe-sized cylinder at the origin along z: ``-min_u`` of the overlap along u (the
+    hull's support value plus the cylinder's along -u)."""
+    def overlap(U: np.ndarray) -> np.ndarray:
+        uz = U[:, 2]
+        return (np.max(U @ vertices.T, axis=-1) + HALF * np.abs(uz)
+                + RADIUS * np.sqrt(np.clip(1 - uz ** 2, 0, 1)))
+
+    return _minimise_overlap(overlap)
 
 
 @pytest.mark.parametrize("link", ["capsule", "box"])

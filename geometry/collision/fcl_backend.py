@@ -61,7 +61,11 @@ sentinel (``-DBL_MAX``) raises :class:`~promplan.errors.SolverError` naming the 
 A robot **mesh link** (loaded as its convex hull, a coal ``Convex``) is an
 ``fcl.Convex`` of the same hull: apart, python-fcl's GJK distance; in penetration, coal's
 query (python-fcl's contact depth of a 1 cm ball inside a box link was 0.044-0.10 m
-against the true 0.035 m).
+against the true 0.035 m), except against a cylinder (a robot cylinder or a cylinder
+obstacle), where coal's EPA fails as above (a box link against a cylinder obstacle: 21
+of 907 penetrating poses -DBL_MAX, 2 more overstated) and python-fcl's signed-distance
+EPA was right (170 of 170 to 7.6e-7 m, those 23 included): python-fcl's query, as for
+primitives.
 """
 
 from __future__ import annotations
@@ -366,10 +370,15 @@ class FclBackend(CollisionBackend):
             self._triangles[int(j)] = V[np.asarray(ob.faces, dtype=np.int64)]
         self._names = [obj.name for obj in objs] + [f"obstacle/{ob.name}"
                                                       for ob in scene.obstacles]
-        # pairs with a convex mesh robot link: coal's query in penetration (module text)
+        # pairs with a convex mesh robot link: coal's query in penetration, unless the
+        # other side is a cylinder: python-fcl's then (module text)
+        def is_a(kind: type, j: int, shape: str = "") -> bool:
+            return (isinstance(objs[j].geometry, kind) if j < G
+                    else scene.obstacles[j - G].shape == shape)
+
         self._convex_pair = np.array(
-            [isinstance(objs[int(i)].geometry, coal.ConvexBase)
-             or (int(j) < G and isinstance(objs[int(j)].geometry, coal.ConvexBase))
+            [(is_a(coal.ConvexBase, int(i)) or is_a(coal.ConvexBase, int(j)))
+             and not (is_a(coal.Cylinder, int(i)) or is_a(coal.Cylinder, int(j), "cylinder"))
              for i, j in zip(pairs.first, pairs.second, strict=True)], dtype=bool)
         for j in np.unique(pairs.second[self._convex_pair]):
             if j >= G and int(j) not in self._coal_mesh:
