@@ -255,9 +255,9 @@ def _solve_from_limits(s: _Setup, cond: Any, task: TaskViaPointConstraint,
     One IK branch is not enough: the configuration closest to the prior can be by far
     the dearest to reach within the velocity limits (arm7, a goal at 31 % of its
     reach: 43030 through the closest configuration, 1158.7 through another branch;
-    at 99 %: 1.80e6 -> 1052.9 and 118834 -> 1236.5). A start whose own objective is
-    no lower than a solved plan's is not run (a heuristic: the SQP from a feasible
-    start ended below it in every measured case). Deadline: the first start runs under
+    at 99 %: 1.80e6 -> 1052.9 and 118834 -> 1236.5), and the cheapest start need not
+    end best (a goal at 39 %: 1773.5 from the cheapest, 620.9 from the second), so
+    every one of the ``s.fallback_starts`` is run. Deadline: the first start runs under
     ``s.deadline``; the others under it ``reserve`` [s] earlier (at least the longest
     solve so far: the time kept for what follows), and they stop when it passes, so
     that the starts tried last never turn a plan into a DeadlineReached.
@@ -267,10 +267,7 @@ def _solve_from_limits(s: _Setup, cond: Any, task: TaskViaPointConstraint,
                                    reserve)
     best: tuple[ConstrainedProblem, SolveOutcome, FloatArray] | None = None
     iterations = qp_solves = 0
-    for j, (cost, v) in enumerate(starts[:s.fallback_starts]):
-        if best is not None and best[1].status == "solved" and cost >= float(
-                best[1].z @ best[1].z):
-            break
+    for j, (_, v) in enumerate(starts[:s.fallback_starts]):
         budget = s.deadline if j == 0 else _budget_before(s.deadline, reserve)
         t = time.perf_counter()
         try:

@@ -58,8 +58,9 @@ PENALTY_WEIGHTS = tuple(10.0 ** np.arange(0, 13, 2))
 #: Seeded starts spread uniformly over the (finite) joint range, per point.
 N_SPREAD = 5
 #: Configurations of a point closer than this to a closer-to-the-marginal one (largest
-#: joint difference [rad]) are the same IK branch (:func:`joint_target_candidates`).
-BRANCH_TOLERANCE = 0.05
+#: joint difference [rad]) are the same IK branch (:func:`joint_target_candidates`;
+#: measured on arm7: configurations 0.25 rad apart led the SQP to the same plan).
+BRANCH_TOLERANCE = 0.3
 
 Residual = Callable[[FloatArray], tuple[FloatArray, FloatArray]]
 

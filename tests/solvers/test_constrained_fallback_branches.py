@@ -104,6 +104,23 @@ def test_another_ik_branch_gives_a_far_cheaper_plan(arm: ArmReaching) -> None:
     assert np.abs(end - one.promp.mean_trajectory([1.0])[0]).max() > 0.5
 
 
+def test_later_starts_stop_at_the_deadline_and_more_starts_find_lower_plans(
+        arm: ArmReaching) -> None:
+    """An arm7 goal at 39 % of its reach: the cheapest limit-feasible start ends at
+    1772 (its IK branch's plan, also the closest configuration's), the second at 621.
+    A deadline reached at the second start stops the fallback there with the first
+    start's plan (no DeadlineReached); without it the lower plan is returned."""
+    robot, limits = arm.robot, JointLimits.from_robot(arm.robot)
+    goal = np.array([0.1355, 0.3221, 0.4695])
+    clock = ExpiresAtStage(stage="fallback start 2")
+    first = _request(arm.promp, robot, goal, limits, deadline=clock)
+    assert "fallback start 2" in clock.seen
+    _assert_plan_meets(first, robot, goal, limits)
+    best = _request(arm.promp, robot, goal, limits)
+    _assert_plan_meets(best, robot, goal, limits)
+    assert best.objective < 0.5 * first.objective, (best.objective, first.objective)
+
+
 def test_branch_candidates_are_distinct_configurations_on_the_points(
         arm: ArmReaching) -> None:
     """One point and two: every candidate puts the frame on each point within the
