@@ -35,7 +35,7 @@ previous query (GJK's warm start) by up to 9.3e-7 m.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -45,6 +45,13 @@ from promplan.geometry.collision.backend import (
     CollisionBackend,
     register_backend,
     witness_arrays,
+)
+from promplan.geometry.collision.cylinder_depth import (
+    Contact,
+    cylinder_cylinder_distance,
+    cylinder_polytope_distance,
+    cylinder_triangle_distance,
+    polytope_features,
 )
 from promplan.geometry.collision.pairs import PairTable
 from promplan.geometry.collision.results import DistanceArrays
@@ -176,6 +183,83 @@ def request_contacts(gdata: Any) -> None:
         tighten(request)
 
 
+FAILED = 1e300
+"""A coal distance below ``-FAILED`` [m] is its GJK/EPA failure sentinel (``-DBL_MAX``;
+scenes are refused beyond 1e6 m, so no real distance comes near)."""
+
+
+class ConvexSide(NamedTuple):
+    """One geometry of a pair with a cylinder, for :mod:`.cylinder_depth` (local frame).
+
+    ``kind``: ``"cylinder"`` (``radius``, ``half_length``, axis local z), ``"polytope"``
+    (``vertices (M, 3)`` [m], ``edges (E, 3)``, ``normals (F, 3)``, inflated by a ball of
+    ``radius``: a sphere is its centre, a capsule its axis segment) or ``"mesh"`` (a
+    non-convex mesh: ``vertices`` are its triangles ``(F, 3, 3)`` [m] in the WORLD)."""
+
+    kind: str
+    radius: float = 0.0
+    half_length: float = 0.0
+    vertices: FloatArray = np.zeros((1, 3))
+    edges: FloatArray = np.zeros((0, 3))
+    normals: FloatArray = np.zeros((0, 3))
+
+
+def convex_side(geometry: Any, obstacle: Any = None) -> ConvexSide | None:
+    """The :class:`ConvexSide` of a coal ``geometry`` (``obstacle``: the scene's
+    :class:`~promplan.geometry.scene.Obstacle` it was made from, for a non-convex
+    mesh's triangles); None for a kind :mod:`.cylinder_depth` does not cover (a
+    half-space, whose coal distance is analytic, a swept-sphere geometry)."""
+    import coal
+
+    if float(geometry.getSweptSphereRadius()) != 0.0:
+        return None
+    z = np.array([[0.0, 0.0, 1.0]])
+    if isinstance(geometry, coal.Cylinder):
+        return ConvexSide("cylinder", float(geometry.radius), float(geometry.halfLength))
+    if isinstance(geometry, coal.Sphere):
+        return ConvexSide("polytope", float(geometry.radius))
+    if isinstance(geometry, coal.Capsule):
+        half = float(geometry.halfLength)
+        return ConvexSide("polytope", float(geometry.radius), vertices=np.array(
+            [[0.0, 0.0, half], [0.0, 0.0, -half]]), edges=z)
+    if isinstance(geometry, coal.Box):
+        corners = np.array(np.meshgrid(*([[-1.0, 1.0]] * 3))).reshape(3, -1).T
+        return ConvexSide("polytope", vertices=corners * np.asarray(geometry.halfSide,
+                                                                     dtype=float),
+                          edges=np.eye(3), normals=np.eye(3))
+    if isinstance(geometry, coal.ConvexBase):
+        V, E, N = polytope_features(np.asarray(geometry.points(), dtype=float))
+        return ConvexSide("polytope", vertices=V, edges=E, normals=N)
+    if isinstance(geometry, coal.BVHModelBase) and obstacle is not None \
+            and obstacle.shape == "mesh":
+        pose = np.asarray(obstacle.pose, dtype=float)
+        V = np.asarray(obstacle.vertices, dtype=float) @ pose[:3, :3].T + pose[:3, 3]
+        return ConvexSide("mesh", vertices=V[np.asarray(obstacle.faces, dtype=np.int64)])
+    return None
+
+
+def cylinder_contact(first: ConvexSide, second: ConvexSide, M1: Any, M2: Any,
+                     hint: FloatArray, triangle: int) -> Contact:
+    """``(distance, p_first, p_second, normal second -> first)`` of a pair with a
+    cylinder (:mod:`.cylinder_depth`) placed at ``M1``, ``M2`` (``pin.SE3``); ``hint``
+    (3,): coal's normal (first -> second, may be NaN), ``triangle``: coal's triangle of
+    a non-convex ``second``."""
+    if first.kind != "cylinder":
+        d, p2, p1, normal = cylinder_contact(second, first, M2, M1, -hint, triangle)
+        return d, p1, p2, -normal
+    c, a = np.array(M1.translation, dtype=float), np.array(M1.rotation[:, 2], dtype=float)
+    R, t = np.array(M2.rotation, dtype=float), np.array(M2.translation, dtype=float)
+    if second.kind == "cylinder":
+        return cylinder_cylinder_distance(c, a, first.radius, first.half_length, t, R[:, 2],
+                                          second.radius, second.half_length, hint)
+    if second.kind == "mesh":
+        return cylinder_triangle_distance(c, a, first.radius, first.half_length,
+                                          second.vertices[triangle])
+    return cylinder_polytope_distance(c, a, first.radius, first.half_length,
+                                      second.vertices @ R.T + t, second.edges @ R.T,
+                                      second.normals @ R.T, second.radius, hint)
+
+
 @register_backend
 class CoalBackend(CollisionBackend):
     """coal via Pinocchio (exact signed distance; C++ pair loops)."""
@@ -216,6 +300,23 @@ class CoalBackend(CollisionBackend):
                                               placed.placement.rotation,
                                               placed.placement.translation)))
         self._request = distance_request()
+        # pairs with a cylinder: coal's EPA fails or overstates their depths, so a
+        # penetrating one is redone by cylinder_depth (module text)
+        n_geoms = len(self.geometry_model.geometryObjects)
+        sides: list[ConvexSide | None] = [
+            convex_side(obj.geometry, scene.obstacles[g - G] if g >= G else None)
+            for g, obj in zip(range(n_geoms), self.geometry_model.geometryObjects,
+                              strict=True)]
+        self._names = [obj.name for obj in self.geometry_model.geometryObjects]
+        self._cylinder_pairs: list[tuple[int, int, int, ConvexSide, ConvexSide]] = []
+        for k, (i, j) in enumerate(zip(pairs.first.tolist(), pairs.second.tolist(),
+                                       strict=True)):
+            first, second = sides[i], sides[j]
+            if first is not None and second is not None and "cylinder" in (
+                    first.kind, second.kind):
+                self._cylinder_pairs.append((k, i, j, first, second))
+        self._cylinder_columns = np.array([c[0] for c in self._cylinder_pairs],
+                                          dtype=np.int64)
 
     def _waypoint_collisions(self, Q: FloatArray) -> npt.NDArray[np.bool_]:
         """(N,) any-pair collision per configuration, the whole batch in one C++ call."""
@@ -289,6 +390,8 @@ class CoalBackend(CollisionBackend):
                 if witnesses:  # concatenate copies now (the results are reused)
                     p1.append(np.concatenate(list(map(point1, res))))
                     nrm.append(np.concatenate(list(map(normal, res))))
+                if len(self._cylinder_columns):
+                    self._redo_cylinders(i, dist, redone)
                 for k, g, radius, mesh, pose in self._sphere_mesh:
                     if dist[i, k] <= 0.0:
                         exact = centre_point_distance(np.array(gd.oMg[g].translation),
@@ -298,6 +401,7 @@ class CoalBackend(CollisionBackend):
                             redone.append((i, k, exact[1], exact[3]))
         except RuntimeError as exc:
             raise SolverError(f"coal distance computation failed: {exc}") from exc
+        self._check_finite(dist)
         if not witnesses:
             return DistanceArrays(dist, None, None, None)
         points = np.stack(p1).reshape(N, P, 3)
@@ -306,3 +410,42 @@ class CoalBackend(CollisionBackend):
             points[i, k] = p_robot
             normals[i, k] = -n  # coal's convention: robot -> other
         return witness_arrays(dist, points, normals)
+
+    def _redo_cylinders(self, i: int, dist: FloatArray,
+                        redone: list[tuple[int, int, FloatArray, FloatArray]]) -> None:
+        """Replace configuration ``i``'s penetrating (or failed) cylinder-pair entries of
+        ``dist (N, P)`` [m] by :func:`cylinder_contact`'s depth (kept <= 0: coal's GJK
+        said contact), recording ``(i, k, p_robot, normal other -> robot)`` in
+        ``redone``; entries apart keep coal's exact distance."""
+        row = dist[i, self._cylinder_columns]
+        todo = np.flatnonzero(~(row > 0.0))
+        if len(todo) == 0:
+            return
+        oMg, res = self._gdata.oMg, self._dres
+        for t in todo.tolist():
+            k, a, b, first, second = self._cylinder_pairs[t]
+            r = res[k]
+            with np.errstate(invalid="ignore"):
+                hint = np.array(r.normal, dtype=float)
+            triangle = int(r.b2) if second.kind == "mesh" else int(r.b1)
+            if "mesh" in (first.kind, second.kind) and not 0 <= triangle < len(
+                    (second if second.kind == "mesh" else first).vertices):
+                raise SolverError(
+                    f"coal distance between {self._names[a]!r} and {self._names[b]!r} "
+                    f"named no triangle of the mesh (index {triangle})")
+            d, p_robot, _, normal = cylinder_contact(first, second, oMg[a], oMg[b], hint,
+                                                     triangle)
+            dist[i, k] = min(d, 0.0)
+            redone.append((i, k, p_robot, normal))
+
+    def _check_finite(self, dist: FloatArray) -> None:
+        """SolverError naming the first pair whose distance is non-finite or coal's
+        failure sentinel (never returned as a distance)."""
+        bad = np.argwhere(~(np.abs(dist) < FAILED))
+        if len(bad):
+            i, k = (int(x) for x in bad[0])
+            a, b = int(self.pairs.first[k]), int(self.pairs.second[k])
+            raise SolverError(
+                f"coal distance between {self._names[a]!r} and {self._names[b]!r} failed "
+                f"at configuration {i} (coal returned {dist[i, k]!r}: its GJK/EPA failure "
+                f"value, not a distance; {len(bad)} entries)")
