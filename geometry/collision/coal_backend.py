@@ -211,7 +211,8 @@ def convex_side(geometry: Any, obstacle: Any = None) -> ConvexSide | None:
     half-space, whose coal distance is analytic, a swept-sphere geometry)."""
     import coal
 
-    if float(geometry.getSweptSphereRadius()) != 0.0:
+    swept = getattr(geometry, "getSweptSphereRadius", None)
+    if swept is not None and float(swept()) != 0.0:
         return None
     z = np.array([[0.0, 0.0, 1.0]])
     if isinstance(geometry, coal.Cylinder):
@@ -427,7 +428,7 @@ class CoalBackend(CollisionBackend):
             r = res[k]
             with np.errstate(invalid="ignore"):
                 hint = np.array(r.normal, dtype=float)
-            triangle = int(r.b2) if second.kind == "mesh" else int(r.b1)
+            triangle = int(r.b1)  # (coal 3.0.3: b1 holds the BVH's triangle, 2nd or not)
             if "mesh" in (first.kind, second.kind) and not 0 <= triangle < len(
                     (second if second.kind == "mesh" else first).vertices):
                 raise SolverError(
