@@ -58,10 +58,10 @@ Contact = tuple[float, FloatArray, FloatArray, FloatArray]
 """``(distance [m], p_cylinder (3,), p_other (3,), normal (3,))``: ``p_other =
 p_cylinder + distance * (-normal)``, the normal from the other shape to the cylinder."""
 
-_CIRCLE_SAMPLES = 1024
+_CIRCLE_SAMPLES = 256
 """Samples per great circle of the 1-D searches."""
 
-_REFINE_LEVELS = 7
+_REFINE_LEVELS = 8
 """Levels of the grid refining a sampled minimum on a circle: each samples its bracket
 at :data:`_REFINE_SAMPLES` points and keeps one spacing either side of the best (16
 times narrower), so 7 levels take the bracket 2 pi / 512 to 2e-11 rad; the minimum is

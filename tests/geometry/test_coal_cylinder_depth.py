@@ -1,0 +1,321 @@
+"""Pairs with a cylinder on the coal backend (the default), and the support-function
+distances of ``promplan.geometry.collision.cylinder_depth``.
+
+coal 3.0.3's GJK/EPA for a cylinder in penetration sometimes fails (the distance
+``-DBL_MAX`` = -1.8e308, NaN witnesses) or overstates the depth; the coal backend now
+redoes every penetrating pair with a cylinder from support functions. The references
+here are independent of that computation: a brute-force minimisation of the overlap
+``S_A(u) + S_B(-u)`` over directions (a Fibonacci sphere, then Nelder-Mead), coal's GJK
+distance after translating the robot geometry out along the returned normal, the fcl
+backend, and coal's own answer where it is right (apart, and pairs without a cylinder).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+import trimesh
+from scipy.optimize import minimize
+
+from promplan.geometry.collision import (
+    CollisionChecker,
+    fcl_backend,  # noqa: F401  (registers 'fcl')
+)
+from promplan.geometry.collision.coal_backend import distance_request
+from promplan.geometry.collision.shapes import coal_geometry
+from promplan.geometry.robot import load_robot_from_file
+from promplan.geometry.scene import Obstacle, Scene
+
+RADIUS, HALF = 0.05, 0.15  # the probe cylinder [m] (MuJoCo size: radius, half length)
+FAILED = -1e300  # below: coal's failure sentinel (-DBL_MAX)
+LINK = trimesh.creation.box(extents=[0.3, 0.05, 0.05])  # the mesh link (its hull)
+HULL = trimesh.creation.icosphere(subdivisions=1, radius=0.12)  # a convex mesh obstacle
+TORUS = trimesh.creation.torus(0.4, 0.15)  # closed and non-convex (a BVH surface)
+GEOMS = {"cylinder": f'type="cylinder" size="{RADIUS} {HALF}"',
+         "capsule": f'type="capsule" size="{RADIUS} {HALF}"',
+         "box": 'type="box" size="0.05 0.06 0.15"',
+         "sphere": 'type="sphere" size="0.08"',
+         "mesh": 'type="mesh" mesh="link"'}
+OBSTACLES = {
+    "box": Obstacle.box("box", [0.1, 0.07, 0.12]),
+    "sphere": Obstacle.sphere("sphere", 0.1),
+    "capsule": Obstacle.capsule("capsule", 0.06, 0.25),
+    "cylinder": Obstacle.cylinder("cylinder", 0.07, 0.2),
+    "convex": Obstacle.mesh("convex", HULL.vertices, HULL.faces, convex=True),
+    "torus": Obstacle.mesh("torus", TORUS.vertices, TORUS.faces),
+}
+CASES = [("cylinder", ob) for ob in OBSTACLES] + [
+    (link, "cylinder") for link in ("box", "capsule", "sphere", "mesh")]
+
+
+def _probe_xml(geom: str, asset: str = "") -> str:
+    """A 6-DoF probe: x, y, z slides, then hinges about z, y, x, carrying one geom."""
+    joints = [("slide", "1 0 0"), ("slide", "0 1 0"), ("slide", "0 0 1"),
+              ("hinge", "0 0 1"), ("hinge", "0 1 0"), ("hinge", "1 0 0")]
+    body = f'<geom name="probe" {geom}/>'
+    for k, (kind, axis) in reversed(list(enumerate(joints))):
+        body = (f'<body name="b{k}"><joint name="j{k}" type="{kind}" axis="{axis}" '
+                'range="-4 4"/><inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>'
+                f"{body}</body>")
+    return f'<mujoco model="probe"><asset>{asset}</asset><worldbody>{body}</worldbody></mujoco>'
+
+
+@pytest.fixture(scope="module")
+def probes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    folder = tmp_path_factory.mktemp("probes")
+    LINK.export(folder / "link.stl")
+    asset = f'<mesh name="link" file="{folder / "link.stl"}"/>'
+    out = {}
+    for name, geom in GEOMS.items():
+        path = folder / f"{name}.xml"
+        path.write_text(_probe_xml(geom, asset if name == "mesh" else ""))
+        out[name] = load_robot_from_file(Path(path))
+    return out
+
+
+def _placement(robot: Any, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World rotation and translation of the probe's geometry at q."""
+    data = robot.model.createData()
+    gdata = pin.GeometryData(robot.collision_model)
+    pin.forwardKinematics(robot.model, data, q)
+    pin.updateGeometryPlacements(robot.model, data, robot.collision_model, gdata)
+    M = gdata.oMg[0]
+    return np.array(M.rotation), np.array(M.translation)
+
+
+def _fresh_coal(geometry: Any, R: np.ndarray, t: np.ndarray, other: Any) -> Any:
+    """A fresh coal distance query of ``geometry`` at (R, t) against ``other`` at the
+    origin (the query the coal backend's pair loop made before the fix)."""
+    res = coal.DistanceResult()
+    coal.distance(geometry, coal.Transform3s(R, t), other, coal.Transform3s(),
+                  distance_request(), res)
+    return res
+
+
+# -- independent references: support functions of the placed shapes -----------------------
+
+def _support(kind: str, R: np.ndarray, t: np.ndarray) -> Any:
+    """The support function ``S(U) (M,)`` of a shape placed at (R, t), for unit
+    ``U (M, 3)`` (written out here, not taken from the module under test)."""
+    def radial(U: np.ndarray) -> np.ndarray:
+        return np.sqrt(np.clip(1.0 - (U @ R[:, 2]) ** 2, 0.0, 1.0))
+
+    if kind == "cylinder-probe":
+        return lambda U: U @ t + HALF * np.abs(U @ R[:, 2]) + RADIUS * radial(U)
+    if kind == "capsule-probe":
+        return lambda U: U @ t + HALF * np.abs(U @ R[:, 2]) + RADIUS
+    if kind == "sphere-probe":
+        return lambda U: U @ t + 0.08
+    if kind == "box-probe":
+        return lambda U: U @ t + np.abs(U @ R) @ np.array([0.05, 0.06, 0.15])
+    if kind == "mesh-probe":  # the hull coal loaded (float32 STL vertices)
+        V = MESH_POINTS @ R.T + t
+        return lambda U: np.max(U @ V.T, axis=-1)
+    ob = OBSTACLES[kind]
+    if kind == "box":
+        return lambda U: np.abs(U) @ np.asarray(ob.half_extents)
+    if kind == "sphere":
+        return lambda U: np.full(len(U), 0.1)
+    if kind == "capsule":
+        return lambda U: 0.125 * np.abs(U[:, 2]) + 0.06
+    if kind == "cylinder":
+        return lambda U: 0.1 * np.abs(U[:, 2]) + 0.07 * np.sqrt(np.clip(1 - U[:, 2] ** 2, 0, 1))
+    if kind == "convex":
+        return lambda U: np.max(U @ np.asarray(HULL.vertices).T, axis=-1)
+    raise ValueError(kind)
+
+
+def _fibonacci(n: int) -> np.ndarray:
+    i = np.arange(n) + 0.5
+    polar = np.arccos(1 - 2 * i / n)
+    azimuth = np.pi * (1 + 5 ** 0.5) * i
+    return np.stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar),
+                     np.cos(polar)], axis=1)
+
+
+DIRECTIONS = _fibonacci(8000)
+
+
+def _brute_force(link: str, obstacle: str, R: np.ndarray, t: np.ndarray) -> float:
+    """Reference signed distance of the probe ``link`` at (R, t) and ``obstacle``."""
+    return _minimise(_support(f"{link}-probe", R, t), _support(obstacle, R, t))
+
+
+def _minimise(s_first: Any, s_second: Any) -> float:
+    """``-min_u`` of ``S_first(u) + S_second(-u)`` over unit u (a Fibonacci sphere,
+    then Nelder-Mead from its four best directions)."""
+    def overlap(U: np.ndarray) -> np.ndarray:
+        return s_first(U) + s_second(-U)
+
+    values = overlap(DIRECTIONS)
+    best = float(values.min())
+    for k in np.argsort(values)[:4]:
+        u0 = DIRECTIONS[k]
+        t1 = np.cross(u0, [1.0, 0, 0] if abs(u0[0]) < 0.9 else [0, 1.0, 0])
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(u0, t1)
+
+        def along(x: np.ndarray, u0: np.ndarray = u0, t1: np.ndarray = t1,
+                  t2: np.ndarray = t2) -> float:
+            u = u0 + x[0] * t1 + x[1] * t2
+            return float(overlap((u / np.linalg.norm(u))[None])[0])
+
+        res = minimize(along, np.zeros(2), method="Nelder-Mead",
+                       options={"xatol": 1e-12, "fatol": 1e-15, "maxiter": 3000})
+        best = min(best, float(res.fun))
+    return -best
+
+
+def _candidates(n: int, seed: int, obstacle: str) -> np.ndarray:
+    """Probe configurations around the obstacle (most of them penetrating)."""
+    rng = np.random.default_rng(seed)
+    Q = np.zeros((n, 6))
+    reach = 0.6 if obstacle == "torus" else 0.25
+    Q[:, :3] = rng.uniform(-reach, reach, size=(n, 3))
+    Q[:, 3:] = rng.uniform(-3, 3, size=(n, 3))
+    return Q
+
+
+def _raw_coal(robot: Any, obstacle: str, Q: np.ndarray) -> np.ndarray:
+    """coal's own signed distance (a fresh query) of the probe at each configuration."""
+    geometry = robot.collision_model.geometryObjects[0].geometry
+    other = coal_geometry(OBSTACLES[obstacle])
+    return np.array([_fresh_coal(geometry, *_placement(robot, q), other).min_distance
+                     for q in Q])
+
+
+MESH_POINTS = np.zeros((0, 3))  # set by the probes fixture (the mesh link's coal hull)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _mesh_points(probes: dict[str, Any]) -> None:
+    global MESH_POINTS
+    MESH_POINTS = np.asarray(
+        probes["mesh"].collision_model.geometryObjects[0].geometry.points(), dtype=float)
+
+
+def _shifted_distance(robot: Any, obstacle: str, q: np.ndarray, distance: float,
+                      normal: np.ndarray, eps: float) -> float:
+    """coal's GJK distance after moving the probe by ``(-distance + eps) normal`` (the
+    normal points from the obstacle to the probe: positive = the depth is a way out)."""
+    R, t = _placement(robot, q)
+    geometry = robot.collision_model.geometryObjects[0].geometry
+    return float(_fresh_coal(geometry, R, t + (-distance + eps) * normal,
+                             coal_geometry(OBSTACLES[obstacle])).min_distance)
+
+
+@pytest.fixture(scope="module")
+def case_reports(probes: dict[str, Any]) -> dict[tuple[str, str], dict[str, Any]]:
+    """Per case: 300 seeded candidate poses, coal's raw distance on each, and the coal
+    backend's report on the poses where raw coal fails, 15 other penetrating ones and
+    5 apart."""
+    out = {}
+    for seed, (link, obstacle) in enumerate(CASES):
+        if obstacle == "torus":
+            continue
+        robot = probes[link]
+        candidates = _candidates(300, seed, obstacle)
+        raw = _raw_coal(robot, obstacle, candidates)
+        failing = np.flatnonzero(~(raw > FAILED))
+        keep = np.concatenate([failing, np.flatnonzero((raw > FAILED) & (raw <= 0))[:15],
+                               np.flatnonzero(raw > 0)[:5]])
+        Q = candidates[keep]
+        checker = CollisionChecker(robot, Scene((OBSTACLES[obstacle],)), backend="coal")
+        out[link, obstacle] = {"robot": robot, "Q": Q, "raw": raw[keep],
+                               "failing": len(failing), "checker": checker,
+                               "report": checker.check(Q)}
+    return out
+
+
+def test_raw_coal_fails_on_cylinder_pairs(case_reports) -> None:
+    """The poses kept are ones where coal's own query returns -1.8e308 (its EPA failure
+    value): the tests below include them."""
+    failing = {case: data["failing"] for case, data in case_reports.items()}
+    assert sum(failing.values()) >= 10, failing
+    assert sum(n > 0 for n in failing.values()) >= 4, failing
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if c[1] != "torus"],
+                         ids=lambda c: f"{c[0]}-{c[1]}")
+def test_cylinder_pair_depths_are_the_brute_force_ones(case_reports, case) -> None:
+    """Every distance finite; penetrating ones equal the brute-force minimum (1e-8 m;
+    the reference's sqrt(1 - (u.a)^2) loses about 1e-9 m near the axis); moving the
+    probe out along the normal by the depth + 1e-6 m separates it, 1e-5 m short does
+    not; apart the distance is coal's own (exact there)."""
+    data = case_reports[case]
+    link, obstacle = case
+    robot, Q, raw, rep = data["robot"], data["Q"], data["raw"], data["report"]
+    d = rep.distance[:, 0]
+    assert np.all(np.isfinite(d)) and np.all(np.isfinite(rep.normal[d < 0]))
+    apart = raw > 0
+    np.testing.assert_allclose(d[apart], raw[apart], rtol=0, atol=1e-9)  # (warm start)
+    pen = np.flatnonzero(d < 0)
+    assert len(pen) >= 12
+    normal = rep.normal[pen, 0]
+    np.testing.assert_allclose(np.linalg.norm(normal, axis=-1), 1.0, atol=1e-9)
+    np.testing.assert_allclose(rep.point_other[pen, 0], rep.point_robot[pen, 0]
+                               - d[pen, None] * normal, atol=1e-12)
+    for i in pen:
+        R, t = _placement(robot, Q[i])
+        assert d[i] == pytest.approx(_brute_force(link, obstacle, R, t), abs=1e-8), i
+        n = rep.normal[i, 0]
+        assert _shifted_distance(robot, obstacle, Q[i], d[i], n, 1e-6) > 0.0, i
+        assert _shifted_distance(robot, obstacle, Q[i], d[i], n, -1e-5) < 0.0, i
+
+
+def _on_cylinder(point: np.ndarray, R: np.ndarray, t: np.ndarray, radius: float,
+                 half: float) -> bool:
+    """Whether ``point`` is on the surface of the cylinder placed at (R, t) (1e-9 m)."""
+    local = R.T @ (point - t)
+    radial, along = float(np.hypot(*local[:2])), abs(float(local[2]))
+    return bool(radial <= radius + 1e-9 and along <= half + 1e-9
+                and max(radial - radius, along - half) > -1e-9)
+
+
+@pytest.mark.parametrize("case", [("cylinder", "box"), ("cylinder", "cylinder"),
+                                  ("box", "cylinder"), ("cylinder", "convex")],
+                         ids=lambda c: f"{c[0]}-{c[1]}")
+def test_witnesses_are_on_the_cylinders(case_reports, case) -> None:
+    """The witness on each cylinder (the probe's, the obstacle's) is on its surface."""
+    data = case_reports[case]
+    rep = data["report"]
+    for i in np.flatnonzero(rep.distance[:, 0] < 0):
+        R, t = _placement(data["robot"], data["Q"][i])
+        if case[0] == "cylinder":
+            assert _on_cylinder(rep.point_robot[i, 0], R, t, RADIUS, HALF), i
+        if case[1] == "cylinder":
+            assert _on_cylinder(rep.point_other[i, 0], np.eye(3), np.zeros(3), 0.07, 0.1), i
+
+
+def test_flags_agree_with_the_distances(case_reports) -> None:
+    """The yes/no paths give the flags of the signed distance (d <= 0)."""
+    for case, data in case_reports.items():
+        rep, checker = data["report"], data["checker"]
+        assert np.array_equal(rep.pair_collision[:, 0], rep.distance[:, 0] <= 0.0), case
+        assert np.array_equal(checker.waypoint_collisions(data["Q"]),
+                              rep.distance[:, 0] <= 0.0), case
+
+
+def test_coal_and_fcl_backends_agree_on_cylinder_pairs(case_reports) -> None:
+    """The fcl backend (python-fcl's signed distance for cylinder primitives and mesh
+    links, the same support-function depth against meshes) gives the same flags and
+    depths as the coal backend."""
+    worst = {}
+    for case, data in case_reports.items():
+        robot = data["robot"]
+        fcl_rep = CollisionChecker(robot, Scene((OBSTACLES[case[1]],)),
+                                   backend="fcl").check(data["Q"])
+        rep = data["report"]
+        assert np.array_equal(fcl_rep.pair_collision, rep.pair_collision), case
+        worst[case] = float(np.max(np.abs(fcl_rep.distance - rep.distance)))
+    assert max(worst.values()) < FCL_AGREEMENT, worst
+
+
+FCL_AGREEMENT = 5e-5
+"""Largest coal-fcl difference [m] on the cylinder pairs (measured 1.4e-5: python-fcl's
+GJK/EPA; the coal backend's depths are the brute-force ones to 1e-8 m, above)."""
