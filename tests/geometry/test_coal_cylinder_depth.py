@@ -22,11 +22,17 @@ import pytest
 import trimesh
 from scipy.optimize import minimize
 
+from promplan.errors import SolverError
 from promplan.geometry.collision import (
     CollisionChecker,
     fcl_backend,  # noqa: F401  (registers 'fcl')
 )
-from promplan.geometry.collision.coal_backend import distance_request
+from promplan.geometry.collision.coal_backend import distance_request, request_contacts
+from promplan.geometry.collision.cylinder_depth import (
+    cylinder_cylinder_distance,
+    cylinder_polytope_distance,
+    polytope_features,
+)
 from promplan.geometry.collision.shapes import coal_geometry
 from promplan.geometry.robot import load_robot_from_file
 from promplan.geometry.scene import Obstacle, Scene
@@ -319,3 +325,150 @@ def test_coal_and_fcl_backends_agree_on_cylinder_pairs(case_reports) -> None:
 FCL_AGREEMENT = 5e-5
 """Largest coal-fcl difference [m] on the cylinder pairs (measured 1.4e-5: python-fcl's
 GJK/EPA; the coal backend's depths are the brute-force ones to 1e-8 m, above)."""
+
+
+# -- a cylinder against a non-convex mesh (coal's triangle) -------------------------------
+
+def test_torus_depths_are_those_of_coals_triangle(probes) -> None:
+    """Against a torus: every distance finite (raw coal fails on some of these seeded
+    poses: asserted), each penetrating one the brute-force depth of coal's triangle."""
+    robot = probes["cylinder"]
+    candidates = _candidates(1500, 1, "torus")
+    geometry = robot.collision_model.geometryObjects[0].geometry
+    bvh = coal_geometry(OBSTACLES["torus"])
+    fresh = [_fresh_coal(geometry, *_placement(robot, q), bvh) for q in candidates]
+    raw = np.array([r.min_distance for r in fresh])
+    failing = np.flatnonzero(~(raw > FAILED))
+    assert len(failing) >= 3, "coal no longer fails here: the test tests nothing"
+    keep = np.concatenate([failing, np.flatnonzero((raw > FAILED) & (raw <= 0))[:25]])
+    rep = CollisionChecker(robot, Scene((OBSTACLES["torus"],)), backend="coal").check(
+        candidates[keep])
+    d = rep.distance[:, 0]
+    assert np.all(np.isfinite(d)) and np.all(d <= 0.0)
+    for row, i in enumerate(keep):
+        R, t = _placement(robot, candidates[i])
+        triangle = TORUS.vertices[TORUS.faces[fresh[i].b1]]
+        reference = _minimise(_support("cylinder-probe", R, t),
+                              lambda U, T=triangle: np.max(U @ T.T, axis=-1))
+        assert d[row] == pytest.approx(min(reference, 0.0), abs=1e-8), i
+
+
+# -- pairs without a cylinder: unchanged -----------------------------------------------------
+
+@pytest.mark.parametrize("link", ["capsule", "box", "sphere"])
+def test_pairs_without_a_cylinder_are_bitwise_coals(probes, link: str) -> None:
+    """Capsule, box and sphere probes against box, sphere and capsule obstacles: the
+    distances, witnesses and normals are bitwise those of Pinocchio's pair loop (coal's
+    answer, as before)."""
+    scene = Scene((OBSTACLES["box"], OBSTACLES["sphere"], OBSTACLES["capsule"]))
+    backend = CollisionChecker(probes[link], scene, backend="coal").backend
+    Q = _candidates(40, 7, "box")
+    arrays = backend.distances(Q)
+    robot, data = backend.robot, backend.robot.model.createData()
+    gdata = pin.GeometryData(backend.geometry_model)
+    request_contacts(gdata)
+    assert np.any(arrays.distance < 0) and np.any(arrays.distance > 0)
+    for i, q in enumerate(Q):
+        pin.computeDistances(robot.model, data, backend.geometry_model, gdata, q)
+        for k, res in enumerate(gdata.distanceResults):
+            assert arrays.distance[i, k] == res.min_distance
+            assert np.array_equal(arrays.point_robot[i, k], res.getNearestPoint1())
+            assert np.array_equal(arrays.normal[i, k], -np.asarray(res.normal))
+
+
+# -- Jacobians -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("case", [("cylinder", "box"), ("cylinder", "cylinder"),
+                                  ("box", "cylinder"), ("cylinder", "capsule")],
+                         ids=lambda c: f"{c[0]}-{c[1]}")
+def test_jacobians_match_central_differences(case_reports, case) -> None:
+    """d distance / dq = normal^T J(p_robot) for penetrating cylinder pairs where the
+    distance is locally smooth (two step sizes give the same slope)."""
+    data = case_reports[case]
+    checker, Q = data["checker"], data["Q"]
+    pen = np.flatnonzero(data["report"].distance[:, 0] < 0)
+    jac = checker.distance_jacobians(Q[pen], select="all").jacobian[:, 0]
+    rng = np.random.default_rng(4)
+    checked = 0
+    for row, i in enumerate(pen):
+        v = rng.normal(size=6)
+        v /= np.linalg.norm(v)
+        slopes = []
+        for h in (1e-6, 2e-6):
+            ends = checker.check(np.array([Q[i] + h * v, Q[i] - h * v]), witnesses=False)
+            slopes.append((ends.distance[0, 0] - ends.distance[1, 0]) / (2 * h))
+        if abs(slopes[0] - slopes[1]) < 1e-6:
+            checked += 1
+            assert jac[row] @ v == pytest.approx(slopes[0], abs=1e-5), i
+    assert checked >= 0.6 * len(pen)
+
+
+# -- the failure check -----------------------------------------------------------------------
+
+def test_a_remaining_coal_failure_is_a_solver_error_naming_the_pair(probes) -> None:
+    """A distance that is coal's -DBL_MAX or NaN is never returned (the check every
+    distance batch passes)."""
+    backend = CollisionChecker(probes["capsule"], Scene((OBSTACLES["box"],)),
+                               backend="coal").backend
+    for bad in (-np.finfo(float).max, np.nan):
+        with pytest.raises(SolverError, match="'probe' and 'obstacle/box'"):
+            backend._check_finite(np.array([[0.1], [bad]]))
+    backend._check_finite(np.array([[0.1], [-0.2]]))
+
+
+# -- the distance functions ------------------------------------------------------------------
+
+def _random_frame(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.random(random_state=rng).as_matrix(), rng.uniform(-0.15, 0.15, 3)
+
+
+def _cylinder_support(c: np.ndarray, a: np.ndarray, r: float, half: float) -> Any:
+    return lambda U: (U @ c + half * np.abs(U @ a)
+                      + r * np.sqrt(np.clip(1 - (U @ a) ** 2, 0, 1)))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_cylinder_polytope_distance_is_the_brute_force_minimum(seed: int) -> None:
+    """Random hulls (8 to 30 points) inflated by 0 to 0.05 m, penetrating or apart: the
+    brute-force signed distance; the witnesses ``p_other = p_cyl - d normal``."""
+    rng = np.random.default_rng(seed)
+    points = rng.normal(size=(int(rng.integers(8, 31)), 3)) * rng.uniform(0.03, 0.15, 3)
+    R, t = _random_frame(rng)
+    points = points @ R.T + t
+    inflation = float(rng.choice([0.0, rng.uniform(0.0, 0.05)]))
+    V, E, N = polytope_features(points)
+    c, a = rng.uniform(-0.1, 0.1, 3), rng.normal(size=3)
+    a /= np.linalg.norm(a)
+    d, p_cyl, p_other, normal = cylinder_polytope_distance(c, a, RADIUS, HALF, V, E, N,
+                                                           inflation)
+    reference = _minimise(_cylinder_support(c, a, RADIUS, HALF),
+                          lambda U: np.max(U @ points.T, axis=-1) + inflation)
+    assert d == pytest.approx(reference, abs=1e-8)
+    np.testing.assert_allclose(p_other, p_cyl - d * normal, atol=1e-14)
+    assert np.linalg.norm(normal) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_cylinder_cylinder_distance_is_the_brute_force_minimum(seed: int) -> None:
+    """Random cylinder pairs, penetrating or apart (every third one parallel or
+    perpendicular): the brute-force signed distance, witnesses on both surfaces."""
+    rng = np.random.default_rng(100 + seed)
+    a1, a2 = (x / np.linalg.norm(x) for x in rng.normal(size=(2, 3)))
+    if seed % 3 == 1:
+        a2 = a1.copy()
+    elif seed % 3 == 2:
+        a2 = np.cross(a1, rng.normal(size=3))
+        a2 /= np.linalg.norm(a2)
+    c1, c2 = rng.uniform(-0.12, 0.12, size=(2, 3))
+    r1, r2, h1, h2 = rng.uniform(0.02, 0.12, 4)
+    d, p1, p2, normal = cylinder_cylinder_distance(c1, a1, r1, h1, c2, a2, r2, h2)
+    reference = _minimise(_cylinder_support(c1, a1, r1, h1),
+                          _cylinder_support(c2, a2, r2, h2))
+    assert d == pytest.approx(reference, abs=1e-8)
+    np.testing.assert_allclose(p2, p1 - d * normal, atol=1e-14)
+    frame = [np.linalg.qr(np.column_stack([x, rng.normal(size=(3, 2))]))[0] for x in (a1, a2)]
+    for p, F, c, r, h in ((p1, frame[0], c1, r1, h1), (p2, frame[1], c2, r2, h2)):
+        R = np.roll(F, -1, axis=1) * np.sign(F[:, 0] @ (a1 if F is frame[0] else a2))
+        assert _on_cylinder(p, R, c, r, h) or abs(d) < 1e-12
