@@ -47,10 +47,8 @@ from promplan.geometry.collision.backend import (
     witness_arrays,
 )
 from promplan.geometry.collision.cylinder_depth import (
-    Contact,
     cylinder_cylinder_distance,
-    cylinder_polytope_distance,
-    cylinder_triangle_distance,
+    cylinder_polytope_distances,
     polytope_features,
 )
 from promplan.geometry.collision.pairs import PairTable
@@ -239,26 +237,36 @@ def convex_side(geometry: Any, obstacle: Any = None) -> ConvexSide | None:
     return None
 
 
-def cylinder_contact(first: ConvexSide, second: ConvexSide, M1: Any, M2: Any,
-                     hint: FloatArray, triangle: int) -> Contact:
-    """``(distance, p_first, p_second, normal second -> first)`` of a pair with a
-    cylinder (:mod:`.cylinder_depth`) placed at ``M1``, ``M2`` (``pin.SE3``); ``hint``
-    (3,): coal's normal (first -> second, may be NaN), ``triangle``: coal's triangle of
-    a non-convex ``second``."""
+def cylinder_contacts(first: ConvexSide, second: ConvexSide, R1: FloatArray,
+                      t1: FloatArray, R2: FloatArray, t2: FloatArray, hints: FloatArray,
+                      triangles: npt.NDArray[np.int64]
+                      ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``(distance (M,), p_first, p_second, normal second -> first (M, 3))`` of a pair
+    with a cylinder (:mod:`.cylinder_depth`) at ``M`` placements ``R1, R2 (M, 3, 3)``,
+    ``t1, t2 (M, 3)`` [m]; ``hints (M, 3)``: coal's normals (first -> second, may be
+    NaN), ``triangles (M,)``: coal's triangle of a non-convex ``second``."""
     if first.kind != "cylinder":
-        d, p2, p1, normal = cylinder_contact(second, first, M2, M1, -hint, triangle)
+        d, p2, p1, normal = cylinder_contacts(second, first, R2, t2, R1, t1, -hints,
+                                              triangles)
         return d, p1, p2, -normal
-    c, a = np.array(M1.translation, dtype=float), np.array(M1.rotation[:, 2], dtype=float)
-    R, t = np.array(M2.rotation, dtype=float), np.array(M2.translation, dtype=float)
+    a = R1[:, :, 2]
     if second.kind == "cylinder":
-        return cylinder_cylinder_distance(c, a, first.radius, first.half_length, t, R[:, 2],
-                                          second.radius, second.half_length, hint)
+        rows = [cylinder_cylinder_distance(t1[m], a[m], first.radius, first.half_length,
+                                           t2[m], R2[m, :, 2], second.radius,
+                                           second.half_length, hints[m])
+                for m in range(len(t1))]
+        return (np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
+                np.array([r[2] for r in rows]), np.array([r[3] for r in rows]))
     if second.kind == "mesh":
-        return cylinder_triangle_distance(c, a, first.radius, first.half_length,
-                                          second.vertices[triangle])
-    return cylinder_polytope_distance(c, a, first.radius, first.half_length,
-                                      second.vertices @ R.T + t, second.edges @ R.T,
-                                      second.normals @ R.T, second.radius, hint)
+        T = second.vertices[triangles]  # (M, 3, 3), in the world
+        E = np.roll(T, -1, axis=1) - T
+        return cylinder_polytope_distances(t1, a, first.radius, first.half_length, T, E,
+                                           np.cross(E[:, 0], E[:, 1])[:, None])
+    V = np.einsum("mij,nj->mni", R2, second.vertices) + t2[:, None]
+    return cylinder_polytope_distances(
+        t1, a, first.radius, first.half_length, V,
+        np.einsum("mij,nj->mni", R2, second.edges),
+        np.einsum("mij,nj->mni", R2, second.normals), second.radius, hints)
 
 
 @register_backend
@@ -384,6 +392,7 @@ class CoalBackend(CollisionBackend):
         p1: list[Any] = []
         nrm: list[Any] = []
         redone: list[tuple[int, int, FloatArray, FloatArray]] = []
+        pending: list[tuple[int, int, Any, Any, FloatArray, int]] = []
         try:
             for i, q in enumerate(Q):
                 pin.computeDistances(m, d, gm, gd, q)
@@ -392,7 +401,7 @@ class CoalBackend(CollisionBackend):
                     p1.append(np.concatenate(list(map(point1, res))))
                     nrm.append(np.concatenate(list(map(normal, res))))
                 if len(self._cylinder_columns):
-                    self._redo_cylinders(i, dist, redone)
+                    self._collect_cylinders(i, dist, pending)
                 for k, g, radius, mesh, pose in self._sphere_mesh:
                     if dist[i, k] <= 0.0:
                         exact = centre_point_distance(np.array(gd.oMg[g].translation),
@@ -402,6 +411,8 @@ class CoalBackend(CollisionBackend):
                             redone.append((i, k, exact[1], exact[3]))
         except RuntimeError as exc:
             raise SolverError(f"coal distance computation failed: {exc}") from exc
+        if pending:
+            self._redo_cylinders(pending, dist, redone)
         self._check_finite(dist)
         if not witnesses:
             return DistanceArrays(dist, None, None, None)
@@ -412,32 +423,54 @@ class CoalBackend(CollisionBackend):
             normals[i, k] = -n  # coal's convention: robot -> other
         return witness_arrays(dist, points, normals)
 
-    def _redo_cylinders(self, i: int, dist: FloatArray,
-                        redone: list[tuple[int, int, FloatArray, FloatArray]]) -> None:
-        """Replace configuration ``i``'s penetrating (or failed) cylinder-pair entries of
-        ``dist (N, P)`` [m] by :func:`cylinder_contact`'s depth (kept <= 0: coal's GJK
-        said contact), recording ``(i, k, p_robot, normal other -> robot)`` in
-        ``redone``; entries apart keep coal's exact distance."""
+    def _collect_cylinders(self, i: int, dist: FloatArray,
+                           pending: list[tuple[int, int, Any, Any, FloatArray, int]]
+                           ) -> None:
+        """Record configuration ``i``'s penetrating (or failed) cylinder-pair entries
+        ``(i, t, M_first, M_second, coal's normal, coal's triangle)`` in ``pending``
+        (``t``: the index in the cylinder pairs); entries apart keep coal's exact
+        distance."""
         row = dist[i, self._cylinder_columns]
         todo = np.flatnonzero(~(row > 0.0))
         if len(todo) == 0:
             return
-        oMg, res = self._gdata.oMg, self._dres
+        oMg, res, pin = self._gdata.oMg, self._dres, self._pin
         for t in todo.tolist():
-            k, a, b, first, second = self._cylinder_pairs[t]
+            k, a, b, _, _ = self._cylinder_pairs[t]
             r = res[k]
             with np.errstate(invalid="ignore"):
                 hint = np.array(r.normal, dtype=float)
-            triangle = int(r.b1)  # (coal 3.0.3: b1 holds the BVH's triangle, 2nd or not)
-            if "mesh" in (first.kind, second.kind) and not 0 <= triangle < len(
-                    (second if second.kind == "mesh" else first).vertices):
+            # (coal 3.0.3: b1 holds the BVH's triangle, second or not)
+            pending.append((i, t, pin.SE3(oMg[a]), pin.SE3(oMg[b]), hint, int(r.b1)))
+
+    def _redo_cylinders(self, pending: list[tuple[int, int, Any, Any, FloatArray, int]],
+                        dist: FloatArray,
+                        redone: list[tuple[int, int, FloatArray, FloatArray]]) -> None:
+        """Replace the ``pending`` entries of ``dist (N, P)`` [m] by
+        :func:`cylinder_contacts`' depths (kept <= 0: coal's GJK said contact), one
+        batch per pair, recording ``(i, k, p_robot, normal other -> robot)`` in
+        ``redone``."""
+        by_pair: dict[int, list[tuple[int, int, Any, Any, FloatArray, int]]] = {}
+        for entry in pending:
+            by_pair.setdefault(entry[1], []).append(entry)
+        for t, entries in by_pair.items():
+            k, a, b, first, second = self._cylinder_pairs[t]
+            triangles = np.array([e[5] for e in entries], dtype=np.int64)
+            mesh = first if first.kind == "mesh" else second
+            if mesh.kind == "mesh" and not np.all((triangles >= 0)
+                                                  & (triangles < len(mesh.vertices))):
                 raise SolverError(
                     f"coal distance between {self._names[a]!r} and {self._names[b]!r} "
-                    f"named no triangle of the mesh (index {triangle})")
-            d, p_robot, _, normal = cylinder_contact(first, second, oMg[a], oMg[b], hint,
-                                                     triangle)
-            dist[i, k] = min(d, 0.0)
-            redone.append((i, k, p_robot, normal))
+                    f"named no triangle of the mesh (indices {sorted(set(triangles))})")
+            d, p_robot, _, normal = cylinder_contacts(
+                first, second, np.array([e[2].rotation for e in entries]),
+                np.array([e[2].translation for e in entries]),
+                np.array([e[3].rotation for e in entries]),
+                np.array([e[3].translation for e in entries]),
+                np.array([e[4] for e in entries]), triangles)
+            rows = np.array([e[0] for e in entries])
+            dist[rows, k] = np.minimum(d, 0.0)
+            redone.extend(zip(rows.tolist(), [k] * len(rows), p_robot, normal, strict=True))
 
     def _check_finite(self, dist: FloatArray) -> None:
         """SolverError naming the first pair whose distance is non-finite or coal's

@@ -47,6 +47,7 @@ from promplan.validation import FloatArray
 __all__ = [
     "cylinder_cylinder_distance",
     "cylinder_polytope_distance",
+    "cylinder_polytope_distances",
     "cylinder_triangle_distance",
     "polytope_features",
 ]
@@ -110,42 +111,59 @@ def _cylinder_support(U: FloatArray, centre: FloatArray, axis: FloatArray, radiu
 
 def _overlap(U: FloatArray, centre: FloatArray, axis: FloatArray, radius: float,
              half_length: float, vertices: FloatArray) -> FloatArray:
-    """``h(u)`` [m] of a cylinder against the polytope of ``vertices (M, 3)`` for unit
-    ``U (..., 3)``: the cylinder's support value along ``u`` minus the lowest vertex."""
-    out: FloatArray = (_cylinder_support(U, centre, axis, radius, half_length)
-                       - np.min(U @ vertices.T, axis=-1))
+    """``h(u)`` [m] of cylinders against polytopes, one per entry of a batch: for unit
+    ``U (M, ..., 3)``, centres and axes ``(M, 3)`` and ``vertices (M, n, 3)``, the
+    cylinder's support value along ``u`` minus the polytope's lowest vertex, ``(M, ...)``."""
+    M = U.shape[0]
+    Uf = U.reshape(M, -1, 3)
+    ua = np.einsum("mkj,mj->mk", Uf, axis)
+    radial = np.linalg.norm(Uf - ua[..., None] * axis[:, None], axis=-1)
+    low = np.matmul(Uf, vertices.transpose(0, 2, 1)).min(axis=-1)
+    out: FloatArray = (np.einsum("mkj,mj->mk", Uf, centre) + half_length * np.abs(ua)
+                       + radius * radial - low)
+    return out.reshape(U.shape[:-1])
+
+
+def _unit_or(X: FloatArray, fallback: FloatArray) -> FloatArray:
+    """The rows of ``X (M, k, 3)`` normalised, those of norm below 1e-12 replaced by
+    ``fallback (M, 3)`` (a direction that is a candidate anyway)."""
+    norm = np.linalg.norm(X, axis=-1, keepdims=True)
+    out: FloatArray = np.where(norm > 1e-12, X / np.maximum(norm, 1e-300),
+                               fallback[:, None])
     return out
 
 
 def _stationary_directions(centre: FloatArray, a: FloatArray, radius: float,
                            half_length: float, vertices: FloatArray, edges: FloatArray,
                            normals: FloatArray) -> FloatArray:
-    """The closed-form candidate minimisers (M, 3) of ``h`` (unit; module text): the
-    points where two of its kink sets cross (``+-a``, ``+-`` the face ``normals``,
-    ``+-a x e_k``), the stationary points inside a smooth region (for vertex ``v_i``
-    and cap ``s = +-1``, ``w = c + s l a - v_i``: ``+-(w +- r w_perp / |w_perp|)``,
-    the rim points whose radius is along ``w``'s part normal to the axis) and those on
-    ``u.a = 0`` (``+-(c - v_i)_perp``)."""
-    rows = [a[None], -a[None], normals, np.cross(a, edges)]
-    radial_any = np.cross(a, np.eye(3)[int(np.argmin(np.abs(a)))])
-    radial_any /= np.linalg.norm(radial_any)
+    """The closed-form candidate minimisers (M, C, 3) of ``h`` (unit; module text; a
+    batch: ``centre, a (M, 3)``, ``vertices (M, n, 3)``, ``edges (M, E, 3)``,
+    ``normals (M, F, 3)``): the points where two of its kink sets cross (``+-a``,
+    ``+-`` the face ``normals``, ``+-a x e_k``), the stationary points inside a smooth
+    region (for vertex ``v_i`` and cap ``s = +-1``, ``w = c + s l a - v_i``:
+    ``+-(w +- r w_perp / |w_perp|)``, the rim points whose radius is along ``w``'s part
+    normal to the axis) and those on ``u.a = 0`` (``+-(c - v_i)_perp``)."""
+    A = a[:, None]
+    rows = [A, -A, normals, np.cross(A, edges)]
+    pick = np.eye(3)[np.argmin(np.abs(a), axis=1)]
+    radial_any = _unit_or(np.cross(a, pick)[:, None], a)[:, 0]
     for s in (1.0, -1.0):
-        w = centre + s * half_length * a - vertices  # (M, 3)
-        w_perp = w - np.outer(w @ a, a)
-        norm = np.linalg.norm(w_perp, axis=1, keepdims=True)
-        e = np.where(norm > 1e-12, w_perp / np.maximum(norm, 1e-300), radial_any)
+        w = centre[:, None] + s * half_length * A - vertices  # (M, n, 3)
+        w_perp = w - np.einsum("mnj,mj->mn", w, a)[..., None] * A
+        e = _unit_or(w_perp, radial_any)
         rows += [w + radius * e, w - radius * e]
-    side = centre - vertices
-    rows.append(side - np.outer(side @ a, a))
-    U = np.concatenate(rows)
-    return _unit_rows(np.concatenate([U, -U]))
+    side = centre[:, None] - vertices
+    rows.append(side - np.einsum("mnj,mj->mn", side, a)[..., None] * A)
+    U = np.concatenate(rows, axis=1)
+    return _unit_or(np.concatenate([U, -U], axis=1), a)
 
 
 def _refine_on_circles(overlap: Overlap, b1: FloatArray, b2: FloatArray,
-                       theta: FloatArray, step: float) -> tuple[float, FloatArray]:
-    """Refine minima of ``overlap`` on the circles ``cos t b1 + sin t b2`` (``b1, b2
-    (k, 3)``) from ``theta (k,)`` on nested grids of half width ``step``; the best
-    ``(value, direction (3,))``."""
+                       theta: FloatArray, step: float) -> tuple[FloatArray, FloatArray]:
+    """Refine minima of ``overlap`` (taking ``(k, S, 3)`` directions, row ``i`` on
+    circle ``i``) on the circles ``cos t b1 + sin t b2`` (``b1, b2 (k, 3)``) from
+    ``theta (k,)`` on nested grids of half width ``step``: each one's ``(value (k,),
+    direction (k, 3))``."""
     grid = np.linspace(-1.0, 1.0, _REFINE_SAMPLES)
     centre_t, half_width = theta, step
     values = np.empty(len(theta))
@@ -157,8 +175,8 @@ def _refine_on_circles(overlap: Overlap, b1: FloatArray, b2: FloatArray,
         rows = np.arange(len(best))
         centre_t, values = t[rows, best], grid_values[rows, best]
         half_width = half_width * 2.0 / (_REFINE_SAMPLES - 1)
-    i = int(np.argmin(values))
-    return float(values[i]), np.cos(centre_t[i]) * b1[i] + np.sin(centre_t[i]) * b2[i]
+    directions: FloatArray = np.cos(centre_t)[:, None] * b1 + np.sin(centre_t)[:, None] * b2
+    return values, directions
 
 
 def _circle_minimum(overlap: Overlap, circles: FloatArray, lipschitz: float, bound: float
@@ -186,7 +204,47 @@ def _circle_minimum(overlap: Overlap, circles: FloatArray, lipschitz: float, bou
     k, j = np.nonzero(local)
     if len(k) == 0:
         return None
-    return _refine_on_circles(overlap, B1[k], B2[k], theta[j], step)
+    values, directions = _refine_on_circles(overlap, B1[k], B2[k], theta[j], step)
+    i = int(np.argmin(values))
+    return float(values[i]), directions[i]
+
+
+def _circle_minima(centre: FloatArray, a: FloatArray, radius: float, half_length: float,
+                   vertices: FloatArray, edges: FloatArray, lipschitz: FloatArray,
+                   bound: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """:func:`_circle_minimum` of a batch of cylinders against polytopes (arguments as
+    :func:`_stationary_directions`; ``lipschitz, bound (M,)`` [m]) on the circles
+    ``u . e_k = 0``: per entry ``(value (M,), direction (M, 3))`` (``inf`` where none
+    is below ``bound``)."""
+    M = len(centre)
+    best = np.full(M, np.inf)
+    best_u = np.zeros((M, 3))
+    if edges.shape[1] == 0:
+        return best, best_u
+    E = _unit_or(edges, a)
+    pick = np.eye(3)[np.argmin(np.abs(E), axis=-1)]
+    B1 = _unit_or(np.cross(E, pick), a)
+    B2 = np.cross(E, B1)
+    step = 2.0 * np.pi / _CIRCLE_SAMPLES
+    theta = np.arange(_CIRCLE_SAMPLES) * step
+    U = (np.cos(theta)[:, None] * B1[:, :, None] + np.sin(theta)[:, None] * B2[:, :, None])
+    sampled = _overlap(U, centre, a, radius, half_length, vertices)  # (M, k, S)
+    ceiling = np.minimum(bound, sampled.min(axis=(1, 2))) + lipschitz * step
+    local = ((sampled <= np.roll(sampled, 1, axis=2))
+             & (sampled <= np.roll(sampled, -1, axis=2)) & (sampled < ceiling[:, None, None]))
+    m, k, j = np.nonzero(local)
+    if len(m) == 0:
+        return best, best_u
+
+    def overlap(X: FloatArray) -> FloatArray:
+        return _overlap(X, centre[m], a[m], radius, half_length, vertices[m])
+
+    values, directions = _refine_on_circles(overlap, B1[m, k], B2[m, k], theta[j], step)
+    order = np.lexsort((values, m))
+    first = order[np.flatnonzero(np.diff(m[order], prepend=-1))]
+    best[m[first]] = values[first]
+    best_u[m[first]] = directions[first]
+    return best, best_u
 
 
 def _fibonacci(n: int) -> FloatArray:
@@ -322,28 +380,66 @@ def cylinder_polytope_distance(centre: FloatArray, axis: FloatArray, radius: flo
         ``-u*``, from the other shape to the cylinder (moving the cylinder along it
         increases the distance).
     """
+    d, p_cyl, p_other, normal = cylinder_polytope_distances(
+        np.asarray(centre, dtype=float)[None], np.asarray(axis, dtype=float)[None], radius,
+        half_length, np.asarray(vertices, dtype=float).reshape(1, -1, 3),
+        np.asarray(edges, dtype=float).reshape(1, -1, 3),
+        np.asarray(normals, dtype=float).reshape(1, -1, 3), inflation,
+        None if hint is None else np.asarray(hint, dtype=float)[None])
+    return float(d[0]), p_cyl[0], p_other[0], normal[0]
+
+
+def cylinder_polytope_distances(centre: FloatArray, axis: FloatArray, radius: float,
+                                half_length: float, vertices: FloatArray,
+                                edges: FloatArray, normals: FloatArray,
+                                inflation: float = 0.0, hints: FloatArray | None = None
+                                ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`cylinder_polytope_distance` of a batch of ``M`` placements (one numpy pass:
+    the cost of one call is mostly Python's).
+
+    Parameters
+    ----------
+    centre, axis : (M, 3)
+        Each cylinder's centre [m] and axis (normalised here).
+    radius, half_length : float [m]
+        The cylinders' radius and half length (the same shape for the batch).
+    vertices : (M, n, 3) [m], edges : (M, E, 3), normals : (M, F, 3)
+        Each entry's polytope (the same counts for the batch).
+    inflation : float [m]
+        The ball's radius.
+    hints : (M, 3) or None
+        A direction tried as well per entry (NaN rows: none).
+
+    Returns
+    -------
+    distance : (M,) [m], p_cylinder, p_other, normal : (M, 3)
+        As :func:`cylinder_polytope_distance`, per entry.
+    """
     a = np.asarray(axis, dtype=float)
-    a = a / np.linalg.norm(a)
+    a = a / np.linalg.norm(a, axis=1, keepdims=True)
     c = np.asarray(centre, dtype=float)
-    V = np.asarray(vertices, dtype=float).reshape(-1, 3)
-    E = np.asarray(edges, dtype=float).reshape(-1, 3)
+    V = np.asarray(vertices, dtype=float)
+    E = np.asarray(edges, dtype=float)
     U = _stationary_directions(c, a, radius, half_length, V, E,
-                               np.asarray(normals, dtype=float).reshape(-1, 3))
-    if hint is not None and np.all(np.isfinite(hint)):
-        U = np.concatenate([U, _unit_rows(np.asarray(hint, dtype=float)[None])])
-
-    def overlap(X: FloatArray) -> FloatArray:
-        return _overlap(X, c, a, radius, half_length, V)
-
-    values = overlap(U)
-    best = int(np.argmin(values))
-    value, u = float(values[best]), U[best]
-    lipschitz = float(np.max(np.linalg.norm(c - V, axis=1))) + half_length + radius
-    on_circle = _circle_minimum(overlap, E, lipschitz, value)
-    if on_circle is not None and on_circle[0] < value:
-        value, u = on_circle
-    core = -value  # the distance to the polytope itself
-    p_cyl, p_core = _witnesses(c, a, radius, half_length, V, u, core)
+                               np.asarray(normals, dtype=float))
+    if hints is not None:
+        H = np.where(np.isfinite(hints), hints, 0.0)[:, None]
+        U = np.concatenate([U, _unit_or(H, a)], axis=1)
+    values = _overlap(U, c, a, radius, half_length, V)  # (M, C)
+    best = np.argmin(values, axis=1)
+    rows = np.arange(len(c))
+    value, u = values[rows, best], U[rows, best]
+    lipschitz = np.max(np.linalg.norm(c[:, None] - V, axis=-1), axis=1) + half_length + radius
+    on_circle, u_circle = _circle_minima(c, a, radius, half_length, V, E, lipschitz, value)
+    better = on_circle < value
+    value = np.where(better, on_circle, value)
+    u = np.where(better[:, None], u_circle, u)
+    core = -value  # the distances to the polytopes themselves
+    p_cyl = np.empty_like(c)
+    p_core = np.empty_like(c)
+    for m in range(len(c)):
+        p_cyl[m], p_core[m] = _witnesses(c[m], a[m], radius, half_length, V[m], u[m],
+                                         float(core[m]))
     return core - inflation, p_cyl, p_core - inflation * u, -u
 
 
