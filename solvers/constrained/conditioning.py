@@ -256,11 +256,12 @@ def _solve_from_limits(s: _Setup, cond: Any, task: TaskViaPointConstraint,
     the dearest to reach within the velocity limits (arm7, a goal at 31 % of its
     reach: 43030 through the closest configuration, 1158.7 through another branch;
     at 99 %: 1.80e6 -> 1052.9 and 118834 -> 1236.5), and the cheapest start need not
-    end best (a goal at 39 %: 1773.5 from the cheapest, 620.9 from the second), so
-    every one of the ``s.fallback_starts`` is run. Deadline: the first start runs under
-    ``s.deadline``; the others under it ``reserve`` [s] earlier (at least the longest
-    solve so far: the time kept for what follows), and they stop when it passes, so
-    that the starts tried last never turn a plan into a DeadlineReached.
+    end best (a goal at 39 %: 1772 from the cheapest, 621 from the second), so every
+    one of the ``s.fallback_starts`` is run. Deadline: the first start runs under
+    ``s.deadline`` (as the one fallback start did before); the others under it
+    ``reserve`` [s] earlier (at least the longest solve so far: the time kept for what
+    follows), and they stop when that passes instead of raising: an optional start
+    does not turn a plan found within the deadline into a DeadlineReached.
     """
     mean, cov = np.asarray(cond.mean), np.asarray(cond.cov)
     starts = _starts_within_limits(cond, task, limits, phase, mode, s.factor, s.deadline,
