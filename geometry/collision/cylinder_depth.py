@@ -75,17 +75,17 @@ _REFINE_SAMPLES = 33
 _TIE = 1e-12
 """Relative tolerance [-] below which two support values tie (a face or edge)."""
 
-_SPHERE_SAMPLES = 2048
+_SPHERE_SAMPLES = 1024
 """Fibonacci-sphere samples of the 2-D search (cylinder against cylinder)."""
 
-_SPHERE_STARTS = 24
+_SPHERE_STARTS = 12
 """Most sampled basins refined by the 2-D search."""
 
-_GRID_2D = 9
-"""Samples per side of the 2-D refining grid (odd; each level 4 times narrower)."""
+_GRID_2D = 7
+"""Samples per side of the 2-D refining grid (odd; each level 3 times narrower)."""
 
-_LEVELS_2D = 18
-"""Levels of the 2-D refining grid: 0.16 rad to 1e-12 rad."""
+_LEVELS_2D = 22
+"""Levels of the 2-D refining grid: 0.22 rad to 7e-12 rad."""
 
 _FLAT = 1e-9
 """Tolerance [-] on ``|u.a|`` or ``|u x a|`` below which a cylinder's support set along

@@ -51,8 +51,8 @@ minimum is one of the closed-form stationary points (the axis, the triangle norm
 (sampled, then refined on nested grids); every candidate is a real separating
 direction, so the answer is never shallower than the true depth, and it equals a
 brute-force minimisation to 1e-14 m (1 ms per penetrating entry; coal's answer is kept
-apart, where its GJK distance is exact). The coal backend still reports coal's own
-depth (the same triangle: equal wherever coal's EPA is right).
+apart, where its GJK distance is exact). The coal backend reports the same depth
+(:mod:`promplan.geometry.collision.cylinder_depth`, where the function lives).
 
 Every coal distance the backend uses is checked: a non-finite value or coal's failure
 sentinel (``-DBL_MAX``) raises :class:`~promplan.errors.SolverError` naming the pair
