@@ -32,22 +32,22 @@ sphere, capsule, cylinder, convex mesh or non-convex mesh) in penetration is red
 :mod:`promplan.geometry.collision.cylinder_depth`: coal 3.0.3's GJK/EPA for a cylinder
 in penetration sometimes fails (EPA ``FallBack``: the distance ``-DBL_MAX`` = -1.8e308
 with NaN witnesses) or silently overstates the depth (a push along the cylinder's axis:
-0.34 m reported for a 0.007 m overlap). Measured with coal's own query (seeded poses
-of tests/geometry/test_coal_cylinder_depth.py, 400 per pair; in parentheses: of 60
+0.34 m reported for a 0.007 m overlap). Measured with coal's own query (seeded poses of
+tests/geometry/test_coal_cylinder_depth.py, 400 per pair; in parentheses: of 60
 penetrating poses, overstated by more than 1e-6 m): a cylinder probe against a box 1
-(0), a sphere 0 (1), a capsule 0 (0), a cylinder 5 (2), a convex mesh 4 (0); a box
-probe against a cylinder 3 (0), a capsule 0 (1), a sphere 0 (0), a box mesh link 2
-(0); a cylinder against a torus 6 of 1500 poses -1.8e308 and 26 of 408 crossing poses
-off its triangle's depth; arm7 with cylinder links among two boxes and a post, 1 of
-the 2100 cylinder entries of 100 random waypoints -1.8e308. The support-function depth (exact: the brute-force minimum
-to 1e-8 m; any error would only deepen it) replaces coal's wherever coal's distance is
-not positive (against a non-convex mesh: of coal's triangle, ``res.b1``), with the
-witness on each surface and the unit normal in this backend's convention; apart,
-coal's GJK distance is exact and kept, and pairs without a cylinder are untouched
-(bitwise). Cost: about 0.3 ms per penetrating cylinder-polytope entry (one numpy batch
-per pair), 3.6 ms per penetrating cylinder-cylinder entry. Any distance still
-non-finite or coal's sentinel raises :class:`~promplan.errors.SolverError` naming the
-pair (never returned).
+(0), a sphere 0 (1), a capsule 0 (0), a cylinder 5 (2), a convex mesh 4 (0); a box probe
+against a cylinder 3 (0), a capsule 0 (1), a sphere 0 (0), a box mesh link 2 (0); a
+cylinder against a torus 6 of 1500 poses -1.8e308 and 26 of 408 crossing poses off its
+triangle's depth; arm7 with cylinder links among two boxes and a post, 1 of the 2100
+cylinder entries of 100 random waypoints -1.8e308. The support-function depth (exact:
+the brute-force minimum to 1e-8 m; any error would only deepen it) replaces coal's
+wherever coal's distance is not positive (against a non-convex mesh: of coal's triangle,
+``res.b1``), with the witness on each surface and the unit normal in this backend's
+convention; apart, coal's GJK distance is exact and kept, and pairs without a cylinder
+are untouched (bitwise). Cost: about 0.3 ms per penetrating cylinder-polytope entry (one
+numpy batch per pair), 3.6 ms per penetrating cylinder-cylinder entry. Any distance
+still non-finite or coal's sentinel raises :class:`~promplan.errors.SolverError` naming
+the pair (never returned).
 
 Every request (collision and distance, here, in the containment module and the fcl
 backend's coal queries) has ``gjk_tolerance = GJK_TOLERANCE`` and ``epa_tolerance =
