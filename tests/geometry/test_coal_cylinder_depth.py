@@ -472,3 +472,64 @@ def test_cylinder_cylinder_distance_is_the_brute_force_minimum(seed: int) -> Non
     for p, F, c, r, h in ((p1, frame[0], c1, r1, h1), (p2, frame[1], c2, r2, h2)):
         R = np.roll(F, -1, axis=1) * np.sign(F[:, 0] @ (a1 if F is frame[0] else a2))
         assert _on_cylinder(p, R, c, r, h) or abs(d) < 1e-12
+
+
+# -- arm7 with cylinder links ------------------------------------------------------------------
+
+def _placed_support(geometry: Any, R: np.ndarray, t: np.ndarray) -> Any:
+    """The support function of a coal cylinder or box placed at (R, t)."""
+    if isinstance(geometry, coal.Cylinder):
+        return _cylinder_support(t, R[:, 2], float(geometry.radius),
+                                 float(geometry.halfLength))
+    half = np.asarray(geometry.halfSide, dtype=float)
+    return lambda U: U @ t + np.abs(U @ R) @ half
+
+
+def test_arm7_with_cylinder_links_among_boxes_and_a_post(tmp_path: Path) -> None:
+    """arm7 with cylinder links among two boxes and a cylinder post, 100 random
+    waypoints: Pinocchio's pair loop (coal, as the backend was) returns -1.8e308 on
+    some entries (asserted); the backend's distances are all finite, the flags are
+    those of the distances, and the penetrating entries (every one where coal failed,
+    and 25 more) are the brute-force depths."""
+    import promplan.geometry.models as models
+    from promplan.geometry.scene import pose_from_position_quaternion
+
+    source = Path(models.__file__).with_name("arm7.xml").read_text()
+    path = tmp_path / "arm7_cylinders.xml"
+    path.write_text(source.replace('type="capsule"', 'type="cylinder"'))
+    robot = load_robot_from_file(path)
+    scene = Scene((
+        Obstacle.box("table", [0.6, 0.6, 0.05],
+                     pose_from_position_quaternion([0.5, 0, 0.3], [1, 0, 0, 0])),
+        Obstacle.box("shelf", [0.1, 0.3, 0.3],
+                     pose_from_position_quaternion([0.45, 0.2, 0.7], [0.9, 0.1, 0.2, 0.3])),
+        Obstacle.cylinder("post", 0.05, 1.0,
+                          pose_from_position_quaternion([0.3, -0.3, 0.5], [1, 0, 0, 0]))))
+    Q = robot.random_configurations(100, np.random.default_rng(0))
+    checker = CollisionChecker(robot, scene, backend="coal")
+    backend = checker.backend
+    gm, data = backend.geometry_model, robot.model.createData()
+    gdata = pin.GeometryData(gm)
+    request_contacts(gdata)
+    raw = np.empty((len(Q), len(backend.pairs)))
+    for i, q in enumerate(Q):
+        pin.computeDistances(robot.model, data, gm, gdata, q)
+        raw[i] = [r.min_distance for r in gdata.distanceResults]
+    failing = np.argwhere(~(raw > FAILED))
+    assert len(failing) >= 1, "coal no longer fails here: the test tests nothing"
+    rep = checker.check(Q)
+    assert np.all(np.isfinite(rep.distance))
+    assert np.array_equal(rep.pair_collision, rep.distance <= 0.0)
+    objects = list(gm.geometryObjects)
+    cylinder_pair = np.array([isinstance(objects[int(i)].geometry, coal.Cylinder)
+                              or isinstance(objects[int(j)].geometry, coal.Cylinder)
+                              for i, j in zip(backend.pairs.first, backend.pairs.second,
+                                              strict=True)])
+    pen = np.argwhere((rep.distance < 0) & cylinder_pair[None])
+    chosen = np.concatenate([failing, pen[np.random.default_rng(3).permutation(len(pen))[:25]]])
+    for i, k in chosen:
+        pin.updateGeometryPlacements(robot.model, data, gm, gdata, Q[i])
+        a, b = int(backend.pairs.first[k]), int(backend.pairs.second[k])
+        supports = [_placed_support(objects[g].geometry, np.array(gdata.oMg[g].rotation),
+                                    np.array(gdata.oMg[g].translation)) for g in (a, b)]
+        assert rep.distance[i, k] == pytest.approx(_minimise(*supports), abs=1e-8), (i, k)
