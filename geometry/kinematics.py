@@ -25,13 +25,31 @@ from promplan.geometry.robot import Robot
 from promplan.validation import FloatArray, check_choice
 
 __all__ = ["REFERENCES", "FramePosition", "Reach", "compute_reach", "frame_jacobians",
-           "frame_poses", "frame_positions"]
+           "frame_poses", "frame_positions", "jacobian_from_pinocchio"]
 
 REFERENCES = {
     "local_world_aligned": pin.ReferenceFrame.LOCAL_WORLD_ALIGNED,
     "world": pin.ReferenceFrame.WORLD,
     "local": pin.ReferenceFrame.LOCAL,
 }
+
+
+def jacobian_from_pinocchio(J: Any, n: int) -> FloatArray:
+    """A Pinocchio frame or joint Jacobian as a ``(6, n)`` array.
+
+    Pinocchio returns the 6 x 1 Jacobian of a 1-DoF model as a ``(6,)`` vector; every
+    reader of its Jacobians goes through this function so the column axis is kept.
+
+    Parameters
+    ----------
+    J : (6, n) or (6,) when n == 1
+        ``computeFrameJacobian`` / ``getFrameJacobian`` / ``computeJointJacobians`` output.
+    n : int
+        Number of velocity columns (``model.nv``, or ``model.nvExtended`` for the joint
+        Jacobians of a model with mimic joints).
+    """
+    out: FloatArray = np.reshape(np.asarray(J, dtype=float), (6, n))
+    return out
 
 
 def frame_poses(robot: Robot, Q: Any, frame: str | None = None) -> FloatArray:
@@ -96,9 +114,10 @@ def frame_jacobians(
     ref = REFERENCES[check_choice("reference", reference, tuple(REFERENCES))]
     model = robot.model
     data = model.createData()
-    out = np.empty((Q.shape[0], 6, robot.n_dofs))
+    n = robot.n_dofs
+    out = np.empty((Q.shape[0], 6, n))
     for k, q in enumerate(Q):
-        out[k] = pin.computeFrameJacobian(model, data, q, fid, ref)
+        out[k] = jacobian_from_pinocchio(pin.computeFrameJacobian(model, data, q, fid, ref), n)
     return out
 
 class FramePosition:
@@ -120,10 +139,11 @@ class FramePosition:
 
     def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """``(p (3,) [m], dp/dq (3, n))`` at one configuration q (n,) [rad], world axes."""
-        J = pin.computeFrameJacobian(self.model, self.data, q, self.fid,
-                                     pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+        J = jacobian_from_pinocchio(
+            pin.computeFrameJacobian(self.model, self.data, q, self.fid,
+                                     pin.ReferenceFrame.LOCAL_WORLD_ALIGNED), self.model.nv)
         pin.updateFramePlacement(self.model, self.data, self.fid)
-        return np.array(self.data.oMf[self.fid].translation), np.asarray(J)
+        return np.array(self.data.oMf[self.fid].translation), J[:3]
 
 
 #: Pinocchio's 1-DoF joints that turn about their origin / slide along an axis.

@@ -45,6 +45,7 @@ from promplan.geometry.clik.pseudoinverse import (
 )
 from promplan.geometry.clik.results import IKResult
 from promplan.geometry.clik.secondary import SecondaryTask
+from promplan.geometry.kinematics import jacobian_from_pinocchio
 from promplan.geometry.robot import Robot
 from promplan.validation import FloatArray, as_array
 
@@ -149,12 +150,14 @@ class CLIKSolver:
         model, data = self.robot.model, self.data
         if len(self.frame_ids) == 1:
             fid = self.frame_ids[0]
-            jacobians = [pin.computeFrameJacobian(model, data, q, fid, _LWA)]
+            jacobians = [jacobian_from_pinocchio(
+                pin.computeFrameJacobian(model, data, q, fid, _LWA), model.nv)]
             poses = [data.oMf[fid]]
         else:
             pin.computeJointJacobians(model, data, q)
             poses = [pin.updateFramePlacement(model, data, fid) for fid in self.frame_ids]
-            jacobians = [pin.getFrameJacobian(model, data, fid, _LWA) for fid in self.frame_ids]
+            jacobians = [jacobian_from_pinocchio(pin.getFrameJacobian(model, data, fid, _LWA),
+                                                 model.nv) for fid in self.frame_ids]
         ep = p - np.array([pose.translation for pose in poses])
         err_p = float(np.sqrt(np.max(np.sum(ep * ep, axis=1))))
         linear = [J6[:3] for J6 in jacobians]

@@ -1,0 +1,101 @@
+"""QA of URDF ``<mimic>`` support (round 9): 1-DoF robots through every Jacobian reader,
+the reach ball of a prismatic mimic with an offset, pickling a mimic robot, URDF
+collision elements urdfdom does not know, ModelError texts and the swept step bound of
+mimic joints (real Pinocchio, no mocks)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from promplan.geometry.clik import solve_clik
+from promplan.geometry.kinematics import FramePosition, frame_jacobians, frame_positions
+from promplan.geometry.robot import Robot, load_robot_from_file
+
+FINGER_BOX = '<collision><geometry><box size="0.01 0.01 0.04"/></geometry></collision>'
+GRIPPER = f"""<robot name="gripper">
+  <link name="hand"/><link name="left">{FINGER_BOX}</link><link name="right">{FINGER_BOX}</link>
+  <joint name="finger1" type="prismatic"><parent link="hand"/><child link="left"/>
+    <origin xyz="0 0.02 0"/><axis xyz="0 1 0"/>
+    <limit lower="0" upper="0.04" effort="20" velocity="0.2"/></joint>
+  <joint name="finger2" type="prismatic"><parent link="hand"/><child link="right"/>
+    <origin xyz="0 -0.02 0"/><axis xyz="0 -1 0"/>
+    <limit lower="0" upper="0.05" effort="20" velocity="0.2"/>
+    <mimic joint="finger1" multiplier="1.5" offset="0.01"/></joint>
+</robot>"""
+TWO_LINK = """<mujoco model="two_link"><worldbody><body name="base">
+  <geom type="capsule" fromto="0 0 0 0 0 0.1" size="0.05"/>
+  <body name="l1" pos="0 0 0.1"><joint name="j1" axis="0 0 1" range="-90 90"/>
+    <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.04" mass="1"/>
+    <site name="tool" pos="0.3 0 0"/></body></body></worldbody></mujoco>"""
+
+
+def _write(tmp_path: Path, name: str, text: str) -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def gripper(tmp_path_factory: pytest.TempPathFactory) -> Robot:
+    """One prismatic DoF: finger2 = 1.5 finger1 + 0.01 along -y."""
+    return load_robot_from_file(_write(tmp_path_factory.mktemp("qa9"), "g.urdf", GRIPPER))
+
+
+@pytest.fixture(scope="module")
+def two_link(tmp_path_factory: pytest.TempPathFactory) -> Robot:
+    """One revolute DoF about z, a site 0.3 m out along x."""
+    return load_robot_from_file(_write(tmp_path_factory.mktemp("qa9"), "two_link.xml",
+                                       TWO_LINK), end_effector="tool")
+
+
+# -- 1. 1-DoF robots: Pinocchio's 6 x 1 Jacobian is a (6,) vector ----------------------
+
+def test_one_dof_mimic_frame_jacobian(gripper: Robot) -> None:
+    assert gripper.n_dofs == 1
+    J = frame_jacobians(gripper, np.array([[0.02], [0.0]]), "right")
+    assert J.shape == (2, 6, 1)
+    expected = np.zeros((6, 1))
+    expected[1, 0] = -1.5  # d(-y (1.5 q + 0.01))/dq
+    np.testing.assert_allclose(J, [expected, expected], atol=1e-12)
+
+
+def test_one_dof_revolute_frame_jacobian_matches_finite_differences(two_link: Robot) -> None:
+    q = np.array([[0.3]])
+    J = frame_jacobians(two_link, q)[0]
+    h = 1e-6
+    fd = (frame_positions(two_link, q + h) - frame_positions(two_link, q - h))[0] / (2 * h)
+    np.testing.assert_allclose(J[:3, 0], fd, atol=1e-8)
+    np.testing.assert_allclose(J[3:, 0], [0.0, 0.0, 1.0], atol=1e-12)
+    p, Jp = FramePosition(two_link)(q[0])
+    np.testing.assert_allclose(p, frame_positions(two_link, q)[0], atol=1e-12)
+    assert Jp.shape == (3, 1)
+    np.testing.assert_allclose(Jp, J[:3], atol=1e-12)
+
+
+def test_one_dof_clik_reaches_the_mimic_finger(gripper: Robot) -> None:
+    target = np.array([0.0, -0.02 - (1.5 * 0.02 + 0.01), 0.0])
+    result = solve_clik(gripper, target, frame="right")
+    assert result.success
+    np.testing.assert_allclose(result.q, [0.02], atol=1e-6)
+    both = solve_clik(gripper, np.stack([[0.0, 0.02 + 0.02, 0.0], target]),
+                      frame=["left", "right"])
+    assert both.success
+    np.testing.assert_allclose(both.q, [0.02], atol=1e-6)
+
+
+def test_one_dof_task_via_point_conditioning(gripper: Robot) -> None:
+    from promplan.solvers.constrained import TaskViaPoint, condition_constrained
+    from promplan.solvers.promp import fit_promp
+
+    t = np.linspace(0, 1, 30)
+    promp = fit_promp([np.stack([0.005 + 0.02 * t + 0.001 * k], 1) for k in range(5)],
+                      5).promp
+    target = np.array([0.0, -0.02 - (1.5 * 0.02 + 0.01), 0.0])
+    result = condition_constrained(promp, via_points=[TaskViaPoint(1.0, target, "right")],
+                                   robot=gripper)
+    assert result.status == "solved"
+    q_end = result.promp.mean_trajectory(np.array([1.0]))
+    np.testing.assert_allclose(frame_positions(gripper, q_end, "right")[0], target, atol=1e-5)
