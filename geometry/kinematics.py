@@ -162,7 +162,8 @@ class Reach(NamedTuple):
     ----------
     center : (3,) [m]
         World position of the first moving joint's origin (at q = 0 for a prismatic
-        joint), or the frame's own position when no joint moves it.
+        joint: a mimic one then sits at its offset), or the frame's own position when
+        no joint moves it.
     radius : float [m]
         Bound on ``|p_frame(q) - center|`` over every q within the position limits
         (``inf`` when a prismatic joint of the chain has no finite limit).
@@ -195,7 +196,8 @@ def compute_reach(robot: Robot, frame: str | None = None) -> Reach:
         Frame name (default ``robot.end_effector``).
 
     A URDF mimic joint counts as its own type (a prismatic one with its largest
-    ``|m q_primary + o|`` within the primary's limits).
+    ``|m q_primary + o|`` within the primary's limits, or ``|m q_primary|`` when it is the
+    centre's joint: the centre is where it sits at q = 0, at its offset o).
 
     Returns
     -------
@@ -228,13 +230,15 @@ def compute_reach(robot: Robot, frame: str | None = None) -> Reach:
         if k > fixed:
             radius += float(np.linalg.norm(model.jointPlacements[chain[k]].translation))
         mimic = mimics.get(str(model.names[chain[k]]))
-        if mimic is not None:  # (q = m q_primary + o: its largest |q| within the limits)
+        if mimic is not None:  # (q = m q_primary + o)
             if mimic.kind == "prismatic":
                 i = mimic.primary_index
-                radius += max(abs(mimic.multiplier * float(model.lowerPositionLimit[i])
-                                  + mimic.offset),
-                              abs(mimic.multiplier * float(model.upperPositionLimit[i])
-                                  + mimic.offset))
+                lo, hi = float(model.lowerPositionLimit[i]), float(model.upperPositionLimit[i])
+                # the centre joint's origin is taken where it sits at q = 0, i.e. at
+                # the offset o: its stroke from there is |m| |q_primary|; a later
+                # joint's stroke from its own origin is |m q_primary + o|
+                o = 0.0 if k == fixed else mimic.offset
+                radius += max(abs(mimic.multiplier * lo + o), abs(mimic.multiplier * hi + o))
         elif kinds[k] in _PRISMATIC:
             i = model.joints[chain[k]].idx_q
             radius += max(abs(float(model.lowerPositionLimit[i])),

@@ -99,3 +99,61 @@ def test_one_dof_task_via_point_conditioning(gripper: Robot) -> None:
     assert result.status == "solved"
     q_end = result.promp.mean_trajectory(np.array([1.0]))
     np.testing.assert_allclose(frame_positions(gripper, q_end, "right")[0], target, atol=1e-5)
+
+
+# -- 2. the reach ball of a prismatic mimic with an offset first in its chain ----------
+
+def _slider_gripper(multiplier: float, offset: float, pan: bool = False) -> str:
+    """finger2 = multiplier finger1 + offset, the first moving joint of its chain;
+    ``pan`` adds an independent revolute joint on another branch (2 DoFs)."""
+    cam = ('<link name="cam"/><joint name="cam_pan" type="revolute"><parent link="hand"/>'
+           '<child link="cam"/><origin xyz="0 0 0.1"/><axis xyz="0 0 1"/>'
+           '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>') if pan else ""
+    return f"""<robot name="gripper">
+  <link name="hand"/><link name="left">{FINGER_BOX}</link><link name="right">{FINGER_BOX}</link>
+  {cam}
+  <joint name="finger1" type="prismatic"><parent link="hand"/><child link="left"/>
+    <origin xyz="0 0.02 0"/><axis xyz="0 1 0"/>
+    <limit lower="0" upper="0.1" effort="20" velocity="0.2"/></joint>
+  <joint name="finger2" type="prismatic"><parent link="hand"/><child link="right"/>
+    <origin xyz="0 -0.02 0"/><axis xyz="0 -1 0"/>
+    <limit lower="-1" upper="1" effort="20" velocity="0.2"/>
+    <mimic joint="finger1" multiplier="{multiplier}" offset="{offset}"/></joint>
+</robot>"""
+
+
+@pytest.mark.parametrize(("multiplier", "offset"),
+                         [(-1.0, 0.05), (1.0, 0.05), (2.0, -0.3), (-0.5, 0.2), (1.0, 0.0)])
+def test_reach_of_a_first_prismatic_mimic_bounds_every_configuration(
+        tmp_path: Path, multiplier: float, offset: float) -> None:
+    from promplan.geometry.kinematics import compute_reach
+
+    robot = load_robot_from_file(_write(tmp_path, "g.urdf", _slider_gripper(multiplier,
+                                                                           offset)))
+    reach = compute_reach(robot, "right")
+    Q = np.linspace(robot.q_min, robot.q_max, 101)
+    d = np.linalg.norm(frame_positions(robot, Q, "right") - reach.center, axis=1)
+    assert d.max() <= reach.radius + 1e-12
+    # a single slide: the ball about its q = 0 position is tight at one end of the stroke
+    assert d.max() == pytest.approx(reach.radius, abs=1e-12)
+
+
+def test_reachable_via_point_on_a_mimic_with_offset_is_solved(tmp_path: Path) -> None:
+    from promplan.solvers.constrained import JointLimits, TaskViaPoint, condition_constrained
+    from promplan.solvers.promp import fit_promp
+
+    robot = load_robot_from_file(_write(tmp_path, "g.urdf", _slider_gripper(-1.0, 0.05,
+                                                                           pan=True)))
+    assert robot.n_dofs == 2
+    t = np.linspace(0, 1, 40)
+    promp = fit_promp([np.stack([0.1 * t * k, 0.02 + 0.01 * k + 0.02 * t], 1)
+                       for k in range(5)], 5).promp
+    q_goal = np.zeros((1, 2))
+    q_goal[0, robot.joint_names.index("finger1")] = 0.09
+    target = frame_positions(robot, q_goal, "right")[0]
+    result = condition_constrained(promp, via_points=[TaskViaPoint(1.0, target, "right")],
+                                   robot=robot, limits=JointLimits.from_robot(robot),
+                                   steps=30)
+    assert result.status == "solved", result.message
+    q_end = result.promp.mean_trajectory(np.array([1.0]))
+    np.testing.assert_allclose(frame_positions(robot, q_end, "right")[0], target, atol=1e-5)
