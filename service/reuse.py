@@ -28,12 +28,15 @@ import threading
 from collections.abc import Callable, Hashable
 from typing import Any, Generic, TypeVar
 
-__all__ = ["JSON_DECODED", "ReuseCache", "json_decoded"]
+__all__ = ["JSON_DECODED", "MAX_KEY_BYTES", "ReuseCache", "json_decoded"]
 
 _T = TypeVar("_T")
 #: marshal format 2: floats as their 8 bytes, and no back-references (format 3 and later
 #: flag objects by their reference count, so equal values could give unequal bytes).
 _MARSHAL_VERSION = 2
+
+#: Default largest key kept [bytes] (a ProMP of about 340 parameters).
+MAX_KEY_BYTES = 1 << 20
 
 #: The pydantic validation context of a request decoded from JSON (never modified).
 JSON_DECODED: dict[str, Any] = {"promplan.json_decoded": True}
@@ -41,7 +44,9 @@ JSON_DECODED: dict[str, Any] = {"promplan.json_decoded": True}
 
 def json_decoded(context: Any) -> bool:
     """Whether a validation context is :data:`JSON_DECODED`'s (the value holds only
-    JSON types)."""
+    JSON types). The service validates requests in pydantic's lax mode; a caller that
+    adds ``strict=True`` must not pass this context (a model kept from a lax
+    validation would be returned)."""
     return isinstance(context, dict) and context.get("promplan.json_decoded") is True
 
 
@@ -52,21 +57,23 @@ class ReuseCache(Generic[_T]):
     ----------
     fingerprint : callable
         A cheap summary of an input dict (a few of its values); equal inputs must have
-        equal fingerprints. It may raise or return an unhashable value for odd input
-        (such input is then never reused).
+        equal fingerprints. None, an exception or an unhashable value: the input is
+        never reused (odd input, or one whose key would exceed ``max_key_bytes``).
+        Only the fingerprint's hash is kept (never the input's values: a refused
+        request leaves nothing behind).
     size : int
         Models kept (least recently used dropped first).
     max_key_bytes : int
         Inputs whose key is larger are not kept [bytes].
     """
 
-    def __init__(self, fingerprint: Callable[[dict[str, Any]], Hashable], *, size: int = 32,
-                 max_key_bytes: int = 1 << 20) -> None:
+    def __init__(self, fingerprint: Callable[[dict[str, Any]], Hashable | None], *,
+                 size: int = 32, max_key_bytes: int = MAX_KEY_BYTES) -> None:
         self._fingerprint = fingerprint
         self._size = size
         self._max_key_bytes = max_key_bytes
         self._models: collections.OrderedDict[bytes, _T] = collections.OrderedDict()
-        self._seen: collections.OrderedDict[Hashable, None] = collections.OrderedDict()
+        self._seen: collections.OrderedDict[int, None] = collections.OrderedDict()
         self._lock = threading.Lock()
 
     def validate(self, value: Any, handler: Callable[[Any], _T]) -> _T:
@@ -94,9 +101,11 @@ class ReuseCache(Generic[_T]):
         if type(value) is not dict:
             return None
         try:
-            mark = self._fingerprint(value)
-            hash(mark)
+            fingerprint = self._fingerprint(value)
+            mark = None if fingerprint is None else hash(fingerprint)
         except Exception:  # odd input: validation reports it
+            return None
+        if mark is None:
             return None
         with self._lock:
             if mark not in self._seen:

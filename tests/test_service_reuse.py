@@ -191,3 +191,34 @@ def test_digests_are_memoised_per_model_and_equal_for_equal_content(
     assert _digest(b) == _digest(a)
     shifted = dict(prior_doc, mean=[*prior_doc["mean"][:-1], prior_doc["mean"][-1] + 1e-9])
     assert _digest(ProMPModel.model_validate(shifted)) != _digest(a)
+
+
+def test_a_refused_prior_leaves_nothing_behind(prior_doc: dict[str, Any]) -> None:
+    """Only the fingerprint's hash is kept: a 1 MB string where a number belongs is
+    refused, and no reference to it stays in the cache (QA: 40 such requests kept
+    +180 MB)."""
+    import sys
+
+    _VALIDATED.clear()
+    big = "x" * 1_000_000
+    before = sys.getrefcount(big)
+    for _ in range(3):
+        with pytest.raises(ValidationError):
+            ProMPModel.model_validate(dict(prior_doc, n_dofs=big), context=JSON_DECODED)
+    assert sys.getrefcount(big) == before
+    assert len(_VALIDATED) == 0
+
+
+def test_priors_over_the_key_limit_are_not_serialised(prior_doc: dict[str, Any]) -> None:
+    """A prior whose key would exceed the limit is never keyed (its fingerprint is
+    None), so it costs no serialisation; it is validated every time."""
+    from promplan.service.operations.promp import _fingerprint
+    from promplan.service.reuse import MAX_KEY_BYTES
+
+    m = int((MAX_KEY_BYTES / 9) ** 0.5) + 1
+    doc = dict(prior_doc, mean=[0.0] * m, cov=np.eye(m).tolist())
+    assert _fingerprint(doc) is None
+    assert _fingerprint(prior_doc) is not None
+    _VALIDATED.clear()
+    models = [ProMPModel.model_validate(doc, context=JSON_DECODED) for _ in range(3)]
+    assert models[2] is not models[1] and len(_VALIDATED) == 0

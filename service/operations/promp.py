@@ -26,7 +26,7 @@ from pydantic import (
 from promplan.errors import InvalidInputError
 from promplan.service.errors import InvalidRequest
 from promplan.service.operations import Context, Operation
-from promplan.service.reuse import ReuseCache, json_decoded
+from promplan.service.reuse import MAX_KEY_BYTES, ReuseCache, json_decoded
 from promplan.service.schemas import (
     MAX_ARRAY_ELEMENTS,
     Array3,
@@ -101,9 +101,14 @@ class ProMPModel(Model):
         return _VALIDATED.validate(value, handler)
 
 
-def _fingerprint(value: dict[str, Any]) -> tuple[Any, ...]:
-    """A few of a wire ProMP's numbers (equal ProMPs, equal fingerprints)."""
+def _fingerprint(value: dict[str, Any]) -> tuple[Any, ...] | None:
+    """A few of a wire ProMP's numbers (equal ProMPs, equal fingerprints); None for a
+    prior whose key would exceed :data:`~promplan.service.reuse.MAX_KEY_BYTES` (its
+    ``M^2`` covariance entries take 9 bytes each: serialising it only to drop the key
+    made such requests 1.4x slower)."""
     mean, cov = value["mean"], value["cov"]
+    if 9 * len(cov) * len(cov) > MAX_KEY_BYTES:
+        return None
     return (value.get("n_dofs"), len(mean), mean[0], mean[-1], cov[-1][-1])
 
 
