@@ -29,9 +29,10 @@ narrowed so that every joint mimicking it stays within its own limits.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import cached_property
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -200,6 +201,16 @@ class Robot:
     mimic_joints : tuple of MimicJoint
         The URDF ``<mimic>`` joints, in model order (Pinocchio ``JointModelMimic`` joints
         of ``model``, with no configuration coordinate of their own).
+    package_dirs : tuple of str
+        The ``package_dirs`` the robot was loaded with (URDF mesh lookup).
+    source_digest : str
+        SHA-256 of ``source_path``'s bytes when it was loaded (``""`` if unknown).
+
+    Pickling (and ``copy.deepcopy``) a robot with mimic joints reloads ``source_path``
+    with the same arguments instead of serialising its Pinocchio model (Pinocchio 4.1
+    writes a ``JointModelMimic`` that crashes the process when the copy is used): the
+    other attributes and the model's limit arrays are restored as they were, and a
+    :class:`~promplan.errors.ModelError` is raised if the file is gone or has changed.
     """
 
     name: str
@@ -219,6 +230,25 @@ class Robot:
     source_path: Path | None = None
     filtered_pairs: tuple[tuple[str, str], ...] = ()
     mimic_joints: tuple[MimicJoint, ...] = ()
+    package_dirs: tuple[str, ...] = ()
+    source_digest: str = field(default="", repr=False)
+
+    def __reduce_ex__(self, protocol: Any) -> Any:
+        """Pickle support: the default one, or by reloading the file (mimic joints)."""
+        if not self.mimic_joints:
+            return super().__reduce_ex__(protocol)
+        if self.source_path is None or not self.source_digest:
+            raise ModelError(
+                f"robot {self.name!r} has mimic joints and no known source file: it cannot "
+                "be pickled (Pinocchio cannot serialise mimic joints); load it with "
+                "load_robot_from_file")
+        state = {f.name: getattr(self, f.name) for f in fields(self)
+                 if f.name not in ("model", "collision_model")}
+        model = self.model
+        arrays = tuple(np.array(getattr(model, a), dtype=float) for a in _MODEL_LIMITS)
+        sizes = (int(model.njoints), int(model.nframes),
+                 int(self.collision_model.ngeoms))
+        return _unpickle_mimic_robot, (state, arrays, sizes)
 
     def new_data(self) -> tuple[Any, Any]:
         """Fresh ``(pinocchio.Data, pinocchio.GeometryData)`` work buffers for this robot."""
@@ -304,6 +334,37 @@ class Robot:
         if self.mjcf_path is None:
             raise ModelError(f"robot {self.name!r} has no MJCF source (loaded from URDF)")
         return mujoco.MjModel.from_xml_path(str(self.mjcf_path))
+
+
+_MODEL_LIMITS = ("lowerPositionLimit", "upperPositionLimit", "velocityLimit", "effortLimit")
+
+
+def _unpickle_mimic_robot(state: dict[str, Any], arrays: tuple[FloatArray, ...],
+                          sizes: tuple[int, int, int]) -> Robot:
+    """Rebuild a pickled robot with mimic joints from its source file
+    (:meth:`Robot.__reduce_ex__`)."""
+    path = Path(state["source_path"])
+    what = f"cannot unpickle robot {state['name']!r} (a robot with mimic joints is " \
+        f"pickled as a reference to its file {str(path)!r})"
+    if not path.is_file():
+        raise ModelError(f"{what}: the file does not exist")
+    if _file_digest(path) != state["source_digest"]:
+        raise ModelError(f"{what}: the file has changed since the robot was loaded")
+    fresh = load_robot_from_file(path, name=state["name"], end_effector=state["end_effector"],
+                                 package_dirs=state["package_dirs"])
+    model, geom = fresh.model, fresh.collision_model
+    if (int(model.njoints), int(model.nframes), int(geom.ngeoms)) != sizes:
+        raise ModelError(f"{what}: the reloaded model has (joints, frames, geometries) "
+                         f"{(int(model.njoints), int(model.nframes), int(geom.ngeoms))}, the "
+                         f"pickled one had {sizes}")
+    for attribute, values in zip(_MODEL_LIMITS, arrays, strict=True):
+        setattr(model, attribute, values)
+    return Robot(model=model, collision_model=geom, **state)
+
+
+def _file_digest(path: Path) -> str:
+    """SHA-256 hex digest of a file's bytes."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def load_robot(name: str) -> Robot:
@@ -795,7 +856,7 @@ def _load_urdf(path: Path, root: ET.Element, name: str | None, end_effector: str
                                np.array([mj.q_max for mj in mimics]))
         limits = _limits_with_mimics(path, limits, mimics, plain, joint_names)
     return _make_robot(name or root.get("name") or path.stem, model, geom, None, path,
-                       limits, end_effector, (), mimics=mimics)
+                       limits, end_effector, (), mimics=mimics, package_dirs=package_dirs)
 
 
 # --- common --------------------------------------------------------------------------
@@ -870,7 +931,8 @@ def _make_robot(name: str, model: Any, geom: Any, mjcf: Path | None, source: Pat
                 end_effector: str | None, end_effectors: tuple[str, ...],
                 filtered: tuple[tuple[str, str], ...] = (),
                 explicit: tuple[tuple[str, str], ...] = (), *,
-                mimics: tuple[MimicJoint, ...] = ()) -> Robot:
+                mimics: tuple[MimicJoint, ...] = (),
+                package_dirs: tuple[str, ...] = ()) -> Robot:
     q_min, q_max, v_max, tau_max = (np.array(x, dtype=float) for x in limits)
     joint_names = _independent_joint_names(model)
     _check_position_limits(source, joint_names, q_min, q_max)
@@ -910,4 +972,6 @@ def _make_robot(name: str, model: Any, geom: Any, mjcf: Path | None, source: Pat
         source_path=source,
         filtered_pairs=filtered,
         mimic_joints=mimics,
+        package_dirs=tuple(str(d) for d in package_dirs),
+        source_digest=_file_digest(source),
     )

@@ -157,3 +157,66 @@ def test_reachable_via_point_on_a_mimic_with_offset_is_solved(tmp_path: Path) ->
     assert result.status == "solved", result.message
     q_end = result.promp.mean_trajectory(np.array([1.0]))
     np.testing.assert_allclose(frame_positions(robot, q_end, "right")[0], target, atol=1e-5)
+
+
+# -- 3. pickling a robot with mimic joints (Pinocchio 4.1 cannot serialise them) -------
+
+ROUND_TRIP = """
+import copy, dataclasses, pickle, sys
+import numpy as np
+from promplan.geometry.kinematics import frame_jacobians, frame_poses
+from promplan.geometry.robot import load_robot_from_file
+robot = load_robot_from_file(sys.argv[1], name="g", end_effector="left")
+robot = dataclasses.replace(robot, tau_max=np.array([7.0]))
+Q = np.linspace(robot.q_min, robot.q_max, 5)
+for copied in (pickle.loads(pickle.dumps(robot)), copy.deepcopy(robot)):
+    assert copied.model is not robot.model
+    assert copied.mimic_joints == robot.mimic_joints
+    assert (copied.name, copied.end_effector, copied.joint_names) == ("g", "left", ("finger1",))
+    assert copied.tau_max.tolist() == [7.0]
+    np.testing.assert_array_equal(copied.model.upperPositionLimit, robot.model.upperPositionLimit)
+    for frame in ("left", "right"):
+        np.testing.assert_allclose(frame_poses(copied, Q, frame), frame_poses(robot, Q, frame),
+                                   atol=1e-15)
+        np.testing.assert_allclose(frame_jacobians(copied, Q, frame),
+                                   frame_jacobians(robot, Q, frame), atol=1e-15)
+print("ok")
+"""
+
+
+def test_pickled_mimic_robot_is_rebuilt_from_its_file(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    path = _write(tmp_path, "g.urdf", GRIPPER)
+    done = subprocess.run([sys.executable, "-c", ROUND_TRIP, str(path)], capture_output=True,
+                          text=True, timeout=120, env=os.environ.copy(),
+                          cwd=Path(__file__).resolve().parents[2], check=False)
+    assert done.returncode == 0, (done.returncode, done.stderr[-2000:])
+    assert done.stdout.strip() == "ok"
+
+
+def test_unpickling_a_mimic_robot_whose_file_changed_is_a_model_error(tmp_path: Path) -> None:
+    import pickle
+
+    from promplan.errors import ModelError
+
+    path = _write(tmp_path, "g.urdf", GRIPPER)
+    data = pickle.dumps(load_robot_from_file(path))
+    path.write_text(GRIPPER.replace('upper="0.04"', 'upper="0.03"'))
+    with pytest.raises(ModelError, match="has changed since the robot was loaded"):
+        pickle.loads(data)
+    path.unlink()
+    with pytest.raises(ModelError, match="does not exist"):
+        pickle.loads(data)
+
+
+def test_robot_without_mimic_joints_pickles_its_model(two_link: Robot) -> None:
+    import pickle
+
+    copied = pickle.loads(pickle.dumps(two_link))
+    q = np.array([[0.4]])
+    np.testing.assert_allclose(frame_positions(copied, q), frame_positions(two_link, q),
+                               atol=1e-15)
+    assert copied.source_digest == two_link.source_digest != ""
