@@ -173,7 +173,8 @@ def _start_from_ik(cond: Any, task: TaskViaPointConstraint, limits: JointLimits 
     n = cond.n_dofs
     lo, hi = ((np.full(n, -np.inf), np.full(n, np.inf)) if limits is None
               else limits.position_bounds(n))
-    Q = joint_targets(task, np.asarray(cond.mean), np.asarray(cond.cov), lo, hi, guess)
+    Q = joint_targets(task, np.asarray(cond.mean), np.asarray(cond.cov), lo, hi, guess,
+                      deadline)
     if Q is None:
         return None
     at_ik = cond.condition([Observation(pt.phase, q) for pt, q in zip(task.points, Q,
@@ -217,7 +218,7 @@ def _starts_within_limits(cond: Any, task: TaskViaPointConstraint, limits: Joint
     mean, cov = np.asarray(cond.mean), np.asarray(cond.cov)
     lo, hi = limits.position_bounds(cond.n_dofs)
     out = []
-    for j, Q in enumerate(joint_target_candidates(task, mean, cov, lo, hi, mode)):
+    for j, Q in enumerate(joint_target_candidates(task, mean, cov, lo, hi, mode, deadline)):
         budget = deadline if j == 0 else _budget_before(deadline, reserve)
         try:
             check_deadline(budget, f"fallback screening {j + 1}")
@@ -259,9 +260,11 @@ def _solve_from_limits(s: _Setup, cond: Any, task: TaskViaPointConstraint,
     end best (a goal at 39 %: 1772 from the cheapest, 621 from the second), so every
     one of the ``s.fallback_starts`` is run. Deadline: the first start runs under
     ``s.deadline`` (as the one fallback start did before); the others under it
-    ``reserve`` [s] earlier (at least the longest solve so far: the time kept for what
-    follows), and they stop when that passes instead of raising: an optional start
-    does not turn a plan found within the deadline into a DeadlineReached.
+    ``reserve`` [s] earlier (the time kept for what follows, an estimate: twice the
+    grid's solve before the fallback, or the longest fallback solve so far if longer),
+    and they stop when that passes instead of raising, so that an optional start does
+    not turn a plan found within the deadline into a DeadlineReached (unless the work
+    after the fallback outlasts the estimate).
     """
     mean, cov = np.asarray(cond.mean), np.asarray(cond.cov)
     starts = _starts_within_limits(cond, task, limits, phase, mode, s.factor, s.deadline,
@@ -499,9 +502,14 @@ def _solve_on_grid(s: _Setup, grid: FloatArray, warm_start: WarmStart | None
         if mode is None:
             mode, _, _ = condition_task_via_points(mean, np.asarray(cond.cov), s.task,
                                                    deadline=deadline)
+        # The time kept for the work after the fallback's optional starts (the
+        # re-tightening, and the rounds of limits along the path, each re-solving
+        # warm-started from the task starts): twice this grid's whole solve so far, an
+        # estimate. (One regular start's solve was too little: QA, arm7 at 31 % of
+        # reach, a deadline of 6 s: three limit rounds after the fallback took 1.2 s,
+        # more than the 1.1-1.4 s kept, and a plan found in time was lost.)
         fallback, its, solves = _solve_from_limits(
-            s, cond, s.task, s.limits, phase, mode, build,
-            (time.perf_counter() - t1) / len(starts))  # (one regular start's solve)
+            s, cond, s.task, s.limits, phase, mode, build, 2.0 * (time.perf_counter() - t0))
         iterations, qp_solves = iterations + its, qp_solves + solves
         if fallback is not None and _better(fallback[1], chosen[1]):
             chosen = fallback

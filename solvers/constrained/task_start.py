@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import solve_triangular
 
+from promplan.deadline import Deadline, check_deadline
 from promplan.solvers.linalg import cholesky
 from promplan.validation import FloatArray
 
@@ -155,11 +156,12 @@ def _point_solutions(frame: _Frame, q_bar: FloatArray, L: FloatArray, lower: Flo
 
 
 def _configurations(constraint: Any, mean: FloatArray, cov: FloatArray, lower: FloatArray,
-                    upper: FloatArray, guess: FloatArray | None
-                    ) -> list[list[FloatArray]] | None:
+                    upper: FloatArray, guess: FloatArray | None,
+                    deadline: Deadline | None = None) -> list[list[FloatArray]] | None:
     """Per task point, its distinct configurations on the point in the range, the
     closest to the marginal first (:func:`_point_solutions` over the starts of the
-    module docstring); None when no start reaches one point."""
+    module docstring); None when no start reaches one point. ``deadline`` is checked
+    before every point's IK (stage ``"task IK point k"``)."""
     H = constraint.design  # (K, n, M)
     Q_bar = constraint.joints(mean)
     Q_guess = None if guess is None else constraint.joints(guess)
@@ -170,6 +172,7 @@ def _configurations(constraint: Any, mean: FloatArray, cov: FloatArray, lower: F
     spread = lo + spread * (hi - lo)
     out = []
     for k, point in enumerate(constraint.points):
+        check_deadline(deadline, f"task IK point {k + 1}")
         S = H[k] @ cov @ H[k].T
         L = cholesky(S).L  # (jittered when an exact joint via-point pins the phase)
         first = () if Q_guess is None else (Q_guess[k],)
@@ -183,7 +186,8 @@ def _configurations(constraint: Any, mean: FloatArray, cov: FloatArray, lower: F
 
 
 def joint_targets(constraint: Any, mean: FloatArray, cov: FloatArray, lower: FloatArray,
-                  upper: FloatArray, guess: FloatArray | None = None) -> FloatArray | None:
+                  upper: FloatArray, guess: FloatArray | None = None,
+                  deadline: Deadline | None = None) -> FloatArray | None:
     """Configurations at the task points' phases, in the joint range, on the points.
 
     Parameters
@@ -199,6 +203,8 @@ def joint_targets(constraint: Any, mean: FloatArray, cov: FloatArray, lower: Flo
     guess : (M,) array, optional
         Parameters whose configurations are tried first, e.g. the mode of the task
         conditioning without limits.
+    deadline : Deadline, optional
+        Checked before every task point's IK (raises ``DeadlineReached``).
 
     Returns
     -------
@@ -207,13 +213,14 @@ def joint_targets(constraint: Any, mean: FloatArray, cov: FloatArray, lower: Flo
         (Mahalanobis; the best over the starts, the problem is not convex) that puts
         the frame on the point within the range; None when no start reaches one point.
     """
-    per_point = _configurations(constraint, mean, cov, lower, upper, guess)
+    per_point = _configurations(constraint, mean, cov, lower, upper, guess, deadline)
     return None if per_point is None else np.array([qs[0] for qs in per_point])
 
 
 def joint_target_candidates(constraint: Any, mean: FloatArray, cov: FloatArray,
                             lower: FloatArray, upper: FloatArray,
-                            guess: FloatArray | None = None) -> list[FloatArray]:
+                            guess: FloatArray | None = None,
+                            deadline: Deadline | None = None) -> list[FloatArray]:
     """Configurations at the task points' phases on distinct IK branches.
 
     The configurations :func:`joint_targets` chooses among (every start's local
@@ -224,7 +231,7 @@ def joint_target_candidates(constraint: Any, mean: FloatArray, cov: FloatArray,
 
     Parameters
     ----------
-    constraint, mean, cov, lower, upper, guess
+    constraint, mean, cov, lower, upper, guess, deadline
         As for :func:`joint_targets`.
 
     Returns
@@ -235,7 +242,7 @@ def joint_target_candidates(constraint: Any, mean: FloatArray, cov: FloatArray,
         is :func:`joint_targets`' answer. At most ``2 (N_SPREAD + 3)`` candidates (two
         per start); empty when no start reaches one point.
     """
-    per_point = _configurations(constraint, mean, cov, lower, upper, guess)
+    per_point = _configurations(constraint, mean, cov, lower, upper, guess, deadline)
     if per_point is None:
         return []
     count = max(len(qs) for qs in per_point)
