@@ -224,3 +224,23 @@ def test_fallback_starts_is_validated(arm: ArmReaching, bad: object) -> None:
     with pytest.raises(InvalidInputError, match="fallback_starts"):
         _request(arm.promp, arm.robot, GOAL, JointLimits.from_robot(arm.robot),
                  fallback_starts=bad)
+
+
+def test_the_task_ik_checks_the_deadline_before_every_point(arm: ArmReaching) -> None:
+    """The IK of several task points stops at the deadline (QA9: 20 points took 0.95 s
+    without a check), in joint_targets, joint_target_candidates and a request."""
+    robot, mean, cov = arm.robot, arm.promp.mean, arm.promp.cov
+    second = frame_positions(robot, arm.promp.mean_trajectory([0.5]))[0] + [0.1, 0.0, -0.1]
+    task = TaskViaPointConstraint(arm.promp, robot, [TaskViaPoint(0.5, second),
+                                                     TaskViaPoint(1.0, GOAL)])
+    for ik in (joint_targets, joint_target_candidates):
+        clock = ExpiresAtStage(stage="task IK point 2")
+        with pytest.raises(DeadlineReached):
+            ik(task, mean, cov, robot.q_min, robot.q_max, deadline=clock)
+        assert clock.seen == ["task IK point 1", "task IK point 2"]
+    clock = ExpiresAtStage(stage="task IK point 2")
+    with pytest.raises(DeadlineReached) as err:
+        condition_constrained(arm.promp, via_points=list(task.points), robot=robot,
+                              limits=JointLimits.from_robot(robot), steps=STEPS,
+                              deadline=clock)
+    assert err.value.stage == "task IK point 2"
