@@ -409,7 +409,8 @@ def load_robot_from_file(
     Raises
     ------
     ModelError
-        The file is missing, malformed, uses an unsupported feature (named), or a joint's
+        The file is missing, malformed, uses an unsupported feature (named: e.g. a URDF
+        ``<capsule>`` geometry, which urdfdom drops), or a joint's
         lower position limit exceeds its upper one (joint and values named); a URDF mimic
         joint that follows a mimic, an unknown or a fixed joint, comes before its primary
         in Pinocchio's joint order, sits on a fixed joint, or whose limits no position of
@@ -677,6 +678,56 @@ def _mimic_number(path: Path, joint: str, element: ET.Element, attribute: str,
     return value
 
 
+#: The URDF geometry elements urdfdom reads, with their required attributes.
+_URDF_SHAPES = {"box": ("size",), "cylinder": ("radius", "length"), "sphere": ("radius",),
+                "mesh": ("filename",)}
+
+
+def _check_urdf_geometries(path: Path, root: ET.Element) -> None:
+    """Refuse the ``<collision>`` / ``<visual>`` geometry urdfdom cannot read.
+
+    urdfdom (Pinocchio's URDF reader) only prints an error to stderr for a geometry it
+    does not know (``<capsule>``, a ROS 2 / Gazebo extension) or lacking a required
+    attribute, and drops that link's collision geometry (a bad ``<visual>`` drops it
+    too); of a ``<geometry>`` with several shapes it reads the first only: the robot
+    would load with links the collision checker cannot see.
+
+    Raises
+    ------
+    ModelError
+        Naming the link, the element and what it lacks; for a capsule, suggesting a
+        cylinder with a sphere at each end (or a mesh).
+    """
+    for link in root.findall("link"):
+        name = link.get("name", "<unnamed>")
+        for tag in ("collision", "visual"):
+            for element in link.findall(tag):
+                where = f"{path.name}: link {name!r} <{tag}>"
+                geometries = element.findall("geometry")
+                shapes = list(geometries[0]) if len(geometries) == 1 else []
+                if len(shapes) != 1:
+                    raise ModelError(
+                        f"{where} must hold one <geometry> with one shape "
+                        f"({', '.join(_URDF_SHAPES)}); found {len(geometries)} <geometry> "
+                        f"and {len(shapes)} shapes (the URDF reader drops the link's "
+                        "geometry without one and ignores all but the first): give each "
+                        "shape its own <collision>")
+                shape = shapes[0]
+                if shape.tag not in _URDF_SHAPES:
+                    hint = (" (a capsule: a <cylinder> of the same radius and length with a "
+                            "<sphere> <collision> at each end, or a <mesh>)"
+                            if shape.tag == "capsule" else "")
+                    raise ModelError(
+                        f"{where} has a <{shape.tag}> geometry, which the URDF reader "
+                        f"(urdfdom) does not know and would drop with the link's collision "
+                        f"geometry; use one of {', '.join(_URDF_SHAPES)}{hint}")
+                missing = [a for a in _URDF_SHAPES[shape.tag] if shape.get(a) is None]
+                if missing:
+                    raise ModelError(
+                        f"{where} <{shape.tag}> lacks the attribute(s) {', '.join(missing)}: "
+                        "the URDF reader (urdfdom) would drop the link's collision geometry")
+
+
 def _parse_urdf_joints(path: Path, root: ET.Element) -> dict[str, _MimicTag]:
     """Check the URDF's joint types and parse its ``<mimic>`` elements (by mimic name).
 
@@ -832,6 +883,7 @@ def _limits_with_mimics(path: Path, limits: tuple[FloatArray, FloatArray, FloatA
 
 def _load_urdf(path: Path, root: ET.Element, name: str | None, end_effector: str | None,
                package_dirs: tuple[str, ...]) -> Robot:
+    _check_urdf_geometries(path, root)
     tags = _parse_urdf_joints(path, root)
     model, plain = _build_urdf_model(path, tags)
     try:

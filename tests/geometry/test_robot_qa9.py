@@ -220,3 +220,49 @@ def test_robot_without_mimic_joints_pickles_its_model(two_link: Robot) -> None:
     np.testing.assert_allclose(frame_positions(copied, q), frame_positions(two_link, q),
                                atol=1e-15)
     assert copied.source_digest == two_link.source_digest != ""
+
+
+# -- 4. URDF geometry urdfdom cannot read is refused (it would drop the link's) --------
+
+ARM = """<robot name="caparm"><link name="base"/>
+<link name="a"><collision><origin xyz="0 0 0.15"/><geometry><cylinder radius="0.03"
+  length="0.3"/></geometry></collision></link>
+<link name="b">{b}</link>
+<joint name="j1" type="revolute"><parent link="base"/><child link="a"/><origin xyz="0 0 0.1"/>
+  <axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+<joint name="j2" type="revolute"><parent link="a"/><child link="b"/><origin xyz="0 0 0.3"/>
+  <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+</robot>"""
+SPHERE = '<collision><geometry><sphere radius="0.05"/></geometry></collision>'
+
+
+@pytest.mark.parametrize(("b", "match"), [
+    ('<collision><origin xyz="0 0 0.15"/><geometry><capsule radius="0.03" length="0.3"/>'
+     "</geometry></collision>",
+     r"link 'b' <collision> has a <capsule> geometry.*<cylinder>.*<sphere>"),
+    (f'<visual><geometry><capsule radius="0.03" length="0.3"/></geometry></visual>{SPHERE}',
+     r"link 'b' <visual> has a <capsule> geometry"),
+    (f'<collision><geometry><cone radius="0.03"/></geometry></collision>{SPHERE}',
+     r"link 'b' <collision> has a <cone> geometry.*box, cylinder, sphere, mesh"),
+    (f'<collision><geometry><cylinder radius="0.03"/></geometry></collision>{SPHERE}',
+     r"link 'b' <collision> <cylinder> lacks the attribute\(s\) length"),
+    (f'<collision><geometry><box/></geometry></collision>{SPHERE}',
+     r"link 'b' <collision> <box> lacks the attribute\(s\) size"),
+    (f"<collision></collision>{SPHERE}", r"link 'b' <collision> must hold one <geometry>"),
+    ('<collision><geometry><box size="0.1 0.1 0.1"/><sphere radius="0.2"/></geometry>'
+     "</collision>", r"found 1 <geometry> and 2 shapes"),
+])
+def test_urdf_geometry_urdfdom_drops_is_a_model_error(tmp_path: Path, b: str,
+                                                      match: str) -> None:
+    from promplan.errors import ModelError
+
+    with pytest.raises(ModelError, match=match):
+        load_robot_from_file(_write(tmp_path, "arm.urdf", ARM.format(b=b)))
+
+
+def test_urdf_known_geometries_still_load(tmp_path: Path) -> None:
+    b = ('<visual><geometry><box size="0.1 0.1 0.1"/></geometry><material name="m"/>'
+         f'</visual>{SPHERE}<collision><origin xyz="0 0 0.3"/><geometry><sphere radius="0.05"/>'
+         '</geometry></collision>')
+    robot = load_robot_from_file(_write(tmp_path, "arm.urdf", ARM.format(b=b)))
+    assert robot.link_names == ("a_0", "b_0", "b_1")
