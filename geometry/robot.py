@@ -739,7 +739,7 @@ def _parse_urdf_joints(path: Path, root: ET.Element) -> dict[str, _MimicTag]:
     ModelError
         A joint type other than revolute, prismatic, fixed; a ``<mimic>`` on a fixed
         joint, without a ``joint`` attribute, naming an unknown or fixed joint, or
-        naming a joint that is itself a mimic (a chain of mimics); a non-numeric
+        naming itself or a joint that is itself a mimic (a chain of mimics); a non-numeric
         ``multiplier`` / ``offset``.
     """
     kinds: dict[str, str] = {}
@@ -775,6 +775,9 @@ def _parse_urdf_joints(path: Path, root: ET.Element) -> dict[str, _MimicTag]:
             raise ModelError(f"{path.name}: joint {tag.name!r} mimics the fixed joint "
                              f"{tag.primary!r}; a mimic must follow a revolute or prismatic "
                              "joint")
+        if tag.primary == tag.name:
+            raise ModelError(f"{path.name}: joint {tag.name!r} mimics itself; name the joint "
+                             "it follows in <mimic joint=...>, or remove the <mimic>")
         if tag.primary in tags:
             root_tag = tags[tag.primary]
             raise ModelError(
@@ -786,7 +789,51 @@ def _parse_urdf_joints(path: Path, root: ET.Element) -> dict[str, _MimicTag]:
     return tags
 
 
-def _build_urdf_model(path: Path, tags: dict[str, _MimicTag]) -> tuple[Any, Any]:
+def _order_advice(root: ET.Element, tag: _MimicTag) -> str:
+    """How to get a mimic's primary before it in Pinocchio's joint order.
+
+    Pinocchio adds joints depth first, a link's child joints (fixed ones included) in name
+    order, so the order is decided at the link where the two joints' chains part: by the
+    names of the two joints leaving it (the tops of the two branches).
+    """
+    parent_link: dict[str, str] = {}
+    for joint in root.findall("joint"):
+        parent = joint.find("parent")
+        parent_link[joint.get("name", "")] = "" if parent is None else parent.get("link", "")
+    joint_into = {c.get("link", ""): j.get("name", "") for j in root.findall("joint")
+                  for c in j.findall("child")}
+
+    def chain(joint: str) -> list[str]:  # the joint and the joints above it, bottom up
+        out = [joint]
+        while (above := joint_into.get(parent_link.get(out[-1], ""))) and above not in out:
+            out.append(above)
+        return out
+
+    above_mimic, above_primary = chain(tag.name), chain(tag.primary)
+    if tag.name in above_primary:
+        swap = (f"let {tag.primary!r} mimic {tag.name!r} (multiplier "
+                f"{1.0 / tag.multiplier:g}, offset {-tag.offset / tag.multiplier:g})"
+                if tag.multiplier != 0.0 else "give the primary its own chain")
+        return (f"{tag.name!r} is above its primary on the chain, so no renaming helps: {swap}")
+    links = {parent_link.get(j, "") for j in above_primary}
+    for top in above_mimic:
+        link = parent_link.get(top, "")
+        if link in links:
+            other = next(j for j in above_primary if parent_link.get(j, "") == link)
+            return (f"their branches part at link {link!r}, where joint {top!r}"
+                    f"{_towards(top, tag.name)} sorts before {other!r}"
+                    f"{_towards(other, tag.primary)}: rename {other!r} or {top!r} so that "
+                    f"{other!r} sorts first")
+    return f"make {tag.primary!r} precede {tag.name!r}"
+
+
+def _towards(top: str, joint: str) -> str:
+    """``" (towards 'joint')"`` unless the branch's top joint is that joint."""
+    return "" if top == joint else f" (towards {joint!r})"
+
+
+def _build_urdf_model(path: Path, root: ET.Element,
+                      tags: dict[str, _MimicTag]) -> tuple[Any, Any]:
     """``(model, plain)``: the Pinocchio model with mimic joints, and the model without
     them (every joint independent, with its own limits as Pinocchio read them)."""
     try:
@@ -801,8 +848,8 @@ def _build_urdf_model(path: Path, tags: dict[str, _MimicTag]) -> tuple[Any, Any]
             raise ModelError(
                 f"{path.name}: mimic joint {tag.name!r} comes before its primary "
                 f"{tag.primary!r} in Pinocchio's joint order (depth first, a link's child "
-                "joints by name), and Pinocchio needs the primary first: make "
-                f"{tag.primary!r} precede {tag.name!r} (e.g. rename the joints)")
+                "joints by name), and Pinocchio needs the primary first; "
+                + _order_advice(root, tag))
     try:
         model = pin.buildModelFromUrdf(str(path), mimic=True)
     except (RuntimeError, ValueError) as exc:
@@ -859,33 +906,66 @@ def _limits_with_mimics(path: Path, limits: tuple[FloatArray, FloatArray, FloatA
         ``m = 0`` and the offset is outside them): both joints and ranges named.
     """
     q_min, q_max, v_max, tau_max = (np.array(x, dtype=float) for x in limits)
+    # (what sets each primary's current lower / upper limit: its own limits or a mimic)
+    lower_by: dict[int, MimicJoint | None] = {}
+    upper_by: dict[int, MimicJoint | None] = {}
     for mimic in mimics:
         i, m, o = mimic.primary_index, mimic.multiplier, mimic.offset
         lo_m, hi_m = mimic.q_min, mimic.q_max
-        if m != 0.0:
-            ends = sorted(((lo_m - o) / m, (hi_m - o) / m))
-            slack = _CLIP_TOL / abs(m)
-            if ends[0] > q_min[i] + slack:
-                q_min[i] = ends[0]
-            if ends[1] < q_max[i] - slack:
-                q_max[i] = ends[1]
-            v_m = float(plain.velocityLimit[plain.joints[plain.getJointId(mimic.name)].idx_v])
-            if v_m > 0:
-                v_max[i] = min(v_max[i], v_m / abs(m))
-        if (m == 0.0 and not lo_m - _CLIP_TOL <= o <= hi_m + _CLIP_TOL) or q_min[i] > q_max[i]:
+        if m == 0.0:
+            if not lo_m - _CLIP_TOL <= o <= hi_m + _CLIP_TOL:
+                raise ModelError(
+                    f"{path.name}: mimic joint {mimic.name!r} (limits [{lo_m:g}, {hi_m:g}]) "
+                    f"follows {_affine(mimic)}, a constant outside its limits, for any "
+                    f"position of {joint_names[i]!r}: fix the limits, multiplier or offset")
+            continue
+        ends = sorted(((lo_m - o) / m, (hi_m - o) / m))
+        slack = _CLIP_TOL / abs(m)
+        if ends[0] > q_min[i] + slack:
+            q_min[i] = ends[0]
+            lower_by[i] = mimic
+        if ends[1] < q_max[i] - slack:
+            q_max[i] = ends[1]
+            upper_by[i] = mimic
+        v_m = float(plain.velocityLimit[plain.joints[plain.getJointId(mimic.name)].idx_v])
+        if v_m > 0:
+            v_max[i] = min(v_max[i], v_m / abs(m))
+        if q_min[i] > q_max[i]:  # (this mimic against what set the other end)
+            other = upper_by.get(i) if lower_by.get(i) is mimic else lower_by.get(i)
+            p = joint_names[i]
+            if other is None:
+                raise ModelError(
+                    f"{path.name}: {_mimic_needs(mimic)}, outside the limits of {p!r} "
+                    f"[{limits[0][i]:g}, {limits[1][i]:g}]: fix the limits, multiplier or "
+                    "offset")
             raise ModelError(
-                f"{path.name}: mimic joint {mimic.name!r} (limits [{lo_m:g}, {hi_m:g}]) "
-                f"follows {m:g} * {joint_names[i]!r} + {o:g}, and no position of "
-                f"{joint_names[i]!r} within its limits [{limits[0][i]:g}, {limits[1][i]:g}] "
-                f"keeps {mimic.name!r} within its own: fix the limits, multiplier or offset")
+                f"{path.name}: mimic joints {mimic.name!r} and {other.name!r} conflict: "
+                f"{_mimic_needs(mimic)}, {_mimic_needs(other)}, and no position of {p!r} "
+                "satisfies both: fix the limits, multipliers or offsets")
     return q_min, q_max, v_max, tau_max
+
+
+def _affine(mimic: MimicJoint) -> str:
+    """``"m * 'primary' + o"`` (``- |o|`` for a negative offset, none for 0)."""
+    o = mimic.offset
+    tail = f" + {o:g}" if o > 0 else f" - {-o:g}" if o < 0 else ""
+    return f"{mimic.multiplier:g} * {mimic.primary!r}{tail}"
+
+
+def _mimic_needs(mimic: MimicJoint) -> str:
+    """``"mimic joint 'x' (limits [.., ..], follows m * 'p' + o) needs 'p' in [lo, hi]"``:
+    the primary positions that keep a mimic (multiplier != 0) within its limits."""
+    m, o = mimic.multiplier, mimic.offset
+    lo, hi = sorted(((mimic.q_min - o) / m + 0.0, (mimic.q_max - o) / m + 0.0))  # (no -0)
+    return (f"mimic joint {mimic.name!r} (limits [{mimic.q_min:g}, {mimic.q_max:g}], follows "
+            f"{_affine(mimic)}) needs {mimic.primary!r} in [{lo:g}, {hi:g}]")
 
 
 def _load_urdf(path: Path, root: ET.Element, name: str | None, end_effector: str | None,
                package_dirs: tuple[str, ...]) -> Robot:
     _check_urdf_geometries(path, root)
     tags = _parse_urdf_joints(path, root)
-    model, plain = _build_urdf_model(path, tags)
+    model, plain = _build_urdf_model(path, root, tags)
     try:
         geom = pin.buildGeomFromUrdf(model, str(path), pin.GeometryType.COLLISION,
                                      package_dirs=list(package_dirs))

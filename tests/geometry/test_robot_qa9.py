@@ -266,3 +266,85 @@ def test_urdf_known_geometries_still_load(tmp_path: Path) -> None:
          '</geometry></collision>')
     robot = load_robot_from_file(_write(tmp_path, "arm.urdf", ARM.format(b=b)))
     assert robot.link_names == ("a_0", "b_0", "b_1")
+
+
+# -- 5. ModelError texts ---------------------------------------------------------------
+
+def _gripper_with(tmp_path: Path, text: str) -> Robot:
+    return load_robot_from_file(_write(tmp_path, "g.urdf", text))
+
+
+def test_self_mimic_says_so(tmp_path: Path) -> None:
+    from promplan.errors import ModelError
+
+    with pytest.raises(ModelError, match=r"joint 'finger2' mimics itself") as info:
+        _gripper_with(tmp_path, GRIPPER.replace('mimic joint="finger1"', 'mimic joint="finger2"'))
+    assert "chain" not in str(info.value)
+
+
+THIRD = """<link name="third"/><joint name="finger3" type="prismatic"><parent link="hand"/>
+  <child link="third"/><axis xyz="1 0 0"/><limit lower="0.04" upper="0.05" effort="1"
+  velocity="1"/><mimic joint="finger1" multiplier="1" offset="-0.01"/></joint></robot>"""
+
+
+def test_two_conflicting_mimics_are_both_named(tmp_path: Path) -> None:
+    from promplan.errors import ModelError
+
+    # finger2 = 1.5 q + 0.01 in [0, 0.05]: q <= 0.0267; finger3 = q - 0.01 in [0.04, 0.05]:
+    # q >= 0.05; each fits finger1's own [0, 0.1], not both
+    text = GRIPPER.replace('upper="0.04"', 'upper="0.1"').replace("</robot>", THIRD)
+    with pytest.raises(ModelError) as info:
+        _gripper_with(tmp_path, text)
+    message = str(info.value)
+    assert "mimic joints 'finger3' and 'finger2' conflict" in message
+    assert "follows 1 * 'finger1' - 0.01) needs 'finger1' in [0.05, 0.06]" in message
+    assert "follows 1.5 * 'finger1' + 0.01) needs 'finger1' in [-0.00666667, 0.0266667]" \
+        in message
+    assert "+ -" not in message
+
+
+def test_mimic_outside_its_primarys_limits_names_them(tmp_path: Path) -> None:
+    from promplan.errors import ModelError
+
+    with pytest.raises(ModelError, match=r"'finger3' \(limits \[0.04, 0.05\], follows 1 \* "
+                       r"'finger1' - 0.01\) needs 'finger1' in \[0.05, 0.06\], outside the "
+                       r"limits of 'finger1' \[0, 0.04\]"):
+        # (finger2 within [0, 0.5] does not narrow finger1's limits)
+        _gripper_with(tmp_path, GRIPPER.replace('upper="0.05"', 'upper="0.5"')
+                      .replace("</robot>", THIRD))
+
+
+BRANCHES = """<robot name="b"><link name="base"/><link name="l1"/><link name="l2"/>
+<link name="side"/>
+<joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
+  <limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+<joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/><axis xyz="0 1 0"/>
+  <limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+<joint name="{side}" type="revolute"><parent link="base"/><child link="side"/>
+  <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="1" velocity="1"/>
+  <mimic joint="j2" multiplier="2" offset="0.5"/></joint></robot>"""
+
+
+def test_branch_order_message_names_the_branch_tops(tmp_path: Path) -> None:
+    from promplan.errors import ModelError
+
+    with pytest.raises(ModelError, match=r"'a_side' comes before its primary 'j2'.*branches "
+                       r"part at link 'base', where joint 'a_side' sorts before 'j1' \(towards "
+                       r"'j2'\): rename 'j1' or 'a_side' so that 'j1' sorts first"):
+        _gripper_with(tmp_path, BRANCHES.format(side="a_side"))
+    # the advice works: 'j1' renamed to sort first
+    renamed = BRANCHES.format(side="a_side").replace('"j1"', '"0_j1"')
+    assert _gripper_with(tmp_path, renamed).mimic_joints[0].name == "a_side"
+
+
+def test_mimic_above_its_primary_advises_swapping_the_roles(tmp_path: Path) -> None:
+    from promplan.errors import ModelError
+
+    text = BRANCHES.format(side="s").replace(
+        '<axis xyz="0 0 1"/>\n  <limit lower="-1" upper="1" effort="1" velocity="1"/></joint>',
+        '<axis xyz="0 0 1"/>\n  <limit lower="-1" upper="1" effort="1" velocity="1"/>'
+        '<mimic joint="j2" multiplier="2" offset="0.5"/></joint>', 1).replace(
+        '<mimic joint="j2" multiplier="2" offset="0.5"/></joint></robot>', "</joint></robot>")
+    with pytest.raises(ModelError, match=r"'j1' is above its primary on the chain, so no "
+                       r"renaming helps: let 'j2' mimic 'j1' \(multiplier 0.5, offset -0.25\)"):
+        _gripper_with(tmp_path, text)
