@@ -109,8 +109,8 @@ class CollisionChecker:
         return out
 
     def _motion_bound(self, resolution: SweptResolution) -> MotionBound | None:
-        if resolution.mode == "joint":
-            return None
+        if resolution.mode == "joint" and not self.robot.mimic_joints:
+            return None  # (with mimic joints: their joint_scale)
         if self._bound is None:
             self._bound = motion_bounds(self.robot)
         return self._bound

@@ -3,7 +3,10 @@
 The robot moves on the straight joint-space segment ``q(s) = q_k + s (q_{k+1} - q_k)``,
 s in [0, 1]. Each segment is cut into ``n_k`` equal sub-steps, with either
 
-- ``max_joint_step`` [rad]: ``n_k = ceil(max_j |dq_j| / step)``, or
+- ``max_joint_step`` [rad]: ``n_k = ceil(max_j c_j |dq_j| / step)``, where
+  ``c_j = max(1, |m|)`` over the URDF mimic joints ``q_m = m q_j + o`` of joint j
+  (:func:`joint_step_scale`): a mimic joint moves ``|m| |dq_j|``, and no joint, mimic or
+  not, changes by more than ``step`` between checked configurations, or
 - ``max_cartesian_step`` [m]: ``n_k = ceil(B_k / step)`` with the motion bound
   ``B_k = max_g sum_j R_k[g, j] |dq_j|`` (:class:`MotionBound`), an upper bound on
   the displacement of ANY point of ANY robot geometry along the segment. The lever arm
@@ -57,6 +60,7 @@ __all__ = [
     "check_swept",
     "coupled_columns",
     "interior_configurations",
+    "joint_step_scale",
     "motion_bound_matrix",
     "motion_bounds",
     "pair_rate_matrix",
@@ -78,7 +82,8 @@ class SweptResolution:
     Attributes
     ----------
     max_joint_step : float | None
-        Largest change of any joint between checked configurations [rad or m].
+        Largest change of any joint between checked configurations [rad or m] (a URDF
+        mimic joint's too: ``|m|`` times its primary's, :func:`joint_step_scale`).
     max_cartesian_step : float | None
         Largest motion of any robot point between checked configurations [m].
     contact_tolerance : float | None
@@ -152,6 +157,9 @@ class MotionBound:
     coupled : (n,) bool | None
         Velocity indices that move several joints (a URDF mimic joint's primary:
         :func:`coupled_columns`), None if none does.
+    joint_scale : (n,) | None
+        Largest change of any joint per unit change of each configuration index
+        (:func:`joint_step_scale`), None if no joint is a mimic (all 1).
 
     A mimic joint (``q_m = m q_p + o``) counts in its primary's column p with ``|m|`` times
     its own lever arm; as a prismatic joint below a revolute one its extension is at
@@ -162,6 +170,7 @@ class MotionBound:
     prismatic: FloatArray
     names: tuple[str, ...]
     coupled: npt.NDArray[np.bool_] | None = None
+    joint_scale: FloatArray | None = None
 
     def matrix(self, extension: FloatArray) -> FloatArray:
         """``R (..., G, n)`` for prismatic extensions ``extension (..., n)`` [m] (the
@@ -220,7 +229,25 @@ def motion_bounds(robot: Robot) -> MotionBound:
             jid = int(model.parents[jid])
     coupled = coupled_columns(robot)
     freeze(lever, prismatic)
-    return MotionBound(lever, prismatic, tuple(names), coupled)
+    return MotionBound(lever, prismatic, tuple(names), coupled, joint_step_scale(robot))
+
+
+def joint_step_scale(robot: Robot) -> FloatArray | None:
+    """(n,) largest change of any joint per unit change of each configuration index:
+    ``max(1, |m|)`` over the URDF mimic joints ``q_m = m q_j + o`` of index j (1 for a
+    joint no mimic follows), None if the robot has no mimic joint.
+
+    The ``max_joint_step`` subdivision multiplies ``|dq_j|`` by it, so that a mimic joint
+    also changes by at most the step between checked configurations.
+    """
+    mimics = getattr(robot, "mimic_joints", ())
+    if not mimics:
+        return None
+    out = np.ones(int(robot.n_dofs))
+    for mj in mimics:
+        out[mj.primary_index] = max(out[mj.primary_index], abs(float(mj.multiplier)))
+    freeze(out)
+    return out
 
 
 def coupled_columns(robot: Robot) -> npt.NDArray[np.bool_] | None:
@@ -285,12 +312,15 @@ def segment_levers(bound: MotionBound | FloatArray, Q: FloatArray) -> FloatArray
 def segment_samples(Q: FloatArray, resolution: SweptResolution,
                     bound: MotionBound | FloatArray | None) -> npt.NDArray[np.int64]:
     """(N-1,) sub-steps per segment for ``resolution`` (``bound``: :func:`motion_bounds`,
-    or a :func:`motion_bound_matrix` valid for ``Q``)."""
+    or a :func:`motion_bound_matrix` valid for ``Q``; in the joint mode a
+    :class:`MotionBound` brings the mimic joints' :attr:`MotionBound.joint_scale`)."""
     if resolution.mode == "conservative":
         raise InvalidInputError("swept_resolution", "a joint or Cartesian step for fixed "
                                 "subdivision", "the conservative mode")
     dQ = np.abs(np.diff(Q, axis=0))
     if resolution.mode == "joint":
+        if isinstance(bound, MotionBound) and bound.joint_scale is not None:
+            dQ = dQ * bound.joint_scale
         motion = dQ.max(axis=1) if dQ.size else np.zeros(len(dQ))
     else:
         if bound is None:

@@ -348,3 +348,32 @@ def test_mimic_above_its_primary_advises_swapping_the_roles(tmp_path: Path) -> N
     with pytest.raises(ModelError, match=r"'j1' is above its primary on the chain, so no "
                        r"renaming helps: let 'j2' mimic 'j1' \(multiplier 0.5, offset -0.25\)"):
         _gripper_with(tmp_path, text)
+
+
+# -- 6. max_joint_step bounds mimic joint motion too -----------------------------------
+
+def test_max_joint_step_bounds_the_mimic_joints(gripper: Robot, two_link: Robot) -> None:
+    from promplan.geometry.collision import SweptResolution, check_trajectory
+    from promplan.geometry.collision.swept import joint_step_scale
+    from promplan.geometry.scene import Obstacle, Scene
+
+    far = np.eye(4)
+    far[:3, 3] = [1.0, 1.0, 1.0]
+    scene = Scene((Obstacle.sphere("ball", 0.05, far),))
+    step = 0.003
+    Q = np.array([[0.0], [0.04], [0.031], [0.031], [0.0]])
+    report = check_trajectory(gripper, scene, Q, swept_resolution=SweptResolution(
+        max_joint_step=step))
+    assert report.swept is not None
+    n = np.asarray(report.swept.n_samples)
+    mimic = gripper.mimic_joints[0]
+    change = np.abs(np.diff(mimic.positions(Q)))  # 1.5 |dq|
+    assert np.all(change / n <= step + 1e-12)  # every sub-step of the mimic within the step
+    more = n > 1
+    assert np.all(change[more] / (n[more] - 1) > step - 1e-12)  # and no sub-step too many
+    assert n.tolist() == np.maximum(1, np.ceil(1.5 * np.abs(np.diff(Q[:, 0])) / step
+                                               - 1e-9)).astype(int).tolist()
+    assert joint_step_scale(two_link) is None  # (no mimic: the plain joint step)
+    plain = check_trajectory(two_link, scene, np.array([[0.0], [0.3]]),
+                             swept_resolution=SweptResolution(max_joint_step=0.1))
+    assert plain.swept is not None and plain.swept.n_samples.tolist() == [3]
