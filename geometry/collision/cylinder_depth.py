@@ -81,10 +81,10 @@ _SPHERE_SAMPLES = 1024
 _SPHERE_STARTS = 12
 """Most sampled basins refined by the 2-D search."""
 
-_GRID_2D = 7
-"""Samples per side of the 2-D refining grid (odd; each level 3 times narrower)."""
+_GRID_2D = 11
+"""Samples per side of the 2-D refining grid (odd; each level 5 times narrower)."""
 
-_LEVELS_2D = 22
+_LEVELS_2D = 15
 """Levels of the 2-D refining grid: 0.22 rad to 7e-12 rad."""
 
 _FLAT = 1e-9
@@ -260,25 +260,22 @@ def _fibonacci(n: int) -> FloatArray:
 _SPHERE = _fibonacci(_SPHERE_SAMPLES)
 _SPHERE_SPACING = float(np.sqrt(4.0 * np.pi / _SPHERE_SAMPLES))
 """About the largest angle [rad] from a direction to its nearest sample (bound)."""
+_NEIGHBOURS = np.argsort(-(_SPHERE @ _SPHERE.T), axis=1)[:, 1:9]
+"""The 8 nearest samples of each sample (a sampled local minimum is below all 8)."""
 
 
 def _sphere_minimum(overlap: Overlap, lipschitz: float, bound: float
                     ) -> tuple[float, FloatArray] | None:
     """The smallest ``h`` [m] and its direction (3,) of a 2-D search: the Fibonacci
-    sphere's samples within ``lipschitz`` times the sampling spacing of the best (at
-    most :data:`_SPHERE_STARTS`, one per basin: no two within two spacings), each
+    sphere's sampled local minima (below their 8 nearest samples) within ``lipschitz``
+    times the sampling spacing of the best (the :data:`_SPHERE_STARTS` lowest), each
     refined on nested grids in its tangent plane; None if none is below ``bound``."""
     sampled = overlap(_SPHERE)
     ceiling = min(bound, float(sampled.min())) + lipschitz * _SPHERE_SPACING
-    order = np.argsort(sampled)
-    starts: list[int] = []
-    for i in order[: int(np.count_nonzero(sampled < ceiling))]:
-        if len(starts) == _SPHERE_STARTS:
-            break
-        if all(float(_SPHERE[i] @ _SPHERE[s]) < np.cos(2.0 * _SPHERE_SPACING)
-               for s in starts):
-            starts.append(int(i))
-    if not starts:
+    local = np.all(sampled[:, None] <= sampled[_NEIGHBOURS], axis=1) & (sampled < ceiling)
+    candidates = np.flatnonzero(local)
+    starts = candidates[np.argsort(sampled[candidates])][:_SPHERE_STARTS]
+    if len(starts) == 0:
         return None
     U0 = _SPHERE[starts]  # (k, 3)
     T1 = _unit_rows(np.cross(U0, np.eye(3)[np.argmin(np.abs(U0), axis=1)]))
