@@ -45,7 +45,7 @@ wherever coal's distance is not positive (against a non-convex mesh: of coal's t
 ``res.b1``), with the witness on each surface and the unit normal in this backend's
 convention; apart, coal's GJK distance is exact and kept, and pairs without a cylinder
 are untouched (bitwise). Cost: about 0.3 ms per penetrating cylinder-polytope entry (one
-numpy batch per pair), 3.6 ms per penetrating cylinder-cylinder entry. Any distance
+numpy batch per pair), 2 ms per penetrating cylinder-cylinder entry. Any distance
 still non-finite or coal's sentinel raises :class:`~promplan.errors.SolverError` naming
 the pair (never returned).
 
