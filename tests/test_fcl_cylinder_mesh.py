@@ -278,10 +278,10 @@ def test_jacobians_match_central_differences(torus_reports) -> None:
 
 def test_arm7_with_cylinder_links_in_two_closed_meshes(tmp_path: Path) -> None:
     """QA's setting: arm7 with cylinder links among a box mesh and a torus. Every
-    distance finite, flags equal to the coal backend's; where the depths differ from
-    the coal backend's, the fcl depth is the brute-force one for coal's triangle and
-    coal's is its failure value or deeper (before the fix: 2 of 369 penetrating
-    entries were -1.8e308)."""
+    distance finite, flags and depths equal to the coal backend's (now fixed too: it
+    takes the same exact depth), and the depths the brute-force ones for coal's
+    triangle (before the fix: 2 of 369 penetrating entries were -1.8e308 on fcl, and
+    coal's differed from the exact depth)."""
     import promplan.geometry.models as models
 
     source = Path(models.__file__).with_name("arm7.xml").read_text()
@@ -304,9 +304,14 @@ def test_arm7_with_cylinder_links_in_two_closed_meshes(tmp_path: Path) -> None:
     assert pen.sum() > 300 and np.all(np.isfinite(fcl_rep.normal[pen]))
     names = [obj.name for obj in robot.collision_model.geometryObjects]
     differ = np.argwhere(pen & (np.abs(fcl_rep.distance - coal_rep.distance) > 1e-8))
-    assert 1 <= len(differ) < 0.1 * pen.sum()
-    for i, k in differ:
+    assert len(differ) == 0
+    cylinders = [isinstance(obj.geometry, coal.Cylinder)
+                 for obj in robot.collision_model.geometryObjects]
+    checked = 0
+    for i, k in np.argwhere(pen):
         robot_name, other = fcl_rep.pair_names[k]
+        if not cylinders[names.index(robot_name)] or checked >= 40:
+            continue
         mesh = next(ob for ob in obstacles if other in (ob.name, f"obstacle/{ob.name}"))
         g = names.index(robot_name)
         data = robot.model.createData()
@@ -319,13 +324,16 @@ def test_arm7_with_cylinder_links_in_two_closed_meshes(tmp_path: Path) -> None:
         coal.distance(geometry, coal.Transform3s(M.rotation, M.translation), coal_geometry(mesh),
                       coal.Transform3s(mesh.pose[:3, :3], mesh.pose[:3, 3]), distance_request(),
                       res)
+        if res.min_distance > 0:  # wholly inside the closed mesh: the containment depth
+            continue
+        checked += 1
         world = mesh.vertices @ mesh.pose[:3, :3].T + mesh.pose[:3, 3]
         triangle = world[mesh.faces[res.b1]]
         exact = _brute_force(M.translation, M.rotation[:, 2], triangle,
                              float(geometry.radius), float(geometry.halfLength))
         assert fcl_rep.distance[i, k] == pytest.approx(exact, abs=1e-8)
-        d_coal = coal_rep.distance[i, k]
-        assert d_coal < FAILED or d_coal < exact - 1e-6
+        assert coal_rep.distance[i, k] == pytest.approx(exact, abs=1e-8)
+    assert checked == 40
 
 
 def test_a_mesh_link_against_a_cylinder_obstacle(tmp_path: Path) -> None:

@@ -117,9 +117,10 @@ def register_backend(cls: type[CollisionBackend]) -> type[CollisionBackend]:
 
 
 def available_backends() -> tuple[str, ...]:
-    """Names of the registered backends, default first: ``("coal", "fcl")``."""
+    """Names of the registered backends, the built-in ones first (the default first):
+    ``("coal", "fcl", ...)``."""
     _load_builtin()
-    return tuple(_REGISTRY)
+    return (*_BUILTIN, *(name for name in _REGISTRY if name not in _BUILTIN))
 
 
 def make_backend(name: str, robot: Robot, scene: Scene, pairs: PairTable) -> CollisionBackend:
@@ -128,9 +129,14 @@ def make_backend(name: str, robot: Robot, scene: Scene, pairs: PairTable) -> Col
     return _REGISTRY[name](robot, scene, pairs)
 
 
+#: The built-in backends, the default first.
+_BUILTIN = ("coal", "fcl")
+
+
 def _load_builtin() -> None:
-    if not _REGISTRY:
-        from promplan.geometry.collision import coal_backend, fcl_backend  # noqa: F401
+    """Register the built-in backends (both, whichever module was imported first: with
+    ``if not _REGISTRY`` an import of ``coal_backend`` alone left "fcl" unknown)."""
+    from promplan.geometry.collision import coal_backend, fcl_backend  # noqa: F401
 
 
 def witness_arrays(distance: FloatArray, p_robot: FloatArray,
