@@ -20,14 +20,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import trimesh
-from scipy.optimize import minimize
 
 from promplan.errors import SolverError
 from promplan.geometry.collision import (
     CollisionChecker,
     fcl_backend,  # noqa: F401  (registers 'fcl')
 )
-from promplan.geometry.collision.coal_backend import distance_request, request_contacts
+from promplan.geometry.collision.coal_backend import request_contacts
 from promplan.geometry.collision.cylinder_depth import (
     cylinder_cylinder_distance,
     cylinder_polytope_distance,
@@ -37,8 +36,18 @@ from promplan.geometry.collision.shapes import coal_geometry
 from promplan.geometry.robot import load_robot_from_file
 from promplan.geometry.scene import Obstacle, Scene
 
-RADIUS, HALF = 0.05, 0.15  # the probe cylinder [m] (MuJoCo size: radius, half length)
-FAILED = -1e300  # below: coal's failure sentinel (-DBL_MAX)
+from .cylinder_probe import (
+    FAILED,
+    HALF,
+    RADIUS,
+    check_jacobians,
+    fibonacci,
+    fresh_coal,
+    minimise_overlap,
+    placement,
+    probe_xml,
+)
+
 LINK = trimesh.creation.box(extents=[0.3, 0.05, 0.05])  # the mesh link (its hull)
 HULL = trimesh.creation.icosphere(subdivisions=1, radius=0.12)  # a convex mesh obstacle
 TORUS = trimesh.creation.torus(0.4, 0.15)  # closed and non-convex (a BVH surface)
@@ -59,18 +68,6 @@ CASES = [("cylinder", ob) for ob in OBSTACLES] + [
     (link, "cylinder") for link in ("box", "capsule", "sphere", "mesh")]
 
 
-def _probe_xml(geom: str, asset: str = "") -> str:
-    """A 6-DoF probe: x, y, z slides, then hinges about z, y, x, carrying one geom."""
-    joints = [("slide", "1 0 0"), ("slide", "0 1 0"), ("slide", "0 0 1"),
-              ("hinge", "0 0 1"), ("hinge", "0 1 0"), ("hinge", "1 0 0")]
-    body = f'<geom name="probe" {geom}/>'
-    for k, (kind, axis) in reversed(list(enumerate(joints))):
-        body = (f'<body name="b{k}"><joint name="j{k}" type="{kind}" axis="{axis}" '
-                'range="-4 4"/><inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>'
-                f"{body}</body>")
-    return f'<mujoco model="probe"><asset>{asset}</asset><worldbody>{body}</worldbody></mujoco>'
-
-
 @pytest.fixture(scope="module")
 def probes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     folder = tmp_path_factory.mktemp("probes")
@@ -79,28 +76,9 @@ def probes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     out = {}
     for name, geom in GEOMS.items():
         path = folder / f"{name}.xml"
-        path.write_text(_probe_xml(geom, asset if name == "mesh" else ""))
+        path.write_text(probe_xml(geom, asset if name == "mesh" else ""))
         out[name] = load_robot_from_file(Path(path))
     return out
-
-
-def _placement(robot: Any, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World rotation and translation of the probe's geometry at q."""
-    data = robot.model.createData()
-    gdata = pin.GeometryData(robot.collision_model)
-    pin.forwardKinematics(robot.model, data, q)
-    pin.updateGeometryPlacements(robot.model, data, robot.collision_model, gdata)
-    M = gdata.oMg[0]
-    return np.array(M.rotation), np.array(M.translation)
-
-
-def _fresh_coal(geometry: Any, R: np.ndarray, t: np.ndarray, other: Any) -> Any:
-    """A fresh coal distance query of ``geometry`` at (R, t) against ``other`` at the
-    origin (the query the coal backend's pair loop made before the fix)."""
-    res = coal.DistanceResult()
-    coal.distance(geometry, coal.Transform3s(R, t), other, coal.Transform3s(),
-                  distance_request(), res)
-    return res
 
 
 # -- independent references: support functions of the placed shapes -----------------------
@@ -136,15 +114,7 @@ def _support(kind: str, R: np.ndarray, t: np.ndarray) -> Any:
     raise ValueError(kind)
 
 
-def _fibonacci(n: int) -> np.ndarray:
-    i = np.arange(n) + 0.5
-    polar = np.arccos(1 - 2 * i / n)
-    azimuth = np.pi * (1 + 5 ** 0.5) * i
-    return np.stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar),
-                     np.cos(polar)], axis=1)
-
-
-DIRECTIONS = _fibonacci(8000)
+DIRECTIONS = fibonacci(8000)
 
 
 def _brute_force(link: str, obstacle: str, R: np.ndarray, t: np.ndarray) -> float:
@@ -153,28 +123,8 @@ def _brute_force(link: str, obstacle: str, R: np.ndarray, t: np.ndarray) -> floa
 
 
 def _minimise(s_first: Any, s_second: Any) -> float:
-    """``-min_u`` of ``S_first(u) + S_second(-u)`` over unit u (a Fibonacci sphere,
-    then Nelder-Mead from its four best directions)."""
-    def overlap(U: np.ndarray) -> np.ndarray:
-        return s_first(U) + s_second(-U)
-
-    values = overlap(DIRECTIONS)
-    best = float(values.min())
-    for k in np.argsort(values)[:4]:
-        u0 = DIRECTIONS[k]
-        t1 = np.cross(u0, [1.0, 0, 0] if abs(u0[0]) < 0.9 else [0, 1.0, 0])
-        t1 /= np.linalg.norm(t1)
-        t2 = np.cross(u0, t1)
-
-        def along(x: np.ndarray, u0: np.ndarray = u0, t1: np.ndarray = t1,
-                  t2: np.ndarray = t2) -> float:
-            u = u0 + x[0] * t1 + x[1] * t2
-            return float(overlap((u / np.linalg.norm(u))[None])[0])
-
-        res = minimize(along, np.zeros(2), method="Nelder-Mead",
-                       options={"xatol": 1e-12, "fatol": 1e-15, "maxiter": 3000})
-        best = min(best, float(res.fun))
-    return -best
+    """``-min_u`` of ``S_first(u) + S_second(-u)`` over unit u."""
+    return minimise_overlap(lambda U: s_first(U) + s_second(-U), DIRECTIONS)
 
 
 def _candidates(n: int, seed: int, obstacle: str) -> np.ndarray:
@@ -191,7 +141,7 @@ def _raw_coal(robot: Any, obstacle: str, Q: np.ndarray) -> np.ndarray:
     """coal's own signed distance (a fresh query) of the probe at each configuration."""
     geometry = robot.collision_model.geometryObjects[0].geometry
     other = coal_geometry(OBSTACLES[obstacle])
-    return np.array([_fresh_coal(geometry, *_placement(robot, q), other).min_distance
+    return np.array([fresh_coal(geometry, *placement(robot, q), other).min_distance
                      for q in Q])
 
 
@@ -209,9 +159,9 @@ def _shifted_distance(robot: Any, obstacle: str, q: np.ndarray, distance: float,
                       normal: np.ndarray, eps: float) -> float:
     """coal's GJK distance after moving the probe by ``(-distance + eps) normal`` (the
     normal points from the obstacle to the probe: positive = the depth is a way out)."""
-    R, t = _placement(robot, q)
+    R, t = placement(robot, q)
     geometry = robot.collision_model.geometryObjects[0].geometry
-    return float(_fresh_coal(geometry, R, t + (-distance + eps) * normal,
+    return float(fresh_coal(geometry, R, t + (-distance + eps) * normal,
                              coal_geometry(OBSTACLES[obstacle])).min_distance)
 
 
@@ -267,7 +217,7 @@ def test_cylinder_pair_depths_are_the_brute_force_ones(case_reports, case) -> No
     np.testing.assert_allclose(rep.point_other[pen, 0], rep.point_robot[pen, 0]
                                - d[pen, None] * normal, atol=1e-12)
     for i in pen:
-        R, t = _placement(robot, Q[i])
+        R, t = placement(robot, Q[i])
         assert d[i] == pytest.approx(_brute_force(link, obstacle, R, t), abs=1e-8), i
         n = rep.normal[i, 0]
         assert _shifted_distance(robot, obstacle, Q[i], d[i], n, 1e-6) > 0.0, i
@@ -291,7 +241,7 @@ def test_witnesses_are_on_the_cylinders(case_reports, case) -> None:
     data = case_reports[case]
     rep = data["report"]
     for i in np.flatnonzero(rep.distance[:, 0] < 0):
-        R, t = _placement(data["robot"], data["Q"][i])
+        R, t = placement(data["robot"], data["Q"][i])
         if case[0] == "cylinder":
             assert _on_cylinder(rep.point_robot[i, 0], R, t, RADIUS, HALF), i
         if case[1] == "cylinder":
@@ -336,7 +286,7 @@ def test_torus_depths_are_those_of_coals_triangle(probes) -> None:
     candidates = _candidates(1500, 1, "torus")
     geometry = robot.collision_model.geometryObjects[0].geometry
     bvh = coal_geometry(OBSTACLES["torus"])
-    fresh = [_fresh_coal(geometry, *_placement(robot, q), bvh) for q in candidates]
+    fresh = [fresh_coal(geometry, *placement(robot, q), bvh) for q in candidates]
     raw = np.array([r.min_distance for r in fresh])
     failing = np.flatnonzero(~(raw > FAILED))
     assert len(failing) >= 3, "coal no longer fails here: the test tests nothing"
@@ -346,7 +296,7 @@ def test_torus_depths_are_those_of_coals_triangle(probes) -> None:
     d = rep.distance[:, 0]
     assert np.all(np.isfinite(d)) and np.all(d <= 0.0)
     for row, i in enumerate(keep):
-        R, t = _placement(robot, candidates[i])
+        R, t = placement(robot, candidates[i])
         triangle = TORUS.vertices[TORUS.faces[fresh[i].b1]]
         reference = _minimise(_support("cylinder-probe", R, t),
                               lambda U, T=triangle: np.max(U @ T.T, axis=-1))
@@ -385,21 +335,8 @@ def test_jacobians_match_central_differences(case_reports, case) -> None:
     """d distance / dq = normal^T J(p_robot) for penetrating cylinder pairs where the
     distance is locally smooth (two step sizes give the same slope)."""
     data = case_reports[case]
-    checker, Q = data["checker"], data["Q"]
     pen = np.flatnonzero(data["report"].distance[:, 0] < 0)
-    jac = checker.distance_jacobians(Q[pen], select="all").jacobian[:, 0]
-    rng = np.random.default_rng(4)
-    checked = 0
-    for row, i in enumerate(pen):
-        v = rng.normal(size=6)
-        v /= np.linalg.norm(v)
-        slopes = []
-        for h in (1e-6, 2e-6):
-            ends = checker.check(np.array([Q[i] + h * v, Q[i] - h * v]), witnesses=False)
-            slopes.append((ends.distance[0, 0] - ends.distance[1, 0]) / (2 * h))
-        if abs(slopes[0] - slopes[1]) < 1e-6:
-            checked += 1
-            assert jac[row] @ v == pytest.approx(slopes[0], abs=1e-5), i
+    checked = check_jacobians(data["checker"], data["Q"], pen)
     assert checked >= 0.6 * len(pen)
 
 

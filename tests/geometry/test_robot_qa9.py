@@ -15,16 +15,6 @@ from promplan.geometry.kinematics import FramePosition, frame_jacobians, frame_p
 from promplan.geometry.robot import Robot, load_robot_from_file
 
 FINGER_BOX = '<collision><geometry><box size="0.01 0.01 0.04"/></geometry></collision>'
-GRIPPER = f"""<robot name="gripper">
-  <link name="hand"/><link name="left">{FINGER_BOX}</link><link name="right">{FINGER_BOX}</link>
-  <joint name="finger1" type="prismatic"><parent link="hand"/><child link="left"/>
-    <origin xyz="0 0.02 0"/><axis xyz="0 1 0"/>
-    <limit lower="0" upper="0.04" effort="20" velocity="0.2"/></joint>
-  <joint name="finger2" type="prismatic"><parent link="hand"/><child link="right"/>
-    <origin xyz="0 -0.02 0"/><axis xyz="0 -1 0"/>
-    <limit lower="0" upper="0.05" effort="20" velocity="0.2"/>
-    <mimic joint="finger1" multiplier="1.5" offset="0.01"/></joint>
-</robot>"""
 TWO_LINK = """<mujoco model="two_link"><worldbody><body name="base">
   <geom type="capsule" fromto="0 0 0 0 0 0.1" size="0.05"/>
   <body name="l1" pos="0 0 0.1"><joint name="j1" axis="0 0 1" range="-90 90"/>
@@ -103,9 +93,12 @@ def test_one_dof_task_via_point_conditioning(gripper: Robot) -> None:
 
 # -- 2. the reach ball of a prismatic mimic with an offset first in its chain ----------
 
-def _slider_gripper(multiplier: float, offset: float, pan: bool = False) -> str:
-    """finger2 = multiplier finger1 + offset, the first moving joint of its chain;
-    ``pan`` adds an independent revolute joint on another branch (2 DoFs)."""
+def _gripper_urdf(multiplier: float, offset: float, pan: bool = False,
+                  primary: tuple[float, float] = (0.0, 0.1),
+                  mimic: tuple[float, float] = (-1.0, 1.0)) -> str:
+    """finger2 = multiplier finger1 + offset, the first moving joint of its chain, with
+    the ``primary`` and ``mimic`` position ranges; ``pan`` adds an independent revolute
+    joint on another branch (2 DoFs)."""
     cam = ('<link name="cam"/><joint name="cam_pan" type="revolute"><parent link="hand"/>'
            '<child link="cam"/><origin xyz="0 0 0.1"/><axis xyz="0 0 1"/>'
            '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>') if pan else ""
@@ -114,12 +107,21 @@ def _slider_gripper(multiplier: float, offset: float, pan: bool = False) -> str:
   {cam}
   <joint name="finger1" type="prismatic"><parent link="hand"/><child link="left"/>
     <origin xyz="0 0.02 0"/><axis xyz="0 1 0"/>
-    <limit lower="0" upper="0.1" effort="20" velocity="0.2"/></joint>
+    <limit lower="{primary[0]:g}" upper="{primary[1]:g}" effort="20" velocity="0.2"/></joint>
   <joint name="finger2" type="prismatic"><parent link="hand"/><child link="right"/>
     <origin xyz="0 -0.02 0"/><axis xyz="0 -1 0"/>
-    <limit lower="-1" upper="1" effort="20" velocity="0.2"/>
+    <limit lower="{mimic[0]:g}" upper="{mimic[1]:g}" effort="20" velocity="0.2"/>
     <mimic joint="finger1" multiplier="{multiplier}" offset="{offset}"/></joint>
 </robot>"""
+
+
+def _slider_gripper(multiplier: float, offset: float, pan: bool = False) -> str:
+    """:func:`_gripper_urdf` with finger1 in [0, 0.1] and finger2 in [-1, 1]."""
+    return _gripper_urdf(multiplier, offset, pan)
+
+
+#: The 1-DoF gripper: finger1 in [0, 0.04], finger2 = 1.5 finger1 + 0.01 in [0, 0.05].
+GRIPPER = _gripper_urdf(1.5, 0.01, primary=(0.0, 0.04), mimic=(0.0, 0.05))
 
 
 @pytest.mark.parametrize(("multiplier", "offset"),

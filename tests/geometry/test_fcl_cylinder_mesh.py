@@ -13,7 +13,6 @@ backend wherever its own depth is right.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import coal
 import numpy as np
@@ -22,7 +21,6 @@ import pytest
 import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
 from promplan.geometry.collision import CollisionChecker
@@ -32,24 +30,21 @@ from promplan.geometry.collision.shapes import coal_geometry
 from promplan.geometry.robot import load_robot_from_file
 from promplan.geometry.scene import Obstacle, Scene, pose_from_position_quaternion
 
-RADIUS, HALF = 0.05, 0.15  # the probe cylinder [m] (MuJoCo size: radius, half length)
+from .cylinder_probe import (
+    FAILED,
+    HALF,
+    RADIUS,
+    check_jacobians,
+    fibonacci,
+    fresh_coal,
+    minimise_overlap,
+    placement,
+    probe_xml,
+)
+
 GEOMS = {"cylinder": f'type="cylinder" size="{RADIUS} {HALF}"',
          "capsule": f'type="capsule" size="{RADIUS} {HALF}"',
          "box": 'type="box" size="0.05 0.06 0.15"'}
-FAILED = -1e300  # below: coal's failure sentinel (-DBL_MAX)
-
-
-def _probe_xml(geom: str, asset: str = "") -> str:
-    """A 6-DoF probe: x, y, z slides, then hinges about z, y, x, carrying one geom
-    (``asset``: the MJCF's asset elements)."""
-    joints = [("slide", "1 0 0"), ("slide", "0 1 0"), ("slide", "0 0 1"),
-              ("hinge", "0 0 1"), ("hinge", "0 1 0"), ("hinge", "1 0 0")]
-    body = f'<geom name="probe" {geom}/>'
-    for k, (kind, axis) in reversed(list(enumerate(joints))):
-        body = (f'<body name="b{k}"><joint name="j{k}" type="{kind}" axis="{axis}" '
-                'range="-4 4"/><inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>'
-                f"{body}</body>")
-    return f'<mujoco model="probe"><asset>{asset}</asset><worldbody>{body}</worldbody></mujoco>'
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +53,7 @@ def probes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     out = {}
     for name, geom in GEOMS.items():
         path = folder / f"{name}.xml"
-        path.write_text(_probe_xml(geom))
+        path.write_text(probe_xml(geom))
         out[name] = load_robot_from_file(Path(path))
     return out
 
@@ -79,26 +74,6 @@ def _poses(n: int, seed: int) -> np.ndarray:
     return Q
 
 
-def _placement(robot: object, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World rotation and translation of the probe's geometry at q."""
-    data = robot.model.createData()
-    gdata = pin.GeometryData(robot.collision_model)
-    pin.forwardKinematics(robot.model, data, q)
-    pin.updateGeometryPlacements(robot.model, data, robot.collision_model, gdata)
-    M = gdata.oMg[0]
-    return np.array(M.rotation), np.array(M.translation)
-
-
-def _fresh_coal(geometry: object, R: np.ndarray, t: np.ndarray, other: object
-                ) -> coal.DistanceResult:
-    """A fresh coal distance query of ``geometry`` at (R, t) against ``other`` (the
-    query the fcl backend made before the fix)."""
-    res = coal.DistanceResult()
-    coal.distance(geometry, coal.Transform3s(R, t), other, coal.Transform3s(),
-                  distance_request(), res)
-    return res
-
-
 def _triangle_bvh(triangle: np.ndarray) -> coal.BVHModelOBBRSS:
     bvh = coal.BVHModelOBBRSS()
     bvh.beginModel(1, 3)
@@ -108,37 +83,7 @@ def _triangle_bvh(triangle: np.ndarray) -> coal.BVHModelOBBRSS:
     return bvh
 
 
-def _fibonacci(n: int) -> np.ndarray:
-    i = np.arange(n) + 0.5
-    polar = np.arccos(1 - 2 * i / n)
-    azimuth = np.pi * (1 + 5 ** 0.5) * i
-    return np.stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar),
-                     np.cos(polar)], axis=1)
-
-
-DIRECTIONS = _fibonacci(20000)
-
-
-def _minimise_overlap(overlap: Any) -> float:
-    """``-min_u overlap(u)`` over unit u: a Fibonacci sphere, then Nelder-Mead from its
-    four best directions."""
-    values = overlap(DIRECTIONS)
-    best = float(values.min())
-    for k in np.argsort(values)[:4]:
-        u0 = DIRECTIONS[k]
-        t1 = np.cross(u0, [1.0, 0, 0] if abs(u0[0]) < 0.9 else [0, 1.0, 0])
-        t1 /= np.linalg.norm(t1)
-        t2 = np.cross(u0, t1)
-
-        def along(x: np.ndarray, u0: np.ndarray = u0, t1: np.ndarray = t1,
-                  t2: np.ndarray = t2) -> float:
-            u = u0 + x[0] * t1 + x[1] * t2
-            return float(overlap((u / np.linalg.norm(u))[None])[0])
-
-        res = minimize(along, np.zeros(2), method="Nelder-Mead",
-                       options={"xatol": 1e-12, "fatol": 1e-15, "maxiter": 3000})
-        best = min(best, float(res.fun))
-    return -best
+DIRECTIONS = fibonacci(20000)
 
 
 def _brute_force(centre: np.ndarray, axis: np.ndarray, triangle: np.ndarray,
@@ -150,7 +95,7 @@ def _brute_force(centre: np.ndarray, axis: np.ndarray, triangle: np.ndarray,
         return (U @ centre + half * np.abs(ua) + radius * np.sqrt(np.clip(1 - ua ** 2, 0, 1))
                 - np.min(U @ triangle.T, axis=-1))
 
-    return _minimise_overlap(overlap)
+    return minimise_overlap(overlap, DIRECTIONS)
 
 
 def _separated_after_shift(centre: np.ndarray, R: np.ndarray, triangle: np.ndarray,
@@ -158,7 +103,7 @@ def _separated_after_shift(centre: np.ndarray, R: np.ndarray, triangle: np.ndarr
     """coal's GJK distance between the cylinder moved by ``(-distance + eps) normal``
     and the triangle (positive: the returned depth is a real way out)."""
     cylinder = coal.Cylinder(RADIUS, 2 * HALF)
-    return float(_fresh_coal(cylinder, R, centre + (-distance + eps) * normal,
+    return float(fresh_coal(cylinder, R, centre + (-distance + eps) * normal,
                              _triangle_bvh(triangle)).min_distance)
 
 
@@ -176,8 +121,8 @@ def torus_reports(probes: dict[str, object]) -> dict[str, object]:
     triangle = np.empty(len(candidates), dtype=int)
     placements = []
     for i, q in enumerate(candidates):
-        R, t = _placement(robot, q)
-        res = _fresh_coal(cylinder, R, t, bvh)
+        R, t = placement(robot, q)
+        res = fresh_coal(cylinder, R, t, bvh)
         fresh[i], triangle[i] = res.min_distance, res.b1
         placements.append((R, t))
     failing = np.flatnonzero(fresh < FAILED)
@@ -258,21 +203,8 @@ def test_flags_and_depths_agree_with_the_coal_backend_where_coal_is_right(
 def test_jacobians_match_central_differences(torus_reports) -> None:
     """d distance / dq = normal^T J(p_robot) for crossing poses where the distance is
     locally smooth (two step sizes give the same slope)."""
-    checker, Q = torus_reports["checker"], torus_reports["Q"]
     crossing = _crossing(torus_reports)[:30]
-    jac = checker.distance_jacobians(Q[crossing], select="all").jacobian[:, 0]
-    rng = np.random.default_rng(4)
-    checked = 0
-    for row, i in enumerate(crossing):
-        v = rng.normal(size=6)
-        v /= np.linalg.norm(v)
-        slopes = []
-        for h in (1e-6, 2e-6):
-            ends = checker.check(np.array([Q[i] + h * v, Q[i] - h * v]), witnesses=False)
-            slopes.append((ends.distance[0, 0] - ends.distance[1, 0]) / (2 * h))
-        if abs(slopes[0] - slopes[1]) < 1e-6:
-            checked += 1
-            assert jac[row] @ v == pytest.approx(slopes[0], abs=1e-5), i
+    checked = check_jacobians(torus_reports["checker"], torus_reports["Q"], crossing)
     assert checked >= 20
 
 
@@ -345,7 +277,7 @@ def test_a_mesh_link_against_a_cylinder_obstacle(tmp_path: Path) -> None:
     link = trimesh.creation.box(extents=[0.3, 0.05, 0.05])
     link.export(tmp_path / "link.stl")
     path = tmp_path / "mesh_probe.xml"
-    path.write_text(_probe_xml('type="mesh" mesh="link"',
+    path.write_text(probe_xml('type="mesh" mesh="link"',
                                f'<mesh name="link" file="{tmp_path / "link.stl"}"/>'))
     robot = load_robot_from_file(path)
     scene = Scene((Obstacle.cylinder("post", RADIUS, 2 * HALF),))
@@ -355,7 +287,7 @@ def test_a_mesh_link_against_a_cylinder_obstacle(tmp_path: Path) -> None:
     candidates[:, 3:] = rng.uniform(-3, 3, size=(1500, 3))
     hull = robot.collision_model.geometryObjects[0].geometry
     post = coal.Cylinder(RADIUS, 2 * HALF)
-    fresh = np.array([_fresh_coal(hull, *_placement(robot, q), post).min_distance
+    fresh = np.array([fresh_coal(hull, *placement(robot, q), post).min_distance
                       for q in candidates])
     failing = np.flatnonzero(fresh < FAILED)
     assert len(failing) >= 5, "coal no longer fails here: the test tests nothing"
@@ -368,7 +300,7 @@ def test_a_mesh_link_against_a_cylinder_obstacle(tmp_path: Path) -> None:
     pen = np.flatnonzero(fcl_rep.distance[:, 0] < 0)
     assert len(pen) >= 25
     for i in pen:
-        R, t = _placement(robot, Q[i])
+        R, t = placement(robot, Q[i])
         exact = _brute_force_polytope(vertices @ R.T + t)
         assert fcl_rep.distance[i, 0] == pytest.approx(exact, abs=2e-6), i
 
@@ -382,7 +314,7 @@ def _brute_force_polytope(vertices: np.ndarray) -> float:
         return (np.max(U @ vertices.T, axis=-1) + HALF * np.abs(uz)
                 + RADIUS * np.sqrt(np.clip(1 - uz ** 2, 0, 1)))
 
-    return _minimise_overlap(overlap)
+    return minimise_overlap(overlap, DIRECTIONS)
 
 
 @pytest.mark.parametrize("link", ["capsule", "box"])
@@ -397,8 +329,8 @@ def test_capsule_and_box_links_are_unchanged(probes, link: str) -> None:
     geometry = robot.collision_model.geometryObjects[0].geometry
     crossing = 0
     for i, q in enumerate(Q):
-        R, t = _placement(robot, q)
-        if _fresh_coal(geometry, R, t, bvh).min_distance > 0.0:
+        R, t = placement(robot, q)
+        if fresh_coal(geometry, R, t, bvh).min_distance > 0.0:
             continue
         crossing += 1
         assert fcl_rep.distance[i, 0] == pytest.approx(coal_rep.distance[i, 0], abs=1e-8)
