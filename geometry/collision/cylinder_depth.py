@@ -442,16 +442,13 @@ def cylinder_polytope_distances(centre: FloatArray, axis: FloatArray, radius: fl
 
 def cylinder_triangle_distance(centre: FloatArray, axis: FloatArray, radius: float,
                                half_length: float, triangle: FloatArray) -> Contact:
-    """Signed distance of a cylinder and a triangle (exact; module text).
+    """Signed distance of a cylinder and a triangle (exact; module text):
+    :func:`cylinder_polytope_distance` with the triangle as the polytope.
 
     Parameters
     ----------
-    centre : (3,) [m]
-        The cylinder's centre.
-    axis : (3,)
-        Its axis direction (normalised here).
-    radius, half_length : float [m]
-        Its radius and HALF length along the axis.
+    centre, axis, radius, half_length
+        The cylinder, as for :func:`cylinder_polytope_distance`.
     triangle : (3, 3) [m]
         The triangle's vertices (rows), in the same frame.
 

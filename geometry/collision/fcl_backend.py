@@ -78,6 +78,7 @@ import numpy.typing as npt
 from promplan.errors import InvalidInputError, SolverError
 from promplan.geometry.collision.backend import CollisionBackend, register_backend
 from promplan.geometry.collision.coal_backend import (
+    FAILED,
     centre_point_distance,
     distance_request,
     sphere_from_centre,
@@ -105,10 +106,6 @@ SHALLOW = 1e-6
 
 _NO_NORMAL = np.full(3, np.nan)
 """The normal of an entry whose normal comes from its witness points (or is undefined)."""
-
-_FAILED = 1e300
-"""A coal distance below ``-_FAILED`` [m] is its GJK/EPA failure sentinel (``-DBL_MAX``;
-scenes are refused beyond 1e6 m, so no real distance comes near)."""
 
 
 @register_backend
@@ -455,7 +452,7 @@ class FclBackend(CollisionBackend):
         d = float(res.min_distance)
         if cylinder and not d > 0.0:  # (apart: coal's GJK distance is exact)
             return self._cylinder_penetration(a, b, int(res.b1))
-        if not -_FAILED < d < np.inf:
+        if not -FAILED < d < np.inf:
             raise SolverError(
                 f"coal distance between {self._names[a]!r} and {self._names[b]!r} failed "
                 f"(coal returned {d!r}: its GJK/EPA failure value, not a distance)")
